@@ -1,0 +1,76 @@
+"""The ``bess-hil`` command line.
+
+One module per subcommand (``bus_sim/cli/<name>_cmd.py``), each exposing
+``add_subparser(subparsers)`` which registers the subcommand and sets ``func`` to a callable
+taking the parsed namespace and returning an exit code.
+
+Errors: any :class:`bms_node.errors.BessHilError` becomes one line on stderr
+(``bess-hil: error: ...``) and its exit code (2 for bad input); ``--debug`` shows the traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import sys
+from collections.abc import Sequence
+
+from bms_node.errors import BessHilError
+
+#: Subcommand modules in the order ``--help`` lists them.
+SUBCOMMANDS: tuple[str, ...] = (
+    "simulate",
+    "run",
+    "dbc",
+    "node",
+    "sim",
+    "replay",
+    "rerun",
+    "report",
+    "export",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="bess-hil",
+        description="CAN bus emulator for distributed BESS management nodes.",
+    )
+    parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
+    parser.add_argument("--version", action="version", version=_version())
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in SUBCOMMANDS:
+        module_name = f"bus_sim.cli.{name}_cmd"
+        if importlib.util.find_spec(module_name) is None:
+            continue  # subcommand not built yet
+        importlib.import_module(module_name).add_subparser(subparsers)
+    return parser
+
+
+def _version() -> str:
+    from bus_sim import __version__
+
+    return f"bess-hil {__version__}"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except BessHilError as exc:
+        if args.debug:
+            raise
+        print(f"bess-hil: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("bess-hil: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

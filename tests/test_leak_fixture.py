@@ -1,0 +1,35 @@
+"""The leak fixture itself: a test that leaks a bus must fail."""
+
+from __future__ import annotations
+
+import textwrap
+from pathlib import Path
+
+pytest_plugins = ["pytester"]
+
+
+def test_fixture_fails_a_test_that_leaks_a_virtual_bus(pytester):
+    pytester.makeconftest(Path(__file__).with_name("conftest.py").read_text())
+    pytester.makepyfile(
+        textwrap.dedent(
+            """
+            import can, threading, time
+
+            KEEP = []
+
+            def test_leaks_bus():
+                KEEP.append(can.Bus(interface="virtual", channel="leak-test"))
+
+            def test_leaks_thread():
+                threading.Thread(target=time.sleep, args=(5,), daemon=True).start()
+
+            def test_clean():
+                with can.Bus(interface="virtual", channel="clean-test"):
+                    pass
+            """
+        )
+    )
+    result = pytester.runpytest_subprocess("-p", "no:cacheprovider")
+    # a fixture failure at teardown is an error on top of the test passing
+    result.assert_outcomes(passed=3, errors=2)
+    result.stdout.fnmatch_lines(["*virtual buses left open*", "*threads left running*"])
