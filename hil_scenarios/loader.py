@@ -1,0 +1,875 @@
+"""Load and validate scenario files (TOML): :func:`load_scenario`, :func:`loads_scenario`.
+
+The format is described in ``hil_scenarios/FORMAT.md``. Every problem raises
+:class:`bms_node.errors.ScenarioError` naming the file, the field and the reason on one line,
+e.g. ``case1.toml: nodes[2].soc0: 1.2 is outside [0, 1]``. Field paths use the TOML names; array
+entries are numbered from 0 in file order (``nodes[0]`` is the first ``[[nodes]]`` table).
+The first problem found is reported. Problems that do not stop a run (a step load, a coarse
+integration step) become strings in :attr:`Scenario.warnings`.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import re
+import sys
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any, NoReturn
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - python 3.10
+    import tomli as tomllib
+
+from bms_node import graph as g
+from bms_node.errors import ScenarioError
+from hil_scenarios.model import (
+    MIN_RHO_INF,
+    EstimatorSpec,
+    Fault,
+    GainSet,
+    LoadProfile,
+    NodeSpec,
+    PrescribedTimeGains,
+    Scenario,
+    Timing,
+)
+
+__all__ = ["load_scenario", "loads_scenario", "DEFAULT_GAINS", "FAULT_KINDS", "BITRATES"]
+
+BITRATES = (125_000, 250_000, 500_000, 1_000_000)
+UNITS = ("proportional", "kwh")
+ESTIMATOR_KINDS = ("ppc", "linear", "prescribed_time")
+GRAPH_KINDS = ("ring", "line", "star", "complete", "random", "edges")
+LOAD_KINDS = ("constant", "sine", "steps", "piecewise_linear", "csv")
+FAULT_KINDS = (
+    "node_loss",
+    "frame_loss",
+    "delay",
+    "corrupt",
+    "wrong_dlc",
+    "frozen_counter",
+    "bad_crc",
+    "babble",
+    "stuck_estimate",
+    "reboot",
+    "spoof",
+)
+#: Fault kinds that must name a node.
+FAULTS_NEEDING_NODE = ("node_loss", "stuck_estimate", "reboot", "spoof")
+
+#: Estimator gains used when the scenario leaves them out (DESIGN.md section 1, checked values).
+DEFAULT_GAINS: dict[str, float] = {"k": 3e-3, "k_r": 5.0, "rho_inf": 0.005, "lambda": 2.0}
+#: Timing defaults.
+DEFAULT_SUBSTEPS = 20
+DEFAULT_BITRATE = 500_000
+DEFAULT_SILENCE_TICKS = 3
+#: Default power rating when a scenario gives none: 1/h in proportional units (a full battery in
+#: an hour), and 1 C (rating_kw = capacity_kwh) in kWh units.
+DEFAULT_RATING = 1.0
+
+TOP_KEYS = (
+    "name",
+    "description",
+    "a1",
+    "a2",
+    "units",
+    "timing",
+    "estimator",
+    "graph",
+    "defaults",
+    "nodes",
+    "faults",
+)
+TIMING_KEYS = ("duration_h", "period_s", "substeps", "bitrate", "silence_ticks")
+GAIN_KEYS = ("k", "k_r", "rho0", "rho_inf", "lambda")
+ESTIMATOR_KEYS = ("kind", "compare", *GAIN_KEYS, "power", "soc", "linear", "prescribed_time")
+PT_KEYS = ("alpha", "beta", "t_p", "h", "mu_max")
+GRAPH_KEYS_BY_KIND: dict[str, tuple[str, ...]] = {
+    "ring": (),
+    "line": (),
+    "complete": (),
+    "star": ("center",),
+    "random": ("p", "seed"),
+    "edges": ("edges",),
+}
+NODE_KEYS_BY_UNITS: dict[str, tuple[str, ...]] = {
+    "proportional": ("rating", "k_e"),
+    "kwh": ("capacity_kwh", "rating_kw"),
+}
+LOAD_KEYS_BY_KIND: dict[str, tuple[str, ...]] = {
+    "constant": ("value",),
+    "sine": ("offset", "amplitude", "omega", "phase"),
+    "steps": ("times", "values"),
+    "piecewise_linear": ("points",),
+    "csv": ("file",),
+}
+FAULT_KEYS = ("kind", "node", "t_h", "t_start_h", "t_end_h")
+
+STEP_WARNING = (
+    "breaks Assumption 1 (bounded dD/dt); expect funnel escapes at the steps; "
+    "use piecewise_linear ramps"
+)
+
+_REQUIRED: Any = object()
+
+
+def _join(path: str, key: str | int) -> str:
+    if isinstance(key, int):
+        return f"{path}[{key}]"
+    return f"{path}.{key}" if path else key
+
+
+def _describe(value: Any) -> str:
+    if isinstance(value, bool):
+        return f"boolean {str(value).lower()}"
+    if isinstance(value, int):
+        return f"integer {value}"
+    if isinstance(value, float):
+        return f"float {value:g}"
+    if isinstance(value, str):
+        return f"string {value!r}"
+    if isinstance(value, dict):
+        return "a table"
+    if isinstance(value, list):
+        return "an array"
+    return f"{type(value).__name__} {value!s}"
+
+
+def _fmt(x: float) -> str:
+    return f"{x:g}"
+
+
+class _Ctx:
+    """Where we are: the file name (for messages) and the directory for relative paths."""
+
+    def __init__(self, file: str, base_dir: Path) -> None:
+        self.file = file
+        self.base_dir = base_dir
+        self.warnings: list[str] = []
+
+    def fail(self, field: str, reason: str) -> NoReturn:
+        reason = " ".join(str(reason).split())  # one line, always
+        raise ScenarioError(self.file, field or "(top level)", reason)
+
+    # ---- keys ------------------------------------------------------------------------------
+
+    def check_keys(
+        self,
+        table: Mapping[str, Any],
+        path: str,
+        allowed: Iterable[str],
+        elsewhere: Mapping[str, str] | None = None,
+    ) -> None:
+        """Reject keys not in ``allowed``; ``elsewhere``: misplaced known keys -> reason."""
+        allowed = tuple(allowed)
+        for key in table:
+            if key in allowed:
+                continue
+            if elsewhere and key in elsewhere:
+                self.fail(_join(path, key), elsewhere[key])
+            self.fail(_join(path, key), _unknown(key, allowed, "key"))
+
+    def choice(self, value: str, choices: Iterable[str], field: str, what: str) -> str:
+        choices = tuple(choices)
+        if value not in choices:
+            self.fail(field, _unknown(value, choices, what))
+        return value
+
+    # ---- typed getters ---------------------------------------------------------------------
+
+    def get(self, table: Mapping[str, Any], key: str, path: str, default: Any = _REQUIRED) -> Any:
+        if key not in table:
+            if default is _REQUIRED:
+                self.fail(_join(path, key), "missing required key")
+            return default
+        return table[key]
+
+    def number(self, value: Any, field: str) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            self.fail(field, f"expected a number, got {_describe(value)}")
+        if not math.isfinite(value):
+            self.fail(field, f"expected a finite number, got {value}")
+        return float(value)
+
+    def num(
+        self, table: Mapping[str, Any], key: str, path: str, default: Any = _REQUIRED
+    ) -> float | Any:
+        if key not in table and default is not _REQUIRED:
+            return default
+        return self.number(self.get(table, key, path), _join(path, key))
+
+    def integer(self, value: Any, field: str) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            self.fail(field, f"expected an integer, got {_describe(value)}")
+        return int(value)
+
+    def int_(self, table: Mapping[str, Any], key: str, path: str, default: Any = _REQUIRED) -> int:
+        if key not in table and default is not _REQUIRED:
+            return default
+        return self.integer(self.get(table, key, path), _join(path, key))
+
+    def string(self, value: Any, field: str) -> str:
+        if not isinstance(value, str):
+            self.fail(field, f"expected a string, got {_describe(value)}")
+        return value
+
+    def str_(self, table: Mapping[str, Any], key: str, path: str, default: Any = _REQUIRED) -> str:
+        if key not in table and default is not _REQUIRED:
+            return default
+        return self.string(self.get(table, key, path), _join(path, key))
+
+    def table(self, value: Any, field: str) -> dict[str, Any]:
+        if not isinstance(value, dict):
+            self.fail(field, f"expected a table, got {_describe(value)}")
+        return value
+
+    def array(self, value: Any, field: str) -> list[Any]:
+        if not isinstance(value, list):
+            self.fail(field, f"expected an array, got {_describe(value)}")
+        return value
+
+    def positive(self, value: float, field: str, name: str | None = None) -> float:
+        if not value > 0:
+            label = f"{name} = " if name else ""
+            self.fail(field, f"{label}{_fmt(value)} must be positive")
+        return value
+
+
+def _unknown(value: str, known: Iterable[str], what: str) -> str:
+    known = sorted(known)
+    close = difflib.get_close_matches(value, known, n=1, cutoff=0.6)
+    if close:
+        return f"unknown {what} {value!r}; did you mean {close[0]!r}?"
+    if known:
+        return f"unknown {what} {value!r}; expected one of: {', '.join(known)}"
+    return f"unknown {what} {value!r}; this table takes no keys here"
+
+
+# ---- public entry points -------------------------------------------------------------------
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read, parse and validate a scenario file. Raises :class:`ScenarioError`."""
+    p = Path(path)
+    file = str(path)
+    try:
+        raw = p.read_bytes()
+    except FileNotFoundError:
+        raise ScenarioError(file, "file", "no such file") from None
+    except OSError as exc:
+        raise ScenarioError(file, "file", f"cannot read: {exc.strerror or exc}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(file, "file", f"not UTF-8 text (byte {exc.start})") from None
+    return loads_scenario(text, source=file, base_dir=p.parent, name=p.stem)
+
+
+def loads_scenario(
+    text: str,
+    source: str = "<string>",
+    *,
+    base_dir: str | Path | None = None,
+    name: str | None = None,
+) -> Scenario:
+    """Parse and validate scenario ``text``; ``source`` names it in messages.
+
+    ``base_dir`` resolves relative CSV paths (default: the directory of ``source`` if it is a
+    path, else the working directory); ``name`` is the default scenario name (default: the stem
+    of ``source``, or ``"scenario"``).
+    """
+    is_path = not (source.startswith("<") and source.endswith(">"))
+    if base_dir is None:
+        base_dir = Path(source).parent if is_path else Path.cwd()
+    if name is None:
+        name = Path(source).stem if is_path else "scenario"
+    ctx = _Ctx(source, Path(base_dir))
+    data = _parse_toml(ctx, text)
+    return _build(ctx, data, text, name)
+
+
+# ---- parsing -------------------------------------------------------------------------------
+
+_AT_RE = re.compile(r"\s*\(at line (\d+), column (\d+)\)\s*$")
+_AT_EOF_RE = re.compile(r"\s*\(at end of document\)\s*$")
+
+
+def _parse_toml(ctx: _Ctx, text: str) -> dict[str, Any]:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        msg = str(exc.msg if hasattr(exc, "msg") else exc)
+        full = str(exc)
+        m = _AT_RE.search(full)
+        line = getattr(exc, "lineno", None)
+        col = getattr(exc, "colno", None)
+        if m:
+            line, col = int(m.group(1)), int(m.group(2))
+            msg = _AT_RE.sub("", msg)
+        elif _AT_EOF_RE.search(full):
+            msg = _AT_EOF_RE.sub("", msg)
+            line = text.count("\n") + 1
+        if line is None:
+            ctx.fail("toml", f"TOML syntax error: {msg}")
+        where = f", column {col}" if col else ""
+        ctx.fail(f"line {line}", f"TOML syntax error: {msg}{where}")
+
+
+def _build(ctx: _Ctx, data: dict[str, Any], text: str, default_name: str) -> Scenario:
+    ctx.check_keys(data, "", TOP_KEYS)
+    name = ctx.str_(data, "name", "", default_name)
+    description = ctx.str_(data, "description", "", "")
+    units = ctx.choice(ctx.str_(data, "units", "", "proportional"), UNITS, "units", "units")
+
+    a1 = ctx.num(data, "a1", "", 0.9)
+    a2 = ctx.num(data, "a2", "", 0.1)
+    for key, val in (("a1", a1), ("a2", a2)):
+        if not 0.0 <= val <= 1.0:
+            ctx.fail(key, f"{key} = {_fmt(val)} is outside [0, 1]")
+    if a2 >= a1:
+        ctx.fail("a2", f"a2 = {_fmt(a2)} must be below a1 = {_fmt(a1)}")
+
+    timing = _timing(ctx, ctx.table(ctx.get(data, "timing", ""), "timing"))
+    nodes = _nodes(ctx, data, units, a1, a2)
+    ids = [n.id for n in nodes]
+    edges = _graph(ctx, ctx.table(ctx.get(data, "graph", ""), "graph"), ids)
+    estimator = _estimator(ctx, ctx.table(data.get("estimator", {}), "estimator"), nodes, edges)
+    faults = _faults(ctx, data, ids, timing)
+    _stability_warnings(ctx, estimator, timing, ids, edges)
+    ticks = timing.duration_h / timing.period_h
+    if abs(ticks - round(ticks)) > 1e-6 * max(1.0, ticks):
+        ctx.warnings.append(
+            f"timing: duration_h is not a whole number of periods ({ticks:.4g} ticks); "
+            f"the run is rounded to {timing.n_ticks} ticks"
+        )
+    return Scenario(
+        name=name,
+        description=description,
+        source=ctx.file,
+        text=text,
+        nodes=tuple(nodes),
+        edges=tuple(edges),
+        estimator=estimator,
+        timing=timing,
+        a1=a1,
+        a2=a2,
+        faults=tuple(faults),
+        warnings=tuple(ctx.warnings),
+    )
+
+
+def _timing(ctx: _Ctx, t: dict[str, Any]) -> Timing:
+    p = "timing"
+    ctx.check_keys(t, p, TIMING_KEYS)
+    duration_h = ctx.positive(ctx.num(t, "duration_h", p), "timing.duration_h", "duration_h")
+    period_s = ctx.num(t, "period_s", p)
+    if not period_s > 0:
+        ctx.fail("timing.period_s", f"period_s = {_fmt(period_s)} must be positive")
+    if period_s > duration_h * 3600.0:
+        ctx.fail(
+            "timing.period_s",
+            f"period_s = {_fmt(period_s)} s is longer than the run "
+            f"(duration_h = {_fmt(duration_h)} h = {_fmt(duration_h * 3600.0)} s)",
+        )
+    substeps = ctx.int_(t, "substeps", p, DEFAULT_SUBSTEPS)
+    if substeps < 1:
+        ctx.fail("timing.substeps", f"substeps = {substeps} must be at least 1")
+    bitrate = ctx.int_(t, "bitrate", p, DEFAULT_BITRATE)
+    if bitrate not in BITRATES:
+        ctx.fail(
+            "timing.bitrate",
+            f"bitrate {bitrate} is not one of {', '.join(str(b) for b in BITRATES)} bit/s",
+        )
+    silence = ctx.int_(t, "silence_ticks", p, DEFAULT_SILENCE_TICKS)
+    if silence < 1:
+        ctx.fail("timing.silence_ticks", f"silence_ticks = {silence} must be at least 1")
+    return Timing(
+        duration_h=duration_h,
+        period_s=period_s,
+        substeps=substeps,
+        bitrate=bitrate,
+        silence_ticks=silence,
+    )
+
+
+# ---- nodes and loads -----------------------------------------------------------------------
+
+
+def _misplaced_node_keys(units: str) -> dict[str, str]:
+    if units == "kwh":
+        return {
+            "rating": "with units = 'kwh' give the rating in kW as rating_kw",
+            "k_e": "with units = 'kwh' K_E is 1/capacity_kwh; give capacity_kwh",
+        }
+    return {
+        "capacity_kwh": "capacity_kwh needs units = 'kwh' (this scenario is proportional)",
+        "rating_kw": "rating_kw needs units = 'kwh'; in proportional units give rating (1/h)",
+    }
+
+
+def _nodes(ctx: _Ctx, data: dict[str, Any], units: str, a1: float, a2: float) -> list[NodeSpec]:
+    unit_keys = NODE_KEYS_BY_UNITS[units]
+    misplaced = _misplaced_node_keys(units)
+    defaults = ctx.table(data.get("defaults", {}), "defaults")
+    ctx.check_keys(defaults, "defaults", ("load", *unit_keys), misplaced)
+
+    raw_nodes = ctx.array(ctx.get(data, "nodes", ""), "nodes")
+    if len(raw_nodes) < 2:
+        ctx.fail("nodes", f"a scenario needs at least 2 nodes, got {len(raw_nodes)}")
+    seen: dict[int, int] = {}
+    nodes: list[NodeSpec] = []
+    for i, raw in enumerate(raw_nodes):
+        path = f"nodes[{i}]"
+        tbl = ctx.table(raw, path)
+        ctx.check_keys(tbl, path, ("id", "soc0", "load", *unit_keys), misplaced)
+
+        def pick(key: str, tbl: dict[str, Any] = tbl, path: str = path) -> tuple[Any, str]:
+            """The node's own value, else the [defaults] one, with the field it came from."""
+            if key in tbl:
+                return tbl[key], _join(path, key)
+            if key in defaults:
+                return defaults[key], _join("defaults", key)
+            return _REQUIRED, _join(path, key)
+
+        node_id = ctx.int_(tbl, "id", path)
+        if not 1 <= node_id <= 127:
+            ctx.fail(f"{path}.id", f"node id {node_id} is outside the CANopen range 1..127")
+        if node_id in seen:
+            ctx.fail(f"{path}.id", f"duplicate node id {node_id} (also nodes[{seen[node_id]}])")
+        seen[node_id] = i
+
+        soc0 = ctx.num(tbl, "soc0", path)
+        if not 0.0 <= soc0 <= 1.0:
+            ctx.fail(f"{path}.soc0", f"soc0 = {_fmt(soc0)} is outside [0, 1]")
+        if not a2 < soc0 < a1:
+            ctx.fail(
+                f"{path}.soc0",
+                f"soc0 = {_fmt(soc0)} is not strictly between a2 = {_fmt(a2)} and a1 = {_fmt(a1)}",
+            )
+
+        if units == "kwh":
+            cap, cap_field = pick("capacity_kwh")
+            if cap is _REQUIRED:
+                ctx.fail(
+                    cap_field,
+                    "missing required key with units = 'kwh' (give it here or in [defaults])",
+                )
+            cap = ctx.positive(ctx.number(cap, cap_field), cap_field, "capacity_kwh")
+            k_e = 1.0 / cap
+            rating_kw, r_field = pick("rating_kw")
+            if rating_kw is _REQUIRED:
+                rating_kw = cap * DEFAULT_RATING  # 1 C
+            else:
+                rating_kw = ctx.positive(ctx.number(rating_kw, r_field), r_field, "rating_kw")
+            rating = rating_kw * k_e
+            scale = k_e
+        else:
+            k_e_raw, k_field = pick("k_e")
+            k_e = (
+                1.0
+                if k_e_raw is _REQUIRED
+                else ctx.positive(ctx.number(k_e_raw, k_field), k_field, "k_e")
+            )
+            rating_raw, r_field = pick("rating")
+            rating = (
+                DEFAULT_RATING
+                if rating_raw is _REQUIRED
+                else ctx.positive(ctx.number(rating_raw, r_field), r_field, "rating")
+            )
+            scale = 1.0
+
+        load_raw, load_field = pick("load")
+        if load_raw is _REQUIRED:
+            ctx.fail(load_field, "missing required key (give it here or in [defaults])")
+        load = _load(ctx, load_raw, load_field, scale)
+        if not load.continuous:
+            ctx.warnings.append(f"{load_field}: a steps profile {STEP_WARNING}")
+        nodes.append(NodeSpec(id=node_id, soc0=soc0, k_e=k_e, rating=rating, load=load))
+    return nodes
+
+
+def _increasing(ctx: _Ctx, times: list[float], path: str, label: str) -> None:
+    for k in range(1, len(times)):
+        if not times[k] > times[k - 1]:
+            ctx.fail(
+                f"{path}[{k}]",
+                f"{label} must increase: {_fmt(times[k])} is not after {_fmt(times[k - 1])}",
+            )
+
+
+def _load(ctx: _Ctx, raw: Any, path: str, scale: float) -> LoadProfile:
+    """A load profile; ``scale`` (K_E in kWh units, else 1) turns kW values into 1/h."""
+    if isinstance(raw, (int, float)) and not isinstance(raw, bool):
+        return LoadProfile(kind="constant", value=ctx.number(raw, path) * scale)
+    if not isinstance(raw, dict):
+        ctx.fail(path, f"expected a table or a number, got {_describe(raw)}")
+    kind = ctx.choice(ctx.str_(raw, "kind", path), LOAD_KINDS, f"{path}.kind", "load kind")
+    other = {
+        key: f"{key!r} is not used by load kind {kind!r} (only by {k!r})"
+        for k, keys in LOAD_KEYS_BY_KIND.items()
+        for key in keys
+        if key not in LOAD_KEYS_BY_KIND[kind]
+    }
+    ctx.check_keys(raw, path, ("kind", *LOAD_KEYS_BY_KIND[kind]), other)
+
+    if kind == "constant":
+        return LoadProfile(kind="constant", value=ctx.num(raw, "value", path) * scale)
+    if kind == "sine":
+        return LoadProfile(
+            kind="sine",
+            offset=ctx.num(raw, "offset", path) * scale,
+            amplitude=ctx.num(raw, "amplitude", path) * scale,
+            omega=ctx.num(raw, "omega", path, 1.0),
+            phase=ctx.num(raw, "phase", path, 0.0),
+        )
+    if kind == "steps":
+        times_raw = ctx.array(ctx.get(raw, "times", path), f"{path}.times")
+        values_raw = ctx.array(ctx.get(raw, "values", path), f"{path}.values")
+        times = [ctx.number(v, f"{path}.times[{k}]") for k, v in enumerate(times_raw)]
+        values = [ctx.number(v, f"{path}.values[{k}]") * scale for k, v in enumerate(values_raw)]
+        if not times:
+            ctx.fail(f"{path}.times", "needs at least one entry")
+        if len(values) != len(times):
+            ctx.fail(
+                f"{path}.values",
+                f"has {len(values)} entries but times has {len(times)}; they must pair up",
+            )
+        _increasing(ctx, times, f"{path}.times", "times")
+        return LoadProfile(kind="steps", times=tuple(times), values=tuple(values))
+    if kind == "piecewise_linear":
+        pts_raw = ctx.array(ctx.get(raw, "points", path), f"{path}.points")
+        if not pts_raw:
+            ctx.fail(f"{path}.points", "needs at least one [t_h, value] point")
+        points = []
+        for k, pt in enumerate(pts_raw):
+            f = f"{path}.points[{k}]"
+            if not isinstance(pt, list) or len(pt) != 2:
+                ctx.fail(f, f"expected a [t_h, value] pair, got {_describe(pt)}")
+            points.append((ctx.number(pt[0], f), ctx.number(pt[1], f) * scale))
+        _increasing(ctx, [t for t, _ in points], f"{path}.points", "point times")
+        return LoadProfile(kind="piecewise_linear", points=tuple(points))
+    # csv
+    file = ctx.str_(raw, "file", path)
+    points = _read_csv(ctx, file, f"{path}.file", scale)
+    return LoadProfile(kind="csv", points=tuple(points), source=file)
+
+
+def _read_csv(ctx: _Ctx, file: str, field: str, scale: float) -> list[tuple[float, float]]:
+    """Rows ``time_h,value``; an optional header line first; blank lines and ``#`` comments."""
+    p = Path(file)
+    if not p.is_absolute():
+        p = ctx.base_dir / p
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        ctx.fail(field, f"CSV file {file!r} not found (looked for {p})")
+    except (OSError, UnicodeDecodeError) as exc:
+        ctx.fail(field, f"cannot read CSV file {file!r}: {exc}")
+    points: list[tuple[float, float]] = []
+    first_content = True
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        cells = [c.strip() for c in s.split(",")]
+        try:
+            if len(cells) != 2:
+                raise ValueError
+            t, v = float(cells[0]), float(cells[1])
+            if not (math.isfinite(t) and math.isfinite(v)):
+                raise ValueError
+        except ValueError:
+            if first_content and not points:
+                first_content = False
+                continue  # header line
+            ctx.fail(
+                field, f"{file} row {lineno}: expected 'time_h,value' (two numbers), got {s!r}"
+            )
+        first_content = False
+        if points and not t > points[-1][0]:
+            ctx.fail(
+                field,
+                f"{file} row {lineno}: time {_fmt(t)} is not after the previous row's "
+                f"{_fmt(points[-1][0])}",
+            )
+        points.append((t, v * scale))
+    if not points:
+        ctx.fail(field, f"{file} has no data rows")
+    return points
+
+
+# ---- graph ---------------------------------------------------------------------------------
+
+
+def _graph(ctx: _Ctx, tbl: dict[str, Any], ids: list[int]) -> list[tuple[int, int]]:
+    p = "graph"
+    kind = ctx.choice(ctx.str_(tbl, "kind", p), GRAPH_KINDS, "graph.kind", "graph kind")
+    other = {
+        key: f"{key!r} is not used by graph kind {kind!r} (only by {k!r})"
+        for k, keys in GRAPH_KEYS_BY_KIND.items()
+        for key in keys
+        if key not in GRAPH_KEYS_BY_KIND[kind]
+    }
+    ctx.check_keys(tbl, p, ("kind", *GRAPH_KEYS_BY_KIND[kind]), other)
+    known = set(ids)
+    id_list = ", ".join(str(i) for i in ids)
+
+    if kind == "ring":
+        return g.ring(ids)
+    if kind == "line":
+        return g.line(ids)
+    if kind == "complete":
+        return g.complete(ids)
+    if kind == "star":
+        center = ctx.int_(tbl, "center", p, ids[0])
+        if center not in known:
+            ctx.fail("graph.center", f"node {center} is not one of the nodes ({id_list})")
+        return g.star(ids, center)
+    if kind == "random":
+        if "seed" not in tbl:
+            ctx.fail("graph.seed", "missing required key: a random graph needs a seed")
+        seed = ctx.int_(tbl, "seed", p)
+        if seed < 0:
+            ctx.fail("graph.seed", f"seed = {seed} must be non-negative")
+        prob = ctx.num(tbl, "p", p, 0.3)
+        if not 0.0 <= prob <= 1.0:
+            ctx.fail("graph.p", f"p = {_fmt(prob)} is outside [0, 1]")
+        return g.random_connected(ids, prob, seed)
+
+    # explicit edges
+    raw = ctx.array(ctx.get(tbl, "edges", p), "graph.edges")
+    if not raw:
+        ctx.fail("graph.edges", "needs at least one edge")
+    edges: dict[tuple[int, int], int] = {}
+    for k, e in enumerate(raw):
+        f = f"graph.edges[{k}]"
+        if not isinstance(e, list) or len(e) != 2:
+            ctx.fail(f, f"expected a [node, node] pair, got {_describe(e)}")
+        a, b = ctx.integer(e[0], f), ctx.integer(e[1], f)
+        for n in (a, b):
+            if n not in known:
+                ctx.fail(f, f"node {n} is not one of the nodes ({id_list})")
+        if a == b:
+            ctx.fail(f, f"self-loop on node {a}")
+        key = (min(a, b), max(a, b))
+        if key in edges:
+            ctx.fail(f, f"duplicate edge {a}-{b} (also graph.edges[{edges[key]}])")
+        edges[key] = k
+    result = sorted(edges)
+    if not g.is_connected(ids, result):
+        reach = g.reachable(ids, result, ids[0])
+        cut = [i for i in ids if i not in reach]
+        ctx.fail(
+            "graph.edges",
+            f"the graph is disconnected: node(s) {', '.join(str(i) for i in cut)} "
+            f"cannot be reached from node {ids[0]}",
+        )
+    return result
+
+
+# ---- estimator -----------------------------------------------------------------------------
+
+
+def _initial_disagreement(values: dict[int, float], edges: list[tuple[int, int]]) -> float:
+    return max((abs(values[a] - values[b]) for a, b in edges), default=0.0)
+
+
+def _auto_rho0(dis: float, rho_inf: float) -> float:
+    """2 x the initial disagreement + rho_inf; 2 x rho_inf when there is no disagreement."""
+    return 2.0 * dis + rho_inf if dis > 0 else 2.0 * rho_inf
+
+
+def _gains(
+    ctx: _Ctx,
+    est: dict[str, Any],
+    channel: str,
+    dis: float,
+    what: str,
+) -> GainSet:
+    p = f"estimator.{channel}"
+    over = ctx.table(est.get(channel, {}), p)
+    ctx.check_keys(over, p, GAIN_KEYS)
+
+    def resolve(key: str) -> tuple[Any, str]:
+        if key in over:
+            return over[key], f"{p}.{key}"
+        if key in est:
+            return est[key], f"estimator.{key}"
+        return DEFAULT_GAINS.get(key, "auto"), f"estimator.{key}"
+
+    vals: dict[str, float] = {}
+    fields: dict[str, str] = {}
+    for key in ("k", "k_r", "lambda", "rho_inf"):
+        raw, field = resolve(key)
+        vals[key] = ctx.positive(ctx.number(raw, field), field, key)
+        fields[key] = field
+    if vals["rho_inf"] < MIN_RHO_INF:
+        ctx.fail(
+            fields["rho_inf"],
+            f"rho_inf = {_fmt(vals['rho_inf'])} is below the minimum {_fmt(MIN_RHO_INF)}: "
+            f"the DBC resolution 1e-5 of estimate and power signals must be 100x finer "
+            f"than rho_inf",
+        )
+    if not vals["k_r"] > vals["lambda"]:
+        ctx.fail(
+            fields["k_r"],
+            f"k_r = {_fmt(vals['k_r'])} must exceed lambda = {_fmt(vals['lambda'])} "
+            f"(the paper needs k_r > lambda)",
+        )
+    raw, field = resolve("rho0")
+    if isinstance(raw, str):
+        if raw != "auto":
+            ctx.fail(field, f"expected a number or 'auto', got {_describe(raw)}")
+        rho0 = _auto_rho0(dis, vals["rho_inf"])
+    else:
+        if isinstance(raw, bool) or not isinstance(raw, (int, float)):
+            ctx.fail(field, f"expected a number or 'auto', got {_describe(raw)}")
+        rho0 = ctx.positive(ctx.number(raw, field), field, "rho0")
+        if not rho0 > dis:
+            ctx.fail(
+                field,
+                f"rho0 = {_fmt(rho0)} is not above the initial disagreement {_fmt(dis)} "
+                f"of the {channel} channel ({what})",
+            )
+        if not rho0 > vals["rho_inf"]:
+            ctx.fail(field, f"rho0 = {_fmt(rho0)} must be above rho_inf = {_fmt(vals['rho_inf'])}")
+    return GainSet(
+        k=vals["k"], k_r=vals["k_r"], rho0=rho0, rho_inf=vals["rho_inf"], lam=vals["lambda"]
+    )
+
+
+def _estimator(
+    ctx: _Ctx, est: dict[str, Any], nodes: list[NodeSpec], edges: list[tuple[int, int]]
+) -> EstimatorSpec:
+    from bus_sim.loads import evaluate  # lazy: bus_sim imports the model, not the loader
+
+    p = "estimator"
+    ctx.check_keys(est, p, ESTIMATOR_KEYS)
+    kind = ctx.choice(
+        ctx.str_(est, "kind", p, "ppc"), ESTIMATOR_KINDS, f"{p}.kind", "estimator kind"
+    )
+    compare: list[str] = []
+    for k, c in enumerate(ctx.array(est.get("compare", []), f"{p}.compare")):
+        f = f"{p}.compare[{k}]"
+        c = ctx.choice(ctx.string(c, f), ESTIMATOR_KINDS, f, "estimator kind")
+        if c == kind:
+            ctx.fail(f, f"{c!r} is the main estimator kind already")
+        if c in compare:
+            ctx.fail(f, f"{c!r} is listed twice")
+        compare.append(c)
+
+    d0 = {n.id: float(evaluate(n.load, 0.0)) for n in nodes}
+    e0 = {n.id: n.soc0 for n in nodes}
+    power = _gains(
+        ctx, est, "power", _initial_disagreement(d0, edges), "max over edges |D_i(0) - D_j(0)|"
+    )
+    soc = _gains(
+        ctx, est, "soc", _initial_disagreement(e0, edges), "max over edges |E_i(0) - E_j(0)|"
+    )
+
+    lin = ctx.table(est.get("linear", {}), f"{p}.linear")
+    ctx.check_keys(lin, f"{p}.linear", ("k",))
+    linear_k = ctx.positive(ctx.num(lin, "k", f"{p}.linear", 1.0), f"{p}.linear.k", "k")
+
+    pt_path = f"{p}.prescribed_time"
+    pt_tbl = ctx.table(est.get("prescribed_time", {}), pt_path)
+    ctx.check_keys(pt_tbl, pt_path, PT_KEYS)
+    base = PrescribedTimeGains()
+    pt_vals = {key: ctx.num(pt_tbl, key, pt_path, getattr(base, key)) for key in PT_KEYS}
+    for key in ("alpha", "t_p", "h", "mu_max"):
+        ctx.positive(pt_vals[key], f"{pt_path}.{key}", key)
+    if pt_vals["beta"] < 0:
+        ctx.fail(f"{pt_path}.beta", f"beta = {_fmt(pt_vals['beta'])} must not be negative")
+    if pt_vals["mu_max"] < 1:
+        ctx.fail(
+            f"{pt_path}.mu_max",
+            f"mu_max = {_fmt(pt_vals['mu_max'])} must be at least 1 (mu(0) = 1)",
+        )
+    return EstimatorSpec(
+        kind=kind,  # type: ignore[arg-type]
+        power=power,
+        soc=soc,
+        linear_k=linear_k,
+        prescribed_time=PrescribedTimeGains(**pt_vals),
+        compare=tuple(compare),  # type: ignore[arg-type]
+    )
+
+
+def _stability_warnings(
+    ctx: _Ctx,
+    est: EstimatorSpec,
+    timing: Timing,
+    ids: list[int],
+    edges: list[tuple[int, int]],
+) -> None:
+    """Warn when the estimator sub-step exceeds DESIGN.md's explicit-integration estimate."""
+    kinds = (est.kind, *est.compare)
+    lmax = g.lambda_max(ids, edges)
+    dt_h = timing.period_h / timing.substeps
+    for channel, gs in (("power", est.power), ("soc", est.soc)):
+        limits = []
+        if "ppc" in kinds:
+            limits.append(("ppc", 2.0 / (gs.k * lmax / gs.rho_inf**2 + gs.k_r)))
+        if "linear" in kinds:
+            limits.append(("linear", 2.0 / (est.linear_k * lmax + gs.k_r)))
+        for kind, limit in limits:
+            if dt_h >= limit:
+                ctx.warnings.append(
+                    f"timing: the {kind} estimator sub-step period_s / substeps = "
+                    f"{dt_h * 3600:.3g} s exceeds the stability estimate {limit * 3600:.3g} s "
+                    f"of the {channel} channel; expect funnel violations"
+                )
+
+
+# ---- faults --------------------------------------------------------------------------------
+
+
+def _faults(ctx: _Ctx, data: dict[str, Any], ids: list[int], timing: Timing) -> list[Fault]:
+    raw = ctx.array(data.get("faults", []), "faults")
+    known = set(ids)
+    out: list[Fault] = []
+    dur = timing.duration_h
+    for i, row in enumerate(raw):
+        path = f"faults[{i}]"
+        tbl = ctx.table(row, path)
+        kind = ctx.choice(ctx.str_(tbl, "kind", path), FAULT_KINDS, f"{path}.kind", "fault kind")
+        params: dict[str, object] = {}
+        for key in tbl:
+            if key in FAULT_KEYS:
+                continue
+            close = difflib.get_close_matches(key, FAULT_KEYS, n=1, cutoff=0.75)
+            if close:
+                ctx.fail(_join(path, key), f"unknown key {key!r}; did you mean {close[0]!r}?")
+            params[key] = tbl[key]
+        node = None
+        if "node" in tbl:
+            node = ctx.int_(tbl, "node", path)
+            if node not in known:
+                ctx.fail(f"{path}.node", f"node {node} is not one of the nodes")
+        elif kind in FAULTS_NEEDING_NODE:
+            ctx.fail(f"{path}.node", f"missing required key: a {kind} fault names a node")
+        if "t_h" in tbl and "t_start_h" in tbl:
+            ctx.fail(f"{path}.t_start_h", "give t_h or t_start_h, not both")
+        if "t_h" not in tbl and "t_start_h" not in tbl:
+            ctx.fail(f"{path}.t_start_h", "missing required key (or t_h)")
+        t_key = "t_h" if "t_h" in tbl else "t_start_h"
+        t0 = ctx.num(tbl, t_key, path)
+        if not 0.0 <= t0 < dur:
+            ctx.fail(
+                f"{path}.{t_key}",
+                f"{t_key} = {_fmt(t0)} h is outside the run [0, {_fmt(dur)}) h",
+            )
+        t1 = None
+        if "t_end_h" in tbl:
+            t1 = ctx.num(tbl, "t_end_h", path)
+            if not t0 < t1 <= dur:
+                ctx.fail(
+                    f"{path}.t_end_h",
+                    f"t_end_h = {_fmt(t1)} h must be after the start {_fmt(t0)} h "
+                    f"and within the run (<= {_fmt(dur)} h)",
+                )
+        out.append(Fault(kind=kind, t_start_h=t0, t_end_h=t1, node=node, params=params))
+    return out
