@@ -1,0 +1,637 @@
+"""The one codec of every frame on the bus, built from ``dbc/bess_hil.dbc`` with cantools.
+
+Identifiers (CANopen style, DESIGN section 3): ``Sync`` has the fixed id 0x080; every per-node
+message has a function code (``Est`` 0x180, ``Meas`` 0x200, ``Cmd`` 0x280, ``Heartbeat`` 0x700)
+and node n (1..127) sends or receives it as frame id function code + n. A DBC file needs a
+concrete id per message, so the DBC defines each per-node message once, at the id of node 1
+(function code + 1), and records the function code in the message attribute ``NodeIdBase``.
+This codec reads ``NodeIdBase`` and maps every id function code + n, n = 1..127, onto that one
+definition (and back). Plain DBC tools see a valid file and decode node 1 directly.
+
+Use::
+
+    codec = get_codec()                      # built once per process
+    msg = codec.encode("Est", 3, {"PowerEstimate": 0.06, "SocEstimate": 0.5}, counter=7)
+    d = codec.decode(msg)                    # Decoded(kind="Est", node_id=3, signals={...}, ...)
+    rx = codec.checker()                     # stateful: also checks the alive counter
+    d = rx.receive(msg)                      # Decoded, or None (dropped and counted in rx.drops)
+
+Values are physical (units in the DBC). ``None`` encodes the all-ones raw value "signal not
+available" (SNA) where the DBC declares one (value description ``SNA``), and decodes back to
+``None``. Values outside a signal's DBC range are refused with :class:`EncodeError` naming
+the message, node, signal, value and the allowed range; nothing is ever clipped. Signals
+with a value table (``Mode``, ``NodeState``) take the table's numbers (or the
+:class:`Mode` / :class:`NodeState` members, or their names) and decode to plain ints.
+
+The E2E fields (``Crc``, ``AliveCounter``; see :mod:`bms_node.e2e`) are not part of the
+signal dict: :meth:`Codec.encode` takes the counter (any int, used modulo 16) and computes
+the CRC; :meth:`Codec.decode` verifies length and CRC and returns the counter.
+
+Speed: the layout (start bit, length, scale, offset, range, SNA) of every signal is read
+from the cantools database once; encoding and decoding then work on one Python int with
+precomputed shifts and masks (all signals are unsigned Intel byte order, so the frame is
+``int.to_bytes(8, "little")``). ``tests/test_codec.py`` checks that the bytes equal
+cantools' own ``Message.encode`` for every message. Physical values are computed as
+``(raw - offset/scale) / (1/scale)``, so a value on the signal's grid (e.g. 0.06) decodes
+to exactly the same float that was encoded.
+"""
+
+from __future__ import annotations
+
+import enum
+import functools
+import math
+from collections import Counter
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, NamedTuple, NoReturn
+
+import can
+import cantools
+import cantools.database
+
+from bms_node import e2e
+from bms_node.errors import DbcError, DecodeError, EncodeError
+
+#: Message kinds, in the order of their identifiers.
+KINDS: tuple[str, ...] = ("Sync", "Est", "Meas", "Cmd", "Heartbeat")
+#: Kinds that carry a node-ID in their identifier (and the E2E fields).
+NODE_KINDS: tuple[str, ...] = ("Est", "Meas", "Cmd", "Heartbeat")
+SYNC_ID = 0x080
+FUNCTION_CODES: dict[str, int] = {"Est": 0x180, "Meas": 0x200, "Cmd": 0x280, "Heartbeat": 0x700}
+NODE_ID_MIN = 1
+NODE_ID_MAX = 127
+FRAME_LENGTH = 8
+E2E_SIGNALS = ("Crc", "AliveCounter")
+
+#: Payload signals of each message, fixed: other code uses these names.
+SIGNALS: dict[str, tuple[str, ...]] = {
+    "Sync": ("Tick", "PeriodMs"),
+    "Est": ("PowerEstimate", "SocEstimate"),
+    "Meas": ("SoC", "Load"),
+    "Cmd": ("PowerSetpoint", "Mode"),
+    "Heartbeat": ("NodeState", "MaxXi", "FunnelViolations", "DroppedFrames", "Neighbours"),
+}
+
+
+class DropReason(str, enum.Enum):
+    """Why a received frame was dropped: the ``kind`` of :class:`DecodeError`, countable."""
+
+    UNKNOWN_ID = "unknown_id"  # not an id of ours (or extended / remote / error / FD frame)
+    WRONG_LENGTH = "wrong_length"  # data length is not 8
+    BAD_CRC = "bad_crc"  # E2E CRC mismatch
+    REPEATED_COUNTER = "repeated_counter"  # same alive counter as the last accepted frame
+    STALE_COUNTER = "stale_counter"  # counter jumped by more than max_delta (mod 16)
+
+    def __str__(self) -> str:
+        return self.value
+
+
+class Mode(enum.IntEnum):
+    """Value table of ``Cmd.Mode``."""
+
+    Idle = 0
+    Discharge = 1
+    Charge = 2
+    Fault = 3
+
+
+class NodeState(enum.IntEnum):
+    """Value table of ``Heartbeat.NodeState`` (CANopen NMT states)."""
+
+    BootUp = 0
+    Stopped = 4
+    Operational = 5
+    PreOperational = 127
+
+
+_ENUMS: dict[str, type[enum.IntEnum]] = {"Mode": Mode, "NodeState": NodeState}
+
+
+class Decoded(NamedTuple):
+    """A decoded frame: physical signal values (``None`` = SNA), alive counter, frame id."""
+
+    kind: str
+    node_id: int | None  # None for Sync
+    signals: dict[str, Any]
+    counter: int | None  # None for Sync
+    frame_id: int
+
+
+@dataclass(frozen=True)
+class SignalSpec:
+    """One payload signal, as the DBC defines it."""
+
+    name: str
+    start: int  # Intel start bit (LSB)
+    length: int
+    scale: float
+    offset: float
+    minimum: float
+    maximum: float
+    unit: str
+    choices: dict[int, str] | None  # value table without the SNA entry
+    sna: int | None  # raw all-ones "not available" value, if the signal has one
+    comment: str
+    raw_min: int
+    raw_max: int
+
+    @property
+    def is_integer(self) -> bool:
+        return self.scale == 1 and self.offset == 0
+
+
+@dataclass(frozen=True)
+class MessageSpec:
+    """One message of the DBC and its identifier mapping."""
+
+    kind: str
+    dbc_frame_id: int  # the id in the DBC (node 1 for per-node messages)
+    function_code: int | None  # None: fixed id (Sync)
+    length: int
+    cycle_time_ms: int | None
+    senders: tuple[str, ...]
+    comment: str
+    signals: tuple[SignalSpec, ...]  # payload signals (no E2E fields), in DBC bit order
+    e2e: bool
+
+    def frame_id(self, node_id: int | None) -> int:
+        if self.function_code is None:
+            return self.dbc_frame_id
+        assert node_id is not None
+        return self.function_code + node_id
+
+
+# Per-signal encode/decode plan: (name, shift, mask, mode, a, b, lo, hi, sna, choices)
+# mode 0: integer raw = value; mode 1: scaled, raw = round(value * a) - b;
+# decode: integer -> raw; scaled -> (raw + b) / a.
+_INT = 0
+_SCALED = 1
+
+
+class _Plan(NamedTuple):
+    spec: MessageSpec
+    fields: tuple[tuple, ...]
+    names: frozenset[str]
+    n: int
+
+
+class Codec:
+    """Node-ID-aware encoder/decoder of the bess-hil frames. Build it once: :func:`get_codec`."""
+
+    def __init__(self, path: str | Path | None = None) -> None:
+        if path is None:
+            from dbc import dbc_path
+
+            path = dbc_path()
+        self.path = Path(path)
+        try:
+            self.db = cantools.database.load_file(str(self.path), strict=True)
+        except FileNotFoundError as exc:
+            raise DbcError(f"{self.path}: DBC file not found") from exc
+        except OSError as exc:
+            raise DbcError(f"{self.path}: cannot read DBC file: {exc}") from exc
+        except Exception as exc:  # cantools raises parse/format errors of several types
+            raise DbcError(f"{self.path}: not a loadable DBC file: {exc}") from exc
+        self.messages: dict[str, MessageSpec] = {}
+        self._plans: dict[str, _Plan] = {}
+        for kind in KINDS:
+            spec = self._read_message(kind)
+            self.messages[kind] = spec
+            self._plans[kind] = _make_plan(spec)
+        # frame id -> (kind, node_id, plan, crc register after the data ID)
+        self._rx: dict[int, tuple[str, int | None, _Plan, int]] = {}
+        self._tx: dict[tuple[str, int | None], tuple[int, int]] = {}
+        for kind, plan in self._plans.items():
+            spec = plan.spec
+            if spec.function_code is None:
+                self._rx[spec.dbc_frame_id] = (kind, None, plan, 0)
+                self._tx[(kind, None)] = (spec.dbc_frame_id, 0)
+                continue
+            for node in range(NODE_ID_MIN, NODE_ID_MAX + 1):
+                fid = spec.function_code + node
+                if fid in self._rx:
+                    raise DbcError(f"{self.path}: frame id 0x{fid:03X} used twice")
+                reg = e2e.data_id_register(fid)
+                self._rx[fid] = (kind, node, plan, reg)
+                self._tx[(kind, node)] = (fid, reg)
+
+    # ------------------------------------------------------------------ building
+    def _read_message(self, kind: str) -> MessageSpec:
+        where = f"{self.path}: message {kind}"
+        try:
+            msg = self.db.get_message_by_name(kind)
+        except KeyError as exc:
+            raise DbcError(f"{where}: missing") from exc
+        if msg.is_extended_frame or msg.is_fd or msg.length != FRAME_LENGTH:
+            raise DbcError(f"{where}: must be a classic standard-id frame of 8 bytes")
+        attrs = msg.dbc.attributes if msg.dbc is not None else {}
+        base_attr = attrs.get("NodeIdBase")
+        base = int(base_attr.value) if base_attr is not None else 0
+        if kind == "Sync":
+            if base != 0 or msg.frame_id != SYNC_ID:
+                raise DbcError(f"{where}: must have the fixed id 0x{SYNC_ID:03X}")
+            function_code = None
+        else:
+            if base != FUNCTION_CODES[kind] or msg.frame_id != base + NODE_ID_MIN:
+                raise DbcError(
+                    f"{where}: NodeIdBase must be 0x{FUNCTION_CODES[kind]:03X} and the id "
+                    f"0x{FUNCTION_CODES[kind] + NODE_ID_MIN:03X} (node 1)"
+                )
+            function_code = base
+        by_name = {s.name: s for s in msg.signals}
+        e2e_fields = kind in NODE_KINDS
+        expected = set(SIGNALS[kind]) | (set(E2E_SIGNALS) if e2e_fields else set())
+        if set(by_name) != expected:
+            raise DbcError(
+                f"{where}: signals {sorted(by_name)} differ from the expected {sorted(expected)}"
+            )
+        if e2e_fields:
+            crc, ctr = by_name["Crc"], by_name["AliveCounter"]
+            if (crc.start, crc.length, ctr.start, ctr.length) != (0, 8, 8, 4):
+                raise DbcError(f"{where}: Crc must be bits 0..7 and AliveCounter bits 8..11")
+        signals = []
+        for sig in sorted(msg.signals, key=lambda s: s.start):
+            if sig.name in E2E_SIGNALS:
+                continue
+            if sig.byte_order != "little_endian" or sig.is_signed or sig.is_float:
+                raise DbcError(f"{where}: signal {sig.name} must be unsigned Intel integer")
+            signals.append(_read_signal(where, sig))
+        return MessageSpec(
+            kind=kind,
+            dbc_frame_id=msg.frame_id,
+            function_code=function_code,
+            length=msg.length,
+            cycle_time_ms=msg.cycle_time,
+            senders=tuple(msg.senders),
+            comment=msg.comment or "",
+            signals=tuple(signals),
+            e2e=e2e_fields,
+        )
+
+    # ------------------------------------------------------------------ ids
+    def frame_id(self, kind: str, node_id: int | None = None) -> int:
+        """Frame id of message ``kind`` for ``node_id`` (``None`` for Sync)."""
+        try:
+            return self._tx[(kind, node_id)][0]
+        except KeyError:
+            raise EncodeError(None, _bad_target(kind, node_id)) from None
+
+    def parse_id(self, frame_id: int) -> tuple[str, int | None] | None:
+        """``(kind, node_id)`` of a frame id, or ``None`` if the id is not ours."""
+        entry = self._rx.get(frame_id)
+        return None if entry is None else (entry[0], entry[1])
+
+    # ------------------------------------------------------------------ encode
+    def encode_data(
+        self, kind: str, node_id: int | None, signals: Mapping[str, Any], counter: int = 0
+    ) -> tuple[int, bytearray]:
+        """``(frame_id, data)`` of a frame; see :meth:`encode`."""
+        try:
+            fid, reg = self._tx[(kind, node_id)]
+        except (KeyError, TypeError):
+            raise EncodeError(None, _bad_target(kind, node_id)) from None
+        plan = self._plans[kind]
+        if len(signals) != plan.n:
+            _signal_set_error(plan, fid, node_id, signals)
+        acc = 0
+        for name, shift, _mask, mode, a, b, lo, hi, sna, choices in plan.fields:
+            try:
+                value = signals[name]
+            except KeyError:
+                _signal_set_error(plan, fid, node_id, signals)
+            try:
+                if value is None:
+                    if sna is None:
+                        raise EncodeError(
+                            fid, _range_text(plan.spec, node_id, name, value, "has no SNA value")
+                        )
+                    raw = sna
+                elif choices is not None:
+                    raw = _choice_raw(plan.spec, fid, node_id, name, value, choices)
+                elif not lo <= value <= hi:  # also refuses NaN
+                    raise EncodeError(fid, _range_text(plan.spec, node_id, name, value))
+                elif mode == _SCALED:
+                    raw = round(value * a) - b
+                else:
+                    raw = int(value)
+                    if raw != value:
+                        raise EncodeError(
+                            fid,
+                            _range_text(plan.spec, node_id, name, value, "is not a whole number"),
+                        )
+            except TypeError as exc:
+                raise EncodeError(
+                    fid, _range_text(plan.spec, node_id, name, value, "is not a number")
+                ) from exc
+            acc |= raw << shift
+        if plan.spec.e2e:
+            acc |= (counter & 0xF) << 8
+            data = bytearray(acc.to_bytes(FRAME_LENGTH, "little"))
+            table = e2e.CRC8_TABLE
+            for byte in memoryview(data)[1:]:
+                reg = table[reg ^ byte]
+            data[0] = reg ^ 0xFF
+        else:
+            data = bytearray(acc.to_bytes(FRAME_LENGTH, "little"))
+        return fid, data
+
+    def encode(
+        self,
+        kind: str,
+        node_id: int | None,
+        signals: Mapping[str, Any],
+        counter: int = 0,
+        timestamp: float = 0.0,
+    ) -> can.Message:
+        """A ``can.Message`` for message ``kind`` of node ``node_id`` (``None`` for Sync).
+
+        ``signals`` holds exactly the payload signals (:data:`SIGNALS`); the E2E fields are
+        filled here: ``AliveCounter = counter % 16`` and the CRC. Raises :class:`EncodeError`
+        for an unknown kind or node, a missing or unknown signal, or a value out of range.
+        """
+        fid, data = self.encode_data(kind, node_id, signals, counter)
+        return can.Message(
+            timestamp=timestamp,
+            arbitration_id=fid,
+            is_extended_id=False,
+            dlc=FRAME_LENGTH,
+            data=data,
+            check=False,
+        )
+
+    # ------------------------------------------------------------------ decode
+    def decode(self, msg: can.Message) -> Decoded:
+        """Decode and verify one frame (id, length, CRC); raises :class:`DecodeError`."""
+        fid = msg.arbitration_id
+        entry = self._rx.get(fid)
+        if (
+            entry is None
+            or msg.is_extended_id
+            or msg.is_remote_frame
+            or msg.is_error_frame
+            or msg.is_fd
+        ):
+            raise DecodeError(fid, DropReason.UNKNOWN_ID.value, _unknown_text(msg))
+        return self._decode(fid, msg.data, entry)
+
+    def decode_data(self, frame_id: int, data: bytes | bytearray) -> Decoded:
+        """Decode and verify a standard-id classic frame given as id and data bytes."""
+        entry = self._rx.get(frame_id)
+        if entry is None:
+            raise DecodeError(frame_id, DropReason.UNKNOWN_ID.value, "frame id is not ours")
+        return self._decode(frame_id, data, entry)
+
+    def _decode(self, fid: int, data, entry) -> Decoded:
+        kind, node, plan, reg = entry
+        if len(data) != FRAME_LENGTH:
+            raise DecodeError(
+                fid,
+                DropReason.WRONG_LENGTH.value,
+                f"{kind} node {node}: {len(data)} data bytes, expected {FRAME_LENGTH}",
+            )
+        acc = int.from_bytes(data, "little")
+        if plan.spec.e2e:
+            table = e2e.CRC8_TABLE
+            for byte in data[1:]:
+                reg = table[reg ^ byte]
+            if reg ^ 0xFF != data[0]:
+                raise DecodeError(
+                    fid,
+                    DropReason.BAD_CRC.value,
+                    f"{kind} node {node}: CRC 0x{data[0]:02X}, expected 0x{reg ^ 0xFF:02X}",
+                )
+            counter = (acc >> 8) & 0xF
+        else:
+            counter = None
+        values = {}
+        for name, shift, mask, mode, a, b, _lo, _hi, sna, _choices in plan.fields:
+            raw = (acc >> shift) & mask
+            if raw == sna:
+                values[name] = None
+            elif mode == _SCALED:
+                values[name] = (raw + b) / a
+            else:
+                values[name] = raw
+        return Decoded(kind, node, values, counter, fid)
+
+    # ------------------------------------------------------------------ receiver
+    def checker(self, max_delta: int = 3) -> FrameChecker:
+        """A stateful receiver that also checks the alive counter per (kind, node)."""
+        return FrameChecker(self, max_delta)
+
+    # ------------------------------------------------------------------ info
+    def signal(self, kind: str, name: str) -> SignalSpec:
+        for sig in self.messages[kind].signals:
+            if sig.name == name:
+                return sig
+        raise KeyError(f"{kind} has no signal {name}")
+
+
+class FrameChecker:
+    """Receiver side of the E2E check: decode, verify, and track alive counters.
+
+    Per (kind, node) it remembers the counter of the last accepted frame. A frame with the
+    same counter is dropped as ``repeated_counter``; one whose counter advanced by more than
+    ``max_delta`` (modulo 16; 1 is the normal step, 2..max_delta mean lost frames that are
+    tolerated) is dropped as ``stale_counter``, and its counter becomes the new reference, so
+    the sender is accepted again from its next frame on (in the manner of the AUTOSAR E2E
+    resynchronisation; a rebooted node costs one dropped frame). The first frame of a
+    sender is always accepted. Sync frames carry no counter and are only checked for id and
+    length. Every drop is counted by reason in :attr:`drops`.
+    """
+
+    def __init__(self, codec: Codec, max_delta: int = 3) -> None:
+        if not 1 <= max_delta <= 15:
+            raise ValueError(f"max_delta must be in 1..15, not {max_delta}")
+        self.codec = codec
+        self.max_delta = max_delta
+        self.drops: Counter[str] = Counter()
+        self.accepted = 0
+        self._last: dict[tuple[str, int], int] = {}
+
+    def reset(self, kind: str | None = None, node_id: int | None = None) -> None:
+        """Forget the counters (all, or of one sender, e.g. after it left the bus)."""
+        if kind is None:
+            self._last.clear()
+        else:
+            self._last.pop((kind, node_id), None)
+
+    def check(self, msg: can.Message) -> Decoded:
+        """Decode and verify ``msg``; raises :class:`DecodeError` (and counts it) on a drop."""
+        try:
+            d = self.codec.decode(msg)
+        except DecodeError as exc:
+            self.drops[exc.kind] += 1
+            raise
+        if d.counter is not None:
+            key = (d.kind, d.node_id)
+            last = self._last.get(key)
+            if last is not None:
+                delta = (d.counter - last) & 0xF
+                if delta == 0:
+                    self.drops[DropReason.REPEATED_COUNTER.value] += 1
+                    raise DecodeError(
+                        d.frame_id,
+                        DropReason.REPEATED_COUNTER.value,
+                        f"{d.kind} node {d.node_id}: alive counter {d.counter} repeated",
+                    )
+                if delta > self.max_delta:
+                    self._last[key] = d.counter
+                    self.drops[DropReason.STALE_COUNTER.value] += 1
+                    raise DecodeError(
+                        d.frame_id,
+                        DropReason.STALE_COUNTER.value,
+                        f"{d.kind} node {d.node_id}: alive counter jumped {last} -> "
+                        f"{d.counter} (more than {self.max_delta})",
+                    )
+            self._last[key] = d.counter
+        self.accepted += 1
+        return d
+
+    def receive(self, msg: can.Message) -> Decoded | None:
+        """Like :meth:`check`, but a dropped frame returns ``None`` (it is still counted)."""
+        try:
+            return self.check(msg)
+        except DecodeError:
+            return None
+
+
+@functools.lru_cache(maxsize=1)
+def get_codec() -> Codec:
+    """The process-wide codec of the installed DBC, built on first use."""
+    return Codec()
+
+
+# ---------------------------------------------------------------------- helpers
+def _read_signal(where: str, sig) -> SignalSpec:
+    name = sig.name
+    mask = (1 << sig.length) - 1
+    choices = dict(sig.choices) if sig.choices else {}
+    sna = None
+    for raw, label in list(choices.items()):
+        if str(label) == "SNA":
+            if raw != mask:
+                raise DbcError(f"{where}: signal {name}: SNA must be the all-ones raw value")
+            sna = raw
+            del choices[raw]
+    scale, offset = float(sig.scale), float(sig.offset)
+    if sig.minimum is None or sig.maximum is None:
+        raise DbcError(f"{where}: signal {name} has no range")
+    lo, hi = float(sig.minimum), float(sig.maximum)
+    raw_lo = round((lo - offset) / scale)
+    raw_hi = round((hi - offset) / scale)
+    for raw, limit in ((raw_lo, lo), (raw_hi, hi)):
+        if not math.isclose(raw * scale + offset, limit, rel_tol=0, abs_tol=scale * 1e-6):
+            raise DbcError(f"{where}: signal {name}: limit {limit} is not on the signal's grid")
+    top = mask - 1 if sna is not None else mask
+    if not 0 <= raw_lo <= raw_hi <= top:
+        raise DbcError(f"{where}: signal {name}: range [{lo}, {hi}] does not fit its raw bits")
+    if choices and name in _ENUMS:
+        wanted = {int(m): m.name for m in _ENUMS[name]}
+        if {int(k): str(v) for k, v in choices.items()} != wanted:
+            raise DbcError(f"{where}: signal {name}: value table differs from {wanted}")
+    return SignalSpec(
+        name=name,
+        start=sig.start,
+        length=sig.length,
+        scale=scale,
+        offset=offset,
+        minimum=lo,
+        maximum=hi,
+        unit=sig.unit or "",
+        choices={int(k): str(v) for k, v in choices.items()} or None,
+        sna=sna,
+        comment=sig.comment or "",
+        raw_min=raw_lo,
+        raw_max=raw_hi,
+    )
+
+
+def _make_plan(spec: MessageSpec) -> _Plan:
+    fields = []
+    for s in spec.signals:
+        mask = (1 << s.length) - 1
+        if s.is_integer:
+            mode, a, b = _INT, 1, 0
+        else:
+            # value = (raw + b) / a with a = 1/scale and b = offset/scale, both whole numbers
+            # for decimal scales; the division then rounds correctly to the nearest float.
+            inv = 1.0 / s.scale
+            a = round(inv) if math.isclose(inv, round(inv), rel_tol=1e-12) else inv
+            ob = s.offset / s.scale
+            b = round(ob) if math.isclose(ob, round(ob), rel_tol=1e-12, abs_tol=1e-9) else ob
+            mode = _SCALED
+        choices = None
+        if s.choices is not None:
+            choices = dict(s.choices)
+            for raw, label in s.choices.items():
+                choices[label] = raw  # names accepted on encode too
+        fields.append((s.name, s.start, mask, mode, a, b, s.minimum, s.maximum, s.sna, choices))
+    return _Plan(spec, tuple(fields), frozenset(s.name for s in spec.signals), len(fields))
+
+
+def _who(spec: MessageSpec, node_id: int | None) -> str:
+    return spec.kind if spec.function_code is None else f"{spec.kind} node {node_id}"
+
+
+def _range_text(spec: MessageSpec, node_id, name: str, value, problem: str = "") -> str:
+    sig = next(s for s in spec.signals if s.name == name)
+    unit = f" {sig.unit}" if sig.unit else ""
+    allowed = f"allowed [{sig.minimum:g}, {sig.maximum:g}]{unit}"
+    if sig.sna is not None:
+        allowed += " or None (SNA)"
+    return f"{_who(spec, node_id)}: {name} = {value!r} {problem or 'out of range'}; {allowed}"
+
+
+def _choice_raw(spec: MessageSpec, fid: int, node_id, name: str, value, choices) -> int:
+    if isinstance(value, str):
+        raw = choices.get(value)
+    elif isinstance(value, int) and value in choices:
+        raw = int(value)
+    elif isinstance(value, float) and value.is_integer() and int(value) in choices:
+        raw = int(value)
+    else:
+        raw = None
+    if raw is None:
+        table = ", ".join(f"{k} {v}" for k, v in choices.items() if isinstance(k, int))
+        raise EncodeError(
+            fid, f"{_who(spec, node_id)}: {name} = {value!r} not in its value table ({table})"
+        )
+    return raw
+
+
+def _signal_set_error(plan: _Plan, fid: int, node_id, signals: Mapping[str, Any]) -> NoReturn:
+    given = set(signals)
+    unknown = sorted(given - plan.names)
+    missing = sorted(plan.names - given)
+    parts = []
+    if unknown:
+        parts.append(f"unknown signal(s) {', '.join(unknown)}")
+    if missing:
+        parts.append(f"missing signal(s) {', '.join(missing)}")
+    expected = ", ".join(s.name for s in plan.spec.signals)
+    raise EncodeError(
+        fid, f"{_who(plan.spec, node_id)}: {'; '.join(parts)} (signals are: {expected})"
+    )
+
+
+def _bad_target(kind: str, node_id) -> str:
+    if kind not in KINDS:
+        return f"unknown message kind {kind!r} (one of {', '.join(KINDS)})"
+    if kind == "Sync":
+        return f"Sync carries no node-ID (got node_id={node_id!r}; pass None)"
+    return f"{kind}: node_id must be an int {NODE_ID_MIN}..{NODE_ID_MAX}, not {node_id!r}"
+
+
+def _unknown_text(msg: can.Message) -> str:
+    if msg.is_error_frame:
+        return "error frame"
+    if msg.is_remote_frame:
+        return "remote frame"
+    if msg.is_extended_id:
+        return "extended id is not ours"
+    if msg.is_fd:
+        return "CAN FD frame, expected classic CAN"
+    return "frame id is not ours"
