@@ -535,7 +535,7 @@ def _load(ctx: _Ctx, raw: Any, path: str, scale: float) -> LoadProfile:
         if len(values) != len(times):
             ctx.fail(
                 f"{path}.values",
-                f"has {len(values)} entries but times has {len(times)}; they must pair up",
+                f"{len(values)} value(s) for {len(times)} time(s); times and values must pair up",
             )
         _increasing(ctx, times, f"{path}.times", "times")
         return LoadProfile(kind="steps", times=tuple(times), values=tuple(values))
@@ -673,8 +673,16 @@ def _graph(ctx: _Ctx, tbl: dict[str, Any], ids: list[int]) -> list[tuple[int, in
 # ---- estimator -----------------------------------------------------------------------------
 
 
-def _initial_disagreement(values: dict[int, float], edges: list[tuple[int, int]]) -> float:
-    return max((abs(values[a] - values[b]) for a, b in edges), default=0.0)
+def _initial_disagreement(
+    values: dict[int, float], edges: list[tuple[int, int]]
+) -> tuple[float, tuple[int, int] | None]:
+    """max over edges |x_i(0) - x_j(0)| and the edge where it occurs."""
+    best, where = 0.0, None
+    for a, b in edges:
+        d = abs(values[a] - values[b])
+        if d > best:
+            best, where = d, (a, b)
+    return best, where
 
 
 def _auto_rho0(dis: float, rho_inf: float) -> float:
@@ -686,10 +694,11 @@ def _gains(
     ctx: _Ctx,
     est: dict[str, Any],
     channel: str,
-    dis: float,
+    disagreement: tuple[float, tuple[int, int] | None],
     what: str,
 ) -> GainSet:
     p = f"estimator.{channel}"
+    dis, edge = disagreement
     over = ctx.table(est.get(channel, {}), p)
     ctx.check_keys(over, p, GAIN_KEYS)
 
@@ -729,10 +738,11 @@ def _gains(
             ctx.fail(field, f"expected a number or 'auto', got {_describe(raw)}")
         rho0 = ctx.positive(ctx.number(raw, field), field, "rho0")
         if not rho0 > dis:
+            at = f", on edge {edge[0]}-{edge[1]}" if edge else ""
             ctx.fail(
                 field,
                 f"rho0 = {_fmt(rho0)} is not above the initial disagreement {_fmt(dis)} "
-                f"of the {channel} channel ({what})",
+                f"of the {channel} channel ({what}{at})",
             )
         if not rho0 > vals["rho_inf"]:
             ctx.fail(field, f"rho0 = {_fmt(rho0)} must be above rho_inf = {_fmt(vals['rho_inf'])}")
