@@ -1,0 +1,293 @@
+"""Bits on the wire and bus load of the bess-hil traffic, counted as can-utils' ``canbusload``.
+
+What ``canbusload`` (can-utils, ``canframelen.c``) counts, and what this module matches:
+
+- A classic data frame is SOF, identifier (11 bits; or 11 + SRR + IDE + 18 for an extended
+  id), RTR, IDE/r1, r0, 4-bit DLC, 8 x DLC data bits, 15-bit CRC, CRC delimiter, ACK slot,
+  ACK delimiter, 7-bit EOF and the 3-bit interframe space. Without stuff bits that is
+  ``47 + 8n`` bits for a standard id and ``67 + 8n`` for an extended id (n = data bytes);
+  this is ``canbusload -i``, :func:`frame_bits` with ``stuffing="none"``.
+- Stuff bits are inserted from SOF through the end of the CRC sequence (34 + 8n bits,
+  54 + 8n extended): after five equal bits one opposite bit, which itself starts the next
+  run; a stuff bit due right after the last CRC bit is counted. ``canbusload -e``
+  ("exact") counts them from the frame's real content, with the CAN CRC-15 (polynomial
+  0x4599, initial value 0) over SOF..data; :func:`exact_frame_bits` does the same.
+- ``canbusload`` without ``-e`` uses Tindell's estimate ``(34 + 8n) / 5`` stuff bits,
+  i.e. ``(269 + 48n) // 5`` bits per frame (``(389 + 48n) // 5`` extended), integer
+  division: :func:`frame_bits` with ``stuffing="canbusload"`` (130 bits for 8 bytes).
+- The load is bits received in a window divided by the bitrate; ``canbusload`` prints
+  ``bits * 100 // bitrate`` per one-second window. Here loads are fractions (not floored).
+  Error frames, overload frames and retransmissions are not counted (nor are they by
+  ``canbusload``, which only sees frames that were received).
+
+For planning from the DBC there is no frame content, so the default is the true worst case
+(``stuffing="worst"``): ``(g + 8n - 1) // 4`` stuff bits with g = 34 (standard) or 54
+(extended), the bound of Davis, Burns, Bril and Lukkien (2007). It is an upper bound of
+what ``canbusload -e`` can report for the same frames: 135 bits for a standard 8-byte frame
+(160 extended).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+from bms_node.errors import BessHilError
+
+Stuffing = Literal["worst", "canbusload", "none"]
+
+#: Bitrates the reports use, bit/s.
+BITRATES: tuple[int, ...] = (125_000, 250_000, 500_000, 1_000_000)
+#: Load above which reports warn.
+WARN_LOAD = 0.70
+MAX_CLASSIC_DLC = 8
+
+
+class BusLoadError(BessHilError, ValueError):
+    """A bus-load question that has no answer (bad bitrate, DLC, period, ...)."""
+
+
+# ---------------------------------------------------------------------- bits per frame
+def _check_dlc(n_bytes: int) -> None:
+    if not 0 <= n_bytes <= MAX_CLASSIC_DLC:
+        raise BusLoadError(f"classic CAN carries 0..8 data bytes, not {n_bytes}")
+
+
+def stuffable_bits(n_bytes: int, extended: bool = False) -> int:
+    """Bits subject to stuffing: SOF through the end of the CRC sequence."""
+    _check_dlc(n_bytes)
+    return (54 if extended else 34) + 8 * n_bytes
+
+
+def frame_bits(n_bytes: int = 8, extended: bool = False, stuffing: Stuffing = "worst") -> int:
+    """Bits on the wire of one classic data frame, including the 3-bit interframe space.
+
+    ``stuffing``: ``"worst"`` true worst case, ``"canbusload"`` canbusload's default
+    estimate, ``"none"`` no stuff bits (``canbusload -i``). Content-exact: :func:`exact_frame_bits`.
+    """
+    fixed = (67 if extended else 47) + 8 * n_bytes
+    g = stuffable_bits(n_bytes, extended)
+    if stuffing == "worst":
+        return fixed + (g - 1) // 4
+    if stuffing == "canbusload":
+        return ((389 if extended else 269) + 48 * n_bytes) // 5
+    if stuffing == "none":
+        return fixed
+    raise BusLoadError(f"stuffing must be worst, canbusload or none, not {stuffing!r}")
+
+
+def _crc15(bits: Sequence[int]) -> int:
+    crc = 0
+    for bit in bits:
+        feedback = bit ^ (crc >> 14)
+        crc = (crc << 1) & 0x7FFF
+        if feedback:
+            crc ^= 0x4599
+    return crc
+
+
+def _append(bits: list[int], value: int, width: int) -> None:
+    bits.extend((value >> k) & 1 for k in range(width - 1, -1, -1))
+
+
+def stuffed_bit_count(bits: Sequence[int]) -> int:
+    """Stuff bits a transmitter inserts into ``bits`` (the stuffed region, in wire order)."""
+    stuffed = 0
+    run_bit = -1
+    run = 0
+    for bit in bits:
+        if bit == run_bit:
+            run += 1
+        else:
+            run_bit, run = bit, 1
+        if run == 5:
+            stuffed += 1
+            run_bit, run = 1 - bit, 1  # the stuff bit starts the next run
+    return stuffed
+
+
+def frame_bit_sequence(frame_id: int, data: bytes | bytearray, extended: bool = False) -> list[int]:
+    """Unstuffed bits SOF .. end of CRC sequence of a classic data frame, in wire order."""
+    _check_dlc(len(data))
+    bits: list[int] = [0]  # SOF, dominant
+    if extended:
+        if not 0 <= frame_id < 1 << 29:
+            raise BusLoadError(f"extended id 0x{frame_id:X} does not fit 29 bits")
+        _append(bits, frame_id >> 18, 11)  # base id
+        bits += [1, 1]  # SRR, IDE (recessive)
+        _append(bits, frame_id & 0x3FFFF, 18)
+        bits += [0, 0, 0]  # RTR (data frame), r1, r0
+    else:
+        if not 0 <= frame_id < 1 << 11:
+            raise BusLoadError(f"standard id 0x{frame_id:X} does not fit 11 bits")
+        _append(bits, frame_id, 11)
+        bits += [0, 0, 0]  # RTR, IDE, r0
+    _append(bits, len(data), 4)
+    for byte in data:
+        _append(bits, byte, 8)
+    _append(bits, _crc15(bits), 15)
+    return bits
+
+
+def exact_frame_bits(frame_id: int, data: bytes | bytearray, extended: bool = False) -> int:
+    """Bits on the wire of this very frame, stuff bits from its content (``canbusload -e``)."""
+    bits = frame_bit_sequence(frame_id, data, extended)
+    # + CRC delimiter, ACK slot, ACK delimiter (3), EOF (7), interframe space (3)
+    return len(bits) + stuffed_bit_count(bits) + 13
+
+
+def message_bits(msg, stuffing: Stuffing | Literal["exact"] = "exact") -> int:
+    """Bits of a ``can.Message`` (classic CAN): exact from its content, or a model."""
+    if stuffing == "exact":
+        return exact_frame_bits(msg.arbitration_id, bytes(msg.data), msg.is_extended_id)
+    return frame_bits(len(msg.data), msg.is_extended_id, stuffing)
+
+
+# ---------------------------------------------------------------------- load
+def _check_bitrate(bitrate: int) -> None:
+    if not bitrate > 0:
+        raise BusLoadError(f"bitrate must be positive, not {bitrate}")
+
+
+def load_fraction(bits_per_s: float, bitrate: int) -> float:
+    """Share of the bus time used by ``bits_per_s`` at ``bitrate`` (1.0 = saturated)."""
+    _check_bitrate(bitrate)
+    return bits_per_s / bitrate
+
+
+def measured_load(messages: Iterable, duration_s: float, bitrate: int) -> float:
+    """Load of frames seen in ``duration_s`` seconds, counted as ``canbusload -e``."""
+    if not duration_s > 0:
+        raise BusLoadError(f"duration must be positive, not {duration_s}")
+    total = sum(message_bits(m, "exact") for m in messages)
+    return load_fraction(total / duration_s, bitrate)
+
+
+@dataclass(frozen=True)
+class Traffic:
+    """One stream of identical-length frames: ``count`` senders, each at ``frames_per_s``."""
+
+    name: str
+    count: int
+    frames_per_s: float  # per sender
+    bits_per_frame: int
+
+    @property
+    def total_frames_per_s(self) -> float:
+        return self.count * self.frames_per_s
+
+    @property
+    def bits_per_s(self) -> float:
+        return self.total_frames_per_s * self.bits_per_frame
+
+
+def mix_bits_per_s(mix: Mapping[str, float], stuffing: Stuffing = "worst") -> float:
+    """Bits per second of a frames-per-second mix of our messages, keyed by kind.
+
+    ``mix`` maps a message kind (``"Sync"``, ``"Est"``, ...) to the total frames per second
+    of that kind on the bus (all nodes together), e.g. as a runner counts them.
+    """
+    from bms_node.codec import get_codec
+
+    codec = get_codec()
+    total = 0.0
+    for kind, fps in mix.items():
+        spec = codec.messages.get(kind)
+        if spec is None:
+            raise BusLoadError(f"unknown message kind {kind!r}")
+        if fps < 0:
+            raise BusLoadError(f"{kind}: frames per second must not be negative, not {fps}")
+        total += fps * frame_bits(spec.length, False, stuffing)
+    return total
+
+
+def mix_load(mix: Mapping[str, float], bitrate: int, stuffing: Stuffing = "worst") -> float:
+    """Load of a frames-per-second mix (see :func:`mix_bits_per_s`) at ``bitrate``."""
+    return load_fraction(mix_bits_per_s(mix, stuffing), bitrate)
+
+
+def dbc_traffic(
+    node_ids: Iterable[int],
+    stuffing: Stuffing = "worst",
+    tick_period_s: float | None = None,
+) -> list[Traffic]:
+    """Traffic of a run with these nodes at the DBC cycle times (``GenMsgCycleTime``).
+
+    One Sync per tick from the bus master and, per node, one Est, Meas and Cmd per tick and
+    a Heartbeat at its own cycle time. ``tick_period_s`` overrides the cycle time of the
+    tick-driven messages (wall-clock seconds per tick; the DBC says 0.1 s).
+    """
+    from bms_node.codec import NODE_ID_MAX, NODE_ID_MIN, get_codec
+
+    ids = sorted(set(node_ids))
+    if not ids:
+        raise BusLoadError("no nodes")
+    bad = [n for n in ids if not NODE_ID_MIN <= n <= NODE_ID_MAX]
+    if bad:
+        raise BusLoadError(f"node ids {bad} are outside {NODE_ID_MIN}..{NODE_ID_MAX}")
+    if tick_period_s is not None and not tick_period_s > 0:
+        raise BusLoadError(f"tick period must be positive, not {tick_period_s}")
+    out = []
+    for kind, spec in get_codec().messages.items():
+        if not spec.cycle_time_ms:
+            continue
+        period = spec.cycle_time_ms / 1000.0
+        if tick_period_s is not None and kind != "Heartbeat":
+            period = tick_period_s
+        count = 1 if spec.function_code is None else len(ids)
+        out.append(Traffic(kind, count, 1.0 / period, frame_bits(spec.length, False, stuffing)))
+    return out
+
+
+@dataclass(frozen=True)
+class LoadReport:
+    """Bus load of a traffic mix at several bitrates."""
+
+    traffic: tuple[Traffic, ...]
+    loads: dict[int, float]  # bitrate -> load fraction
+    stuffing: str
+
+    @property
+    def frames_per_s(self) -> float:
+        return sum(t.total_frames_per_s for t in self.traffic)
+
+    @property
+    def bits_per_s(self) -> float:
+        return sum(t.bits_per_s for t in self.traffic)
+
+    def over(self, threshold: float = WARN_LOAD) -> list[int]:
+        """Bitrates at which the load exceeds ``threshold``."""
+        return [b for b, load in self.loads.items() if load > threshold]
+
+
+def traffic_load(
+    traffic: Iterable[Traffic], bitrates: Iterable[int] = BITRATES, stuffing: str = "worst"
+) -> LoadReport:
+    items = tuple(traffic)
+    bits = sum(t.bits_per_s for t in items)
+    return LoadReport(items, {b: load_fraction(bits, b) for b in bitrates}, stuffing)
+
+
+def node_load(
+    node_ids: Iterable[int],
+    bitrates: Iterable[int] = BITRATES,
+    stuffing: Stuffing = "worst",
+    tick_period_s: float | None = None,
+) -> LoadReport:
+    """Load of the DBC traffic of these nodes (:func:`dbc_traffic`) at each bitrate."""
+    return traffic_load(dbc_traffic(node_ids, stuffing, tick_period_s), bitrates, stuffing)
+
+
+def scenario_load(
+    scenario,
+    bitrates: Iterable[int] = BITRATES,
+    stuffing: Stuffing = "worst",
+    tick_period_s: float | None = None,
+) -> LoadReport:
+    """Load of a scenario's traffic (its node ids) at the DBC cycle times, per bitrate.
+
+    The scenario's ``timing.period_s`` is *simulated* time per tick; on the bus a tick takes
+    the DBC cycle time (100 ms) unless ``tick_period_s`` says otherwise.
+    """
+    return node_load(scenario.node_ids, bitrates, stuffing, tick_period_s)
