@@ -689,3 +689,10 @@ def test_shipped_scenarios_load() -> None:
     for path in shipped:
         sc = load_scenario(path)
         assert sc.n >= 2
+
+
+def test_format_reference_example_loads() -> None:
+    text = (SCENARIO_DIR / "FORMAT.md").read_text()
+    example = text.split("```toml\n")[-1].split("```")[0]
+    sc = loads_scenario(example, source="FORMAT.md")
+    assert sc.name == "case1" and sc.n == 4 and sc.warnings == ()
