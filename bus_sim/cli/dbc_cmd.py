@@ -105,7 +105,7 @@ def load_table(report, title: str, marked: int | None = None) -> str:
         f"    total      {report.frames_per_s:.1f} frames/s, {report.bits_per_s:.0f} bit/s "
         f"({report.stuffing}-case bit stuffing)"
     )
-    lines.append(f"    {'bitrate':>12}  load")
+    lines.append(f"    {'bitrate':>15} {'load':>6}")
     for bitrate, load in report.loads.items():
         mark = "  (scenario bitrate)" if bitrate == marked else ""
         flag = f"  > {busload.WARN_LOAD:.0%}" if load > busload.WARN_LOAD else ""
