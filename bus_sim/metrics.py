@@ -1,0 +1,198 @@
+"""Run metrics, shared by every runner: reference, CAN-in-the-loop, and logs read back.
+
+All computed from a :class:`bus_sim.trace.Trace` and the scenario (gains, graph, faults):
+
+funnel           max |xi| over the run per channel; the funnel held iff it stays < 1; the
+                 number of recorded escapes (tick, edge) with |xi| >= 1.
+steady-state     max_i |Phat_i - P_a| and max_i |Ehat_i - E_a| over the settled window, with
+                 P_a = mean of the live nodes' D_i and E_a = mean of their E_i; the paper's
+                 bound (Theorems 1 and 2) is Diam(G_live) * rho_inf / 2 for each channel.
+a2 reach         the time each live BESS first reaches a2 (+ REACH_TOLERANCE), linearly
+                 interpolated between ticks; the spread max - min in minutes.
+mismatch         max |sum P_i - sum D_i| over the live nodes in the supply window (settled, and
+                 before the first BESS reaches a2, minus SUPPLY_MARGIN_H); bound
+                 n_live * Diam(G_live) * rho_inf / 2 (power channel).
+chattering       total variation of P_i per hour over the supply window: mean and max over nodes.
+
+Settled window: t >= t_settle = ln(1/SETTLE_FRACTION) / min(lambda, k_r), i.e. once the
+funnel's transient (rho0 - rho_inf) e^{-lambda t} and the average's transient e^{-k_r t} are below
+1 % of their start; after a node is lost, the next ln(1/SETTLE_FRACTION) / k_r hours are excluded
+too (the average over the remaining nodes re-converges at rate k_r).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from bms_node.graph import diameter
+from bus_sim.trace import Trace
+from hil_scenarios.model import Scenario
+
+SETTLE_FRACTION = 0.01
+#: A BESS "reaches a2" when E_i <= a2 + REACH_TOLERANCE (SoC fraction).
+REACH_TOLERANCE = 1e-4
+#: The supply window ends this long before the first BESS reaches a2 (h): in the last minutes
+#: every allocation denominator (Ehat_i - a2) tends to 0 and the relative estimation error grows.
+SUPPLY_MARGIN_H = 0.25
+
+
+@dataclass
+class Metrics:
+    kind: str
+    max_xi_power: float
+    max_xi_soc: float
+    funnel_held: bool
+    violations: int
+    t_settle_h: float
+    err_power: float  # max |Phat_i - P_a| after settling, 1/h
+    err_soc: float  # max |Ehat_i - E_a| after settling
+    bound_power: float  # Diam(G) * rho_inf / 2 of the power channel
+    bound_soc: float
+    reach_times_h: list[float]  # per live node, nan if it never reached a2
+    reach_spread_min: float
+    mismatch: float  # max |sum P - sum D| in the supply window, 1/h
+    bound_mismatch: float
+    chatter_mean: float  # total variation of P_i per hour, mean over nodes
+    chatter_max: float
+
+    @property
+    def within_bounds(self) -> dict[str, bool]:
+        """Each paper property, True when it holds."""
+        return {
+            "funnel held": self.funnel_held,
+            "power estimate error": self.err_power <= self.bound_power,
+            "SoC estimate error": self.err_soc <= self.bound_soc,
+            "a2 reached within 1 min": self.reach_spread_min <= 1.0,
+            "supply-demand mismatch": self.mismatch <= self.bound_mismatch,
+        }
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def _live_graph_diameter(scenario: Scenario, live_ids: list[int]) -> int:
+    live = set(live_ids)
+    edges = [(a, b) for a, b in scenario.edges if a in live and b in live]
+    return diameter(live_ids, edges)
+
+
+def reach_times(t: np.ndarray, soc: np.ndarray, level: float) -> np.ndarray:
+    """First time each column of ``soc`` falls to ``level``, interpolated; nan if never."""
+    out = np.full(soc.shape[1], np.nan)
+    for i in range(soc.shape[1]):
+        below = np.flatnonzero(soc[:, i] <= level)
+        if below.size == 0:
+            continue
+        k = below[0]
+        if k == 0:
+            out[i] = t[0]
+            continue
+        e0, e1 = soc[k - 1, i], soc[k, i]
+        frac = (e0 - level) / (e0 - e1) if e0 != e1 else 1.0
+        out[i] = t[k - 1] + frac * (t[k] - t[k - 1])
+    return out
+
+
+def compute(trace: Trace, scenario: Scenario) -> Metrics:
+    """All metrics of ``trace`` against the bounds of ``scenario``."""
+    gains_p, gains_e = scenario.estimator.power, scenario.estimator.soc
+    t = trace.t
+    alive_end = trace.alive[-1]
+    live_ids = [i for i, a in zip(trace.node_ids, alive_end) if a]
+    diam = _live_graph_diameter(scenario, live_ids)
+    bound_p = diam * gains_p.rho_inf / 2.0
+    bound_e = diam * gains_e.rho_inf / 2.0
+
+    rate = min(gains_p.lam, gains_e.lam, gains_p.k_r, gains_e.k_r)
+    t_settle = math.log(1.0 / SETTLE_FRACTION) / rate
+    settled = t >= t_settle
+    resettle = math.log(1.0 / SETTLE_FRACTION) / min(gains_p.k_r, gains_e.k_r)
+    for fault in scenario.faults:
+        if fault.kind in ("node_loss", "reboot"):
+            settled &= ~((t >= fault.t_start_h) & (t < fault.t_start_h + resettle))
+
+    alive = trace.alive
+    n_live = np.maximum(alive.sum(axis=1), 1)
+    p_avg = np.where(alive, trace.load, 0.0).sum(axis=1) / n_live
+    e_avg = np.where(alive, trace.soc, 0.0).sum(axis=1) / n_live
+    err_p_all = np.where(alive, np.abs(trace.phat - p_avg[:, None]), 0.0).max(axis=1)
+    err_e_all = np.where(alive, np.abs(trace.ehat - e_avg[:, None]), 0.0).max(axis=1)
+    err_p = float(err_p_all[settled].max()) if settled.any() else math.nan
+    err_e = float(err_e_all[settled].max()) if settled.any() else math.nan
+
+    live_cols = np.flatnonzero(alive_end)
+    reach = reach_times(t, trace.soc[:, live_cols], scenario.a2 + REACH_TOLERANCE)
+    spread = float((np.nanmax(reach) - np.nanmin(reach)) * 60.0) if np.isfinite(reach).all() else math.inf
+    first_reach = float(np.nanmin(reach)) if np.isfinite(reach).any() else float(t[-1])
+
+    window = settled & (t <= first_reach - SUPPLY_MARGIN_H)
+    supply = np.where(alive, trace.power, 0.0).sum(axis=1)
+    demand = np.where(alive, trace.load, 0.0).sum(axis=1)
+    mismatch = float(np.abs(supply - demand)[window].max()) if window.any() else math.nan
+    bound_mismatch = len(live_ids) * bound_p
+
+    if window.sum() >= 2:
+        p = trace.power[window][:, live_cols]
+        span = float(t[window][-1] - t[window][0])
+        tv = np.abs(np.diff(p, axis=0)).sum(axis=0) / span
+        chatter_mean, chatter_max = float(tv.mean()), float(tv.max())
+    else:
+        chatter_mean = chatter_max = math.nan
+
+    max_xi_p = float(trace.xi_power.max()) if trace.xi_power.size else 0.0
+    max_xi_e = float(trace.xi_soc.max()) if trace.xi_soc.size else 0.0
+    has_funnel = np.isfinite(trace.rho_power).all()
+    return Metrics(
+        kind=trace.kind,
+        max_xi_power=max_xi_p,
+        max_xi_soc=max_xi_e,
+        funnel_held=bool(max(max_xi_p, max_xi_e) < 1.0) if has_funnel else True,
+        violations=len(trace.violations),
+        t_settle_h=t_settle,
+        err_power=err_p,
+        err_soc=err_e,
+        bound_power=bound_p,
+        bound_soc=bound_e,
+        reach_times_h=[float(x) for x in reach],
+        reach_spread_min=spread,
+        mismatch=mismatch,
+        bound_mismatch=bound_mismatch,
+        chatter_mean=chatter_mean,
+        chatter_max=chatter_max,
+    )
+
+
+def format_table(metrics: list[Metrics]) -> str:
+    """The metrics of one or more runs as an aligned text table, one column per run."""
+
+    def fmt(x: float, spec: str = ".3g") -> str:
+        return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
+
+    rows: list[tuple[str, list[str]]] = [
+        ("estimator", [m.kind for m in metrics]),
+        ("max |xi| power / soc", [f"{m.max_xi_power:.3f} / {m.max_xi_soc:.3f}" for m in metrics]),
+        ("funnel held (violations)", [f"{'yes' if m.funnel_held else 'NO'} ({m.violations})" for m in metrics]),
+        ("|Phat - Pa| (bound)", [f"{fmt(m.err_power, '.2e')} ({m.bound_power:.2e})" for m in metrics]),
+        ("|Ehat - Ea| (bound)", [f"{fmt(m.err_soc, '.2e')} ({m.bound_soc:.2e})" for m in metrics]),
+        ("a2 reached at (h)", [" ".join(fmt(x, ".3f") for x in m.reach_times_h) for m in metrics]),
+        ("a2 spread (min)", [fmt(m.reach_spread_min, ".3f") for m in metrics]),
+        ("|sum P - sum D| (bound)", [f"{fmt(m.mismatch, '.2e')} ({m.bound_mismatch:.2e})" for m in metrics]),
+        ("chattering TV(P)/h mean/max", [f"{fmt(m.chatter_mean)} / {fmt(m.chatter_max)}" for m in metrics]),
+    ]
+    width0 = max(len(r[0]) for r in rows)
+    widths = [max(len(r[1][c]) for r in rows) for c in range(len(metrics))]
+    lines = []
+    for label, cells in rows:
+        lines.append(
+            "  ".join([label.ljust(width0)] + [cell.ljust(w) for cell, w in zip(cells, widths)])
+        )
+    lines.insert(1, "-" * len(lines[0]))
+    verdicts = []
+    for m in metrics:
+        failed = [name for name, ok in m.within_bounds.items() if not ok]
+        verdicts.append("all within paper bounds" if not failed else "outside: " + ", ".join(failed))
+    lines.append("  ".join(["verdict".ljust(width0)] + [v for v in verdicts]))
+    return "\n".join(lines)

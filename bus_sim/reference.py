@@ -1,0 +1,277 @@
+"""Reference runner: all nodes at once, no CAN.
+
+Two modes over the same model (:mod:`bus_sim.plant`), estimators (:mod:`bms_node.estimators`)
+and allocation (:mod:`bms_node.allocation`):
+
+``continuous``
+    The closed loop as the paper writes it, integrated with ``scipy.integrate.solve_ivp`` (a stiff
+    method, BDF), split at fault times and load steps; outputs sampled at the tick times.
+
+``fixed``
+    Sample-and-hold at the communication period: the information pattern of the CAN bus. At tick
+    k (time t_k = k * period) every live node
+
+    1. integrates its own z over [t_{k-1}, t_k] in ``substeps`` sub-steps, holding its own last
+       measurement x(t_{k-1}) and its neighbours' estimates sent at tick k-1;
+    2. forms xhat(t_k) = z(t_k) + x(t_k) from its new measurement and sends it;
+    3. computes its set-point P_i(t_k), which the plant holds over [t_k, t_{k+1}].
+
+    A neighbour silent for ``timing.silence_ticks`` ticks is dropped from the sum (as the node on
+    the bus does); until then its last value is held.
+
+Faults used here: ``node_loss`` (the node stops communicating and supplying power at t_start_h,
+and its load leaves the network: the averages are over the remaining nodes).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from bms_node.allocation import allocate
+from bms_node.config import make_pair
+from bms_node.estimators import ConsensusEstimator, integrate_held
+from bms_node.graph import directed_edge_arrays
+from bus_sim.loads import LoadSet
+from bus_sim.plant import PlantParams, step_held
+from bus_sim.trace import Trace, Violation
+from hil_scenarios.model import Scenario
+
+MODES = ("fixed", "continuous")
+
+
+@dataclass(frozen=True)
+class _Topology:
+    ids: list[int]
+    edges: list[tuple[int, int]]
+    src: np.ndarray  # directed edges: owner index
+    dst: np.ndarray  # neighbour index
+    undirected: np.ndarray  # undirected edge index of each directed edge
+
+
+def _topology(scenario: Scenario) -> _Topology:
+    ids = scenario.node_ids
+    edges = [tuple(e) for e in scenario.edges]
+    src, dst = directed_edge_arrays(ids, edges)
+    pos = {i: p for p, i in enumerate(ids)}
+    index = {(pos[a], pos[b]): e for e, (a, b) in enumerate(edges)}
+    index.update({(pos[b], pos[a]): e for e, (a, b) in enumerate(edges)})
+    undirected = np.array([index[(int(s), int(d))] for s, d in zip(src, dst)], dtype=int)
+    return _Topology(ids, edges, np.asarray(src), np.asarray(dst), undirected)
+
+
+def loss_times(scenario: Scenario) -> np.ndarray:
+    """Per node, the time (h) it is lost (``inf`` if never)."""
+    out = np.full(scenario.n, math.inf)
+    pos = {i: p for p, i in enumerate(scenario.node_ids)}
+    for fault in scenario.faults:
+        if fault.kind == "node_loss" and fault.node in pos:
+            out[pos[fault.node]] = min(out[pos[fault.node]], fault.t_start_h)
+    return out
+
+
+def _edge_max(values: np.ndarray, undirected: np.ndarray, m: int) -> np.ndarray:
+    out = np.zeros(m)
+    np.maximum.at(out, undirected, values)
+    return out
+
+
+def _violations(
+    t: float, channel: str, xi: np.ndarray, edges: list[tuple[int, int]]
+) -> list[Violation]:
+    return [Violation(t, channel, edges[e], float(xi[e])) for e in np.flatnonzero(xi >= 1.0)]
+
+
+def simulate(scenario: Scenario, mode: str = "fixed", kind: str | None = None) -> Trace:
+    """Run ``scenario`` with estimator ``kind`` (default: the scenario's) in ``mode``."""
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, not {mode!r}")
+    kind = kind or scenario.estimator.kind
+    est_p, est_e = make_pair(scenario.estimator, kind)
+    if mode == "fixed":
+        return _simulate_fixed(scenario, kind, est_p, est_e)
+    return _simulate_continuous(scenario, kind, est_p, est_e)
+
+
+def simulate_all(scenario: Scenario, mode: str = "fixed") -> dict[str, Trace]:
+    """The scenario's estimator and every ``compare`` estimator, each in its own closed loop."""
+    kinds = [scenario.estimator.kind, *scenario.estimator.compare]
+    return {k: simulate(scenario, mode, k) for k in dict.fromkeys(kinds)}
+
+
+def _simulate_fixed(
+    scenario: Scenario, kind: str, est_p: ConsensusEstimator, est_e: ConsensusEstimator
+) -> Trace:
+    topo = _topology(scenario)
+    n, m = scenario.n, len(topo.edges)
+    timing = scenario.timing
+    dt = timing.period_h
+    n_ticks = timing.n_ticks
+    loads = LoadSet(scenario.nodes)
+    rating = np.array([node.rating for node in scenario.nodes])
+    params = PlantParams()
+    lost_at = loss_times(scenario)
+    # a node lost at t_loss sends nothing from the first tick at or after t_loss
+    dead_from = np.where(np.isinf(lost_at), n_ticks + 1, np.ceil(lost_at / dt - 1e-9)).astype(int)
+
+    K = n_ticks + 1
+    out = {
+        name: np.zeros((K, n)) for name in ("soc", "power", "load", "phat", "ehat")
+    }
+    alive_out = np.zeros((K, n), dtype=bool)
+    xi_p_out = np.zeros((K, m))
+    xi_e_out = np.zeros((K, m))
+    violations: list[Violation] = []
+
+    soc = np.array([node.soc0 for node in scenario.nodes], dtype=float)
+    z_p = np.zeros(n)
+    z_e = np.zeros(n)
+    x_prev_p = np.zeros(n)
+    x_prev_e = np.zeros(n)
+    sent_p = np.zeros(n)  # last estimate each node sent
+    sent_e = np.zeros(n)
+    last_sent = np.full(n, -(10**9))  # tick of each node's last estimate frame
+
+    for k in range(K):
+        t = k * dt
+        alive = k < dead_from
+        load = loads(t)
+        if k > 0:
+            t_prev = t - dt
+            edge_on = alive[topo.src] & ((k - 1) - last_sent[topo.dst] < timing.silence_ticks)
+            src, dst, und = topo.src[edge_on], topo.dst[edge_on], topo.undirected[edge_on]
+            new_p, worst_p = integrate_held(
+                est_p, t_prev, dt, z_p, x_prev_p, sent_p[dst], src, timing.substeps
+            )
+            new_e, worst_e = integrate_held(
+                est_e, t_prev, dt, z_e, x_prev_e, sent_e[dst], src, timing.substeps
+            )
+            z_p = np.where(alive, new_p, z_p)
+            z_e = np.where(alive, new_e, z_e)
+            xi_p_out[k] = _edge_max(worst_p, und, m)
+            xi_e_out[k] = _edge_max(worst_e, und, m)
+            violations += _violations(t, "power", xi_p_out[k], topo.edges)
+            violations += _violations(t, "soc", xi_e_out[k], topo.edges)
+        phat = z_p + load
+        ehat = z_e + soc
+        power = np.where(alive, allocate(phat, ehat, soc, scenario.a1, scenario.a2, rating), 0.0)
+        out["soc"][k], out["power"][k], out["load"][k] = soc, power, load
+        out["phat"][k], out["ehat"][k] = phat, ehat
+        alive_out[k] = alive
+        sent_p = np.where(alive, phat, sent_p)
+        sent_e = np.where(alive, ehat, sent_e)
+        last_sent = np.where(alive, k, last_sent)
+        x_prev_p = np.where(alive, load, x_prev_p)
+        x_prev_e = np.where(alive, soc, x_prev_e)
+        soc = step_held(soc, power, dt, params)
+
+    t_grid = np.arange(K) * dt
+    return Trace(
+        kind=kind,
+        node_ids=topo.ids,
+        edges=topo.edges,
+        t=t_grid,
+        alive=alive_out,
+        rho_power=np.array([est_p.funnel(t) for t in t_grid]),
+        rho_soc=np.array([est_e.funnel(t) for t in t_grid]),
+        xi_power=xi_p_out,
+        xi_soc=xi_e_out,
+        violations=violations,
+        mode="fixed",
+        **out,
+    )
+
+
+def _simulate_continuous(
+    scenario: Scenario, kind: str, est_p: ConsensusEstimator, est_e: ConsensusEstimator
+) -> Trace:
+    topo = _topology(scenario)
+    n, m = scenario.n, len(topo.edges)
+    timing = scenario.timing
+    loads = LoadSet(scenario.nodes)
+    rating = np.array([node.rating for node in scenario.nodes])
+    lost_at = loss_times(scenario)
+    duration = timing.n_ticks * timing.period_h
+    t_grid = np.arange(timing.n_ticks + 1) * timing.period_h
+
+    breaks = {0.0, duration}
+    breaks.update(float(t) for t in lost_at if 0.0 < t < duration)
+    breaks.update(float(t) for _, t in loads.discontinuities() if 0.0 < t < duration)
+    breaks_sorted = sorted(breaks)
+
+    def rhs(t: float, y: np.ndarray, alive: np.ndarray, edge_on: np.ndarray) -> np.ndarray:
+        soc, z_p, z_e = y[:n], y[n : 2 * n], y[2 * n :]
+        phat = z_p + loads(t)
+        ehat = z_e + soc
+        power = np.where(alive, allocate(phat, ehat, soc, scenario.a1, scenario.a2, rating), 0.0)
+        src, dst = topo.src[edge_on], topo.dst[edge_on]
+        dz_p = np.where(alive, est_p.derivative(t, z_p, phat, phat[dst], src), 0.0)
+        dz_e = np.where(alive, est_e.derivative(t, z_e, ehat, ehat[dst], src), 0.0)
+        # the plant model: dE/dt = -P (bus_sim.plant.update with T = 1)
+        return np.concatenate([-power, dz_p, dz_e])
+
+    y = np.concatenate([[node.soc0 for node in scenario.nodes], np.zeros(2 * n)])
+    samples = np.zeros((t_grid.size, 3 * n))
+    for a, b in zip(breaks_sorted[:-1], breaks_sorted[1:]):
+        alive = lost_at > a + 1e-12
+        edge_on = alive[topo.src] & alive[topo.dst]
+        idx = np.flatnonzero((t_grid >= a - 1e-12) & (t_grid < b - 1e-12))
+        t_eval = np.append(np.clip(t_grid[idx], a, b), b)  # b last: the next segment's start
+        sol = solve_ivp(
+            rhs,
+            (a, b),
+            y,
+            method="BDF",
+            t_eval=t_eval,
+            args=(alive, edge_on),
+            rtol=1e-8,
+            atol=1e-11,
+        )
+        if not sol.success:  # pragma: no cover - reported, not hidden
+            raise RuntimeError(f"solve_ivp failed on [{a}, {b}] h: {sol.message}")
+        samples[idx] = sol.y[:, :-1].T
+        y = sol.y[:, -1]
+    samples[-1] = y  # the run's end, t_grid[-1] == duration
+
+    soc, z_p, z_e = samples[:, :n], samples[:, n : 2 * n], samples[:, 2 * n :]
+    load = loads.evaluate_many(t_grid)
+    if load.shape != (t_grid.size, n):
+        load = load.T
+    phat = z_p + load
+    ehat = z_e + soc
+    alive = lost_at[None, :] > t_grid[:, None]
+    power = np.where(alive, allocate(phat, ehat, soc, scenario.a1, scenario.a2, rating), 0.0)
+    xi_p = np.zeros((t_grid.size, m))
+    xi_e = np.zeros((t_grid.size, m))
+    violations: list[Violation] = []
+    for e, (a_id, b_id) in enumerate(topo.edges):
+        ia, ib = topo.ids.index(a_id), topo.ids.index(b_id)
+        on = alive[:, ia] & alive[:, ib]
+        for arr, est, vals in ((xi_p, est_p, phat), (xi_e, est_e, ehat)):
+            rho = np.array([est.funnel(t) for t in t_grid])
+            arr[:, e] = np.where(on, np.abs(vals[:, ia] - vals[:, ib]) / rho, 0.0)
+    for k, t in enumerate(t_grid):
+        violations += _violations(float(t), "power", xi_p[k], topo.edges)
+        violations += _violations(float(t), "soc", xi_e[k], topo.edges)
+    return Trace(
+        kind=kind,
+        node_ids=topo.ids,
+        edges=topo.edges,
+        t=t_grid,
+        soc=soc,
+        power=power,
+        load=load,
+        phat=phat,
+        ehat=ehat,
+        alive=alive,
+        rho_power=np.array([est_p.funnel(t) for t in t_grid]),
+        rho_soc=np.array([est_e.funnel(t) for t in t_grid]),
+        xi_power=xi_p,
+        xi_soc=xi_e,
+        violations=violations,
+        mode="continuous",
+    )
+
