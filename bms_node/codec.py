@@ -275,7 +275,7 @@ class Codec:
         """Frame id of message ``kind`` for ``node_id`` (``None`` for Sync)."""
         try:
             return self._tx[(kind, node_id)][0]
-        except KeyError:
+        except (KeyError, TypeError):
             raise EncodeError(None, _bad_target(kind, node_id)) from None
 
     def parse_id(self, frame_id: int) -> tuple[str, int | None] | None:
@@ -327,7 +327,12 @@ class Codec:
                 ) from exc
             acc |= raw << shift
         if plan.spec.e2e:
-            acc |= (counter & 0xF) << 8
+            try:
+                acc |= (counter & 0xF) << 8
+            except TypeError:
+                raise EncodeError(
+                    fid, f"{_who(plan.spec, node_id)}: alive counter {counter!r} is not an int"
+                ) from None
             data = bytearray(acc.to_bytes(FRAME_LENGTH, "little"))
             table = e2e.CRC8_TABLE
             for byte in memoryview(data)[1:]:

@@ -150,6 +150,13 @@ def test_counter_is_taken_modulo_16(codec):
     assert d.counter == 1
 
 
+def test_counter_must_be_an_int(codec):
+    with pytest.raises(EncodeError, match="alive counter None is not an int"):
+        codec.encode("Est", 3, _typical("Est"), counter=None)
+    # Sync has no counter: None is fine
+    assert codec.decode(codec.encode("Sync", None, _typical("Sync"), counter=None)).counter is None
+
+
 def test_value_table_names_and_members_encode(codec):
     for mode in ("Discharge", Mode.Discharge, 1):
         d = codec.decode(codec.encode("Cmd", 4, {"PowerSetpoint": 0.1, "Mode": mode}))
