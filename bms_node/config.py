@@ -31,7 +31,12 @@ def make_estimator(spec: Any, kind: str, channel: str) -> ConsensusEstimator:
     if kind == "prescribed_time":
         pt = spec.prescribed_time
         return PrescribedTimeEstimator(
-            alpha=pt.alpha, beta=pt.beta, t_p=pt.t_p, h=pt.h, mu_max=pt.mu_max
+            alpha=pt.alpha,
+            beta=pt.beta,
+            t_p=pt.t_p,
+            h=pt.h,
+            mu_max=pt.mu_max,
+            substeps=getattr(pt, "substeps", 0),
         )
     raise ValueError(f"unknown estimator kind {kind!r}; expected one of {ESTIMATOR_KINDS}")
 

@@ -45,6 +45,12 @@ class ConsensusEstimator(ABC):
     kind: str
     #: Leak (robustness) gain k_r in 1/h. ``d/dt mean(z) = -k_r mean(z)`` on undirected graphs.
     k_r: float
+    #: Integration sub-steps per tick of this estimator; 0 = the scenario's.
+    substeps: int
+
+    def substeps_for(self, default: int) -> int:
+        """The sub-step count this estimator integrates a tick with."""
+        return self.substeps or default
 
     @abstractmethod
     def coupling(self, t: float, diff: np.ndarray) -> np.ndarray:
@@ -107,9 +113,12 @@ class PPCEstimator(ConsensusEstimator):
     lam: float
     t0: float = 0.0
     kind: str = "ppc"
+    substeps: int = 0
 
     def funnel(self, t: float) -> float:
-        return (self.rho0 - self.rho_inf) * math.exp(-self.lam * max(t - self.t0, 0.0)) + self.rho_inf
+        return (self.rho0 - self.rho_inf) * math.exp(
+            -self.lam * max(t - self.t0, 0.0)
+        ) + self.rho_inf
 
     def coupling(self, t: float, diff: np.ndarray) -> np.ndarray:
         rho = self.funnel(t)
@@ -129,6 +138,7 @@ class LinearEstimator(ConsensusEstimator):
     k: float
     k_r: float
     kind: str = "linear"
+    substeps: int = 0
 
     def coupling(self, t: float, diff: np.ndarray) -> np.ndarray:
         return self.k * diff
@@ -158,6 +168,7 @@ class PrescribedTimeEstimator(ConsensusEstimator):
     mu_max: float
     k_r: float = 0.0
     kind: str = "prescribed_time"
+    substeps: int = 0
 
     def gain(self, t: float) -> float:
         """Time-varying gain mu(t), dimensionless, in [1, mu_max]."""
@@ -169,7 +180,7 @@ class PrescribedTimeEstimator(ConsensusEstimator):
         return self.gain(t) * (self.alpha * diff + self.beta * np.sign(diff))
 
     def coupling_one(self, t: float, diff: float) -> float:
-        sign = (diff > 0.0) - (diff < 0.0)
+        sign = math.copysign(1.0, diff) if diff else 0.0
         return self.gain(t) * (self.alpha * diff + self.beta * sign)
 
 
@@ -245,6 +256,4 @@ def integrate_node(
             total += coupling_one(t, diff)
         z = z + h * (-k_r * z - total)
         t += h
-    if math.isinf(funnel(t0)):
-        worst = [0.0] * len(neighbour_xhat)
     return z, worst

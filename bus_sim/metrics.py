@@ -125,7 +125,11 @@ def compute(trace: Trace, scenario: Scenario) -> Metrics:
 
     live_cols = np.flatnonzero(alive_end)
     reach = reach_times(t, trace.soc[:, live_cols], scenario.a2 + REACH_TOLERANCE)
-    spread = float((np.nanmax(reach) - np.nanmin(reach)) * 60.0) if np.isfinite(reach).all() else math.inf
+    spread = (
+        float((np.nanmax(reach) - np.nanmin(reach)) * 60.0)
+        if np.isfinite(reach).all()
+        else math.inf
+    )
     first_reach = float(np.nanmin(reach)) if np.isfinite(reach).any() else float(t[-1])
 
     window = settled & (t <= first_reach - SUPPLY_MARGIN_H)
@@ -174,13 +178,25 @@ def format_table(metrics: list[Metrics]) -> str:
     rows: list[tuple[str, list[str]]] = [
         ("estimator", [m.kind for m in metrics]),
         ("max |xi| power / soc", [f"{m.max_xi_power:.3f} / {m.max_xi_soc:.3f}" for m in metrics]),
-        ("funnel held (violations)", [f"{'yes' if m.funnel_held else 'NO'} ({m.violations})" for m in metrics]),
-        ("|Phat - Pa| (bound)", [f"{fmt(m.err_power, '.2e')} ({m.bound_power:.2e})" for m in metrics]),
+        (
+            "funnel held (violations)",
+            [f"{'yes' if m.funnel_held else 'NO'} ({m.violations})" for m in metrics],
+        ),
+        (
+            "|Phat - Pa| (bound)",
+            [f"{fmt(m.err_power, '.2e')} ({m.bound_power:.2e})" for m in metrics],
+        ),
         ("|Ehat - Ea| (bound)", [f"{fmt(m.err_soc, '.2e')} ({m.bound_soc:.2e})" for m in metrics]),
         ("a2 reached at (h)", [" ".join(fmt(x, ".3f") for x in m.reach_times_h) for m in metrics]),
         ("a2 spread (min)", [fmt(m.reach_spread_min, ".3f") for m in metrics]),
-        ("|sum P - sum D| (bound)", [f"{fmt(m.mismatch, '.2e')} ({m.bound_mismatch:.2e})" for m in metrics]),
-        ("chattering TV(P)/h mean/max", [f"{fmt(m.chatter_mean)} / {fmt(m.chatter_max)}" for m in metrics]),
+        (
+            "|sum P - sum D| (bound)",
+            [f"{fmt(m.mismatch, '.2e')} ({m.bound_mismatch:.2e})" for m in metrics],
+        ),
+        (
+            "chattering TV(P)/h mean/max",
+            [f"{fmt(m.chatter_mean)} / {fmt(m.chatter_max)}" for m in metrics],
+        ),
     ]
     width0 = max(len(r[0]) for r in rows)
     widths = [max(len(r[1][c]) for r in rows) for c in range(len(metrics))]
@@ -193,6 +209,8 @@ def format_table(metrics: list[Metrics]) -> str:
     verdicts = []
     for m in metrics:
         failed = [name for name, ok in m.within_bounds.items() if not ok]
-        verdicts.append("all within paper bounds" if not failed else "outside: " + ", ".join(failed))
+        verdicts.append(
+            "all within paper bounds" if not failed else "outside: " + ", ".join(failed)
+        )
     lines.append("  ".join(["verdict".ljust(width0)] + [v for v in verdicts]))
     return "\n".join(lines)

@@ -41,6 +41,8 @@ from bus_sim.trace import Trace, Violation
 from hil_scenarios.model import Scenario
 
 MODES = ("fixed", "continuous")
+#: Estimators whose right-hand side is discontinuous (sign term): fixed mode only.
+DISCONTINUOUS_KINDS = ("prescribed_time",)
 
 
 @dataclass(frozen=True)
@@ -93,13 +95,25 @@ def simulate(scenario: Scenario, mode: str = "fixed", kind: str | None = None) -
     est_p, est_e = make_pair(scenario.estimator, kind)
     if mode == "fixed":
         return _simulate_fixed(scenario, kind, est_p, est_e)
+    if kind in DISCONTINUOUS_KINDS:
+        raise ValueError(
+            f"the {kind} estimator's sign term has no classical solution for solve_ivp "
+            "(it chatters at the solver's step); run it in fixed mode"
+        )
     return _simulate_continuous(scenario, kind, est_p, est_e)
 
 
 def simulate_all(scenario: Scenario, mode: str = "fixed") -> dict[str, Trace]:
-    """The scenario's estimator and every ``compare`` estimator, each in its own closed loop."""
+    """The scenario's estimator and every ``compare`` estimator, each in its own closed loop.
+
+    In continuous mode an estimator with a discontinuous right-hand side runs in fixed mode
+    (its ``Trace.mode`` says so).
+    """
     kinds = [scenario.estimator.kind, *scenario.estimator.compare]
-    return {k: simulate(scenario, mode, k) for k in dict.fromkeys(kinds)}
+    return {
+        k: simulate(scenario, "fixed" if k in DISCONTINUOUS_KINDS else mode, k)
+        for k in dict.fromkeys(kinds)
+    }
 
 
 def _simulate_fixed(
@@ -117,10 +131,10 @@ def _simulate_fixed(
     # a node lost at t_loss sends nothing from the first tick at or after t_loss
     dead_from = np.where(np.isinf(lost_at), n_ticks + 1, np.ceil(lost_at / dt - 1e-9)).astype(int)
 
+    sub_p = est_p.substeps_for(timing.substeps)
+    sub_e = est_e.substeps_for(timing.substeps)
     K = n_ticks + 1
-    out = {
-        name: np.zeros((K, n)) for name in ("soc", "power", "load", "phat", "ehat")
-    }
+    out = {name: np.zeros((K, n)) for name in ("soc", "power", "load", "phat", "ehat")}
     alive_out = np.zeros((K, n), dtype=bool)
     xi_p_out = np.zeros((K, m))
     xi_e_out = np.zeros((K, m))
@@ -144,10 +158,10 @@ def _simulate_fixed(
             edge_on = alive[topo.src] & ((k - 1) - last_sent[topo.dst] < timing.silence_ticks)
             src, dst, und = topo.src[edge_on], topo.dst[edge_on], topo.undirected[edge_on]
             new_p, worst_p = integrate_held(
-                est_p, t_prev, dt, z_p, x_prev_p, sent_p[dst], src, timing.substeps
+                est_p, t_prev, dt, z_p, x_prev_p, sent_p[dst], src, sub_p
             )
             new_e, worst_e = integrate_held(
-                est_e, t_prev, dt, z_e, x_prev_e, sent_e[dst], src, timing.substeps
+                est_e, t_prev, dt, z_e, x_prev_e, sent_e[dst], src, sub_e
             )
             z_p = np.where(alive, new_p, z_p)
             z_e = np.where(alive, new_e, z_e)
@@ -274,4 +288,3 @@ def _simulate_continuous(
         violations=violations,
         mode="continuous",
     )
-

@@ -87,6 +87,7 @@ TIMING_KEYS = ("duration_h", "period_s", "substeps", "bitrate", "silence_ticks")
 GAIN_KEYS = ("k", "k_r", "rho0", "rho_inf", "lambda")
 ESTIMATOR_KEYS = ("kind", "compare", *GAIN_KEYS, "power", "soc", "linear", "prescribed_time")
 PT_KEYS = ("alpha", "beta", "t_p", "h", "mu_max")
+PT_INT_KEYS = ("substeps",)
 GRAPH_KEYS_BY_KIND: dict[str, tuple[str, ...]] = {
     "ring": (),
     "line": (),
@@ -786,9 +787,12 @@ def _estimator(
 
     pt_path = f"{p}.prescribed_time"
     pt_tbl = ctx.table(est.get("prescribed_time", {}), pt_path)
-    ctx.check_keys(pt_tbl, pt_path, PT_KEYS)
+    ctx.check_keys(pt_tbl, pt_path, PT_KEYS + PT_INT_KEYS)
     base = PrescribedTimeGains()
     pt_vals = {key: ctx.num(pt_tbl, key, pt_path, getattr(base, key)) for key in PT_KEYS}
+    pt_vals["substeps"] = ctx.int_(pt_tbl, "substeps", pt_path, base.substeps)
+    if pt_vals["substeps"] < 0:
+        ctx.fail(f"{pt_path}.substeps", "substeps must be 0 (the timing's) or at least 1")
     for key in ("alpha", "t_p", "h", "mu_max"):
         ctx.positive(pt_vals[key], f"{pt_path}.{key}", key)
     if pt_vals["beta"] < 0:

@@ -79,6 +79,10 @@ class PrescribedTimeGains:
     t_p: float = 1.0  # prescribed time T_p, h
     h: float = 1.0  # exponent of mu(t) = (T_p / (T_p - t))^h
     mu_max: float = 50.0
+    #: Integration sub-steps per tick for this estimator; 0 = the scenario's timing.substeps.
+    #: Its sign term chatters with period two sub-steps, so an even sub-step count aliases the
+    #: chattering away at the tick samples; 1 is the plain discrete-time implementation.
+    substeps: int = 0
 
 
 @dataclass(frozen=True)

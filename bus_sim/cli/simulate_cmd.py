@@ -1,0 +1,79 @@
+"""``bess-hil simulate SCENARIO``: the reference runner (no CAN), metrics table, time series."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from bms_node.errors import BessHilError
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "simulate",
+        help="run a scenario on the reference runner (all nodes at once, no CAN)",
+        description="Run a scenario on the reference runner and print the metrics against the "
+        "paper's bounds. Time series go to -o as CSV (one row per tick) or .npz.",
+    )
+    parser.add_argument("scenario", help="scenario file (TOML)")
+    parser.add_argument("-o", "--output", help="write the time series to FILE (.csv or .npz)")
+    parser.add_argument(
+        "--mode",
+        choices=("fixed", "continuous"),
+        default="fixed",
+        help="fixed: sample-and-hold at the communication period (the bus's information "
+        "pattern, default); continuous: solve_ivp (BDF) on the paper's continuous system",
+    )
+    parser.add_argument(
+        "--estimator",
+        choices=("ppc", "linear", "prescribed_time"),
+        help="run only this estimator instead of the scenario's estimator and its comparators",
+    )
+    parser.add_argument(
+        "--check", action="store_true", help="exit 1 if a metric is outside its bound"
+    )
+    parser.set_defaults(func=run)
+
+
+def _output_path(base: Path, kind: str, main_kind: str) -> Path:
+    return base if kind == main_kind else base.with_name(f"{base.stem}.{kind}{base.suffix}")
+
+
+def run(args: argparse.Namespace) -> int:
+    from bus_sim.metrics import compute, format_table
+    from bus_sim.reference import simulate, simulate_all
+    from hil_scenarios.loader import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    for warning in scenario.warnings:
+        print(f"bess-hil: warning: {scenario.source}: {warning}", file=sys.stderr)
+    if args.output and Path(args.output).suffix not in (".csv", ".npz"):
+        raise BessHilError(f"-o {args.output}: the time series is written as .csv or .npz")
+    started = time.perf_counter()
+    try:
+        if args.estimator:
+            traces = {args.estimator: simulate(scenario, args.mode, args.estimator)}
+        else:
+            traces = simulate_all(scenario, args.mode)
+    except ValueError as exc:
+        raise BessHilError(f"{scenario.source}: {exc}") from exc
+    elapsed = time.perf_counter() - started
+    metrics = [compute(trace, scenario) for trace in traces.values()]
+    modes = sorted({t.mode for t in traces.values()})
+    print(
+        f"{scenario.name}: {scenario.n} nodes, {scenario.timing.duration_h:g} h at "
+        f"{scenario.timing.period_s:g} s per tick, mode {'/'.join(modes)}, {elapsed:.2f} s wall"
+    )
+    print(format_table(metrics))
+    if args.output:
+        base = Path(args.output)
+        main_kind = next(iter(traces))
+        for kind, trace in traces.items():
+            path = _output_path(base, kind, main_kind)
+            trace.save(str(path))
+            print(f"time series ({kind}): {path}")
+    if args.check and not all(all(m.within_bounds.values()) for m in metrics[:1]):
+        return 1
+    return 0
