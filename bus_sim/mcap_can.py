@@ -28,8 +28,9 @@ No MCAP schema for CAN is established, so bess-hil defines its own:
   channel                 string, integer or null      bus channel as python-can named it
   ======================= ============================ =================================================
 
-  All twelve fields are always written, in this order (readers must not rely on the order; ours
-  reads any order, and our own order fast).
+  All twelve fields are always written, in the order ``channel``, the seven flags, ``dlc``,
+  ``arbitration_id``, ``timestamp``, ``data`` (readers must not rely on the order: ours reads any
+  order, and this one fast).
 - **Times**: MCAP ``log_time`` = ``publish_time`` = the frame timestamp in integer nanoseconds
   (clamped at 0). ``timestamp`` keeps the exact float, so a round trip returns the very same
   ``can.Message`` (``msg.equals(original)`` holds, timestamp included).
@@ -63,6 +64,7 @@ from __future__ import annotations
 
 import binascii
 import heapq
+import inspect
 import io
 import json
 import logging
@@ -73,8 +75,8 @@ import threading
 import time
 import zlib
 from array import array
-from collections.abc import Iterator, Mapping
-from typing import IO, Any, BinaryIO, Callable
+from collections.abc import Callable, Iterator, Mapping
+from typing import IO, Any, BinaryIO
 
 import can
 from can.io.generic import MessageReader, SizedMessageWriter
@@ -259,10 +261,13 @@ def _flag_fragment(flags: tuple[bool, ...]) -> bytes:
     )
 
 
+#: Our layout of a frame; the values: channel, flags fragment, dlc, id, timestamp, base64 data.
+#: The constant-per-stream part comes first, the varying values last (the reader caches the
+#: decoded prefix; zstd sees one run of varying bytes per frame).
+_FRAME_FORMAT = b'{"channel":%s,%s"dlc":%d,"arbitration_id":%d,"timestamp":%a,"data":"%s"}'
+
 _ALL_FLAGS = [tuple(bool(bits >> i & 1) for i in range(7)) for bits in range(128)]
 _FLAGS_OUT: dict[tuple[bool, ...], bytes] = {f: _flag_fragment(f) for f in _ALL_FLAGS}
-# Reader side: the text between the arbitration id and ``"dlc"`` (leading comma included).
-_FLAGS_IN: dict[bytes, tuple[bool, ...]] = {b"," + _flag_fragment(f)[:-1]: f for f in _ALL_FLAGS}
 
 
 def _json_safe(obj: Any) -> Any:
@@ -289,8 +294,7 @@ def _frame_dict(msg: can.Message) -> dict[str, Any]:
     """The JSON object of a frame, built field by field (the slow, general path)."""
     ts = float(msg.timestamp) if msg.timestamp is not None else 0.0
     return {
-        "timestamp": ts if math.isfinite(ts) else 0.0,
-        "arbitration_id": int(msg.arbitration_id),
+        "channel": msg.channel if isinstance(msg.channel, (str, int)) else _channel_name(msg),
         "is_extended_id": bool(msg.is_extended_id),
         "is_remote_frame": bool(msg.is_remote_frame),
         "is_error_frame": bool(msg.is_error_frame),
@@ -299,8 +303,9 @@ def _frame_dict(msg: can.Message) -> dict[str, Any]:
         "error_state_indicator": bool(msg.error_state_indicator),
         "is_rx": bool(msg.is_rx),
         "dlc": int(msg.dlc) if msg.dlc is not None else len(msg.data or b""),
+        "arbitration_id": int(msg.arbitration_id),
+        "timestamp": ts if math.isfinite(ts) else 0.0,
         "data": _b64encode(bytes(msg.data or b"")).decode("ascii"),
-        "channel": msg.channel if isinstance(msg.channel, (str, int)) else _channel_name(msg),
     }
 
 
@@ -350,7 +355,7 @@ class McapLog:
             self.name = getattr(file, "name", "<stream>")
             self._file = file
             self._own_file = False
-        self._lock = threading.RLock()
+        self._lock = threading.Lock()
         self._closed = False
         self._chunk_size = int(chunk_size)
         self._chunk_seconds = chunk_seconds
@@ -422,41 +427,51 @@ class McapLog:
         ``json_schema`` is the JSON schema of the messages (``None`` for a schemaless channel).
         """
         with self._lock:
-            known = self._channels.get(topic)
-            if known is not None:
-                return known
-            self._check_open()
-            schema_id = 0
-            if json_schema is not None:
-                data = json.dumps(json_schema, separators=(",", ":"), sort_keys=True).encode()
-                name = schema_name or str(json_schema.get("title", topic))
-                key = (name, "jsonschema", data)
-                schema_id = self._schemas.get(key, 0)
-                if not schema_id:
-                    schema_id = len(self._schemas) + 1
-                    self._schemas[key] = schema_id
-                    rec = _record(
-                        OP_SCHEMA,
-                        _U16.pack(schema_id) + _str(name) + _str("jsonschema") + _bytes32(data),
-                    )
-                    self._schema_records.append(rec)
-                    self._add_to_chunk(rec)
-            channel_id = len(self._channels) + 1
-            if channel_id > 0xFFFF:
-                raise ValueError("an MCAP file holds at most 65535 channels")
-            rec = _record(
-                OP_CHANNEL,
-                _U16.pack(channel_id)
-                + _U16.pack(schema_id)
-                + _str(topic)
-                + _str("json")
-                + _str_map(metadata or {}),
-            )
-            self._channels[topic] = channel_id
-            self._channel_records.append(rec)
-            self._channel_counts[channel_id] = 0
-            self._add_to_chunk(rec)
-            return channel_id
+            return self._add_channel(topic, schema_name, json_schema, metadata)
+
+    def _add_channel(
+        self,
+        topic: str,
+        schema_name: str | None,
+        json_schema: Mapping[str, Any] | None,
+        metadata: Mapping[str, str] | None,
+    ) -> int:
+        # caller holds the lock
+        known = self._channels.get(topic)
+        if known is not None:
+            return known
+        self._check_open()
+        schema_id = 0
+        if json_schema is not None:
+            data = json.dumps(json_schema, separators=(",", ":"), sort_keys=True).encode()
+            name = schema_name or str(json_schema.get("title", topic))
+            key = (name, "jsonschema", data)
+            schema_id = self._schemas.get(key, 0)
+            if not schema_id:
+                schema_id = len(self._schemas) + 1
+                self._schemas[key] = schema_id
+                rec = _record(
+                    OP_SCHEMA,
+                    _U16.pack(schema_id) + _str(name) + _str("jsonschema") + _bytes32(data),
+                )
+                self._schema_records.append(rec)
+                self._add_to_chunk(rec)
+        channel_id = len(self._channels) + 1
+        if channel_id > 0xFFFF:
+            raise ValueError("an MCAP file holds at most 65535 channels")
+        rec = _record(
+            OP_CHANNEL,
+            _U16.pack(channel_id)
+            + _U16.pack(schema_id)
+            + _str(topic)
+            + _str("json")
+            + _str_map(metadata or {}),
+        )
+        self._channels[topic] = channel_id
+        self._channel_records.append(rec)
+        self._channel_counts[channel_id] = 0
+        self._add_to_chunk(rec)
+        return channel_id
 
     def _frame_channel(self, channel: Any) -> tuple[int, bytes]:
         with self._lock:
@@ -467,8 +482,8 @@ class McapLog:
                 known = self._frame_channels.get(channel)
             if known is not None:
                 return known
-            channel_id = self.add_channel(
-                frame_topic(channel), CAN_FRAME_SCHEMA_NAME, CAN_FRAME_SCHEMA
+            channel_id = self._add_channel(
+                frame_topic(channel), CAN_FRAME_SCHEMA_NAME, CAN_FRAME_SCHEMA, None
             )
             value = channel if channel is None or isinstance(channel, (str, int)) else str(channel)
             entry = (channel_id, json.dumps(value).encode())
@@ -519,36 +534,50 @@ class McapLog:
             if type(ts) is not float:
                 ts = float(ts)
             sec = int(ts)  # ValueError/OverflowError on nan/inf
-            log_time = sec * _NS + round((ts - sec) * 1e9)
-            payload = (
-                b'{"timestamp":%a,"arbitration_id":%d,%s"dlc":%d,"data":"%s","channel":%s}'
-                % (
-                    ts,
-                    msg.arbitration_id,
-                    _FLAGS_OUT[
-                        (
-                            msg.is_extended_id,
-                            msg.is_remote_frame,
-                            msg.is_error_frame,
-                            msg.is_fd,
-                            msg.bitrate_switch,
-                            msg.error_state_indicator,
-                            msg.is_rx,
-                        )
-                    ],
-                    msg.dlc,
-                    _b64encode(msg.data),
-                    channel_json,
-                )
-            )
+            log_time = sec * _NS + int((ts - sec) * 1e9 + 0.5)
             if log_time < 0 or log_time > _MAX_U64:
                 log_time = 0 if log_time < 0 else _MAX_U64
+            payload = _FRAME_FORMAT % (
+                channel_json,
+                _FLAGS_OUT[
+                    (
+                        msg.is_extended_id,
+                        msg.is_remote_frame,
+                        msg.is_error_frame,
+                        msg.is_fd,
+                        msg.bitrate_switch,
+                        msg.error_state_indicator,
+                        msg.is_rx,
+                    )
+                ],
+                msg.dlc,
+                msg.arbitration_id,
+                ts,
+                _b64encode(msg.data),
+            )
         except (TypeError, ValueError, KeyError, OverflowError):
             fields = _frame_dict(msg)
             payload = _dumps(fields)
             log_time = _timestamp_ns(fields["timestamp"])
+        # the body of _add_message, inlined: this is the hot path of bus logging
         with self._lock:
-            self._add_message(channel_id, log_time, log_time, payload)
+            if self._closed:
+                raise ValueError(f"{self.name}: MCAP log is closed")
+            entry = self._chunk_messages.get(channel_id)
+            if entry is None:
+                entry = self._chunk_messages[channel_id] = (array("Q"), array("Q"))
+            entry[0].append(log_time)
+            if self._message_index:
+                entry[1].append(self._chunk_len)
+            parts = self._chunk_parts
+            size = len(payload)
+            parts.append(_MSG.pack(OP_MESSAGE, 22 + size, channel_id, 0, log_time, log_time))
+            parts.append(payload)
+            self._chunk_len += _MSG_HEADER_SIZE + size
+            if self._chunk_len >= self._chunk_size:
+                self._finish_chunk()
+            elif not len(parts) & 0x7F and self._chunk_too_old():
+                self._finish_chunk()
 
     def _add_message(self, channel_id: int, log_time: int, publish_time: int, payload: Any) -> None:
         # caller holds the lock
@@ -558,18 +587,22 @@ class McapLog:
         if entry is None:
             entry = self._chunk_messages[channel_id] = (array("Q"), array("Q"))
         entry[0].append(log_time)
-        entry[1].append(self._chunk_len)
+        if self._message_index:
+            entry[1].append(self._chunk_len)
         parts = self._chunk_parts
         parts.append(
             _MSG.pack(OP_MESSAGE, 22 + len(payload), channel_id, 0, log_time, publish_time)
         )
         parts.append(payload)
         self._chunk_len += _MSG_HEADER_SIZE + len(payload)
-        if self._chunk_len >= self._chunk_size:
+        if self._chunk_len >= self._chunk_size or self._chunk_too_old():
             self._finish_chunk()
-        elif self._chunk_seconds is not None:
-            if time.monotonic() - self._chunk_opened > self._chunk_seconds:
-                self._finish_chunk()
+
+    def _chunk_too_old(self) -> bool:
+        return (
+            self._chunk_seconds is not None
+            and time.monotonic() - self._chunk_opened > self._chunk_seconds
+        )
 
     # -- metadata ------------------------------------------------------------------------------
 
@@ -843,6 +876,7 @@ class _McapFile:
             self._file = file
             self._own = False
         self.truncated = False
+        self.damaged = False
         self.problem: str | None = None
         self.metadata: dict[str, dict[str, str]] = {}
         self.header: tuple[str, str] | None = None
@@ -886,6 +920,11 @@ class _McapFile:
         if not self.truncated:
             self.truncated = True
             self.problem = why
+
+    def mark_damaged(self, why: str) -> None:
+        """A chunk could not be read: treat the file as truncated there."""
+        self.damaged = True
+        self._mark_truncated(why)
 
     def _scan_chunks(self) -> None:
         """First pass over the record headers: start time of every chunk (for ordering)."""
@@ -982,7 +1021,7 @@ class _McapFile:
             if len(records) != usize or (crc and zlib.crc32(records) != crc):
                 raise ValueError("chunk checksum mismatch")
         except Exception as exc:  # noqa: BLE001 - any damage ends the readable part
-            self._mark_truncated(f"damaged chunk: {exc}")
+            self.mark_damaged(f"damaged chunk: {exc}")
             return None
         return records
 
@@ -1008,71 +1047,122 @@ class _McapFile:
         self.metadata[name] = data
 
 
-def _iter_messages(
-    mf: _McapFile, bind: Callable[[_Channel], Callable[[bytes, int], Any] | None]
-) -> Iterator[Any]:
+def _parse_records(
+    mf: _McapFile,
+    data: bytes,
+    decoders: dict[int, Any],
+    bind: Callable[[_Channel], Any],
+    times: list[int],
+    objs: list[Any],
+) -> bool:
+    """Decode the records of one chunk into ``times``/``objs``; return whether in time order.
+
+    ``decoders[channel id]`` is ``None`` (skip), a :class:`_FrameChannel` (CAN frames: our
+    layout decoded inline, the hot path of reading bus logs) or a callable
+    ``f(payload, log_time) -> object or None``.
+    """
+    n = len(data)
+    pos = 0
+    in_order = True
+    last = -1
+    unpack_msg = _MSG.unpack_from
+    unpack_rec = _REC.unpack_from
+    find = data.find
+    prefixes = _frame_prefixes
+    make = _make_message
+    b64decode = _b64decode
+    append_time = times.append
+    append_obj = objs.append
+    frame_type = _FrameChannel
+    try:
+        while pos < n:
+            if data[pos] == OP_MESSAGE:
+                _, length, cid, _, log_time, _ = unpack_msg(data, pos)
+                end = pos + 9 + length
+                if end > n:
+                    raise ValueError("message runs past its chunk")
+                try:
+                    decode = decoders[cid]
+                except KeyError:
+                    channel = mf.channels.get(cid)
+                    decode = decoders[cid] = None if channel is None else bind(channel)
+                if decode is None:
+                    pos = end
+                    continue
+                if type(decode) is frame_type:
+                    # our layout: {"channel":..,<flags>,"dlc":N,"arbitration_id":N,
+                    # "timestamp":X,"data":"B64"}; the part before "timestamp" is cached
+                    obj = None
+                    s = pos + _MSG_HEADER_SIZE
+                    j = find(b',"timestamp":', s, end)
+                    k = find(b',"data":"', j, end)
+                    if j > 0 and k > 0 and data[end - 1] == 125 and data[end - 2] == 34:
+                        head = prefixes.get(data[s:j])
+                        if head is None:
+                            head = _frame_prefix(data[s:j])
+                        if head is not None:
+                            chv, ext, rtr, err, fd, brs, esi, rx, dlc, aid = head
+                            try:
+                                obj = make(
+                                    float(data[j + 13 : k]),
+                                    aid,
+                                    ext,
+                                    rtr,
+                                    err,
+                                    chv,
+                                    dlc,
+                                    b64decode(data[k + 9 : end - 2]),
+                                    fd,
+                                    rx,
+                                    brs,
+                                    esi,
+                                )
+                            except (ValueError, binascii.Error):
+                                obj = None
+                    if obj is None:
+                        obj = decode.slow(data[pos + _MSG_HEADER_SIZE : end], log_time)
+                else:
+                    obj = decode(data[pos + _MSG_HEADER_SIZE : end], log_time)
+                if obj is not None:
+                    if log_time < last:
+                        in_order = False
+                    last = log_time
+                    append_time(log_time)
+                    append_obj(obj)
+            else:
+                opcode, length = unpack_rec(data, pos)
+                end = pos + 9 + length
+                if end > n:
+                    raise ValueError("record runs past its chunk")
+                if opcode == OP_CHANNEL:
+                    channel = mf.parse_channel(data[pos + 9 : end])
+                    decoders[channel.id] = bind(channel)
+                elif opcode == OP_SCHEMA:
+                    mf.parse_schema(data[pos + 9 : end])
+            pos = end
+    except (struct.error, ValueError, UnicodeDecodeError) as exc:
+        mf.mark_damaged(f"damaged chunk: {exc}")
+    return in_order
+
+
+def _iter_messages(mf: _McapFile, bind: Callable[[_Channel], Any]) -> Iterator[Any]:
     """Decoded messages of an MCAP file in log-time order (file order among equal times).
 
-    ``bind(channel)`` returns the decoder ``f(payload, log_time) -> object`` for a channel, or
-    ``None`` to skip its messages. Chunks are decoded in file order; their messages are merged by
-    log time using the chunk start times of the first pass, so out-of-order chunks come out right.
+    ``bind(channel)`` returns the decoder of a channel's messages (see :func:`_parse_records`)
+    or ``None`` to skip them. Chunks are decoded in file order; their messages are merged by log
+    time using the chunk start times of the first pass, so out-of-order chunks come out right.
     """
     bounds = mf.chunk_bounds()
     heap: list[tuple[int, int, Any]] = []
     seq = 0
     k = -1
-    unpack_msg = _MSG.unpack_from
-    unpack_rec = _REC.unpack_from
-    channels = mf.channels
-    decoders: dict[int, Callable[[bytes, int], Any] | None] = {}
-
-    def register(body: bytes) -> None:
-        channel = mf.parse_channel(body)
-        decoders[channel.id] = bind(channel)
-
+    decoders: dict[int, Any] = {}
     for opcode, body in mf.records():
-        assert body is not None
         if opcode == OP_CHUNK:
             k += 1
-            data = body
-            n = len(data)
-            pos = 0
             times: list[int] = []
             objs: list[Any] = []
-            in_order = True
-            last = -1
-            try:
-                while pos < n:
-                    if data[pos] == OP_MESSAGE:
-                        _, length, cid, _, log_time, _ = unpack_msg(data, pos)
-                        end = pos + 9 + length
-                        if end > n:
-                            raise ValueError("message runs past its chunk")
-                        try:
-                            decode = decoders[cid]
-                        except KeyError:
-                            decode = decoders[cid] = (
-                                bind(channels[cid]) if cid in channels else None
-                            )
-                        if decode is not None:
-                            obj = decode(data[pos + _MSG_HEADER_SIZE : end], log_time)
-                            if obj is not None:
-                                if log_time < last:
-                                    in_order = False
-                                last = log_time
-                                times.append(log_time)
-                                objs.append(obj)
-                    else:
-                        opc, length = unpack_rec(data, pos)
-                        end = pos + 9 + length
-                        if opc == OP_CHANNEL:
-                            register(data[pos + 9 : end])
-                        elif opc == OP_SCHEMA:
-                            mf.parse_schema(data[pos + 9 : end])
-                    pos = end
-            except (struct.error, ValueError, UnicodeDecodeError) as exc:
-                mf._mark_truncated(f"damaged chunk: {exc}")
-            if not in_order:
+            if not _parse_records(mf, body, decoders, bind, times, objs):
                 order = sorted(range(len(times)), key=times.__getitem__)
                 times = [times[i] for i in order]
                 objs = [objs[i] for i in order]
@@ -1080,26 +1170,23 @@ def _iter_messages(
             if not heap and (not times or times[-1] <= bound):
                 yield from objs
             else:
-                for log_time, obj in zip(times, objs):
+                for log_time, obj in zip(times, objs, strict=True):
                     heapq.heappush(heap, (log_time, seq, obj))
                     seq += 1
                 while heap and heap[0][0] <= bound:
                     yield heapq.heappop(heap)[2]
-            if mf.truncated and mf.problem and mf.problem.startswith("damaged"):
+            if mf.damaged:
                 break
-        elif opcode == OP_MESSAGE:  # message outside chunks (unchunked files)
-            cid, _, log_time, _ = struct.unpack_from("<HIQQ", body)
-            decode = decoders.get(cid)
-            if decode is None and cid not in decoders and cid in channels:
-                decode = decoders[cid] = bind(channels[cid])
-            if decode is not None:
-                obj = decode(body[22:], log_time)
-                if obj is not None:
-                    while heap:
-                        yield heapq.heappop(heap)[2]
-                    yield obj
+        elif opcode == OP_MESSAGE:  # a message outside chunks (unchunked files)
+            times = []
+            objs = []
+            _parse_records(mf, _REC.pack(OP_MESSAGE, len(body)) + body, decoders, bind, times, objs)
+            while heap:
+                yield heapq.heappop(heap)[2]
+            yield from objs
         elif opcode == OP_CHANNEL:
-            register(body)
+            channel = mf.parse_channel(body)
+            decoders[channel.id] = bind(channel)
         elif opcode == OP_SCHEMA:
             mf.parse_schema(body)
         elif opcode == OP_METADATA:
@@ -1112,19 +1199,72 @@ def _iter_messages(
         yield heapq.heappop(heap)[2]
 
 
-_channel_values: dict[bytes, Any] = {}
+#: Decoded frame prefixes (the JSON text before ``,"timestamp":``) ->
+#: (channel, ext, rtr, err, fd, brs, esi, rx, dlc, arbitration_id): one per frame identifier
+#: and channel in a file, so a few hundred.
+_frame_prefixes: dict[bytes, tuple[Any, ...]] = {}
+_MAX_PREFIXES = 1 << 14
+
+_PREFIX_KEYS = frozenset(("channel", *_FLAG_NAMES, "dlc", "arbitration_id"))
 
 
-def _channel_value(raw: bytes) -> Any:
+def _frame_prefix(raw: bytes) -> tuple[Any, ...] | None:
+    """Decode and cache a frame prefix; ``None`` if it is not exactly our ten fields."""
     try:
-        return _channel_values[raw]
-    except KeyError:
-        value = json.loads(raw)
-        if not (value is None or isinstance(value, (str, int))):
-            raise ValueError("channel is not a string, integer or null") from None
-        if len(_channel_values) < 4096:
-            _channel_values[raw] = value
-        return value
+        d = json.loads(raw + b"}")
+    except ValueError:
+        return None
+    if not isinstance(d, dict) or d.keys() != _PREFIX_KEYS:
+        return None
+    channel = d["channel"]
+    flags = tuple(d[name] for name in _FLAG_NAMES)
+    dlc = d["dlc"]
+    arbitration_id = d["arbitration_id"]
+    if not (channel is None or isinstance(channel, (str, int))):
+        return None
+    if not all(isinstance(f, bool) for f in flags):
+        return None
+    if type(dlc) is not int or type(arbitration_id) is not int:
+        return None
+    head = (channel, *flags, dlc, arbitration_id)
+    if len(_frame_prefixes) < _MAX_PREFIXES:
+        _frame_prefixes[raw] = head
+    return head
+
+
+_MESSAGE_ARGS = (
+    "timestamp",
+    "arbitration_id",
+    "is_extended_id",
+    "is_remote_frame",
+    "is_error_frame",
+    "channel",
+    "dlc",
+    "data",
+    "is_fd",
+    "is_rx",
+    "bitrate_switch",
+    "error_state_indicator",
+)
+
+
+def _message_factory() -> Callable[..., can.Message]:
+    """``can.Message`` called with positional arguments (about twice as fast as keywords) when
+    its signature has the order we pass; a keyword-calling wrapper otherwise."""
+    try:
+        names = tuple(inspect.signature(can.Message.__init__).parameters)[1:13]
+    except (TypeError, ValueError):  # pragma: no cover
+        names = ()
+    if names == _MESSAGE_ARGS:
+        return can.Message
+
+    def make(*args: Any) -> can.Message:  # pragma: no cover - other python-can versions
+        return can.Message(**dict(zip(_MESSAGE_ARGS, args, strict=True)))
+
+    return make
+
+
+_make_message = _message_factory()
 
 
 def _frame_from_dict(d: Mapping[str, Any], default_channel: Any, log_time: int) -> can.Message:
@@ -1146,53 +1286,25 @@ def _frame_from_dict(d: Mapping[str, Any], default_channel: Any, log_time: int) 
     )
 
 
-def _frame_decoder(channel: _Channel) -> Callable[[bytes, int], can.Message | None]:
-    """Decoder of the frames of a ``/can/<name>`` channel (fast path for our own layout)."""
-    default_channel = channel.topic[len(CAN_TOPIC_PREFIX) :] or None
-    Message = can.Message
-    flags_in = _FLAGS_IN
-    channel_values = _channel_values
-    name = channel.topic
+class _FrameChannel:
+    """Decoder of the frames of one ``/can/<name>`` channel: our layout is decoded inline by
+    :func:`_parse_records`; :meth:`slow` takes any other JSON object with the same fields."""
 
-    def decode(p: bytes, log_time: int) -> can.Message | None:
+    __slots__ = ("default_channel", "topic")
+
+    def __init__(self, channel: _Channel) -> None:
+        self.topic = channel.topic
+        self.default_channel = channel.topic[len(CAN_TOPIC_PREFIX) :] or None
+
+    def slow(self, payload: bytes, log_time: int) -> can.Message | None:
         try:
-            if p[:13] == b'{"timestamp":' and p[-1:] == b"}":
-                k1 = p.index(b',"arbitration_id":', 13)
-                a = p.index(b',"is_extended_id":', k1)
-                b = p.index(b',"dlc":', a)
-                k2 = p.index(b',"data":"', b)
-                k3 = p.index(b'","channel":', k2)
-                ext, rtr, err, fd, brs, esi, rx = flags_in[p[a:b]]
-                raw_channel = p[k3 + 12 : -1]
-                ch = channel_values.get(raw_channel)
-                if ch is None and raw_channel != b"null":
-                    ch = _channel_value(raw_channel)
-                return Message(
-                    timestamp=float(p[13:k1]),
-                    arbitration_id=int(p[k1 + 18 : a]),
-                    is_extended_id=ext,
-                    is_remote_frame=rtr,
-                    is_error_frame=err,
-                    channel=ch,
-                    dlc=int(p[b + 7 : k2]),
-                    data=_b64decode(p[k2 + 9 : k3]),
-                    is_fd=fd,
-                    is_rx=rx,
-                    bitrate_switch=brs,
-                    error_state_indicator=esi,
-                )
-        except (ValueError, KeyError, binascii.Error):
-            pass
-        try:  # any other JSON layout of the same fields
-            d = json.loads(p)
+            d = json.loads(payload)
             if not isinstance(d, dict):
                 raise ValueError("not a JSON object")
-            return _frame_from_dict(d, default_channel, log_time)
+            return _frame_from_dict(d, self.default_channel, log_time)
         except (ValueError, TypeError, binascii.Error) as exc:
-            LOG.warning("%s: skipping a frame that is not a bess_hil.CanFrame: %s", name, exc)
+            LOG.warning("%s: skipping a frame that is not a bess_hil.CanFrame: %s", self.topic, exc)
             return None
-
-    return decode
 
 
 class McapReader(MessageReader):
@@ -1232,7 +1344,7 @@ class McapReader(MessageReader):
             return None
         if self._wanted is not None and channel.topic[len(CAN_TOPIC_PREFIX) :] not in self._wanted:
             return None
-        return _frame_decoder(channel)
+        return _FrameChannel(channel)
 
     def __iter__(self) -> Iterator[can.Message]:
         try:
