@@ -1,0 +1,118 @@
+"""``bess-hil export LOG OUT``: convert the raw CAN frames of a log with python-can's writers.
+
+The output format follows OUT's suffix, as ``can.Logger`` picks it: ``.blf``, ``.asc``,
+``.log`` (candump), ``.csv``, ``.trc``, ``.txt``, ``.db``, ``.mcap`` (ours), ... LOG is any
+format python-can reads, our MCAP included. ``--start``/``--stop`` (seconds from the first frame)
+and ``--id-filter`` select frames as in ``bess-hil replay``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+import can
+
+from bms_node.errors import LogFileError
+from bus_sim import replay as rp
+
+
+def add_subparser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "export",
+        help="convert a log's raw CAN frames to BLF, ASC, candump log, CSV, ...",
+        description=__doc__.split("\n\n")[1] if __doc__ else None,
+    )
+    p.add_argument("log", metavar="LOG", help="input log (.mcap, .blf, .asc, .log, ...)")
+    p.add_argument("out", metavar="OUT", help="output file; its suffix picks the format")
+    p.add_argument(
+        "--id-filter",
+        action="append",
+        default=[],
+        metavar="ID[:MASK]",
+        help="only frames with arbitration_id & MASK == ID & MASK (repeat or comma-separate)",
+    )
+    p.add_argument("--start", type=float, default=None, metavar="S", help="from S s of log time")
+    p.add_argument("--stop", type=float, default=None, metavar="S", help="up to S s of log time")
+    p.set_defaults(func=run)
+
+
+def _writable_suffixes() -> list[str]:
+    from can.io.logger import MESSAGE_WRITERS, _update_writer_plugins
+
+    _update_writer_plugins()
+    return sorted(MESSAGE_WRITERS)
+
+
+def open_writer(path: str) -> can.io.generic.MessageWriter:
+    """``can.Logger(path)`` with one-line :class:`LogFileError` messages."""
+    suffix = os.path.splitext(path)[1].lower()
+    if suffix not in _writable_suffixes():
+        raise LogFileError(
+            f"{path}: no writer for {suffix or 'files without a suffix'}"
+            f" (writable: {', '.join(_writable_suffixes())})"
+        )
+    try:
+        return can.Logger(path)
+    except LogFileError:
+        raise
+    except (OSError, ValueError, ImportError) as exc:
+        raise LogFileError(f"{path}: cannot write: {rp._one_line(exc)}") from None
+
+
+def export(
+    log: str,
+    out: str,
+    *,
+    id_filters: list[tuple[int, int]] | None = None,
+    start: float | None = None,
+    stop: float | None = None,
+) -> tuple[int, rp.ReplayResult]:
+    """Copy the frames of ``log`` into ``out`` (format by suffix); returns (frames written,
+    read status)."""
+    if os.path.abspath(log) == os.path.abspath(out):
+        raise LogFileError(f"{out}: output is the input log")
+    status = rp.ReplayResult()
+    frames = rp.iter_log(log, status)  # opens (and checks) the input first
+    first = next(frames, None)
+    writer = open_writer(out)
+    count = 0
+    try:
+        if first is not None:
+            t0 = first.timestamp
+            for msg in _chain(first, frames):
+                rel = msg.timestamp - t0
+                if start is not None and rel < start:
+                    continue
+                if stop is not None and rel > stop:
+                    break
+                if id_filters and not any(
+                    (msg.arbitration_id & m) == (i & m) for i, m in id_filters
+                ):
+                    continue
+                writer.on_message_received(msg)
+                count += 1
+                status.log_time_reached = rel
+    finally:
+        frames.close()
+        writer.stop()
+    return count, status
+
+
+def _chain(first, rest):
+    yield first
+    yield from rest
+
+
+def run(args: argparse.Namespace) -> int:
+    filters = rp.parse_id_filters(args.id_filter)
+    count, status = export(args.log, args.out, id_filters=filters, start=args.start, stop=args.stop)
+    print(f"export: {count} frames written to {args.out}", file=sys.stderr)
+    if status.truncated:
+        print(
+            f"bess-hil: warning: {args.log} is truncated ({status.problem}):"
+            f" exported up to log time {status.log_time_reached:.3f} s",
+            file=sys.stderr,
+        )
+    return 0
