@@ -1,0 +1,61 @@
+"""A node on a python-can bus: a thread that feeds received frames to a :class:`BmsNode`.
+
+The agent owns nothing but the loop: ``bus.recv`` -> ``node.on_frame`` -> ``bus.send``. It is
+started and stopped by whoever runs it (the in-process runner, or ``bess-hil node``), and
+:meth:`NodeAgent.stop` joins the thread, so a stopped agent leaves no thread behind. The bus is
+closed by its owner.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import can
+
+from bms_node.node import BmsNode
+
+
+class NodeAgent:
+    """Runs ``node`` on ``bus`` in a thread named ``bms-node-<id>``."""
+
+    def __init__(self, node: BmsNode, bus: can.BusABC, poll_s: float = 0.05) -> None:
+        self.node = node
+        self.bus = bus
+        self.poll_s = poll_s
+        self.sent = 0
+        self.received = 0
+        self.error: BaseException | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        self._thread = threading.Thread(
+            target=self._run, name=f"bms-node-{self.node.node_id}", daemon=True
+        )
+        self._thread.start()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def _run(self) -> None:
+        node, bus, wants = self.node, self.bus, self.node.wants
+        try:
+            while not self._stop.is_set():
+                msg = bus.recv(self.poll_s)
+                if msg is None:
+                    continue
+                self.received += 1
+                if not wants(msg.arbitration_id):
+                    continue
+                for out in node.on_frame(msg):
+                    bus.send(out)
+                    self.sent += 1
+        except BaseException as exc:  # reported by the runner, never swallowed
+            self.error = exc

@@ -1,0 +1,290 @@
+"""One BESS management node: frames in, frames out. No bus, no clock, no plant.
+
+The node knows only what crosses the bus (DESIGN.md section 2):
+
+* its own ``Meas`` frame (SoC E_i and local proportional load D_i, from the plant),
+* the ``Est`` frames of its neighbours (the scenario's graph decides whom it listens to;
+  every other frame is ignored),
+* ``Sync`` frames carrying the tick k and the period.
+
+On ``Sync(k)`` it advances both estimators (power channel x = D_i, SoC channel x = E_i) over
+[t_{k-1}, t_k] with :func:`bms_node.estimators.integrate_node`, holding its own last measurement
+and its neighbours' last received estimates (those sent at tick k-1), forms
+xhat_i(t_k) = z_i(t_k) + x_i(t_k), computes its set-point with :func:`bms_node.allocation.allocate`
+and answers ``Est(k)``, a ``Heartbeat`` every ``heartbeat_ticks`` ticks, and ``Cmd(k)`` last
+(the bus simulator waits for the ``Cmd`` frames). The alive counter of every frame it sends is
+the tick (mod 16).
+
+Neighbour liveness: a neighbour whose last estimate is ``silence_ticks`` or more ticks old is
+dropped from the sum (counted in :attr:`BmsNode.neighbour_drops`); when its frames come back it
+is taken in again (counted in :attr:`BmsNode.neighbour_rejoins`). This is the same rule the
+reference runner's fixed-step mode applies, so both see the same information pattern.
+
+Every frame addressed to the node (own Meas, neighbours' Est, Sync) goes through the E2E
+checker; a bad frame is dropped and counted by reason (:attr:`BmsNode.drops`). Estimates never
+leave the node as NaN or inf: a non-finite result (which the bounded coupling should make
+impossible) is counted as a funnel violation and replaced by the last finite value.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+
+import can
+
+from bms_node.allocation import allocate, mode_of
+from bms_node.codec import Codec, DropReason, get_codec
+from bms_node.config import make_pair
+from bms_node.errors import DecodeError
+from bms_node.estimators import integrate_node
+
+#: Signal ranges the node saturates to before encoding (the codec refuses out-of-range values).
+ESTIMATE_LIMIT = 5.0
+MAX_XI_LIMIT = 4.094
+NMT_OPERATIONAL = 5
+#: Drop reason of a frame whose needed signal is "not available" (all-ones raw value).
+SNA_VALUE = "sna_value"
+
+
+@dataclass
+class NodeConfig:
+    """What a node needs of the scenario: its id, neighbours, gains and limits.
+
+    Units: SoC fractions, proportional power 1/h.
+    """
+
+    node_id: int
+    neighbours: tuple[int, ...]
+    estimator: object  # hil_scenarios.model.EstimatorSpec (duck-typed)
+    kind: str
+    a1: float
+    a2: float
+    rating: float
+    substeps: int
+    silence_ticks: int = 3
+    heartbeat_ticks: int = 10
+
+    @classmethod
+    def from_scenario(cls, scenario, node_id: int, kind: str | None = None) -> NodeConfig:
+        spec = next(n for n in scenario.nodes if n.id == node_id)
+        return cls(
+            node_id=node_id,
+            neighbours=tuple(scenario.neighbours(node_id)),
+            estimator=scenario.estimator,
+            kind=kind or scenario.estimator.kind,
+            a1=scenario.a1,
+            a2=scenario.a2,
+            rating=spec.rating,
+            substeps=scenario.timing.substeps,
+            silence_ticks=scenario.timing.silence_ticks,
+        )
+
+
+@dataclass
+class _Neighbour:
+    power: float = 0.0
+    soc: float = 0.0
+    tick: int | None = None  # tick during which its last Est frame arrived
+    live: bool = False
+    ever_live: bool = False
+
+
+@dataclass
+class Violation:
+    tick: int
+    channel: str
+    neighbour: int
+    value: float
+
+
+@dataclass
+class BmsNode:
+    config: NodeConfig
+    codec: Codec = field(default_factory=get_codec)
+
+    def __post_init__(self) -> None:
+        cfg = self.config
+        self.est_power, self.est_soc = make_pair(cfg.estimator, cfg.kind)
+        self.sub_power = self.est_power.substeps_for(cfg.substeps)
+        self.sub_soc = self.est_soc.substeps_for(cfg.substeps)
+        self.checker = self.codec.checker()
+        self.node_id = cfg.node_id
+        self._ids = {
+            self.codec.frame_id("Sync"): "sync",
+            self.codec.frame_id("Meas", cfg.node_id): "meas",
+        }
+        for j in cfg.neighbours:
+            self._ids[self.codec.frame_id("Est", j)] = j
+        self.neighbours: dict[int, _Neighbour] = {j: _Neighbour() for j in cfg.neighbours}
+        self.reset()
+
+    # ----------------------------------------------------------------------------- state
+    def reset(self) -> None:
+        """Boot state: z = 0, nothing measured or heard (a reboot calls this)."""
+        self.z_power = 0.0
+        self.z_soc = 0.0
+        self.load: float | None = None  # last measured D_i
+        self.soc: float | None = None  # last measured E_i
+        self.x_prev_power = 0.0
+        self.x_prev_soc = 0.0
+        self.last_tick: int | None = None
+        self.phat = 0.0
+        self.ehat = 0.0
+        self.power = 0.0
+        self.max_xi_since_heartbeat = 0.0
+        self.max_xi = 0.0
+        self.violations: list[Violation] = []
+        self.neighbour_drops = 0
+        self.neighbour_rejoins = 0
+        self.checker.reset()
+        for nb in self.neighbours.values():
+            nb.tick, nb.live, nb.ever_live = None, False, False
+
+    @property
+    def drops(self) -> Counter[str]:
+        return self.checker.drops
+
+    def wants(self, frame_id: int) -> bool:
+        """True for the frames this node listens to (cheap pre-filter before decoding)."""
+        return frame_id in self._ids
+
+    # ----------------------------------------------------------------------------- frames
+    def on_frame(self, msg: can.Message) -> list[can.Message]:
+        """Handle one received frame; returns the frames to send (empty unless it was Sync)."""
+        who = self._ids.get(msg.arbitration_id)
+        if who is None or msg.is_error_frame or msg.is_remote_frame:
+            return []
+        try:
+            decoded = self.checker.check(msg)
+        except DecodeError:
+            return []  # counted by the checker
+        sig = decoded.signals
+        if who == "sync":
+            return self._on_sync(int(sig["Tick"]), float(sig["PeriodMs"]))
+        if who == "meas":
+            if sig["SoC"] is None or sig["Load"] is None:
+                self.checker.drops[SNA_VALUE] += 1
+                return []
+            self.soc, self.load = float(sig["SoC"]), float(sig["Load"])
+            return []
+        nb = self.neighbours[who]
+        if sig["PowerEstimate"] is None or sig["SocEstimate"] is None:
+            self.checker.drops[SNA_VALUE] += 1
+            return []
+        nb.power, nb.soc = float(sig["PowerEstimate"]), float(sig["SocEstimate"])
+        nb.tick = self.last_tick if self.last_tick is not None else -1
+        return []
+
+    def _active_neighbours(self, tick: int) -> list[_Neighbour]:
+        active = []
+        for nb in self.neighbours.values():
+            fresh = nb.tick is not None and (tick - 1) - nb.tick < self.config.silence_ticks
+            if fresh and not nb.live:
+                if nb.ever_live:
+                    self.neighbour_rejoins += 1
+                nb.live = nb.ever_live = True
+            elif not fresh and nb.live:
+                nb.live = False
+                self.neighbour_drops += 1
+            if nb.live:
+                active.append(nb)
+        return active
+
+    def _on_sync(self, tick: int, period_ms: float) -> list[can.Message]:
+        if self.soc is None or self.load is None:
+            return []  # nothing measured yet: stay silent until the plant has spoken
+        period_h = period_ms / 3.6e6
+        active = self._active_neighbours(tick)
+        if self.last_tick is not None and tick > self.last_tick:
+            dt = (tick - self.last_tick) * period_h
+            t_prev = self.last_tick * period_h
+            z_p, worst_p = integrate_node(
+                self.est_power,
+                t_prev,
+                dt,
+                self.z_power,
+                self.x_prev_power,
+                [nb.power for nb in active],
+                self.sub_power,
+            )
+            z_e, worst_e = integrate_node(
+                self.est_soc,
+                t_prev,
+                dt,
+                self.z_soc,
+                self.x_prev_soc,
+                [nb.soc for nb in active],
+                self.sub_soc,
+            )
+            ids = [j for j, nb in self.neighbours.items() if nb.live]
+            for channel, worst in (("power", worst_p), ("soc", worst_e)):
+                for j, value in zip(ids, worst):
+                    if value > self.max_xi_since_heartbeat:
+                        self.max_xi_since_heartbeat = value
+                    if value >= 1.0:
+                        self.violations.append(Violation(tick, channel, j, value))
+            if math.isfinite(z_p):
+                self.z_power = z_p
+            else:  # pragma: no cover - the bounded coupling keeps z finite
+                self.violations.append(Violation(tick, "power", -1, math.inf))
+            if math.isfinite(z_e):
+                self.z_soc = z_e
+            else:  # pragma: no cover
+                self.violations.append(Violation(tick, "soc", -1, math.inf))
+        self.last_tick = tick
+        self.phat = self.z_power + self.load
+        self.ehat = self.z_soc + self.soc
+        self.x_prev_power, self.x_prev_soc = self.load, self.soc
+        self.power = float(
+            allocate(
+                self.phat, self.ehat, self.soc, self.config.a1, self.config.a2, self.config.rating
+            )
+        )
+        self.max_xi = max(self.max_xi, self.max_xi_since_heartbeat)
+        return self._frames(tick, len(active))
+
+    def _frames(self, tick: int, n_active: int) -> list[can.Message]:
+        codec, nid = self.codec, self.node_id
+        lim = ESTIMATE_LIMIT
+        out = [
+            codec.encode(
+                "Est",
+                nid,
+                {
+                    "PowerEstimate": min(max(self.phat, -lim), lim),
+                    "SocEstimate": min(max(self.ehat, -lim), lim),
+                },
+                counter=tick,
+            )
+        ]
+        if tick % self.config.heartbeat_ticks == 0:
+            out.append(
+                codec.encode(
+                    "Heartbeat",
+                    nid,
+                    {
+                        "NodeState": NMT_OPERATIONAL,
+                        "MaxXi": min(self.max_xi_since_heartbeat, MAX_XI_LIMIT),
+                        "FunnelViolations": min(len(self.violations), 255),
+                        "DroppedFrames": min(sum(self.drops.values()), 65535),
+                        "Neighbours": min(n_active, 15),
+                    },
+                    counter=tick // self.config.heartbeat_ticks,  # +1 per heartbeat
+                )
+            )
+            self.max_xi_since_heartbeat = 0.0
+        mode = int(mode_of(self.power))
+        out.append(
+            codec.encode(
+                "Cmd",
+                nid,
+                {"PowerSetpoint": self.power, "Mode": mode},
+                counter=tick,
+            )
+        )
+        return out
+
+
+__all__ = ["BmsNode", "NodeConfig", "Violation", "DropReason"]

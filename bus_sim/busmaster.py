@@ -1,0 +1,195 @@
+"""The bus simulator in lockstep mode: owner of the plant and the clock.
+
+Per tick k (t_k = k * period, hours):
+
+1. for every live node, send its ``Meas(k)`` frame (SoC E_i, load D_i), then ``Sync(k)``;
+2. receive until the ``Cmd(k)`` frame of every live node is in, waiting at most
+   ``reply_timeout_s`` of wall time (a node that misses it is counted in ``timeouts`` and its
+   last set-point is held, as a real converter holds its last reference);
+3. apply the set-points P_i and advance the plant with the zero-order hold
+   (:func:`bus_sim.plant.step_held`).
+
+Determinism: every frame of a tick is logged in a canonical order, whatever the thread or
+process scheduling: the simulator's own frames in the order it sent them, then the nodes'
+frames by arbitration id (the order CAN arbitration gives frames queued at once), each node's
+frames in the order it sent them. Frame timestamps are simulated time: t_k plus the wire time
+of the frames before it in the tick (worst-case bit stuffing at the scenario's bitrate). Two runs
+of a scenario therefore give identical logs.
+
+Faults applied here: ``node_loss`` -- at the first tick at or after its time the node is
+stopped (``on_node_loss`` callback: the in-process runner stops its agent, the multi-process
+runner kills nothing but stops expecting it), it gets no Meas frames, supplies no power and its
+load leaves the network.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+
+from bms_node.codec import Codec, get_codec
+from bms_node.errors import DecodeError
+from bus_sim.busload import frame_bits
+from bus_sim.loads import LoadSet
+from bus_sim.plant import PlantParams, step_held
+from bus_sim.progress import Progress
+from bus_sim.reference import loss_times
+from bus_sim.runlog import RunLog
+
+
+@dataclass
+class BusRunResult:
+    ticks: int
+    frames: int
+    wall_s: float
+    frame_counts: Counter = field(default_factory=Counter)  # by message kind
+    drops: Counter = field(default_factory=Counter)  # frames the simulator could not decode
+    timeouts: int = 0  # (tick, node) pairs whose Cmd did not arrive in time
+    log_path: str | None = None
+    interrupted: bool = False
+
+
+class LockstepMaster:
+    """Runs ``scenario``'s plant against the nodes on ``bus``; see the module docstring."""
+
+    def __init__(
+        self,
+        scenario,
+        bus: can.BusABC,
+        log: RunLog | None = None,
+        codec: Codec | None = None,
+        channel: str = "can0",
+        reply_timeout_s: float = 5.0,
+        on_node_loss: Callable[[int], None] | None = None,
+        progress: Progress | None = None,
+    ) -> None:
+        self.scenario = scenario
+        self.bus = bus
+        self.log = log
+        self.codec = codec or get_codec()
+        self.channel = channel
+        self.reply_timeout_s = reply_timeout_s
+        self.on_node_loss = on_node_loss
+        self.progress = progress
+        self.checker = self.codec.checker()
+        timing = scenario.timing
+        self.dt_h = timing.period_h
+        self.period_ms = int(round(timing.period_s * 1000))
+        self.ids = scenario.node_ids
+        self.loads = LoadSet(scenario.nodes)
+        self.params = PlantParams()
+        lost = loss_times(scenario)
+        self.dead_from = {
+            nid: (math.inf if math.isinf(t) else math.ceil(t / self.dt_h - 1e-9))
+            for nid, t in zip(self.ids, lost)
+        }
+        self._cmd_ids = {self.codec.frame_id("Cmd", nid): nid for nid in self.ids}
+        self._bit_s = 1.0 / timing.bitrate
+        self._frame_s = frame_bits(8) * self._bit_s
+
+    def run(self) -> BusRunResult:
+        sc = self.scenario
+        n = sc.n
+        soc = np.array([node.soc0 for node in sc.nodes], dtype=float)
+        power = np.zeros(n)
+        pos = {nid: i for i, nid in enumerate(self.ids)}
+        result = BusRunResult(ticks=0, frames=0, wall_s=0.0)
+        started = time.perf_counter()
+        lost_reported: set[int] = set()
+        n_ticks = sc.timing.n_ticks
+        try:
+            for k in range(n_ticks + 1):
+                t_h = k * self.dt_h
+                alive = np.array([k < self.dead_from[nid] for nid in self.ids])
+                for nid in self.ids:
+                    if not alive[pos[nid]] and nid not in lost_reported:
+                        lost_reported.add(nid)
+                        if self.on_node_loss is not None:
+                            self.on_node_loss(nid)
+                        if self.log is not None:
+                            self.log.event(t_h, "node_loss", nid)
+                load = self.loads(t_h)
+                own = [
+                    self.codec.encode(
+                        "Meas", nid, {"SoC": float(soc[i]), "Load": float(load[i])}, counter=k
+                    )
+                    for i, nid in enumerate(self.ids)
+                    if alive[i]
+                ]
+                own.append(
+                    self.codec.encode("Sync", None, {"Tick": k % 2**32, "PeriodMs": self.period_ms})
+                )
+                for msg in own:
+                    self.bus.send(msg)
+                replies = self._collect(k, {nid for nid in self.ids if alive[pos[nid]]}, result)
+                commands = self._log_tick(k, t_h, own, replies, result)
+                for nid, p in commands.items():
+                    power[pos[nid]] = p
+                power = np.where(alive, power, 0.0)
+                if self.log is not None:
+                    self.log.truth(k, t_h, self.ids, soc, power, load, alive)
+                soc = step_held(soc, power, self.dt_h, self.params)
+                result.ticks = k + 1
+                if self.progress is not None:
+                    self.progress.update(t_h, result.frames)
+        except KeyboardInterrupt:
+            result.interrupted = True
+        result.wall_s = time.perf_counter() - started
+        if self.progress is not None:
+            self.progress.close(max(result.ticks - 1, 0) * self.dt_h, result.frames)
+        return result
+
+    def _collect(self, tick: int, pending: set[int], result: BusRunResult) -> list[can.Message]:
+        """Receive until every pending node's Cmd arrived (or the wall-time deadline)."""
+        replies: list[can.Message] = []
+        deadline = time.monotonic() + self.reply_timeout_s
+        cmd_ids = self._cmd_ids
+        while pending:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                result.timeouts += len(pending)
+                break
+            msg = self.bus.recv(remaining)
+            if msg is None:
+                continue
+            replies.append(msg)
+            nid = cmd_ids.get(msg.arbitration_id)
+            if nid is not None:
+                pending.discard(nid)
+        return replies
+
+    def _log_tick(
+        self,
+        tick: int,
+        t_h: float,
+        own: list[can.Message],
+        replies: list[can.Message],
+        result: BusRunResult,
+    ) -> dict[int, float]:
+        """Decode, count, timestamp and log one tick's frames; returns the decoded set-points."""
+        replies = sorted(replies, key=lambda m: m.arbitration_id)  # stable: per-node order kept
+        t_s = t_h * 3600.0
+        commands: dict[int, float] = {}
+        for idx, msg in enumerate(own + replies):
+            msg.timestamp = t_s + idx * self._frame_s
+            msg.channel = self.channel
+            msg.is_rx = idx >= len(own)
+            try:
+                decoded = self.checker.check(msg)
+            except DecodeError as exc:
+                result.drops[exc.kind] += 1
+                decoded = None
+            if decoded is not None:
+                result.frame_counts[decoded.kind] += 1
+                if decoded.kind == "Cmd" and decoded.signals["PowerSetpoint"] is not None:
+                    commands[decoded.node_id] = float(decoded.signals["PowerSetpoint"])
+            result.frames += 1
+            if self.log is not None:
+                self.log.frame(msg, decoded, tick)
+        return commands

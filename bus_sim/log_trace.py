@@ -1,0 +1,160 @@
+"""Read a run back from its MCAP log: the scenario and a :class:`Trace` of what crossed the bus.
+
+Everything is computed from the raw frames on ``/can/...`` decoded with the DBC, not from the
+simulator's ground-truth topic: the tick from ``Sync``, E_i and D_i from ``Meas``, Phat_i and
+Ehat_i from ``Est``, P_i from ``Cmd``, the nodes' own max |xi| from ``Heartbeat``. A node is
+live at tick k when its ``Cmd(k)`` is in the log. The scenario comes from the log's
+``scenario`` metadata record, so a log is self-contained.
+
+Funnel figures per edge: |xhat_i(t_k) - xhat_j(t_k)| / rho(t_k) from the two nodes' Est frames
+of the tick, raised to the MaxXi the nodes reported in their heartbeats for that heartbeat
+interval (a node's MaxXi is the worst over its edges and its sub-steps, so this is conservative).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bms_node.codec import get_codec
+from bms_node.config import make_pair
+from bms_node.errors import DecodeError, LogFileError
+from bus_sim.mcap_can import McapReader
+from bus_sim.trace import Trace, Violation
+
+
+@dataclass
+class LoggedRun:
+    scenario: object
+    trace: Trace
+    truncated: bool = False
+    problem: str | None = None
+    frame_counts: Counter = field(default_factory=Counter)
+    drops: Counter = field(default_factory=Counter)
+    run_info: dict = field(default_factory=dict)
+    frames: list | None = None  # the raw frames, when asked for
+
+
+def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
+    """Read the MCAP log of ``bess-hil run`` at ``path``; see the module docstring."""
+    from hil_scenarios.loader import loads_scenario
+
+    codec = get_codec()
+    reader = McapReader(path)
+    frames = list(reader)
+    meta = reader.metadata
+    if "scenario" not in meta:
+        raise LogFileError(f"{path}: not a bess-hil run log (no 'scenario' metadata record)")
+    scen_meta = meta["scenario"]
+    scenario = loads_scenario(scen_meta["text"], source=scen_meta.get("source", path))
+    run_info = dict(meta.get("run", {}))
+    kind = run_info.get("estimator", scenario.estimator.kind)
+
+    ids = scenario.node_ids
+    pos = {nid: i for i, nid in enumerate(ids)}
+    n = len(ids)
+    rows: dict[int, dict] = {}
+    counts: Counter = Counter()
+    drops: Counter = Counter()
+    tick = None
+    for msg in frames:
+        try:
+            d = codec.decode(msg)
+        except DecodeError as exc:
+            drops[exc.kind] += 1
+            continue
+        counts[d.kind] += 1
+        if d.kind == "Sync":
+            tick = int(d.signals["Tick"])
+            rows.setdefault(tick, {})
+            continue
+        if tick is None or d.node_id not in pos:
+            continue
+        row = rows.setdefault(tick, {})
+        i = pos[d.node_id]
+        s = d.signals
+        if d.kind == "Meas":
+            row[("soc", i)], row[("load", i)] = s["SoC"], s["Load"]
+        elif d.kind == "Est":
+            row[("phat", i)], row[("ehat", i)] = s["PowerEstimate"], s["SocEstimate"]
+        elif d.kind == "Cmd":
+            row[("power", i)] = s["PowerSetpoint"]
+            row[("alive", i)] = True
+        elif d.kind == "Heartbeat" and s["MaxXi"] is not None:
+            row[("maxxi", i)] = s["MaxXi"]
+    # the Meas/Sync of a tick precede its replies; a tick without replies (the log was cut
+    # while it was under way) is dropped
+    ticks = sorted(k for k, row in rows.items() if any(key[0] == "alive" for key in row))
+    if not ticks:
+        raise LogFileError(f"{path}: the log holds no complete tick")
+    K = len(ticks)
+    arrays = {name: np.zeros((K, n)) for name in ("soc", "load", "phat", "ehat", "power", "maxxi")}
+    alive = np.zeros((K, n), dtype=bool)
+    last = {name: np.zeros(n) for name in ("soc", "load", "phat", "ehat")}
+    for r, k in enumerate(ticks):
+        row = rows[k]
+        for i in range(n):
+            for name in ("soc", "load", "phat", "ehat"):
+                value = row.get((name, i))
+                if value is not None:
+                    last[name][i] = value
+                arrays[name][r, i] = last[name][i]
+            arrays["power"][r, i] = row.get(("power", i)) or 0.0
+            arrays["maxxi"][r, i] = row.get(("maxxi", i), 0.0)
+            alive[r, i] = row.get(("alive", i), False)
+    period_h = scenario.timing.period_h
+    t = np.array(ticks, dtype=float) * period_h
+    est_p, est_e = make_pair(scenario.estimator, kind)
+    rho_p = np.array([est_p.funnel(x) for x in t])
+    rho_e = np.array([est_e.funnel(x) for x in t])
+    edges = [tuple(e) for e in scenario.edges]
+    m = len(edges)
+    xi_p = np.zeros((K, m))
+    xi_e = np.zeros((K, m))
+    # heartbeat MaxXi covers the heartbeat interval that ends at its tick
+    hb_cover = np.maximum.accumulate(arrays["maxxi"][::-1], axis=0)[::-1]
+    violations: list[Violation] = []
+    for e, (a, b) in enumerate(edges):
+        ia, ib = pos[a], pos[b]
+        on = alive[:, ia] & alive[:, ib]
+        hb = np.maximum(hb_cover[:, ia], hb_cover[:, ib])
+        for arr, rho, name in ((xi_p, rho_p, "phat"), (xi_e, rho_e, "ehat")):
+            sampled = np.abs(arrays[name][:, ia] - arrays[name][:, ib]) / rho
+            arr[:, e] = np.where(on, sampled, 0.0)
+        # the heartbeat does not say which channel: count it against both
+        xi_p[:, e] = np.where(on, np.maximum(xi_p[:, e], hb), 0.0)
+        xi_e[:, e] = np.where(on, np.maximum(xi_e[:, e], hb), 0.0)
+    for r in range(K):
+        for channel, arr in (("power", xi_p), ("soc", xi_e)):
+            for e in np.flatnonzero(arr[r] >= 1.0):
+                violations.append(Violation(float(t[r]), channel, edges[e], float(arr[r, e])))
+    trace = Trace(
+        kind=kind,
+        node_ids=list(ids),
+        edges=edges,
+        t=t,
+        soc=arrays["soc"],
+        power=arrays["power"],
+        load=arrays["load"],
+        phat=arrays["phat"],
+        ehat=arrays["ehat"],
+        alive=alive,
+        rho_power=rho_p,
+        rho_soc=rho_e,
+        xi_power=xi_p,
+        xi_soc=xi_e,
+        violations=violations,
+        mode="bus",
+    )
+    return LoggedRun(
+        scenario=scenario,
+        trace=trace,
+        truncated=reader.truncated,
+        problem=reader.problem,
+        frame_counts=counts,
+        drops=drops,
+        run_info=run_info,
+        frames=frames if keep_frames else None,
+    )
