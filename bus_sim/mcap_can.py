@@ -150,7 +150,8 @@ DEFAULT_CHANNEL = "can0"
 #: frames): large enough for zstd to compress well, small enough that a killed run loses little.
 DEFAULT_CHUNK_SIZE = 512 * 1024
 
-#: ... or once it is this many seconds (wall clock) old, so that slow topics reach the disk too.
+#: ... or once it is this many seconds (wall clock) old, so that slow topics reach the disk too
+#: (checked on each write: a chunk is closed by the first message after the deadline).
 DEFAULT_CHUNK_SECONDS = 1.0
 
 #: zstd level: 1 is both the fastest and, on CAN frames, about as small as level 3.
@@ -576,7 +577,7 @@ class McapLog:
             self._chunk_len += _MSG_HEADER_SIZE + size
             if self._chunk_len >= self._chunk_size:
                 self._finish_chunk()
-            elif not len(parts) & 0x7F and self._chunk_too_old():
+            elif self._chunk_too_old():
                 self._finish_chunk()
 
     def _add_message(self, channel_id: int, log_time: int, publish_time: int, payload: Any) -> None:
