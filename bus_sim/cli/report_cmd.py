@@ -1,0 +1,135 @@
+"""``bess-hil report INPUT -o DIR``: the paper's figures and the metrics table of a run.
+
+INPUT is either
+
+- an MCAP log of ``bess-hil run`` (read with :func:`bus_sim.log_trace.load_run`): the figures
+  show the bus run; when the scenario has ``compare`` estimators, the bus ran only one of them,
+  so the others are run here on the reference runner and labelled "(reference)"; or
+- a scenario file (``.toml``): every trace (the estimator and its comparators) comes from the
+  reference runner in ``--mode``.
+
+The summary (``DIR/index.md`` and ``DIR/index.html``) embeds every figure and holds the metrics
+table; its path is printed. A log cut short (a killed run) still gives a report of the part
+that was written; a warning on stderr and a note in the summary say so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from bms_node.errors import BessHilError, LogFileError
+
+#: File suffixes read as scenario files; anything else is read as a log.
+SCENARIO_SUFFIXES = (".toml",)
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "report",
+        help="figures like the paper's and the metrics of a run log or a scenario",
+        description="Write PNG figures like the paper's Section 5 (SoC and estimates, power and "
+        "estimates, consensus errors in the funnel, supply and demand, and for a scenario with "
+        "comparators the estimators side by side) and a Markdown/HTML summary with the metrics "
+        "table. INPUT is an MCAP log of 'bess-hil run' or a scenario file (.toml), which is "
+        "then run on the reference runner.",
+    )
+    parser.add_argument("input", metavar="INPUT", help="MCAP log of a run, or a scenario (.toml)")
+    parser.add_argument("-o", "--output", required=True, metavar="DIR", help="output directory")
+    parser.add_argument(
+        "--mode",
+        choices=("fixed", "continuous"),
+        default="fixed",
+        help="reference runner mode for a scenario input and for the comparators of a log "
+        "(default fixed: sample-and-hold at the communication period, the bus's pattern)",
+    )
+    parser.add_argument("--title", help="heading of the summary")
+    parser.set_defaults(func=run)
+
+
+def _reference(scenario, mode: str, kind: str | None = None):
+    from bus_sim.reference import DISCONTINUOUS_KINDS, simulate, simulate_all
+
+    try:
+        if kind is None:
+            return simulate_all(scenario, mode)
+        return simulate(scenario, "fixed" if kind in DISCONTINUOUS_KINDS else mode, kind)
+    except ValueError as exc:
+        raise BessHilError(f"{scenario.source}: {exc}") from exc
+
+
+def _from_scenario(path: str, mode: str) -> tuple[object, dict, list[str]]:
+    from hil_scenarios.loader import load_scenario
+
+    scenario = load_scenario(path)
+    for warning in scenario.warnings:
+        print(f"bess-hil: warning: {scenario.source}: {warning}", file=sys.stderr)
+    traces = _reference(scenario, mode)
+    notes = [f"all runs from the reference runner ({mode} mode), no CAN"]
+    return scenario, traces, notes
+
+
+def _from_log(path: str, mode: str) -> tuple[object, dict, list[str]]:
+    try:
+        from bus_sim.log_trace import load_run
+    except ImportError as exc:
+        raise LogFileError(f"{path}: reading run logs is not available ({exc})") from exc
+    if not Path(path).is_file():
+        raise LogFileError(f"{path}: no such file")
+    try:
+        logged = load_run(path)
+    except BessHilError:
+        raise
+    except (OSError, ValueError, KeyError, EOFError) as exc:
+        raise LogFileError(f"{path}: cannot read the log: {exc}") from exc
+    scenario, trace = logged.scenario, logged.trace
+    if trace.t.size < 2:
+        raise LogFileError(f"{path}: the log holds {trace.t.size} tick(s), nothing to report")
+    label = f"{trace.kind} (bus)"
+    traces = {label: trace}
+    notes = [f"{label}: CAN-in-the-loop run read from {path}"]
+    if logged.truncated:
+        note = f"log truncated: figures cover the run up to t = {float(trace.t[-1]):.4g} h"
+        print(f"bess-hil: warning: {path}: {note}", file=sys.stderr)
+        notes.append(note)
+    drops = {k: v for k, v in dict(logged.drops or {}).items() if v}
+    if drops:
+        notes.append(
+            "frames dropped on receipt: " + ", ".join(f"{k} {v}" for k, v in sorted(drops.items()))
+        )
+    compare = [k for k in scenario.estimator.compare if k != trace.kind]
+    for kind in dict.fromkeys(compare):
+        ref = _reference(scenario, mode, kind)
+        traces[f"{kind} (reference)"] = ref
+    if compare:
+        notes.append(
+            "the bus run ran one estimator; " + ", ".join(compare) + " are from the reference "
+            f"runner ({mode} mode, labelled 'reference')"
+        )
+    return scenario, traces, notes
+
+
+def run(args: argparse.Namespace) -> int:
+    from bus_sim.report import write_report
+
+    started = time.perf_counter()
+    source = args.input
+    if Path(source).suffix.lower() in SCENARIO_SUFFIXES:
+        scenario, traces, notes = _from_scenario(source, args.mode)
+    else:
+        scenario, traces, notes = _from_log(source, args.mode)
+    out_dir = Path(args.output)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise BessHilError(f"-o {out_dir}: exists and is not a directory")
+    try:
+        index = write_report(scenario, traces, out_dir, title=args.title, notes=notes)
+    except OSError as exc:
+        raise BessHilError(f"-o {out_dir}: cannot write the report: {exc}") from exc
+    elapsed = time.perf_counter() - started
+    print(
+        f"{scenario.name}: report of {', '.join(traces)} in {elapsed:.1f} s: "
+        f"{index} (also {index.with_suffix('.html')})"
+    )
+    return 0
