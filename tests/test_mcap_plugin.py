@@ -111,10 +111,8 @@ def test_channel_none_and_int_survive(tmp_path):
     write_mcap(tmp_path / "c.mcap", frames)
     back = list(McapReader(tmp_path / "c.mcap"))
     assert [m.channel for m in back] == [None, 3]
-    topics = {
-        ch.topic
-        for _, ch, _ in mcap_reader.make_reader(open(tmp_path / "c.mcap", "rb")).iter_messages()
-    }  # noqa: E501, SIM115
+    with open(tmp_path / "c.mcap", "rb") as f:
+        topics = {ch.topic for _, ch, _ in mcap_reader.make_reader(f).iter_messages()}
     assert topics == {"/can/can0", "/can/3"}
 
 
