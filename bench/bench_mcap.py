@@ -6,16 +6,17 @@ ratios MCAP/BLF. The frames look like a bess-hil bus capture: 8-byte classic fra
 Two payload kinds: ``random`` (8 random bytes: worst case for compression) and ``signals``
 (slowly varying signal values, as the nodes send).
 
-    python bench/bench_mcap.py [--frames 200000] [--repeat 3]
+    python bench/bench_mcap.py [--frames 200000] [--repeat 5]
 
-Each figure is the best of ``--repeat`` runs. Reading consumes every message (counted, then
-dropped) for both formats.
+Each figure is the best of ``--repeat`` rounds; a round runs every format once, in turn.
+Reading consumes every message (counted, then dropped) for both formats.
 """
 
 from __future__ import annotations
 
 import argparse
 import gc
+import math
 import os
 import random
 import struct
@@ -53,14 +54,11 @@ def make_frames(n: int, payload: str, seed: int = 1) -> list[can.Message]:
     return frames
 
 
-def best_of(repeat: int, func) -> float:
-    best = float("inf")
-    for _ in range(repeat):
-        gc.collect()
-        t0 = time.perf_counter()
-        func()
-        best = min(best, time.perf_counter() - t0)
-    return best
+def timed(func) -> float:
+    gc.collect()
+    t0 = time.perf_counter()
+    func()
+    return time.perf_counter() - t0
 
 
 def write_with(writer_factory, frames):
@@ -102,12 +100,18 @@ def bench(frames: list[can.Message], repeat: int, tmp: str, label: str) -> None:
                 (lambda p=path: McapReader(p)),
             )
         )
-    results = {}
-    for name, path, make_writer, make_reader in formats:
-        t_write = best_of(repeat, write_with(make_writer, frames))
-        size = os.path.getsize(path)
-        t_read = best_of(repeat, read_with(make_reader, n))
-        results[name] = (n / t_write, n / t_read, size / n)
+    # rounds alternate the formats, so that load from other processes hits all of them alike
+    best_write = dict.fromkeys((f[0] for f in formats), math.inf)
+    best_read = dict.fromkeys((f[0] for f in formats), math.inf)
+    sizes = {}
+    for _ in range(repeat):
+        for name, path, make_writer, make_reader in formats:
+            best_write[name] = min(best_write[name], timed(write_with(make_writer, frames)))
+            sizes[name] = os.path.getsize(path)
+            best_read[name] = min(best_read[name], timed(read_with(make_reader, n)))
+    results = {
+        name: (n / best_write[name], n / best_read[name], sizes[name] / n) for name in best_write
+    }
     print(f"\n{label}: {n} frames of 8 bytes")
     print(f"{'format':24} {'write fr/s':>12} {'read fr/s':>12} {'bytes/frame':>12}")
     for name, (w, r, b) in results.items():
@@ -121,7 +125,7 @@ def bench(frames: list[can.Message], repeat: int, tmp: str, label: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=200_000)
-    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--payload", choices=("random", "signals", "both"), default="both")
     args = parser.parse_args(argv)
     print(f"python {sys.version.split()[0]}, python-can {can.__version__}")

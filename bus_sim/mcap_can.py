@@ -66,6 +66,7 @@ import binascii
 import heapq
 import inspect
 import io
+import itertools
 import json
 import logging
 import math
@@ -1146,13 +1147,31 @@ def _parse_records(
     return in_order
 
 
-def _iter_messages(mf: _McapFile, bind: Callable[[_Channel], Any]) -> Iterator[Any]:
+def _iter_messages(
+    mf: _McapFile, bind: Callable[[_Channel], Any], on_end: Callable[[], None]
+) -> Iterator[Any]:
     """Decoded messages of an MCAP file in log-time order (file order among equal times).
 
     ``bind(channel)`` returns the decoder of a channel's messages (see :func:`_parse_records`)
     or ``None`` to skip them. Chunks are decoded in file order; their messages are merged by log
     time using the chunk start times of the first pass, so out-of-order chunks come out right.
+    ``on_end()`` runs once the messages are exhausted (or the iterator is discarded).
+    The messages are produced a chunk at a time and handed out by ``itertools.chain``.
     """
+    return itertools.chain.from_iterable(_iter_batches(mf, bind, on_end))
+
+
+def _iter_batches(
+    mf: _McapFile, bind: Callable[[_Channel], Any], on_end: Callable[[], None]
+) -> Iterator[list[Any]]:
+    """Lists of messages in log-time order, one per chunk (see :func:`_iter_messages`)."""
+    try:
+        yield from _iter_batches_of(mf, bind)
+    finally:
+        on_end()
+
+
+def _iter_batches_of(mf: _McapFile, bind: Callable[[_Channel], Any]) -> Iterator[list[Any]]:
     bounds = mf.chunk_bounds()
     heap: list[tuple[int, int, Any]] = []
     seq = 0
@@ -1169,22 +1188,25 @@ def _iter_messages(mf: _McapFile, bind: Callable[[_Channel], Any]) -> Iterator[A
                 objs = [objs[i] for i in order]
             bound = bounds[k] if k < len(bounds) else math.inf
             if not heap and (not times or times[-1] <= bound):
-                yield from objs
+                yield objs
             else:
                 for log_time, obj in zip(times, objs, strict=True):
                     heapq.heappush(heap, (log_time, seq, obj))
                     seq += 1
+                ready = []
                 while heap and heap[0][0] <= bound:
-                    yield heapq.heappop(heap)[2]
+                    ready.append(heapq.heappop(heap)[2])
+                yield ready
             if mf.damaged:
                 break
         elif opcode == OP_MESSAGE:  # a message outside chunks (unchunked files)
             times = []
             objs = []
             _parse_records(mf, _REC.pack(OP_MESSAGE, len(body)) + body, decoders, bind, times, objs)
+            ready = []
             while heap:
-                yield heapq.heappop(heap)[2]
-            yield from objs
+                ready.append(heapq.heappop(heap)[2])
+            yield ready + objs
         elif opcode == OP_CHANNEL:
             channel = mf.parse_channel(body)
             decoders[channel.id] = bind(channel)
@@ -1196,8 +1218,10 @@ def _iter_messages(mf: _McapFile, bind: Callable[[_Channel], Any]) -> Iterator[A
             profile, pos = _read_str(body, 0)
             library, _ = _read_str(body, pos)
             mf.header = (profile, library)
+    ready = []
     while heap:
-        yield heapq.heappop(heap)[2]
+        ready.append(heapq.heappop(heap)[2])
+    yield ready
 
 
 #: Decoded frame prefixes (the JSON text before ``,"timestamp":``) ->
@@ -1348,11 +1372,11 @@ class McapReader(MessageReader):
         return _FrameChannel(channel)
 
     def __iter__(self) -> Iterator[can.Message]:
-        try:
-            yield from _iter_messages(self._mcap, self._bind)
-        finally:
-            if self._mcap.truncated:
-                LOG.warning("%s: MCAP file is truncated (%s)", self.name, self._mcap.problem)
+        return _iter_messages(self._mcap, self._bind, self._at_end)
+
+    def _at_end(self) -> None:
+        if self._mcap.truncated:
+            LOG.warning("%s: MCAP file is truncated (%s)", self.name, self._mcap.problem)
         self.stop()
 
     def stop(self) -> None:
@@ -1385,9 +1409,9 @@ def iter_json(
 
         return decode
 
-    try:
-        yield from _iter_messages(mf, bind)
+    def at_end() -> None:
         if mf.truncated:
             LOG.warning("%s: MCAP file is truncated (%s)", mf.name, mf.problem)
-    finally:
         mf.close()
+
+    return _iter_messages(mf, bind, at_end)
