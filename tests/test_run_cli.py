@@ -1,0 +1,24 @@
+"""``bess-hil run``: the main job from the command line."""
+
+from __future__ import annotations
+
+from bus_sim.cli import main
+from bus_sim.log_trace import load_run
+from hil_scenarios import shipped
+
+
+def test_run_writes_log_prints_metrics_load_and_counts(tmp_path, capsys):
+    log = tmp_path / "c1.mcap"
+    assert main(["run", str(shipped("case1")), "-o", str(log), "--check", "-q"]) == 0
+    out = capsys.readouterr().out
+    assert "metrics from the log" in out and "all within paper bounds" in out
+    assert "bus load at 500 kbit/s" in out
+    assert "Sync 3601" in out and f"log: {log}" in out
+    assert load_run(str(log)).trace.t.size == 3601
+
+
+def test_run_refuses_a_non_mcap_output_and_a_bad_timeout(tmp_path, capsys):
+    assert main(["run", str(shipped("case1")), "-o", str(tmp_path / "x.csv")]) == 2
+    assert main(["run", str(shipped("case1")), "--timeout", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(line.startswith("bess-hil: error: ") for line in err)
