@@ -16,7 +16,8 @@ Figures of the first (main) trace, as the paper draws each case:
 
 Conventions: time in h, SoC as a fraction (unit "1"), proportional power in 1/h. A node that dies
 (``Trace.alive`` False) has its lines ended there, marked with an "x" and a dotted vertical line;
-funnel escapes (``Trace.violations``) are red markers on the |xi| panels and are counted in the
+funnel escapes (``Trace.violations``) shade their ticks red on the consensus panels, are red
+markers on the |xi| panels (up to :data:`MAX_ESCAPE_MARKERS` of them) and are counted in the
 titles. A power axis is clipped at 1.15 x the 99.5th percentile of |P_i| (or the largest load) so
 the end-of-discharge peaks of a comparator do not flatten the rest; the panel then says how high
 the peaks go.
@@ -31,6 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import html
+import math
 import sys
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
@@ -52,6 +54,8 @@ from hil_scenarios.model import Scenario  # noqa: E402
 DPI = 110
 #: Magnified window of the comparison figure (h); moved into the run when it ends earlier.
 ZOOM_WINDOW_H = (3.0, 3.25)
+#: Above this many funnel escapes on a channel they are shown as shaded spans only.
+MAX_ESCAPE_MARKERS = 300
 #: File names of the figures, in the order the summary shows them.
 FIGURES = {
     "soc": "soc.png",
@@ -178,12 +182,26 @@ def _zoom_window(t: np.ndarray) -> tuple[float, float]:
     return mid - width / 2, mid + width / 2
 
 
+def _decade_below(x: float) -> float:
+    """The power of ten at or below ``x`` (1e-6 at least): a symlog threshold on a tick."""
+    return 10.0 ** math.floor(math.log10(max(x, 1e-6)))
+
+
 def _has_funnel(rho: np.ndarray) -> bool:
     return rho.size > 0 and bool(np.isfinite(rho).all())
 
 
+def run_label(label: str, trace: Trace) -> str:
+    """``label`` with the trace's mode: "ppc (fixed)", "linear (reference, fixed)", "ppc (bus)"."""
+    if trace.mode in label:
+        return label
+    if label.endswith(")") and "(" in label:
+        return f"{label[:-1]}, {trace.mode})"
+    return f"{label} ({trace.mode})"
+
+
 def _title(scenario: Scenario, label: str, trace: Trace, what: str) -> str:
-    return f"{scenario.name}: {what} ({label}, {trace.mode})"
+    return f"{scenario.name}: {what}, {run_label(label, trace)}"
 
 
 def _save(fig: Figure, path: Path) -> Path:
@@ -324,13 +342,28 @@ def figure_consensus(scenario: Scenario, label: str, trace: Trace) -> Figure:
             top = min(max(1.1, 1.05 * peak), 3.0)
             hits = by_channel.get(name, [])
             if hits:
-                ax2.scatter(
-                    [v.t for v in hits],
-                    [min(v.value, top * 0.98) for v in hits],
-                    marker="x",
-                    color="red",
-                    s=30,
-                    zorder=5,
+                for a, b in _escape_spans(trace.t, [v.t for v in hits]):
+                    for axx in (ax, ax2):
+                        axx.axvspan(a, b, color="red", alpha=0.12, lw=0)
+                if len(hits) <= MAX_ESCAPE_MARKERS:
+                    ax2.scatter(
+                        [v.t for v in hits],
+                        [min(v.value, top * 0.98) for v in hits],
+                        marker="x",
+                        color="red",
+                        s=30,
+                        zorder=5,
+                    )
+            if peak > top:
+                ax2.text(
+                    0.99,
+                    0.97,
+                    f"off scale: max |xi| = {peak:.3g}",
+                    transform=ax2.transAxes,
+                    ha="right",
+                    va="top",
+                    fontsize="small",
+                    color="firebrick",
                 )
             ax2.set_ylim(0.0, top)
             ax2.set_ylabel("|xi_ij| (1)")
@@ -353,11 +386,30 @@ def figure_consensus(scenario: Scenario, label: str, trace: Trace) -> Figure:
     if rows == 2:
         handles += _style_handles(("|xi| = 1", {"color": "firebrick", "ls": "--", "lw": 1.2}))
         if trace.violations:
-            handles.append(Line2D([], [], color="red", marker="x", ls="", label="funnel escape"))
+            handles.append(
+                Line2D([], [], color="red", marker="x", ls="", label="funnel escape |xi| >= 1")
+            )
+            handles += _style_handles(
+                ("ticks with an escape", {"color": "red", "alpha": 0.25, "lw": 6})
+            )
     _legend_right(axes[0, 1], handles)
     suffix = "" if funnel else f" (no funnel: {trace.kind} estimator)"
     fig.suptitle(_title(scenario, label, trace, "consensus errors and funnel" + suffix))
     return fig
+
+
+def _escape_spans(t: np.ndarray, times: Sequence[float]) -> list[tuple[float, float]]:
+    """Merge the ticks with a funnel escape into (start, end) spans of consecutive ticks."""
+    ks = np.unique(np.clip(np.searchsorted(t, np.asarray(times), side="left"), 0, t.size - 1))
+    spans: list[tuple[float, float]] = []
+    start = prev = int(ks[0])
+    for k in ks[1:]:
+        if k > prev + 1:
+            spans.append((float(t[max(start - 1, 0)]), float(t[prev])))
+            start = int(k)
+        prev = int(k)
+    spans.append((float(t[max(start - 1, 0)]), float(t[prev])))
+    return spans
 
 
 def _mark_death_lines(axes: Sequence, trace: Trace) -> None:
@@ -374,8 +426,8 @@ def _supply_demand(trace: Trace) -> tuple[np.ndarray, np.ndarray]:
 
 def figure_supply_demand(scenario: Scenario, label: str, trace: Trace, metrics: Metrics) -> Figure:
     """Figure 4: sum P_i against sum D_i over the live nodes, and their difference."""
-    fig = _new_figure(9.0, 5.6)
-    ax, ax2 = fig.subplots(2, 1, sharex=True, height_ratios=(2, 1))
+    fig = _new_figure(9.0, 6.0)
+    ax, ax2 = fig.subplots(2, 1, sharex=True, height_ratios=(3, 2))
     supply, demand = _supply_demand(trace)
     ax.plot(trace.t, supply, color="tab:blue", lw=1.8, label="supply sum P_i (live)")
     ax.plot(trace.t, demand, color="k", lw=1.2, ls="--", label="demand sum D_i (live)")
@@ -387,7 +439,7 @@ def figure_supply_demand(scenario: Scenario, label: str, trace: Trace, metrics: 
     bound = metrics.bound_mismatch
     ax2.plot(trace.t, mismatch, color="tab:purple", lw=1.2, label="sum P_i - sum D_i")
     ax2.axhspan(-bound, bound, color="tab:green", alpha=0.12, lw=0, label=f"+-bound {bound:.3g}")
-    ax2.set_yscale("symlog", linthresh=max(bound / 4, 1e-6), linscale=1.5)
+    ax2.set_yscale("symlog", linthresh=_decade_below(bound / 4), linscale=2.0)
     ax2.set_ylabel("mismatch (1/h)")
     ax2.set_xlabel("time t (h)")
     ax2.set_xlim(trace.t[0], trace.t[-1])
@@ -456,7 +508,7 @@ def figure_comparison(
         _mark_deaths(ax_e, tr, soc, colours, label=False)
         for ax in (ax_p, ax_e):
             ax.axvspan(z0, z1, color="0.5", alpha=0.15, lw=0)
-        ax_p.set_title(f"{label} ({tr.mode})")
+        ax_p.set_title(run_label(label, tr))
         # magnified windows
         ax_pz.plot(tr.t[w], p1[w], color=colours[0], lw=1.2, marker=".", ms=2)
         ax_pz.plot(tr.t[w], phat1[w], color=colours[0], lw=1.0, ls="--")
@@ -478,7 +530,7 @@ def figure_comparison(
         ax_m.plot(tr.t, supply - demand, color="tab:purple", lw=1.0)
         bound = metrics[label].bound_mismatch
         ax_m.axhspan(-bound, bound, color="tab:green", alpha=0.12, lw=0)
-        ax_m.set_yscale("symlog", linthresh=max(bound_max / 8, 1e-6), linscale=1.5)
+        ax_m.set_yscale("symlog", linthresh=_decade_below(bound_max / 4), linscale=2.0)
         ax_m.set_xlabel("time t (h)")
         for ax in (ax_p, ax_e, ax_m):
             ax.set_xlim(tr.t[0], tr.t[-1])
@@ -642,6 +694,7 @@ def _write_html(
 
 __all__ = [
     "DPI",
+    "clip_trace",
     "FIGURES",
     "ZOOM_WINDOW_H",
     "figure_comparison",
@@ -651,3 +704,17 @@ __all__ = [
     "figure_supply_demand",
     "write_report",
 ]
+
+
+def clip_trace(trace: Trace, t_end: float) -> Trace:
+    """``trace`` up to and including ``t_end`` (h), e.g. to match a truncated log's span."""
+    keep = trace.t <= t_end + 1e-9
+    arrays = {
+        name: getattr(trace, name)[keep]
+        for name in (
+            "t", "soc", "power", "load", "phat", "ehat", "alive",
+            "rho_power", "rho_soc", "xi_power", "xi_soc",
+        )
+    }  # fmt: skip
+    violations = [v for v in trace.violations if v.t <= t_end + 1e-9]
+    return dataclasses.replace(trace, violations=violations, **arrays)

@@ -16,6 +16,8 @@ that was written; a warning on stderr and a note in the summary say so.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import logging
 import sys
 import time
 from pathlib import Path
@@ -71,15 +73,50 @@ def _from_scenario(path: str, mode: str) -> tuple[object, dict, list[str]]:
     return scenario, traces, notes
 
 
+class _DropTruncation(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "truncated" not in record.getMessage()
+
+
+@contextlib.contextmanager
+def _quiet_truncation_warning():
+    """Hold back the MCAP reader's own "truncated" log line: the report prints its own one."""
+    logger = logging.getLogger("bus_sim.mcap_can")
+    flt = _DropTruncation()
+    logger.addFilter(flt)
+    try:
+        yield
+    finally:
+        logger.removeFilter(flt)
+
+
+def _drop_partial_ticks(trace):
+    """Cut the last ticks of a cut-short log where fewer nodes answered than the tick before.
+
+    A killed run stops in the middle of a tick: some nodes' frames of that tick are in the log,
+    others not, which would read as nodes dying at the very end.
+    """
+    from bus_sim.report import clip_trace
+
+    live = trace.alive.sum(axis=1)
+    k = live.size - 1
+    while k > 1 and live[k] < live[k - 1]:
+        k -= 1
+    return trace if k == live.size - 1 else clip_trace(trace, float(trace.t[k]))
+
+
 def _from_log(path: str, mode: str) -> tuple[object, dict, list[str]]:
     try:
         from bus_sim.log_trace import load_run
     except ImportError as exc:
         raise LogFileError(f"{path}: reading run logs is not available ({exc})") from exc
+    from bus_sim.report import clip_trace
+
     if not Path(path).is_file():
         raise LogFileError(f"{path}: no such file")
     try:
-        logged = load_run(path)
+        with _quiet_truncation_warning():
+            logged = load_run(path)
     except BessHilError:
         raise
     except (OSError, ValueError, KeyError, EOFError) as exc:
@@ -91,7 +128,10 @@ def _from_log(path: str, mode: str) -> tuple[object, dict, list[str]]:
     traces = {label: trace}
     notes = [f"{label}: CAN-in-the-loop run read from {path}"]
     if logged.truncated:
-        note = f"log truncated: figures cover the run up to t = {float(trace.t[-1]):.4g} h"
+        trace = _drop_partial_ticks(trace)
+        traces = {label: trace}
+        why = f" ({logged.problem})" if getattr(logged, "problem", None) else ""
+        note = f"log truncated{why}: figures cover the run up to t = {float(trace.t[-1]):.4g} h"
         print(f"bess-hil: warning: {path}: {note}", file=sys.stderr)
         notes.append(note)
     drops = {k: v for k, v in dict(logged.drops or {}).items() if v}
@@ -102,6 +142,8 @@ def _from_log(path: str, mode: str) -> tuple[object, dict, list[str]]:
     compare = [k for k in scenario.estimator.compare if k != trace.kind]
     for kind in dict.fromkeys(compare):
         ref = _reference(scenario, mode, kind)
+        if logged.truncated:  # compare over the same span as the bus run
+            ref = clip_trace(ref, float(trace.t[-1]))
         traces[f"{kind} (reference)"] = ref
     if compare:
         notes.append(
