@@ -39,7 +39,13 @@ def _bare(n_nodes: int, n_ticks: int, heartbeat_ticks: int = 10) -> tuple[float,
         codec.encode(
             "Heartbeat",
             i,
-            {"NodeState": 5, "MaxXi": 0.5, "FunnelViolations": 0, "DroppedFrames": 0, "Neighbours": 2},
+            {
+                "NodeState": 5,
+                "MaxXi": 0.5,
+                "FunnelViolations": 0,
+                "DroppedFrames": 0,
+                "Neighbours": 2,
+            },
         )
         for i in ids
     ]

@@ -155,5 +155,7 @@ class Scenario:
 
     def neighbours(self, node_id: int) -> list[int]:
         """Node ids adjacent to ``node_id`` in the communication graph, sorted."""
-        out = [b for a, b in self.edges if a == node_id] + [a for a, b in self.edges if b == node_id]
+        out = [b for a, b in self.edges if a == node_id] + [
+            a for a, b in self.edges if b == node_id
+        ]
         return sorted(out)

@@ -122,7 +122,7 @@ def test_log_opens_with_mcap_reader_and_raw_frames_decode_with_plain_cantools(ca
         metadata = {m.name for m in reader.iter_metadata()}
         assert {"scenario", "versions", "run"} <= metadata
         decoded_topic = {}
-        for _schema, channel, message in reader.iter_messages(topics=["/signals/Est/2"]):
+        for _schema, _channel, message in reader.iter_messages(topics=["/signals/Est/2"]):
             rec = json.loads(message.data)
             decoded_topic[rec["tick"]] = rec
     db = cantools.database.load_file(str(dbc_path()))
@@ -150,9 +150,7 @@ def test_two_runs_give_identical_raw_frame_streams(case1_log, tmp_path):
     run_in_loop(load_scenario(shipped("case1")), str(again))
 
     def stream(p):
-        return [
-            (m.timestamp, m.arbitration_id, bytes(m.data), m.is_rx) for m in McapReader(str(p))
-        ]
+        return [(m.timestamp, m.arbitration_id, bytes(m.data), m.is_rx) for m in McapReader(str(p))]
 
     a, b = stream(path), stream(again)
     assert len(a) == len(b) > 40000
