@@ -4,11 +4,16 @@ The agent owns nothing but the loop: ``bus.recv`` -> ``node.on_frame`` -> ``bus.
 started and stopped by whoever runs it (the in-process runner, or ``bess-hil node``), and
 :meth:`NodeAgent.stop` joins the thread, so a stopped agent leaves no thread behind. The bus is
 closed by its owner.
+
+Fault injection hook: ``rx_filter(msg, node) -> bool`` is asked about every received frame the
+node listens to; False loses the frame before the node sees it (counted in
+:attr:`NodeAgent.rx_lost`), e.g. :class:`bus_sim.faults.RxLoss`.
 """
 
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 
 import can
 
@@ -18,8 +23,16 @@ from bms_node.node import BmsNode
 class NodeAgent:
     """Runs ``node`` on ``bus`` in a thread named ``bms-node-<id>``."""
 
-    def __init__(self, node: BmsNode, bus: can.BusABC, poll_s: float = 0.05) -> None:
+    def __init__(
+        self,
+        node: BmsNode,
+        bus: can.BusABC,
+        poll_s: float = 0.05,
+        rx_filter: Callable[[can.Message, BmsNode], bool] | None = None,
+    ) -> None:
         self.node = node
+        self.rx_filter = rx_filter
+        self.rx_lost = 0
         self.bus = bus
         self.poll_s = poll_s
         self.sent = 0
@@ -45,7 +58,7 @@ class NodeAgent:
         return self._thread is not None and self._thread.is_alive()
 
     def _run(self) -> None:
-        node, bus, wants = self.node, self.bus, self.node.wants
+        node, bus, wants, rx_filter = self.node, self.bus, self.node.wants, self.rx_filter
         try:
             while not self._stop.is_set():
                 msg = bus.recv(self.poll_s)
@@ -53,6 +66,9 @@ class NodeAgent:
                     continue
                 self.received += 1
                 if not wants(msg.arbitration_id):
+                    continue
+                if rx_filter is not None and not rx_filter(msg, node):
+                    self.rx_lost += 1
                     continue
                 for out in node.on_frame(msg):
                     bus.send(out)

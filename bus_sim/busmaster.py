@@ -19,7 +19,15 @@ of a scenario therefore give identical logs.
 Faults applied here: ``node_loss`` -- at the first tick at or after its time the node is
 stopped (``on_node_loss`` callback: the in-process runner stops its agent, the multi-process
 runner kills nothing but stops expecting it), it gets no Meas frames, supplies no power and its
-load leaves the network.
+load leaves the network. ``frame_loss`` -- see :mod:`bus_sim.faults`: Meas frames the
+simulator does not send (and, through the node agents' hook, frames a node does not receive).
+Every fault window is logged as a ``/sim/events`` event at its start (``phase`` "start") and
+its end ("end").
+
+Injection: ``inject(tick)`` may return extra frames (e.g. garbage) to send at the start of the
+tick, before its Meas frames; they are sent, checked, counted and logged like the simulator's
+own frames, so the canonical log order holds. Sending them first keeps the nodes' receive
+order deterministic: every node frame of the previous tick is queued before them.
 """
 
 from __future__ import annotations
@@ -36,6 +44,7 @@ import numpy as np
 from bms_node.codec import Codec, get_codec
 from bms_node.errors import DecodeError
 from bus_sim.busload import frame_bits
+from bus_sim.faults import MeasLoss
 from bus_sim.loads import LoadSet
 from bus_sim.plant import PlantParams, step_held
 from bus_sim.progress import Progress
@@ -53,6 +62,10 @@ class BusRunResult:
     timeouts: int = 0  # (tick, node) pairs whose Cmd did not arrive in time
     log_path: str | None = None
     interrupted: bool = False
+    meas_lost: int = 0  # Meas frames the simulator did not send (frame_loss)
+    injected: int = 0  # frames sent by the ``inject`` hook
+    node_drops: dict = field(default_factory=dict)  # node id -> Counter of its checker drops
+    node_lost: dict = field(default_factory=dict)  # node id -> frames lost on receive
 
 
 class LockstepMaster:
@@ -68,7 +81,10 @@ class LockstepMaster:
         reply_timeout_s: float = 5.0,
         on_node_loss: Callable[[int], None] | None = None,
         progress: Progress | None = None,
+        inject: Callable[[int], list[can.Message]] | None = None,
     ) -> None:
+        self.inject = inject
+        self.meas_loss = MeasLoss(scenario)
         self.scenario = scenario
         self.bus = bus
         self.log = log
@@ -114,13 +130,16 @@ class LockstepMaster:
                             self.on_node_loss(nid)
                         if self.log is not None:
                             self.log.event(t_h, "node_loss", nid)
+                self._fault_events(k, t_h)
                 load = self.loads(t_h)
-                own = [
+                own = list(self.inject(k)) if self.inject is not None else []
+                result.injected += len(own)
+                own += [
                     self.codec.encode(
                         "Meas", nid, {"SoC": float(soc[i]), "Load": float(load[i])}, counter=k
                     )
                     for i, nid in enumerate(self.ids)
-                    if alive[i]
+                    if alive[i] and not self.meas_loss.drop(t_h, nid)
                 ]
                 own.append(
                     self.codec.encode("Sync", None, {"Tick": k % 2**32, "PeriodMs": self.period_ms})
@@ -140,10 +159,26 @@ class LockstepMaster:
                     self.progress.update(t_h, result.frames)
         except KeyboardInterrupt:
             result.interrupted = True
+        result.meas_lost = self.meas_loss.lost
         result.wall_s = time.perf_counter() - started
         if self.progress is not None:
             self.progress.close(max(result.ticks - 1, 0) * self.dt_h, result.frames)
         return result
+
+    def _fault_events(self, k: int, t_h: float) -> None:
+        """Log the start and end of every fault window other than node_loss (logged above)."""
+        if self.log is None:
+            return
+        for f in self.scenario.faults:
+            if f.kind == "node_loss":
+                continue
+            k0 = math.ceil(f.t_start_h / self.dt_h - 1e-9)
+            k1 = None if f.t_end_h is None else math.ceil(f.t_end_h / self.dt_h - 1e-9)
+            detail = {str(key): value for key, value in f.params.items()}
+            if k == k0:
+                self.log.event(t_h, f.kind, f.node, phase="start", t_end_h=f.t_end_h, **detail)
+            if k == k1:
+                self.log.event(t_h, f.kind, f.node, phase="end", **detail)
 
     def _collect(self, tick: int, pending: set[int], result: BusRunResult) -> list[can.Message]:
         """Receive until every pending node's Cmd arrived (or the wall-time deadline)."""

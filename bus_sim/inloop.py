@@ -19,6 +19,7 @@ from bms_node.agent import NodeAgent
 from bms_node.errors import BusError, RunError
 from bms_node.node import BmsNode, NodeConfig
 from bus_sim.busmaster import BusRunResult, LockstepMaster
+from bus_sim.faults import RxLoss
 from bus_sim.progress import Progress
 from bus_sim.runlog import RunLog
 
@@ -40,6 +41,7 @@ def run_in_loop(
     progress: bool = False,
     bus_kwargs: dict[str, Any] | None = None,
     reply_timeout_s: float = 5.0,
+    inject=None,
 ) -> BusRunResult:
     """Run ``scenario`` through the bus; see the module docstring."""
     bus_kwargs = dict(bus_kwargs or {})
@@ -53,7 +55,12 @@ def run_in_loop(
         for nid in scenario.node_ids:
             bus = open_bus(interface, channel, **bus_kwargs)
             stack.callback(bus.shutdown)
-            agent = NodeAgent(BmsNode(NodeConfig.from_scenario(scenario, nid, kind)), bus)
+            rx_loss = RxLoss(scenario, nid)
+            agent = NodeAgent(
+                BmsNode(NodeConfig.from_scenario(scenario, nid, kind)),
+                bus,
+                rx_filter=rx_loss if rx_loss else None,
+            )
             agents[nid] = agent
             stack.callback(agent.stop)  # runs before its bus is shut down (LIFO)
         log = None
@@ -80,9 +87,14 @@ def run_in_loop(
             reply_timeout_s=reply_timeout_s,
             on_node_loss=lambda nid: agents[nid].stop(),
             progress=Progress(scenario.timing.duration_h, scenario.name) if progress else None,
+            inject=inject,
         )
         result = master.run()
         result.log_path = log_path
+        for nid, agent in agents.items():
+            agent.stop()  # joined before its counters are read
+            result.node_drops[nid] = agent.node.drops.copy()
+            result.node_lost[nid] = agent.rx_lost
         failed = {nid: a.error for nid, a in agents.items() if a.error is not None}
         if failed:
             nid, exc = next(iter(failed.items()))
