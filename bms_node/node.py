@@ -44,6 +44,7 @@ from bms_node.estimators import integrate_node
 ESTIMATE_LIMIT = 5.0
 MAX_XI_LIMIT = 4.094
 NMT_OPERATIONAL = 5
+NMT_BOOT_UP = 0
 #: Drop reason of a frame whose needed signal is "not available" (all-ones raw value).
 SNA_VALUE = "sna_value"
 
@@ -244,6 +245,25 @@ class BmsNode:
         )
         self.max_xi = max(self.max_xi, self.max_xi_since_heartbeat)
         return self._frames(tick, len(active))
+
+    def boot_frame(self) -> can.Message:
+        """CANopen-style boot-up announcement: a Heartbeat with NodeState BootUp (0).
+
+        Sent once by a node process when it starts, so the bus simulator knows it is there.
+        Its alive counter is 15, so the first operational heartbeat (counter 0) follows it.
+        """
+        return self.codec.encode(
+            "Heartbeat",
+            self.node_id,
+            {
+                "NodeState": NMT_BOOT_UP,
+                "MaxXi": None,
+                "FunnelViolations": 0,
+                "DroppedFrames": 0,
+                "Neighbours": 0,
+            },
+            counter=15,
+        )
 
     def _frames(self, tick: int, n_active: int) -> list[can.Message]:
         codec, nid = self.codec, self.node_id

@@ -106,6 +106,7 @@ class LockstepMaster:
             for nid, t in zip(self.ids, lost)
         }
         self._cmd_ids = {self.codec.frame_id("Cmd", nid): nid for nid in self.ids}
+        self._heartbeat_ids = {self.codec.frame_id("Heartbeat", nid) for nid in self.ids}
         self._bit_s = 1.0 / timing.bitrate
         self._frame_s = frame_bits(8) * self._bit_s
 
@@ -199,6 +200,19 @@ class LockstepMaster:
                 pending.discard(nid)
         return replies
 
+    def _is_boot_up(self, msg: can.Message) -> bool:
+        """A node process's boot-up announcement: not part of the run, neither logged nor counted.
+
+        (Node processes repeat it until their first Meas frame, so one may still arrive during
+        tick 0; in-process nodes send none, and both logs stay the same.)
+        """
+        if msg.arbitration_id not in self._heartbeat_ids:
+            return False
+        try:
+            return self.codec.decode(msg).signals["NodeState"] == 0
+        except DecodeError:
+            return False
+
     def _log_tick(
         self,
         tick: int,
@@ -208,7 +222,9 @@ class LockstepMaster:
         result: BusRunResult,
     ) -> dict[int, float]:
         """Decode, count, timestamp and log one tick's frames; returns the decoded set-points."""
-        replies = sorted(replies, key=lambda m: m.arbitration_id)  # stable: per-node order kept
+        replies = sorted(
+            (m for m in replies if not self._is_boot_up(m)), key=lambda m: m.arbitration_id
+        )  # stable: per-node order kept
         t_s = t_h * 3600.0
         commands: dict[int, float] = {}
         for idx, msg in enumerate(own + replies):

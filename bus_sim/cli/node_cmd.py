@@ -1,0 +1,71 @@
+"""``bess-hil node --node-id N SCENARIO``: one BESS management node as its own process.
+
+The node takes only its own part of the scenario (its id, its neighbours, its gains and
+limits), announces itself with a boot-up heartbeat, and answers every Sync until SIGINT or
+SIGTERM, then closes its bus and exits 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+from bms_node.errors import BessHilError
+from bus_sim.cli.busopts import add_bus_arguments, open_bus_from_args
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "node",
+        help="run one BESS management node on a CAN bus (its own process)",
+        description="Run one BESS management node until SIGINT/SIGTERM.",
+    )
+    parser.add_argument("scenario", help="scenario file (TOML)")
+    parser.add_argument("--node-id", type=int, required=True, help="CANopen node id of this node")
+    parser.add_argument("--estimator", choices=("ppc", "linear", "prescribed_time"))
+    add_bus_arguments(parser)
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from bms_node.agent import NodeAgent
+    from bms_node.node import BmsNode, NodeConfig
+    from hil_scenarios.loader import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    if args.node_id not in scenario.node_ids:
+        raise BessHilError(
+            f"--node-id {args.node_id}: not a node of {scenario.source} "
+            f"(nodes {', '.join(map(str, scenario.node_ids))})"
+        )
+    node = BmsNode(NodeConfig.from_scenario(scenario, args.node_id, args.estimator))
+    bus = open_bus_from_args(args)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    agent = NodeAgent(node, bus)
+    try:
+        agent.start()
+        # announce until the plant's first Meas frame arrives (the simulator may connect later);
+        # a late boot-up is ignored by the simulator
+        while node.soc is None and not stop.is_set() and agent.running:
+            bus.send(node.boot_frame())
+            stop.wait(0.5)
+        while not stop.wait(0.2):
+            if not agent.running:
+                break
+    finally:
+        agent.stop()
+        bus.shutdown()
+    if agent.error is not None:
+        print(f"bess-hil: node {args.node_id}: {agent.error}", file=sys.stderr)
+        return 1
+    drops = sum(node.drops.values())
+    print(
+        f"node {args.node_id}: {agent.received} frames received, {agent.sent} sent, "
+        f"{drops} dropped, {len(node.violations)} funnel violations",
+        file=sys.stderr,
+    )
+    return 0

@@ -1,0 +1,109 @@
+"""``bess-hil sim SCENARIO``: the bus simulator (plant and clock) as its own process, lockstep.
+
+Waits for the boot-up heartbeats of every node (``--startup-timeout``; the boot-ups are not
+logged, so the log equals an in-process run's), then runs the lockstep master with the MCAP log
+and prints the metrics computed from the log. SIGINT/SIGTERM end the run with a finished log.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+from pathlib import Path
+
+from bms_node.errors import RunError
+from bus_sim.cli.busopts import add_bus_arguments, bus_config, open_bus_from_args
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "sim",
+        help="run the bus simulator (plant, clock, MCAP log) against node processes",
+        description="Run the bus simulator in lockstep against nodes started with bess-hil node.",
+    )
+    parser.add_argument("scenario", help="scenario file (TOML)")
+    parser.add_argument("-o", "--output", default=None, help="MCAP log (default: runs/<name>.mcap)")
+    parser.add_argument("--startup-timeout", type=float, default=30.0, help="wait for nodes, s")
+    parser.add_argument("--timeout", type=float, default=5.0, help="lockstep reply timeout, s")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    add_bus_arguments(parser)
+    parser.set_defaults(func=run)
+
+
+def _wait_for_nodes(bus, codec, node_ids, timeout_s: float) -> None:
+    pending = set(node_ids)
+    deadline = time.monotonic() + timeout_s
+    while pending:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            raise RunError(
+                f"no boot-up heartbeat from node(s) {', '.join(map(str, sorted(pending)))} "
+                f"within {timeout_s:g} s"
+            )
+        msg = bus.recv(min(remaining, 0.5))
+        if msg is None:
+            continue
+        parsed = codec.parse_id(msg.arbitration_id)
+        if parsed and parsed[0] == "Heartbeat":
+            pending.discard(parsed[1])
+
+
+def run(args: argparse.Namespace) -> int:
+    from bms_node.codec import get_codec
+    from bus_sim.busmaster import LockstepMaster
+    from bus_sim.log_trace import load_run
+    from bus_sim.metrics import compute, format_table
+    from bus_sim.progress import Progress
+    from bus_sim.runlog import RunLog
+    from hil_scenarios.loader import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    out = Path(args.output) if args.output else Path("runs") / f"{scenario.name}.mcap"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    config = bus_config(args)
+    channel = str(config.get("channel", "can0"))
+    bus = open_bus_from_args(args)
+
+    def interrupt(*_):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
+    try:
+        codec = get_codec()
+        _wait_for_nodes(bus, codec, scenario.node_ids, args.startup_timeout)
+        with RunLog(
+            str(out),
+            scenario,
+            {
+                "interface": config.get("interface", ""),
+                "channel": channel,
+                "mode": "lockstep, processes",
+                "estimator": scenario.estimator.kind,
+                "period_s": scenario.timing.period_s,
+            },
+        ) as log:
+            master = LockstepMaster(
+                scenario,
+                bus,
+                log=log,
+                codec=codec,
+                channel="can0",
+                reply_timeout_s=args.timeout,
+                progress=None
+                if args.quiet
+                else Progress(scenario.timing.duration_h, scenario.name),
+            )
+            result = master.run()
+    finally:
+        bus.shutdown()
+    logged = load_run(str(out))
+    print(
+        f"{scenario.name}: {result.ticks} ticks in {result.wall_s:.2f} s wall, {result.frames} frames"
+    )
+    print(format_table([compute(logged.trace, logged.scenario)]))
+    if result.timeouts:
+        print(f"lockstep timeouts: {result.timeouts}", file=sys.stderr)
+    print(f"log: {out}")
+    return 130 if result.interrupted else 0
