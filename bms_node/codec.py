@@ -83,6 +83,7 @@ class DropReason(str, enum.Enum):
     BAD_CRC = "bad_crc"  # E2E CRC mismatch
     REPEATED_COUNTER = "repeated_counter"  # same alive counter as the last accepted frame
     STALE_COUNTER = "stale_counter"  # counter jumped by more than max_delta (mod 16)
+    BAD_SYNC = "bad_sync"  # Sync out of sequence: tick not ahead by 0..16, or period changed
 
     def __str__(self) -> str:
         return self.value
@@ -443,8 +444,11 @@ class FrameChecker:
     tolerated) is dropped as ``stale_counter``, and its counter becomes the new reference, so
     the sender is accepted again from its next frame on (in the manner of the AUTOSAR E2E
     resynchronisation; a rebooted node costs one dropped frame). The first frame of a
-    sender is always accepted. Sync frames carry no counter and are only checked for id and
-    length. Every drop is counted by reason in :attr:`drops`.
+    sender is always accepted. Sync frames carry no counter or CRC; they are checked for id and
+    length and for sequence: after the first accepted Sync, one whose tick is not 0..16 ahead
+    of the last accepted one (mod 2**32) or whose period differs is dropped as ``bad_sync``
+    (without this, any 8-byte frame on id 0x080 would move a node's clock). Every drop is
+    counted by reason in :attr:`drops`.
     """
 
     def __init__(self, codec: Codec, max_delta: int = 3) -> None:
@@ -455,11 +459,15 @@ class FrameChecker:
         self.drops: Counter[str] = Counter()
         self.accepted = 0
         self._last: dict[tuple[str, int], int] = {}
+        self._sync: tuple[int, int] | None = None  # (tick, period) of the last accepted Sync
 
     def reset(self, kind: str | None = None, node_id: int | None = None) -> None:
         """Forget the counters (all, or of one sender, e.g. after it left the bus)."""
         if kind is None:
             self._last.clear()
+            self._sync = None
+        elif kind == "Sync":
+            self._sync = None
         else:
             self._last.pop((kind, node_id), None)
 
@@ -492,6 +500,19 @@ class FrameChecker:
                         f"{d.counter} (more than {self.max_delta})",
                     )
             self._last[key] = d.counter
+        elif d.kind == "Sync":
+            tick, period = int(d.signals["Tick"]), d.signals["PeriodMs"]
+            if self._sync is not None:
+                last_tick, last_period = self._sync
+                if (tick - last_tick) % 2**32 > 16 or period != last_period:
+                    self.drops[DropReason.BAD_SYNC.value] += 1
+                    raise DecodeError(
+                        d.frame_id,
+                        DropReason.BAD_SYNC.value,
+                        f"Sync tick {tick} period {period} after tick {last_tick} "
+                        f"period {last_period}",
+                    )
+            self._sync = (tick, period)
         self.accepted += 1
         return d
 

@@ -59,17 +59,27 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
     counts: Counter = Counter()
     drops: Counter = Counter()
     tick = None
+    period_ms = int(round(scenario.timing.period_s * 1000))
     for msg in frames:
         try:
             d = codec.decode(msg)
         except DecodeError as exc:
             drops[exc.kind] += 1
             continue
-        counts[d.kind] += 1
         if d.kind == "Sync":
-            tick = int(d.signals["Tick"])
+            # the receivers' sequence rule (FrameChecker): an injected frame on the Sync id
+            # with a tick out of sequence or another period is not a tick
+            new = int(d.signals["Tick"])
+            if d.signals["PeriodMs"] != period_ms or (
+                tick is not None and not 0 <= new - tick <= 16
+            ):
+                drops["bad_sync"] += 1
+                continue
+            counts[d.kind] += 1
+            tick = new
             rows.setdefault(tick, {})
             continue
+        counts[d.kind] += 1
         if tick is None or d.node_id not in pos:
             continue
         row = rows.setdefault(tick, {})

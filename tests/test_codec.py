@@ -262,6 +262,7 @@ def test_drop_reason_strings():
         "bad_crc",
         "repeated_counter",
         "stale_counter",
+        "bad_sync",
     ]
 
 

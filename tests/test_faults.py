@@ -4,6 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import can
+import numpy as np
+
+from bms_node.codec import get_codec
+from bms_node.errors import DecodeError
 from bus_sim.inloop import run_in_loop
 from bus_sim.log_trace import load_run
 from bus_sim.mcap_can import iter_json
@@ -40,3 +45,101 @@ def test_random_frame_loss_5_percent_holds_the_funnel(tmp_path):
     assert [(e["kind"], e["detail"]["phase"], e["detail"]["rate"]) for e in events] == [
         ("frame_loss", "start", 0.05)
     ]
+
+
+N_GARBAGE = 20_000
+
+
+def _garbage_schedule(n_ticks: int, seed: int = 11) -> dict[int, list[can.Message]]:
+    """N_GARBAGE random frames: ids 0x080..0x77F, DLC 0..8, random data, spread over ticks."""
+    rng = np.random.default_rng(seed)
+    ticks = np.sort(rng.integers(1, n_ticks + 1, N_GARBAGE))
+    ids = rng.integers(0x080, 0x780, N_GARBAGE)
+    dlcs = rng.integers(0, 9, N_GARBAGE)
+    data = rng.integers(0, 256, (N_GARBAGE, 8), dtype=np.uint8)
+    out: dict[int, list[can.Message]] = {}
+    for k, fid, dlc, row in zip(ticks, ids, dlcs, data):
+        out.setdefault(int(k), []).append(
+            can.Message(arbitration_id=int(fid), data=bytes(row[:dlc]), is_extended_id=False)
+        )
+    return out
+
+
+def test_garbage_frames_are_dropped_and_case1_holds(tmp_path):
+    scenario = load_scenario(shipped("case1"))
+    schedule = _garbage_schedule(scenario.timing.n_ticks)
+    codec = get_codec()
+    # the frames each node listens to (and so checks): Sync, its Meas, its neighbours' Est
+    wanted = {
+        nid: {codec.frame_id("Sync"), codec.frame_id("Meas", nid)}
+        | {codec.frame_id("Est", j) for j in scenario.neighbours(nid)}
+        for nid in scenario.node_ids
+    }
+    garbage = [m for frames in schedule.values() for m in frames]
+    reaching = {nid: sum(m.arbitration_id in ids for m in garbage) for nid, ids in wanted.items()}
+    # Residual: a garbage frame is accepted only if it is 8 bytes on a listened id, not Sync
+    # (whose sequence rule passes a random tick with probability 16 / 2**32), its CRC-8 matches
+    # (1/256) and its alive counter is 1..3 ahead (3/16): about 7.3e-4 per such frame.
+    sync_id = codec.frame_id("Sync")
+    exposed = sum(
+        len(m.data) == 8 and m.arbitration_id != sync_id and m.arbitration_id in wanted[nid]
+        for m in garbage
+        for nid in wanted
+    )
+    residual = exposed / 256 * 3 / 16
+    assert residual < 0.1  # expected accepted garbage frames in this run, all nodes together
+
+    log = tmp_path / "garbage.mcap"
+    result = run_in_loop(scenario, str(log), inject=lambda k: schedule.get(k, []))
+    assert result.injected == N_GARBAGE and result.timeouts == 0
+    # The simulator checks every frame it sends. A garbage frame passes the decoder only when
+    # it is 8 bytes on one of the DBC's ids with a matching CRC-8 (1/256; Sync: in sequence);
+    # such a frame on a sender it has not heard before (node-IDs 5..127) passes the counter
+    # check as that sender's first frame. Expected: 1/256 of the 8-byte garbage on DBC ids.
+    decodable = []
+    for m in garbage:
+        if m.arbitration_id == sync_id:
+            continue  # any 8 bytes decode as Sync: the sequence rule drops them (bad_sync)
+        try:
+            decodable.append(codec.decode(m))
+        except DecodeError:
+            pass
+    dbc_ids = [m for m in garbage if len(m.data) == 8 and codec.parse_id(m.arbitration_id)]
+    assert len(decodable) <= 3 * len(dbc_ids) / 256 + 3  # measured: 3 of 596 (2.3 expected)
+    # none of them is on an id a node of the scenario listens to
+    assert not any(d.frame_id in ids for d in decodable for ids in wanted.values())
+    assert sum(result.drops.values()) == N_GARBAGE - len(decodable), result.drops
+    assert set(result.drops) <= {"unknown_id", "wrong_length", "bad_crc", "bad_sync"}
+    # every garbage frame that reached a node's checker is dropped there, by reason
+    for nid in scenario.node_ids:
+        assert sum(result.node_drops[nid].values()) == reaching[nid], (nid, result.node_drops)
+    logged = load_run(str(log), keep_frames=True)
+    assert sum(logged.drops.values()) == N_GARBAGE - len(decodable)
+    # lockstep determinism holds with the garbage: a second run logs the same frames
+    again = tmp_path / "garbage2.mcap"
+    run_in_loop(scenario, str(again), inject=lambda k: schedule.get(k, []))
+    frames2 = load_run(str(again), keep_frames=True).frames
+    key = [(f.timestamp, f.arbitration_id, bytes(f.data)) for f in logged.frames]
+    assert key == [(f.timestamp, f.arbitration_id, bytes(f.data)) for f in frames2]
+    m = compute(logged.trace, logged.scenario)
+    assert m.funnel_held and m.violations == 0
+    assert all(m.within_bounds.values()), m.within_bounds
+
+
+def test_sync_sequence_rule():
+    codec = get_codec()
+    rx = codec.checker()
+
+    def sync(tick, period=10_000):
+        return codec.encode("Sync", None, {"Tick": tick, "PeriodMs": period})
+
+    assert rx.receive(sync(100)) is not None  # the first Sync sets the reference
+    assert rx.receive(sync(100)) is not None  # repeated tick: not a fault
+    assert rx.receive(sync(116)) is not None  # up to 16 ticks ahead
+    assert rx.receive(sync(99)) is None  # backwards
+    assert rx.receive(sync(133)) is None  # 17 ahead
+    assert rx.receive(sync(117, period=5_000)) is None  # another period
+    assert rx.receive(sync(117)) is not None
+    assert rx.drops == {"bad_sync": 3}
+    rx.reset()
+    assert rx.receive(sync(5)) is not None  # a reset (reboot) takes any tick
