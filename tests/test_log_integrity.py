@@ -1,0 +1,80 @@
+"""Log integrity of ``bess-hil run`` (issue 7): Ctrl-C finishes the MCAP file; SIGKILL leaves
+it readable up to its last finished chunk, and ``bess-hil report`` works on it with a warning.
+
+The runs are Case 4 (12 nodes, several seconds of wall time), and the signal comes once the log
+holds 64 kB of finished chunks (chunks close every second of wall time), so it lands mid-run.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+from bus_sim.log_trace import load_run
+from hil_scenarios import shipped
+
+
+def _start(log) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "bus_sim", "run", str(shipped("case4")), "-o", str(log), "-q"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def _wait_for_chunks(log, proc, min_bytes=64_000, timeout_s=20.0):
+    """Until the log holds a few finished chunks (chunks close every second of wall time)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        if log.exists() and log.stat().st_size >= min_bytes:
+            time.sleep(0.5)
+            return
+        time.sleep(0.1)
+    raise AssertionError("the run wrote no chunk in time")
+
+
+def test_ctrl_c_finishes_the_log(tmp_path):
+    log = tmp_path / "int.mcap"
+    proc = _start(log)
+    try:
+        _wait_for_chunks(log, proc)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    assert "[interrupted]" in out
+    logged = load_run(str(log))
+    assert not logged.truncated
+    n_ticks = logged.scenario.timing.n_ticks + 1
+    assert 0 < logged.trace.t.size < n_ticks
+
+
+def test_sigkill_leaves_a_readable_log_and_report_warns(tmp_path):
+    log = tmp_path / "kill.mcap"
+    proc = _start(log)
+    try:
+        _wait_for_chunks(log, proc)
+        proc.kill()
+        proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == -signal.SIGKILL
+    logged = load_run(str(log))
+    assert logged.truncated
+    assert 0 < logged.trace.t.size < logged.scenario.timing.n_ticks + 1
+    report = subprocess.run(
+        [sys.executable, "-m", "bus_sim", "report", str(log), "-o", str(tmp_path / "rep")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert report.returncode == 0, report.stderr
+    assert "Traceback" not in report.stderr
+    warnings = [line for line in report.stderr.splitlines() if "warning" in line]
+    assert any("truncated" in line for line in warnings), report.stderr
+    assert any((tmp_path / "rep").iterdir())
