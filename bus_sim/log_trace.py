@@ -45,6 +45,8 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
     reader = McapReader(path)
     frames = list(reader)
     meta = reader.metadata
+    if "scenario" not in meta and reader.truncated:
+        raise LogFileError(f"{path}: truncated ({reader.problem}) before its metadata records")
     if "scenario" not in meta:
         raise LogFileError(f"{path}: not a bess-hil run log (no 'scenario' metadata record)")
     scen_meta = meta["scenario"]

@@ -19,7 +19,9 @@ Choices (documented for the command line too):
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import logging
 import os
 import sys
 import time
@@ -91,6 +93,28 @@ def open_log(path: str | os.PathLike[str]) -> Any:
         raise LogFileError(f"{name}: cannot read: {_one_line(exc)}") from None
     except Exception as exc:  # noqa: BLE001 - any reader failure is a bad log file
         raise LogFileError(f"{name}: cannot read: {_one_line(exc)}") from None
+
+
+class _DropTruncation(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "truncated" not in record.getMessage()
+
+
+@contextlib.contextmanager
+def quiet_truncation() -> Iterator[None]:
+    """Hold back the MCAP reader's own "truncated" log line (the commands print their own)."""
+    logger = logging.getLogger("bus_sim.mcap_can")
+    flt = _DropTruncation()
+    logger.addFilter(flt)
+    try:
+        yield
+    finally:
+        logger.removeFilter(flt)
+
+
+def no_frames_error(path: str, problem: str | None) -> LogFileError:
+    """The one-line error for a log cut before its first frame."""
+    return LogFileError(f"{path}: truncated ({problem or 'no footer'}) before its first frame")
 
 
 def _one_line(exc: BaseException) -> str:

@@ -75,7 +75,11 @@ def export(
         raise LogFileError(f"{out}: output is the input log")
     status = rp.ReplayResult()
     frames = rp.iter_log(log, status)  # opens (and checks) the input first
-    first = next(frames, None)
+    with rp.quiet_truncation():
+        first = next(frames, None)
+    if first is None and status.truncated:
+        frames.close()
+        raise rp.no_frames_error(log, status.problem)
     writer = open_writer(out)
     count = 0
     try:

@@ -90,22 +90,25 @@ def run(args: argparse.Namespace) -> int:
             bus = rp.open_bus(args.interface, args.channel, args.bitrate)
             buses.append(bus)
             target = bus
-        result = rp.replay(
-            target,
-            args.log,
-            speed=speed if speed is not None else 1.0,
-            max_speed=speed is None,
-            loops=loops,
-            id_filters=filters,
-            start=args.start,
-            stop=args.stop,
-            error_frames=args.error_frames,
-            progress=progress,
-            progress_interval=1.0,
-        )
+        with rp.quiet_truncation():
+            result = rp.replay(
+                target,
+                args.log,
+                speed=speed if speed is not None else 1.0,
+                max_speed=speed is None,
+                loops=loops,
+                id_filters=filters,
+                start=args.start,
+                stop=args.stop,
+                error_frames=args.error_frames,
+                progress=progress,
+                progress_interval=1.0,
+            )
     finally:
         for bus in buses:
             bus.shutdown()
+    if result.truncated and result.frames_sent + result.frames_skipped == 0:
+        raise rp.no_frames_error(args.log, result.problem)
     if not args.quiet:
         loops_text = f", {result.loops_done} loops" if result.loops_done > 1 else ""
         print(
