@@ -52,12 +52,19 @@ class ConsensusEstimator(ABC):
         """The sub-step count this estimator integrates a tick with."""
         return self.substeps or default
 
-    @abstractmethod
-    def coupling(self, t: float, diff: np.ndarray) -> np.ndarray:
-        """Edge term ``c(t, xhat_i - xhat_j)`` for each directed edge, in estimate units per hour."""
+    #: True for estimators with a performance funnel rho(t) (PPC).
+    has_funnel = False
 
     @abstractmethod
-    def coupling_one(self, t: float, diff: float) -> float:
+    def coupling(self, t: float, diff: np.ndarray, rho: np.ndarray | None = None) -> np.ndarray:
+        """Edge term ``c(t, xhat_i - xhat_j)`` for each directed edge, in estimate units per hour.
+
+        ``rho``: per-edge funnel widths to use instead of ``funnel(t)`` (a re-opened funnel,
+        see :func:`reopen_escaped`); ignored by estimators without a funnel.
+        """
+
+    @abstractmethod
+    def coupling_one(self, t: float, diff: float, rho: float | None = None) -> float:
         """:meth:`coupling` for one edge, in plain floats: the single node's fast path.
 
         A node has a handful of neighbours, where numpy's per-call overhead dominates; the two
@@ -115,18 +122,22 @@ class PPCEstimator(ConsensusEstimator):
     kind: str = "ppc"
     substeps: int = 0
 
+    has_funnel = True
+
     def funnel(self, t: float) -> float:
         return (self.rho0 - self.rho_inf) * math.exp(
             -self.lam * max(t - self.t0, 0.0)
         ) + self.rho_inf
 
-    def coupling(self, t: float, diff: np.ndarray) -> np.ndarray:
-        rho = self.funnel(t)
+    def coupling(self, t: float, diff: np.ndarray, rho: np.ndarray | None = None) -> np.ndarray:
+        if rho is None:
+            rho = self.funnel(t)
         xi = np.clip(diff / rho, -XI_SATURATION, XI_SATURATION)
         return (self.k / rho) * np.arctanh(xi) / (1.0 - xi * xi)
 
-    def coupling_one(self, t: float, diff: float) -> float:
-        rho = self.funnel(t)
+    def coupling_one(self, t: float, diff: float, rho: float | None = None) -> float:
+        if rho is None:
+            rho = self.funnel(t)
         xi = min(max(diff / rho, -XI_SATURATION), XI_SATURATION)
         return (self.k / rho) * math.atanh(xi) / (1.0 - xi * xi)
 
@@ -140,10 +151,10 @@ class LinearEstimator(ConsensusEstimator):
     kind: str = "linear"
     substeps: int = 0
 
-    def coupling(self, t: float, diff: np.ndarray) -> np.ndarray:
+    def coupling(self, t: float, diff: np.ndarray, rho: np.ndarray | None = None) -> np.ndarray:
         return self.k * diff
 
-    def coupling_one(self, t: float, diff: float) -> float:
+    def coupling_one(self, t: float, diff: float, rho: float | None = None) -> float:
         return self.k * diff
 
 
@@ -176,10 +187,10 @@ class PrescribedTimeEstimator(ConsensusEstimator):
             return self.mu_max
         return min((self.t_p / (self.t_p - t)) ** self.h, self.mu_max)
 
-    def coupling(self, t: float, diff: np.ndarray) -> np.ndarray:
+    def coupling(self, t: float, diff: np.ndarray, rho: np.ndarray | None = None) -> np.ndarray:
         return self.gain(t) * (self.alpha * diff + self.beta * np.sign(diff))
 
-    def coupling_one(self, t: float, diff: float) -> float:
+    def coupling_one(self, t: float, diff: float, rho: float | None = None) -> float:
         sign = math.copysign(1.0, diff) if diff else 0.0
         return self.gain(t) * (self.alpha * diff + self.beta * sign)
 
@@ -188,6 +199,36 @@ def funnel_escapes(estimator: ConsensusEstimator, t: float, diff: np.ndarray) ->
     """Indices of the edges whose modulated error is outside the funnel (``|xi| >= 1``)."""
     xi = estimator.modulated_error(t, diff)
     return np.flatnonzero(np.abs(xi) >= 1.0)
+
+
+#: A re-opened funnel puts the escaped edge's modulated error back at this |xi|.
+XI_REOPEN = 0.9
+
+
+def reopen_escaped(
+    estimator: ConsensusEstimator,
+    t: float,
+    diff: np.ndarray,
+    extra: np.ndarray,
+    t_open: np.ndarray,
+) -> np.ndarray:
+    """The response to a funnel escape: re-open the funnel of the escaped edges (in place).
+
+    Each directed edge may carry a widening ``extra * exp(-lambda (t - t_open))`` on top of
+    rho(t). An edge whose |diff| at ``t`` is at or beyond its (widened) funnel gets
+    ``extra = |diff| / XI_REOPEN - rho(t)`` and ``t_open = t``: its coupling sees |xi| = 0.9
+    again, and the widening decays at the paper's rate lambda back to rho(t). The escape itself
+    is still measured against the paper's rho(t) and reported. Returns the escaped edges' mask.
+    """
+    if not estimator.has_funnel:
+        return np.zeros(diff.shape, dtype=bool)
+    base = estimator.funnel(t)
+    rho = base + extra * np.exp(-estimator.lam * (t - t_open))
+    escaped = np.abs(diff) >= rho
+    if escaped.any():
+        extra[escaped] = np.abs(diff[escaped]) / XI_REOPEN - base
+        t_open[escaped] = t
+    return escaped
 
 
 def integrate_held(
@@ -199,6 +240,7 @@ def integrate_held(
     neighbour_xhat: np.ndarray,
     owner: np.ndarray,
     substeps: int,
+    widening: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Advance z over one tick [t0, t0 + dt] (hours) with inputs held (zero-order hold).
 
@@ -206,18 +248,27 @@ def integrate_held(
     at their last received values for the whole tick; the node integrates its own z in
     ``substeps`` explicit-Euler sub-steps (DESIGN.md: the integration step is not the
     communication period). Returns the new z and, per directed edge, the largest ``|xi|`` seen
-    at the sub-step points (zeros for estimators without a funnel).
+    at the sub-step points against the paper's funnel rho(t) (zeros without a funnel).
+
+    ``widening``: per-edge ``(extra, t_open)`` arrays of re-opened funnels, updated in place by
+    :func:`reopen_escaped` at the start of the tick; ``None`` keeps the bare funnel (escapes
+    then only meet the saturation of xi).
     """
     h = dt / substeps
     z = np.array(z, dtype=float)
     worst = np.zeros(owner.shape[0])
+    widen = widening is not None and estimator.has_funnel
+    if widen:
+        extra, t_open = widening
+        reopen_escaped(estimator, t0, (z + x_held)[owner] - neighbour_xhat, extra, t_open)
     t = t0
     for _ in range(substeps):
         xhat = z + x_held
         diff = xhat[owner] - neighbour_xhat
         xi = np.abs(estimator.modulated_error(t, diff))
         np.maximum(worst, xi, out=worst)
-        flow = estimator.coupling(t, diff)
+        rho = estimator.funnel(t) + extra * np.exp(-estimator.lam * (t - t_open)) if widen else None
+        flow = estimator.coupling(t, diff, rho)
         z = z + h * (-estimator.k_r * z - np.bincount(owner, weights=flow, minlength=z.shape[0]))
         t += h
     return z, worst
@@ -231,6 +282,7 @@ def integrate_node(
     x_held: float,
     neighbour_xhat: list[float],
     substeps: int,
+    widening: tuple[list[float], list[float]] | None = None,
 ) -> tuple[float, list[float]]:
     """:func:`integrate_held` for one node, in plain floats (the node's per-tick work).
 
@@ -243,6 +295,16 @@ def integrate_node(
     coupling_one = estimator.coupling_one
     funnel = estimator.funnel
     worst = [0.0] * len(neighbour_xhat)
+    widen = widening is not None and estimator.has_funnel
+    if widen:
+        extra, t_open = widening
+        base0 = funnel(t0)
+        lam = estimator.lam
+        for idx, other in enumerate(neighbour_xhat):
+            diff = abs(z + x_held - other)
+            if diff >= base0 + extra[idx] * math.exp(-lam * (t0 - t_open[idx])):
+                extra[idx] = diff / XI_REOPEN - base0
+                t_open[idx] = t0
     t = t0
     for _ in range(substeps):
         xhat = z + x_held
@@ -253,7 +315,11 @@ def integrate_node(
             xi = abs(diff) / rho
             if xi > worst[idx]:
                 worst[idx] = xi
-            total += coupling_one(t, diff)
+            if widen:
+                edge_rho = rho + extra[idx] * math.exp(-lam * (t - t_open[idx]))
+                total += coupling_one(t, diff, edge_rho)
+            else:
+                total += coupling_one(t, diff)
         z = z + h * (-k_r * z - total)
         t += h
     return z, worst

@@ -90,6 +90,9 @@ class _Neighbour:
     tick: int | None = None  # tick during which its last Est frame arrived
     live: bool = False
     ever_live: bool = False
+    # re-opened funnel of the edge to this neighbour, per channel: (extra, t_open)
+    widen_power: tuple[float, float] = (0.0, 0.0)
+    widen_soc: tuple[float, float] = (0.0, 0.0)
 
 
 @dataclass
@@ -142,6 +145,7 @@ class BmsNode:
         self.checker.reset()
         for nb in self.neighbours.values():
             nb.tick, nb.live, nb.ever_live = None, False, False
+            nb.widen_power = nb.widen_soc = (0.0, 0.0)
 
     @property
     def drops(self) -> Counter[str]:
@@ -201,6 +205,9 @@ class BmsNode:
         if self.last_tick is not None and tick > self.last_tick:
             dt = (tick - self.last_tick) * period_h
             t_prev = self.last_tick * period_h
+            reopen = getattr(self.config.estimator, "on_escape", "reopen") == "reopen"
+            wp = ([nb.widen_power[0] for nb in active], [nb.widen_power[1] for nb in active])
+            we = ([nb.widen_soc[0] for nb in active], [nb.widen_soc[1] for nb in active])
             z_p, worst_p = integrate_node(
                 self.est_power,
                 t_prev,
@@ -209,6 +216,7 @@ class BmsNode:
                 self.x_prev_power,
                 [nb.power for nb in active],
                 self.sub_power,
+                wp if reopen else None,
             )
             z_e, worst_e = integrate_node(
                 self.est_soc,
@@ -218,7 +226,11 @@ class BmsNode:
                 self.x_prev_soc,
                 [nb.soc for nb in active],
                 self.sub_soc,
+                we if reopen else None,
             )
+            for idx, nb in enumerate(active):
+                nb.widen_power = (wp[0][idx], wp[1][idx])
+                nb.widen_soc = (we[0][idx], we[1][idx])
             ids = [j for j, nb in self.neighbours.items() if nb.live]
             for channel, worst in (("power", worst_p), ("soc", worst_e)):
                 for j, value in zip(ids, worst):

@@ -131,6 +131,10 @@ def _simulate_fixed(
     # a node lost at t_loss sends nothing from the first tick at or after t_loss
     dead_from = np.where(np.isinf(lost_at), n_ticks + 1, np.ceil(lost_at / dt - 1e-9)).astype(int)
 
+    reopen = getattr(scenario.estimator, "on_escape", "reopen") == "reopen"
+    n_dir = topo.src.shape[0]
+    widen_p = (np.zeros(n_dir), np.zeros(n_dir))  # re-opened funnels: (extra, t_open)
+    widen_e = (np.zeros(n_dir), np.zeros(n_dir))
     sub_p = est_p.substeps_for(timing.substeps)
     sub_e = est_e.substeps_for(timing.substeps)
     K = n_ticks + 1
@@ -157,12 +161,17 @@ def _simulate_fixed(
             t_prev = t - dt
             edge_on = alive[topo.src] & ((k - 1) - last_sent[topo.dst] < timing.silence_ticks)
             src, dst, und = topo.src[edge_on], topo.dst[edge_on], topo.undirected[edge_on]
+            wp = (widen_p[0][edge_on], widen_p[1][edge_on]) if reopen else None
+            we = (widen_e[0][edge_on], widen_e[1][edge_on]) if reopen else None
             new_p, worst_p = integrate_held(
-                est_p, t_prev, dt, z_p, x_prev_p, sent_p[dst], src, sub_p
+                est_p, t_prev, dt, z_p, x_prev_p, sent_p[dst], src, sub_p, wp
             )
             new_e, worst_e = integrate_held(
-                est_e, t_prev, dt, z_e, x_prev_e, sent_e[dst], src, sub_e
+                est_e, t_prev, dt, z_e, x_prev_e, sent_e[dst], src, sub_e, we
             )
+            if reopen:
+                for widen, sub in ((widen_p, wp), (widen_e, we)):
+                    widen[0][edge_on], widen[1][edge_on] = sub
             z_p = np.where(alive, new_p, z_p)
             z_e = np.where(alive, new_e, z_e)
             xi_p_out[k] = _edge_max(worst_p, und, m)

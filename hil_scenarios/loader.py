@@ -85,7 +85,17 @@ TOP_KEYS = (
 )
 TIMING_KEYS = ("duration_h", "period_s", "substeps", "bitrate", "silence_ticks")
 GAIN_KEYS = ("k", "k_r", "rho0", "rho_inf", "lambda")
-ESTIMATOR_KEYS = ("kind", "compare", *GAIN_KEYS, "power", "soc", "linear", "prescribed_time")
+ESTIMATOR_KEYS = (
+    "kind",
+    "compare",
+    "on_escape",
+    *GAIN_KEYS,
+    "power",
+    "soc",
+    "linear",
+    "prescribed_time",
+)
+ON_ESCAPE = ("reopen", "saturate")
 PT_KEYS = ("alpha", "beta", "t_p", "h", "mu_max")
 PT_INT_KEYS = ("substeps",)
 GRAPH_KEYS_BY_KIND: dict[str, tuple[str, ...]] = {
@@ -802,7 +812,14 @@ def _estimator(
             f"{pt_path}.mu_max",
             f"mu_max = {_fmt(pt_vals['mu_max'])} must be at least 1 (mu(0) = 1)",
         )
+    on_escape = est.get("on_escape", "reopen")
+    if on_escape not in ON_ESCAPE:
+        ctx.fail(
+            f"{p}.on_escape",
+            f"{on_escape!r} is not one of {', '.join(repr(x) for x in ON_ESCAPE)}",
+        )
     return EstimatorSpec(
+        on_escape=on_escape,
         kind=kind,  # type: ignore[arg-type]
         power=power,
         soc=soc,

@@ -95,6 +95,10 @@ class EstimatorSpec:
     linear_k: float = 1.0  # coupling gain of the linear comparator
     prescribed_time: PrescribedTimeGains = field(default_factory=PrescribedTimeGains)
     compare: tuple[EstimatorKind, ...] = ()  # extra estimators run beside it (Case 2)
+    #: Response to a funnel escape (|xi| >= 1, always counted and reported): "reopen" widens
+    #: the escaped edge's funnel so that |xi| = 0.9 and lets the widening decay at lambda;
+    #: "saturate" only saturates xi at 0.999 (bounded coupling). Fixed-step and bus runs.
+    on_escape: Literal["reopen", "saturate"] = "reopen"
 
 
 @dataclass(frozen=True)

@@ -155,3 +155,17 @@ def test_two_runs_give_identical_raw_frame_streams(case1_log, tmp_path):
     a, b = stream(path), stream(again)
     assert len(a) == len(b) > 40000
     assert a == b
+
+
+def test_reopened_funnel_on_the_bus_matches_the_reference(tmp_path):
+    from test_reference_cases import _step_load_scenario
+
+    sc = _step_load_scenario("reopen", duration_h=6.0)
+    path = tmp_path / "step.mcap"
+    run_in_loop(sc, str(path))
+    run = load_run(str(path))
+    ref = simulate(sc, "fixed")
+    # the step puts |xi| at ~20 for a moment; then both re-open the same funnels
+    late = ref.t > 5.6
+    assert np.abs(run.trace.phat - ref.phat)[late].max() < ESTIMATE_TOL
+    assert run.trace.xi_power[late].max() < 1.0

@@ -114,3 +114,39 @@ def test_too_coarse_period_reports_violations_and_stays_finite(case1):
     assert first.value >= 1.0 and first.edge in coarse.edges and first.channel in ("power", "soc")
     for arr in (trace.phat, trace.ehat, trace.power, trace.soc, trace.xi_power, trace.xi_soc):
         assert np.isfinite(arr).all()
+
+
+def _step_load_scenario(on_escape: str, duration_h: float = 10.0):
+    """Case 1 with node 1's load stepping 0.06 -> 0.168 (1.8 x) at t = 4 h (breaks Assumption 1)."""
+    from hil_scenarios.loader import loads_scenario
+
+    text = shipped("case1").read_text()
+    first = next(ln for ln in text.splitlines() if ln.startswith("load = "))
+    text = text.replace(
+        first, 'load = { kind = "steps", times = [0.0, 4.0], values = [0.06, 0.168] }', 1
+    )
+    text = text.replace('rho0 = "auto"', f'rho0 = "auto"\non_escape = "{on_escape}"')
+    text = text.replace("duration_h = 10.0", f"duration_h = {duration_h}")
+    return loads_scenario(text, source="step.toml")
+
+
+def test_step_load_escape_is_counted_and_the_reopened_funnel_recovers():
+    scenario = _step_load_scenario("reopen")
+    assert any("Assumption 1" in w for w in scenario.warnings)
+    trace = simulate(scenario, "fixed")
+    times = [v.t for v in trace.violations]
+    assert times and min(times) == pytest.approx(4.0, abs=2 * scenario.timing.period_h)
+    # measured: the last escape at 5.51 h; the paper's funnel holds again from there on
+    assert max(times) < 6.0
+    late = trace.t > 6.0
+    assert trace.xi_power[late].max() < 1.0
+    live_mean = trace.load.mean(axis=1, keepdims=True)
+    assert np.abs(trace.phat[late] - live_mean[late]).max() <= 2 * 0.005 / 2
+    m = compute(trace, scenario)
+    assert m.reach_spread_min <= 1.0  # all still reach a2 together (measured 0.12 min)
+
+
+def test_step_load_with_saturation_only_never_recovers():
+    trace = simulate(_step_load_scenario("saturate"), "fixed")
+    assert max(v.t for v in trace.violations) == pytest.approx(trace.t[-1])
+    assert np.isfinite(trace.phat).all()

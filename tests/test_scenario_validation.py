@@ -244,6 +244,12 @@ BAD: list[tuple[str, str, str, str]] = [
         "unknown estimator kind 'pcc'; did you mean 'ppc'",
     ),
     (
+        "unknown-escape-response",
+        scenario(estimator='[estimator]\non_escape = "ignore"\n'),
+        "estimator.on_escape",
+        "'ignore' is not one of 'reopen', 'saturate'",
+    ),
+    (
         "compare-duplicate-of-kind",
         scenario(estimator='[estimator]\nkind = "ppc"\ncompare = ["linear", "ppc"]\n'),
         "estimator.compare[1]",
