@@ -65,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
     drops = sum(node.drops.values())
     print(
         f"node {args.node_id}: {agent.received} frames received, {agent.sent} sent, "
-        f"{drops} dropped, {len(node.violations)} funnel violations",
+        f"{drops} dropped, {len(node.violations)} funnel violations, "
+        f"{node.neighbour_drops} neighbour drops, {node.neighbour_rejoins} rejoins",
         file=sys.stderr,
     )
     return 0

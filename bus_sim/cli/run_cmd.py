@@ -29,6 +29,23 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--check", action="store_true", help="exit 1 if a metric is outside its bound"
     )
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    multi = parser.add_argument_group("separate processes and real time (bus_sim/processes.py)")
+    multi.add_argument(
+        "--processes",
+        action="store_true",
+        help="one bess-hil node process per node (default bus: python-can-remote on 127.0.0.1, "
+        "started by us unless -c gives a server URL)",
+    )
+    multi.add_argument("--remote-port", type=int, help="port of the python-can-remote server")
+    multi.add_argument(
+        "--realtime", action="store_true", help="free-running timers instead of lockstep"
+    )
+    multi.add_argument(
+        "--time-scale", type=float, help="real time: simulated s per wall s (default: period/cycle)"
+    )
+    multi.add_argument(
+        "--cycle-ms", type=float, help="real time: wall cycle, ms (default: the DBC's 100 ms)"
+    )
     parser.set_defaults(func=run)
 
 
@@ -47,6 +64,10 @@ def run(args: argparse.Namespace) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     if args.timeout <= 0:
         raise BessHilError(f"--timeout {args.timeout}: must be positive")
+    if getattr(args, "processes", False) or getattr(args, "realtime", False):
+        from bus_sim.processes import run_cli
+
+        return run_cli(args, scenario, out)
     result = run_in_loop(
         scenario,
         str(out),

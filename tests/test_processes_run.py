@@ -1,0 +1,95 @@
+"""``bess-hil run --processes``: node processes started, collected and cleaned up by us.
+
+The kill test: Case 1 in lockstep over python-can-remote on 127.0.0.1; node 3's process is
+killed with SIGKILL at t = 5 h (tick 1800). The simulator declares it lost within the
+scenario's ``silence_ticks`` (a ``heartbeat_loss`` event in the log) and stops waiting for it,
+its neighbours drop it within the same number of periods, the others re-converge over the
+remaining nodes (Case 3 behaviour, metrics from the log within the paper's bounds) and the run
+finishes.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+
+import pytest
+
+from bus_sim.cli import main
+from bus_sim.liveness import logged_losses, with_detected_losses
+from bus_sim.log_trace import load_run
+from bus_sim.mcap_can import iter_json
+from bus_sim.metrics import compute
+from bus_sim.processes import run_processes
+from hil_scenarios import shipped
+from hil_scenarios.loader import load_scenario
+
+pytest.importorskip("can_remote", reason="python-can-remote is not installed")
+
+KILL_TICK = 1800
+
+
+def test_sigkilled_node_is_dropped_and_the_others_reconverge(tmp_path):
+    scenario = load_scenario(shipped("case1"))
+    silence = scenario.timing.silence_ticks
+    log = tmp_path / "kill.mcap"
+    killed = {}
+
+    def kill_node3(tick, nodes):
+        if tick == KILL_TICK and not killed:
+            os.kill(nodes[3].pid, signal.SIGKILL)
+            killed[3] = tick
+
+    run = run_processes(scenario, str(log), reply_timeout_s=1.0, on_tick=kill_node3)
+    result = run.result
+    assert result.ticks == scenario.timing.n_ticks + 1 and not result.interrupted
+    # the process is reported with its exit code, the others end cleanly on SIGTERM
+    assert run.early_exits == {3: -signal.SIGKILL}
+    assert KILL_TICK <= run.nodes[2].exited_at_tick <= KILL_TICK + 1
+    for node in run.nodes:
+        if node.node_id != 3:
+            assert node.proc.returncode == 0, node.stderr_text()
+            err = node.stderr_text()
+            drops = 1 if node.node_id in scenario.neighbours(3) else 0
+            assert f"{drops} neighbour drops" in err, err
+    # detected by the simulator within silence_ticks; only those ticks waited for its Cmd
+    [lost] = run.lost
+    assert lost.node == 3 and KILL_TICK - 1 <= lost.last_heard <= KILL_TICK
+    assert lost.tick - lost.last_heard == silence
+    assert result.timeouts <= silence
+    [event] = logged_losses(str(log))
+    assert event["node"] == 3 and event["t_h"] == pytest.approx(lost.t_h)
+    exits = [r for _, _, r in iter_json(str(log), "/sim/events") if r["kind"] == "process_exit"]
+    assert [(r["node"], r["detail"]["returncode"]) for r in exits] == [(3, -9)]
+    # the neighbours report one live neighbour from the first heartbeat after the drop on
+    for nid in scenario.neighbours(3):
+        beats = [r for _, _, r in iter_json(str(log), f"/signals/Heartbeat/{nid}")]
+        before = [r["Neighbours"] for r in beats if 0 < r["tick"] < KILL_TICK]
+        after = [r["Neighbours"] for r in beats if r["tick"] > lost.tick + 1]
+        assert set(before) == {2} and after and set(after) == {1}
+    # re-convergence over the remaining nodes, from the log
+    logged = load_run(str(log))
+    assert not logged.trace.alive[-1, 2] and logged.trace.alive[-1, [0, 1, 3]].all()
+    metrics = compute(logged.trace, with_detected_losses(logged.scenario, [event]))
+    assert metrics.funnel_held and metrics.violations == 0, metrics
+    assert all(metrics.within_bounds.values()), metrics.within_bounds
+    assert len(metrics.reach_times_h) == 3
+
+
+def test_run_cli_processes_case1_lockstep(tmp_path, capsys):
+    log = tmp_path / "p.mcap"
+    code = main(["run", str(shipped("case1")), "--processes", "-o", str(log), "--check", "-q"])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert "4 node processes, lockstep, on remote ws://127.0.0.1:" in out
+    assert "(server started by us)" in out and "all within paper bounds" in out
+    assert "Sync 3601" in out and "lost" not in out
+
+
+def test_run_cli_processes_refuses_the_virtual_bus_and_a_missing_channel(tmp_path, capsys):
+    case1 = str(shipped("case1"))
+    assert (
+        main(["run", case1, "--processes", "-i", "socketcan", "-o", str(tmp_path / "x.mcap")]) == 2
+    )
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("bess-hil: error: --processes with interface socketcan: give the channel")
