@@ -1,0 +1,136 @@
+"""bess-hil rerun: fresh nodes driven by a log's recorded frames reproduce its node frames.
+
+The log is Case 1 cut to 1 h (361 ticks, 4 nodes) to keep the test short.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+
+import pytest
+
+import bms_node.node
+from bms_node.codec import get_codec
+from bus_sim.cli import main
+from bus_sim.inloop import run_in_loop
+from bus_sim.mcap_can import McapLog, McapReader
+from bus_sim.rerun import rerun_log
+from hil_scenarios import shipped
+from hil_scenarios.loader import loads_scenario
+
+ALTERED_TICK = 100
+ALTERED_NODE = 2
+
+
+@pytest.fixture(scope="module")
+def case1_log(tmp_path_factory):
+    text = shipped("case1").read_text()
+    text = re.sub(r"duration_h = [0-9.]+", "duration_h = 1.0", text)
+    scenario = loads_scenario(text, source=str(shipped("case1")), name="case1_1h")
+    path = tmp_path_factory.mktemp("rerun") / "case1_1h.mcap"
+    run_in_loop(scenario, str(path))
+    return path, scenario
+
+
+def _rewrite(src, dst, change) -> int:
+    """Copy the log's frames and metadata to ``dst`` through McapLog, ``change(msg)`` returning
+    the frame to write; returns how many frames were changed."""
+    reader = McapReader(str(src))
+    frames = list(reader)
+    changed = 0
+    with McapLog(str(dst)) as log:
+        for name, record in reader.metadata.items():
+            log.add_metadata(name, record)
+        for msg in frames:
+            new = change(msg)
+            changed += new is not msg
+            log.write_frame(new)
+    return changed
+
+
+def test_rerun_of_an_unchanged_log_passes(case1_log, capsys):
+    path, scenario = case1_log
+    assert main(["rerun", str(path), "-q"]) == 0
+    out = capsys.readouterr().out
+    ticks = scenario.timing.n_ticks + 1
+    assert f"{ticks} ticks" in out and "identical" in out
+    assert f"Est {4 * ticks}, Cmd {4 * ticks}, Heartbeat {4 * (ticks // 10 + 1)}" in out
+
+
+def test_rerun_fails_at_an_altered_estimate(case1_log, tmp_path, capsys):
+    path, _ = case1_log
+    codec = get_codec()
+    est_id = codec.frame_id("Est", ALTERED_NODE)
+    tick = -1
+    altered = {}
+
+    def change(msg):
+        nonlocal tick
+        if msg.arbitration_id == codec.frame_id("Sync"):
+            tick = int(codec.decode(msg).signals["Tick"])
+        if msg.arbitration_id != est_id or tick != ALTERED_TICK:
+            return msg
+        d = codec.decode(msg)
+        signals = dict(d.signals)
+        signals["PowerEstimate"] += 1e-3
+        new = codec.encode("Est", ALTERED_NODE, signals, counter=d.counter)  # valid CRC
+        new.timestamp, new.channel, new.is_rx = msg.timestamp, msg.channel, msg.is_rx
+        altered["recorded"] = signals["PowerEstimate"]
+        return new
+
+    bad = tmp_path / "altered.mcap"
+    assert _rewrite(path, bad, change) == 1
+    assert main(["rerun", str(bad), "-q"]) == 1
+    out = capsys.readouterr().out
+    # the altered frame itself is the first difference: its tick, node and message. (The
+    # neighbours of node 2 consume it at tick 101, but they are fed the recorded frames and
+    # their re-run frames of tick 101 would differ only after this one.)
+    assert f"first difference: tick {ALTERED_TICK}," in out
+    assert f"node {ALTERED_NODE}, Est" in out
+    r = rerun_log(str(bad))
+    diff = r.difference
+    assert (diff.tick, diff.node, diff.position) == (ALTERED_TICK, ALTERED_NODE, 0)
+    rec, now = codec.decode(diff.recorded), codec.decode(diff.now)
+    assert rec.signals["PowerEstimate"] == pytest.approx(altered["recorded"])
+    assert now.signals["PowerEstimate"] == pytest.approx(altered["recorded"] - 1e-3, abs=1e-5)
+    assert diff.time_s == pytest.approx(ALTERED_TICK * 10.0, abs=0.01)
+    # every frame logged before the altered one compared equal
+    assert r.compared["Est"] == 4 * ALTERED_TICK + (ALTERED_NODE - 1)
+
+
+def test_rerun_detects_a_changed_gain(case1_log, monkeypatch, capsys):
+    """A code change in the node (here: the PPC coupling gain k of the power channel 10 %
+    higher) makes rerun fail at the first estimate it changes: tick 1 (tick 0 integrates
+    nothing), node 1's Est (the lowest id of the tick)."""
+    path, _ = case1_log
+    original = bms_node.node.make_pair
+
+    def make_pair(spec, kind=None):
+        power, soc = original(spec, kind)
+        power.k *= 1.1
+        return power, soc
+
+    monkeypatch.setattr(bms_node.node, "make_pair", make_pair)
+    assert main(["rerun", str(path), "-q"]) == 1
+    out = capsys.readouterr().out
+    assert "first difference: tick 1," in out and "node 1, Est" in out
+    assert "PowerEstimate=" in out
+
+
+def test_rerun_of_a_cut_log_compares_its_complete_ticks(case1_log, tmp_path, capsys):
+    path, _ = case1_log
+    cut = tmp_path / "cut.mcap"
+    shutil.copy(path, cut)
+    with open(cut, "r+b") as f:
+        f.truncate(path.stat().st_size // 2)
+    assert main(["rerun", str(cut), "-q"]) == 0
+    captured = capsys.readouterr()
+    assert "truncated" in captured.err and "identical" in captured.out
+
+
+def test_rerun_of_a_file_that_is_not_a_log(tmp_path, capsys):
+    bad = tmp_path / "x.mcap"
+    bad.write_text("not mcap")
+    assert main(["rerun", str(bad)]) == 2
+    assert "not an MCAP file" in capsys.readouterr().err
