@@ -143,6 +143,7 @@ class BmsNode:
         self.neighbour_drops = 0
         self.neighbour_rejoins = 0
         self.checker.reset()
+        self._early: dict[int, tuple[float, float]] = {}  # neighbour Est ahead of our Sync
         for nb in self.neighbours.values():
             nb.tick, nb.live, nb.ever_live = None, False, False
             nb.widen_power = nb.widen_soc = (0.0, 0.0)
@@ -178,8 +179,16 @@ class BmsNode:
         if sig["PowerEstimate"] is None or sig["SocEstimate"] is None:
             self.checker.drops[SNA_VALUE] += 1
             return []
-        nb.power, nb.soc = float(sig["PowerEstimate"]), float(sig["SocEstimate"])
-        nb.tick = self.last_tick if self.last_tick is not None else -1
+        power, soc = float(sig["PowerEstimate"]), float(sig["SocEstimate"])
+        if self.last_tick is None or decoded.counter == (self.last_tick + 1) & 0xF:
+            # Sent after a Sync this node has not handled yet (a bus that delivers the Sync to
+            # the receivers one after another lets a fast neighbour's answer overtake it), or
+            # heard before the node's first Sync: taken in after that Sync, so the node's
+            # answers do not depend on the delivery order.
+            self._early[who] = (power, soc)
+            return []
+        nb.power, nb.soc = power, soc
+        nb.tick = self.last_tick
         return []
 
     def _active_neighbours(self, tick: int) -> list[_Neighbour]:
@@ -256,7 +265,12 @@ class BmsNode:
             )
         )
         self.max_xi = max(self.max_xi, self.max_xi_since_heartbeat)
-        return self._frames(tick, len(active))
+        out = self._frames(tick, len(active))
+        for who, (power, soc) in self._early.items():
+            nb = self.neighbours[who]
+            nb.power, nb.soc, nb.tick = power, soc, tick
+        self._early.clear()
+        return out
 
     def boot_frame(self) -> can.Message:
         """CANopen-style boot-up announcement: a Heartbeat with NodeState BootUp (0).

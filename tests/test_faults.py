@@ -143,3 +143,51 @@ def test_sync_sequence_rule():
     assert rx.drops == {"bad_sync": 3}
     rx.reset()
     assert rx.receive(sync(5)) is not None  # a reset (reboot) takes any tick
+
+
+def test_an_estimate_that_overtakes_the_sync_is_taken_after_it(tmp_path):
+    """The virtual bus puts a Sync into the receivers' queues one after another, so a fast
+    neighbour's Est(k) can reach a node before that node's own Sync(k). The node must answer
+    the same either way (lockstep determinism): replay a logged run into a fresh node in the
+    logged order and with every neighbour Est(k) moved before Sync(k)."""
+    from bms_node.node import BmsNode, NodeConfig
+
+    text = Path(shipped("case1")).read_text().replace("duration_h = 10.0", "duration_h = 0.5")
+    path = tmp_path / "short.toml"
+    path.write_text(text)
+    scenario = load_scenario(path)
+    log = tmp_path / "short.mcap"
+    run_in_loop(scenario, str(log))
+    frames = load_run(str(log), keep_frames=True).frames
+    codec = get_codec()
+    nid = 4
+    est_ids = {codec.frame_id("Est", j) for j in scenario.neighbours(nid)}
+    sync_id = codec.frame_id("Sync")
+
+    def answers(order):
+        node = BmsNode(NodeConfig.from_scenario(scenario, nid))
+        return [
+            (m.arbitration_id, bytes(m.data)) for f in order for m in node.on_frame(f)
+        ], node.drops
+
+    early: list = []
+    pending_sync = None
+    for f in frames:  # per tick: Meas, Sync, then the replies (Est first)
+        if f.arbitration_id == sync_id:
+            if pending_sync is not None:
+                early.append(pending_sync)
+            pending_sync = f
+        elif f.arbitration_id in est_ids and pending_sync is not None:
+            early.append(f)  # the Est of the tick moved before its Sync
+        else:
+            if pending_sync is not None and f.arbitration_id not in est_ids:
+                early.append(pending_sync)
+                pending_sync = None
+            early.append(f)
+    if pending_sync is not None:
+        early.append(pending_sync)
+    assert len(early) == len(frames)
+    logged_order, drops1 = answers(frames)
+    overtaken, drops2 = answers(early)
+    assert early != frames and len(logged_order) > 2 * scenario.timing.n_ticks
+    assert overtaken == logged_order and not drops1 and not drops2
