@@ -14,10 +14,13 @@ mismatch         max |sum P_i - sum D_i| over the live nodes in the supply windo
                  n_live * Diam(G_live) * rho_inf / 2 (power channel).
 chattering       total variation of P_i per hour over the supply window: mean and max over nodes.
 
-Settled window: t >= t_settle = ln(1/SETTLE_FRACTION) / min(lambda, k_r), i.e. once the
-funnel's transient (rho0 - rho_inf) e^{-lambda t} and the average's transient e^{-k_r t} are below
-1 % of their start; after a node is lost, the next ln(1/SETTLE_FRACTION) / k_r hours are excluded
-too (the average over the remaining nodes re-converges at rate k_r).
+Settled window: t >= t_settle, the time once the funnel has settled -- rho(t) is within
+FUNNEL_SETTLED (10 %) of rho_inf in both channels, t = ln((rho0 - rho_inf) / (0.1 rho_inf)) /
+lambda -- and the average's transient e^{-k_r t} is below SETTLE_FRACTION (1 %) of its start.
+The paper's bound is asymptotic (t -> inf) and holds inside a funnel of width rho(t), so it can
+only be asked of the errors once rho(t) is near rho_inf. After a node is lost, the next
+ln(1/SETTLE_FRACTION) / k_r hours are excluded too (the average over the remaining nodes
+re-converges at rate k_r).
 """
 
 from __future__ import annotations
@@ -32,6 +35,8 @@ from bus_sim.trace import Trace
 from hil_scenarios.model import Scenario
 
 SETTLE_FRACTION = 0.01
+#: The funnel has settled when rho(t) <= (1 + FUNNEL_SETTLED) * rho_inf.
+FUNNEL_SETTLED = 0.1
 #: A BESS "reaches a2" when E_i <= a2 + REACH_TOLERANCE (SoC fraction).
 REACH_TOLERANCE = 1e-4
 #: The supply window ends this long before the first BESS reaches a2 (h): in the last minutes
@@ -96,6 +101,18 @@ def reach_times(t: np.ndarray, soc: np.ndarray, level: float) -> np.ndarray:
     return out
 
 
+def settle_time(scenario: Scenario) -> float:
+    """Hours after which the steady-state bounds are checked (see the module docstring)."""
+    out = math.log(1.0 / SETTLE_FRACTION) / min(
+        scenario.estimator.power.k_r, scenario.estimator.soc.k_r
+    )
+    for gains in (scenario.estimator.power, scenario.estimator.soc):
+        excess = gains.rho0 - gains.rho_inf
+        if excess > FUNNEL_SETTLED * gains.rho_inf:
+            out = max(out, math.log(excess / (FUNNEL_SETTLED * gains.rho_inf)) / gains.lam)
+    return out
+
+
 def compute(trace: Trace, scenario: Scenario) -> Metrics:
     """All metrics of ``trace`` against the bounds of ``scenario``."""
     gains_p, gains_e = scenario.estimator.power, scenario.estimator.soc
@@ -106,8 +123,7 @@ def compute(trace: Trace, scenario: Scenario) -> Metrics:
     bound_p = diam * gains_p.rho_inf / 2.0
     bound_e = diam * gains_e.rho_inf / 2.0
 
-    rate = min(gains_p.lam, gains_e.lam, gains_p.k_r, gains_e.k_r)
-    t_settle = math.log(1.0 / SETTLE_FRACTION) / rate
+    t_settle = settle_time(scenario)
     settled = t >= t_settle
     resettle = math.log(1.0 / SETTLE_FRACTION) / min(gains_p.k_r, gains_e.k_r)
     for fault in scenario.faults:
