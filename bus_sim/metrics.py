@@ -198,6 +198,7 @@ def format_table(metrics: list[Metrics]) -> str:
             "funnel held (violations)",
             [f"{'yes' if m.funnel_held else 'NO'} ({m.violations})" for m in metrics],
         ),
+        ("steady state from (h)", [f"{m.t_settle_h:.2f}" for m in metrics]),
         (
             "|Phat - Pa| (bound)",
             [f"{fmt(m.err_power, '.2e')} ({m.bound_power:.2e})" for m in metrics],
