@@ -1,7 +1,9 @@
 """Benchmark: MCAP (bess-hil plugin) against python-can's BLF, same frames, same run.
 
 Prints write and read rates (frames/s) and file bytes per frame for both formats, and the
-ratios MCAP/BLF. The frames look like a bess-hil bus capture: 8-byte classic frames from
+ratios MCAP/BLF. MCAP rows: the plugin default (one ``bess_hil.CanFrame`` JSON message per
+frame), the same with message indexes (as run logs are written, for Foxglove), and the compact
+form (``frames_per_message=256``: ``bess_hil.CanFrameBatch``, 256 frames per message). The frames look like a bess-hil bus capture: 8-byte classic frames from
 8 nodes (CANopen-style ids), timestamps of a 2 kHz bus at 1 us resolution with jitter.
 Two payload kinds: ``random`` (8 random bytes: worst case for compression) and ``signals``
 (slowly varying signal values, as the nodes send).
@@ -27,6 +29,9 @@ import time
 import can
 
 from bus_sim.mcap_can import McapReader, McapWriter
+
+#: frames per MCAP message of the compact form (``bess_hil.CanFrameBatch``)
+COMPACT = 256
 
 
 def make_frames(n: int, payload: str, seed: int = 1) -> list[can.Message]:
@@ -89,14 +94,21 @@ def bench(frames: list[can.Message], repeat: int, tmp: str, label: str) -> None:
     formats = [
         ("BLF (python-can)", blf, lambda: can.BLFWriter(blf), lambda: can.BLFReader(blf)),
     ]
-    for index in (False, True):
-        path = os.path.join(tmp, f"{label}{'-idx' if index else ''}.mcap")
-        name = "MCAP + msg index" if index else "MCAP (plugin default)"
+    for index, per_message in ((False, 1), (True, 1), (False, COMPACT)):
+        path = os.path.join(tmp, f"{label}{'-idx' if index else ''}-{per_message}.mcap")
+        if per_message > 1:
+            name = f"MCAP compact ({per_message}/msg)"
+        else:
+            name = "MCAP + msg index" if index else "MCAP (plugin default)"
         formats.append(
             (
                 name,
                 path,
-                (lambda p=path, i=index: McapWriter(p, message_index=i)),
+                (
+                    lambda p=path, i=index, n=per_message: McapWriter(
+                        p, message_index=i, frames_per_message=n
+                    )
+                ),
                 (lambda p=path: McapReader(p)),
             )
         )
@@ -113,13 +125,13 @@ def bench(frames: list[can.Message], repeat: int, tmp: str, label: str) -> None:
         name: (n / best_write[name], n / best_read[name], sizes[name] / n) for name in best_write
     }
     print(f"\n{label}: {n} frames of 8 bytes")
-    print(f"{'format':24} {'write fr/s':>12} {'read fr/s':>12} {'bytes/frame':>12}")
+    print(f"{'format':26} {'write fr/s':>12} {'read fr/s':>12} {'bytes/frame':>12}")
     for name, (w, r, b) in results.items():
-        print(f"{name:24} {w:12,.0f} {r:12,.0f} {b:12.2f}")
+        print(f"{name:26} {w:12,.0f} {r:12,.0f} {b:12.2f}")
     bw, br, bb = results["BLF (python-can)"]
     for name, (w, r, b) in results.items():
         if name.startswith("MCAP"):
-            print(f"{name:24} / BLF: write x{w / bw:.2f}, read x{r / br:.2f}, size x{b / bb:.2f}")
+            print(f"{name:26} / BLF: write x{w / bw:.2f}, read x{r / br:.2f}, size x{b / bb:.2f}")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -44,6 +44,45 @@ No MCAP schema for CAN is established, so bess-hil defines its own:
   :class:`McapWriter` leaves them out by default to keep plain bus logs compact
   (``can.Logger("x.mcap", message_index=True)`` writes them).
 
+Compact form (optional second schema)
+-------------------------------------
+
+A writer given ``frames_per_message=N`` (N > 1: ``McapWriter(path, frames_per_message=256)``,
+``can.Logger("x.mcap", frames_per_message=256)``, ``McapLog(path, frames_per_message=256)``)
+writes the ``/can/<channel>`` topics with the schema ``bess_hil.CanFrameBatch``
+(:data:`CAN_FRAME_BATCH_SCHEMA`) instead: one JSON message holds up to N consecutive frames of
+one channel as columns, with exactly the information of ``bess_hil.CanFrame``:
+
+  ============== ================================ ==============================================
+  field          JSON type                        meaning
+  ============== ================================ ==============================================
+  channel        string, integer or null          bus channel (one per message)
+  dt_ns          array of integers                frame time minus the previous frame's time, ns
+                                                  (the first frame: minus the message log_time,
+                                                  so 0)
+  timestamp      array of numbers (optional)      exact frame times, s; written only when some
+                                                  frame's float timestamp is not the correctly
+                                                  rounded (ns time / 1e9); then authoritative
+  arbitration_id array of integers                identifiers
+  flags          array of integers                bit mask: 1 is_extended_id, 2 is_remote_frame,
+                                                  4 is_error_frame, 8 is_fd, 16 bitrate_switch,
+                                                  32 error_state_indicator, 64 is_rx
+  dlc            array of integers                data length (python-can's dlc)
+  size           array of integers (optional)     payload bytes per frame; absent: equal to dlc
+  data           string                           all payloads concatenated, base64
+  ============== ================================ ==============================================
+
+Frame i's time in ns is log_time + dt_ns[0] + ... + dt_ns[i]; its timestamp is that over 1e9,
+correctly rounded to a double (Python: ``ns / 1_000_000_000``), or ``timestamp[i]`` when
+present. A message's log_time = publish_time = its first frame's time. A batch is written when
+it holds N frames, when a frame of another channel comes (so frames stay in log-time order
+across channels), when it is ``chunk_seconds`` old, and on flush and close; a killed writer
+loses at most the open batch and chunk. :class:`McapReader` reads both schemas (also mixed in
+one file) and yields the same ``can.Message`` objects. On the benchmark's frames (bench/
+bench_mcap.py, N = 256) this form is 0.81 x (random payloads) and 0.91 x (signal payloads)
+BLF's bytes per frame, and writes and reads faster than BLF; the per-frame form stays the
+default (Foxglove plots each field of each frame; bess-hil run logs use it).
+
 Other topics of a run log (decoded signals, ``/sim/truth``, ...) are JSON too, each with its own
 JSON schema, written through :meth:`McapLog.add_channel` / :meth:`McapLog.write_json` and read
 with :func:`iter_json`. Run metadata are MCAP metadata records (:meth:`McapLog.add_metadata`).
@@ -90,6 +129,8 @@ except ImportError:  # pragma: no cover - zstandard is a dependency
     zstandard = None
 
 __all__ = [
+    "CAN_FRAME_BATCH_SCHEMA",
+    "CAN_FRAME_BATCH_SCHEMA_NAME",
     "CAN_FRAME_SCHEMA",
     "CAN_FRAME_SCHEMA_NAME",
     "DEFAULT_CHUNK_SECONDS",
@@ -139,6 +180,64 @@ CAN_FRAME_SCHEMA: dict[str, Any] = {
         "data",
         "channel",
     ],
+}
+
+#: Name of the JSON schema of the compact form of ``/can/<channel>`` (several frames per MCAP
+#: message), written when a writer is given ``frames_per_message`` > 1.
+CAN_FRAME_BATCH_SCHEMA_NAME = "bess_hil.CanFrameBatch"
+
+#: Flag bits of :data:`CAN_FRAME_BATCH_SCHEMA`'s ``flags`` (the booleans of ``bess_hil.CanFrame``).
+FLAG_BITS: dict[str, int] = {
+    "is_extended_id": 1,
+    "is_remote_frame": 2,
+    "is_error_frame": 4,
+    "is_fd": 8,
+    "bitrate_switch": 16,
+    "error_state_indicator": 32,
+    "is_rx": 64,
+}
+
+_INT_ARRAY = {"type": "array", "items": {"type": "integer"}}
+
+#: The JSON schema of a batch of frames: the fields of ``bess_hil.CanFrame`` as columns.
+CAN_FRAME_BATCH_SCHEMA: dict[str, Any] = {
+    "title": CAN_FRAME_BATCH_SCHEMA_NAME,
+    "description": "Consecutive CAN or CAN FD frames of one channel, field by field as columns"
+    " (frame i is element i of every array). Holds exactly what bess_hil.CanFrame holds.",
+    "type": "object",
+    "properties": {
+        "channel": {"type": ["string", "integer", "null"]},
+        "dt_ns": {
+            **_INT_ARRAY,
+            "description": "frame time minus the previous frame's (the first: minus the MCAP"
+            " log_time), ns; frame time, s = (log_time + sum of dt_ns up to i) / 1e9, correctly"
+            " rounded to a double",
+        },
+        "timestamp": {
+            "type": "array",
+            "items": {"type": "number"},
+            "description": "the exact frame timestamps, s; present only when some timestamp is"
+            " not the correctly rounded ns time / 1e9 (then it is authoritative)",
+        },
+        "arbitration_id": _INT_ARRAY,
+        "flags": {
+            **_INT_ARRAY,
+            "description": "bit mask: 1 is_extended_id, 2 is_remote_frame, 4 is_error_frame,"
+            " 8 is_fd, 16 bitrate_switch, 32 error_state_indicator, 64 is_rx",
+        },
+        "dlc": _INT_ARRAY,
+        "size": {
+            **_INT_ARRAY,
+            "description": "payload bytes per frame; present only when some frame's payload"
+            " length differs from its dlc (absent: size = dlc)",
+        },
+        "data": {
+            "type": "string",
+            "contentEncoding": "base64",
+            "description": "the payloads of all frames, concatenated, base64",
+        },
+    },
+    "required": ["channel", "dt_ns", "arbitration_id", "flags", "dlc", "data"],
 }
 
 #: Topic prefix of raw CAN frames.
@@ -271,6 +370,19 @@ _FRAME_FORMAT = b'{"channel":%s,%s"dlc":%d,"arbitration_id":%d,"timestamp":%a,"d
 _ALL_FLAGS = [tuple(bool(bits >> i & 1) for i in range(7)) for bits in range(128)]
 _FLAGS_OUT: dict[tuple[bool, ...], bytes] = {f: _flag_fragment(f) for f in _ALL_FLAGS}
 
+# The same seven flags (in _FLAG_NAMES order) as the bit mask of bess_hil.CanFrameBatch, and
+# back: bit mask -> (ext, rtr, err, fd, brs, esi, rx).
+_FLAG_MASK_BITS = tuple(FLAG_BITS[name] for name in _FLAG_NAMES)
+_FLAGS_TO_MASK: dict[tuple[bool, ...], int] = {
+    f: sum(bit for bit, on in zip(_FLAG_MASK_BITS, f) if on) for f in _ALL_FLAGS
+}
+_MASK_TO_FLAGS: list[tuple[bool, ...]] = [
+    tuple(bool(mask & bit) for bit in _FLAG_MASK_BITS) for mask in range(128)
+]
+_BATCH_FORMAT = (
+    b'{"channel":%s,"dt_ns":[%s],%s"arbitration_id":[%s],"flags":[%s],"dlc":[%s],%s"data":"%s"}'
+)
+
 
 def _json_safe(obj: Any) -> Any:
     """Replace non-finite floats (not valid JSON) by ``None``, recursively."""
@@ -330,6 +442,10 @@ class McapLog:
     :param message_index: write MCAP message index records (Foxglove needs them; 16 bytes per
         message).
     :param library: the ``library`` field of the MCAP header.
+    :param frames_per_message: ``1`` (default): one ``bess_hil.CanFrame`` message per frame.
+        More: up to this many consecutive frames of a channel per ``bess_hil.CanFrameBatch``
+        message (the compact form: no larger than BLF; a batch is also closed when the channel
+        changes or it is ``chunk_seconds`` old, and by :meth:`flush` and :meth:`close`).
 
     Thread-safe. :meth:`close` always finishes the file (summary, footer, magic), also after an
     exception or Ctrl-C when used as ``with McapLog(path) as log: ...``.
@@ -345,7 +461,22 @@ class McapLog:
         message_index: bool = True,
         profile: str = "",
         library: str | None = None,
+        frames_per_message: int = 1,
     ) -> None:
+        if int(frames_per_message) < 1:
+            raise ValueError(f"frames_per_message {frames_per_message}: must be at least 1")
+        self._per_message = int(frames_per_message)
+        self._batch_key: Any = None
+        self._batch: tuple[list[Any], list[int], list[int], list[Any], list[Any]] = (
+            [],
+            [],
+            [],
+            [],
+            [],
+        )
+        self._batch_opened = 0.0
+        if self._per_message > 1:
+            self.write_frame = self._write_frame_batched  # type: ignore[method-assign]
         if isinstance(file, (str, os.PathLike)):
             self.name = os.fspath(file)
             try:
@@ -477,20 +608,26 @@ class McapLog:
 
     def _frame_channel(self, channel: Any) -> tuple[int, bytes]:
         with self._lock:
-            try:
-                known = self._frame_channels.get(channel)
-            except TypeError:  # unhashable channel object
-                channel = str(channel)
-                known = self._frame_channels.get(channel)
-            if known is not None:
-                return known
-            channel_id = self._add_channel(
-                frame_topic(channel), CAN_FRAME_SCHEMA_NAME, CAN_FRAME_SCHEMA, None
-            )
-            value = channel if channel is None or isinstance(channel, (str, int)) else str(channel)
-            entry = (channel_id, json.dumps(value).encode())
-            self._frame_channels[channel] = entry
-            return entry
+            return self._frame_channel_locked(channel)
+
+    def _frame_channel_locked(self, channel: Any) -> tuple[int, bytes]:
+        # caller holds the lock
+        try:
+            known = self._frame_channels.get(channel)
+        except TypeError:  # unhashable channel object
+            channel = str(channel)
+            known = self._frame_channels.get(channel)
+        if known is not None:
+            return known
+        if self._per_message > 1:
+            name, schema = CAN_FRAME_BATCH_SCHEMA_NAME, CAN_FRAME_BATCH_SCHEMA
+        else:
+            name, schema = CAN_FRAME_SCHEMA_NAME, CAN_FRAME_SCHEMA
+        channel_id = self._add_channel(frame_topic(channel), name, schema, None)
+        value = channel if channel is None or isinstance(channel, (str, int)) else str(channel)
+        entry = (channel_id, json.dumps(value).encode())
+        self._frame_channels[channel] = entry
+        return entry
 
     # -- messages ------------------------------------------------------------------------------
 
@@ -580,6 +717,93 @@ class McapLog:
                 self._finish_chunk()
             elif self._chunk_too_old():
                 self._finish_chunk()
+
+    def _write_frame_batched(self, msg: can.Message) -> None:
+        """:meth:`write_frame` with ``frames_per_message`` > 1: collect, write per batch."""
+        channel = msg.channel
+        try:
+            flags = _FLAGS_TO_MASK[
+                (
+                    msg.is_extended_id,
+                    msg.is_remote_frame,
+                    msg.is_error_frame,
+                    msg.is_fd,
+                    msg.bitrate_switch,
+                    msg.error_state_indicator,
+                    msg.is_rx,
+                )
+            ]
+        except (KeyError, TypeError):
+            flags = sum(
+                bit for bit, name in zip(_FLAG_MASK_BITS, _FLAG_NAMES) if getattr(msg, name)
+            )
+        with self._lock:
+            if self._closed:
+                raise ValueError(f"{self.name}: MCAP log is closed")
+            if self._batch[0] and channel is not self._batch_key and channel != self._batch_key:
+                self._flush_batch()
+            times, ids, masks, dlcs, datas = self._batch
+            if not times:
+                self._batch_key = channel
+                self._batch_opened = time.monotonic()
+            times.append(msg.timestamp)
+            ids.append(msg.arbitration_id)
+            masks.append(flags)
+            dlcs.append(msg.dlc)
+            datas.append(msg.data)
+            if len(times) >= self._per_message or (
+                self._chunk_seconds is not None
+                and time.monotonic() - self._batch_opened > self._chunk_seconds
+            ):
+                self._flush_batch()
+
+    def _flush_batch(self) -> None:
+        """Write the collected frames as one ``bess_hil.CanFrameBatch`` message (lock held)."""
+        times, ids, masks, dlcs, datas = self._batch
+        if not times:
+            return
+        self._batch = ([], [], [], [], [])
+        channel_id, channel_json = self._frame_channel_locked(self._batch_key)
+        stamps: list[float] = []
+        ns: list[int] = []
+        exact = True
+        for ts in times:
+            if type(ts) is not float:
+                try:
+                    ts = float(ts) if ts is not None else 0.0
+                except (TypeError, ValueError):
+                    ts = 0.0
+            if not math.isfinite(ts):
+                ts = 0.0
+            if 0.0 <= ts < 1e10:
+                sec = int(ts)
+                t_ns = sec * _NS + int((ts - sec) * 1e9 + 0.5)
+            else:
+                t_ns = _timestamp_ns(ts)
+            if exact and t_ns / _NS != ts:  # int / int: correctly rounded
+                exact = False
+            stamps.append(ts)
+            ns.append(t_ns)
+        log_time = ns[0]
+        deltas = [0] + [b - a for a, b in zip(ns, ns[1:])]
+        try:
+            sizes = [len(d) for d in datas]
+        except TypeError:  # data None
+            datas = [bytes(d or b"") for d in datas]
+            sizes = [len(d) for d in datas]
+        if not all(type(d) is int for d in dlcs):
+            dlcs = [int(d) if d is not None else n for d, n in zip(dlcs, sizes)]
+        payload = _BATCH_FORMAT % (
+            channel_json,
+            ",".join(map(str, deltas)).encode(),
+            b"" if exact else b'"timestamp":%s,' % _dumps(stamps),
+            ",".join(map(str, ids)).encode(),
+            ",".join(map(str, masks)).encode(),
+            ",".join(map(str, dlcs)).encode(),
+            b"" if sizes == dlcs else b'"size":[%s],' % ",".join(map(str, sizes)).encode(),
+            _b64encode(b"".join(datas)),
+        )
+        self._add_message(channel_id, log_time, log_time, payload)
 
     def _add_message(self, channel_id: int, log_time: int, publish_time: int, payload: Any) -> None:
         # caller holds the lock
@@ -709,6 +933,7 @@ class McapLog:
         """Finish the open chunk and hand everything to the OS."""
         with self._lock:
             if not self._closed:
+                self._flush_batch()
                 self._finish_chunk()
                 self._file.flush()
 
@@ -723,7 +948,10 @@ class McapLog:
         with self._lock:
             if self._closed:
                 return
-            self._closed = True
+            try:
+                self._flush_batch()
+            finally:
+                self._closed = True
             try:
                 self._finish_chunk_on_close()
                 self._write_summary()
@@ -792,7 +1020,8 @@ class McapWriter(SizedMessageWriter):
 
     ``McapWriter(file, **kwargs)`` like python-can's own writers; ``file`` is a path or a binary
     file object. Keyword arguments: ``message_index`` (default ``False``: about 16 bytes per
-    frame smaller; pass ``True`` for files Foxglove opens), ``chunk_size``, ``chunk_seconds``,
+    frame smaller; pass ``True`` for files Foxglove opens), ``frames_per_message`` (default 1;
+    e.g. 256 for the compact ``bess_hil.CanFrameBatch`` form), ``chunk_size``, ``chunk_seconds``,
     ``compression_level``; python-can's generic ones are accepted and ignored, ``append=True``
     is refused (an MCAP file cannot be appended to).
     """
@@ -802,7 +1031,13 @@ class McapWriter(SizedMessageWriter):
             raise ValueError("appending to an MCAP file is not supported")
         options = {
             key: kwargs[key]
-            for key in ("chunk_size", "chunk_seconds", "compression_level", "message_index")
+            for key in (
+                "chunk_size",
+                "chunk_seconds",
+                "compression_level",
+                "message_index",
+                "frames_per_message",
+            )
             if key in kwargs
         }
         options.setdefault("message_index", False)
@@ -884,6 +1119,7 @@ class _McapFile:
         self.header: tuple[str, str] | None = None
         self.channels: dict[int, _Channel] = {}
         self.schemas: dict[int, tuple[str, str, bytes]] = {}
+        self.batched = False  # a channel of bess_hil.CanFrameBatch messages was bound
         self._decompressor = zstandard.ZstdDecompressor() if zstandard is not None else None
         try:
             magic = self._file.read(8)
@@ -1166,7 +1402,16 @@ def _iter_batches(
 ) -> Iterator[list[Any]]:
     """Lists of messages in log-time order, one per chunk (see :func:`_iter_messages`)."""
     try:
-        yield from _iter_batches_of(mf, bind)
+        for batch in _iter_batches_of(mf, bind):
+            if mf.batched:
+                flat: list[Any] = []
+                for obj in batch:
+                    if type(obj) is _Frames:
+                        flat.extend(obj)
+                    else:
+                        flat.append(obj)
+                batch = flat
+            yield batch
     finally:
         on_end()
 
@@ -1332,6 +1577,77 @@ class _FrameChannel:
             return None
 
 
+class _Frames(list):
+    """The frames of one ``bess_hil.CanFrameBatch`` message (flattened by the reader)."""
+
+    __slots__ = ()
+
+
+class _BatchChannel:
+    """Decoder of a ``/can/<name>`` channel of ``bess_hil.CanFrameBatch`` messages."""
+
+    __slots__ = ("default_channel", "topic")
+
+    def __init__(self, channel: _Channel) -> None:
+        self.topic = channel.topic
+        self.default_channel = channel.topic[len(CAN_TOPIC_PREFIX) :] or None
+
+    def __call__(self, payload: bytes, log_time: int) -> _Frames | None:
+        try:
+            d = json.loads(payload)
+            ids = d["arbitration_id"]
+            masks = d["flags"]
+            dlcs = d["dlc"]
+            deltas = d["dt_ns"]
+            sizes = d.get("size") or dlcs
+            data = _b64decode(d["data"].encode("ascii"))
+            stamps = d.get("timestamp")
+            n = len(ids)
+            if not (len(masks) == len(dlcs) == len(deltas) == len(sizes) == n):
+                raise ValueError("columns of different lengths")
+            if stamps is None:
+                stamps = []
+                t = log_time
+                for dt in deltas:
+                    t += dt
+                    stamps.append(t / _NS)  # int / int: correctly rounded
+            elif len(stamps) != n:
+                raise ValueError("columns of different lengths")
+            if sum(sizes) != len(data):
+                raise ValueError("data length does not match the frame sizes")
+            channel = d["channel"] if "channel" in d else self.default_channel
+            make = _make_message
+            flags = _MASK_TO_FLAGS
+            out = _Frames()
+            append = out.append
+            pos = 0
+            for ts, aid, mask, dlc, size in zip(stamps, ids, masks, dlcs, sizes):
+                ext, rtr, err, fd, brs, esi, rx = flags[mask]
+                append(
+                    make(
+                        float(ts),
+                        aid,
+                        ext,
+                        rtr,
+                        err,
+                        channel,
+                        dlc,
+                        data[pos : pos + size],
+                        fd,
+                        rx,
+                        brs,
+                        esi,
+                    )
+                )
+                pos += size
+            return out
+        except (ValueError, TypeError, KeyError, IndexError, AttributeError, binascii.Error) as exc:
+            LOG.warning(
+                "%s: skipping a message that is not a bess_hil.CanFrameBatch: %s", self.topic, exc
+            )
+            return None
+
+
 class McapReader(MessageReader):
     """python-can reader of ``.mcap`` files: the frames of all ``/can/...`` topics.
 
@@ -1369,6 +1685,10 @@ class McapReader(MessageReader):
             return None
         if self._wanted is not None and channel.topic[len(CAN_TOPIC_PREFIX) :] not in self._wanted:
             return None
+        schema = self._mcap.schemas.get(channel.schema_id)
+        if schema is not None and schema[0] == CAN_FRAME_BATCH_SCHEMA_NAME:
+            self._mcap.batched = True
+            return _BatchChannel(channel)
         return _FrameChannel(channel)
 
     def __iter__(self) -> Iterator[can.Message]:
