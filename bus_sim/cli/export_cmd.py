@@ -3,7 +3,12 @@
 The output format follows OUT's suffix, as ``can.Logger`` picks it: ``.blf``, ``.asc``,
 ``.log`` (candump), ``.csv``, ``.trc``, ``.txt``, ``.db``, ``.mcap`` (ours), ... LOG is any
 format python-can reads, our MCAP included. ``--start``/``--stop`` (seconds from the first frame)
-and ``--id-filter`` select frames as in ``bess-hil replay``.
+and ``--id-filter`` select frames as in ``bess-hil replay``. ``--compact`` writes a ``.mcap`` OUT
+in the compact ``bess_hil.CanFrameBatch`` form (256 frames per message, smaller than BLF).
+
+``--decoded`` (OUT ``.csv``) writes the decoded signals instead of the raw frames, through the
+codec: one row per decoded frame (``time_s, tick, message, node, counter`` and one column per
+signal); see :mod:`bus_sim.decoded_csv`.
 """
 
 from __future__ import annotations
@@ -35,6 +40,17 @@ def add_subparser(subparsers) -> None:
     )
     p.add_argument("--start", type=float, default=None, metavar="S", help="from S s of log time")
     p.add_argument("--stop", type=float, default=None, metavar="S", help="up to S s of log time")
+    p.add_argument(
+        "--decoded",
+        action="store_true",
+        help="OUT.csv of decoded signals: one row per frame (time_s, tick, message, node,"
+        " counter, one column per signal)",
+    )
+    p.add_argument(
+        "--compact",
+        action="store_true",
+        help="OUT.mcap in the compact form (bess_hil.CanFrameBatch, 256 frames per message)",
+    )
     p.set_defaults(func=run)
 
 
@@ -45,8 +61,8 @@ def _writable_suffixes() -> list[str]:
     return sorted(MESSAGE_WRITERS)
 
 
-def open_writer(path: str) -> can.io.generic.MessageWriter:
-    """``can.Logger(path)`` with one-line :class:`LogFileError` messages."""
+def open_writer(path: str, **kwargs) -> can.io.generic.MessageWriter:
+    """``can.Logger(path, **kwargs)`` with one-line :class:`LogFileError` messages."""
     suffix = os.path.splitext(path)[1].lower()
     if suffix not in _writable_suffixes():
         raise LogFileError(
@@ -54,7 +70,7 @@ def open_writer(path: str) -> can.io.generic.MessageWriter:
             f" (writable: {', '.join(_writable_suffixes())})"
         )
     try:
-        return can.Logger(path)
+        return can.Logger(path, **kwargs)
     except LogFileError:
         raise
     except (OSError, ValueError, ImportError) as exc:
@@ -68,6 +84,7 @@ def export(
     id_filters: list[tuple[int, int]] | None = None,
     start: float | None = None,
     stop: float | None = None,
+    writer_kwargs: dict | None = None,
 ) -> tuple[int, rp.ReplayResult]:
     """Copy the frames of ``log`` into ``out`` (format by suffix); returns (frames written,
     read status)."""
@@ -80,7 +97,7 @@ def export(
     if first is None and status.truncated:
         frames.close()
         raise rp.no_frames_error(log, status.problem)
-    writer = open_writer(out)
+    writer = open_writer(out, **(writer_kwargs or {}))
     count = 0
     try:
         if first is not None:
@@ -111,8 +128,35 @@ def _chain(first, rest):
 
 def run(args: argparse.Namespace) -> int:
     filters = rp.parse_id_filters(args.id_filter)
-    count, status = export(args.log, args.out, id_filters=filters, start=args.start, stop=args.stop)
-    print(f"export: {count} frames written to {args.out}", file=sys.stderr)
+    suffix = os.path.splitext(args.out)[1].lower()
+    if args.decoded:
+        if suffix != ".csv":
+            raise LogFileError(f"{args.out}: --decoded writes CSV: give OUT a .csv suffix")
+        from bus_sim.decoded_csv import export_decoded
+
+        res = export_decoded(
+            args.log, args.out, id_filters=filters, start=args.start, stop=args.stop
+        )
+        kinds = ", ".join(f"{k} {v}" for k, v in sorted(res.by_kind.items()))
+        line = f"export: {res.rows} decoded frames written to {args.out} ({kinds or 'none'})"
+        if res.skipped:
+            line += "; not decoded: " + ", ".join(
+                f"{k} {v}" for k, v in sorted(res.skipped.items())
+            )
+        print(line, file=sys.stderr)
+        status = res.status
+    else:
+        if args.compact and suffix != ".mcap":
+            raise LogFileError(f"{args.out}: --compact is for .mcap output")
+        count, status = export(
+            args.log,
+            args.out,
+            id_filters=filters,
+            start=args.start,
+            stop=args.stop,
+            writer_kwargs={"frames_per_message": 256} if args.compact else None,
+        )
+        print(f"export: {count} frames written to {args.out}", file=sys.stderr)
     if status.truncated:
         print(
             f"bess-hil: warning: {args.log} is truncated ({status.problem}):"

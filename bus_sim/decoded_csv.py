@@ -1,0 +1,141 @@
+"""Decoded signals of a CAN log as CSV (``bess-hil export LOG out.csv --decoded``).
+
+Long format, one row per frame the codec decodes (Sync, Meas, Est, Cmd, Heartbeat), in log
+order. Columns:
+
+``time_s``     the frame's timestamp, s (exact: Python's shortest float repr)
+``tick``       the lockstep tick the frame belongs to: the Tick of the last Sync before it;
+               Meas frames, which the simulator sends just before the Sync of their tick, take
+               the next Sync's Tick (empty when no Sync follows, e.g. in a cut log)
+``message``    Sync, Meas, Est, Cmd or Heartbeat
+``node``       node-ID from the frame id (empty for Sync)
+``counter``    E2E alive counter (empty for Sync)
+then one column per signal of every message, in DBC order:
+``Tick, PeriodMs, PowerEstimate, SocEstimate, SoC, Load, PowerSetpoint, Mode, NodeState,
+MaxXi, FunnelViolations, DroppedFrames, Neighbours``. A row fills the signals of its message;
+the others are empty. An empty signal of the row's own message is SNA (not available).
+Values are physical (DBC units: 1/h, fractions, ms), enums as their numbers.
+
+Frames that do not decode (unknown id, wrong length, bad CRC) and Sync frames out of sequence
+(the receivers' rule: another period, or a Tick not 0..16 ahead of the last) are not written;
+they are counted by reason in :attr:`DecodedExport.skipped`.
+
+Long rather than wide (one row per tick): a tick's frames vary with faults (lost nodes, lost
+frames, garbage), and a long table keeps every frame with its own time; pivot it with
+``pandas.pivot_table(index="tick", columns=["message", "node"])`` when a wide one is wanted.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from collections import Counter
+from dataclasses import dataclass, field
+
+from bms_node.codec import KINDS, SIGNALS, get_codec
+from bms_node.errors import DecodeError, LogFileError
+from bus_sim import replay as rp
+
+SIGNAL_COLUMNS: tuple[str, ...] = tuple(name for kind in KINDS for name in SIGNALS[kind])
+COLUMNS: tuple[str, ...] = ("time_s", "tick", "message", "node", "counter", *SIGNAL_COLUMNS)
+
+#: a Sync whose Tick is this far ahead of the last one still opens a tick (as in the receivers)
+MAX_TICK_STEP = 16
+
+
+@dataclass
+class DecodedExport:
+    rows: int = 0
+    by_kind: Counter = field(default_factory=Counter)
+    skipped: Counter = field(default_factory=Counter)  # by reason
+    status: rp.ReplayResult = field(default_factory=rp.ReplayResult)
+
+
+def _text(value) -> str:
+    if value is None:
+        return ""
+    return repr(value) if isinstance(value, float) else str(value)
+
+
+def export_decoded(
+    log: str,
+    out: str,
+    *,
+    id_filters: list[tuple[int, int]] | None = None,
+    start: float | None = None,
+    stop: float | None = None,
+) -> DecodedExport:
+    """Write the decoded frames of ``log`` (any format python-can reads) to the CSV ``out``."""
+    if os.path.abspath(log) == os.path.abspath(out):
+        raise LogFileError(f"{out}: output is the input log")
+    codec = get_codec()
+    result = DecodedExport()
+    frames = rp.iter_log(log, result.status)
+    first = next(frames, None)  # opens (and checks) the input first
+    try:
+        f = open(out, "w", newline="", encoding="utf-8")  # noqa: SIM115 - closed below
+    except OSError as exc:
+        frames.close()
+        raise LogFileError(f"{out}: cannot write: {exc.strerror or exc}") from None
+    try:
+        writer = csv.writer(f)
+        writer.writerow(COLUMNS)
+        if first is None:
+            return result
+        t0 = first.timestamp
+        tick: int | None = None
+        period = None
+        pending: list[tuple[str, list]] = []  # (message, row) since the last Sync
+
+        def flush(new_tick: int | None) -> None:
+            for kind, row in pending:
+                row[1] = _text(new_tick if kind == "Meas" else tick)
+                writer.writerow(row)
+            pending.clear()
+
+        for msg in _chain(first, frames):
+            try:
+                d = codec.decode(msg)
+            except DecodeError as exc:
+                result.skipped[exc.kind] += 1
+                continue
+            rel = msg.timestamp - t0
+            if stop is not None and rel > stop:
+                break
+            if d.kind == "Sync":
+                new = int(d.signals["Tick"])
+                if (period is not None and d.signals["PeriodMs"] != period) or (
+                    tick is not None and not 0 <= new - tick <= MAX_TICK_STEP
+                ):
+                    result.skipped["bad_sync"] += 1
+                    continue
+                period = d.signals["PeriodMs"]
+                flush(new)
+                tick = new
+            keep = (start is None or rel >= start) and (
+                not id_filters or any((msg.arbitration_id & m) == (i & m) for i, m in id_filters)
+            )
+            if not keep:
+                continue
+            row = [repr(float(msg.timestamp)), "", d.kind, _text(d.node_id), _text(d.counter)]
+            row += [
+                _text(d.signals.get(name)) if name in d.signals else "" for name in SIGNAL_COLUMNS
+            ]
+            if d.kind == "Sync":
+                row[1] = _text(tick)
+                writer.writerow(row)
+            else:
+                pending.append((d.kind, row))
+            result.rows += 1
+            result.by_kind[d.kind] += 1
+            result.status.log_time_reached = rel
+        flush(None)
+    finally:
+        frames.close()
+        f.close()
+    return result
+
+
+def _chain(first, rest):
+    yield first
+    yield from rest
