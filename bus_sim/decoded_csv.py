@@ -71,7 +71,11 @@ def export_decoded(
     codec = get_codec()
     result = DecodedExport()
     frames = rp.iter_log(log, result.status)
-    first = next(frames, None)  # opens (and checks) the input first
+    with rp.quiet_truncation():
+        first = next(frames, None)  # opens (and checks) the input first
+    if first is None and result.status.truncated:
+        frames.close()
+        raise rp.no_frames_error(log, result.status.problem)
     try:
         f = open(out, "w", newline="", encoding="utf-8")  # noqa: SIM115 - closed below
     except OSError as exc:

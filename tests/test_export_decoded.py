@@ -124,3 +124,21 @@ def test_compact_mcap_export(tmp_path, log, capsys):
     assert [bytes(m.data) for m in back] == [bytes(m.data) for m in two_ticks()]
     assert main(["export", str(log), str(tmp_path / "c.asc"), "--compact"]) == 2
     capsys.readouterr()
+
+
+def test_blf_export_numbers_channels_blf_cannot_name(tmp_path, capsys):
+    """A virtual bus name (bess-hil run logs) is no BLF channel number: it gets a free one."""
+    src = tmp_path / "named.mcap"
+    frames = two_ticks()
+    for m in frames[:5]:
+        m.channel = "bess-hil-9c117834"
+    with McapWriter(src) as w:
+        for m in frames:
+            w.on_message_received(m)
+    out = tmp_path / "named.blf"
+    assert main(["export", str(src), str(out)]) == 0
+    # can0 (written after it) keeps python-can's number 0 (BLF 1): the name gets the next
+    assert "channel 'bess-hil-9c117834' is BLF channel 2" in capsys.readouterr().err
+    back = list(can.LogReader(str(out)))
+    assert [m.channel for m in back] == [1] * 5 + [0] * (len(frames) - 5)
+    assert [bytes(m.data) for m in back] == [bytes(m.data) for m in two_ticks()]

@@ -98,6 +98,7 @@ def export(
         frames.close()
         raise rp.no_frames_error(log, status.problem)
     writer = open_writer(out, **(writer_kwargs or {}))
+    numbering = BlfChannels(log) if os.path.splitext(out)[1].lower() == ".blf" else None
     count = 0
     try:
         if first is not None:
@@ -112,13 +113,59 @@ def export(
                     (msg.arbitration_id & m) == (i & m) for i, m in id_filters
                 ):
                     continue
+                if numbering is not None:
+                    msg.channel = numbering(msg.channel)
                 writer.on_message_received(msg)
                 count += 1
                 status.log_time_reached = rel
     finally:
         frames.close()
         writer.stop()
+    status.channel_numbers = numbering.renamed if numbering is not None else {}
     return count, status
+
+
+class BlfChannels:
+    """BLF numbers channels (1..65535 in the file, python-can's channel + 1): a channel python-can
+    turns into such a number (``can0``, ``1``, ``vcan2``) keeps it; any other (a virtual bus
+    name such as ``bess-hil-9c117834``) gets the lowest number no channel of the log has, in
+    order of appearance (:attr:`renamed`). The log is read once beforehand for its channels."""
+
+    def __init__(self, log: str) -> None:
+        from can.util import channel2int
+
+        self.renamed: dict[object, int] = {}
+        self._map: dict[object, int | None] = {}
+        seen: list[object] = []
+        with rp.quiet_truncation():
+            for msg in rp.iter_log(log):
+                key = self._key(msg.channel)
+                if key not in self._map:
+                    self._map[key] = None
+                    seen.append(key)
+        used: set[int] = set()
+        others = []
+        for key in seen:
+            n = channel2int(key) if key is not None else None
+            if n is not None and 0 <= n <= 65534:
+                used.add(n)
+            else:
+                others.append(key)
+        free = 0
+        for key in others:
+            while free in used:
+                free += 1
+            used.add(free)
+            self._map[key] = free
+            self.renamed[key] = free
+
+    @staticmethod
+    def _key(channel):
+        return channel if isinstance(channel, (str, int, type(None))) else str(channel)
+
+    def __call__(self, channel):
+        number = self._map.get(self._key(channel))
+        return channel if number is None else number
 
 
 def _chain(first, rest):
@@ -157,6 +204,8 @@ def run(args: argparse.Namespace) -> int:
             writer_kwargs={"frames_per_message": 256} if args.compact else None,
         )
         print(f"export: {count} frames written to {args.out}", file=sys.stderr)
+        for name, number in getattr(status, "channel_numbers", {}).items():
+            print(f"export: channel {name!r} is BLF channel {number + 1}", file=sys.stderr)
     if status.truncated:
         print(
             f"bess-hil: warning: {args.log} is truncated ({status.problem}):"
