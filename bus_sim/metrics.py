@@ -62,6 +62,7 @@ class Metrics:
     bound_mismatch: float
     chatter_mean: float  # total variation of P_i per hour, mean over nodes
     chatter_max: float
+    has_funnel: bool = True  # False for the comparators (no rho(t), no xi)
 
     @property
     def within_bounds(self) -> dict[str, bool]:
@@ -182,6 +183,7 @@ def compute(trace: Trace, scenario: Scenario) -> Metrics:
         bound_mismatch=bound_mismatch,
         chatter_mean=chatter_mean,
         chatter_max=chatter_max,
+        has_funnel=bool(has_funnel),
     )
 
 
@@ -193,10 +195,19 @@ def format_table(metrics: list[Metrics]) -> str:
 
     rows: list[tuple[str, list[str]]] = [
         ("estimator", [m.kind for m in metrics]),
-        ("max |xi| power / soc", [f"{m.max_xi_power:.3f} / {m.max_xi_soc:.3f}" for m in metrics]),
+        (
+            "max |xi| power / soc",
+            [
+                f"{m.max_xi_power:.3f} / {m.max_xi_soc:.3f}" if m.has_funnel else "no funnel"
+                for m in metrics
+            ],
+        ),
         (
             "funnel held (violations)",
-            [f"{'yes' if m.funnel_held else 'NO'} ({m.violations})" for m in metrics],
+            [
+                f"{'yes' if m.funnel_held else 'NO'} ({m.violations})" if m.has_funnel else "-"
+                for m in metrics
+            ],
         ),
         ("steady state from (h)", [f"{m.t_settle_h:.2f}" for m in metrics]),
         (
