@@ -21,6 +21,10 @@ Faults are reproduced as the run applied them: a ``node_loss`` node is fed nothi
 it was stopped at; ``frame_loss`` receptions lost at a node are drawn with the same seeded
 :class:`bus_sim.faults.RxLoss` the node agent used. A truncated log is compared up to its last
 complete tick.
+
+The tick structure above is the lockstep master's; a log of a real-time run (``run`` mode
+``realtime``) has no such order, and the command line warns that a difference there may be one
+of timing, not of the nodes.
 """
 
 from __future__ import annotations
@@ -101,6 +105,7 @@ class RerunResult:
     kind: str = ""
     nodes: int = 0
     last_h: float = 0.0  # simulated time of the last tick compared equal
+    mode: str = ""  # the run's mode from the log's ``run`` record
 
     @property
     def identical(self) -> bool:
@@ -168,7 +173,12 @@ def rerun_log(
     kind = run.run_info.get("estimator") or sc.estimator.kind
     codec = get_codec()
     result = RerunResult(
-        path=str(path), truncated=run.truncated, problem=run.problem, kind=kind, nodes=sc.n
+        path=str(path),
+        truncated=run.truncated,
+        problem=run.problem,
+        kind=kind,
+        nodes=sc.n,
+        mode=run.run_info.get("mode", ""),
     )
     period_ms = int(round(sc.timing.period_s * 1000))
     dt_h = sc.timing.period_h

@@ -8,6 +8,7 @@ from __future__ import annotations
 import re
 import shutil
 
+import can
 import pytest
 
 import bms_node.node
@@ -116,6 +117,49 @@ def test_rerun_detects_a_changed_gain(case1_log, monkeypatch, capsys):
     out = capsys.readouterr().out
     assert "first difference: tick 1," in out and "node 1, Est" in out
     assert "PowerEstimate=" in out
+
+
+FAULTS = {
+    "node_loss": '[[faults]]\nkind = "node_loss"\nnode = 3\nt_h = 0.5\n',
+    "frame_loss": '[[faults]]\nkind = "frame_loss"\nt_start_h = 0.01\nrate = 0.05\nseed = 7\n',
+}
+
+
+@pytest.mark.parametrize("fault", ["node_loss", "frame_loss", "garbage"])
+def test_rerun_reproduces_faulty_runs(tmp_path, fault, capsys):
+    """A lost node is fed nothing from its loss; frame_loss receptions are drawn as the node
+    agents drew them; garbage frames on listened ids reach the checkers as in the run."""
+    text = re.sub(r"duration_h = [0-9.]+", "duration_h = 1.0", shipped("case1").read_text())
+    text += "\n" + FAULTS.get(fault, "")
+    scenario = loads_scenario(text, source=str(shipped("case1")), name=f"case1_{fault}")
+    inject = None
+    if fault == "garbage":
+        codec = get_codec()
+
+        def inject(k):  # every 7th tick a bad-CRC Est of node 2, a short Meas, a stray id
+            if k % 7:
+                return []
+            bad = codec.encode("Est", 2, {"PowerEstimate": 0.1, "SocEstimate": 0.5}, counter=k)
+            bad.data[7] ^= 0x5A
+            return [
+                bad,
+                can.Message(
+                    arbitration_id=codec.frame_id("Meas", 1), data=b"\x01", is_extended_id=False
+                ),
+                can.Message(arbitration_id=0x555, data=bytes(8), is_extended_id=False),
+            ]
+
+    path = tmp_path / f"{fault}.mcap"
+    result = run_in_loop(scenario, str(path), reply_timeout_s=1.0, inject=inject)
+    assert result.timeouts == 0
+    if fault == "frame_loss":
+        assert sum(result.node_lost.values()) > 0
+    if fault == "garbage":
+        # nodes 1 and 3 listen to node 2's Est (ring), node 1 to its Meas: they dropped some
+        assert sum(result.node_drops[1].values()) > 0 and sum(result.node_drops[3].values()) > 0
+    assert main(["rerun", str(path), "-q"]) == 0, capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "identical" in out
 
 
 def test_rerun_of_a_cut_log_compares_its_complete_ticks(case1_log, tmp_path, capsys):

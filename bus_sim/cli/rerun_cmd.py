@@ -35,6 +35,12 @@ def run(args: argparse.Namespace) -> int:
             " compared up to its last complete tick",
             file=sys.stderr,
         )
+    if "realtime" in result.mode:
+        print(
+            f"bess-hil: warning: {args.log} is a real-time run ({result.mode}): its frames are"
+            " logged as they arrived, so a difference may be one of timing, not of the nodes",
+            file=sys.stderr,
+        )
     print(result.summary())
     if result.difference is not None:
         print(result.difference.describe())
