@@ -355,6 +355,11 @@ def run_processes(
         result.log_path = log_path
         log.close()
         stop_nodes(nodes)
+        if rt_report is not None:
+            from bus_sim.realtime import parse_node_stats
+
+            for node in nodes:
+                rt_report.nodes[node.node_id].timer = parse_node_stats(node.stderr_text())
         return ProcessRunResult(
             result=result,
             nodes=nodes,
@@ -402,9 +407,14 @@ def run_cli(args, scenario, out) -> int:
             estimator=args.estimator, progress=not args.quiet,
         )  # fmt: skip
     result = run.result
-    logged = load_run(str(out))
     losses = logged_losses(str(out))
-    metrics = compute(logged.trace, with_detected_losses(logged.scenario, losses))
+    if realtime is not None:
+        from bus_sim.realtime import realtime_metrics
+
+        logged, metrics = realtime_metrics(str(out))
+    else:
+        logged = load_run(str(out))
+        metrics = compute(logged.trace, with_detected_losses(logged.scenario, losses))
     sim_s = max(result.ticks - 1, 0) * scenario.timing.period_s
     mode = "real time" if realtime is not None else "lockstep"
     where = f"{run.interface} {run.channel}" + (" (server started by us)" if run.server_url else "")
@@ -440,6 +450,7 @@ def run_cli(args, scenario, out) -> int:
                 f"node {node.node_id}: process ended with {exit_description(node.proc.returncode)}"
             )
     if run.realtime is not None:
+        run.realtime.set_max_xi_from_trace(logged.trace)
         print(run.realtime.format())
     print(f"log: {out}")
     if result.interrupted:

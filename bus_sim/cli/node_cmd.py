@@ -25,6 +25,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("scenario", help="scenario file (TOML)")
     parser.add_argument("--node-id", type=int, required=True, help="CANopen node id of this node")
     parser.add_argument("--estimator", choices=("ppc", "linear", "prescribed_time"))
+    parser.add_argument(
+        "--realtime", action="store_true", help="step on its own timer, not on each Sync"
+    )
+    parser.add_argument("--time-scale", type=float, help="real time: simulated s per wall s")
+    parser.add_argument("--cycle-ms", type=float, help="real time: timer cycle (default: DBC)")
     add_bus_arguments(parser)
     parser.set_defaults(func=run)
 
@@ -45,7 +50,18 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    agent = NodeAgent(node, bus)
+    if args.realtime:
+        from bms_node.realtime_agent import RealtimeAgent
+        from bus_sim.realtime import RealtimeOptions
+
+        try:
+            opts = RealtimeOptions.make(scenario, args.cycle_ms, args.time_scale)
+        except BessHilError:
+            bus.shutdown()
+            raise
+        agent = RealtimeAgent(node, bus, opts.cycle_s, opts.time_scale)
+    else:
+        agent = NodeAgent(node, bus)
     try:
         agent.start()
         # announce until the plant's first Meas frame arrives (the simulator may connect later);
@@ -69,4 +85,11 @@ def run(args: argparse.Namespace) -> int:
         f"{node.neighbour_drops} neighbour drops, {node.neighbour_rejoins} rejoins",
         file=sys.stderr,
     )
+    if args.realtime:
+        import json
+
+        from bus_sim.realtime import STATS_PREFIX
+
+        stats = dict(agent.stats.as_dict(), max_xi=node.max_xi, node=args.node_id)
+        print(STATS_PREFIX + json.dumps(stats), file=sys.stderr)
     return 0

@@ -1,0 +1,195 @@
+"""A node in real time: a :class:`BmsNode` stepped by its own timer, not by the Sync frames.
+
+The bus simulator sends ``Sync(k)`` at wall time ``epoch + k * period_s / time_scale``. The
+agent learns ``epoch`` from the Sync frames it receives (the smallest ``arrival - k * tick_wall``
+seen: every Sync arrives at or after its send time, so the least delayed one is the best
+estimate) and from then on runs its own timer of ``cycle_s`` wall seconds, phase-shifted by
+``phase`` cycles from the epoch (default half a cycle: the tick's Meas frame is in, and the
+reply is on the bus well before the next Sync). At each firing it reads its clock,
+``t_sim = (now - epoch) * time_scale``, takes ``tick = floor(t_sim / period)`` and, when the
+tick advanced, steps the node (estimators over the elapsed ticks with its latest Meas and its
+neighbours' latest Est) and sends what the node answers (Est, Heartbeat every 10 ticks, Cmd).
+Between firings it receives: Meas and Est frames go to the node, Sync frames set the clock.
+
+Timing figures (:class:`TimerStats`): the firing intervals (period jitter = |interval - cycle|),
+steps, and ticks skipped (the timer came more than one tick late: the node resumes with a
+one-period step from where it was, its frames of the skipped ticks are missing).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import can
+
+from bms_node.errors import DecodeError
+from bms_node.node import BmsNode
+
+
+def percentiles_ms(values_s: list[float]) -> dict[str, float]:
+    """p50, p99 and max of ``values_s`` (seconds) in milliseconds (nan when empty)."""
+    if not values_s:
+        return {"p50": math.nan, "p99": math.nan, "max": math.nan}
+    data = sorted(values_s)
+
+    def pick(q: float) -> float:
+        return data[min(len(data) - 1, max(0, math.ceil(q * len(data)) - 1))] * 1e3
+
+    return {"p50": pick(0.50), "p99": pick(0.99), "max": data[-1] * 1e3}
+
+
+@dataclass
+class TimerStats:
+    cycle_s: float
+    intervals: list[float] = field(default_factory=list)  # wall s between firings
+    steps: int = 0
+    skipped: int = 0  # ticks the timer jumped over
+    idle: int = 0  # firings with no new tick (timer faster than the ticks)
+    stalls: list[tuple[int, int]] = field(default_factory=list)  # (tick, gap) of skips, first 1000
+
+    def jitter(self) -> dict[str, float]:
+        return percentiles_ms([abs(x - self.cycle_s) for x in self.intervals])
+
+    def as_dict(self) -> dict:
+        return {
+            "cycle_ms": self.cycle_s * 1e3,
+            "firings": len(self.intervals) + (1 if self.steps else 0),
+            "steps": self.steps,
+            "skipped": self.skipped,
+            "idle": self.idle,
+            "stalls": [list(x) for x in self.stalls],
+            "jitter_ms": self.jitter(),
+        }
+
+
+class RealtimeAgent:
+    """Runs ``node`` on ``bus`` on its own timer, in a thread ``bms-node-rt-<id>``."""
+
+    def __init__(
+        self,
+        node: BmsNode,
+        bus: can.BusABC,
+        cycle_s: float,
+        time_scale: float,
+        phase: float = 0.5,
+    ) -> None:
+        if cycle_s <= 0 or time_scale <= 0:
+            raise ValueError("cycle_s and time_scale must be positive")
+        self.node = node
+        self.bus = bus
+        self.cycle_s = cycle_s
+        self.time_scale = time_scale
+        self.phase = phase
+        self.stats = TimerStats(cycle_s)
+        self.sent = 0
+        self.received = 0
+        self.error: BaseException | None = None
+        self.epoch: float | None = None  # wall (monotonic) time of simulated t = 0
+        self._period_ms: float | None = None
+        self._est_ids = {node.codec.frame_id("Est", j): j for j in node.neighbours}
+        self._heard: set[int] = set()  # neighbours whose Est arrived since the last step
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        self._thread = threading.Thread(
+            target=self._run, name=f"bms-node-rt-{self.node.node_id}", daemon=True
+        )
+        self._thread.start()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def _on_sync(self, msg: can.Message, now: float) -> None:
+        try:
+            d = self.node.checker.check(msg)
+        except DecodeError:
+            return  # counted by the node's checker
+        tick, period_ms = int(d.signals["Tick"]), float(d.signals["PeriodMs"])
+        self._period_ms = period_ms
+        tick_wall = period_ms / 1e3 / self.time_scale
+        estimate = now - tick * tick_wall
+        if self.epoch is None or estimate < self.epoch:
+            self.epoch = estimate
+
+    def _fire(self, slot: int) -> None:
+        """Step the node for timer slot ``slot`` (its tick: the simulated time of the slot)."""
+        node = self.node
+        period_s = self._period_ms / 1e3
+        t_sim = (slot + self.phase) * self.cycle_s * self.time_scale
+        tick = math.floor(t_sim / period_s + 1e-9)
+        last = node.last_tick
+        if tick < 0 or (last is not None and tick <= last):
+            self.stats.idle += 1
+            return
+        gap = 1 if last is None else tick - last
+        # neighbours heard since the last step were not silent, however late this step is:
+        # their frames count as of the tick before this one (in lockstep they would carry
+        # that tick), so a stalled timer does not make the node drop live neighbours
+        for j in self._heard:
+            node.neighbours[j].tick = tick - 1
+        self._heard.clear()
+        self.stats.skipped += gap - 1
+        if gap > 1:
+            if len(self.stats.stalls) < 1000:
+                self.stats.stalls.append((tick, gap))
+            # a stalled node computed nothing while it stalled: it resumes with one period's
+            # step from where it was (integrating the whole gap with its neighbours' values
+            # held that long would overshoot and escape the funnel)
+            node.last_tick = tick - 1
+        # the node's step is its Sync handler; here the timer calls it, not a Sync frame
+        out = node._on_sync(tick, self._period_ms)
+        if out:
+            self.stats.steps += 1
+        for frame in out:
+            self.bus.send(frame)
+            self.sent += 1
+
+    def _run(self) -> None:
+        node, bus, sync_id = self.node, self.bus, self.node.codec.frame_id("Sync")
+        slot: int | None = None  # next timer slot: due at epoch + (slot + phase) * cycle
+        last_fire: float | None = None
+        cycle = self.cycle_s
+        try:
+            while not self._stop.is_set():
+                now = time.monotonic()
+                next_fire = None
+                if self.epoch is not None:
+                    if slot is None:  # first firing: the next slot of the Sync schedule
+                        slot = max(math.ceil((now - self.epoch) / cycle - self.phase), 0)
+                    next_fire = self.epoch + (slot + self.phase) * cycle
+                    if now >= next_fire:
+                        # a firing later than one cycle skips to the current slot; a late
+                        # one within the cycle still steps its own slot's tick (no drift)
+                        current = math.floor((now - self.epoch) / cycle - self.phase)
+                        slot = max(slot, current)
+                        if last_fire is not None:
+                            self.stats.intervals.append(now - last_fire)
+                        last_fire = now
+                        self._fire(slot)
+                        slot += 1
+                        continue
+                wait = 0.05 if next_fire is None else min(next_fire - now, 0.05)
+                msg = bus.recv(max(wait, 0.0))
+                if msg is None:
+                    continue
+                self.received += 1
+                if msg.arbitration_id == sync_id:
+                    self._on_sync(msg, time.monotonic())
+                elif node.wants(msg.arbitration_id):
+                    node.on_frame(msg)
+                    j = self._est_ids.get(msg.arbitration_id)
+                    if j is not None and node.neighbours[j].tick is not None:
+                        self._heard.add(j)  # accepted (a dropped frame leaves tick alone)
+        except BaseException as exc:  # reported by the runner
+            self.error = exc
