@@ -34,13 +34,13 @@ def case1_log(tmp_path_factory):
     return path, scenario
 
 
-def _rewrite(src, dst, change) -> int:
+def _rewrite(src, dst, change, **log_options) -> int:
     """Copy the log's frames and metadata to ``dst`` through McapLog, ``change(msg)`` returning
     the frame to write; returns how many frames were changed."""
     reader = McapReader(str(src))
     frames = list(reader)
     changed = 0
-    with McapLog(str(dst)) as log:
+    with McapLog(str(dst), **log_options) as log:
         for name, record in reader.metadata.items():
             log.add_metadata(name, record)
         for msg in frames:
@@ -57,6 +57,15 @@ def test_rerun_of_an_unchanged_log_passes(case1_log, capsys):
     ticks = scenario.timing.n_ticks + 1
     assert f"{ticks} ticks" in out and "identical" in out
     assert f"Est {4 * ticks}, Cmd {4 * ticks}, Heartbeat {4 * (ticks // 10 + 1)}" in out
+
+
+def test_rerun_reads_the_compact_mcap_form(case1_log, tmp_path, capsys):
+    path, _ = case1_log
+    compact = tmp_path / "compact.mcap"
+    _rewrite(path, compact, lambda m: m, frames_per_message=256)
+    assert compact.stat().st_size < path.stat().st_size / 4
+    assert main(["rerun", str(compact), "-q"]) == 0
+    assert "identical" in capsys.readouterr().out
 
 
 def test_rerun_fails_at_an_altered_estimate(case1_log, tmp_path, capsys):
