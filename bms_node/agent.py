@@ -7,13 +7,19 @@ closed by its owner.
 
 Fault injection hook: ``rx_filter(msg, node) -> bool`` is asked about every received frame the
 node listens to; False loses the frame before the node sees it (counted in
-:attr:`NodeAgent.rx_lost`), e.g. :class:`bus_sim.faults.RxLoss`.
+:attr:`NodeAgent.rx_lost`), e.g. :class:`bus_sim.faults.RxLoss`. ``rx_hook(msg, node)``
+(asked after ``rx_filter``) returns the frames to hand to the node in place of ``msg``, in
+order: ``[msg]`` passes it, ``[]`` holds it back, more frames release held ones. It may be a
+generator: each frame it yields is handled (and the node's answers sent) before it resumes, so
+it can act after the node has handled a frame. ``tx_hook(frames, node)`` returns the frames to
+send in place of the node's answers (e.g. with a fault applied). Both:
+:class:`bus_sim.faults.NodeFaults`.
 """
 
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 
 import can
 
@@ -29,9 +35,13 @@ class NodeAgent:
         bus: can.BusABC,
         poll_s: float = 0.05,
         rx_filter: Callable[[can.Message, BmsNode], bool] | None = None,
+        rx_hook: Callable[[can.Message, BmsNode], Iterable[can.Message]] | None = None,
+        tx_hook: Callable[[list[can.Message], BmsNode], list[can.Message]] | None = None,
     ) -> None:
         self.node = node
         self.rx_filter = rx_filter
+        self.rx_hook = rx_hook
+        self.tx_hook = tx_hook
         self.rx_lost = 0
         self.bus = bus
         self.poll_s = poll_s
@@ -59,6 +69,7 @@ class NodeAgent:
 
     def _run(self) -> None:
         node, bus, wants, rx_filter = self.node, self.bus, self.node.wants, self.rx_filter
+        rx_hook, tx_hook = self.rx_hook, self.tx_hook
         try:
             while not self._stop.is_set():
                 msg = bus.recv(self.poll_s)
@@ -70,8 +81,12 @@ class NodeAgent:
                 if rx_filter is not None and not rx_filter(msg, node):
                     self.rx_lost += 1
                     continue
-                for out in node.on_frame(msg):
-                    bus.send(out)
-                    self.sent += 1
+                for frame in (msg,) if rx_hook is None else rx_hook(msg, node):
+                    answers = node.on_frame(frame)
+                    if answers and tx_hook is not None:
+                        answers = tx_hook(answers, node)
+                    for out in answers:
+                        bus.send(out)
+                        self.sent += 1
         except BaseException as exc:  # reported by the runner, never swallowed
             self.error = exc

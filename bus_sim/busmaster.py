@@ -21,8 +21,10 @@ stopped (``on_node_loss`` callback: the in-process runner stops its agent, the m
 runner kills nothing but stops expecting it), it gets no Meas frames, supplies no power and its
 load leaves the network. ``frame_loss`` -- see :mod:`bus_sim.faults`: Meas frames the
 simulator does not send (and, through the node agents' hook, frames a node does not receive).
-Every fault window is logged as a ``/sim/events`` event at its start (``phase`` "start") and
-its end ("end").
+``babble`` and ``spoof`` -- :class:`bus_sim.faults.SimFaults`: frames sent at the start of
+the tick, after the ``inject`` frames and before the Meas frames (the other kinds act in the
+nodes, :class:`bus_sim.faults.NodeFaults`). Every fault window is logged as a ``/sim/events``
+event at its start (``phase`` "start") and its end ("end").
 
 Injection: ``inject(tick)`` may return extra frames (e.g. garbage) to send at the start of the
 tick, before its Meas frames; they are sent, checked, counted and logged like the simulator's
@@ -44,7 +46,7 @@ import numpy as np
 from bms_node.codec import Codec, get_codec
 from bms_node.errors import DecodeError
 from bus_sim.busload import frame_bits
-from bus_sim.faults import MeasLoss
+from bus_sim.faults import MeasLoss, SimFaults
 from bus_sim.loads import LoadSet
 from bus_sim.plant import PlantParams, step_held
 from bus_sim.progress import Progress
@@ -66,6 +68,8 @@ class BusRunResult:
     injected: int = 0  # frames sent by the ``inject`` hook
     node_drops: dict = field(default_factory=dict)  # node id -> Counter of its checker drops
     node_lost: dict = field(default_factory=dict)  # node id -> frames lost on receive
+    node_faults: dict = field(default_factory=dict)  # node id -> its bus_sim.faults.NodeFaults
+    fault_frames: Counter = field(default_factory=Counter)  # babble/spoof frames sent, by kind
 
 
 class LockstepMaster:
@@ -85,6 +89,7 @@ class LockstepMaster:
     ) -> None:
         self.inject = inject
         self.meas_loss = MeasLoss(scenario)
+        self.sim_faults = SimFaults(scenario)
         self.scenario = scenario
         self.bus = bus
         self.log = log
@@ -135,6 +140,8 @@ class LockstepMaster:
                 load = self.loads(t_h)
                 own = list(self.inject(k)) if self.inject is not None else []
                 result.injected += len(own)
+                if self.sim_faults:
+                    own += self.sim_faults.frames(k)
                 own += [
                     self.codec.encode(
                         "Meas", nid, {"SoC": float(soc[i]), "Load": float(load[i])}, counter=k
@@ -148,6 +155,8 @@ class LockstepMaster:
                 for msg in own:
                     self.bus.send(msg)
                 replies = self._collect(k, {nid for nid in self.ids if alive[pos[nid]]}, result)
+                if self.sim_faults:
+                    self.sim_faults.observe(replies)
                 commands = self._log_tick(k, t_h, own, replies, result)
                 for nid, p in commands.items():
                     power[pos[nid]] = p
@@ -161,6 +170,7 @@ class LockstepMaster:
         except KeyboardInterrupt:
             result.interrupted = True
         result.meas_lost = self.meas_loss.lost
+        result.fault_frames = self.sim_faults.sent.copy()
         result.wall_s = time.perf_counter() - started
         if self.progress is not None:
             self.progress.close(max(result.ticks - 1, 0) * self.dt_h, result.frames)

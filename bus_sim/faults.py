@@ -104,3 +104,416 @@ class RxLoss:
         if not keep:
             self.lost[fid] += 1
         return keep
+
+
+# ============================================================================ more fault kinds
+#
+# Node side (:class:`NodeFaults`, the NodeAgent's ``rx_hook`` and ``tx_hook``):
+#
+#   reboot          the node's state is reset (BmsNode.reset(): z = 0, nothing heard) when its
+#                   Meas frame of the first tick at or after t_start_h arrives (or, if that
+#                   Meas frame is lost, its Sync); it answers from that tick on as a fresh node.
+#   stuck_estimate  the node's Est frames repeat an old value (``power``, ``soc``; default the
+#                   values of its last Est frame before the window) with a correct counter and
+#                   CRC; its own estimator and its Cmd follow its true estimate.
+#   frozen_counter  the alive counter of the node's frames (``messages``) stops at the value of
+#                   the last frame before the window; CRC correct (receivers: repeated_counter).
+#   bad_crc         the CRC byte of the node's frames is XORed with ``mask`` (default 0xFF).
+#   corrupt         with probability ``rate`` per frame, ``bits`` (default 1) distinct bits of
+#                   the 64 are flipped (numpy Generator seeded from (seed, node, fault index)).
+#   wrong_dlc       the node's frames are sent with ``dlc`` data bytes (0..7, default 6;
+#                   truncated).
+#   delay           the Est frames of the node (of every node without ``node``) reach its
+#                   neighbours ``ticks`` periods late (1..14), plus 0..``jitter`` more per frame
+#                   (seeded from (seed, sender)); a frame never overtakes an earlier one. The
+#                   receivers hold them (the frame is in the log when it was sent) and hand a
+#                   frame sent in tick k to the node right after the node's Sync(k + d), as
+#                   if it had arrived in tick k + d. 14 is the limit: the alive counter repeats
+#                   every 16 ticks.
+#
+#   frozen_counter, bad_crc, corrupt and wrong_dlc take ``messages`` (default ["Est"]; any of
+#   "Est", "Cmd", "Heartbeat") and bad_crc, corrupt and wrong_dlc a ``rate`` (probability per
+#   frame, default 1) and ``seed``. Without ``node`` they hit every node. A node's window is
+#   judged by the tick of the Sync it answers. Several faults on one node apply in file order.
+#
+# Simulator side (:class:`SimFaults`, frames the lockstep master sends first in a tick, like
+# its ``inject`` hook, so the receive order stays deterministic):
+#
+#   babble          ``count`` frames per tick (1..1000, default 20) on id ``id`` (default 0x080,
+#                   the highest-priority id of the bus), ``data`` (hex, default 8 x FF),
+#                   from the babbling ``node`` (for the record).
+#   spoof           the spoofing ``node``'s Est frame of the previous tick sent again under node
+#                   ``as_node``'s Est id: with ``crc = "own"`` (default) unchanged, as a node
+#                   configured with the wrong node-ID sends it (the E2E data ID is the frame id,
+#                   so receivers see bad_crc); with ``crc = "valid"`` with the CRC recomputed
+#                   for the victim's id, as a deliberate forgery: its counter is the one the
+#                   victim's last frame already used, so receivers drop it as repeated_counter.
+
+NODE_TX_KINDS = ("stuck_estimate", "frozen_counter", "bad_crc", "corrupt", "wrong_dlc")
+SIM_KINDS = ("babble", "spoof")
+MESSAGES = ("Est", "Cmd", "Heartbeat")
+MAX_DELAY_TICKS = 14
+MAX_BABBLE = 1000
+
+#: Parameters each fault kind takes (besides kind, node, t_h/t_start_h, t_end_h).
+FAULT_PARAMS: dict[str, tuple[str, ...]] = {
+    "reboot": (),
+    "stuck_estimate": ("power", "soc"),
+    "frozen_counter": ("messages",),
+    "bad_crc": ("messages", "rate", "seed", "mask"),
+    "corrupt": ("messages", "rate", "seed", "bits"),
+    "wrong_dlc": ("messages", "rate", "seed", "dlc"),
+    "delay": ("ticks", "jitter", "seed"),
+    "babble": ("id", "count", "data"),
+    "spoof": ("as_node", "crc"),
+}
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    """One fault of the kinds above, its parameters checked; ticks [k0, k1)."""
+
+    index: int  # position in the scenario's faults table
+    kind: str
+    node: int | None
+    k0: int
+    k1: float  # inf: to the end
+    params: dict
+
+    def active(self, tick: int | None) -> bool:
+        return tick is not None and self.k0 <= tick < self.k1
+
+    def hits(self, node_id: int) -> bool:
+        return self.node is None or self.node == node_id
+
+
+def _window(f, period_h: float) -> tuple[int, float]:
+    import math
+
+    k0 = math.ceil(f.t_start_h / period_h - 1e-9)
+    k1 = math.inf if f.t_end_h is None else math.ceil(f.t_end_h / period_h - 1e-9)
+    return k0, k1
+
+
+def fault_specs(scenario, kinds=None) -> list[FaultSpec]:
+    """The scenario's faults of ``kinds`` (default all of FAULT_PARAMS), parameters checked.
+
+    A bad parameter raises :class:`bms_node.errors.ScenarioError` naming
+    ``faults[i].<param>``.
+    """
+    from bms_node.errors import ScenarioError
+
+    out = []
+    for i, f in enumerate(scenario.faults):
+        if f.kind not in FAULT_PARAMS or (kinds is not None and f.kind not in kinds):
+            continue
+        where = f"faults[{i}]"
+
+        def fail(key: str, reason: str, where=where):
+            raise ScenarioError(scenario.source, f"{where}.{key}", reason)
+
+        allowed = FAULT_PARAMS[f.kind]
+        for key in f.params:
+            if key not in allowed:
+                takes = ", ".join(allowed) if allowed else "none"
+                fail(key, f"{f.kind} takes no parameter {key!r} (it takes: {takes})")
+        p = dict(f.params)
+
+        def number(key, default, lo, hi, integer=False, p=p, fail=fail):
+            v = p.get(key, default)
+            ok = isinstance(v, int) if integer else isinstance(v, (int, float))
+            if isinstance(v, bool) or not ok:
+                fail(key, f"expected {'an integer' if integer else 'a number'}, got {v!r}")
+            if not lo <= v <= hi:
+                fail(key, f"{v} is outside [{lo}, {hi}]")
+            return v
+
+        params: dict = {}
+        if "messages" in allowed:
+            msgs = p.get("messages", ["Est"])
+            if isinstance(msgs, str):
+                msgs = [msgs]
+            if not isinstance(msgs, list) or not msgs or any(m not in MESSAGES for m in msgs):
+                fail("messages", f"expected a list of {', '.join(MESSAGES)}, got {msgs!r}")
+            params["messages"] = tuple(msgs)
+        if "rate" in allowed:
+            params["rate"] = float(number("rate", 1.0, 0.0, 1.0))
+            params["seed"] = number("seed", 0, 0, 2**63 - 1, integer=True)
+        if f.kind == "stuck_estimate":
+            for key in ("power", "soc"):
+                if key in p:
+                    params[key] = float(number(key, 0.0, -5.0, 5.0))
+        elif f.kind == "bad_crc":
+            params["mask"] = number("mask", 0xFF, 1, 0xFF, integer=True)
+        elif f.kind == "corrupt":
+            params["bits"] = number("bits", 1, 1, 64, integer=True)
+        elif f.kind == "wrong_dlc":
+            params["dlc"] = number("dlc", 6, 0, 7, integer=True)
+        elif f.kind == "delay":
+            params["ticks"] = number("ticks", 1, 0, MAX_DELAY_TICKS, integer=True)
+            params["jitter"] = number(
+                "jitter", 0, 0, MAX_DELAY_TICKS - params["ticks"], integer=True
+            )
+            params["seed"] = number("seed", 0, 0, 2**63 - 1, integer=True)
+        elif f.kind == "babble":
+            params["id"] = number("id", 0x080, 0, 0x7FF, integer=True)
+            params["count"] = number("count", 20, 1, MAX_BABBLE, integer=True)
+            data = p.get("data", "FF" * 8)
+            try:
+                params["data"] = bytes.fromhex(str(data))
+            except ValueError:
+                fail("data", f"expected hex bytes, got {data!r}")
+            if len(params["data"]) > 8:
+                fail("data", f"{len(params['data'])} bytes; a classic CAN frame holds 8")
+        elif f.kind == "spoof":
+            ids = scenario.node_ids
+            if "as_node" not in p:
+                fail("as_node", "missing required key: the node whose id the spoof carries")
+            victim = number("as_node", 0, 1, 127, integer=True)
+            if victim not in ids or victim == f.node:
+                fail("as_node", f"node {victim} must be another node of the scenario")
+            params["as_node"] = victim
+            crc = p.get("crc", "own")
+            if crc not in ("own", "valid"):
+                fail("crc", f"expected 'own' or 'valid', got {crc!r}")
+            params["crc"] = crc
+        k0, k1 = _window(f, scenario.timing.period_h)
+        out.append(FaultSpec(i, f.kind, f.node, k0, k1, params))
+    return out
+
+
+def _with_data(msg: can.Message, data: bytes | bytearray) -> can.Message:
+    return can.Message(
+        timestamp=msg.timestamp,
+        arbitration_id=msg.arbitration_id,
+        is_extended_id=msg.is_extended_id,
+        dlc=len(data),
+        data=bytes(data),
+        check=False,
+    )
+
+
+class NodeFaults:
+    """The node-side faults of one node: ``rx`` and ``tx`` hooks for a NodeAgent.
+
+    ``applied`` counts the frames each fault changed, by (fault kind, message kind);
+    ``held`` the frames delayed; ``rebooted`` the tick of the reboot (None before it).
+    """
+
+    def __init__(self, scenario, node_id: int) -> None:
+        from bms_node.e2e import e2e_crc
+
+        self._crc = e2e_crc
+        self.codec = get_codec()
+        self.node_id = node_id
+        specs = fault_specs(scenario)
+        self.tx_specs = [s for s in specs if s.kind in NODE_TX_KINDS and s.hits(node_id)]
+        self.reboots = [s for s in specs if s.kind == "reboot" and s.node == node_id]
+        neighbours = scenario.neighbours(node_id)
+        self.delays: dict[int, FaultSpec] = {}  # Est id of a delayed neighbour -> its fault
+        for s in specs:
+            if s.kind == "delay":
+                for j in neighbours:
+                    if s.hits(j):
+                        self.delays.setdefault(self.codec.frame_id("Est", j), s)
+        self._kind_of = {self.codec.frame_id(k, node_id): k for k in MESSAGES}
+        self._rngs = {
+            s.index: np.random.default_rng([s.params.get("seed", 0), node_id, s.index])
+            for s in self.tx_specs
+        }
+        self._delay_rngs = {
+            fid: np.random.default_rng([s.params["seed"], fid]) for fid, s in self.delays.items()
+        }
+        self._stuck: dict[int, tuple[float, float]] = {}
+        self._frozen: dict[tuple[int, str], int] = {}
+        self._last_counter: dict[str, int] = {}
+        self._last_est: tuple[float, float] | None = None
+        self._held: list[tuple[int, int, can.Message]] = []  # (release tick, seq, frame)
+        self._last_release: dict[int, int] = {}
+        self._seq = 0
+        self.sync_id = self.codec.frame_id("Sync")
+        self.meas_id = self.codec.frame_id("Meas", node_id)
+        self.applied: Counter[tuple[str, str]] = Counter()
+        self.held = 0
+        self.rebooted: int | None = None
+        self._reboot_done: set[int] = set()
+
+    def __bool__(self) -> bool:
+        return bool(self.tx_specs or self.reboots or self.delays)
+
+    # ------------------------------------------------------------------ receive side
+    def rx(self, msg: can.Message, node):
+        """Generator of the frames to hand to ``node`` for ``msg`` (see NodeAgent.rx_hook)."""
+        fid = msg.arbitration_id
+        if fid == self.meas_id or fid == self.sync_id:
+            # the tick this Meas or Sync belongs to (a lost Meas: the Sync reboots the node)
+            nxt = 0 if node.last_tick is None else node.last_tick + 1
+            for s in self.reboots:
+                if s.index not in self._reboot_done and 0 < s.k0 <= nxt:
+                    self._reboot_done.add(s.index)
+                    node.reset()
+                    self.rebooted = nxt
+            yield msg
+            if fid == self.sync_id and self._held:
+                yield from self._release(node.last_tick)
+            return
+        spec = self.delays.get(fid)
+        if spec is None or node.last_tick is None:
+            yield msg
+            return
+        last = node.last_tick
+        c = msg.data[1] & 0xF if len(msg.data) > 1 else None
+        k = last + 1 if c == (last + 1) & 0xF else last  # the tick it was sent in
+        d = 0
+        if spec.active(k):
+            d = spec.params["ticks"]
+            if spec.params["jitter"]:
+                d += int(self._delay_rngs[fid].integers(0, spec.params["jitter"] + 1))
+        release = max(k + d, self._last_release.get(fid, k + d))
+        if release <= last or (d == 0 and release == k and not self._pending(fid)):
+            yield msg  # on time (the node's own early/late rule applies)
+            return
+        self._last_release[fid] = release
+        self._held.append((release, self._seq, msg))
+        self._seq += 1
+        self.held += 1
+
+    def _pending(self, fid: int) -> bool:
+        return any(m.arbitration_id == fid for _, _, m in self._held)
+
+    def _release(self, tick: int | None):
+        if tick is None:
+            return
+        due = sorted(h for h in self._held if h[0] <= tick)
+        if not due:
+            return
+        self._held = [h for h in self._held if h[0] > tick]
+        for _, _, m in due:
+            yield m
+
+    # ------------------------------------------------------------------ transmit side
+    def tx(self, frames: list[can.Message], node) -> list[can.Message]:
+        """The frames ``node`` sends, with this node's faults applied."""
+        tick = node.last_tick
+        out = []
+        for msg in frames:
+            kind = self._kind_of.get(msg.arbitration_id)
+            if kind is None or len(msg.data) != 8:
+                out.append(msg)
+                continue
+            for s in self.tx_specs:
+                if not s.active(tick):
+                    continue
+                new = self._apply(s, kind, msg)
+                if new is not msg:
+                    self.applied[(s.kind, kind)] += 1
+                    msg = new
+                    if len(msg.data) != 8:
+                        break
+            if len(msg.data) == 8:
+                self._last_counter[kind] = msg.data[1] & 0xF
+            if kind == "Est" and not any(
+                s.kind == "stuck_estimate" and s.active(tick) for s in self.tx_specs
+            ):
+                try:
+                    sig = self.codec.decode(msg).signals
+                    self._last_est = (sig["PowerEstimate"], sig["SocEstimate"])
+                except Exception:  # noqa: BLE001 - a frame another fault already broke
+                    pass
+            out.append(msg)
+        return out
+
+    def _apply(self, s: FaultSpec, kind: str, msg: can.Message) -> can.Message:
+        p = s.params
+        fid = msg.arbitration_id
+        if s.kind == "stuck_estimate":
+            if kind != "Est":
+                return msg
+            if s.index not in self._stuck:
+                sig = self.codec.decode(msg).signals
+                last = self._last_est or (sig["PowerEstimate"], sig["SocEstimate"])
+                self._stuck[s.index] = (p.get("power", last[0]), p.get("soc", last[1]))
+                if self._last_est is None:
+                    return msg  # the first frame of the window is the value it sticks at
+            power, soc = self._stuck[s.index]
+            counter = msg.data[1] & 0xF
+            return self.codec.encode(
+                "Est", self.node_id, {"PowerEstimate": power, "SocEstimate": soc}, counter=counter
+            )
+        if kind not in p["messages"]:
+            return msg
+        if s.kind == "frozen_counter":
+            key = (s.index, kind)
+            if key not in self._frozen:
+                self._frozen[key] = self._last_counter.get(kind, msg.data[1] & 0xF)
+            data = bytearray(msg.data)
+            data[1] = (data[1] & 0xF0) | self._frozen[key]
+            data[0] = self._crc(fid, data)
+            return _with_data(msg, data)  # counted even where the tick's counter matches
+        rng = self._rngs[s.index]
+        if p["rate"] < 1.0 and rng.random() >= p["rate"]:
+            return msg
+        data = bytearray(msg.data)
+        if s.kind == "bad_crc":
+            data[0] ^= p["mask"]
+        elif s.kind == "corrupt":
+            for bit in rng.choice(64, size=p["bits"], replace=False):
+                data[int(bit) // 8] ^= 1 << (int(bit) % 8)
+        elif s.kind == "wrong_dlc":
+            data = data[: p["dlc"]]
+        return _with_data(msg, data)
+
+
+class SimFaults:
+    """Simulator-side faults (babble, spoof): frames to send at the start of a tick.
+
+    ``sent`` counts them by fault kind.
+    """
+
+    def __init__(self, scenario) -> None:
+        from bms_node.e2e import e2e_crc
+
+        self._crc = e2e_crc
+        self.codec = get_codec()
+        self.specs = fault_specs(scenario, SIM_KINDS)
+        self._est_ids = {
+            s.index: self.codec.frame_id("Est", s.node) for s in self.specs if s.kind == "spoof"
+        }
+        self._last: dict[int, can.Message] = {}  # spoofer's Est id -> its last Est frame
+        self.sent: Counter[str] = Counter()
+
+    def __bool__(self) -> bool:
+        return bool(self.specs)
+
+    def frames(self, tick: int) -> list[can.Message]:
+        out: list[can.Message] = []
+        for s in self.specs:
+            if not s.active(tick):
+                continue
+            p = s.params
+            if s.kind == "babble":
+                out += [
+                    can.Message(arbitration_id=p["id"], data=p["data"], is_extended_id=False)
+                    for _ in range(p["count"])
+                ]
+                self.sent["babble"] += p["count"]
+            else:
+                src = self._last.get(self._est_ids[s.index])
+                if src is None:
+                    continue
+                victim = self.codec.frame_id("Est", p["as_node"])
+                data = bytearray(src.data)
+                if p["crc"] == "valid" and len(data) == 8:
+                    data[0] = self._crc(victim, data)
+                out.append(can.Message(arbitration_id=victim, data=data, is_extended_id=False))
+                self.sent["spoof"] += 1
+        return out
+
+    def observe(self, replies: list[can.Message]) -> None:
+        """The nodes' frames of the tick just run (the spoofers' Est frames are kept)."""
+        if not self._est_ids:
+            return
+        wanted = set(self._est_ids.values())
+        for m in replies:
+            if m.arbitration_id in wanted:
+                self._last[m.arbitration_id] = m

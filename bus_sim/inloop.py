@@ -19,7 +19,7 @@ from bms_node.agent import NodeAgent
 from bms_node.errors import BusError, RunError
 from bms_node.node import BmsNode, NodeConfig
 from bus_sim.busmaster import BusRunResult, LockstepMaster
-from bus_sim.faults import RxLoss
+from bus_sim.faults import NodeFaults, RxLoss
 from bus_sim.progress import Progress
 from bus_sim.runlog import RunLog
 
@@ -52,15 +52,20 @@ def run_in_loop(
         sim_bus = open_bus(interface, channel, **bus_kwargs)
         stack.callback(sim_bus.shutdown)
         agents: dict[int, NodeAgent] = {}
+        node_faults: dict[int, NodeFaults] = {}
         for nid in scenario.node_ids:
             bus = open_bus(interface, channel, **bus_kwargs)
             stack.callback(bus.shutdown)
             rx_loss = RxLoss(scenario, nid)
+            faults = NodeFaults(scenario, nid)
             agent = NodeAgent(
                 BmsNode(NodeConfig.from_scenario(scenario, nid, kind)),
                 bus,
                 rx_filter=rx_loss if rx_loss else None,
+                rx_hook=faults.rx if faults else None,
+                tx_hook=faults.tx if faults else None,
             )
+            node_faults[nid] = faults
             agents[nid] = agent
             stack.callback(agent.stop)  # runs before its bus is shut down (LIFO)
         log = None
@@ -95,6 +100,7 @@ def run_in_loop(
             agent.stop()  # joined before its counters are read
             result.node_drops[nid] = agent.node.drops.copy()
             result.node_lost[nid] = agent.rx_lost
+            result.node_faults[nid] = node_faults[nid]
         failed = {nid: a.error for nid, a in agents.items() if a.error is not None}
         if failed:
             nid, exc = next(iter(failed.items()))

@@ -7,8 +7,11 @@ live at tick k when its ``Cmd(k)`` is in the log. The scenario comes from the lo
 ``scenario`` metadata record, so a log is self-contained.
 
 Funnel figures per edge: |xhat_i(t_k) - xhat_j(t_k)| / rho(t_k) from the two nodes' Est frames
-of the tick, raised to the MaxXi the nodes reported in their heartbeats for that heartbeat
-interval (a node's MaxXi is the worst over its edges and its sub-steps, so this is conservative).
+of the tick (not sampled in a tick where either node sent no valid Est: a value held from an
+earlier frame is not its estimate; an Est repeating the last alive counter is not valid),
+raised to the MaxXi the nodes reported in their heartbeats for that heartbeat interval (the
+ticks since the previous heartbeat; a node's MaxXi is the worst over its edges and its
+sub-steps, so this is conservative).
 """
 
 from __future__ import annotations
@@ -61,6 +64,8 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
     counts: Counter = Counter()
     drops: Counter = Counter()
     tick = None
+    est_counter: dict[int, int] = {}
+    meas: dict = {}  # Meas values waiting for the Sync of their tick
     period_ms = int(round(scenario.timing.period_s * 1000))
     for msg in frames:
         try:
@@ -79,18 +84,30 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
                 continue
             counts[d.kind] += 1
             tick = new
-            rows.setdefault(tick, {})
+            rows.setdefault(tick, {}).update(meas)
+            meas.clear()
             continue
         counts[d.kind] += 1
-        if tick is None or d.node_id not in pos:
+        if d.node_id not in pos:
+            continue
+        s = d.signals
+        i = pos[d.node_id]
+        if d.kind == "Meas":
+            # sent before the Sync of its tick: it belongs to the tick that Sync starts
+            meas[("soc", i)], meas[("load", i)] = s["SoC"], s["Load"]
+            continue
+        if tick is None:
             continue
         row = rows.setdefault(tick, {})
-        i = pos[d.node_id]
-        s = d.signals
-        if d.kind == "Meas":
-            row[("soc", i)], row[("load", i)] = s["SoC"], s["Load"]
-        elif d.kind == "Est":
+        if d.kind == "Est":
+            if est_counter.get(i) == d.counter:
+                # the receivers' E2E rule: a repeated alive counter is not a new estimate
+                # (a frozen counter, or a forged frame re-using the sender's counter)
+                drops["repeated_counter"] += 1
+                continue
+            est_counter[i] = d.counter
             row[("phat", i)], row[("ehat", i)] = s["PowerEstimate"], s["SocEstimate"]
+            row[("fresh", i)] = True
         elif d.kind == "Cmd":
             row[("power", i)] = s["PowerSetpoint"]
             row[("alive", i)] = True
@@ -104,6 +121,8 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
     K = len(ticks)
     arrays = {name: np.zeros((K, n)) for name in ("soc", "load", "phat", "ehat", "power", "maxxi")}
     alive = np.zeros((K, n), dtype=bool)
+    fresh = np.zeros((K, n), dtype=bool)  # a valid Est of the node in the tick
+    heartbeat = np.zeros((K, n), dtype=bool)  # a Heartbeat with MaxXi in the tick
     last = {name: np.zeros(n) for name in ("soc", "load", "phat", "ehat")}
     for r, k in enumerate(ticks):
         row = rows[k]
@@ -116,6 +135,8 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
             arrays["power"][r, i] = row.get(("power", i)) or 0.0
             arrays["maxxi"][r, i] = row.get(("maxxi", i), 0.0)
             alive[r, i] = row.get(("alive", i), False)
+            fresh[r, i] = row.get(("fresh", i), False)
+            heartbeat[r, i] = ("maxxi", i) in row
     period_h = scenario.timing.period_h
     t = np.array(ticks, dtype=float) * period_h
     est_p, est_e = make_pair(scenario.estimator, kind)
@@ -126,7 +147,13 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
     xi_p = np.zeros((K, m))
     xi_e = np.zeros((K, m))
     # heartbeat MaxXi covers the heartbeat interval that ends at its tick
-    hb_cover = np.maximum.accumulate(arrays["maxxi"][::-1], axis=0)[::-1]
+    # (the ticks after the previous heartbeat up to its own; not every later tick)
+    hb_cover = np.zeros((K, n))
+    carry = np.zeros(n)
+    for r in range(K - 1, -1, -1):
+        beat = heartbeat[r]
+        carry[beat] = arrays["maxxi"][r, beat]
+        hb_cover[r] = carry
     violations: list[Violation] = []
     for e, (a, b) in enumerate(edges):
         ia, ib = pos[a], pos[b]
@@ -134,7 +161,9 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
         hb = np.maximum(hb_cover[:, ia], hb_cover[:, ib])
         for arr, rho, name in ((xi_p, rho_p, "phat"), (xi_e, rho_e, "ehat")):
             sampled = np.abs(arrays[name][:, ia] - arrays[name][:, ib]) / rho
-            arr[:, e] = np.where(on, sampled, 0.0)
+            # sampled only where both ends sent a valid Est in the tick: a held value of a
+            # node whose frames the log could not read is not its estimate
+            arr[:, e] = np.where(on & fresh[:, ia] & fresh[:, ib], sampled, 0.0)
         # the heartbeat does not say which channel: count it against both
         xi_p[:, e] = np.where(on, np.maximum(xi_p[:, e], hb), 0.0)
         xi_e[:, e] = np.where(on, np.maximum(xi_e[:, e], hb), 0.0)
