@@ -194,7 +194,8 @@ class Codec:
         except OSError as exc:
             raise DbcError(f"{self.path}: cannot read DBC file: {exc}") from exc
         except Exception as exc:  # cantools raises parse/format errors of several types
-            raise DbcError(f"{self.path}: not a loadable DBC file: {exc}") from exc
+            reason = " ".join(str(exc).split())  # cantools' messages may span lines
+            raise DbcError(f"{self.path}: not a loadable DBC file: {reason}") from exc
         self.messages: dict[str, MessageSpec] = {}
         self._plans: dict[str, _Plan] = {}
         for kind in KINDS:
