@@ -90,6 +90,7 @@ class RealtimeAgent:
         self.epoch: float | None = None  # wall (monotonic) time of simulated t = 0
         self._period_ms: float | None = None
         self._est_ids = {node.codec.frame_id("Est", j): j for j in node.neighbours}
+        self._sync_id = node.codec.frame_id("Sync")
         self._heard: set[int] = set()  # neighbours whose Est arrived since the last step
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -155,8 +156,20 @@ class RealtimeAgent:
             self.bus.send(frame)
             self.sent += 1
 
+    def _take(self, msg: can.Message) -> None:
+        """One received frame: Sync sets the clock, Meas and neighbours' Est go to the node."""
+        node = self.node
+        self.received += 1
+        if msg.arbitration_id == self._sync_id:
+            self._on_sync(msg, time.monotonic())
+        elif node.wants(msg.arbitration_id):
+            node.on_frame(msg)
+            j = self._est_ids.get(msg.arbitration_id)
+            if j is not None and node.neighbours[j].tick is not None:
+                self._heard.add(j)  # accepted (a dropped frame leaves tick alone)
+
     def _run(self) -> None:
-        node, bus, sync_id = self.node, self.bus, self.node.codec.frame_id("Sync")
+        bus = self.bus
         slot: int | None = None  # next timer slot: due at epoch + (slot + phase) * cycle
         last_fire: float | None = None
         cycle = self.cycle_s
@@ -169,8 +182,16 @@ class RealtimeAgent:
                         slot = max(math.ceil((now - self.epoch) / cycle - self.phase), 0)
                     next_fire = self.epoch + (slot + self.phase) * cycle
                     if now >= next_fire:
-                        # a firing later than one cycle skips to the current slot; a late
-                        # one within the cycle still steps its own slot's tick (no drift)
+                        # take in what is queued first (after a stall: the latest Meas and
+                        # neighbour estimates), then step; a firing later than one cycle skips
+                        # to the current slot, a late one within the cycle still steps its
+                        # own slot's tick (no drift)
+                        for _ in range(10_000):
+                            queued = bus.recv(0.0)
+                            if queued is None:
+                                break
+                            self._take(queued)
+                        now = time.monotonic()
                         current = math.floor((now - self.epoch) / cycle - self.phase)
                         slot = max(slot, current)
                         if last_fire is not None:
@@ -181,15 +202,7 @@ class RealtimeAgent:
                         continue
                 wait = 0.05 if next_fire is None else min(next_fire - now, 0.05)
                 msg = bus.recv(max(wait, 0.0))
-                if msg is None:
-                    continue
-                self.received += 1
-                if msg.arbitration_id == sync_id:
-                    self._on_sync(msg, time.monotonic())
-                elif node.wants(msg.arbitration_id):
-                    node.on_frame(msg)
-                    j = self._est_ids.get(msg.arbitration_id)
-                    if j is not None and node.neighbours[j].tick is not None:
-                        self._heard.add(j)  # accepted (a dropped frame leaves tick alone)
+                if msg is not None:
+                    self._take(msg)
         except BaseException as exc:  # reported by the runner
             self.error = exc
