@@ -19,8 +19,10 @@ node (and tick) where it arises, and does not cascade through the graph first.
 
 Faults are reproduced as the run applied them: a ``node_loss`` node is fed nothing from the tick
 it was stopped at; ``frame_loss`` receptions lost at a node are drawn with the same seeded
-:class:`bus_sim.faults.RxLoss` the node agent used. A truncated log is compared up to its last
-complete tick.
+:class:`bus_sim.faults.RxLoss` the node agent used; the node-side faults (reboot, delay,
+stuck_estimate, frozen_counter, bad_crc, corrupt, wrong_dlc) through a fresh
+:class:`bus_sim.faults.NodeFaults` per node, as the agent's hooks applied them (babble and spoof
+frames are in the log). A truncated log is compared up to its last complete tick.
 
 The tick structure above is the lockstep master's; a log of a real-time run (``run`` mode
 ``realtime``) has no such order, and the command line warns that a difference there may be one
@@ -39,7 +41,7 @@ import can
 from bms_node.codec import get_codec
 from bms_node.errors import DecodeError
 from bms_node.node import BmsNode, NodeConfig
-from bus_sim.faults import RxLoss
+from bus_sim.faults import NodeFaults, RxLoss
 from bus_sim.log_trace import load_run
 from bus_sim.progress import Progress
 from bus_sim.reference import loss_times
@@ -188,6 +190,10 @@ def rerun_log(
     for nid in ids:
         loss = RxLoss(sc, nid)
         rx_filters[nid] = loss if loss else None
+    node_faults = {}
+    for nid in ids:
+        faults = NodeFaults(sc, nid)
+        node_faults[nid] = faults if faults else None
     dead_from = {
         nid: (math.inf if math.isinf(t) else math.ceil(t / dt_h - 1e-9))
         for nid, t in zip(ids, loss_times(sc))
@@ -201,14 +207,16 @@ def rerun_log(
         ticks = ticks[:-1]  # the last tick may have lost replies with the cut
     bar = Progress(sc.timing.duration_h, f"rerun {sc.name}") if progress else None
     try:
-        _compare(ticks, ids, nodes, rx_filters, dead_from, sender, dt_h, result, bar)
+        _compare(ticks, ids, nodes, rx_filters, node_faults, dead_from, sender, dt_h, result, bar)
     finally:
         if bar is not None:
             bar.close(result.last_h, sum(result.compared.values()))
     return result
 
 
-def _compare(ticks, ids, nodes, rx_filters, dead_from, sender, dt_h, result, bar) -> None:
+def _compare(
+    ticks, ids, nodes, rx_filters, node_faults, dead_from, sender, dt_h, result, bar
+) -> None:
     live = list(ids)
     compared = 0
     for tk in ticks:
@@ -224,9 +232,13 @@ def _compare(ticks, ids, nodes, rx_filters, dead_from, sender, dt_h, result, bar
                 rx = rx_filters[nid]
                 if rx is not None and not rx(msg, node):
                     continue
-                out = node.on_frame(msg)
-                if out:
-                    emitted[nid].extend(out)
+                faults = node_faults[nid]
+                for frame in (msg,) if faults is None else faults.rx(msg, node):
+                    out = node.on_frame(frame)
+                    if out and faults is not None:
+                        out = faults.tx(out, node)
+                    if out:
+                        emitted[nid].extend(out)
         recorded: dict[int, list[can.Message]] = {nid: [] for nid in ids}
         positions: dict[int, list[int]] = {nid: [] for nid in ids}
         for pos, msg in enumerate(tk.replies):

@@ -16,6 +16,7 @@ from bus_sim.inloop import run_in_loop
 from bus_sim.log_trace import load_run
 from bus_sim.mcap_can import iter_json
 from bus_sim.metrics import compute
+from bus_sim.rerun import rerun_log
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario
 
@@ -266,6 +267,9 @@ def test_every_fault_kind_at_once_is_deterministic(tmp_path):
     tr = load_run(str(logs[0])).trace
     assert np.isfinite(tr.phat).all() and np.isfinite(tr.ehat).all()
     assert all(math.isfinite(v.value) and v.edge in scenario.edges for v in tr.violations)
+    # bess-hil rerun reproduces the node-side faults byte by byte
+    rerun = rerun_log(str(logs[0]))
+    assert rerun.difference is None and rerun.ticks == scenario.timing.n_ticks + 1
 
 
 @pytest.mark.parametrize(
