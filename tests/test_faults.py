@@ -27,7 +27,7 @@ def test_random_frame_loss_5_percent_holds_the_funnel(tmp_path):
     # 5 % of the Meas frames the simulator sends and 5 % of every frame each node listens to
     # (Sync excepted, see bus_sim.faults) are lost from t = 0.01 h (after the first tick).
     # Measured with seed 7: 702 Meas frames not sent, 504..554 receptions lost per node, funnel
-    # held, err_power 3.7e-4 (bound 5e-3), err_soc 4.6e-3 (bound 5e-3).
+    # held, err_power 3.6e-4 (bound 5e-3), err_soc 2.2e-3 (bound 5e-3).
     scenario = load_scenario(
         _case1_with(tmp_path, 'kind = "frame_loss"\nt_start_h = 0.01\nrate = 0.05\nseed = 7\n')
     )
