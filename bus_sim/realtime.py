@@ -223,6 +223,7 @@ class RealtimeMaster:
         self._scripted_loss = {nid for nid, t in self.dead_from.items() if not math.isinf(t)}
         self.monitor = SilenceMonitor(self.ids, scenario.timing.silence_ticks)
         self._window = 0  # windows listened through on time (the monitor's clock)
+        self._drain_max = 8 * len(self.ids) + 8  # frames taken in past a firing's due time
         self._heard_tick: dict[int, int | None] = {nid: None for nid in self.ids}
         self.report = RealtimeReport(
             self.tick_wall, options.time_scale, {nid: NodeRealtime(nid) for nid in self.ids}
@@ -283,10 +284,15 @@ class RealtimeMaster:
             while k <= n_ticks + 1:
                 due = t0 + k * self.tick_wall
                 # ---------------------------------------------------- receive until due
+                overdue = 0
                 while True:
                     now = time.monotonic()
                     # past due: still take what is queued (a stalled simulator must not
-                    # take its nodes for silent), then fire
+                    # take its nodes for silent), at most a tick's worth, then fire
+                    if now >= due:
+                        overdue += 1
+                        if overdue > self._drain_max:
+                            break
                     msg = self.bus.recv(max(due - now, 0.0))
                     if msg is None:
                         if now >= due:
