@@ -4,8 +4,9 @@ The bus simulator sends ``Sync(k)`` at wall time ``epoch + k * period_s / time_s
 agent learns ``epoch`` from the Sync frames it receives (the smallest ``arrival - k * tick_wall``
 seen: every Sync arrives at or after its send time, so the least delayed one is the best
 estimate) and from then on runs its own timer of ``cycle_s`` wall seconds, phase-shifted by
-``phase`` cycles from the epoch (default half a cycle: the tick's Meas frame is in, and the
-reply is on the bus well before the next Sync). At each firing it reads its clock,
+``phase`` cycles from the epoch (default :func:`spread_phase`, between a quarter and three
+quarters of a cycle: the tick's Meas frame is in, and the reply is on the bus well before the
+next Sync). At each firing it reads its clock,
 ``t_sim = (now - epoch) * time_scale``, takes ``tick = floor(t_sim / period)`` and, when the
 tick advanced, steps the node (estimators over the elapsed ticks with its latest Meas and its
 neighbours' latest Est) and sends what the node answers (Est, Heartbeat every 10 ticks, Cmd).
@@ -65,6 +66,13 @@ class TimerStats:
         }
 
 
+def spread_phase(node_id: int) -> float:
+    """Timer phase of a node in its cycle, in [0.25, 0.75): spread over the node ids (golden
+    ratio), so that nodes on one machine do not all wake at the same instant and queue for the
+    CPUs; every node still answers well after its Meas and well before the next Sync."""
+    return 0.25 + 0.5 * ((node_id * 0.6180339887498949) % 1.0)
+
+
 class RealtimeAgent:
     """Runs ``node`` on ``bus`` on its own timer, in a thread ``bms-node-rt-<id>``."""
 
@@ -74,7 +82,7 @@ class RealtimeAgent:
         bus: can.BusABC,
         cycle_s: float,
         time_scale: float,
-        phase: float = 0.5,
+        phase: float | None = None,
     ) -> None:
         if cycle_s <= 0 or time_scale <= 0:
             raise ValueError("cycle_s and time_scale must be positive")
@@ -82,7 +90,7 @@ class RealtimeAgent:
         self.bus = bus
         self.cycle_s = cycle_s
         self.time_scale = time_scale
-        self.phase = phase
+        self.phase = spread_phase(node.node_id) if phase is None else phase
         self.stats = TimerStats(cycle_s)
         self.sent = 0
         self.received = 0

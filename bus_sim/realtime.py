@@ -12,7 +12,7 @@ one tick per node cycle); at firing k it
 and between firings receives and logs every frame (log time: simulated time of arrival).
 The nodes run :class:`bms_node.realtime_agent.RealtimeAgent`: their own timer of ``cycle``
 wall seconds (the DBC's GenMsgCycleTime of Sync, 100 ms, or ``--cycle-ms``), phase-locked to
-the Sync schedule at half a cycle.
+the Sync schedule at a phase between a quarter and three quarters of a cycle.
 
 Per node the simulator counts its Cmd frames of tick k as *on time* (arrived before Sync(k+1)),
 *late* (an older tick's, arriving after that) or *missed* (none for tick k), measures the
