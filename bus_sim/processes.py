@@ -26,6 +26,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import uuid
 from contextlib import ExitStack
@@ -379,6 +380,11 @@ def run_cli(args, scenario, out) -> int:
     from bus_sim.log_trace import load_run
     from bus_sim.metrics import compute, format_table
 
+    def terminate(*_):
+        raise KeyboardInterrupt  # SIGTERM ends the run like Ctrl-C: log finished, children stopped
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, terminate)
     interface = args.interface
     if args.processes and interface == "virtual":
         interface = "remote"  # the default bus, across processes

@@ -93,3 +93,48 @@ def test_run_cli_processes_refuses_the_virtual_bus_and_a_missing_channel(tmp_pat
     )
     err = capsys.readouterr().err.strip()
     assert err.startswith("bess-hil: error: --processes with interface socketcan: give the channel")
+
+
+def _processes_running(marker: str) -> list[int]:
+    pids = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/cmdline", "rb") as fh:
+                if marker.encode() in fh.read():
+                    pids.append(int(entry))
+        except OSError:
+            continue
+    return pids
+
+
+def test_sigterm_ends_the_run_with_a_finished_log_and_no_child_left(tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    scenario = tmp_path / "case1_sigterm.toml"
+    scenario.write_text(shipped("case1").read_text())
+    log = tmp_path / "term.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bus_sim", "run", str(scenario), "--processes", "-o", str(log),
+         "-q"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        while not (log.exists() and log.stat().st_size > 0) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(1.0)  # some ticks into the run
+        assert _processes_running(str(scenario)), "no node process found"
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert "[interrupted]" in out and f"log: {log}" in out
+    assert load_run(str(log)).trace.t.size > 1
+    assert _processes_running(str(scenario)) == []  # every node process is gone
