@@ -40,12 +40,14 @@ def test_sigkilled_node_is_dropped_and_the_others_reconverge(tmp_path):
             os.kill(nodes[3].pid, signal.SIGKILL)
             killed[3] = tick
 
-    run = run_processes(scenario, str(log), reply_timeout_s=1.0, on_tick=kill_node3)
+    # 2 s: a live node on a loaded machine answers well within it; the dead one costs
+    # silence_ticks of them, no more
+    run = run_processes(scenario, str(log), reply_timeout_s=2.0, on_tick=kill_node3)
     result = run.result
     assert result.ticks == scenario.timing.n_ticks + 1 and not result.interrupted
     # the process is reported with its exit code, the others end cleanly on SIGTERM
-    assert run.early_exits == {3: -signal.SIGKILL}
-    assert KILL_TICK <= run.nodes[2].exited_at_tick <= KILL_TICK + 1
+    assert run.early_exits == {3: -signal.SIGKILL}, run.early_exits
+    assert KILL_TICK <= run.nodes[2].exited_at_tick <= KILL_TICK + 1, run.nodes[2]
     for node in run.nodes:
         if node.node_id != 3:
             assert node.proc.returncode == 0, node.stderr_text()
@@ -53,10 +55,11 @@ def test_sigkilled_node_is_dropped_and_the_others_reconverge(tmp_path):
             drops = 1 if node.node_id in scenario.neighbours(3) else 0
             assert f"{drops} neighbour drops" in err, err
     # detected by the simulator within silence_ticks; only those ticks waited for its Cmd
+    assert len(run.lost) == 1, run.lost
     [lost] = run.lost
-    assert lost.node == 3 and KILL_TICK - 1 <= lost.last_heard <= KILL_TICK
-    assert lost.tick - lost.last_heard == silence
-    assert result.timeouts <= silence
+    assert lost.node == 3 and KILL_TICK - 1 <= lost.last_heard <= KILL_TICK, lost
+    assert lost.tick - lost.last_heard == silence, lost
+    assert result.timeouts <= silence, result.timeouts
     [event] = logged_losses(str(log))
     assert event["node"] == 3 and event["t_h"] == pytest.approx(lost.t_h)
     exits = [r for _, _, r in iter_json(str(log), "/sim/events") if r["kind"] == "process_exit"]
@@ -66,7 +69,7 @@ def test_sigkilled_node_is_dropped_and_the_others_reconverge(tmp_path):
         beats = [r for _, _, r in iter_json(str(log), f"/signals/Heartbeat/{nid}")]
         before = [r["Neighbours"] for r in beats if 0 < r["tick"] < KILL_TICK]
         after = [r["Neighbours"] for r in beats if r["tick"] > lost.tick + 1]
-        assert set(before) == {2} and after and set(after) == {1}
+        assert set(before) == {2} and after and set(after) == {1}, (nid, set(before), set(after))
     # re-convergence over the remaining nodes, from the log
     logged = load_run(str(log))
     assert not logged.trace.alive[-1, 2] and logged.trace.alive[-1, [0, 1, 3]].all()
