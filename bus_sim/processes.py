@@ -29,6 +29,7 @@ import tempfile
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from typing import Any
@@ -208,18 +209,22 @@ def stop_nodes(nodes: list[NodeProcess], grace_s: float = TERM_GRACE_S) -> None:
         node.stderr_text()  # kept before its temporary file goes
 
 
-def wait_for_boot(bus, nodes: list[NodeProcess], timeout_s: float, report) -> None:
-    """Receive until every node process still running has sent its boot-up heartbeat."""
+def wait_for_boot_ups(
+    bus, node_ids, timeout_s: float, gone: Callable[[], list[int]] | None = None
+) -> None:
+    """Receive until every node has sent its boot-up heartbeat (bounded by ``timeout_s``).
+
+    ``gone``: called while waiting; returns the ids of nodes that will never boot (e.g. their
+    process exited), which are no longer waited for.
+    """
     codec = get_codec()
-    pending = {n.node_id: n for n in nodes}
+    pending = set(node_ids)
     deadline = time.monotonic() + timeout_s
     while pending:
-        for nid, node in list(pending.items()):
-            if node.proc.poll() is not None:
-                report(node, 0)
-                del pending[nid]
-        if not pending:
-            break
+        if gone is not None:
+            pending.difference_update(gone())
+            if not pending:
+                break
         remaining = deadline - time.monotonic()
         if remaining <= 0:
             raise RunError(
@@ -231,7 +236,23 @@ def wait_for_boot(bus, nodes: list[NodeProcess], timeout_s: float, report) -> No
             continue
         parsed = codec.parse_id(msg.arbitration_id)
         if parsed and parsed[0] == "Heartbeat":
-            pending.pop(parsed[1], None)
+            pending.discard(parsed[1])
+
+
+def wait_for_boot(bus, nodes: list[NodeProcess], timeout_s: float, report) -> None:
+    """:func:`wait_for_boot_ups` of node processes; one that exits is reported, not waited for."""
+    reported: set[int] = set()
+
+    def gone() -> list[int]:
+        out = []
+        for node in nodes:
+            if node.node_id not in reported and node.proc.poll() is not None:
+                report(node, 0)
+                reported.add(node.node_id)
+                out.append(node.node_id)
+        return out
+
+    wait_for_boot_ups(bus, [n.node_id for n in nodes], timeout_s, gone)
 
 
 def run_processes(

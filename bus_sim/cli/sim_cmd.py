@@ -10,10 +10,8 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
-import time
 from pathlib import Path
 
-from bms_node.errors import RunError
 from bus_sim.cli.busopts import add_bus_arguments, bus_config, open_bus_from_args
 
 
@@ -32,29 +30,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def _wait_for_nodes(bus, codec, node_ids, timeout_s: float) -> None:
-    pending = set(node_ids)
-    deadline = time.monotonic() + timeout_s
-    while pending:
-        remaining = deadline - time.monotonic()
-        if remaining <= 0:
-            raise RunError(
-                f"no boot-up heartbeat from node(s) {', '.join(map(str, sorted(pending)))} "
-                f"within {timeout_s:g} s"
-            )
-        msg = bus.recv(min(remaining, 0.5))
-        if msg is None:
-            continue
-        parsed = codec.parse_id(msg.arbitration_id)
-        if parsed and parsed[0] == "Heartbeat":
-            pending.discard(parsed[1])
-
-
 def run(args: argparse.Namespace) -> int:
     from bms_node.codec import get_codec
     from bus_sim.busmaster import LockstepMaster
     from bus_sim.log_trace import load_run
     from bus_sim.metrics import compute, format_table
+    from bus_sim.processes import wait_for_boot_ups
     from bus_sim.progress import Progress
     from bus_sim.runlog import RunLog
     from hil_scenarios.loader import load_scenario
@@ -72,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, interrupt)
     try:
         codec = get_codec()
-        _wait_for_nodes(bus, codec, scenario.node_ids, args.startup_timeout)
+        wait_for_boot_ups(bus, scenario.node_ids, args.startup_timeout)
         with RunLog(
             str(out),
             scenario,
