@@ -26,7 +26,40 @@ import can
 from bms_node.node import BmsNode
 
 
-class NodeAgent:
+class AgentThread:
+    """The thread of an agent: :meth:`start`, :meth:`stop` (joins it), :attr:`running`.
+
+    Subclasses set ``node``, ``_stop`` and ``_thread`` (``threading.Event()`` and ``None``) in
+    their constructor and implement ``_run``; ``thread_prefix`` names the thread
+    ``<prefix>-<node id>``.
+    """
+
+    thread_prefix = "bms-node"
+    node: BmsNode
+    _stop: threading.Event
+    _thread: threading.Thread | None
+
+    def _run(self) -> None:  # pragma: no cover - implemented by subclasses
+        raise NotImplementedError
+
+    def start(self) -> None:
+        self._thread = threading.Thread(
+            target=self._run, name=f"{self.thread_prefix}-{self.node.node_id}", daemon=True
+        )
+        self._thread.start()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+
+class NodeAgent(AgentThread):
     """Runs ``node`` on ``bus`` in a thread named ``bms-node-<id>``."""
 
     def __init__(
@@ -50,22 +83,6 @@ class NodeAgent:
         self.error: BaseException | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-
-    def start(self) -> None:
-        self._thread = threading.Thread(
-            target=self._run, name=f"bms-node-{self.node.node_id}", daemon=True
-        )
-        self._thread.start()
-
-    def stop(self, timeout: float = 5.0) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout)
-            self._thread = None
-
-    @property
-    def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
 
     def _run(self) -> None:
         node, bus, wants, rx_filter = self.node, self.bus, self.node.wants, self.rx_filter

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import can
 
+from bms_node.agent import AgentThread
 from bms_node.errors import DecodeError
 from bms_node.node import BmsNode
 
@@ -73,8 +74,10 @@ def spread_phase(node_id: int) -> float:
     return 0.25 + 0.5 * ((node_id * 0.6180339887498949) % 1.0)
 
 
-class RealtimeAgent:
+class RealtimeAgent(AgentThread):
     """Runs ``node`` on ``bus`` on its own timer, in a thread ``bms-node-rt-<id>``."""
+
+    thread_prefix = "bms-node-rt"
 
     def __init__(
         self,
@@ -102,22 +105,6 @@ class RealtimeAgent:
         self._heard: set[int] = set()  # neighbours whose Est arrived since the last step
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-
-    def start(self) -> None:
-        self._thread = threading.Thread(
-            target=self._run, name=f"bms-node-rt-{self.node.node_id}", daemon=True
-        )
-        self._thread.start()
-
-    def stop(self, timeout: float = 5.0) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout)
-            self._thread = None
-
-    @property
-    def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
 
     def _on_sync(self, msg: can.Message, now: float) -> None:
         try:
