@@ -21,6 +21,7 @@ import can
 
 from bms_node.errors import LogFileError
 from bus_sim import replay as rp
+from bus_sim.cli.logopts import add_selection_arguments
 
 
 def add_subparser(subparsers) -> None:
@@ -31,15 +32,7 @@ def add_subparser(subparsers) -> None:
     )
     p.add_argument("log", metavar="LOG", help="input log (.mcap, .blf, .asc, .log, ...)")
     p.add_argument("out", metavar="OUT", help="output file; its suffix picks the format")
-    p.add_argument(
-        "--id-filter",
-        action="append",
-        default=[],
-        metavar="ID[:MASK]",
-        help="only frames with arbitration_id & MASK == ID & MASK (repeat or comma-separate)",
-    )
-    p.add_argument("--start", type=float, default=None, metavar="S", help="from S s of log time")
-    p.add_argument("--stop", type=float, default=None, metavar="S", help="up to S s of log time")
+    add_selection_arguments(p)
     p.add_argument(
         "--decoded",
         action="store_true",

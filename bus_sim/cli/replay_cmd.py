@@ -15,6 +15,7 @@ import argparse
 import sys
 
 from bus_sim import replay as rp
+from bus_sim.cli.logopts import add_selection_arguments
 
 
 def add_subparser(subparsers) -> None:
@@ -40,15 +41,7 @@ def add_subparser(subparsers) -> None:
     p.add_argument(
         "--loop", default="1", metavar="N", help="play N times, or 'forever' (default 1)"
     )
-    p.add_argument(
-        "--id-filter",
-        action="append",
-        default=[],
-        metavar="ID[:MASK]",
-        help="only frames with arbitration_id & MASK == ID & MASK (repeat or comma-separate)",
-    )
-    p.add_argument("--start", type=float, default=None, metavar="S", help="from S s of log time")
-    p.add_argument("--stop", type=float, default=None, metavar="S", help="up to S s of log time")
+    add_selection_arguments(p)
     p.add_argument(
         "--map",
         action="append",
