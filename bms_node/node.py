@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import can
@@ -190,6 +191,24 @@ class BmsNode:
         nb.power, nb.soc = power, soc
         nb.tick = self.last_tick
         return []
+
+    def step(
+        self, tick: int, period_ms: float, heard: Iterable[int] = (), resume: bool = False
+    ) -> list[can.Message]:
+        """Step for ``tick`` without a Sync frame: a node on its own timer (real-time mode).
+
+        heard   neighbours whose Est arrived since the last step: they count as heard at
+                tick - 1, however late this step is (a late timer does not make live
+                neighbours look silent)
+        resume  the node computed nothing since its last step (a stalled timer): it resumes
+                with one period's step from where it was, instead of integrating the whole gap
+                with its neighbours' values held that long
+        """
+        for j in heard:
+            self.neighbours[j].tick = tick - 1
+        if resume and self.last_tick is not None:
+            self.last_tick = tick - 1
+        return self._on_sync(tick, period_ms)
 
     def _active_neighbours(self, tick: int) -> list[_Neighbour]:
         active = []

@@ -129,22 +129,13 @@ class RealtimeAgent(AgentThread):
             self.stats.idle += 1
             return
         gap = 1 if last is None else tick - last
-        # neighbours heard since the last step were not silent, however late this step is:
-        # their frames count as of the tick before this one (in lockstep they would carry
-        # that tick), so a stalled timer does not make the node drop live neighbours
-        for j in self._heard:
-            node.neighbours[j].tick = tick - 1
-        self._heard.clear()
         self.stats.skipped += gap - 1
-        if gap > 1:
-            if len(self.stats.stalls) < 1000:
-                self.stats.stalls.append((tick, gap))
-            # a stalled node computed nothing while it stalled: it resumes with one period's
-            # step from where it was (integrating the whole gap with its neighbours' values
-            # held that long would overshoot and escape the funnel)
-            node.last_tick = tick - 1
-        # the node's step is its Sync handler; here the timer calls it, not a Sync frame
-        out = node._on_sync(tick, self._period_ms)
+        if gap > 1 and len(self.stats.stalls) < 1000:
+            self.stats.stalls.append((tick, gap))
+        # neighbours heard since the last step count as heard at tick - 1; a stalled node
+        # resumes with one period's step (see BmsNode.step)
+        out = node.step(tick, self._period_ms, heard=self._heard, resume=gap > 1)
+        self._heard.clear()
         if out:
             self.stats.steps += 1
         for frame in out:
