@@ -34,6 +34,7 @@ order deterministic: every node frame of the previous tick is queued before them
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections import Counter
@@ -70,6 +71,27 @@ class BusRunResult:
     node_lost: dict = field(default_factory=dict)  # node id -> frames lost on receive
     node_faults: dict = field(default_factory=dict)  # node id -> its bus_sim.faults.NodeFaults
     fault_frames: Counter = field(default_factory=Counter)  # babble/spoof frames sent, by kind
+
+
+def plant_frames(
+    codec: Codec,
+    ids: list[int],
+    soc: np.ndarray,
+    load: np.ndarray,
+    alive: np.ndarray,
+    tick: int,
+    period_ms: int,
+    lost: Callable[[int], bool],
+) -> list[can.Message]:
+    """One tick's frames from the plant: Meas(tick) of every live node (unless ``lost``
+    says the frame is lost), then Sync(tick)."""
+    frames = [
+        codec.encode("Meas", nid, {"SoC": float(soc[i]), "Load": float(load[i])}, counter=tick)
+        for i, nid in enumerate(ids)
+        if alive[i] and not lost(nid)
+    ]
+    frames.append(codec.encode("Sync", None, {"Tick": tick % 2**32, "PeriodMs": period_ms}))
+    return frames
 
 
 class LockstepMaster:
@@ -142,16 +164,10 @@ class LockstepMaster:
                 result.injected += len(own)
                 if self.sim_faults:
                     own += self.sim_faults.frames(k)
-                own += [
-                    self.codec.encode(
-                        "Meas", nid, {"SoC": float(soc[i]), "Load": float(load[i])}, counter=k
-                    )
-                    for i, nid in enumerate(self.ids)
-                    if alive[i] and not self.meas_loss.drop(t_h, nid)
-                ]
-                own.append(
-                    self.codec.encode("Sync", None, {"Tick": k % 2**32, "PeriodMs": self.period_ms})
-                )
+                own += plant_frames(
+                    self.codec, self.ids, soc, load, alive, k, self.period_ms,
+                    functools.partial(self.meas_loss.drop, t_h),
+                )  # fmt: skip
                 for msg in own:
                     self.bus.send(msg)
                 replies = self._collect(k, {nid for nid in self.ids if alive[pos[nid]]}, result)

@@ -30,6 +30,7 @@ has at its firing); its log reads back like a lockstep log (frames grouped by Sy
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import sys
@@ -46,7 +47,7 @@ import numpy as np
 from bms_node.codec import get_codec
 from bms_node.errors import BessHilError, DecodeError, RunError
 from bms_node.realtime_agent import RealtimeAgent, percentiles_ms
-from bus_sim.busmaster import BusRunResult
+from bus_sim.busmaster import BusRunResult, plant_frames
 from bus_sim.faults import MeasLoss
 from bus_sim.liveness import HEARTBEAT_LOSS, LostNode, SilenceMonitor
 from bus_sim.loads import LoadSet
@@ -356,16 +357,10 @@ class RealtimeMaster:
                             self.log.event(t_h, "node_loss", nid)
                 power = np.where(alive, power, 0.0)
                 load = self.loads(t_act_h)
-                own = [
-                    self.codec.encode(
-                        "Meas", nid, {"SoC": float(soc[i]), "Load": float(load[i])}, counter=k
-                    )
-                    for i, nid in enumerate(self.ids)
-                    if alive[i] and not self.meas_loss.drop(t_h, nid)
-                ]
-                own.append(
-                    self.codec.encode("Sync", None, {"Tick": k % 2**32, "PeriodMs": self.period_ms})
-                )
+                own = plant_frames(
+                    self.codec, self.ids, soc, load, alive, k, self.period_ms,
+                    functools.partial(self.meas_loss.drop, t_h),
+                )  # fmt: skip
                 for msg in own:
                     self.bus.send(msg)
                 for msg in own:
