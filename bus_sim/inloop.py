@@ -1,15 +1,14 @@
 """CAN in the loop, in one process: every node its own python-can Bus and thread.
 
 ``run_in_loop`` opens one bus per node and one for the simulator on the same channel of any
-python-can interface (default: the in-process ``virtual`` interface on a channel unique to the
-run), starts a :class:`bms_node.agent.NodeAgent` per node, runs the
+python-can interface (default: the in-process ``virtual`` interface on a channel private to
+the run, logged as ``bess0``: :func:`bus_sim.channels.run_channels`), starts a :class:`bms_node.agent.NodeAgent` per node, runs the
 :class:`bus_sim.busmaster.LockstepMaster` with an MCAP :class:`bus_sim.runlog.RunLog`, and
 always stops every thread and closes every bus and the log, also on an error or Ctrl-C.
 """
 
 from __future__ import annotations
 
-import uuid
 from contextlib import ExitStack
 from typing import Any
 
@@ -19,6 +18,7 @@ from bms_node.agent import NodeAgent
 from bms_node.errors import BusError, RunError
 from bms_node.node import BmsNode, NodeConfig
 from bus_sim.busmaster import BusRunResult, LockstepMaster
+from bus_sim.channels import run_channels
 from bus_sim.faults import NodeFaults, RxLoss
 from bus_sim.progress import Progress
 from bus_sim.runlog import RunLog
@@ -45,16 +45,15 @@ def run_in_loop(
 ) -> BusRunResult:
     """Run ``scenario`` through the bus; see the module docstring."""
     bus_kwargs = dict(bus_kwargs or {})
-    if channel is None:
-        channel = f"bess-hil-{uuid.uuid4().hex[:8]}" if interface == "virtual" else "can0"
+    channel, transport = run_channels(interface, channel)  # logged name, bus channel
     kind = kind or scenario.estimator.kind
     with ExitStack() as stack:
-        sim_bus = open_bus(interface, channel, **bus_kwargs)
+        sim_bus = open_bus(interface, transport, **bus_kwargs)
         stack.callback(sim_bus.shutdown)
         agents: dict[int, NodeAgent] = {}
         node_faults: dict[int, NodeFaults] = {}
         for nid in scenario.node_ids:
-            bus = open_bus(interface, channel, **bus_kwargs)
+            bus = open_bus(interface, transport, **bus_kwargs)
             stack.callback(bus.shutdown)
             rx_loss = RxLoss(scenario, nid)
             faults = NodeFaults(scenario, nid)

@@ -147,15 +147,9 @@ def exit_description(code: int | None) -> str:
 
 def bus_cli_args(interface: str, channel: str, bus_kwargs: dict[str, Any]) -> list[str]:
     """python-can options of ``bess-hil node``/``sim`` for this bus."""
-    args = ["-i", interface, "-c", channel]
-    kwargs = dict(bus_kwargs)
-    if kwargs.pop("fd", False):
-        args.append("--fd")
-    if "bitrate" in kwargs:
-        args += ["-b", str(kwargs.pop("bitrate"))]
-    if kwargs:
-        args += ["--bus-kwargs", *(f"{k}={v!r}" for k, v in kwargs.items())]
-    return args
+    from bus_sim.cli.busopts import bus_cli_args as options
+
+    return options({"interface": interface, "channel": channel, **bus_kwargs})
 
 
 @dataclass
@@ -396,6 +390,7 @@ def run_processes(
 
 def run_cli(args, scenario, out) -> int:
     """The ``--processes`` / ``--realtime`` branch of ``bess-hil run`` (prints the summary)."""
+    from bus_sim.cli.busopts import bus_kwargs
     from bus_sim.cli.run_cmd import _load_line
     from bus_sim.liveness import logged_losses, with_detected_losses
     from bus_sim.log_trace import load_run
@@ -420,6 +415,7 @@ def run_cli(args, scenario, out) -> int:
             str(out),
             interface=interface,
             channel=args.channel,
+            bus_kwargs=bus_kwargs(args),
             remote_port=args.remote_port,
             estimator=args.estimator,
             reply_timeout_s=args.timeout,
@@ -431,7 +427,7 @@ def run_cli(args, scenario, out) -> int:
 
         run = run_realtime_inprocess(
             scenario, str(out), realtime, interface=interface, channel=args.channel,
-            estimator=args.estimator, progress=not args.quiet,
+            estimator=args.estimator, progress=not args.quiet, bus_kwargs=bus_kwargs(args),
         )  # fmt: skip
     result = run.result
     losses = logged_losses(str(out))

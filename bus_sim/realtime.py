@@ -35,7 +35,6 @@ import json
 import math
 import sys
 import time
-import uuid
 from collections import Counter
 from collections.abc import Callable
 from contextlib import ExitStack
@@ -461,20 +460,20 @@ def run_realtime_inprocess(
 ):
     """Real time with every node a thread of this process, each its own bus."""
     from bms_node.node import BmsNode, NodeConfig
+    from bus_sim.channels import run_channels
     from bus_sim.inloop import open_bus
     from bus_sim.processes import ProcessRunResult
     from bus_sim.progress import Progress
 
     bus_kwargs = dict(bus_kwargs or {})
-    if channel is None:
-        channel = f"bess-hil-rt-{uuid.uuid4().hex[:8]}" if interface == "virtual" else "can0"
+    channel, transport = run_channels(interface, channel)  # logged name, bus channel
     kind = estimator or scenario.estimator.kind
     with ExitStack() as stack:
-        sim_bus = open_bus(interface, channel, **bus_kwargs)
+        sim_bus = open_bus(interface, transport, **bus_kwargs)
         stack.callback(sim_bus.shutdown)
         agents: dict[int, RealtimeAgent] = {}
         for nid in scenario.node_ids:
-            bus = open_bus(interface, channel, **bus_kwargs)
+            bus = open_bus(interface, transport, **bus_kwargs)
             stack.callback(bus.shutdown)
             node = BmsNode(NodeConfig.from_scenario(scenario, nid, kind))
             agents[nid] = RealtimeAgent(node, bus, options.cycle_s, options.time_scale)

@@ -215,25 +215,6 @@ def parse_channel_map(items: Iterable[str]) -> dict[str, str]:
     return mapping
 
 
-def open_bus(interface: str, channel: str | None, bitrate: int | None = None) -> can.BusABC:
-    """``can.Bus(...)`` with one-line :class:`BusError` messages."""
-    kwargs: dict[str, Any] = {"interface": interface}
-    if channel is not None:
-        kwargs["channel"] = channel
-    if bitrate is not None:
-        kwargs["bitrate"] = bitrate
-    try:
-        return can.Bus(**kwargs)
-    except can.exceptions.CanInterfaceNotImplementedError as exc:
-        raise BusError(
-            f"interface {interface!r} is not available: {_one_line(exc)}"
-            f" (known: {', '.join(sorted(can.VALID_INTERFACES))})"
-        ) from None
-    except (can.CanError, ValueError, OSError, ImportError, TypeError) as exc:
-        where = f"{interface}:{channel}" if channel is not None else interface
-        raise BusError(f"cannot open bus {where}: {_one_line(exc)}") from None
-
-
 # --------------------------------------------------------------------------------------------
 # The replay
 # --------------------------------------------------------------------------------------------

@@ -1,60 +1,145 @@
-"""python-can's usual bus options, as ``can.logger`` takes them, for the bess-hil commands.
+"""python-can's own bus options (``can.cli``) for every bess-hil command that opens a bus.
 
-``-i/--interface``, ``-c/--channel``, ``-b/--bitrate``, ``--fd``, ``--bus-kwargs k=v ...``.
-Options left out come from python-can's configuration file and environment
-(``can.util.load_config``), as for python-can's own tools.
+``-i/--interface``, ``-c/--channel``, ``-b/--bitrate``, ``--fd``, ``--data-bitrate``,
+``--timing KEY=VALUE ...``, ``--filter ID:MASK|ID~MASK ...`` (hex, as ``can.logger``),
+``--bus-kwargs KEY=VALUE ...``: :func:`can.cli.add_bus_arguments` adds them, so they take the
+same values as python-can's tools. Options left out come from python-can's configuration file
+and environment (``can.util.load_config``), as for python-can's own tools, unless the command
+gives a default (``run`` and ``replay``: the ``virtual`` interface).
+
+Three things differ from ``can.cli`` so that bad input stays one line on stderr, exit 2: a bad
+``--filter`` value is an argparse error (python-can lets its ``ValueError`` through), the
+parsed ``--filter``/``--timing`` values are not echoed on stdout, and ``-i`` accepts any name,
+so that an unknown interface gets python-can's own message when the bus is opened.
 """
 
 from __future__ import annotations
 
 import argparse
-import ast
+import contextlib
+import io
 from typing import Any
 
 import can
+import can.cli
+from can.typechecking import BitTimingDict, BitTimingFdDict
 
 from bms_node.errors import BusError
 
+#: Namespace attributes ``can.cli`` fills (its ``dest`` names), in its order.
+BUS_KEYS = ("channel", "interface", "bitrate", "fd", "data_bitrate", "can_filters", "timing")
+#: python-can's flag for an inverted filter (``ID~MASK``).
+CAN_INV_FILTER = 0x20000000
 
-def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
-    group = parser.add_argument_group("CAN bus (python-can options)")
-    group.add_argument(
-        "-i", "--interface", help="python-can interface, e.g. virtual, socketcan, remote"
+
+class _OneLineAction(argparse.Action):
+    """Mixed into python-can's argparse actions: a bad value is an argparse error, no echo."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        try:
+            with contextlib.redirect_stdout(io.StringIO()):
+                super().__call__(parser, namespace, values, option_string)  # type: ignore[misc]
+        except ValueError as exc:
+            shown = " ".join(values) if isinstance(values, list) else values
+            raise argparse.ArgumentError(self, f"{shown!r}: {exc}") from None
+
+
+def add_bus_arguments(
+    parser: argparse.ArgumentParser, *, default_interface: str | None = None
+) -> None:
+    """python-can's bus options on ``parser``; ``default_interface`` when ``-i`` is left out."""
+    before = len(parser._actions)
+    can.cli.add_bus_arguments(
+        parser, filter_arg=True, group_title="CAN bus (python-can's options, as can.logger)"
     )
-    group.add_argument("-c", "--channel", help="channel, e.g. vcan0 or ws://127.0.0.1:54701/")
-    group.add_argument("-b", "--bitrate", type=int, help="bitrate, bit/s")
-    group.add_argument("--fd", action="store_true", help="open the bus in CAN FD mode")
-    group.add_argument(
-        "--bus-kwargs",
-        nargs="+",
-        default=[],
-        metavar="KEY=VALUE",
-        help="further keyword arguments of can.Bus (values are Python literals or strings)",
-    )
+    for action in parser._actions[before:]:
+        if action.dest == "interface":
+            action.choices = None  # python-can names an unknown interface when opening the bus
+            if default_interface is not None:
+                action.help = f"python-can interface (default: {default_interface})"
+        if type(action).__module__ == "can.cli":
+            cls = type(action)
+            action.__class__ = type(cls.__name__, (_OneLineAction, cls), {})
+    if default_interface is not None:
+        parser.set_defaults(interface=default_interface, channel=None)
 
 
 def bus_config(args: argparse.Namespace) -> dict[str, Any]:
+    """The keyword arguments of ``can.Bus`` the options give (as ``can.cli`` builds them)."""
     config: dict[str, Any] = {}
-    for key in ("interface", "channel", "bitrate"):
-        if getattr(args, key, None) is not None:
-            config[key] = getattr(args, key)
-    if getattr(args, "fd", False):
-        config["fd"] = True
-    for item in getattr(args, "bus_kwargs", []):
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise BusError(f"--bus-kwargs {item!r}: expected KEY=VALUE")
-        try:
-            config[key] = ast.literal_eval(value)
-        except (ValueError, SyntaxError):
+    for key in BUS_KEYS:
+        value = getattr(args, key, None)
+        if value is not None and value is not False:
             config[key] = value
+    config.update(getattr(args, "bus_kwargs", None) or {})
     return config
 
 
-def open_bus_from_args(args: argparse.Namespace) -> can.BusABC:
+def bus_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    """:func:`bus_config` without interface and channel (for runners that take those apart)."""
     config = bus_config(args)
+    config.pop("interface", None)
+    config.pop("channel", None)
+    return config
+
+
+def open_bus(config: dict[str, Any]) -> can.BusABC:
+    """``can.Bus(**config)`` with python-can's errors as one-line :class:`BusError`."""
     try:
         return can.Bus(**config)
     except (can.CanError, ValueError, OSError, ImportError, TypeError) as exc:
-        where = ", ".join(f"{k}={v!r}" for k, v in config.items()) or "python-can configuration"
-        raise BusError(f"cannot open CAN bus ({where}): {exc}") from exc
+        raise bus_error(config, exc) from exc
+
+
+def open_bus_from_args(args: argparse.Namespace) -> can.BusABC:
+    """The bus the options name, through :func:`can.cli.create_bus_from_namespace`."""
+    try:
+        return can.cli.create_bus_from_namespace(args)
+    except argparse.ArgumentError as exc:  # python-can wraps the cause: report the cause
+        cause = exc.__cause__ or exc
+        raise bus_error(bus_config(args), cause) from cause
+
+
+def bus_error(config: dict[str, Any], exc: BaseException) -> BusError:
+    """One line: which bus could not be opened, and python-can's reason."""
+    if isinstance(exc, can.exceptions.CanInterfaceNotImplementedError):
+        return BusError(
+            f"interface {config.get('interface')!r} is not available: {_one_line(exc)}"
+            f" (known: {', '.join(sorted(can.VALID_INTERFACES))})"
+        )
+    where = ", ".join(f"{k}={v!r}" for k, v in config.items()) or "python-can configuration"
+    return BusError(f"cannot open CAN bus ({where}): {_one_line(exc)}")
+
+
+def bus_cli_args(config: dict[str, Any]) -> list[str]:
+    """The options that give ``config`` back (for the ``bess-hil node`` processes of a run)."""
+    rest = dict(config)
+    out: list[str] = []
+    for key, flag in (("interface", "-i"), ("channel", "-c"), ("bitrate", "-b")):
+        if rest.get(key) is not None:
+            out += [flag, str(rest.pop(key))]
+    if rest.pop("fd", False):
+        out.append("--fd")
+    if rest.get("data_bitrate") is not None:
+        out += ["--data-bitrate", str(rest.pop("data_bitrate"))]
+    timing = rest.pop("timing", None)
+    if timing is not None:
+        keys = BitTimingFdDict if isinstance(timing, can.BitTimingFd) else BitTimingDict
+        out += ["--timing", *(f"{k}={getattr(timing, k)}" for k in keys.__annotations__)]
+    filters = rest.pop("can_filters", None)
+    if filters:
+        out.append("--filter")
+        for f in filters:
+            can_id, mask = int(f["can_id"]), int(f["can_mask"])
+            if can_id & CAN_INV_FILTER:
+                out.append(f"{can_id & ~CAN_INV_FILTER:x}~{mask:x}")
+            else:
+                out.append(f"{can_id:x}:{mask:x}")
+    if rest:
+        out += ["--bus-kwargs", *(f"{k}={v}" for k, v in rest.items())]
+    return out
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__

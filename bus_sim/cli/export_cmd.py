@@ -5,6 +5,7 @@ The output format follows OUT's suffix, as ``can.Logger`` picks it: ``.blf``, ``
 format python-can reads, our MCAP included. ``--start``/``--stop`` (seconds from the first frame)
 and ``--id-filter`` select frames as in ``bess-hil replay``. ``--compact`` writes a ``.mcap`` OUT
 in the compact ``bess_hil.CanFrameBatch`` form (256 frames per message, smaller than BLF).
+A ``.blf`` or ``.asc`` OUT numbers the log's N channels 1..N (:class:`ChannelNumbers`).
 
 ``--decoded`` (OUT ``.csv``) writes the decoded signals instead of the raw frames, through the
 codec: one row per decoded frame (``time_s, tick, message, node, counter`` and one column per
@@ -45,6 +46,10 @@ def add_subparser(subparsers) -> None:
         help="OUT.mcap in the compact form (bess_hil.CanFrameBatch, 256 frames per message)",
     )
     p.set_defaults(func=run)
+
+
+#: Output formats that number their channels (see :class:`ChannelNumbers`).
+NUMBERED_SUFFIXES = (".blf", ".asc")
 
 
 def _writable_suffixes() -> list[str]:
@@ -91,7 +96,8 @@ def export(
         frames.close()
         raise rp.no_frames_error(log, status.problem)
     writer = open_writer(out, **(writer_kwargs or {}))
-    numbering = BlfChannels(log) if os.path.splitext(out)[1].lower() == ".blf" else None
+    numbered = os.path.splitext(out)[1].lower() in NUMBERED_SUFFIXES
+    numbering = ChannelNumbers(log) if numbered else None
     count = 0
     try:
         if first is not None:
@@ -118,47 +124,41 @@ def export(
     return count, status
 
 
-class BlfChannels:
-    """BLF numbers channels (1..65535 in the file, python-can's channel + 1): a channel python-can
-    turns into such a number (``can0``, ``1``, ``vcan2``) keeps it; any other (a virtual bus
-    name such as ``bess-hil-9c117834``) gets the lowest number no channel of the log has, in
-    order of appearance (:attr:`renamed`). The log is read once beforehand for its channels."""
+class ChannelNumbers:
+    """BLF and ASC number channels 1..N in the file (python-can's channel number + 1), python-can
+    taking the number from a name's trailing digits (``can0`` -> 0, ``bess0`` -> 0). Here the N
+    channels of a log always get the numbers 0..N-1 (file channels 1..N): a channel whose own
+    number is below N, shared with no other channel, keeps it (``can0``, ``can1`` stay channels 1 and 2;
+    a run log's ``bess0`` is 1); each other one (``bess-hil-9c117834``, ``vcan7`` alone, a
+    frame without a channel) gets the lowest number still free, in order of first appearance
+    (:attr:`renamed`). The log is read once beforehand for its channels."""
 
     def __init__(self, log: str) -> None:
         from can.util import channel2int
 
-        self.renamed: dict[object, int] = {}
-        self._map: dict[object, int | None] = {}
         seen: list[object] = []
         with rp.quiet_truncation():
             for msg in rp.iter_log(log):
                 key = self._key(msg.channel)
-                if key not in self._map:
-                    self._map[key] = None
+                if key not in seen:
                     seen.append(key)
-        used: set[int] = set()
-        others = []
-        for key in seen:
-            n = channel2int(key) if key is not None else None
-            if n is not None and 0 <= n <= 65534:
-                used.add(n)
+        own = [channel2int(key) if key is not None else None for key in seen]
+        keep = {n for n in own if n is not None and 0 <= n < len(seen) and own.count(n) == 1}
+        self._map: dict[object, int] = {}
+        self.renamed: dict[object, int] = {}
+        free = (n for n in range(len(seen)) if n not in keep)
+        for key, n in zip(seen, own):
+            if n in keep:
+                self._map[key] = n
             else:
-                others.append(key)
-        free = 0
-        for key in others:
-            while free in used:
-                free += 1
-            used.add(free)
-            self._map[key] = free
-            self.renamed[key] = free
+                self._map[key] = self.renamed[key] = next(free)
 
     @staticmethod
     def _key(channel):
         return channel if isinstance(channel, (str, int, type(None))) else str(channel)
 
     def __call__(self, channel):
-        number = self._map.get(self._key(channel))
-        return channel if number is None else number
+        return self._map.get(self._key(channel), channel)
 
 
 def _chain(first, rest):
@@ -197,8 +197,9 @@ def run(args: argparse.Namespace) -> int:
             writer_kwargs={"frames_per_message": 256} if args.compact else None,
         )
         print(f"export: {count} frames written to {args.out}", file=sys.stderr)
+        kind = suffix.lstrip(".").upper()
         for name, number in getattr(status, "channel_numbers", {}).items():
-            print(f"export: channel {name!r} is BLF channel {number + 1}", file=sys.stderr)
+            print(f"export: channel {name!r} is {kind} channel {number + 1}", file=sys.stderr)
     if status.truncated:
         print(
             f"bess-hil: warning: {args.log} is truncated ({status.problem}):"

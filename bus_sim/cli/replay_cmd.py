@@ -15,6 +15,7 @@ import argparse
 import sys
 
 from bus_sim import replay as rp
+from bus_sim.cli.busopts import add_bus_arguments, bus_config, open_bus
 from bus_sim.cli.logopts import add_selection_arguments
 
 
@@ -25,11 +26,7 @@ def add_subparser(subparsers) -> None:
         description=__doc__.split("\n\n")[1] if __doc__ else None,
     )
     p.add_argument("log", metavar="LOG", help="log file (.mcap, .blf, .asc, .log, .trc, .csv, ...)")
-    p.add_argument(
-        "-i", "--interface", default="virtual", help="python-can interface (default: virtual)"
-    )
-    p.add_argument("-c", "--channel", default=None, help="bus channel (default: the interface's)")
-    p.add_argument("-b", "--bitrate", type=int, default=None, help="bus bitrate, bit/s")
+    add_bus_arguments(p, default_interface="virtual")
     timing = p.add_mutually_exclusive_group()
     timing.add_argument(
         "--speed",
@@ -71,16 +68,17 @@ def run(args: argparse.Namespace) -> int:
         if not args.quiet:
             rp.print_progress(result, speed_text)
 
+    config = bus_config(args)
     buses = []
     try:
         if mapping:
             target: object = {}
             for log_channel, bus_channel in mapping.items():
-                bus = rp.open_bus(args.interface, bus_channel, args.bitrate)
+                bus = open_bus({**config, "channel": bus_channel})
                 buses.append(bus)
                 target[log_channel] = bus
         else:
-            bus = rp.open_bus(args.interface, args.channel, args.bitrate)
+            bus = open_bus(config)
             buses.append(bus)
             target = bus
         with rp.quiet_truncation():

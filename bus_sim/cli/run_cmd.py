@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from bms_node.errors import BessHilError
+from bus_sim.cli.busopts import add_bus_arguments, bus_kwargs
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -19,8 +20,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("scenario", help="scenario file (TOML)")
     parser.add_argument("-o", "--output", default=None, help="MCAP log (default: runs/<name>.mcap)")
-    parser.add_argument("-i", "--interface", default="virtual", help="python-can interface")
-    parser.add_argument("-c", "--channel", default=None, help="channel (virtual: a fresh name)")
     parser.add_argument(
         "--estimator", choices=("ppc", "linear", "prescribed_time"), help="override the estimator"
     )
@@ -29,6 +28,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--check", action="store_true", help="exit 1 if a metric is outside its bound"
     )
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    add_bus_arguments(parser, default_interface="virtual")  # no -c: logged as bess0
     multi = parser.add_argument_group("separate processes and real time (bus_sim/processes.py)")
     multi.add_argument(
         "--processes",
@@ -76,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
         kind=args.estimator,
         progress=not args.quiet,
         reply_timeout_s=args.timeout,
+        bus_kwargs=bus_kwargs(args),
     )
     logged = load_run(str(out))
     metrics = compute(logged.trace, logged.scenario)
