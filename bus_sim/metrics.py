@@ -14,6 +14,12 @@ mismatch         max |sum P_i - sum D_i| over the live nodes in the supply windo
                  n_live * Diam(G_live) * rho_inf / 2 (power channel).
 chattering       total variation of P_i per hour over the supply window: mean and max over nodes.
 
+Metrics that do not apply to a run are not computed and count neither way: the steady-state
+errors and the mismatch when the run ends before the settled (supply) window, the a2 spread when
+no BESS reaches a2 within the horizon (or some do, less than a minute before the run ends). The
+table says "not reached" or "n/a" for them, :attr:`Metrics.checks` has ``None``, and only the
+computed ones are in :attr:`Metrics.within_bounds` (the verdict and ``--check``).
+
 Settled window: t >= t_settle, the time once the funnel has settled -- rho(t) is within
 FUNNEL_SETTLED (10 %) of rho_inf in both channels, t = ln((rho0 - rho_inf) / (0.1 rho_inf)) /
 lambda -- and the average's transient e^{-k_r t} is below SETTLE_FRACTION (1 %) of its start.
@@ -63,17 +69,54 @@ class Metrics:
     chatter_mean: float  # total variation of P_i per hour, mean over nodes
     chatter_max: float
     has_funnel: bool = True  # False for the comparators (no rho(t), no xi)
+    t_end_h: float = math.inf  # time of the run's last tick, h
+
+    @property
+    def reached(self) -> int:
+        """How many live BESSs reached a2 within the run."""
+        return sum(1 for x in self.reach_times_h if math.isfinite(x))
+
+    @property
+    def spread_at_least_min(self) -> float:
+        """Lower bound of the a2 spread (min): exact when all reached, else from the end."""
+        if not self.reached:
+            return math.nan
+        if self.reached == len(self.reach_times_h):
+            return self.reach_spread_min
+        return (self.t_end_h - min(x for x in self.reach_times_h if math.isfinite(x))) * 60.0
+
+    @property
+    def checks(self) -> dict[str, bool | None]:
+        """Each paper property: True when it holds, False when not, None when it does not
+        apply to this run (not computed: see the module docstring)."""
+
+        def bounded(value: float, bound: float) -> bool | None:
+            return None if math.isnan(value) else bool(value <= bound)
+
+        spread = self.spread_at_least_min
+        if math.isnan(spread):
+            a2 = None
+        elif self.reached == len(self.reach_times_h):
+            a2 = bool(spread <= 1.0)
+        else:  # some still above a2 at the end: a failure once the bound is passed already
+            a2 = False if spread > 1.0 else None
+        return {
+            "funnel held": self.funnel_held,
+            "power estimate error": bounded(self.err_power, self.bound_power),
+            "SoC estimate error": bounded(self.err_soc, self.bound_soc),
+            "a2 reached within 1 min": a2,
+            "supply-demand mismatch": bounded(self.mismatch, self.bound_mismatch),
+        }
 
     @property
     def within_bounds(self) -> dict[str, bool]:
-        """Each paper property, True when it holds."""
-        return {
-            "funnel held": self.funnel_held,
-            "power estimate error": self.err_power <= self.bound_power,
-            "SoC estimate error": self.err_soc <= self.bound_soc,
-            "a2 reached within 1 min": self.reach_spread_min <= 1.0,
-            "supply-demand mismatch": self.mismatch <= self.bound_mismatch,
-        }
+        """Each paper property computed for this run, True when it holds."""
+        return {name: ok for name, ok in self.checks.items() if ok is not None}
+
+    @property
+    def not_applicable(self) -> list[str]:
+        """The paper properties this run does not reach (not computed)."""
+        return [name for name, ok in self.checks.items() if ok is None]
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -184,6 +227,7 @@ def compute(trace: Trace, scenario: Scenario) -> Metrics:
         chatter_mean=chatter_mean,
         chatter_max=chatter_max,
         has_funnel=bool(has_funnel),
+        t_end_h=float(t[-1]),
     )
 
 
@@ -209,14 +253,20 @@ def format_table(metrics: list[Metrics]) -> str:
                 for m in metrics
             ],
         ),
-        ("steady state from (h)", [f"{m.t_settle_h:.2f}" for m in metrics]),
+        (
+            "steady state from (h)",
+            [
+                f"{m.t_settle_h:.2f}" + (" (not reached)" if m.t_settle_h > m.t_end_h else "")
+                for m in metrics
+            ],
+        ),
         (
             "|Phat - Pa| (bound)",
             [f"{fmt(m.err_power, '.2e')} ({m.bound_power:.2e})" for m in metrics],
         ),
         ("|Ehat - Ea| (bound)", [f"{fmt(m.err_soc, '.2e')} ({m.bound_soc:.2e})" for m in metrics]),
-        ("a2 reached at (h)", [" ".join(fmt(x, ".3f") for x in m.reach_times_h) for m in metrics]),
-        ("a2 spread (min)", [fmt(m.reach_spread_min, ".3f") for m in metrics]),
+        ("a2 reached at (h)", [_reach_cell(m) for m in metrics]),
+        ("a2 spread (min)", [_spread_cell(m) for m in metrics]),
         (
             "|sum P - sum D| (bound)",
             [f"{fmt(m.mismatch, '.2e')} ({m.bound_mismatch:.2e})" for m in metrics],
@@ -237,8 +287,24 @@ def format_table(metrics: list[Metrics]) -> str:
     verdicts = []
     for m in metrics:
         failed = [name for name, ok in m.within_bounds.items() if not ok]
-        verdicts.append(
-            "all within paper bounds" if not failed else "outside: " + ", ".join(failed)
-        )
+        verdict = "all within paper bounds" if not failed else "outside: " + ", ".join(failed)
+        if m.not_applicable:
+            verdict += " (n/a for this run: " + ", ".join(m.not_applicable) + ")"
+        verdicts.append(verdict)
     lines.append("  ".join(["verdict".ljust(width0)] + [v for v in verdicts]))
     return "\n".join(lines)
+
+
+def _reach_cell(m: Metrics) -> str:
+    if not m.reached:
+        return f"not reached (run ends at {m.t_end_h:.3g} h)"
+    return " ".join(f"{x:.3f}" if math.isfinite(x) else "not-reached" for x in m.reach_times_h)
+
+
+def _spread_cell(m: Metrics) -> str:
+    if not m.reached:
+        return "n/a (a2 not reached)"
+    if m.reached < len(m.reach_times_h):
+        missing = len(m.reach_times_h) - m.reached
+        return f">= {m.spread_at_least_min:.3f} ({missing} not reached)"
+    return f"{m.reach_spread_min:.3f}"
