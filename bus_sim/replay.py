@@ -32,6 +32,7 @@ from typing import Any
 import can
 
 from bms_node.errors import BessHilError, BusError, LogFileError
+from bus_sim.optional import require_for_log
 
 #: Bounds of the speed factor.
 MIN_SPEED = 0.1
@@ -81,6 +82,7 @@ def open_log(path: str | os.PathLike[str]) -> Any:
         raise LogFileError(f"{name}: no such file")
     if os.path.isdir(name):
         raise LogFileError(f"{name}: is a directory, not a log file")
+    require_for_log(name, "read")
     try:
         return can.LogReader(name)
     except LogFileError:

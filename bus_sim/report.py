@@ -1,6 +1,7 @@
-"""Run reports: the paper's Section 5 figures as PNGs and a Markdown/HTML summary.
+"""Run reports: the paper's Section 5 figures (PNG, SVG, PDF) and a Markdown/HTML summary.
 
-Figures of the first (main) trace, as the paper draws each case:
+Figures of the first (main) trace, as the paper draws each case (the names of the PNGs; each
+other format of :data:`FORMATS` has its own suffix, ``soc.svg``, ``soc.pdf``):
 
 ``soc.png``            E_i (solid) and Ehat_i (dashed) per BESS, the live average E_a, the line a2.
 ``power.png``          P_i (solid) and Phat_i (dashed) per BESS, the live average load P_a.
@@ -14,7 +15,9 @@ Figures of the first (main) trace, as the paper draws each case:
                        (:data:`ZOOM_WINDOW_H`) of BESS 1's power and SoC estimate that show the
                        chattering.
 
-Conventions: time in h, SoC as a fraction (unit "1"), proportional power in 1/h. A node that dies
+Conventions: time in h, SoC as a fraction (unit "1"), proportional power in 1/h; symbols in
+matplotlib's mathtext (Phat_i, |xi_ij| and rho_inf typeset as in the paper), titles name the case and the
+run in words ("prescribed-performance estimator, on the CAN bus"). A node that dies
 (``Trace.alive`` False) has its lines ended there, marked with an "x" and a dotted vertical line;
 funnel escapes (``Trace.violations``) shade their ticks red on the consensus panels, are red
 markers on the |xi| panels (up to :data:`MAX_ESCAPE_MARKERS` of them) and are counted in the
@@ -200,14 +203,47 @@ def run_label(label: str, trace: Trace) -> str:
     return f"{label} ({trace.mode})"
 
 
+#: Estimator kinds as the titles name them.
+ESTIMATOR_NAMES = {
+    "ppc": "prescribed-performance",
+    "linear": "linear",
+    "prescribed_time": "prescribed-time",
+}
+#: Trace modes as the titles name them.
+MODE_NAMES = {
+    "bus": "on the CAN bus",
+    "fixed": "reference, sample-and-hold",
+    "continuous": "reference, continuous time",
+}
+
+
+def case_title(scenario: Scenario) -> str:
+    """The case as a reader names it: the description's head ("Case 1 (effectiveness)")."""
+    head = scenario.description.split(":", 1)[0].strip() if scenario.description else ""
+    return head if head and len(head) <= 40 else scenario.name
+
+
+def describe_run(trace: Trace) -> str:
+    """A trace in words: "prescribed-performance estimator, on the CAN bus"."""
+    kind = ESTIMATOR_NAMES.get(trace.kind, trace.kind)
+    return f"{kind} estimator, {MODE_NAMES.get(trace.mode, trace.mode)}"
+
+
 def _title(scenario: Scenario, label: str, trace: Trace, what: str) -> str:
-    return f"{scenario.name}: {what}, {run_label(label, trace)}"
+    return f"{case_title(scenario)}: {what}\n{describe_run(trace)}"
 
 
 def _save(fig: Figure, path: Path) -> Path:
+    """``fig`` to ``path``, the format by its suffix (png, svg, pdf)."""
     FigureCanvasAgg(fig)
-    fig.savefig(path, dpi=DPI)
+    fig.savefig(path, dpi=DPI, metadata=_METADATA.get(path.suffix.lower()))
     return path
+
+
+#: File metadata without a creation date, so a report is the same bytes each time.
+_METADATA = {".svg": {"Date": None}, ".pdf": {"CreationDate": None}, ".png": {}}
+#: Figure formats a report writes (``--format``).
+FORMATS = ("png", "svg", "pdf")
 
 
 def _new_figure(width: float, height: float) -> Figure:
@@ -232,18 +268,18 @@ def figure_soc(scenario: Scenario, label: str, trace: Trace) -> Figure:
     ax.axhline(scenario.a2, color="firebrick", lw=1.0, ls="-.")
     _mark_deaths(ax, trace, soc, colours)
     ax.set_xlim(trace.t[0], trace.t[-1])
-    ax.set_xlabel("time t (h)")
-    ax.set_ylabel("SoC (1)")
-    ax.set_title(_title(scenario, label, trace, "SoC E_i and SoC balance estimates Ehat_i"))
+    ax.set_xlabel(r"time $t$ (h)")
+    ax.set_ylabel(r"SoC $E_i$, estimate $\hat E_i$ (1)")
+    ax.set_title(_title(scenario, label, trace, r"SoC $E_i$ and SoC balance estimates $\hat E_i$"))
     ax.grid(alpha=0.3)
     _legend_right(
         ax,
         _node_handles(trace, colours)
         + _style_handles(
-            ("E_i (solid)", {"color": "0.3", "lw": 1.8}),
-            ("Ehat_i (dashed)", {"color": "0.3", "lw": 1.2, "ls": "--"}),
-            ("E_a (live mean)", {"color": "k", "lw": 1.0, "ls": ":"}),
-            (f"a2 = {scenario.a2:g}", {"color": "firebrick", "lw": 1.0, "ls": "-."}),
+            (r"$E_i$ (solid)", {"color": "0.3", "lw": 1.8}),
+            (r"$\hat E_i$ (dashed)", {"color": "0.3", "lw": 1.2, "ls": "--"}),
+            (r"$E_a$ (live mean)", {"color": "k", "lw": 1.0, "ls": ":"}),
+            (f"$a_2$ = {scenario.a2:g}", {"color": "firebrick", "lw": 1.0, "ls": "-."}),
         ),
     )
     return fig
@@ -265,17 +301,19 @@ def figure_power(scenario: Scenario, label: str, trace: Trace) -> Figure:
     ax.set_ylim(lo, hi)
     _note_clip(ax, trace, hi)
     ax.set_xlim(trace.t[0], trace.t[-1])
-    ax.set_xlabel("time t (h)")
-    ax.set_ylabel("proportional power (1/h)")
-    ax.set_title(_title(scenario, label, trace, "power P_i and power sharing estimates Phat_i"))
+    ax.set_xlabel(r"time $t$ (h)")
+    ax.set_ylabel(r"power $P_i$, estimate $\hat P_i$ (1/h)")
+    ax.set_title(
+        _title(scenario, label, trace, r"power $P_i$ and power sharing estimates $\hat P_i$")
+    )
     ax.grid(alpha=0.3)
     _legend_right(
         ax,
         _node_handles(trace, colours)
         + _style_handles(
-            ("P_i (solid)", {"color": "0.3", "lw": 1.5}),
-            ("Phat_i (dashed)", {"color": "0.3", "lw": 1.2, "ls": "--"}),
-            ("P_a (live mean load)", {"color": "k", "lw": 1.0, "ls": ":"}),
+            (r"$P_i$ (solid)", {"color": "0.3", "lw": 1.5}),
+            (r"$\hat P_i$ (dashed)", {"color": "0.3", "lw": 1.2, "ls": "--"}),
+            (r"$P_a$ (live mean load)", {"color": "k", "lw": 1.0, "ls": ":"}),
         ),
     )
     return fig
@@ -302,9 +340,9 @@ def _edge_up(trace: Trace) -> np.ndarray:
 def figure_consensus(scenario: Scenario, label: str, trace: Trace) -> Figure:
     """Figure 3: consensus errors per edge in the funnel +-rho(t), and |xi| with its limit 1."""
     channels = (
-        ("power", "Phat_i - Phat_j (1/h)", trace.phat, trace.rho_power, trace.xi_power,
+        ("power", r"$\hat P_i - \hat P_j$ (1/h)", trace.phat, trace.rho_power, trace.xi_power,
          scenario.estimator.power.rho_inf),
-        ("soc", "Ehat_i - Ehat_j (1)", trace.ehat, trace.rho_soc, trace.xi_soc,
+        ("soc", r"$\hat E_i - \hat E_j$ (1)", trace.ehat, trace.rho_soc, trace.xi_soc,
          scenario.estimator.soc.rho_inf),
     )  # fmt: skip
     funnel = any(_has_funnel(ch[3]) for ch in channels)
@@ -358,7 +396,7 @@ def figure_consensus(scenario: Scenario, label: str, trace: Trace) -> Figure:
                 ax2.text(
                     0.99,
                     0.97,
-                    f"off scale: max |xi| = {peak:.3g}",
+                    f"off scale: max $|\\xi_{{ij}}|$ = {peak:.3g}",
                     transform=ax2.transAxes,
                     ha="right",
                     va="top",
@@ -366,34 +404,36 @@ def figure_consensus(scenario: Scenario, label: str, trace: Trace) -> Figure:
                     color="firebrick",
                 )
             ax2.set_ylim(0.0, top)
-            ax2.set_ylabel("|xi_ij| (1)")
+            ax2.set_ylabel(r"$|\xi_{ij}|$ (1)")
             ax2.set_title(
-                f"|xi| = |e_ij| / rho(t): max {peak:.3f}, "
+                f"$|\\xi_{{ij}}| = |e_{{ij}}| / \\rho(t)$: max {peak:.3f}, "
                 f"{len(hits)} funnel escape{'s' if len(hits) != 1 else ''}"
             )
             ax2.grid(alpha=0.3)
         if trace.alive.size:
             _mark_death_lines(axes[:, c], trace)
     for ax in axes[-1]:
-        ax.set_xlabel("time t (h)")
+        ax.set_xlabel(r"time $t$ (h)")
         ax.set_xlim(trace.t[0], trace.t[-1])
     handles = [Line2D([], [], color=colours[e], lw=1.5, label=f"edge {a}-{b}")
                for e, (a, b) in enumerate(trace.edges)]  # fmt: skip
     handles += _style_handles(
-        ("funnel +-rho(t)", {"color": "k", "lw": 1.3}),
-        ("+-rho_inf band", {"color": "tab:green", "alpha": 0.3, "lw": 6}),
+        (r"funnel $\pm\rho(t)$", {"color": "k", "lw": 1.3}),
+        (r"$\pm\rho_\infty$ band", {"color": "tab:green", "alpha": 0.3, "lw": 6}),
     )
     if rows == 2:
-        handles += _style_handles(("|xi| = 1", {"color": "firebrick", "ls": "--", "lw": 1.2}))
+        handles += _style_handles(
+            (r"$|\xi_{ij}| = 1$", {"color": "firebrick", "ls": "--", "lw": 1.2})
+        )
         if trace.violations:
             handles.append(
-                Line2D([], [], color="red", marker="x", ls="", label="funnel escape |xi| >= 1")
+                Line2D([], [], color="red", marker="x", ls="", label=r"escape $|\xi_{ij}| \geq 1$")
             )
             handles += _style_handles(
                 ("ticks with an escape", {"color": "red", "alpha": 0.25, "lw": 6})
             )
     _legend_right(axes[0, 1], handles)
-    suffix = "" if funnel else f" (no funnel: {trace.kind} estimator)"
+    suffix = "" if funnel else " (no funnel)"
     fig.suptitle(_title(scenario, label, trace, "consensus errors and funnel" + suffix))
     return fig
 
@@ -429,19 +469,21 @@ def figure_supply_demand(scenario: Scenario, label: str, trace: Trace, metrics: 
     fig = _new_figure(9.0, 6.0)
     ax, ax2 = fig.subplots(2, 1, sharex=True, height_ratios=(3, 2))
     supply, demand = _supply_demand(trace)
-    ax.plot(trace.t, supply, color="tab:blue", lw=1.8, label="supply sum P_i (live)")
-    ax.plot(trace.t, demand, color="k", lw=1.2, ls="--", label="demand sum D_i (live)")
-    ax.set_ylabel("proportional power (1/h)")
+    ax.plot(trace.t, supply, color="tab:blue", lw=1.8, label=r"supply $\sum P_i$ (live)")
+    ax.plot(trace.t, demand, color="k", lw=1.2, ls="--", label=r"demand $\sum D_i$ (live)")
+    ax.set_ylabel("power (1/h)")
     ax.set_title(_title(scenario, label, trace, "power supply and demand"))
     ax.grid(alpha=0.3)
     ax.legend(loc="lower left", fontsize="small")
     mismatch = supply - demand
     bound = metrics.bound_mismatch
-    ax2.plot(trace.t, mismatch, color="tab:purple", lw=1.2, label="sum P_i - sum D_i")
-    ax2.axhspan(-bound, bound, color="tab:green", alpha=0.12, lw=0, label=f"+-bound {bound:.3g}")
+    ax2.plot(trace.t, mismatch, color="tab:purple", lw=1.2, label=r"$\sum P_i - \sum D_i$")
+    ax2.axhspan(
+        -bound, bound, color="tab:green", alpha=0.12, lw=0, label=f"$\\pm$bound {bound:.3g}"
+    )
     ax2.set_yscale("symlog", linthresh=_decade_below(bound / 4), linscale=2.0)
-    ax2.set_ylabel("mismatch (1/h)")
-    ax2.set_xlabel("time t (h)")
+    ax2.set_ylabel(r"mismatch $\sum P_i - \sum D_i$ (1/h)")
+    ax2.set_xlabel(r"time $t$ (h)")
     ax2.set_xlim(trace.t[0], trace.t[-1])
     ax2.grid(alpha=0.3)
     ax2.legend(loc="lower left", fontsize="small")
@@ -508,7 +550,7 @@ def figure_comparison(
         _mark_deaths(ax_e, tr, soc, colours, label=False)
         for ax in (ax_p, ax_e):
             ax.axvspan(z0, z1, color="0.5", alpha=0.15, lw=0)
-        ax_p.set_title(run_label(label, tr))
+        ax_p.set_title(describe_run(tr))
         # magnified windows
         ax_pz.plot(tr.t[w], p1[w], color=colours[0], lw=1.2, marker=".", ms=2)
         ax_pz.plot(tr.t[w], phat1[w], color=colours[0], lw=1.0, ls="--")
@@ -523,36 +565,38 @@ def figure_comparison(
                 y0, y1 = min(values), max(values)
                 pad = max((y1 - y0) * 0.1, 1e-6)
                 ax.set_ylim(y0 - pad, y1 + pad)
-            ax.set_xlabel("time t (h), magnified", fontsize="small")
-        ax_pz.set_title(f"BESS {node1}: P_{node1}, Phat_{node1}, P_a", fontsize="small")
-        ax_ez.set_title(f"BESS {node1}: Ehat_{node1}, E_a", fontsize="small")
+            ax.set_xlabel(r"time $t$ (h), magnified", fontsize="small")
+        ax_pz.set_title(
+            f"BESS {node1}: $P_{{{node1}}}$, $\\hat P_{{{node1}}}$, $P_a$", fontsize="small"
+        )
+        ax_ez.set_title(f"BESS {node1}: $\\hat E_{{{node1}}}$, $E_a$", fontsize="small")
         supply, demand = _supply_demand(tr)
         ax_m.plot(tr.t, supply - demand, color="tab:purple", lw=1.0)
         bound = metrics[label].bound_mismatch
         ax_m.axhspan(-bound, bound, color="tab:green", alpha=0.12, lw=0)
         ax_m.set_yscale("symlog", linthresh=_decade_below(bound_max / 4), linscale=2.0)
-        ax_m.set_xlabel("time t (h)")
+        ax_m.set_xlabel(r"time $t$ (h)")
         for ax in (ax_p, ax_e, ax_m):
             ax.set_xlim(tr.t[0], tr.t[-1])
         for ax in axes[:, c]:
             ax.grid(alpha=0.3)
-    axes[0, 0].set_ylabel("power P_i, Phat_i (1/h)")
+    axes[0, 0].set_ylabel(r"power $P_i$, $\hat P_i$ (1/h)")
     axes[1, 0].set_ylabel("power (1/h)")
-    axes[2, 0].set_ylabel("SoC E_i, Ehat_i (1)")
+    axes[2, 0].set_ylabel(r"SoC $E_i$, $\hat E_i$ (1)")
     axes[3, 0].set_ylabel("SoC (1)")
-    axes[4, 0].set_ylabel("sum P_i - sum D_i (1/h)")
+    axes[4, 0].set_ylabel(r"$\sum P_i - \sum D_i$ (1/h)")
     handles = _node_handles(first, colours) + _style_handles(
-        ("P_i, E_i (solid)", {"color": "0.3", "lw": 1.5}),
-        ("Phat_i, Ehat_i (dashed)", {"color": "0.3", "lw": 1.0, "ls": "--"}),
-        ("P_a, E_a (live mean)", {"color": "k", "lw": 0.9, "ls": ":"}),
-        (f"a2 = {scenario.a2:g}", {"color": "firebrick", "lw": 1.0, "ls": "-."}),
+        (r"$P_i$, $E_i$ (solid)", {"color": "0.3", "lw": 1.5}),
+        (r"$\hat P_i$, $\hat E_i$ (dashed)", {"color": "0.3", "lw": 1.0, "ls": "--"}),
+        (r"$P_a$, $E_a$ (live mean)", {"color": "k", "lw": 0.9, "ls": ":"}),
+        (f"$a_2$ = {scenario.a2:g}", {"color": "firebrick", "lw": 1.0, "ls": "-."}),
         ("magnified window", {"color": "0.5", "alpha": 0.3, "lw": 6}),
         ("supply - demand", {"color": "tab:purple", "lw": 1.0}),
-        ("+-mismatch bound", {"color": "tab:green", "alpha": 0.3, "lw": 6}),
+        (r"$\pm$mismatch bound", {"color": "tab:green", "alpha": 0.3, "lw": 6}),
     )
     _legend_right(axes[0, -1], handles)
     fig.suptitle(
-        f"{scenario.name}: estimators side by side (same axes per row; "
+        f"{case_title(scenario)}: estimators side by side (same axes per row; "
         f"magnified {z0:g}-{z1:g} h on BESS {node1})"
     )
     return fig
@@ -572,8 +616,12 @@ def write_report(
     out_dir: str | Path,
     title: str | None = None,
     notes: Sequence[str] = (),
+    formats: Sequence[str] = ("png",),
 ) -> Path:
     """Write the figures and ``index.md`` / ``index.html`` to ``out_dir``; return index.md.
+
+    Each figure is written in every format of ``formats`` (of :data:`FORMATS`); the summary
+    shows the PNG (or else the SVG) and links the other files.
 
     ``traces`` maps a label (the estimator kind, or e.g. "ppc (bus)", "linear (reference)") to
     its trace; the first one is the main run (figures 1-4), all of them go into the metrics table
@@ -581,6 +629,10 @@ def write_report(
     """
     if not traces:
         raise ValueError("write_report needs at least one trace")
+    formats = list(dict.fromkeys(f.lower().lstrip(".") for f in formats))
+    bad = [f for f in formats if f not in FORMATS]
+    if bad or not formats:
+        raise ValueError(f"figure format {', '.join(bad) or '(none)'}: use {', '.join(FORMATS)}")
     for label, tr in traces.items():
         if tr.t.size < 2:
             raise ValueError(f"trace {label!r} has {tr.t.size} tick(s): nothing to plot")
@@ -591,11 +643,15 @@ def write_report(
     main = traces[main_label]
     metrics = {label: compute(tr, scenario) for label, tr in traces.items()}
 
-    figures: list[tuple[str, str]] = []  # (file name, caption)
+    figures: list[tuple[list[str], str]] = []  # (file names, shown one first; caption)
+    shown = next((f for f in ("png", "svg") if f in formats), formats[0])
+    order = [shown] + [f for f in formats if f != shown]
 
     def emit(key: str, fig: Figure, caption: str) -> None:
-        _save(fig, out / FIGURES[key])
-        figures.append((FIGURES[key], caption))
+        names = [Path(FIGURES[key]).with_suffix(f".{f}").name for f in order]
+        for name in names:
+            _save(fig, out / name)
+        figures.append((names, caption))
 
     emit(
         "soc",
@@ -641,7 +697,7 @@ def _write_markdown(
     runs: list[str],
     notes: list[str],
     table: str,
-    figures: list[tuple[str, str]],
+    figures: list[tuple[list[str], str]],
 ) -> None:
     lines = [f"# {heading}", "", f"**Scenario** `{scenario.name}`: {scenario.description}", ""]
     if scenario.source:
@@ -651,8 +707,13 @@ def _write_markdown(
     lines += ["## Runs", ""] + [f"- {run}" for run in runs] + [""]
     lines += ["## Metrics", "", "```text", table, "```", ""]
     lines += ["## Figures", ""]
-    for name, caption in figures:
-        lines += [f"![{caption}]({name})", "", f"*{caption}*", ""]
+    for names, caption in figures:
+        name, others = names[0], names[1:]
+        also = " (" + ", ".join(f"[{n}]({n})" for n in others) + ")" if others else ""
+        if name.endswith(".pdf"):
+            lines += [f"[{name}]({name}): *{caption}*", ""]
+        else:
+            lines += [f"![{caption}]({name})", "", f"*{caption}*{also}", ""]
     path.write_text("\n".join(lines), encoding="utf-8")
 
 
@@ -663,7 +724,7 @@ def _write_html(
     runs: list[str],
     notes: list[str],
     table: str,
-    figures: list[tuple[str, str]],
+    figures: list[tuple[list[str], str]],
 ) -> None:
     e = html.escape
     parts = [
@@ -683,11 +744,16 @@ def _write_html(
         parts += ["<h2>Notes</h2>", "<ul>"] + [f"<li>{e(n)}</li>" for n in notes] + ["</ul>"]
     parts += ["<h2>Runs</h2>", "<ul>"] + [f"<li>{e(r)}</li>" for r in runs] + ["</ul>"]
     parts += ["<h2>Metrics</h2>", f"<pre>{e(table)}</pre>", "<h2>Figures</h2>"]
-    for name, caption in figures:
-        parts.append(
-            f'<figure><img src="{e(name)}" alt="{e(caption)}">'
-            f"<figcaption>{e(caption)}</figcaption></figure>"
-        )
+    for names, caption in figures:
+        name, others = names[0], names[1:]
+        also = "".join(f' <a href="{e(n)}">{e(n)}</a>' for n in others)
+        if name.endswith(".pdf"):
+            parts.append(f'<p><a href="{e(name)}">{e(name)}</a>: {e(caption)}</p>')
+        else:
+            parts.append(
+                f'<figure><img src="{e(name)}" alt="{e(caption)}">'
+                f"<figcaption>{e(caption)}{also}</figcaption></figure>"
+            )
     parts.append("</body></html>")
     path.write_text("\n".join(parts) + "\n", encoding="utf-8")
 
@@ -696,6 +762,7 @@ __all__ = [
     "DPI",
     "clip_trace",
     "FIGURES",
+    "FORMATS",
     "ZOOM_WINDOW_H",
     "figure_comparison",
     "figure_consensus",

@@ -23,6 +23,7 @@ import can
 from bms_node.errors import LogFileError
 from bus_sim import replay as rp
 from bus_sim.cli.logopts import add_selection_arguments
+from bus_sim.optional import require_for_log
 
 
 def add_subparser(subparsers) -> None:
@@ -67,11 +68,12 @@ def open_writer(path: str, **kwargs) -> can.io.generic.MessageWriter:
             f"{path}: no writer for {suffix or 'files without a suffix'}"
             f" (writable: {', '.join(_writable_suffixes())})"
         )
+    require_for_log(path, "write")
     try:
         return can.Logger(path, **kwargs)
     except LogFileError:
         raise
-    except (OSError, ValueError, ImportError) as exc:
+    except (OSError, ValueError, ImportError, NotImplementedError) as exc:
         raise LogFileError(f"{path}: cannot write: {rp._one_line(exc)}") from None
 
 

@@ -26,13 +26,15 @@ from bms_node.errors import BessHilError, LogFileError
 
 #: File suffixes read as scenario files; anything else is read as a log.
 SCENARIO_SUFFIXES = (".toml",)
+#: Figure formats (as bus_sim.report.FORMATS, without importing matplotlib for --help).
+FIGURE_FORMATS = ("png", "svg", "pdf")
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "report",
         help="figures like the paper's and the metrics of a run log or a scenario",
-        description="Write PNG figures like the paper's Section 5 (SoC and estimates, power and "
+        description="Write figures (PNG, SVG or PDF: --format) like the paper's Section 5 (SoC and estimates, power and "
         "estimates, consensus errors in the funnel, supply and demand, and for a scenario with "
         "comparators the estimators side by side) and a Markdown/HTML summary with the metrics "
         "table. INPUT is an MCAP log of 'bess-hil run' or a scenario file (.toml), which is "
@@ -48,6 +50,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "(default fixed: sample-and-hold at the communication period, the bus's pattern)",
     )
     parser.add_argument("--title", help="heading of the summary")
+    parser.add_argument(
+        "--format",
+        default="png",
+        metavar="FMT[,FMT]",
+        help="figure formats, comma-separated, of png, svg, pdf (default png)",
+    )
     parser.set_defaults(func=run)
 
 
@@ -153,7 +161,23 @@ def _from_log(path: str, mode: str) -> tuple[object, dict, list[str]]:
     return scenario, traces, notes
 
 
+def parse_formats(text: str) -> list[str]:
+    """``png,svg,pdf`` -> the formats, each once; a bad name is a one-line error."""
+    formats = [f.strip().lower().lstrip(".") for f in text.split(",") if f.strip()]
+    bad = [f for f in formats if f not in FIGURE_FORMATS]
+    if bad or not formats:
+        raise BessHilError(
+            f"--format {text!r}: {'unknown ' + ', '.join(bad) if bad else 'no format'}"
+            f" (choose from {', '.join(FIGURE_FORMATS)})"
+        )
+    return list(dict.fromkeys(formats))
+
+
 def run(args: argparse.Namespace) -> int:
+    from bus_sim.optional import require
+
+    formats = parse_formats(args.format)
+    require("matplotlib", "matplotlib", "bess-hil report (the figures)")
     from bus_sim.report import write_report
 
     started = time.perf_counter()
@@ -166,7 +190,9 @@ def run(args: argparse.Namespace) -> int:
     if out_dir.exists() and not out_dir.is_dir():
         raise BessHilError(f"-o {out_dir}: exists and is not a directory")
     try:
-        index = write_report(scenario, traces, out_dir, title=args.title, notes=notes)
+        index = write_report(
+            scenario, traces, out_dir, title=args.title, notes=notes, formats=formats
+        )
     except OSError as exc:
         raise BessHilError(f"-o {out_dir}: cannot write the report: {exc}") from exc
     elapsed = time.perf_counter() - started
