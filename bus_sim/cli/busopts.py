@@ -45,9 +45,13 @@ class _OneLineAction(argparse.Action):
 
 
 def add_bus_arguments(
-    parser: argparse.ArgumentParser, *, default_interface: str | None = None
+    parser: argparse.ArgumentParser,
+    *,
+    default_interface: str | None = None,
+    channel_help: str | None = None,
 ) -> None:
-    """python-can's bus options on ``parser``; ``default_interface`` when ``-i`` is left out."""
+    """python-can's bus options on ``parser``; ``default_interface`` when ``-i`` is left out,
+    ``channel_help`` says what no ``-c`` means."""
     before = len(parser._actions)
     can.cli.add_bus_arguments(
         parser, filter_arg=True, group_title="CAN bus (python-can's options, as can.logger)"
@@ -57,6 +61,13 @@ def add_bus_arguments(
             action.choices = None  # python-can names an unknown interface when opening the bus
             if default_interface is not None:
                 action.help = f"python-can interface (default: {default_interface})"
+        elif action.dest == "channel" and channel_help:
+            action.help = channel_help
+        elif action.dest == "can_filters":
+            action.metavar = "ID:MASK"
+            action.help = (
+                "receive filters, hex: ID:MASK passes id & MASK == ID & MASK, ID~MASK the others"
+            )
         if type(action).__module__ == "can.cli":
             cls = type(action)
             action.__class__ = type(cls.__name__, (_OneLineAction, cls), {})

@@ -26,7 +26,9 @@ def add_subparser(subparsers) -> None:
         description=__doc__.split("\n\n")[1] if __doc__ else None,
     )
     p.add_argument("log", metavar="LOG", help="log file (.mcap, .blf, .asc, .log, .trc, .csv, ...)")
-    add_bus_arguments(p, default_interface="virtual")
+    add_bus_arguments(
+        p, default_interface="virtual", channel_help="bus channel (default: the interface's)"
+    )
     timing = p.add_mutually_exclusive_group()
     timing.add_argument(
         "--speed",

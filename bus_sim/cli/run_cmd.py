@@ -28,7 +28,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--check", action="store_true", help="exit 1 if a metric is outside its bound"
     )
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    add_bus_arguments(parser, default_interface="virtual")  # no -c: logged as bess0
+    add_bus_arguments(
+        parser,
+        default_interface="virtual",
+        channel_help="channel (default on virtual: a bus private to the run, logged as bess0)",
+    )
     multi = parser.add_argument_group("separate processes and real time (bus_sim/processes.py)")
     multi.add_argument(
         "--processes",
