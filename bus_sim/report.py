@@ -194,15 +194,6 @@ def _has_funnel(rho: np.ndarray) -> bool:
     return rho.size > 0 and bool(np.isfinite(rho).all())
 
 
-def run_label(label: str, trace: Trace) -> str:
-    """``label`` with the trace's mode: "ppc (fixed)", "linear (reference, fixed)", "ppc (bus)"."""
-    if trace.mode in label:
-        return label
-    if label.endswith(")") and "(" in label:
-        return f"{label[:-1]}, {trace.mode})"
-    return f"{label} ({trace.mode})"
-
-
 #: Estimator kinds as the titles name them.
 ESTIMATOR_NAMES = {
     "ppc": "prescribed-performance",
