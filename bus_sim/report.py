@@ -634,6 +634,7 @@ def write_report(
     main = traces[main_label]
     metrics = {label: compute(tr, scenario) for label, tr in traces.items()}
 
+    run_words = describe_run(main)
     figures: list[tuple[list[str], str]] = []  # (file names, shown one first; caption)
     shown = next((f for f in ("png", "svg") if f in formats), formats[0])
     order = [shown] + [f for f in formats if f != shown]
@@ -647,20 +648,20 @@ def write_report(
     emit(
         "soc",
         figure_soc(scenario, main_label, main),
-        f"SoC E_i and SoC balance estimates Ehat_i of each BESS ({main_label}).",
+        f"SoC E_i and SoC balance estimates Ê_i of each BESS ({run_words}).",
     )
     emit(
         "power",
         figure_power(scenario, main_label, main),
-        f"Power P_i and power sharing estimates Phat_i of each BESS ({main_label}).",
+        f"Power P_i and power sharing estimates P̂_i of each BESS ({run_words}).",
     )
     emit(
         "consensus",
         figure_consensus(scenario, main_label, main),
-        f"Consensus errors per edge inside the funnel +-rho(t) ({main_label}).",
+        f"Consensus errors per edge inside the funnel ±ρ(t), and |ξ_ij| ({run_words}).",
     )
     emit("supply_demand", figure_supply_demand(scenario, main_label, main, metrics[main_label]),
-         f"Power supply and demand balance over the live BESSs ({main_label}).")  # fmt: skip
+         f"Power supply and demand balance over the live BESSs ({run_words}).")  # fmt: skip
     if len(traces) > 1:
         emit(
             "comparison",
