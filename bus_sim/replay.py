@@ -32,6 +32,7 @@ from typing import Any
 import can
 
 from bms_node.errors import BessHilError, BusError, LogFileError
+from bus_sim.optional import require_for_log
 
 #: Bounds of the speed factor.
 MIN_SPEED = 0.1
@@ -81,6 +82,7 @@ def open_log(path: str | os.PathLike[str]) -> Any:
         raise LogFileError(f"{name}: no such file")
     if os.path.isdir(name):
         raise LogFileError(f"{name}: is a directory, not a log file")
+    require_for_log(name, "read")
     try:
         return can.LogReader(name)
     except LogFileError:
@@ -213,25 +215,6 @@ def parse_channel_map(items: Iterable[str]) -> dict[str, str]:
                 raise ReplayOptionError(f"--map: {part!r} is not LOG_CHANNEL=BUS_CHANNEL")
             mapping[old.strip()] = new.strip()
     return mapping
-
-
-def open_bus(interface: str, channel: str | None, bitrate: int | None = None) -> can.BusABC:
-    """``can.Bus(...)`` with one-line :class:`BusError` messages."""
-    kwargs: dict[str, Any] = {"interface": interface}
-    if channel is not None:
-        kwargs["channel"] = channel
-    if bitrate is not None:
-        kwargs["bitrate"] = bitrate
-    try:
-        return can.Bus(**kwargs)
-    except can.exceptions.CanInterfaceNotImplementedError as exc:
-        raise BusError(
-            f"interface {interface!r} is not available: {_one_line(exc)}"
-            f" (known: {', '.join(sorted(can.VALID_INTERFACES))})"
-        ) from None
-    except (can.CanError, ValueError, OSError, ImportError, TypeError) as exc:
-        where = f"{interface}:{channel}" if channel is not None else interface
-        raise BusError(f"cannot open bus {where}: {_one_line(exc)}") from None
 
 
 # --------------------------------------------------------------------------------------------
