@@ -128,11 +128,10 @@ def test_logger_and_logreader_pick_the_plugin_by_suffix(tmp_path):
     assert len(list(reader)) == len(sample_frames())
 
 
-@pytest.mark.parametrize("message_index", [False, True])
-def test_file_is_standard_mcap_with_the_documented_schema(tmp_path, message_index):
+def test_file_is_standard_mcap_with_the_documented_schema(tmp_path):
     frames = sample_frames()
     path = tmp_path / "std.mcap"
-    write_mcap(path, frames, message_index=message_index)
+    write_mcap(path, frames)
     with open(path, "rb") as f:
         reader = mcap_reader.make_reader(f)
         summary = reader.get_summary()
@@ -141,8 +140,10 @@ def test_file_is_standard_mcap_with_the_documented_schema(tmp_path, message_inde
         assert all(s.encoding == "jsonschema" for s in summary.schemas.values())
         assert json.loads(next(iter(summary.schemas.values())).data) == CAN_FRAME_SCHEMA
         assert {c.message_encoding for c in summary.channels.values()} == {"json"}
-        has_index = any(ci.message_index_offsets for ci in summary.chunk_indexes)
-        assert has_index is message_index
+        # every chunk has a message index per channel in it (Foxglove's indexed reader needs them)
+        assert all(ci.message_index_offsets for ci in summary.chunk_indexes)
+        indexed = {c for ci in summary.chunk_indexes for c in ci.message_index_offsets}
+        assert indexed == set(summary.channels)
         assert {ci.compression for ci in summary.chunk_indexes} == {"zstd"}
         seen = list(reader.iter_messages(log_time_order=True))
     assert len(seen) == len(frames)
