@@ -3,8 +3,9 @@
 Everything is computed from the raw frames on ``/can/...`` decoded with the DBC, not from the
 simulator's ground-truth topic: the tick from ``Sync``, E_i and D_i from ``Meas``, Phat_i and
 Ehat_i from ``Est``, P_i from ``Cmd``, the nodes' own max |xi| from ``Heartbeat``. A node is
-live at tick k when its ``Cmd(k)`` is in the log. The scenario comes from the log's
-``scenario`` metadata record, so a log is self-contained.
+live at tick k when its ``Cmd(k)`` is in the log. The scenario is rebuilt from the texts the log
+embeds (the scenario and the files it uses: :mod:`bus_sim.logformat`), so a log is
+self-contained: it reads the same from any directory and on another machine.
 
 Funnel figures per edge: |xhat_i(t_k) - xhat_j(t_k)| / rho(t_k) from the two nodes' Est frames
 of the tick (not sampled in a tick where either node sent no valid Est: a value held from an
@@ -24,6 +25,7 @@ import numpy as np
 from bms_node.codec import get_codec
 from bms_node.config import make_pair
 from bms_node.errors import DecodeError, LogFileError
+from bus_sim.logformat import scenario_from_log
 from bus_sim.mcap_can import McapReader
 from bus_sim.trace import Trace, Violation
 
@@ -42,8 +44,6 @@ class LoggedRun:
 
 def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
     """Read the MCAP log of ``bess-hil run`` at ``path``; see the module docstring."""
-    from hil_scenarios.loader import loads_scenario
-
     codec = get_codec()
     reader = McapReader(path)
     frames = list(reader)
@@ -52,8 +52,7 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
         raise LogFileError(f"{path}: truncated ({reader.problem}) before its metadata records")
     if "scenario" not in meta:
         raise LogFileError(f"{path}: not a bess-hil run log (no 'scenario' metadata record)")
-    scen_meta = meta["scenario"]
-    scenario = loads_scenario(scen_meta["text"], source=scen_meta.get("source", path))
+    scenario = scenario_from_log(path, meta, reader.attachments)
     run_info = dict(meta.get("run", {}))
     kind = run_info.get("estimator", scenario.estimator.kind)
 

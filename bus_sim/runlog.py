@@ -14,7 +14,9 @@ Topics (JSON message encoding, JSON schemas; see README "MCAP log"):
 
 Metadata records, written first so that even a killed run's log names its scenario:
 ``scenario`` (name, source, text), ``versions`` (bess-hil, python-can, cantools, numpy, scipy,
-python), ``run`` (interface, channel, mode, estimator, period_s).
+python), ``run`` (interface, channel, mode, estimator, period_s), ``bess_hil.log`` (format
+version and the embedded files). Attachments, also written first: the scenario file, every file
+it uses (load CSVs) and the DBC (:mod:`bus_sim.logformat`).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from typing import Any
 import can
 
 from bms_node.codec import SIGNALS, Decoded
+from bus_sim.logformat import embed_run_files
 from bus_sim.mcap_can import McapLog
 
 TRUTH_TOPIC = "/sim/truth"
@@ -94,6 +97,7 @@ class RunLog:
         )
         self.log.add_metadata("versions", versions())
         self.log.add_metadata("run", {k: str(v) for k, v in run_info.items()})
+        embed_run_files(self.log, scenario)
         self._truth = self.log.add_channel(TRUTH_TOPIC, "bess_hil.SimTruth", TRUTH_SCHEMA)
         self._events = self.log.add_channel(EVENTS_TOPIC, "bess_hil.SimEvent", EVENT_SCHEMA)
         self._signal_channels: dict[tuple[str, int | None], int] = {}

@@ -156,10 +156,14 @@ def _fmt(x: float) -> str:
 class _Ctx:
     """Where we are: the file name (for messages) and the directory for relative paths."""
 
-    def __init__(self, file: str, base_dir: Path) -> None:
+    def __init__(
+        self, file: str, base_dir: Path, embedded: Mapping[str, str] | None = None
+    ) -> None:
         self.file = file
         self.base_dir = base_dir
         self.warnings: list[str] = []
+        self.embedded = embedded  # texts of the files the scenario uses (from a log), or None
+        self.files: dict[str, str] = {}  # the files read: name as written -> text
 
     def fail(self, field: str, reason: str) -> NoReturn:
         reason = " ".join(str(reason).split())  # one line, always
@@ -285,19 +289,21 @@ def loads_scenario(
     *,
     base_dir: str | Path | None = None,
     name: str | None = None,
+    files: Mapping[str, str] | None = None,
 ) -> Scenario:
     """Parse and validate scenario ``text``; ``source`` names it in messages.
 
     ``base_dir`` resolves relative CSV paths (default: the directory of ``source`` if it is a
     path, else the working directory); ``name`` is the default scenario name (default: the stem
-    of ``source``, or ``"scenario"``).
+    of ``source``, or ``"scenario"``). ``files`` maps the file names the scenario uses (as
+    written in it) to their texts, as a run log embeds them: then no file is read from disk.
     """
     is_path = not (source.startswith("<") and source.endswith(">"))
     if base_dir is None:
         base_dir = Path(source).parent if is_path else Path.cwd()
     if name is None:
         name = Path(source).stem if is_path else "scenario"
-    ctx = _Ctx(source, Path(base_dir))
+    ctx = _Ctx(source, Path(base_dir), files)
     data = _parse_toml(ctx, text)
     return _build(ctx, data, text, name)
 
@@ -368,6 +374,7 @@ def _build(ctx: _Ctx, data: dict[str, Any], text: str, default_name: str) -> Sce
         a1=a1,
         a2=a2,
         faults=tuple(faults),
+        files=tuple(ctx.files.items()),
         warnings=tuple(ctx.warnings),
     )
 
@@ -570,15 +577,21 @@ def _load(ctx: _Ctx, raw: Any, path: str, scale: float) -> LoadProfile:
 
 def _read_csv(ctx: _Ctx, file: str, field: str, scale: float) -> list[tuple[float, float]]:
     """Rows ``time_h,value``; an optional header line first; blank lines and ``#`` comments."""
-    p = Path(file)
-    if not p.is_absolute():
-        p = ctx.base_dir / p
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        ctx.fail(field, f"CSV file {file!r} not found (looked for {p})")
-    except (OSError, UnicodeDecodeError) as exc:
-        ctx.fail(field, f"cannot read CSV file {file!r}: {exc}")
+    if ctx.embedded is not None:
+        if file not in ctx.embedded:
+            ctx.fail(field, f"CSV file {file!r} is not embedded in the log")
+        text = ctx.embedded[file]
+    else:
+        p = Path(file)
+        if not p.is_absolute():
+            p = ctx.base_dir / p
+        try:
+            text = p.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            ctx.fail(field, f"CSV file {file!r} not found (looked for {p})")
+        except (OSError, UnicodeDecodeError) as exc:
+            ctx.fail(field, f"cannot read CSV file {file!r}: {exc}")
+    ctx.files[file] = text
     points: list[tuple[float, float]] = []
     first_content = True
     for lineno, line in enumerate(text.splitlines(), start=1):

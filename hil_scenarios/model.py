@@ -148,6 +148,9 @@ class Scenario:
     a2: float  # minimum SoC (discharging stops there)
     faults: tuple[Fault, ...] = ()
     warnings: tuple[str, ...] = ()  # e.g. discontinuous load profiles
+    # the files the scenario read besides itself (load CSVs): (name as written in it, text),
+    # embedded in run logs so that a log rebuilds its scenario anywhere
+    files: tuple[tuple[str, str], ...] = ()
 
     @property
     def node_ids(self) -> list[int]:

@@ -22,13 +22,13 @@ import can
 import pytest
 from mcap.reader import SeekingReader
 from mcap.writer import CompressionType, IndexType, Writer
+from test_mcap_plugin import sample_frames
 
 from bus_sim.cli import main
 from bus_sim.inloop import run_in_loop
 from bus_sim.mcap_can import McapReader, McapWriter
 from hil_scenarios import shipped
 from hil_scenarios.loader import loads_scenario
-from test_mcap_plugin import sample_frames
 
 INTEROP = Path(__file__).resolve().parent / "interop"
 SCRIPT = INTEROP / "read_counts.mjs"

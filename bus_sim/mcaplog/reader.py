@@ -20,10 +20,10 @@ import itertools
 import os
 import struct
 from collections.abc import Callable, Iterator
-from typing import IO, Any
+from typing import IO
 
 from mcap.data_stream import ReadDataStream
-from mcap.exceptions import EndOfFile, McapError
+from mcap.exceptions import EndOfFile
 from mcap.reader import SeekingReader
 from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
@@ -156,7 +156,8 @@ class McapFile:
         chunks = [
             ci
             for ci in summary.chunk_indexes
-            if not ci.message_index_offsets or not wanted.keys().isdisjoint(ci.message_index_offsets)
+            if not ci.message_index_offsets
+            or not wanted.keys().isdisjoint(ci.message_index_offsets)
         ]
         chunks.sort(key=lambda ci: (ci.message_start_time, ci.chunk_start_offset))
         heap: list[tuple[int, int, Item]] = []
