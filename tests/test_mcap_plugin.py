@@ -418,3 +418,47 @@ def test_slow_topic_reaches_the_disk_within_chunk_seconds(tmp_path):
     finally:
         log.close()
     assert len(list(McapReader(path))) == 2
+
+
+def test_a_damaged_chunk_ends_the_readable_part_there(tmp_path):
+    frames = numbered_frames(3000)
+    path = tmp_path / "full.mcap"
+    write_mcap(path, frames, chunk_size=16 * 1024)
+    with open(path, "rb") as f:
+        chunks = mcap_reader.make_reader(f).get_summary().chunk_indexes
+    k = len(chunks) // 2
+    data = bytearray(path.read_bytes())
+    data[chunks[k].chunk_start_offset + chunks[k].chunk_length - 20] ^= 0xFF  # in its zstd data
+    (tmp_path / "bad.mcap").write_bytes(bytes(data))
+    reader = McapReader(tmp_path / "bad.mcap")
+    back = list(reader)
+    assert reader.truncated is True and "damaged" in reader.problem
+    before = sum(1 for m in frames if m.timestamp * 1e9 < chunks[k].message_start_time)
+    assert len(back) == before > 0
+    assert all(a.equals(b, timestamp_delta=None) for a, b in zip(back, frames))
+
+
+class _Pipe:
+    """A binary stream that cannot seek (as a pipe)."""
+
+    def __init__(self, data: bytes) -> None:
+        self._data = data
+        self._pos = 0
+
+    def seekable(self) -> bool:
+        return False
+
+    def read(self, n: int = -1) -> bytes:
+        end = len(self._data) if n < 0 else self._pos + n
+        out = self._data[self._pos : end]
+        self._pos += len(out)
+        return out
+
+
+def test_a_stream_that_cannot_seek_is_read_front_to_back(tmp_path):
+    frames = numbered_frames(3000)
+    write_mcap(tmp_path / "s.mcap", frames, chunk_size=16 * 1024)
+    reader = McapReader(_Pipe((tmp_path / "s.mcap").read_bytes()))
+    back = list(reader)
+    assert reader.truncated is False
+    assert all(a.equals(b, timestamp_delta=None) for a, b in zip(back, frames, strict=True))
