@@ -462,3 +462,28 @@ def test_a_stream_that_cannot_seek_is_read_front_to_back(tmp_path):
     back = list(reader)
     assert reader.truncated is False
     assert all(a.equals(b, timestamp_delta=None) for a, b in zip(back, frames, strict=True))
+
+
+def test_a_finished_file_of_another_writer_without_chunks_is_read(tmp_path):
+    from mcap.writer import Writer
+
+    path = tmp_path / "unchunked.mcap"
+    frames = numbered_frames(50)
+    with open(path, "wb") as f:
+        writer = Writer(f, use_chunking=False)
+        writer.start()
+        schema = writer.register_schema(
+            CAN_FRAME_SCHEMA_NAME, "jsonschema", json.dumps(CAN_FRAME_SCHEMA).encode()
+        )
+        channel = writer.register_channel("/can/can0", "json", schema)
+        for msg in frames:
+            body = {name: getattr(msg, name) for name in FIELDS if name != "data"}
+            body.update(timestamp=msg.timestamp, channel=msg.channel,
+                        data=__import__("base64").b64encode(bytes(msg.data)).decode())  # fmt: skip
+            t = round(msg.timestamp * 1e9)
+            writer.add_message(channel, t, json.dumps(body).encode(), t)
+        writer.finish()
+    reader = McapReader(path)
+    back = list(reader)
+    assert reader.truncated is False
+    assert all(a.equals(b, timestamp_delta=None) for a, b in zip(back, frames, strict=True))

@@ -107,9 +107,9 @@ class McapFile:
         except _READ_ERRORS as exc:
             self._mark_truncated(f"no readable summary ({type(exc).__name__})")
             return
-        if summary is None or summary.statistics is None:
-            self._mark_truncated("no summary")
-            return
+        stats = summary.statistics if summary is not None else None
+        if stats is None or (stats.message_count and not summary.chunk_indexes):
+            return  # finished, but without the indexes to seek by: read front to back
         self._reader, self._summary = reader, summary
         try:  # both are small and wanted after the messages were read (and the file closed)
             self._metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
