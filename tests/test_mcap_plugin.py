@@ -128,11 +128,10 @@ def test_logger_and_logreader_pick_the_plugin_by_suffix(tmp_path):
     assert len(list(reader)) == len(sample_frames())
 
 
-@pytest.mark.parametrize("message_index", [False, True])
-def test_file_is_standard_mcap_with_the_documented_schema(tmp_path, message_index):
+def test_file_is_standard_mcap_with_the_documented_schema(tmp_path):
     frames = sample_frames()
     path = tmp_path / "std.mcap"
-    write_mcap(path, frames, message_index=message_index)
+    write_mcap(path, frames)
     with open(path, "rb") as f:
         reader = mcap_reader.make_reader(f)
         summary = reader.get_summary()
@@ -141,8 +140,10 @@ def test_file_is_standard_mcap_with_the_documented_schema(tmp_path, message_inde
         assert all(s.encoding == "jsonschema" for s in summary.schemas.values())
         assert json.loads(next(iter(summary.schemas.values())).data) == CAN_FRAME_SCHEMA
         assert {c.message_encoding for c in summary.channels.values()} == {"json"}
-        has_index = any(ci.message_index_offsets for ci in summary.chunk_indexes)
-        assert has_index is message_index
+        # every chunk has a message index per channel in it (Foxglove's indexed reader needs them)
+        assert all(ci.message_index_offsets for ci in summary.chunk_indexes)
+        indexed = {c for ci in summary.chunk_indexes for c in ci.message_index_offsets}
+        assert indexed == set(summary.channels)
         assert {ci.compression for ci in summary.chunk_indexes} == {"zstd"}
         seen = list(reader.iter_messages(log_time_order=True))
     assert len(seen) == len(frames)
@@ -417,3 +418,72 @@ def test_slow_topic_reaches_the_disk_within_chunk_seconds(tmp_path):
     finally:
         log.close()
     assert len(list(McapReader(path))) == 2
+
+
+def test_a_damaged_chunk_ends_the_readable_part_there(tmp_path):
+    frames = numbered_frames(3000)
+    path = tmp_path / "full.mcap"
+    write_mcap(path, frames, chunk_size=16 * 1024)
+    with open(path, "rb") as f:
+        chunks = mcap_reader.make_reader(f).get_summary().chunk_indexes
+    k = len(chunks) // 2
+    data = bytearray(path.read_bytes())
+    data[chunks[k].chunk_start_offset + chunks[k].chunk_length - 20] ^= 0xFF  # in its zstd data
+    (tmp_path / "bad.mcap").write_bytes(bytes(data))
+    reader = McapReader(tmp_path / "bad.mcap")
+    back = list(reader)
+    assert reader.truncated is True and "damaged" in reader.problem
+    before = sum(1 for m in frames if m.timestamp * 1e9 < chunks[k].message_start_time)
+    assert len(back) == before > 0
+    assert all(a.equals(b, timestamp_delta=None) for a, b in zip(back, frames))
+
+
+class _Pipe:
+    """A binary stream that cannot seek (as a pipe)."""
+
+    def __init__(self, data: bytes) -> None:
+        self._data = data
+        self._pos = 0
+
+    def seekable(self) -> bool:
+        return False
+
+    def read(self, n: int = -1) -> bytes:
+        end = len(self._data) if n < 0 else self._pos + n
+        out = self._data[self._pos : end]
+        self._pos += len(out)
+        return out
+
+
+def test_a_stream_that_cannot_seek_is_read_front_to_back(tmp_path):
+    frames = numbered_frames(3000)
+    write_mcap(tmp_path / "s.mcap", frames, chunk_size=16 * 1024)
+    reader = McapReader(_Pipe((tmp_path / "s.mcap").read_bytes()))
+    back = list(reader)
+    assert reader.truncated is False
+    assert all(a.equals(b, timestamp_delta=None) for a, b in zip(back, frames, strict=True))
+
+
+def test_a_finished_file_of_another_writer_without_chunks_is_read(tmp_path):
+    from mcap.writer import Writer
+
+    path = tmp_path / "unchunked.mcap"
+    frames = numbered_frames(50)
+    with open(path, "wb") as f:
+        writer = Writer(f, use_chunking=False)
+        writer.start()
+        schema = writer.register_schema(
+            CAN_FRAME_SCHEMA_NAME, "jsonschema", json.dumps(CAN_FRAME_SCHEMA).encode()
+        )
+        channel = writer.register_channel("/can/can0", "json", schema)
+        for msg in frames:
+            body = {name: getattr(msg, name) for name in FIELDS if name != "data"}
+            body.update(timestamp=msg.timestamp, channel=msg.channel,
+                        data=__import__("base64").b64encode(bytes(msg.data)).decode())  # fmt: skip
+            t = round(msg.timestamp * 1e9)
+            writer.add_message(channel, t, json.dumps(body).encode(), t)
+        writer.finish()
+    reader = McapReader(path)
+    back = list(reader)
+    assert reader.truncated is False
+    assert all(a.equals(b, timestamp_delta=None) for a, b in zip(back, frames, strict=True))
