@@ -23,13 +23,14 @@ PAYLOADS = {
     "Est": {"PowerEstimate": 0.06, "SocEstimate": 0.65},
     "Meas": {"SoC": 0.8, "Load": 0.07},
     "Cmd": {"PowerSetpoint": -0.25, "Mode": Mode.Charge},
-    "Heartbeat": {
-        "NodeState": NodeState.Operational,
-        "MaxXi": 0.97,
+    "Diag": {
+        "MaxXiPower": 0.45,
+        "MaxXiSoc": 0.97,
         "FunnelViolations": 2,
         "DroppedFrames": 3,
         "Neighbours": 2,
     },
+    "Heartbeat": {"NodeState": NodeState.Operational},
 }
 
 
@@ -55,10 +56,11 @@ def main() -> None:
     node = 42
     ratios = {"encode": [], "decode": []}
     for kind, payload in PAYLOADS.items():
-        dbc_msg = db.get_message_by_name(kind)
+        dbc_msg = db.get_message_by_name(f"{kind}_{node}")
         msg = codec.encode(kind, node, payload, counter=1)
         plain = {k: int(v) if isinstance(v, (Mode, NodeState)) else v for k, v in payload.items()}
-        plain.update(AliveCounter=1, Crc=msg.data[0])
+        if codec.messages[kind].e2e:
+            plain.update(AliveCounter=1, Crc=msg.data[0])
         raw = bytes(msg.data)
         assert dbc_msg.encode(plain) == raw  # same bytes, so the same work is compared
 
@@ -69,6 +71,8 @@ def main() -> None:
 
         # the checker on a stream of valid frames: counters 0..15 cycling
         frames = [codec.encode(kind, node, payload, c) for c in range(16)]
+        if not codec.messages[kind].e2e:
+            frames = frames[:1]  # no alive counter: one frame, checked again and again
         rx = codec.checker()
 
         def check_stream(rx=rx, frames=frames):

@@ -1,12 +1,11 @@
-"""The one codec of every frame on the bus, built from ``dbc/bess_hil.dbc`` with cantools.
+"""The one codec of every frame on the bus: the layout of ``dbc/bess_hil.dbc``, with node-IDs.
 
-Identifiers (CANopen style, DESIGN section 3): ``Sync`` has the fixed id 0x080; every per-node
-message has a function code (``Est`` 0x180, ``Meas`` 0x200, ``Cmd`` 0x280, ``Heartbeat`` 0x700)
-and node n (1..127) sends or receives it as frame id function code + n. A DBC file needs a
-concrete id per message, so the DBC defines each per-node message once, at the id of node 1
-(function code + 1), and records the function code in the message attribute ``NodeIdBase``.
-This codec reads ``NodeIdBase`` and maps every id function code + n, n = 1..127, onto that one
-definition (and back). Plain DBC tools see a valid file and decode node 1 directly.
+Identifiers (CANopen, CiA 301): ``Sync`` has the fixed id 0x080; every per-node message has a
+function code (``Est`` 0x180, ``Meas`` 0x200, ``Cmd`` 0x280, ``Diag`` 0x380, ``Heartbeat``
+0x700) and node n (1..127) sends or receives it as frame id function code + n. The DBC
+defines every one of these as a message of its own (``Est_3`` at 0x183; attributes
+``FunctionCode`` and ``NodeId``), generated from :mod:`dbc.layout`; this codec maps every
+frame id to its kind and node-ID (and back) and uses one encode/decode plan per kind.
 
 Use::
 
@@ -23,17 +22,23 @@ the message, node, signal, value and the allowed range; nothing is ever clipped.
 with a value table (``Mode``, ``NodeState``) take the table's numbers (or the
 :class:`Mode` / :class:`NodeState` members, or their names) and decode to plain ints.
 
-The E2E fields (``Crc``, ``AliveCounter``; see :mod:`bms_node.e2e`) are not part of the
-signal dict: :meth:`Codec.encode` takes the counter (any int, used modulo 16) and computes
-the CRC; :meth:`Codec.decode` verifies length and CRC and returns the counter.
+The E2E fields (``Crc``, ``AliveCounter``; see :mod:`bms_node.e2e`) of Est, Meas, Cmd and
+Diag are not part of the signal dict: :meth:`Codec.encode` takes the counter (any int, used
+modulo 16) and computes the CRC; :meth:`Codec.decode` verifies length and CRC and returns the
+counter. ``Sync`` and the CiA 301 ``Heartbeat`` (DLC 1: the NMT state) carry neither; their
+counter is ``None``.
 
-Speed: the layout (start bit, length, scale, offset, range, SNA) of every signal is read
-from the cantools database once; encoding and decoding then work on one Python int with
-precomputed shifts and masks (all signals are unsigned Intel byte order, so the frame is
-``int.to_bytes(8, "little")``). ``tests/test_codec.py`` checks that the bytes equal
-cantools' own ``Message.encode`` for every message. Physical values are computed as
-``(raw - offset/scale) / (1/scale)``, so a value on the signal's grid (e.g. 0.06) decodes
-to exactly the same float that was encoded.
+Which DBC: the installed one is built straight from :mod:`dbc.layout` when the file is the
+text the generator writes (no DBC parse at start-up); any other file (``BESS_HIL_DBC``) is
+loaded with cantools and checked against the layout: every message of every node-ID present,
+at its id, with its attributes and the same signals as node 1's (whose scaling the codec
+then uses), or :class:`DbcError` names the first problem.
+
+Speed: encoding and decoding work on one Python int with precomputed shifts and masks (all
+signals are unsigned Intel byte order, so the frame is ``int.to_bytes(length, "little")``).
+``tests/test_codec.py`` checks that the bytes equal cantools' own ``Message.encode`` for every
+message. Physical values are computed as ``(raw - offset/scale) / (1/scale)``, so a value on
+the signal's grid (e.g. 0.06) decodes to exactly the same float that was encoded.
 """
 
 from __future__ import annotations
@@ -48,30 +53,28 @@ from pathlib import Path
 from typing import Any, NamedTuple, NoReturn
 
 import can
-import cantools
-import cantools.database
 
 from bms_node import e2e
 from bms_node.errors import DbcError, DecodeError, EncodeError
+from dbc import layout
 
 #: Message kinds, in the order of their identifiers.
-KINDS: tuple[str, ...] = ("Sync", "Est", "Meas", "Cmd", "Heartbeat")
-#: Kinds that carry a node-ID in their identifier (and the E2E fields).
-NODE_KINDS: tuple[str, ...] = ("Est", "Meas", "Cmd", "Heartbeat")
-SYNC_ID = 0x080
-FUNCTION_CODES: dict[str, int] = {"Est": 0x180, "Meas": 0x200, "Cmd": 0x280, "Heartbeat": 0x700}
-NODE_ID_MIN = 1
-NODE_ID_MAX = 127
+KINDS: tuple[str, ...] = layout.KINDS
+#: Kinds that carry a node-ID in their identifier.
+NODE_KINDS: tuple[str, ...] = tuple(m.kind for m in layout.MESSAGES if m.per_node)
+#: Kinds that carry the E2E fields (Crc, AliveCounter).
+E2E_KINDS: tuple[str, ...] = tuple(m.kind for m in layout.MESSAGES if m.e2e)
+SYNC_ID = layout.SYNC_ID
+FUNCTION_CODES: dict[str, int] = {m.kind: m.function_code for m in layout.MESSAGES if m.per_node}
+NODE_ID_MIN = layout.NODE_ID_MIN
+NODE_ID_MAX = layout.NODE_ID_MAX
+#: Data length of every message but the Heartbeat (:attr:`MessageSpec.length` per message).
 FRAME_LENGTH = 8
-E2E_SIGNALS = ("Crc", "AliveCounter")
+E2E_SIGNALS = tuple(s.name for s in layout.E2E_SIGNALS)
 
 #: Payload signals of each message, fixed: other code uses these names.
 SIGNALS: dict[str, tuple[str, ...]] = {
-    "Sync": ("Tick", "PeriodMs"),
-    "Est": ("PowerEstimate", "SocEstimate"),
-    "Meas": ("SoC", "Load"),
-    "Cmd": ("PowerSetpoint", "Mode"),
-    "Heartbeat": ("NodeState", "MaxXi", "FunnelViolations", "DroppedFrames", "Neighbours"),
+    m.kind: tuple(s.name for s in m.signals) for m in layout.MESSAGES
 }
 
 
@@ -79,7 +82,7 @@ class DropReason(str, enum.Enum):
     """Why a received frame was dropped: the ``kind`` of :class:`DecodeError`, countable."""
 
     UNKNOWN_ID = "unknown_id"  # not an id of ours (or extended / remote / error / FD frame)
-    WRONG_LENGTH = "wrong_length"  # data length is not 8
+    WRONG_LENGTH = "wrong_length"  # data length is not the message's (8; Heartbeat 1)
     BAD_CRC = "bad_crc"  # E2E CRC mismatch
     REPEATED_COUNTER = "repeated_counter"  # same alive counter as the last accepted frame
     STALE_COUNTER = "stale_counter"  # counter jumped by more than max_delta (mod 16)
@@ -99,7 +102,7 @@ class Mode(enum.IntEnum):
 
 
 class NodeState(enum.IntEnum):
-    """Value table of ``Heartbeat.NodeState`` (CANopen NMT states)."""
+    """Value table of ``Heartbeat.NodeState`` (CANopen NMT states, CiA 301)."""
 
     BootUp = 0
     Stopped = 4
@@ -148,7 +151,7 @@ class MessageSpec:
     """One message of the DBC and its identifier mapping."""
 
     kind: str
-    dbc_frame_id: int  # the id in the DBC (node 1 for per-node messages)
+    dbc_frame_id: int  # the id of Sync; node 1's id for per-node messages
     function_code: int | None  # None: fixed id (Sync)
     length: int
     cycle_time_ms: int | None
@@ -176,6 +179,7 @@ class _Plan(NamedTuple):
     fields: tuple[tuple, ...]
     names: frozenset[str]
     n: int
+    length: int  # data bytes
 
 
 class Codec:
@@ -188,7 +192,48 @@ class Codec:
             path = dbc_path()
         self.path = Path(path)
         try:
-            self.db = cantools.database.load_file(str(self.path), strict=True)
+            raw_text = self.path.read_bytes()
+        except FileNotFoundError as exc:
+            raise DbcError(f"{self.path}: DBC file not found") from exc
+        except OSError as exc:
+            raise DbcError(f"{self.path}: cannot read DBC file: {exc}") from exc
+        self._db = None
+        if raw_text == _generated_dbc():
+            # the generator's own text: the layout is the DBC, no need to parse it
+            self.messages: dict[str, MessageSpec] = {
+                m.kind: _spec_from_layout(m) for m in layout.MESSAGES
+            }
+        else:
+            self._db = self._load()
+            self.messages = {kind: self._read_kind(kind) for kind in KINDS}
+        self._plans: dict[str, _Plan] = {k: _make_plan(s) for k, s in self.messages.items()}
+        # frame id -> (kind, node_id, plan, crc register after the data ID)
+        self._rx: dict[int, tuple[str, int | None, _Plan, int]] = {}
+        self._tx: dict[tuple[str, int | None], tuple[int, int]] = {}
+        for kind, plan in self._plans.items():
+            spec = plan.spec
+            nodes = (None,) if spec.function_code is None else range(NODE_ID_MIN, NODE_ID_MAX + 1)
+            for node in nodes:
+                fid = spec.frame_id(node)
+                if fid in self._rx:
+                    raise DbcError(f"{self.path}: frame id 0x{fid:03X} used twice")
+                reg = e2e.data_id_register(fid) if spec.e2e else 0
+                self._rx[fid] = (kind, node, plan, reg)
+                self._tx[(kind, node)] = (fid, reg)
+
+    @property
+    def db(self):
+        """The DBC as a ``cantools.database.Database`` (parsed on first use)."""
+        if self._db is None:
+            self._db = self._load()
+        return self._db
+
+    # ------------------------------------------------------------------ building
+    def _load(self):
+        import cantools.database
+
+        try:
+            return cantools.database.load_file(str(self.path), strict=True)
         except FileNotFoundError as exc:
             raise DbcError(f"{self.path}: DBC file not found") from exc
         except OSError as exc:
@@ -196,81 +241,41 @@ class Codec:
         except Exception as exc:  # cantools raises parse/format errors of several types
             reason = " ".join(str(exc).split())  # cantools' messages may span lines
             raise DbcError(f"{self.path}: not a loadable DBC file: {reason}") from exc
-        self.messages: dict[str, MessageSpec] = {}
-        self._plans: dict[str, _Plan] = {}
-        for kind in KINDS:
-            spec = self._read_message(kind)
-            self.messages[kind] = spec
-            self._plans[kind] = _make_plan(spec)
-        # frame id -> (kind, node_id, plan, crc register after the data ID)
-        self._rx: dict[int, tuple[str, int | None, _Plan, int]] = {}
-        self._tx: dict[tuple[str, int | None], tuple[int, int]] = {}
-        for kind, plan in self._plans.items():
-            spec = plan.spec
-            if spec.function_code is None:
-                self._rx[spec.dbc_frame_id] = (kind, None, plan, 0)
-                self._tx[(kind, None)] = (spec.dbc_frame_id, 0)
-                continue
-            for node in range(NODE_ID_MIN, NODE_ID_MAX + 1):
-                fid = spec.function_code + node
-                if fid in self._rx:
-                    raise DbcError(f"{self.path}: frame id 0x{fid:03X} used twice")
-                reg = e2e.data_id_register(fid)
-                self._rx[fid] = (kind, node, plan, reg)
-                self._tx[(kind, node)] = (fid, reg)
 
-    # ------------------------------------------------------------------ building
-    def _read_message(self, kind: str) -> MessageSpec:
-        where = f"{self.path}: message {kind}"
-        try:
-            msg = self.db.get_message_by_name(kind)
-        except KeyError as exc:
-            raise DbcError(f"{where}: missing") from exc
-        if msg.is_extended_frame or msg.is_fd or msg.length != FRAME_LENGTH:
-            raise DbcError(f"{where}: must be a classic standard-id frame of 8 bytes")
-        attrs = msg.dbc.attributes if msg.dbc is not None else {}
-        base_attr = attrs.get("NodeIdBase")
-        base = int(base_attr.value) if base_attr is not None else 0
-        if kind == "Sync":
-            if base != 0 or msg.frame_id != SYNC_ID:
-                raise DbcError(f"{where}: must have the fixed id 0x{SYNC_ID:03X}")
-            function_code = None
-        else:
-            if base != FUNCTION_CODES[kind] or msg.frame_id != base + NODE_ID_MIN:
+    def _read_kind(self, kind: str) -> MessageSpec:
+        """Check every message of ``kind`` (each node-ID's) against the layout; node 1's spec."""
+        lay = layout.BY_KIND[kind]
+        nodes = range(NODE_ID_MIN, NODE_ID_MAX + 1) if lay.per_node else (None,)
+        spec: MessageSpec | None = None
+        first: tuple[str, tuple] | None = None
+        for node in nodes:
+            name = lay.name(node)
+            where = f"{self.path}: message {name}"
+            try:
+                msg = self.db.get_message_by_name(name)
+            except KeyError as exc:
+                raise DbcError(f"{where}: missing") from exc
+            fid = lay.frame_id(node)
+            if msg.frame_id != fid or msg.is_extended_frame:
+                raise DbcError(f"{where}: must have the standard id 0x{fid:03X}")
+            if msg.is_fd or msg.length != lay.length:
+                raise DbcError(f"{where}: must be a classic CAN frame of {lay.length} data bytes")
+            attrs = msg.dbc.attributes if msg.dbc is not None else {}
+            code = int(attrs["FunctionCode"].value) if "FunctionCode" in attrs else 0
+            nid = int(attrs["NodeId"].value) if "NodeId" in attrs else 0
+            if (code, nid) != (lay.function_code, node or 0):
                 raise DbcError(
-                    f"{where}: NodeIdBase must be 0x{FUNCTION_CODES[kind]:03X} and the id "
-                    f"0x{FUNCTION_CODES[kind] + NODE_ID_MIN:03X} (node 1)"
+                    f"{where}: attributes FunctionCode 0x{lay.function_code:03X} and NodeId "
+                    f"{node or 0} expected (got 0x{code:03X} and {nid})"
                 )
-            function_code = base
-        by_name = {s.name: s for s in msg.signals}
-        e2e_fields = kind in NODE_KINDS
-        expected = set(SIGNALS[kind]) | (set(E2E_SIGNALS) if e2e_fields else set())
-        if set(by_name) != expected:
-            raise DbcError(
-                f"{where}: signals {sorted(by_name)} differ from the expected {sorted(expected)}"
-            )
-        if e2e_fields:
-            crc, ctr = by_name["Crc"], by_name["AliveCounter"]
-            if (crc.start, crc.length, ctr.start, ctr.length) != (0, 8, 8, 4):
-                raise DbcError(f"{where}: Crc must be bits 0..7 and AliveCounter bits 8..11")
-        signals = []
-        for sig in sorted(msg.signals, key=lambda s: s.start):
-            if sig.name in E2E_SIGNALS:
-                continue
-            if sig.byte_order != "little_endian" or sig.is_signed or sig.is_float:
-                raise DbcError(f"{where}: signal {sig.name} must be unsigned Intel integer")
-            signals.append(_read_signal(where, sig))
-        return MessageSpec(
-            kind=kind,
-            dbc_frame_id=msg.frame_id,
-            function_code=function_code,
-            length=msg.length,
-            cycle_time_ms=msg.cycle_time,
-            senders=tuple(msg.senders),
-            comment=msg.comment or "",
-            signals=tuple(signals),
-            e2e=e2e_fields,
-        )
+            shape = _signal_shape(msg)
+            if first is None:
+                spec = _read_message(kind, msg, where, lay)
+                first = (name, shape)
+            elif shape != first[1]:
+                raise DbcError(f"{where}: signals differ from those of {first[0]}")
+        assert spec is not None
+        return spec
 
     # ------------------------------------------------------------------ ids
     def frame_id(self, kind: str, node_id: int | None = None) -> int:
@@ -335,13 +340,13 @@ class Codec:
                 raise EncodeError(
                     fid, f"{_who(plan.spec, node_id)}: alive counter {counter!r} is not an int"
                 ) from None
-            data = bytearray(acc.to_bytes(FRAME_LENGTH, "little"))
+            data = bytearray(acc.to_bytes(plan.length, "little"))
             table = e2e.CRC8_TABLE
             for byte in memoryview(data)[1:]:
                 reg = table[reg ^ byte]
             data[0] = reg ^ 0xFF
         else:
-            data = bytearray(acc.to_bytes(FRAME_LENGTH, "little"))
+            data = bytearray(acc.to_bytes(plan.length, "little"))
         return fid, data
 
     def encode(
@@ -363,7 +368,7 @@ class Codec:
             timestamp=timestamp,
             arbitration_id=fid,
             is_extended_id=False,
-            dlc=FRAME_LENGTH,
+            dlc=len(data),
             data=data,
             check=False,
         )
@@ -392,11 +397,11 @@ class Codec:
 
     def _decode(self, fid: int, data, entry) -> Decoded:
         kind, node, plan, reg = entry
-        if len(data) != FRAME_LENGTH:
+        if len(data) != plan.length:
             raise DecodeError(
                 fid,
                 DropReason.WRONG_LENGTH.value,
-                f"{kind} node {node}: {len(data)} data bytes, expected {FRAME_LENGTH}",
+                f"{_who(plan.spec, node)}: {len(data)} data bytes, expected {plan.length}",
             )
         acc = int.from_bytes(data, "little")
         if plan.spec.e2e:
@@ -532,21 +537,130 @@ def get_codec() -> Codec:
 
 
 # ---------------------------------------------------------------------- helpers
-def _read_signal(where: str, sig) -> SignalSpec:
-    name = sig.name
-    mask = (1 << sig.length) - 1
-    choices = dict(sig.choices) if sig.choices else {}
+@functools.lru_cache(maxsize=1)
+def _generated_dbc() -> bytes:
+    """The text ``python -m dbc.generate`` writes, as bytes."""
+    from dbc.generate import render
+
+    return render().encode("utf-8")
+
+
+def _spec_from_layout(m: layout.Message) -> MessageSpec:
+    where = f"dbc/layout.py: message {m.kind}"
+    signals = []
+    for s in sorted(m.signals, key=lambda s: s.start):
+        table = dict(s.choices or {})
+        if s.sna:
+            table[(1 << s.length) - 1] = "SNA"
+        signals.append(
+            _signal_spec(
+                where, s.name, s.start, s.length, s.scale, s.offset, s.minimum, s.maximum,
+                s.unit, s.comment, table,
+            )
+        )  # fmt: skip
+    return MessageSpec(
+        kind=m.kind,
+        dbc_frame_id=m.frame_id(NODE_ID_MIN if m.per_node else None),
+        function_code=m.function_code if m.per_node else None,
+        length=m.length,
+        cycle_time_ms=m.cycle_ms,
+        senders=(m.sender,),
+        comment=m.comment,
+        signals=tuple(signals),
+        e2e=m.e2e,
+    )
+
+
+def _signal_shape(msg) -> tuple:
+    """What must be equal in every node's copy of a message: the signals and their coding."""
+    return tuple(
+        (
+            s.name,
+            s.start,
+            s.length,
+            s.byte_order,
+            s.is_signed,
+            s.is_float,
+            float(s.scale),
+            float(s.offset),
+            s.minimum,
+            s.maximum,
+            s.unit or "",
+            tuple((int(k), str(v)) for k, v in (s.choices or {}).items()),
+        )  # fmt: skip
+        for s in sorted(msg.signals, key=lambda s: s.start)
+    )
+
+
+def _read_message(kind: str, msg, where: str, lay: layout.Message) -> MessageSpec:
+    """The spec of one cantools message of ``kind`` (node 1's), checked against the layout."""
+    by_name = {s.name: s for s in msg.signals}
+    expected = set(SIGNALS[kind]) | (set(E2E_SIGNALS) if lay.e2e else set())
+    if set(by_name) != expected:
+        raise DbcError(
+            f"{where}: signals {sorted(by_name)} differ from the expected {sorted(expected)}"
+        )
+    if lay.e2e:
+        crc, ctr = by_name["Crc"], by_name["AliveCounter"]
+        if (crc.start, crc.length, ctr.start, ctr.length) != (0, 8, 8, 4):
+            raise DbcError(f"{where}: Crc must be bits 0..7 and AliveCounter bits 8..11")
+    signals = []
+    for sig in sorted(msg.signals, key=lambda s: s.start):
+        if lay.e2e and sig.name in E2E_SIGNALS:
+            continue
+        if sig.byte_order != "little_endian" or sig.is_signed or sig.is_float:
+            raise DbcError(f"{where}: signal {sig.name} must be unsigned Intel integer")
+        if sig.minimum is None or sig.maximum is None:
+            raise DbcError(f"{where}: signal {sig.name} has no range")
+        signals.append(
+            _signal_spec(
+                where, sig.name, sig.start, sig.length, sig.scale, sig.offset, sig.minimum,
+                sig.maximum, sig.unit or "", sig.comment or "",
+                {int(k): str(v) for k, v in (sig.choices or {}).items()},
+            )
+        )  # fmt: skip
+    comment = msg.comment or ""
+    prefix = f"Node {NODE_ID_MIN}: "
+    if lay.per_node and comment.startswith(prefix):
+        comment = comment[len(prefix) :]
+    return MessageSpec(
+        kind=kind,
+        dbc_frame_id=msg.frame_id,
+        function_code=lay.function_code if lay.per_node else None,
+        length=msg.length,
+        cycle_time_ms=msg.cycle_time,
+        senders=tuple(msg.senders),
+        comment=comment,
+        signals=tuple(signals),
+        e2e=lay.e2e,
+    )
+
+
+def _signal_spec(
+    where: str,
+    name: str,
+    start: int,
+    length: int,
+    scale: float,
+    offset: float,
+    minimum: float,
+    maximum: float,
+    unit: str,
+    comment: str,
+    table: dict[int, str],
+) -> SignalSpec:
+    """A checked :class:`SignalSpec`; ``table`` is the value table, SNA entry included."""
+    mask = (1 << length) - 1
+    choices = dict(table)
     sna = None
     for raw, label in list(choices.items()):
-        if str(label) == "SNA":
+        if label == "SNA":
             if raw != mask:
                 raise DbcError(f"{where}: signal {name}: SNA must be the all-ones raw value")
             sna = raw
             del choices[raw]
-    scale, offset = float(sig.scale), float(sig.offset)
-    if sig.minimum is None or sig.maximum is None:
-        raise DbcError(f"{where}: signal {name} has no range")
-    lo, hi = float(sig.minimum), float(sig.maximum)
+    scale, offset = float(scale), float(offset)
+    lo, hi = float(minimum), float(maximum)
     raw_lo = round((lo - offset) / scale)
     raw_hi = round((hi - offset) / scale)
     for raw, limit in ((raw_lo, lo), (raw_hi, hi)):
@@ -557,20 +671,20 @@ def _read_signal(where: str, sig) -> SignalSpec:
         raise DbcError(f"{where}: signal {name}: range [{lo}, {hi}] does not fit its raw bits")
     if choices and name in _ENUMS:
         wanted = {int(m): m.name for m in _ENUMS[name]}
-        if {int(k): str(v) for k, v in choices.items()} != wanted:
+        if choices != wanted:
             raise DbcError(f"{where}: signal {name}: value table differs from {wanted}")
     return SignalSpec(
         name=name,
-        start=sig.start,
-        length=sig.length,
+        start=start,
+        length=length,
         scale=scale,
         offset=offset,
         minimum=lo,
         maximum=hi,
-        unit=sig.unit or "",
-        choices={int(k): str(v) for k, v in choices.items()} or None,
+        unit=unit,
+        choices=choices or None,
         sna=sna,
-        comment=sig.comment or "",
+        comment=comment,
         raw_min=raw_lo,
         raw_max=raw_hi,
     )
@@ -596,7 +710,9 @@ def _make_plan(spec: MessageSpec) -> _Plan:
             for raw, label in s.choices.items():
                 choices[label] = raw  # names accepted on encode too
         fields.append((s.name, s.start, mask, mode, a, b, s.minimum, s.maximum, s.sna, choices))
-    return _Plan(spec, tuple(fields), frozenset(s.name for s in spec.signals), len(fields))
+    return _Plan(
+        spec, tuple(fields), frozenset(s.name for s in spec.signals), len(fields), spec.length
+    )
 
 
 def _who(spec: MessageSpec, node_id: int | None) -> str:

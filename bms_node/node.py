@@ -11,9 +11,10 @@ On ``Sync(k)`` it advances both estimators (power channel x = D_i, SoC channel x
 [t_{k-1}, t_k] with :func:`bms_node.estimators.integrate_node`, holding its own last measurement
 and its neighbours' last received estimates (those sent at tick k-1), forms
 xhat_i(t_k) = z_i(t_k) + x_i(t_k), computes its set-point with :func:`bms_node.allocation.allocate`
-and answers ``Est(k)``, a ``Heartbeat`` every ``heartbeat_ticks`` ticks, and ``Cmd(k)`` last
-(the bus simulator waits for the ``Cmd`` frames). The alive counter of every frame it sends is
-the tick (mod 16).
+and answers ``Est(k)``, every ``heartbeat_ticks`` ticks its ``Diag`` (max |xi| per channel since
+the last one, funnel violations, dropped frames, live neighbours) and its CiA 301 ``Heartbeat``
+(the NMT state), and ``Cmd(k)`` last (the bus simulator waits for the ``Cmd`` frames). The alive
+counter of Est and Cmd is the tick (mod 16), that of Diag counts the Diag frames.
 
 Neighbour liveness: a neighbour whose last estimate is ``silence_ticks`` or more ticks old is
 dropped from the sum (counted in :attr:`BmsNode.neighbour_drops`); when its frames come back it
@@ -138,7 +139,8 @@ class BmsNode:
         self.phat = 0.0
         self.ehat = 0.0
         self.power = 0.0
-        self.max_xi_since_heartbeat = 0.0
+        # largest |xi| per channel since the last Diag frame
+        self.max_xi_since_heartbeat = {"power": 0.0, "soc": 0.0}
         self.max_xi = 0.0
         self.violations: list[Violation] = []
         self.neighbour_drops = 0
@@ -262,8 +264,8 @@ class BmsNode:
             ids = [j for j, nb in self.neighbours.items() if nb.live]
             for channel, worst in (("power", worst_p), ("soc", worst_e)):
                 for j, value in zip(ids, worst):
-                    if value > self.max_xi_since_heartbeat:
-                        self.max_xi_since_heartbeat = value
+                    if value > self.max_xi_since_heartbeat[channel]:
+                        self.max_xi_since_heartbeat[channel] = value
                     if value >= 1.0:
                         self.violations.append(Violation(tick, channel, j, value))
             if math.isfinite(z_p):
@@ -283,7 +285,7 @@ class BmsNode:
                 self.phat, self.ehat, self.soc, self.config.a1, self.config.a2, self.config.rating
             )
         )
-        self.max_xi = max(self.max_xi, self.max_xi_since_heartbeat)
+        self.max_xi = max(self.max_xi, *self.max_xi_since_heartbeat.values())
         out = self._frames(tick, len(active))
         for who, (power, soc) in self._early.items():
             nb = self.neighbours[who]
@@ -292,23 +294,11 @@ class BmsNode:
         return out
 
     def boot_frame(self) -> can.Message:
-        """CANopen-style boot-up announcement: a Heartbeat with NodeState BootUp (0).
+        """CANopen boot-up message (CiA 301): the Heartbeat with NMT state BootUp (0).
 
-        Sent once by a node process when it starts, so the bus simulator knows it is there.
-        Its alive counter is 15, so the first operational heartbeat (counter 0) follows it.
+        Sent by a node process when it starts, so the bus simulator knows it is there.
         """
-        return self.codec.encode(
-            "Heartbeat",
-            self.node_id,
-            {
-                "NodeState": NMT_BOOT_UP,
-                "MaxXi": None,
-                "FunnelViolations": 0,
-                "DroppedFrames": 0,
-                "Neighbours": 0,
-            },
-            counter=15,
-        )
+        return self.codec.encode("Heartbeat", self.node_id, {"NodeState": NMT_BOOT_UP})
 
     def _frames(self, tick: int, n_active: int) -> list[can.Message]:
         codec, nid = self.codec, self.node_id
@@ -325,21 +315,23 @@ class BmsNode:
             )
         ]
         if tick % self.config.heartbeat_ticks == 0:
+            peak = self.max_xi_since_heartbeat
             out.append(
                 codec.encode(
-                    "Heartbeat",
+                    "Diag",
                     nid,
                     {
-                        "NodeState": NMT_OPERATIONAL,
-                        "MaxXi": min(self.max_xi_since_heartbeat, MAX_XI_LIMIT),
+                        "MaxXiPower": min(peak["power"], MAX_XI_LIMIT),
+                        "MaxXiSoc": min(peak["soc"], MAX_XI_LIMIT),
                         "FunnelViolations": min(len(self.violations), 255),
                         "DroppedFrames": min(sum(self.drops.values()), 65535),
                         "Neighbours": min(n_active, 15),
                     },
-                    counter=tick // self.config.heartbeat_ticks,  # +1 per heartbeat
+                    counter=tick // self.config.heartbeat_ticks,  # +1 per Diag
                 )
             )
-            self.max_xi_since_heartbeat = 0.0
+            out.append(codec.encode("Heartbeat", nid, {"NodeState": NMT_OPERATIONAL}))
+            self.max_xi_since_heartbeat = {"power": 0.0, "soc": 0.0}
         mode = int(mode_of(self.power))
         out.append(
             codec.encode(

@@ -9,7 +9,7 @@ quarters of a cycle: the tick's Meas frame is in, and the reply is on the bus we
 next Sync). At each firing it reads its clock,
 ``t_sim = (now - epoch) * time_scale``, takes ``tick = floor(t_sim / period)`` and, when the
 tick advanced, steps the node (estimators over the elapsed ticks with its latest Meas and its
-neighbours' latest Est) and sends what the node answers (Est, Heartbeat every 10 ticks, Cmd).
+neighbours' latest Est) and sends what the node answers (Est, Diag and Heartbeat every 10 ticks, Cmd).
 Between firings it receives: Meas and Est frames go to the node, Sync frames set the clock.
 
 Timing figures (:class:`TimerStats`): the firing intervals (period jitter = |interval - cycle|),

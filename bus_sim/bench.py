@@ -35,13 +35,13 @@ def _bare(n_nodes: int, n_ticks: int, heartbeat_ticks: int = 10) -> tuple[float,
     meas = [codec.encode("Meas", i, {"SoC": 0.5, "Load": 0.06}) for i in ids]
     sync = codec.encode("Sync", None, {"Tick": 0, "PeriodMs": 10000})
     est = [codec.encode("Est", i, {"PowerEstimate": 0.06, "SocEstimate": 0.5}) for i in ids]
-    hb = [
+    diag = [
         codec.encode(
-            "Heartbeat",
+            "Diag",
             i,
             {
-                "NodeState": 5,
-                "MaxXi": 0.5,
+                "MaxXiPower": 0.5,
+                "MaxXiSoc": 0.5,
                 "FunnelViolations": 0,
                 "DroppedFrames": 0,
                 "Neighbours": 2,
@@ -49,6 +49,7 @@ def _bare(n_nodes: int, n_ticks: int, heartbeat_ticks: int = 10) -> tuple[float,
         )
         for i in ids
     ]
+    hb = [codec.encode("Heartbeat", i, {"NodeState": 5}) for i in ids]
     cmd = [codec.encode("Cmd", i, {"PowerSetpoint": 0.06, "Mode": 1}) for i in ids]
     cmd_ids = {m.arbitration_id for m in cmd}
     stop = threading.Event()
@@ -61,6 +62,7 @@ def _bare(n_nodes: int, n_ticks: int, heartbeat_ticks: int = 10) -> tuple[float,
                 continue
             bus.send(est[idx])
             if tick % heartbeat_ticks == 0:
+                bus.send(diag[idx])
                 bus.send(hb[idx])
             bus.send(cmd[idx])
             tick += 1

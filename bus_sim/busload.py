@@ -215,10 +215,11 @@ def dbc_traffic(
     """Traffic of a run with these nodes at the DBC cycle times (``GenMsgCycleTime``).
 
     One Sync per tick from the bus master and, per node, one Est, Meas and Cmd per tick and
-    a Heartbeat at its own cycle time. ``tick_period_s`` overrides the cycle time of the
+    a Diag and a Heartbeat (DLC 1) at their own cycle time. ``tick_period_s`` overrides the cycle time of the
     tick-driven messages (wall-clock seconds per tick; the DBC says 0.1 s).
     """
     from bms_node.codec import NODE_ID_MAX, NODE_ID_MIN, get_codec
+    from dbc.layout import HEARTBEAT_KINDS
 
     ids = sorted(set(node_ids))
     if not ids:
@@ -233,7 +234,7 @@ def dbc_traffic(
         if not spec.cycle_time_ms:
             continue
         period = spec.cycle_time_ms / 1000.0
-        if tick_period_s is not None and kind != "Heartbeat":
+        if tick_period_s is not None and kind not in HEARTBEAT_KINDS:
             period = tick_period_s
         count = 1 if spec.function_code is None else len(ids)
         out.append(Traffic(kind, count, 1.0 / period, frame_bits(spec.length, False, stuffing)))

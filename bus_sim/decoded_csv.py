@@ -1,18 +1,18 @@
 """Decoded signals of a CAN log as CSV (``bess-hil export LOG out.csv --decoded``).
 
-Long format, one row per frame the codec decodes (Sync, Meas, Est, Cmd, Heartbeat), in log
+Long format, one row per frame the codec decodes (Sync, Meas, Est, Cmd, Diag, Heartbeat), in log
 order. Columns:
 
 ``time_s``     the frame's timestamp, s (exact: Python's shortest float repr)
 ``tick``       the lockstep tick the frame belongs to: the Tick of the last Sync before it;
                Meas frames, which the simulator sends just before the Sync of their tick, take
                the next Sync's Tick (empty when no Sync follows, e.g. in a cut log)
-``message``    Sync, Meas, Est, Cmd or Heartbeat
+``message``    Sync, Meas, Est, Cmd, Diag or Heartbeat
 ``node``       node-ID from the frame id (empty for Sync)
-``counter``    E2E alive counter (empty for Sync)
+``counter``    E2E alive counter (empty for Sync and Heartbeat)
 then one column per signal of every message, in DBC order:
-``Tick, PeriodMs, PowerEstimate, SocEstimate, SoC, Load, PowerSetpoint, Mode, NodeState,
-MaxXi, FunnelViolations, DroppedFrames, Neighbours``. A row fills the signals of its message;
+``Tick, PeriodMs, PowerEstimate, SocEstimate, SoC, Load, PowerSetpoint, Mode, MaxXiPower,
+MaxXiSoc, FunnelViolations, DroppedFrames, Neighbours, NodeState``. A row fills the signals of its message;
 the others are empty. An empty signal of the row's own message is SNA (not available).
 Values are physical (DBC units: 1/h, fractions, ms), enums as their numbers.
 

@@ -132,7 +132,7 @@ class RxLoss:
 #                   every 16 ticks.
 #
 #   frozen_counter, bad_crc, corrupt and wrong_dlc take ``messages`` (default ["Est"]; any of
-#   "Est", "Cmd", "Heartbeat") and bad_crc, corrupt and wrong_dlc a ``rate`` (probability per
+#   "Est", "Cmd", "Diag": the frames with E2E fields) and bad_crc, corrupt and wrong_dlc a ``rate`` (probability per
 #   frame, default 1) and ``seed``. Without ``node`` they hit every node. A node's window is
 #   judged by the tick of the Sync it answers. Several faults on one node apply in file order.
 #
@@ -151,7 +151,7 @@ class RxLoss:
 
 NODE_TX_KINDS = ("stuck_estimate", "frozen_counter", "bad_crc", "corrupt", "wrong_dlc")
 SIM_KINDS = ("babble", "spoof")
-MESSAGES = ("Est", "Cmd", "Heartbeat")
+MESSAGES = ("Est", "Cmd", "Diag")
 MAX_DELAY_TICKS = 14
 MAX_BABBLE = 1000
 

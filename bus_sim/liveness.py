@@ -1,6 +1,6 @@
 """Lost-node detection by the bus simulator: a node silent for ``silence_ticks`` periods is lost.
 
-A node is heard in a tick when any of its frames (Cmd, Est or Heartbeat) arrives during it. A
+A node is heard in a tick when any of its frames (Cmd, Est, Diag or Heartbeat) arrives during it. A
 node not heard for ``silence_ticks`` consecutive ticks (the scenario's ``timing.silence_ticks``,
 the same rule the nodes apply to their neighbours) is declared lost at the end of the tick in
 which the count is reached:
@@ -89,7 +89,7 @@ class DetectingMaster(LockstepMaster):
         self.lost_nodes: list[LostNode] = []
         self._node_of = {}
         for nid in self.ids:
-            for kind in ("Cmd", "Est", "Heartbeat"):
+            for kind in ("Cmd", "Est", "Diag", "Heartbeat"):
                 self._node_of[self.codec.frame_id(kind, nid)] = nid
 
     def _collect(self, tick: int, pending: set[int], result: BusRunResult) -> list[can.Message]:

@@ -2,16 +2,17 @@
 
 Everything is computed from the raw frames on ``/can/...`` decoded with the DBC, not from the
 simulator's ground-truth topic: the tick from ``Sync``, E_i and D_i from ``Meas``, Phat_i and
-Ehat_i from ``Est``, P_i from ``Cmd``, the nodes' own max |xi| from ``Heartbeat``. A node is
+Ehat_i from ``Est``, P_i from ``Cmd``, the nodes' own max |xi| per channel, funnel violations
+and dropped frames from ``Diag``. A node is
 live at tick k when its ``Cmd(k)`` is in the log. The scenario comes from the log's
 ``scenario`` metadata record, so a log is self-contained.
 
 Funnel figures per edge: |xhat_i(t_k) - xhat_j(t_k)| / rho(t_k) from the two nodes' Est frames
 of the tick (not sampled in a tick where either node sent no valid Est: a value held from an
 earlier frame is not its estimate; an Est repeating the last alive counter is not valid),
-raised to the MaxXi the nodes reported in their heartbeats for that heartbeat interval (the
-ticks since the previous heartbeat; a node's MaxXi is the worst over its edges and its
-sub-steps, so this is conservative).
+raised, channel by channel, to the MaxXiPower / MaxXiSoc the nodes reported in their Diag
+frames for that interval (the ticks since the previous Diag; a node's value is the worst over
+its edges and its sub-steps, so this is conservative).
 """
 
 from __future__ import annotations
@@ -38,6 +39,8 @@ class LoggedRun:
     drops: Counter = field(default_factory=Counter)
     run_info: dict = field(default_factory=dict)
     frames: list | None = None  # the raw frames, when asked for
+    #: the last Diag of each node: {node: {"FunnelViolations": n, "DroppedFrames": n, ...}}
+    diagnostics: dict = field(default_factory=dict)
 
 
 def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
@@ -66,6 +69,7 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
     tick = None
     est_counter: dict[int, int] = {}
     meas: dict = {}  # Meas values waiting for the Sync of their tick
+    diagnostics: dict[int, dict] = {}
     period_ms = int(round(scenario.timing.period_s * 1000))
     for msg in frames:
         try:
@@ -111,18 +115,25 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
         elif d.kind == "Cmd":
             row[("power", i)] = s["PowerSetpoint"]
             row[("alive", i)] = True
-        elif d.kind == "Heartbeat" and s["MaxXi"] is not None:
-            row[("maxxi", i)] = s["MaxXi"]
+        elif d.kind == "Diag":
+            diagnostics[d.node_id] = dict(s)
+            # SNA (not available) counts as 0: the sampled values still cover the interval
+            row[("diag", i)] = True
+            row[("maxxi_p", i)] = s["MaxXiPower"] or 0.0
+            row[("maxxi_e", i)] = s["MaxXiSoc"] or 0.0
     # the Meas/Sync of a tick precede its replies; a tick without replies (the log was cut
     # while it was under way) is dropped
     ticks = sorted(k for k, row in rows.items() if any(key[0] == "alive" for key in row))
     if not ticks:
         raise LogFileError(f"{path}: the log holds no complete tick")
     K = len(ticks)
-    arrays = {name: np.zeros((K, n)) for name in ("soc", "load", "phat", "ehat", "power", "maxxi")}
+    arrays = {
+        name: np.zeros((K, n))
+        for name in ("soc", "load", "phat", "ehat", "power", "maxxi_p", "maxxi_e")
+    }
     alive = np.zeros((K, n), dtype=bool)
     fresh = np.zeros((K, n), dtype=bool)  # a valid Est of the node in the tick
-    heartbeat = np.zeros((K, n), dtype=bool)  # a Heartbeat with MaxXi in the tick
+    diag = np.zeros((K, n), dtype=bool)  # a Diag of the node in the tick
     last = {name: np.zeros(n) for name in ("soc", "load", "phat", "ehat")}
     for r, k in enumerate(ticks):
         row = rows[k]
@@ -133,10 +144,11 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
                     last[name][i] = value
                 arrays[name][r, i] = last[name][i]
             arrays["power"][r, i] = row.get(("power", i)) or 0.0
-            arrays["maxxi"][r, i] = row.get(("maxxi", i), 0.0)
+            arrays["maxxi_p"][r, i] = row.get(("maxxi_p", i), 0.0)
+            arrays["maxxi_e"][r, i] = row.get(("maxxi_e", i), 0.0)
             alive[r, i] = row.get(("alive", i), False)
             fresh[r, i] = row.get(("fresh", i), False)
-            heartbeat[r, i] = ("maxxi", i) in row
+            diag[r, i] = ("diag", i) in row
     period_h = scenario.timing.period_h
     t = np.array(ticks, dtype=float) * period_h
     est_p, est_e = make_pair(scenario.estimator, kind)
@@ -146,27 +158,26 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
     m = len(edges)
     xi_p = np.zeros((K, m))
     xi_e = np.zeros((K, m))
-    # heartbeat MaxXi covers the heartbeat interval that ends at its tick
-    # (the ticks after the previous heartbeat up to its own; not every later tick)
-    hb_cover = np.zeros((K, n))
-    carry = np.zeros(n)
-    for r in range(K - 1, -1, -1):
-        beat = heartbeat[r]
-        carry[beat] = arrays["maxxi"][r, beat]
-        hb_cover[r] = carry
+    # a Diag's MaxXi covers the interval that ends at its tick
+    # (the ticks after the previous Diag up to its own; not every later tick)
+    cover = {"phat": np.zeros((K, n)), "ehat": np.zeros((K, n))}
+    for name, key in (("phat", "maxxi_p"), ("ehat", "maxxi_e")):
+        carry = np.zeros(n)
+        for r in range(K - 1, -1, -1):
+            beat = diag[r]
+            carry[beat] = arrays[key][r, beat]
+            cover[name][r] = carry
     violations: list[Violation] = []
     for e, (a, b) in enumerate(edges):
         ia, ib = pos[a], pos[b]
         on = alive[:, ia] & alive[:, ib]
-        hb = np.maximum(hb_cover[:, ia], hb_cover[:, ib])
         for arr, rho, name in ((xi_p, rho_p, "phat"), (xi_e, rho_e, "ehat")):
             sampled = np.abs(arrays[name][:, ia] - arrays[name][:, ib]) / rho
             # sampled only where both ends sent a valid Est in the tick: a held value of a
             # node whose frames the log could not read is not its estimate
-            arr[:, e] = np.where(on & fresh[:, ia] & fresh[:, ib], sampled, 0.0)
-        # the heartbeat does not say which channel: count it against both
-        xi_p[:, e] = np.where(on, np.maximum(xi_p[:, e], hb), 0.0)
-        xi_e[:, e] = np.where(on, np.maximum(xi_e[:, e], hb), 0.0)
+            sampled = np.where(on & fresh[:, ia] & fresh[:, ib], sampled, 0.0)
+            reported = np.maximum(cover[name][:, ia], cover[name][:, ib])
+            arr[:, e] = np.where(on, np.maximum(sampled, reported), 0.0)
     for r in range(K):
         for channel, arr in (("power", xi_p), ("soc", xi_e)):
             for e in np.flatnonzero(arr[r] >= 1.0):
@@ -198,4 +209,5 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
         drops=drops,
         run_info=run_info,
         frames=frames if keep_frames else None,
+        diagnostics=diagnostics,
     )

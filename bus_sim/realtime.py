@@ -63,13 +63,7 @@ REALTIME_SWITCH_S = 5e-4
 
 def dbc_cycle_ms() -> float:
     """GenMsgCycleTime of the Sync message in the DBC (100 ms)."""
-    import cantools
-
-    from dbc import dbc_path
-
-    db = cantools.database.load_file(str(dbc_path()))
-    msg = db.get_message_by_frame_id(0x080)
-    return float(msg.cycle_time or 100)
+    return float(get_codec().messages["Sync"].cycle_time_ms or 100)
 
 
 @dataclass(frozen=True)
@@ -234,7 +228,7 @@ class RealtimeMaster:
         self._lost_reported: set[int] = set()
         self._node_of = {}
         for nid in self.ids:
-            for kind in ("Cmd", "Est", "Heartbeat"):
+            for kind in ("Cmd", "Est", "Diag", "Heartbeat"):
                 self._node_of[self.codec.frame_id(kind, nid)] = nid
         self._cmd_ids = {self.codec.frame_id("Cmd", nid): nid for nid in self.ids}
         self._hb_ids = {self.codec.frame_id("Heartbeat", nid) for nid in self.ids}

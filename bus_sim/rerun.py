@@ -47,7 +47,7 @@ from bus_sim.progress import Progress
 from bus_sim.reference import loss_times
 
 #: The message kinds a node sends, compared by the re-run.
-COMPARED_KINDS = ("Est", "Cmd", "Heartbeat")
+COMPARED_KINDS = ("Est", "Cmd", "Diag", "Heartbeat")
 
 
 @dataclass

@@ -1,9 +1,11 @@
-"""``bess-hil dbc [SCENARIO] [--bitrate N]``: the message table and the bus load.
+"""``bess-hil dbc [SCENARIO] [--bitrate N] [--write PATH]``: the message table and the bus load.
 
-Prints every message of the DBC (ids, cycle time, sender, signals with bit position,
-scaling, range, unit, SNA and value tables). With a scenario file (or ``--nodes N``) it adds
-the bus load of that traffic at the DBC cycle times, per bitrate (125k, 250k, 500k, 1M, or
-the one ``--bitrate`` names), with worst-case bit stuffing, and warns on stderr above 70%.
+Prints every message kind of the DBC (id range over the node-IDs, DLC, cycle time, sender,
+signals with bit position, scaling, range, unit, SNA and value tables). With a scenario file
+(or ``--nodes N``) it adds the bus load of that traffic at the DBC cycle times, per bitrate
+(125k, 250k, 500k, 1M, or the one ``--bitrate`` names), with worst-case bit stuffing, and
+warns on stderr above 70%. ``--write PATH`` writes the DBC generated from ``dbc/layout.py``
+(every message for every node-ID 1..127) to PATH and prints nothing else.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from bms_node.codec import NODE_ID_MAX, NODE_ID_MIN
 from bus_sim import busload
 
 
@@ -31,6 +34,11 @@ def add_subparser(subparsers) -> None:
         metavar="MS",
         help="wall-clock milliseconds per tick on the bus (default: the DBC cycle time)",
     )
+    p.add_argument(
+        "--write",
+        metavar="PATH",
+        help="write the DBC (generated from dbc/layout.py) to PATH and exit",
+    )
     p.set_defaults(func=run)
 
 
@@ -41,52 +49,65 @@ def _fmt_num(x: float) -> str:
 def _ids(spec) -> str:
     if spec.function_code is None:
         return f"0x{spec.dbc_frame_id:03X}"
-    return f"0x{spec.function_code:03X}+n"
+    lo, hi = spec.frame_id(NODE_ID_MIN), spec.frame_id(NODE_ID_MAX)
+    return f"0x{lo:03X}..0x{hi:03X}"
+
+
+def _names(kind: str, spec) -> str:
+    if spec.function_code is None:
+        return kind
+    return f"{kind}_{NODE_ID_MIN}..{kind}_{NODE_ID_MAX}"
 
 
 def message_table(codec) -> str:
-    """The message table as text."""
+    """The message table as text: one block per message kind (all node-IDs in one row)."""
     lines = [
         f"DBC {codec.path}",
-        "Per-node messages: frame id = function code + node-ID n (1..127); the DBC defines",
-        "each at node 1's id. Intel byte order, classic CAN, 8 bytes; E2E = CRC-8 SAE J1850",
-        "over the frame id (2 bytes LE) and bytes 1..7, alive counter 0..15.",
+        f"Per-node messages: frame id = function code + node-ID n ({NODE_ID_MIN}..{NODE_ID_MAX});",
+        "the DBC holds one message per node (<kind>_<n>, attributes FunctionCode and NodeId).",
+        "Intel byte order, classic CAN; E2E = CRC-8 SAE J1850 over the frame id (2 bytes LE)",
+        "and bytes 1..7, alive counter 0..15. Heartbeat: CiA 301, DLC 1, the NMT state.",
         "",
+        f"{'ids':<13} {'kind':<10} {'DBC names':<27} {'DLC':>3}  {'cycle':<8} {'from':<7} E2E",
     ]
     for kind, spec in codec.messages.items():
         cycle = f"{spec.cycle_time_ms} ms" if spec.cycle_time_ms else "-"
-        e2e = "E2E" if spec.e2e else "no E2E"
         lines.append(
-            f"{_ids(spec):<9} {kind:<10} cycle {cycle:<8} from {','.join(spec.senders):<7} {e2e}"
+            f"{_ids(spec):<13} {kind:<10} {_names(kind, spec):<27} {spec.length:>3}  "
+            f"{cycle:<8} {','.join(spec.senders):<7} {'yes' if spec.e2e else 'no'}"
         )
-        if spec.comment:
-            lines.append(f"    {spec.comment}")
+    lines.append("")
+    for kind, spec in codec.messages.items():
+        lines.append(f"{kind} ({_ids(spec)}): {spec.comment}".rstrip())
         lines.append(
             f"    {'bits':<7} {'signal':<17} {'scale':>7} {'offset':>6}  "
             f"{'range':<22} {'unit':<7} notes"
         )
-        dbc_msg = codec.db.get_message_by_frame_id(spec.dbc_frame_id)
-        payload = {s.name: s for s in spec.signals}
-        for sig in sorted(dbc_msg.signals, key=lambda s: s.start):
-            bits = f"{sig.start}..{sig.start + sig.length - 1}"
-            ours = payload.get(sig.name)
-            if ours is None:  # E2E field
-                rng = f"[0, {(1 << sig.length) - 1}]"
-                unit = sig.unit or ""
-                note = "E2E CRC-8" if sig.name == "Crc" else "E2E alive counter"
-                scale, offset = "1", "0"
-            else:
-                rng = f"[{_fmt_num(ours.minimum)}, {_fmt_num(ours.maximum)}]"
-                unit = ours.unit
-                notes = []
-                if ours.sna is not None:
-                    notes.append(f"SNA = raw 0x{ours.sna:X} (None)")
-                if ours.choices:
-                    notes.append(", ".join(f"{k} {v}" for k, v in ours.choices.items()))
-                note = "; ".join(notes)
-                scale, offset = _fmt_num(ours.scale), _fmt_num(ours.offset)
+        rows = []
+        if spec.e2e:
+            rows.append((0, "0..7", "Crc", "1", "0", "[0, 255]", "1", "E2E CRC-8"))
+            rows.append((8, "8..11", "AliveCounter", "1", "0", "[0, 15]", "1", "E2E alive counter"))
+        for sig in spec.signals:
+            notes = []
+            if sig.sna is not None:
+                notes.append(f"SNA = raw 0x{sig.sna:X} (None)")
+            if sig.choices:
+                notes.append(", ".join(f"{k} {v}" for k, v in sig.choices.items()))
+            rows.append(
+                (
+                    sig.start,
+                    f"{sig.start}..{sig.start + sig.length - 1}",
+                    sig.name,
+                    _fmt_num(sig.scale),
+                    _fmt_num(sig.offset),
+                    f"[{_fmt_num(sig.minimum)}, {_fmt_num(sig.maximum)}]",
+                    sig.unit,
+                    "; ".join(notes),
+                )
+            )
+        for _start, bits, name, scale, offset, rng, unit, note in sorted(rows):
             lines.append(
-                f"    {bits:<7} {sig.name:<17} {scale:>7} {offset:>6}  {rng:<22} {unit:<7} "
+                f"    {bits:<7} {name:<17} {scale:>7} {offset:>6}  {rng:<22} {unit:<7} "
                 f"{note}".rstrip()
             )
         lines.append("")
@@ -114,8 +135,18 @@ def load_table(report, title: str, marked: int | None = None) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bms_node.codec import NODE_ID_MAX, get_codec
+    from bms_node.codec import get_codec
 
+    if args.write:
+        from dbc.generate import write
+
+        if args.scenario or args.nodes is not None or args.bitrate or args.tick_ms:
+            raise busload.BusLoadError("--write takes no SCENARIO, --nodes, --bitrate or --tick-ms")
+        try:
+            print(write(args.write))
+        except OSError as exc:
+            raise busload.BusLoadError(f"{args.write}: cannot write: {exc.strerror}") from exc
+        return 0
     codec = get_codec()
     if args.bitrate is not None and not 0 < args.bitrate <= 1_000_000:
         raise busload.BusLoadError(

@@ -1,0 +1,305 @@
+"""The signal layout of every bess-hil message: the one source of ``dbc/bess_hil.dbc``.
+
+Identifiers follow CANopen: COB-ID = function code + node-ID, node-ID 1..127. ``Sync`` has
+the fixed id 0x080 (function code 0x080, no node-ID). Every other message exists once per
+node: the DBC defines it for each node-ID as a message of its own, named ``<kind>_<n>``
+(``Est_3`` is node 3's Est at 0x183), with the message attributes ``NodeId`` (n) and
+``FunctionCode`` (the kind's code), so frame id = FunctionCode + NodeId for every message.
+
+``python -m dbc.generate`` (or ``bess-hil dbc --write PATH``) writes the DBC from
+:data:`MESSAGES`; ``tests/test_dbc_file.py`` checks that the shipped file is that text.
+Byte order Intel (little-endian), unsigned raw values, classic CAN; unused bits are 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+NODE_ID_MIN = 1
+NODE_ID_MAX = 127
+SYNC_ID = 0x080
+#: Bitrate the DBC declares (``Baudrate`` attribute), bit/s.
+BAUDRATE = 500_000
+
+#: Value table of ``Cmd.Mode``.
+MODES: dict[int, str] = {0: "Idle", 1: "Discharge", 2: "Charge", 3: "Fault"}
+#: Value table of ``Heartbeat.NodeState``: the CANopen NMT states (CiA 301).
+NMT_STATES: dict[int, str] = {0: "BootUp", 4: "Stopped", 5: "Operational", 127: "PreOperational"}
+
+
+@dataclass(frozen=True)
+class Signal:
+    """One signal: Intel start bit (LSB) and length, ``physical = raw * scale + offset``."""
+
+    name: str
+    start: int
+    length: int
+    scale: float
+    offset: float
+    minimum: float
+    maximum: float
+    unit: str
+    comment: str
+    choices: dict[int, str] | None = None  # value table (without SNA)
+    sna: bool = False  # all-ones raw value means "signal not available"
+
+
+@dataclass(frozen=True)
+class Message:
+    """One message kind; ``per_node``: it exists for every node-ID at function code + n."""
+
+    kind: str
+    function_code: int
+    length: int  # data bytes (DLC)
+    cycle_ms: int
+    sender: str
+    receivers: tuple[str, ...]
+    per_node: bool
+    e2e: bool  # Crc in byte 0, AliveCounter in the low nibble of byte 1
+    comment: str
+    signals: tuple[Signal, ...]  # payload signals (E2E fields not included), in API order
+
+    def frame_id(self, node_id: int | None = None) -> int:
+        return self.function_code + (node_id if self.per_node else 0)
+
+    def name(self, node_id: int | None = None) -> str:
+        """DBC message name: ``Sync``, or ``<kind>_<n>`` for a per-node message."""
+        return f"{self.kind}_{node_id}" if self.per_node else self.kind
+
+
+E2E_COMMENTS = {
+    "Crc": "CRC-8 SAE J1850 over the data ID (frame id, 2 bytes little-endian) and payload "
+    "bytes 1..7.",
+    "AliveCounter": "Alive counter, +1 per sent frame, modulo 16.",
+}
+E2E_SIGNALS: tuple[Signal, ...] = (
+    Signal("Crc", 0, 8, 1, 0, 0, 255, "1", E2E_COMMENTS["Crc"]),
+    Signal("AliveCounter", 8, 4, 1, 0, 0, 15, "1", E2E_COMMENTS["AliveCounter"]),
+)
+
+
+def _power(name: str, start: int, comment: str) -> Signal:
+    """A proportional power or estimate: 20 bits, 1e-5 resolution, -5 .. 5.48574, SNA."""
+    return Signal(name, start, 20, 1e-05, -5, -5, 5.48574, "1/h", comment, sna=True)
+
+
+def _max_xi(name: str, start: int, channel: str) -> Signal:
+    return Signal(
+        name,
+        start,
+        12,
+        0.001,
+        0,
+        0,
+        4.094,
+        "1",
+        f"Largest |xi_ij| of the {channel} channel since the last Diag (funnel margin: the "
+        "funnel holds while it is below 1), over the node's edges and sub-steps. The sender "
+        "saturates it at 4.094; SNA = not available.",
+        sna=True,
+    )
+
+
+MESSAGES: tuple[Message, ...] = (
+    Message(
+        "Sync",
+        SYNC_ID,
+        8,
+        100,
+        "BusSim",
+        ("Node",),
+        per_node=False,
+        e2e=False,
+        comment="SYNC from the bus master: starts communication tick Tick. No node-ID and no "
+        "E2E protection.",
+        signals=(
+            Signal(
+                "Tick",
+                0,
+                32,
+                1,
+                0,
+                0,
+                4294967295,
+                "tick",
+                "Tick number, counted from 0 at the start of the run; wraps at 2^32.",
+            ),
+            Signal(
+                "PeriodMs",
+                32,
+                16,
+                1,
+                0,
+                0,
+                65535,
+                "ms",
+                "Simulated communication period (one tick) in milliseconds of simulated time.",
+            ),
+        ),
+    ),
+    Message(
+        "Est",
+        0x180,
+        8,
+        100,
+        "Node",
+        ("Node", "BusSim"),
+        per_node=True,
+        e2e=True,
+        comment="Node estimates (function code 0x180 + node-ID, CANopen TPDO1): the node's "
+        "dynamic-average estimates of the mean proportional load and the mean SoC.",
+        signals=(
+            _power(
+                "PowerEstimate",
+                16,
+                "Phat: estimate of the mean proportional load P_a, positive = discharge.",
+            ),
+            _power(
+                "SocEstimate",
+                36,
+                "Ehat: estimate of the mean SoC E_a (coded like the power signals to allow "
+                "estimator overshoot).",
+            ),
+        ),
+    ),
+    Message(
+        "Meas",
+        0x200,
+        8,
+        100,
+        "BusSim",
+        ("Node",),
+        per_node=True,
+        e2e=True,
+        comment="Measurements from the plant to node n (function code 0x200 + node-ID, "
+        "CANopen RPDO1).",
+        signals=(
+            Signal(
+                "SoC",
+                16,
+                17,
+                1e-05,
+                0,
+                0,
+                1.3107,
+                "1",
+                "State of charge E_i as a fraction of capacity.",
+                sna=True,
+            ),
+            _power("Load", 33, "Local proportional load D_i = K_i^E * D~_i, positive = discharge."),
+        ),
+    ),
+    Message(
+        "Cmd",
+        0x280,
+        8,
+        100,
+        "Node",
+        ("BusSim",),
+        per_node=True,
+        e2e=True,
+        comment="Command from node n to its battery (function code 0x280 + node-ID, CANopen "
+        "TPDO2).",
+        signals=(
+            _power("PowerSetpoint", 16, "Proportional power set-point P_i, positive = discharge."),
+            Signal("Mode", 12, 2, 1, 0, 0, 3, "", "Operating mode of the battery.", MODES),
+        ),
+    ),
+    Message(
+        "Diag",
+        0x380,
+        8,
+        1000,
+        "Node",
+        ("BusSim",),
+        per_node=True,
+        e2e=True,
+        comment="Diagnostics of node n (function code 0x380 + node-ID, CANopen TPDO3), sent "
+        "with every heartbeat: funnel margin per estimator channel, funnel escapes, dropped "
+        "frames, live neighbours.",
+        signals=(
+            _max_xi("MaxXiPower", 16, "power"),
+            _max_xi("MaxXiSoc", 28, "SoC"),
+            Signal(
+                "FunnelViolations",
+                40,
+                8,
+                1,
+                0,
+                0,
+                255,
+                "events",
+                "Funnel escapes (|xi_ij| >= 1, both channels) since start; the sender "
+                "saturates the count at 255.",
+            ),
+            Signal(
+                "DroppedFrames",
+                48,
+                16,
+                1,
+                0,
+                0,
+                65535,
+                "frames",
+                "Received frames dropped by the E2E check since start; the sender saturates "
+                "the count at 65535.",
+            ),
+            Signal(
+                "Neighbours",
+                12,
+                4,
+                1,
+                0,
+                0,
+                15,
+                "nodes",
+                "Number of live neighbours in the node's neighbour set; the sender saturates "
+                "it at 15.",
+            ),
+        ),
+    ),
+    Message(
+        "Heartbeat",
+        0x700,
+        1,
+        1000,
+        "Node",
+        ("BusSim",),
+        per_node=True,
+        e2e=False,
+        comment="CANopen heartbeat of node n (CiA 301 NMT error control, function code 0x700 "
+        "+ node-ID): one byte, the NMT state; the boot-up message is state 0.",
+        signals=(
+            Signal(
+                "NodeState", 0, 8, 1, 0, 0, 127, "", "CANopen NMT state of the node.", NMT_STATES
+            ),
+        ),
+    ),
+)
+
+#: The messages by kind, in the order of their identifiers.
+BY_KIND: dict[str, Message] = {m.kind: m for m in MESSAGES}
+KINDS: tuple[str, ...] = tuple(BY_KIND)
+#: Kinds a node sends once per heartbeat period (their own cycle time, not the tick's).
+HEARTBEAT_KINDS: tuple[str, ...] = ("Diag", "Heartbeat")
+
+
+def check_layout() -> None:
+    """Every message fits its DLC, signals do not overlap, ids are unique (raises ValueError)."""
+    ids: dict[int, str] = {}
+    for m in MESSAGES:
+        used = 0
+        sigs = (*E2E_SIGNALS, *m.signals) if m.e2e else m.signals
+        for s in sigs:
+            bits = ((1 << s.length) - 1) << s.start
+            if s.start + s.length > 8 * m.length:
+                raise ValueError(f"{m.kind}.{s.name} ends past {m.length} bytes")
+            if used & bits:
+                raise ValueError(f"{m.kind}.{s.name} overlaps another signal")
+            used |= bits
+        nodes = range(NODE_ID_MIN, NODE_ID_MAX + 1) if m.per_node else (None,)
+        for n in nodes:
+            fid = m.frame_id(n)
+            if fid in ids:
+                raise ValueError(f"frame id 0x{fid:03X} of {m.name(n)} is also {ids[fid]}")
+            ids[fid] = m.name(n)
