@@ -19,17 +19,31 @@ MISMATCHES = {
     "renamed_signal": (
         "PowerEstimate",
         "PowerEstimat",
-        "message Est: signals ['AliveCounter', 'Crc', 'PowerEstimat', 'SocEstimate'] differ",
+        "message Est_1: signals ['AliveCounter', 'Crc', 'PowerEstimat', 'SocEstimate'] differ",
     ),
-    # renamed in its SG_ line only: cantools' strict load fails with a message of two lines
+    # node 1's renamed in its SG_ line only: cantools' strict load fails with a message of two
+    # lines
     "dangling_value_table": (
         "SG_ PowerEstimate :",
         "SG_ PowerEstimat :",
         'not a loadable DBC file: DBC: "unused VAL_ entries in DBC: VAL_ 385 PowerEstimate"',
     ),
-    "short_frame": ("BO_ 385 Est: 8", "BO_ 385 Est: 7", "message Est: must be a classic"),
+    "short_frame": (
+        "BO_ 385 Est_1: 8",
+        "BO_ 385 Est_1: 7",
+        "message Est_1: must be a classic CAN frame of 8 data bytes",
+    ),
+    # the CiA 301 heartbeat is one byte: an 8-byte one (the old layout) is refused
+    "long_heartbeat": (
+        "BO_ 1795 Heartbeat_3: 1 Node",
+        "BO_ 1795 Heartbeat_3: 8 Node",
+        "message Heartbeat_3: must be a classic CAN frame of 1 data bytes",
+    ),
     "not_a_dbc": (None, "this is not a DBC file\n", "not a loadable DBC file"),
 }
+
+
+ONE_COPY = {"dangling_value_table"}
 
 
 def _bad_dbc(tmp_path: Path, case: str) -> tuple[Path, str]:
@@ -39,7 +53,8 @@ def _bad_dbc(tmp_path: Path, case: str) -> tuple[Path, str]:
         text = new
     else:
         assert old in text
-        text = text.replace(old, new)
+        # node 1's copy only where the case is about one message (the others stay valid)
+        text = text.replace(old, new, 1 if case in ONE_COPY else -1)
     path = tmp_path / f"{case}.dbc"
     path.write_text(text)
     return path, words

@@ -31,19 +31,30 @@ def codec() -> Codec:
     return get_codec()
 
 
+@pytest.fixture(scope="module")
+def db():
+    return cantools.database.load_file(str(dbc_path()))
+
+
+def _name(kind: str, node: int | None) -> str:
+    """The DBC message name of ``kind`` for ``node``: ``Sync`` or ``Est_3``."""
+    return kind if node is None else f"{kind}_{node}"
+
+
 def _typical(kind: str) -> dict:
     return {
         "Sync": {"Tick": 42, "PeriodMs": 10_000},
         "Est": {"PowerEstimate": 0.06, "SocEstimate": 0.65},
         "Meas": {"SoC": 0.8, "Load": 0.07},
         "Cmd": {"PowerSetpoint": -0.25, "Mode": Mode.Charge},
-        "Heartbeat": {
-            "NodeState": NodeState.Operational,
-            "MaxXi": 0.97,
+        "Diag": {
+            "MaxXiPower": 0.452,
+            "MaxXiSoc": 0.968,
             "FunnelViolations": 2,
             "DroppedFrames": 3,
             "Neighbours": 2,
         },
+        "Heartbeat": {"NodeState": NodeState.Operational},
     }[kind]
 
 
@@ -94,18 +105,18 @@ def test_round_trip_of_every_message_at_its_limits(codec):
         else:
             assert d.counter is None
         n += 1
-    # 5 messages; the per-node ones for 3 node ids
+    # 6 messages; the per-node ones for 3 node ids
     assert n > 100
 
 
-def test_raw_values_at_the_limits_match_cantools(codec):
+def test_raw_values_at_the_limits_match_cantools(codec, db):
     """Our packing is the DBC's: cantools decodes our bytes to the same raw values."""
-    db = cantools.database.load_file(str(dbc_path()))
     for kind, node, sig, value in _cases(codec):
         signals = dict(_typical(kind))
         signals[sig.name] = value
         fid, data = codec.encode_data(kind, node, signals, counter=5)
-        dbc_msg = db.get_message_by_name(kind)
+        dbc_msg = db.get_message_by_name(_name(kind, node))
+        assert dbc_msg.frame_id == fid
         raw = dbc_msg.decode(bytes(data), scaling=False, decode_choices=False)
         if value is None:
             expected = sig.sna
@@ -120,20 +131,63 @@ def test_raw_values_at_the_limits_match_cantools(codec):
             assert raw["Crc"] == e2e.e2e_crc(fid, data)
 
 
-def test_bytes_equal_cantools_encode(codec):
-    db = cantools.database.load_file(str(dbc_path()))
+def test_bytes_equal_cantools_encode(codec, db):
+    """Every message kind, every node-ID: our bytes are cantools' own encode of the message
+    the DBC defines at that id (and the id is that message's)."""
+    n = 0
     for kind in KINDS:
-        node = None if kind == "Sync" else 7
-        signals = _typical(kind)
-        fid, data = codec.encode_data(kind, node, signals, counter=9)
-        plain = {k: int(v) if isinstance(v, (Mode, NodeState)) else v for k, v in signals.items()}
-        dbc_msg = db.get_message_by_name(kind)
-        if codec.messages[kind].e2e:
-            plain.update(AliveCounter=9, Crc=data[0])
-        assert dbc_msg.encode(plain) == bytes(data), kind
+        nodes = [None] if kind == "Sync" else range(1, 128)
+        for node in nodes:
+            signals = _typical(kind)
+            fid, data = codec.encode_data(kind, node, signals, counter=node or 9)
+            plain = {
+                k: int(v) if isinstance(v, (Mode, NodeState)) else v for k, v in signals.items()
+            }
+            dbc_msg = db.get_message_by_frame_id(fid)
+            assert dbc_msg.name == _name(kind, node)
+            if codec.messages[kind].e2e:
+                plain.update(AliveCounter=(node or 9) % 16, Crc=data[0])
+            assert dbc_msg.encode(plain) == bytes(data), (kind, node)
+            assert len(data) == dbc_msg.length
+            n += 1
+    assert n == 1 + 5 * 127
 
 
-@pytest.mark.parametrize("kind, base", [("Est", 0x180), ("Meas", 0x200), ("Cmd", 0x280)])
+def test_heartbeat_is_the_cia_301_one(codec):
+    """COB-ID 0x700 + node-ID, DLC 1, the one byte is the NMT state; no CRC, no counter."""
+    for state in NodeState:
+        msg = codec.encode("Heartbeat", 42, {"NodeState": state})
+        assert (msg.arbitration_id, msg.dlc, bytes(msg.data)) == (0x72A, 1, bytes([state]))
+        d = codec.decode(msg)
+        assert (d.kind, d.node_id, d.signals, d.counter) == ("Heartbeat", 42, {"NodeState": state}, None)
+    # a CANopen node's heartbeat, as any CANopen stack sends it, decodes
+    raw = can.Message(arbitration_id=0x705, data=b"\x7f", is_extended_id=False)
+    assert codec.decode(raw).signals == {"NodeState": NodeState.PreOperational}
+    # the counter argument is ignored (there is none), repeated heartbeats are all accepted
+    rx = codec.checker()
+    beat = codec.encode("Heartbeat", 3, {"NodeState": 5}, counter=7)
+    assert all(rx.receive(beat) is not None for _ in range(3))
+
+
+def test_diag_fits_64_bits_and_carries_both_channels(codec, db):
+    lay = codec.messages["Diag"]
+    used = 0
+    for sig in db.get_message_by_name("Diag_1").signals:
+        bits = ((1 << sig.length) - 1) << sig.start
+        assert not used & bits, sig.name
+        used |= bits
+    assert used == (1 << 64) - 1  # every bit of the 8 bytes is assigned, none overlaps
+    assert lay.length == 8 and lay.e2e and lay.function_code == 0x380
+    for name in ("MaxXiPower", "MaxXiSoc"):
+        sig = codec.signal("Diag", name)
+        assert (sig.length, sig.scale, sig.sna, sig.maximum) == (12, 0.001, 4095, 4.094)
+    d = codec.decode(codec.encode("Diag", 2, _typical("Diag"), counter=3))
+    assert (d.signals["MaxXiPower"], d.signals["MaxXiSoc"]) == (0.452, 0.968)
+
+
+@pytest.mark.parametrize(
+    "kind, base", [("Est", 0x180), ("Meas", 0x200), ("Cmd", 0x280), ("Diag", 0x380)]
+)
 def test_node_id_mapping(codec, kind, base):
     for node in (1, 2, 64, 127):
         fid = codec.frame_id(kind, node)
@@ -184,7 +238,7 @@ def test_crc_covers_the_data_id(codec):
 
 
 def test_every_single_bit_flip_is_detected(codec):
-    msg = codec.encode("Heartbeat", 9, _typical("Heartbeat"), counter=4)
+    msg = codec.encode("Diag", 9, _typical("Diag"), counter=4)
     for bit in range(64):
         data = bytearray(msg.data)
         data[bit // 8] ^= 1 << (bit % 8)
@@ -235,9 +289,10 @@ def test_encode_refusals(codec):
         ("Sync", None, {"Tick": 2**32, "PeriodMs": 100}, "out of range"),
         ("Cmd", 3, {"PowerSetpoint": 0.0, "Mode": 4}, "not in its value table"),
         ("Cmd", 3, {"PowerSetpoint": 0.0, "Mode": "Boost"}, "not in its value table"),
-        ("Heartbeat", 3, dict(_typical("Heartbeat"), NodeState=3), "not in its value table"),
-        ("Heartbeat", 3, dict(_typical("Heartbeat"), Neighbours=16), "allowed [0, 15]"),
-        ("Heartbeat", 3, dict(_typical("Heartbeat"), MaxXi=4.095), "or None (SNA)"),
+        ("Heartbeat", 3, {"NodeState": 3}, "not in its value table"),
+        ("Heartbeat", 3, {"NodeState": 5, "MaxXi": 0.1}, "unknown signal(s) MaxXi"),
+        ("Diag", 3, dict(_typical("Diag"), Neighbours=16), "allowed [0, 15]"),
+        ("Diag", 3, dict(_typical("Diag"), MaxXiSoc=4.095), "or None (SNA)"),
         ("Est", 0, _typical("Est"), "node_id must be an int 1..127"),
         ("Est", 128, _typical("Est"), "node_id must be an int 1..127"),
         ("Est", None, _typical("Est"), "node_id must be an int 1..127"),
@@ -341,10 +396,10 @@ def test_checker_counts_every_reason(codec):
 
 def test_checker_reset_and_bounds(codec):
     rx = codec.checker()
-    frame = codec.encode("Heartbeat", 5, _typical("Heartbeat"), counter=3)
+    frame = codec.encode("Diag", 5, _typical("Diag"), counter=3)
     assert rx.receive(frame) is not None
     assert rx.receive(frame) is None
-    rx.reset("Heartbeat", 5)
+    rx.reset("Diag", 5)
     assert rx.receive(frame) is not None  # a restarted sender is accepted again
     with pytest.raises(ValueError):
         codec.checker(max_delta=0)
@@ -367,24 +422,50 @@ def test_missing_or_broken_dbc_raises_dbc_error(tmp_path):
 @pytest.mark.parametrize(
     "old, new, needle",
     [
-        ("SG_ Load : 33|20@1+", "SG_ Lode : 33|20@1+", "differ from the expected"),
-        ('BA_ "NodeIdBase" BO_ 385 384;', 'BA_ "NodeIdBase" BO_ 385 512;', "NodeIdBase"),
+        (" Load ", " Lode ", "message Meas_1: signals"),
+        ('BA_ "FunctionCode" BO_ 385 384;', 'BA_ "FunctionCode" BO_ 385 512;', "FunctionCode"),
+        ('BA_ "NodeId" BO_ 900 4;', 'BA_ "NodeId" BO_ 900 5;', "message Diag_4: attributes"),
+        ("BO_ 900 Diag_4:", "BO_ 900 Diag_four:", "message Diag_4: missing"),
         ("VAL_ 513 SoC 131071", "VAL_ 513 SoC 131070", "SNA must be the all-ones"),
         ("[0|1.3107]", "[0|1.31071]", "does not fit"),
+        # one node's copy scaled differently: every node must have node 1's layout
+        (
+            "BO_ 461 Est_77: 8 Node\n SG_ Crc : 0|8@1+ (1,0) [0|255] \"1\" Node,BusSim\n"
+            " SG_ AliveCounter : 8|4@1+ (1,0) [0|15] \"1\" Node,BusSim\n"
+            " SG_ PowerEstimate : 16|20@1+ (1e-05,-5)",
+            "BO_ 461 Est_77: 8 Node\n SG_ Crc : 0|8@1+ (1,0) [0|255] \"1\" Node,BusSim\n"
+            " SG_ AliveCounter : 8|4@1+ (1,0) [0|15] \"1\" Node,BusSim\n"
+            " SG_ PowerEstimate : 16|20@1+ (1e-05,-4)",
+            "message Est_77: signals differ from those of Est_1",
+        ),
     ],
 )
 def test_dbc_that_does_not_match_the_code(tmp_path, old, new, needle):
     text = dbc_path().read_text()
     assert old in text
-    if "Lode" in new:
-        text = text.replace("VAL_ 513 Load", "VAL_ 513 Lode").replace(
-            "SG_ 513 Load", "SG_ 513 Lode"
-        )
     path = tmp_path / "changed.dbc"
     path.write_text(text.replace(old, new))
     with pytest.raises(DbcError) as err:
         Codec(path)
     assert needle in str(err.value)
+    assert str(path) in str(err.value)
+
+
+def test_an_edited_copy_reads_like_the_installed_dbc(tmp_path, codec):
+    """Another file (other comments, parsed with cantools) gives the very same layout as the
+    installed one (built from dbc/layout.py without parsing), so both paths agree."""
+    text = dbc_path().read_text().replace("Node 3: ", "BESS three: ")
+    path = tmp_path / "edited.dbc"
+    path.write_text(text)
+    edited = Codec(path)
+    assert edited._db is not None  # parsed with cantools and checked, not taken from the layout
+    assert edited.messages == codec.messages
+    for kind in KINDS:
+        node = None if kind == "Sync" else 3
+        signals = _typical(kind)
+        assert edited.encode_data(kind, node, signals, 1) == codec.encode_data(
+            kind, node, signals, 1
+        )
 
 
 def test_signal_names_are_the_fixed_set(codec):
