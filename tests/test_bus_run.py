@@ -77,8 +77,28 @@ def test_case1_through_the_bus(case1_log):
     _assert_properties(m, diameter(sc.node_ids, sc.edges), sc.estimator.power.rho_inf)
     assert run.frame_counts["Sync"] == sc.timing.n_ticks + 1
     assert run.frame_counts["Cmd"] == run.frame_counts["Est"] == 4 * (sc.timing.n_ticks + 1)
+    beats = 4 * (sc.timing.n_ticks // 10 + 1)
+    assert run.frame_counts["Diag"] == run.frame_counts["Heartbeat"] == beats
     ref = simulate(sc, "fixed")
     _assert_parity(run.trace, ref)
+
+
+def test_case1_bus_max_xi_per_channel_matches_the_reference(case1_log):
+    """The Diag frames carry max |xi| per channel: the bus run's figures are the reference's
+    (0.452 power, 0.968 SoC), not one value counted against both channels."""
+    path, _ = case1_log
+    run = load_run(str(path))
+    m = compute(run.trace, run.scenario)
+    ref = compute(simulate(run.scenario), run.scenario)
+    assert ref.max_xi_power == pytest.approx(0.452, abs=5e-4)
+    assert ref.max_xi_soc == pytest.approx(0.968, abs=5e-4)
+    assert abs(m.max_xi_power - ref.max_xi_power) < 0.05, (m.max_xi_power, ref.max_xi_power)
+    assert abs(m.max_xi_soc - ref.max_xi_soc) < 0.05, (m.max_xi_soc, ref.max_xi_soc)
+    # the nodes' own reports, as the log holds them, per node
+    assert set(run.diagnostics) == set(run.scenario.node_ids)
+    for diag in run.diagnostics.values():
+        assert diag["FunnelViolations"] == 0 and diag["DroppedFrames"] == 0
+        assert diag["Neighbours"] == 2  # a ring of 4
 
 
 def test_case3_through_the_bus(tmp_path):
@@ -135,8 +155,10 @@ def test_log_opens_with_mcap_reader_and_raw_frames_decode_with_plain_cantools(ca
             tick = db.get_message_by_name("Sync").decode(msg.data)["Tick"]
         if parsed != ("Est", 2):
             continue
-        # the DBC defines node frames at node 1's id: map base + 2 back to base + 1
-        plain = db.get_message_by_frame_id(msg.arbitration_id - 1).decode(msg.data)
+        # every node's frames are messages of their own in the DBC
+        dbc_msg = db.get_message_by_frame_id(msg.arbitration_id)
+        assert dbc_msg.name == "Est_2"
+        plain = dbc_msg.decode(msg.data)
         rec = decoded_topic[tick]
         for name in SIGNALS["Est"]:
             assert plain[name] == pytest.approx(rec[name], abs=1e-12)

@@ -159,7 +159,12 @@ def test_heartbeat_is_the_cia_301_one(codec):
         msg = codec.encode("Heartbeat", 42, {"NodeState": state})
         assert (msg.arbitration_id, msg.dlc, bytes(msg.data)) == (0x72A, 1, bytes([state]))
         d = codec.decode(msg)
-        assert (d.kind, d.node_id, d.signals, d.counter) == ("Heartbeat", 42, {"NodeState": state}, None)
+        assert (d.kind, d.node_id, d.signals, d.counter) == (
+            "Heartbeat",
+            42,
+            {"NodeState": state},
+            None,
+        )
     # a CANopen node's heartbeat, as any CANopen stack sends it, decodes
     raw = can.Message(arbitration_id=0x705, data=b"\x7f", is_extended_id=False)
     assert codec.decode(raw).signals == {"NodeState": NodeState.PreOperational}
@@ -430,11 +435,11 @@ def test_missing_or_broken_dbc_raises_dbc_error(tmp_path):
         ("[0|1.3107]", "[0|1.31071]", "does not fit"),
         # one node's copy scaled differently: every node must have node 1's layout
         (
-            "BO_ 461 Est_77: 8 Node\n SG_ Crc : 0|8@1+ (1,0) [0|255] \"1\" Node,BusSim\n"
-            " SG_ AliveCounter : 8|4@1+ (1,0) [0|15] \"1\" Node,BusSim\n"
+            'BO_ 461 Est_77: 8 Node\n SG_ Crc : 0|8@1+ (1,0) [0|255] "1" Node,BusSim\n'
+            ' SG_ AliveCounter : 8|4@1+ (1,0) [0|15] "1" Node,BusSim\n'
             " SG_ PowerEstimate : 16|20@1+ (1e-05,-5)",
-            "BO_ 461 Est_77: 8 Node\n SG_ Crc : 0|8@1+ (1,0) [0|255] \"1\" Node,BusSim\n"
-            " SG_ AliveCounter : 8|4@1+ (1,0) [0|15] \"1\" Node,BusSim\n"
+            'BO_ 461 Est_77: 8 Node\n SG_ Crc : 0|8@1+ (1,0) [0|255] "1" Node,BusSim\n'
+            ' SG_ AliveCounter : 8|4@1+ (1,0) [0|15] "1" Node,BusSim\n'
             " SG_ PowerEstimate : 16|20@1+ (1e-05,-4)",
             "message Est_77: signals differ from those of Est_1",
         ),

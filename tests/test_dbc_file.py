@@ -1,4 +1,5 @@
-"""The DBC file itself: loads in plain cantools, follows DESIGN section 3, is installed."""
+"""The DBC file itself: generated from dbc/layout.py, every message of every node-ID 1..127,
+loads in plain cantools, is installed."""
 
 from __future__ import annotations
 
@@ -11,18 +12,22 @@ from pathlib import Path
 import cantools
 import pytest
 
-from dbc import dbc_path
+from dbc import DBC_PATH, dbc_path
+from dbc.generate import render
+from dbc.layout import MESSAGES, check_layout
 from hil_scenarios.model import MIN_RHO_INF
 
 VENV_BIN = Path(sys.executable).parent
 EXPECTED = {
-    # name: (frame id in the DBC, cycle time ms, sender, NodeIdBase)
-    "Sync": (0x080, 100, "BusSim", None),
-    "Est": (0x181, 100, "Node", 0x180),
-    "Meas": (0x201, 100, "BusSim", 0x200),
-    "Cmd": (0x281, 100, "Node", 0x280),
-    "Heartbeat": (0x701, 1000, "Node", 0x700),
+    # kind: (function code, DLC, cycle time ms, sender); Sync has no node-ID
+    "Sync": (0x080, 8, 100, "BusSim"),
+    "Est": (0x180, 8, 100, "Node"),
+    "Meas": (0x200, 8, 100, "BusSim"),
+    "Cmd": (0x280, 8, 100, "Node"),
+    "Diag": (0x380, 8, 1000, "Node"),
+    "Heartbeat": (0x700, 1, 1000, "Node"),
 }
+NODES = range(1, 128)
 
 
 @pytest.fixture(scope="module")
@@ -30,27 +35,83 @@ def db():
     return cantools.database.load_file(str(dbc_path()), strict=True)
 
 
+def _names(kind: str) -> list[str]:
+    return ["Sync"] if kind == "Sync" else [f"{kind}_{n}" for n in NODES]
+
+
 def test_dbc_is_where_the_package_says():
     assert dbc_path().is_file()
     assert dbc_path().name == "bess_hil.dbc"
 
 
-def test_messages_ids_cycle_times_senders(db):
-    assert {m.name for m in db.messages} == set(EXPECTED)
+def test_shipped_dbc_is_the_generated_one():
+    """One source of truth: the file is exactly what dbc/layout.py generates."""
+    assert DBC_PATH.read_text(encoding="utf-8") == render()
+    out = subprocess.run(
+        [sys.executable, "-m", "dbc.generate", "--check"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 0, out.stderr
+
+
+def test_generator_writes_the_file_and_check_sees_a_change(tmp_path):
+    path = tmp_path / "out.dbc"
+    out = subprocess.run(
+        [sys.executable, "-m", "bus_sim", "dbc", "--write", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 0, out.stderr
+    assert path.read_bytes() == DBC_PATH.read_bytes()
+    assert out.stdout.strip() == str(path)
+
+
+def test_layout_fits_and_ids_are_unique():
+    check_layout()  # raises on overlap, overflow or an id used twice
+    # every id the bus can carry is in the DBC exactly once
+    ids = [m.frame_id(n) for m in MESSAGES for n in (NODES if m.per_node else [None])]
+    assert len(ids) == len(set(ids)) == 1 + 5 * 127
+
+
+def test_every_message_of_every_node_with_its_attributes(db):
+    assert len(db.messages) == 1 + 5 * 127
     assert {n.name for n in db.nodes} == {"BusSim", "Node"}
-    for name, (frame_id, cycle, sender, base) in EXPECTED.items():
-        m = db.get_message_by_name(name)
-        assert m.frame_id == frame_id
-        assert not m.is_extended_frame and not m.is_fd
-        assert m.length == 8
-        assert m.cycle_time == cycle
-        assert m.dbc.attributes["GenMsgCycleTime"].value == cycle
-        assert m.senders == [sender]
-        assert m.comment
-        attr = m.dbc.attributes.get("NodeIdBase")
-        assert (attr.value if attr else None) == base
-        if base is not None:
-            assert m.frame_id == base + 1  # defined at node 1's id
+    for kind, (code, dlc, cycle, sender) in EXPECTED.items():
+        for name in _names(kind):
+            m = db.get_message_by_name(name)
+            node = 0 if kind == "Sync" else int(name.rsplit("_", 1)[1])
+            attrs = m.dbc.attributes
+            assert attrs["FunctionCode"].value == code
+            if node:
+                assert attrs["NodeId"].value == node
+            else:
+                assert "NodeId" not in attrs  # the default, 0
+            assert m.frame_id == code + node  # COB-ID = function code + node-ID
+            assert not m.is_extended_frame and not m.is_fd
+            assert m.length == dlc
+            assert m.cycle_time == cycle
+            assert m.senders == [sender]
+            assert m.comment
+        if kind != "Sync":
+            assert db.get_message_by_frame_id(code + 127).dbc.attributes["NodeId"].value == 127
+
+
+def test_every_node_has_node_1s_signals(db):
+    """Same layout in every copy: a tool decoding node 5 sees what node 1 would send."""
+    for kind in EXPECTED:
+        if kind == "Sync":
+            continue
+        shape = None
+        for name in _names(kind):
+            sigs = [
+                (s.name, s.start, s.length, s.scale, s.offset, s.minimum, s.maximum, s.unit)
+                for s in db.get_message_by_name(name).signals
+            ]
+            shape = shape or sigs
+            assert sigs == shape, name
 
 
 def test_every_signal_has_a_unit_or_a_value_table(db):
@@ -58,16 +119,19 @@ def test_every_signal_has_a_unit_or_a_value_table(db):
         for s in m.signals:
             assert s.unit or s.choices, f"{m.name}.{s.name}"
             assert s.byte_order == "little_endian" and not s.is_signed
-            assert s.start + s.length <= 64
+            assert s.start + s.length <= 8 * m.length
 
 
 def test_node_frames_carry_e2e_fields_in_bytes_0_and_1(db):
-    for name in ("Est", "Meas", "Cmd", "Heartbeat"):
-        m = db.get_message_by_name(name)
+    for kind in ("Est", "Meas", "Cmd", "Diag"):
+        m = db.get_message_by_name(f"{kind}_9")
         crc, ctr = m.get_signal_by_name("Crc"), m.get_signal_by_name("AliveCounter")
         assert (crc.start, crc.length) == (0, 8)
         assert (ctr.start, ctr.length) == (8, 4)
     assert {s.name for s in db.get_message_by_name("Sync").signals} == {"Tick", "PeriodMs"}
+    # the CiA 301 heartbeat: one byte, the NMT state, nothing else
+    hb = db.get_message_by_name("Heartbeat_9")
+    assert [(s.name, s.start, s.length) for s in hb.signals] == [("NodeState", 0, 8)]
 
 
 @pytest.mark.parametrize(
@@ -78,11 +142,12 @@ def test_node_frames_carry_e2e_fields_in_bytes_0_and_1(db):
         ("Meas", "SoC"),
         ("Meas", "Load"),
         ("Cmd", "PowerSetpoint"),
-        ("Heartbeat", "MaxXi"),
+        ("Diag", "MaxXiPower"),
+        ("Diag", "MaxXiSoc"),
     ],
 )
 def test_sna_is_all_ones_and_outside_the_range(db, message, signal):
-    s = db.get_message_by_name(message).get_signal_by_name(signal)
+    s = db.get_message_by_name(f"{message}_64").get_signal_by_name(signal)
     all_ones = (1 << s.length) - 1
     assert s.choices == {all_ones: "SNA"}
     sna_physical = all_ones * s.scale + s.offset
@@ -96,21 +161,21 @@ def test_sna_is_all_ones_and_outside_the_range(db, message, signal):
     [("Est", "PowerEstimate"), ("Est", "SocEstimate"), ("Cmd", "PowerSetpoint")],
 )
 def test_estimates_and_power_resolve_100_times_finer_than_min_rho_inf(db, message, signal):
-    s = db.get_message_by_name(message).get_signal_by_name(signal)
+    s = db.get_message_by_name(f"{message}_1").get_signal_by_name(signal)
     assert s.scale <= MIN_RHO_INF / 100
     # charging (negative power) and estimator overshoot fit
     assert s.minimum <= -1.0 and s.maximum >= 1.31
 
 
 def test_value_tables(db):
-    mode = db.get_message_by_name("Cmd").get_signal_by_name("Mode")
+    mode = db.get_message_by_name("Cmd_1").get_signal_by_name("Mode")
     assert {k: str(v) for k, v in mode.choices.items()} == {
         0: "Idle",
         1: "Discharge",
         2: "Charge",
         3: "Fault",
     }
-    state = db.get_message_by_name("Heartbeat").get_signal_by_name("NodeState")
+    state = db.get_message_by_name("Heartbeat_127").get_signal_by_name("NodeState")
     assert {k: str(v) for k, v in state.choices.items()} == {
         0: "BootUp",
         4: "Stopped",
@@ -134,20 +199,29 @@ def test_cantools_dump_reads_the_file():
         timeout=60,
     )
     assert out.returncode == 0, out.stderr
-    for name, (frame_id, _cycle, _sender, _base) in EXPECTED.items():
-        assert f"Name:           {name}" in out.stdout
-        assert f"Id:             0x{frame_id:x}" in out.stdout
+    for kind, (code, _dlc, _cycle, _sender) in EXPECTED.items():
+        for node in (0,) if kind == "Sync" else (1, 2, 127):
+            name = kind if kind == "Sync" else f"{kind}_{node}"
+            assert f"Name:           {name}\n" in out.stdout
+            assert f"Id:             0x{code + node:x}\n" in out.stdout
     assert "Cycle time:     1000 ms" in out.stdout
 
 
-def test_plain_cantools_decodes_node_1_and_reports_sna(db):
+@pytest.mark.parametrize("node", [1, 2, 77, 127])
+def test_plain_cantools_decodes_every_node_and_reports_sna(db, node):
     from bms_node.codec import get_codec
 
-    msg = get_codec().encode("Est", 1, {"PowerEstimate": 0.25, "SocEstimate": None}, counter=3)
+    codec = get_codec()
+    msg = codec.encode("Est", node, {"PowerEstimate": 0.25, "SocEstimate": None}, counter=3)
     plain = db.decode_message(msg.arbitration_id, bytes(msg.data))
+    assert db.get_message_by_frame_id(msg.arbitration_id).name == f"Est_{node}"
     assert plain["PowerEstimate"] == pytest.approx(0.25, abs=1e-9)
     assert plain["SocEstimate"] == "SNA"
     assert plain["AliveCounter"] == 3
+    beat = codec.encode("Heartbeat", node, {"NodeState": 5})
+    assert str(db.decode_message(beat.arbitration_id, bytes(beat.data))["NodeState"]) == (
+        "Operational"
+    )
 
 
 @pytest.mark.slow
@@ -206,4 +280,4 @@ def test_non_editable_install_finds_the_dbc(tmp_path):
     assert out.returncode == 0, out.stderr
     path_line, count_line = out.stdout.split()
     assert Path(path_line).is_relative_to(target)
-    assert count_line == "5"
+    assert count_line == "6"
