@@ -27,13 +27,19 @@ def two_ticks() -> list[can.Message]:
             c.encode("Cmd", 1, {"PowerSetpoint": 0.07, "Mode": 1}, counter=k),
             c.encode("Cmd", 2, {"PowerSetpoint": 0.06, "Mode": 1}, counter=k),
         ]
-    hb = c.encode(
-        "Heartbeat",
+    diag = c.encode(
+        "Diag",
         1,
-        {"NodeState": 5, "MaxXi": None, "FunnelViolations": 0, "DroppedFrames": 2, "Neighbours": 1},
+        {
+            "MaxXiPower": None,
+            "MaxXiSoc": 0.25,
+            "FunnelViolations": 0,
+            "DroppedFrames": 2,
+            "Neighbours": 1,
+        },
         counter=0,
     )
-    frames.insert(7, hb)  # in tick 0, after the node frames
+    frames.insert(7, diag)  # in tick 0, after the node frames
     bad_crc = c.encode("Est", 2, {"PowerEstimate": 0.1, "SocEstimate": 0.5}, counter=3)
     bad_crc.data[0] ^= 0xFF
     frames.insert(8, bad_crc)
@@ -76,7 +82,7 @@ def test_one_row_per_decoded_frame(tmp_path, log, capsys):
         ("Est", "2", "0"),
         ("Cmd", "1", "0"),
         ("Cmd", "2", "0"),
-        ("Heartbeat", "1", "0"),
+        ("Diag", "1", "0"),
     ]
     # tick 1's Meas frames come before its Sync and still belong to tick 1
     assert [(r["message"], r["tick"]) for r in rows[8:11]] == [
@@ -91,9 +97,10 @@ def test_one_row_per_decoded_frame(tmp_path, log, capsys):
     assert meas["PowerEstimate"] == "" and meas["Tick"] == ""  # other messages' signals
     assert (rows[2]["Tick"], rows[2]["PeriodMs"]) == ("0", "10000")
     assert (rows[5]["PowerSetpoint"], rows[5]["Mode"]) == ("0.07", "1")
-    hb = rows[7]
-    assert hb["MaxXi"] == ""  # SNA
-    assert (hb["NodeState"], hb["DroppedFrames"], hb["Neighbours"]) == ("5", "2", "1")
+    diag = rows[7]
+    assert diag["MaxXiPower"] == ""  # SNA
+    assert (diag["MaxXiSoc"], diag["DroppedFrames"], diag["Neighbours"]) == ("0.25", "2", "1")
+    assert diag["NodeState"] == "" and diag["counter"] == "0"
 
 
 def test_decoded_export_reads_other_formats_and_filters(tmp_path, log, capsys):

@@ -120,9 +120,9 @@ def _crc_differs(a: int, b: int) -> bool:
 CASES = {
     "bad_crc": ("", 2, "bad_crc"),
     "wrong_dlc": ('dlc = 5\nmessages = ["Est", "Cmd"]\n', 2, "wrong_length"),
-    "frozen_counter": ('messages = ["Est", "Heartbeat"]\n', 2, "repeated_counter"),
+    "frozen_counter": ('messages = ["Est", "Diag"]\n', 2, "repeated_counter"),
     "corrupt": (
-        'rate = 0.3\nbits = 2\nseed = 5\nmessages = ["Est", "Cmd", "Heartbeat"]\n',
+        'rate = 0.3\nbits = 2\nseed = 5\nmessages = ["Est", "Cmd", "Diag"]\n',
         3,
         "bad_crc",
     ),

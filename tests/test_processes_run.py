@@ -66,7 +66,7 @@ def test_sigkilled_node_is_dropped_and_the_others_reconverge(tmp_path):
     assert [(r["node"], r["detail"]["returncode"]) for r in exits] == [(3, -9)]
     # the neighbours report one live neighbour from the first heartbeat after the drop on
     for nid in scenario.neighbours(3):
-        beats = [r for _, _, r in iter_json(str(log), f"/signals/Heartbeat/{nid}")]
+        beats = [r for _, _, r in iter_json(str(log), f"/signals/Diag/{nid}")]
         before = [r["Neighbours"] for r in beats if 0 < r["tick"] < KILL_TICK]
         after = [r["Neighbours"] for r in beats if r["tick"] > lost.tick + 1]
         assert set(before) == {2} and after and set(after) == {1}, (nid, set(before), set(after))

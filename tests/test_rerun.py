@@ -56,7 +56,8 @@ def test_rerun_of_an_unchanged_log_passes(case1_log, capsys):
     out = capsys.readouterr().out
     ticks = scenario.timing.n_ticks + 1
     assert f"{ticks} ticks" in out and "identical" in out
-    assert f"Est {4 * ticks}, Cmd {4 * ticks}, Heartbeat {4 * (ticks // 10 + 1)}" in out
+    beats = 4 * (ticks // 10 + 1)
+    assert f"Est {4 * ticks}, Cmd {4 * ticks}, Diag {beats}, Heartbeat {beats}" in out
 
 
 def test_rerun_reads_the_compact_mcap_form(case1_log, tmp_path, capsys):

@@ -1,8 +1,8 @@
 """``bess-hil rerun LOG``: drive fresh nodes from a log's Meas and Sync frames, compare frames.
 
 Each node of the log's scenario (estimator kind from the log's ``run`` record) is fed the
-frames it listens to, in log order, without a bus; its Est, Heartbeat and Cmd frames must equal
-the recorded ones, data bytes and order, tick by tick and node by node. Exit 0 and a summary
+frames it listens to, in log order, without a bus; its Est, Diag, Heartbeat and Cmd frames must
+equal the recorded ones, data bytes and order, tick by tick and node by node. Exit 0 and a summary
 (frames compared, per message) when they do; exit 1 and the first difference (tick, time,
 node, message, signal values recorded vs now) when they do not. This is how to check that a
 code change did not alter the nodes' behaviour: record a log before, rerun it after.
