@@ -72,7 +72,7 @@ def main() -> None:
         # the checker on a stream of valid frames: counters 0..15 cycling
         frames = [codec.encode(kind, node, payload, c) for c in range(16)]
         if not codec.messages[kind].e2e:
-            frames = frames[:1]  # no alive counter: one frame, checked again and again
+            frames = frames[:1] * 16  # no alive counter: the same frame, accepted each time
         rx = codec.checker()
 
         def check_stream(rx=rx, frames=frames):

@@ -113,10 +113,10 @@ def main() -> int:
     missed = sum(r.missed for r in report.nodes.values())
     sim_drops = sum(result.drops.values())
     n = scenario.n
-    offered = (n + 1 + n * (2 + 1 / 10)) / (scenario.timing.period_s / opts.time_scale)
+    offered = (n + 1 + n * (2 + 2 / 10)) / (scenario.timing.period_s / opts.time_scale)
     print(
         f"frames carried: {result.frames} in {wall:.1f} s = {result.frames / wall:,.0f} frames/s "
-        f"(offered: {offered:,.0f} frames/s = Meas + Sync + Est + Cmd + Heartbeat/10 per tick)"
+        f"(offered: {offered:,.0f} frames/s = Meas + Sync + Est + Cmd + (Diag + Heartbeat)/10 per tick)"
     )
     print(
         f"dropped frames: {sim_drops} at the simulator, {node_drops} at the nodes (E2E); "

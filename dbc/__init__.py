@@ -1,4 +1,7 @@
-"""The DBC file of bess-hil: the one definition of every frame on the bus.
+"""The DBC file of bess-hil: every frame on the bus, for every node-ID 1..127.
+
+``bess_hil.dbc`` is generated from the layout in :mod:`dbc.layout` by :mod:`dbc.generate`
+(``python -m dbc.generate``); edit the layout, not the file.
 
 ``BESS_HIL_DBC``: when this environment variable is set (and not empty), :func:`dbc_path`
 returns it instead of the installed file, so every command (and the codec,

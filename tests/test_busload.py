@@ -101,27 +101,32 @@ def test_our_frames_stay_within_the_worst_case():
 def test_twelve_node_scenario_at_the_dbc_cycle_times():
     scenario = SimpleNamespace(node_ids=list(range(1, 13)))
     report = scenario_load(scenario)
-    # per 100 ms: 1 Sync + 12 x (Est + Meas + Cmd) = 37 frames -> 370 frames/s,
-    # plus 12 heartbeats per second = 382 frames/s, x 135 bits = 51570 bit/s
-    assert report.frames_per_s == pytest.approx(382)
-    assert report.bits_per_s == pytest.approx(51_570)
+    # per 100 ms: 1 Sync + 12 x (Est + Meas + Cmd) = 37 frames -> 370 frames/s x 135 bits,
+    # plus per second 12 Diag (8 bytes, 135 bits) and 12 heartbeats (CiA 301, 1 byte:
+    # 47 + 8 bits and (34 + 8 - 1) // 4 = 10 stuff bits = 65 bits)
+    # = 394 frames/s, 382 x 135 + 12 x 65 = 52350 bit/s
+    assert frame_bits(1) == 65
+    assert report.frames_per_s == pytest.approx(394)
+    assert report.bits_per_s == pytest.approx(52_350)
     assert report.loads == pytest.approx(
-        {125_000: 0.41256, 250_000: 0.20628, 500_000: 0.10314, 1_000_000: 0.05157}
+        {125_000: 0.4188, 250_000: 0.2094, 500_000: 0.1047, 1_000_000: 0.05235}
     )
+    by_kind = {t.name: t for t in report.traffic}
+    assert (by_kind["Diag"].bits_per_frame, by_kind["Heartbeat"].bits_per_frame) == (135, 65)
     assert report.over() == []
 
 
 def test_full_bus_of_127_nodes_warns():
     report = node_load(range(1, 128))
-    # (1 + 3 * 127) * 10 + 127 = 3947 frames/s x 135 = 532845 bit/s
-    assert report.bits_per_s == pytest.approx(532_845)
+    # ((1 + 3 * 127) * 10 + 127) x 135 (Diag) + 127 x 65 (Heartbeat) = 541100 bit/s
+    assert report.bits_per_s == pytest.approx(541_100)
     assert report.over(0.70) == [125_000, 250_000, 500_000]
 
 
 def test_tick_period_override():
     report = node_load([1, 2], bitrates=(500_000,), tick_period_s=1.0)
-    # 1 s ticks: (1 + 2 * 3) frames/s + 2 heartbeats/s = 9 frames/s
-    assert report.frames_per_s == pytest.approx(9)
+    # 1 s ticks: (1 + 2 * 3) frames/s + 2 Diag/s + 2 heartbeats/s = 11 frames/s
+    assert report.frames_per_s == pytest.approx(11)
 
 
 def test_mix_and_measured_load():
@@ -152,20 +157,37 @@ def test_bad_inputs_raise_our_error():
 def test_cli_prints_the_message_table(capsys):
     assert main(["dbc"]) == 0
     out = capsys.readouterr().out
-    for needle in ("0x080", "0x180+n", "0x700+n", "PowerEstimate", "1e-05", "[-5, 5.48574]"):
+    for needle in ("0x080", "0x181..0x1FF", "0x381..0x3FF", "0x701..0x77F", "PowerEstimate"):
         assert needle in out
-    assert "cycle 1000 ms" in out and "SNA = raw 0xFFFFF" in out
+    assert "1e-05" in out and "[-5, 5.48574]" in out and "SNA = raw 0xFFFFF" in out
+    # one row per message kind, not one per DBC message
+    rows = [line for line in out.splitlines() if line.startswith("0x")]
+    assert len(rows) == 6
+    diag = next(r for r in rows if " Diag " in r).split()
+    assert diag[:5] == ["0x381..0x3FF", "Diag", "Diag_1..Diag_127", "8", "1000"]
+    beat = next(r for r in rows if " Heartbeat " in r).split()
+    assert beat[:7] == [
+        "0x701..0x77F",
+        "Heartbeat",
+        "Heartbeat_1..Heartbeat_127",
+        "1",
+        "1000",
+        "ms",
+        "Node",
+    ]
     assert "0 Idle, 1 Discharge, 2 Charge, 3 Fault" in out
 
 
 def test_cli_load_and_warning(capsys):
     assert main(["dbc", "--nodes", "12"]) == 0
     captured = capsys.readouterr()
-    assert "51570 bit/s" in captured.out and "10.3%" in captured.out
+    assert "52350 bit/s" in captured.out and "10.5%" in captured.out
+    assert "Diag        12 x   1.000 frames/s x 135 bits" in captured.out
+    assert "Heartbeat   12 x   1.000 frames/s x 65 bits" in captured.out
     assert captured.err == ""
     assert main(["dbc", "--nodes", "127", "--bitrate", "125000"]) == 0
     captured = capsys.readouterr()
-    assert "warning: bus load 426.3% at 125 kbit/s exceeds 70%" in captured.err
+    assert "warning: bus load 432.9% at 125 kbit/s exceeds 70%" in captured.err
 
 
 @pytest.mark.parametrize(
@@ -196,7 +218,7 @@ def test_cli_with_a_scenario_file(tmp_path, capsys):
     assert main(["dbc", str(path)]) == 0
     out = capsys.readouterr().out
     assert "scenario 'twelve' (12 nodes" in out
-    assert "20.6%  (scenario bitrate)" in out
+    assert "20.9%  (scenario bitrate)" in out
 
 
 @pytest.mark.skipif(not CASE4.exists(), reason="hil_scenarios/case4.toml not shipped yet")

@@ -87,7 +87,7 @@ def test_case1_in_real_time_holds_the_funnel_and_reports_jitter(tmp_path):
         assert metrics.err_power <= metrics.bound_power and metrics.err_soc <= metrics.bound_soc
     else:
         # an escape may follow a stall (the stalled node resumes with a state its neighbours
-        # have moved away from), and only that; a heartbeat's MaxXi is dated back over its
+        # have moved away from), and only that; a Diag's MaxXi is dated back over its
         # 10-tick interval, hence the margin
         print(f"{len(stalls)} stalls, {report.sim_late} late simulator firings")
         margin = 10 * dt
