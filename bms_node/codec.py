@@ -87,6 +87,7 @@ class DropReason(str, enum.Enum):
     REPEATED_COUNTER = "repeated_counter"  # same alive counter as the last accepted frame
     STALE_COUNTER = "stale_counter"  # counter jumped by more than max_delta (mod 16)
     BAD_SYNC = "bad_sync"  # Sync out of sequence: tick not ahead by 0..16, or period changed
+    BAD_VALUE = "bad_value"  # a raw value outside its value table (a byte that is no NMT state)
 
     def __str__(self) -> str:
         return self.value
@@ -418,13 +419,21 @@ class Codec:
         else:
             counter = None
         values = {}
-        for name, shift, mask, mode, a, b, _lo, _hi, sna, _choices in plan.fields:
+        for name, shift, mask, mode, a, b, _lo, _hi, sna, choices in plan.fields:
             raw = (acc >> shift) & mask
             if raw == sna:
                 values[name] = None
             elif mode == _SCALED:
                 values[name] = (raw + b) / a
             else:
+                if choices is not None and raw not in choices:
+                    # e.g. a heartbeat byte that is no NMT state: the CiA 301 heartbeat has
+                    # no CRC, so this is what tells it from a stray 1-byte frame
+                    raise DecodeError(
+                        fid,
+                        DropReason.BAD_VALUE.value,
+                        f"{_who(plan.spec, node)}: {name} raw {raw} is not in its value table",
+                    )
                 values[name] = raw
         return Decoded(kind, node, values, counter, fid)
 

@@ -168,6 +168,12 @@ def test_heartbeat_is_the_cia_301_one(codec):
     # a CANopen node's heartbeat, as any CANopen stack sends it, decodes
     raw = can.Message(arbitration_id=0x705, data=b"\x7f", is_extended_id=False)
     assert codec.decode(raw).signals == {"NodeState": NodeState.PreOperational}
+    # no CRC: a byte that is no NMT state is what marks a stray frame on a heartbeat id
+    for byte in (1, 6, 126, 128, 255):
+        with pytest.raises(DecodeError) as err:
+            codec.decode(can.Message(arbitration_id=0x705, data=[byte], is_extended_id=False))
+        assert err.value.kind == DropReason.BAD_VALUE == "bad_value"
+        assert "NodeState raw" in str(err.value)
     # the counter argument is ignored (there is none), repeated heartbeats are all accepted
     rx = codec.checker()
     beat = codec.encode("Heartbeat", 3, {"NodeState": 5}, counter=7)
@@ -323,6 +329,7 @@ def test_drop_reason_strings():
         "repeated_counter",
         "stale_counter",
         "bad_sync",
+        "bad_value",
     ]
 
 

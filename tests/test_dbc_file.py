@@ -67,6 +67,14 @@ def test_generator_writes_the_file_and_check_sees_a_change(tmp_path):
     assert out.returncode == 0, out.stderr
     assert path.read_bytes() == DBC_PATH.read_bytes()
     assert out.stdout.strip() == str(path)
+    bad = subprocess.run(
+        [sys.executable, "-m", "bus_sim", "dbc", "--write", str(tmp_path / "no" / "dir.dbc")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr
+    assert bad.stderr.count("\n") == 1 and "dir.dbc: cannot write the DBC" in bad.stderr
 
 
 def test_layout_fits_and_ids_are_unique():

@@ -105,11 +105,19 @@ def test_garbage_frames_are_dropped_and_case1_holds(tmp_path):
         except DecodeError:
             pass
     dbc_ids = [m for m in garbage if len(m.data) == 8 and codec.parse_id(m.arbitration_id)]
-    assert len(decodable) <= 3 * len(dbc_ids) / 256 + 3  # measured: 3 of 596 (2.3 expected)
+    # the CiA 301 heartbeat has no CRC: a 1-byte frame on 0x701..0x77F decodes when its byte
+    # is one of the 4 NMT states (4/256; any other byte is dropped as bad_value)
+    beats = [
+        m
+        for m in garbage
+        if len(m.data) == 1 and (codec.parse_id(m.arbitration_id) or ("",))[0] == "Heartbeat"
+    ]
+    expected = len(dbc_ids) / 256 + 4 * len(beats) / 256
+    assert len(decodable) <= 3 * expected + 3, (len(decodable), expected)
     # none of them is on an id a node of the scenario listens to
     assert not any(d.frame_id in ids for d in decodable for ids in wanted.values())
     assert sum(result.drops.values()) == N_GARBAGE - len(decodable), result.drops
-    assert set(result.drops) <= {"unknown_id", "wrong_length", "bad_crc", "bad_sync"}
+    assert set(result.drops) <= {"unknown_id", "wrong_length", "bad_crc", "bad_sync", "bad_value"}
     # every garbage frame that reached a node's checker is dropped there, by reason
     for nid in scenario.node_ids:
         assert sum(result.node_drops[nid].values()) == reaching[nid], (nid, result.node_drops)

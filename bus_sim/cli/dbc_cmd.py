@@ -14,6 +14,7 @@ import argparse
 import sys
 
 from bms_node.codec import NODE_ID_MAX, NODE_ID_MIN
+from bms_node.errors import DbcError
 from bus_sim import busload
 
 
@@ -145,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             print(write(args.write))
         except OSError as exc:
-            raise busload.BusLoadError(f"{args.write}: cannot write: {exc.strerror}") from exc
+            raise DbcError(f"{args.write}: cannot write the DBC: {exc.strerror}") from exc
         return 0
     codec = get_codec()
     if args.bitrate is not None and not 0 < args.bitrate <= 1_000_000:
