@@ -56,7 +56,7 @@ def test_shipped_dbc_is_the_generated_one():
     assert out.returncode == 0, out.stderr
 
 
-def test_generator_writes_the_file_and_check_sees_a_change(tmp_path):
+def test_bess_hil_dbc_write_gives_the_shipped_file(tmp_path):
     path = tmp_path / "out.dbc"
     out = subprocess.run(
         [sys.executable, "-m", "bus_sim", "dbc", "--write", str(path)],
