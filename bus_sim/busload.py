@@ -214,9 +214,9 @@ def dbc_traffic(
 ) -> list[Traffic]:
     """Traffic of a run with these nodes at the DBC cycle times (``GenMsgCycleTime``).
 
-    One Sync per tick from the bus master and, per node, one Est, Meas and Cmd per tick and
-    a Diag and a Heartbeat (DLC 1) at their own cycle time. ``tick_period_s`` overrides the cycle time of the
-    tick-driven messages (wall-clock seconds per tick; the DBC says 0.1 s).
+    One Sync per tick from the bus master and, per node, one Est, Meas and Cmd per tick and a
+    Diag and a Heartbeat (DLC 1) at their own cycle time. ``tick_period_s`` overrides the cycle
+    time of the tick-driven messages (wall-clock seconds per tick; the DBC says 0.1 s).
     """
     from bms_node.codec import NODE_ID_MAX, NODE_ID_MIN, get_codec
     from dbc.layout import HEARTBEAT_KINDS

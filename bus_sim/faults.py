@@ -132,8 +132,8 @@ class RxLoss:
 #                   every 16 ticks.
 #
 #   frozen_counter, bad_crc, corrupt and wrong_dlc take ``messages`` (default ["Est"]; any of
-#   "Est", "Cmd", "Diag": the frames with E2E fields) and bad_crc, corrupt and wrong_dlc a ``rate`` (probability per
-#   frame, default 1) and ``seed``. Without ``node`` they hit every node. A node's window is
+#   "Est", "Cmd", "Diag": the node frames with E2E fields) and bad_crc, corrupt and wrong_dlc
+#   a ``rate`` (probability per frame, default 1) and ``seed``. Without ``node`` they hit every node. A node's window is
 #   judged by the tick of the Sync it answers. Several faults on one node apply in file order.
 #
 # Simulator side (:class:`SimFaults`, frames the lockstep master sends first in a tick, like

@@ -3,9 +3,8 @@
 Everything is computed from the raw frames on ``/can/...`` decoded with the DBC, not from the
 simulator's ground-truth topic: the tick from ``Sync``, E_i and D_i from ``Meas``, Phat_i and
 Ehat_i from ``Est``, P_i from ``Cmd``, the nodes' own max |xi| per channel, funnel violations
-and dropped frames from ``Diag``. A node is
-live at tick k when its ``Cmd(k)`` is in the log. The scenario comes from the log's
-``scenario`` metadata record, so a log is self-contained.
+and dropped frames from ``Diag``. A node is live at tick k when its ``Cmd(k)`` is in the log.
+The scenario comes from the log's ``scenario`` metadata record, so a log is self-contained.
 
 Funnel figures per edge: |xhat_i(t_k) - xhat_j(t_k)| / rho(t_k) from the two nodes' Est frames
 of the tick (not sampled in a tick where either node sent no valid Est: a value held from an
