@@ -14,10 +14,12 @@ and differs only in the edge coupling ``c``:
 * :class:`LinearEstimator` -- linear robust dynamic average consensus: ``c = k * (xhat_i - xhat_j)``.
 * :class:`PrescribedTimeEstimator` -- the prescribed-time comparator of reference [9925608].
 
-The same code serves a single node and all nodes at once. :meth:`ConsensusEstimator.derivative`
-takes the owners' estimates and, per *directed* edge, the index of its owner and the neighbour's
-estimate; a single node passes ``owner = zeros(deg)`` and its neighbours' last received values,
-the vectorised reference runner passes both directions of every edge.
+Each estimator states its coupling once, elementwise (:meth:`ConsensusEstimator.flow`), as a
+function of the edge difference, a time factor (:meth:`ConsensusEstimator.time_factor`: the
+funnel width rho(t) of PPC, the gain mu(t) of the prescribed-time estimator) and its constant
+gains. The tick integration of every path (one node, a batch of nodes, the reference runner's
+fixed-step mode) is :func:`bms_node.kernel.integrate`; :meth:`ConsensusEstimator.derivative`
+serves the reference runner's continuous mode with the same coupling.
 
 Funnel escapes: ``|xi| >= 1`` is outside the domain of ``T``. The coupling never returns NaN or
 inf: xi is saturated at ``+-XI_SATURATION`` (0.999) before ``T`` and ``J_T`` are evaluated, which
@@ -55,21 +57,39 @@ class ConsensusEstimator(ABC):
     #: True for estimators with a performance funnel rho(t) (PPC).
     has_funnel = False
 
+    def time_factor(self, t: float) -> float:
+        """The coupling's time-varying factor at ``t`` (h): rho(t), mu(t), or 1.0 if none.
+
+        A plain float (``math`` functions): evaluated once per time point, never per edge.
+        """
+        return 1.0
+
     @abstractmethod
+    def edge_params(self) -> dict[str, float]:
+        """The constant gains :meth:`flow` takes as keywords (per channel)."""
+
+    @staticmethod
+    @abstractmethod
+    def flow(diff: np.ndarray, factor: np.ndarray | float, **params) -> np.ndarray:
+        """Edge term ``c`` elementwise, in estimate units per hour.
+
+        diff    ``xhat_i - xhat_j`` per directed edge
+        factor  :meth:`time_factor` per edge (or one float); for PPC a re-opened funnel's
+                widened rho (see :mod:`bms_node.kernel`)
+        params  :meth:`edge_params`, floats or per-edge arrays (the kernel stacks channels)
+
+        Only IEEE-exact operations and numpy ufuncs, so a value does not depend on the shape
+        or position of the array it is computed in.
+        """
+
     def coupling(self, t: float, diff: np.ndarray, rho: np.ndarray | None = None) -> np.ndarray:
         """Edge term ``c(t, xhat_i - xhat_j)`` for each directed edge, in estimate units per hour.
 
-        ``rho``: per-edge funnel widths to use instead of ``funnel(t)`` (a re-opened funnel,
-        see :func:`reopen_escaped`); ignored by estimators without a funnel.
+        ``rho``: per-edge funnel widths to use instead of ``funnel(t)`` (a re-opened funnel);
+        ignored by estimators without a funnel.
         """
-
-    @abstractmethod
-    def coupling_one(self, t: float, diff: float, rho: float | None = None) -> float:
-        """:meth:`coupling` for one edge, in plain floats: the single node's fast path.
-
-        A node has a handful of neighbours, where numpy's per-call overhead dominates; the two
-        must agree to rounding (tests/test_estimators.py checks it for every estimator).
-        """
+        factor = rho if rho is not None and self.has_funnel else self.time_factor(t)
+        return self.flow(np.asarray(diff, dtype=float), factor, **self.edge_params())
 
     def funnel(self, t: float) -> float:
         """Funnel width rho(t); ``inf`` for estimators without a funnel."""
@@ -129,17 +149,17 @@ class PPCEstimator(ConsensusEstimator):
             -self.lam * max(t - self.t0, 0.0)
         ) + self.rho_inf
 
-    def coupling(self, t: float, diff: np.ndarray, rho: np.ndarray | None = None) -> np.ndarray:
-        if rho is None:
-            rho = self.funnel(t)
-        xi = np.clip(diff / rho, -XI_SATURATION, XI_SATURATION)
-        return (self.k / rho) * np.arctanh(xi) / (1.0 - xi * xi)
+    def time_factor(self, t: float) -> float:
+        return self.funnel(t)
 
-    def coupling_one(self, t: float, diff: float, rho: float | None = None) -> float:
-        if rho is None:
-            rho = self.funnel(t)
-        xi = min(max(diff / rho, -XI_SATURATION), XI_SATURATION)
-        return (self.k / rho) * math.atanh(xi) / (1.0 - xi * xi)
+    def edge_params(self) -> dict[str, float]:
+        return {"k": self.k}
+
+    @staticmethod
+    def flow(diff: np.ndarray, factor: np.ndarray | float, *, k) -> np.ndarray:
+        # factor = rho (per edge): xi saturated at +-XI_SATURATION, c = k/rho J_T(xi) T(xi)
+        xi = np.minimum(np.maximum(diff / factor, -XI_SATURATION), XI_SATURATION)
+        return (k / factor) * np.arctanh(xi) / (1.0 - xi * xi)
 
 
 @dataclass
@@ -151,11 +171,12 @@ class LinearEstimator(ConsensusEstimator):
     kind: str = "linear"
     substeps: int = 0
 
-    def coupling(self, t: float, diff: np.ndarray, rho: np.ndarray | None = None) -> np.ndarray:
-        return self.k * diff
+    def edge_params(self) -> dict[str, float]:
+        return {"k": self.k}
 
-    def coupling_one(self, t: float, diff: float, rho: float | None = None) -> float:
-        return self.k * diff
+    @staticmethod
+    def flow(diff: np.ndarray, factor: np.ndarray | float, *, k) -> np.ndarray:
+        return k * diff
 
 
 @dataclass
@@ -187,12 +208,16 @@ class PrescribedTimeEstimator(ConsensusEstimator):
             return self.mu_max
         return min((self.t_p / (self.t_p - t)) ** self.h, self.mu_max)
 
-    def coupling(self, t: float, diff: np.ndarray, rho: np.ndarray | None = None) -> np.ndarray:
-        return self.gain(t) * (self.alpha * diff + self.beta * np.sign(diff))
+    def time_factor(self, t: float) -> float:
+        return self.gain(t)
 
-    def coupling_one(self, t: float, diff: float, rho: float | None = None) -> float:
-        sign = math.copysign(1.0, diff) if diff else 0.0
-        return self.gain(t) * (self.alpha * diff + self.beta * sign)
+    def edge_params(self) -> dict[str, float]:
+        return {"alpha": self.alpha, "beta": self.beta}
+
+    @staticmethod
+    def flow(diff: np.ndarray, factor: np.ndarray | float, *, alpha, beta) -> np.ndarray:
+        # factor = mu(t)
+        return factor * (alpha * diff + beta * np.sign(diff))
 
 
 def funnel_escapes(estimator: ConsensusEstimator, t: float, diff: np.ndarray) -> np.ndarray:
@@ -203,123 +228,3 @@ def funnel_escapes(estimator: ConsensusEstimator, t: float, diff: np.ndarray) ->
 
 #: A re-opened funnel puts the escaped edge's modulated error back at this |xi|.
 XI_REOPEN = 0.9
-
-
-def reopen_escaped(
-    estimator: ConsensusEstimator,
-    t: float,
-    diff: np.ndarray,
-    extra: np.ndarray,
-    t_open: np.ndarray,
-) -> np.ndarray:
-    """The response to a funnel escape: re-open the funnel of the escaped edges (in place).
-
-    Each directed edge may carry a widening ``extra * exp(-lambda (t - t_open))`` on top of
-    rho(t). An edge whose |diff| at ``t`` is at or beyond its (widened) funnel gets
-    ``extra = |diff| / XI_REOPEN - rho(t)`` and ``t_open = t``: its coupling sees |xi| = 0.9
-    again, and the widening decays at the paper's rate lambda back to rho(t). The escape itself
-    is still measured against the paper's rho(t) and reported. Returns the escaped edges' mask.
-    """
-    if not estimator.has_funnel:
-        return np.zeros(diff.shape, dtype=bool)
-    base = estimator.funnel(t)
-    rho = base + extra * np.exp(-estimator.lam * (t - t_open))
-    escaped = np.abs(diff) >= rho
-    if escaped.any():
-        extra[escaped] = np.abs(diff[escaped]) / XI_REOPEN - base
-        t_open[escaped] = t
-    return escaped
-
-
-def integrate_held(
-    estimator: ConsensusEstimator,
-    t0: float,
-    dt: float,
-    z: np.ndarray,
-    x_held: np.ndarray,
-    neighbour_xhat: np.ndarray,
-    owner: np.ndarray,
-    substeps: int,
-    widening: tuple[np.ndarray, np.ndarray] | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Advance z over one tick [t0, t0 + dt] (hours) with inputs held (zero-order hold).
-
-    The owners' own measurement ``x_held`` and the neighbours' estimates ``neighbour_xhat`` stay
-    at their last received values for the whole tick; the node integrates its own z in
-    ``substeps`` explicit-Euler sub-steps (DESIGN.md: the integration step is not the
-    communication period). Returns the new z and, per directed edge, the largest ``|xi|`` seen
-    at the sub-step points against the paper's funnel rho(t) (zeros without a funnel).
-
-    ``widening``: per-edge ``(extra, t_open)`` arrays of re-opened funnels, updated in place by
-    :func:`reopen_escaped` at the start of the tick; ``None`` keeps the bare funnel (escapes
-    then only meet the saturation of xi).
-    """
-    h = dt / substeps
-    z = np.array(z, dtype=float)
-    worst = np.zeros(owner.shape[0])
-    widen = widening is not None and estimator.has_funnel
-    if widen:
-        extra, t_open = widening
-        reopen_escaped(estimator, t0, (z + x_held)[owner] - neighbour_xhat, extra, t_open)
-    t = t0
-    for _ in range(substeps):
-        xhat = z + x_held
-        diff = xhat[owner] - neighbour_xhat
-        xi = np.abs(estimator.modulated_error(t, diff))
-        np.maximum(worst, xi, out=worst)
-        rho = estimator.funnel(t) + extra * np.exp(-estimator.lam * (t - t_open)) if widen else None
-        flow = estimator.coupling(t, diff, rho)
-        z = z + h * (-estimator.k_r * z - np.bincount(owner, weights=flow, minlength=z.shape[0]))
-        t += h
-    return z, worst
-
-
-def integrate_node(
-    estimator: ConsensusEstimator,
-    t0: float,
-    dt: float,
-    z: float,
-    x_held: float,
-    neighbour_xhat: list[float],
-    substeps: int,
-    widening: tuple[list[float], list[float]] | None = None,
-) -> tuple[float, list[float]]:
-    """:func:`integrate_held` for one node, in plain floats (the node's per-tick work).
-
-    Same scheme: own measurement and neighbours' estimates held over [t0, t0 + dt] (hours),
-    ``substeps`` explicit-Euler sub-steps of the node's own z. Returns the new z and the largest
-    ``|xi|`` per neighbour seen at the sub-step points.
-    """
-    h = dt / substeps
-    k_r = estimator.k_r
-    coupling_one = estimator.coupling_one
-    funnel = estimator.funnel
-    worst = [0.0] * len(neighbour_xhat)
-    widen = widening is not None and estimator.has_funnel
-    if widen:
-        extra, t_open = widening
-        base0 = funnel(t0)
-        lam = estimator.lam
-        for idx, other in enumerate(neighbour_xhat):
-            diff = abs(z + x_held - other)
-            if diff >= base0 + extra[idx] * math.exp(-lam * (t0 - t_open[idx])):
-                extra[idx] = diff / XI_REOPEN - base0
-                t_open[idx] = t0
-    t = t0
-    for _ in range(substeps):
-        xhat = z + x_held
-        rho = funnel(t)
-        total = 0.0
-        for idx, other in enumerate(neighbour_xhat):
-            diff = xhat - other
-            xi = abs(diff) / rho
-            if xi > worst[idx]:
-                worst[idx] = xi
-            if widen:
-                edge_rho = rho + extra[idx] * math.exp(-lam * (t - t_open[idx]))
-                total += coupling_one(t, diff, edge_rho)
-            else:
-                total += coupling_one(t, diff)
-        z = z + h * (-k_r * z - total)
-        t += h
-    return z, worst

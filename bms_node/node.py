@@ -8,8 +8,10 @@ The node knows only what crosses the bus (DESIGN.md section 2):
 * ``Sync`` frames carrying the tick k and the period.
 
 On ``Sync(k)`` it advances both estimators (power channel x = D_i, SoC channel x = E_i) over
-[t_{k-1}, t_k] with :func:`bms_node.estimators.integrate_node`, holding its own last measurement
-and its neighbours' last received estimates (those sent at tick k-1), forms
+[t_{k-1}, t_k] with the numerical kernel :func:`bms_node.kernel.integrate` (as a batch of one;
+:class:`bms_node.group.NodeGroup` batches many nodes through the same code, with bit-identical
+results), holding its own last measurement and its neighbours' last received estimates (those
+sent at tick k-1, summed in ascending neighbour id), forms
 xhat_i(t_k) = z_i(t_k) + x_i(t_k), computes its set-point with :func:`bms_node.allocation.allocate`
 and answers ``Est(k)``, a ``Heartbeat`` every ``heartbeat_ticks`` ticks, and ``Cmd(k)`` last
 (the bus simulator waits for the ``Cmd`` frames). The alive counter of every frame it sends is
@@ -34,12 +36,13 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import can
+import numpy as np
 
 from bms_node.allocation import allocate, mode_of
 from bms_node.codec import Codec, DropReason, get_codec
 from bms_node.config import make_pair
 from bms_node.errors import DecodeError
-from bms_node.estimators import integrate_node
+from bms_node.kernel import integrate, step_times
 
 #: Signal ranges the node saturates to before encoding (the codec refuses out-of-range values).
 ESTIMATE_LIMIT = 5.0
@@ -105,6 +108,102 @@ class Violation:
 
 
 @dataclass
+class SyncStep:
+    """One node's step at one Sync: the tick, its live neighbours (ascending id) and, if it
+    integrates, its step [t0, t0 + dt] in hours."""
+
+    tick: int
+    active: list[tuple[int, _Neighbour]]
+    integrate: bool = False
+    t0: float = 0.0
+    dt: float = 0.0
+
+
+class SyncBatch:
+    """Nodes integrating at one Sync, gathered into one :func:`bms_node.kernel.integrate` call.
+
+    All nodes of a batch must have the same :attr:`BmsNode.kernel_key` (estimators and
+    sub-steps) and on_escape rule. :meth:`add` each node's step, :meth:`run` once: the kernel
+    integrates both channels of every node and each node takes in its part
+    (:meth:`BmsNode.apply_kernel`).
+    """
+
+    def __init__(self) -> None:
+        self.items: list[tuple[BmsNode, SyncStep]] = []
+        self._t0: list[float] = []
+        self._dt: list[float] = []
+        self._z = ([], [])
+        self._x = ([], [])
+        self._nbr = ([], [])
+        self._owner: list[int] = []
+        self._widen: tuple[list[float], ...] = ([], [], [], [])  # extra_p, t_p, extra_e, t_e
+
+    def add(self, node: BmsNode, step: SyncStep) -> None:
+        idx = len(self.items)
+        self.items.append((node, step))
+        self._t0.append(step.t0)
+        self._dt.append(step.dt)
+        self._z[0].append(node.z_power)
+        self._z[1].append(node.z_soc)
+        self._x[0].append(node.x_prev_power)
+        self._x[1].append(node.x_prev_soc)
+        active = step.active
+        self._owner.extend([idx] * len(active))
+        self._nbr[0].extend([nb.power for _, nb in active])
+        self._nbr[1].extend([nb.soc for _, nb in active])
+        ep, tp, ee, te = self._widen
+        for _, nb in active:
+            ep.append(nb.widen_power[0])
+            tp.append(nb.widen_power[1])
+            ee.append(nb.widen_soc[0])
+            te.append(nb.widen_soc[1])
+
+    def run(self) -> None:
+        if not self.items:
+            return
+        node0 = self.items[0][0]
+        est = (node0.est_power, node0.est_soc)
+        widen = node0.reopen and est[0].has_funnel
+        widening = None
+        if widen:
+            ep, tp, ee, te = self._widen
+            widening = (np.array([ep, ee], dtype=float), np.array([tp, te], dtype=float))
+        res = integrate(
+            est,
+            (node0.sub_power, node0.sub_soc),
+            np.array(self._t0),
+            np.array(self._dt),
+            np.array(self._z, dtype=float),
+            np.array(self._x, dtype=float),
+            np.array(self._nbr, dtype=float).reshape(2, -1),
+            np.array(self._owner, dtype=np.intp),
+            widening,
+        )
+        z = res.z.tolist()
+        worst = res.worst.tolist()
+        bad = res.nonfinite.tolist()
+        if widening is not None:
+            extra, t_open = widening[0].tolist(), widening[1].tolist()
+        lo = 0
+        for idx, (node, step) in enumerate(self.items):
+            hi = lo + len(step.active)
+            w = None
+            if widening is not None:
+                w = (
+                    list(zip(extra[0][lo:hi], t_open[0][lo:hi])),
+                    list(zip(extra[1][lo:hi], t_open[1][lo:hi])),
+                )
+            node.apply_kernel(
+                step,
+                (z[0][idx], z[1][idx]),
+                (worst[0][lo:hi], worst[1][lo:hi]),
+                (bad[0][idx], bad[1][idx]),
+                w,
+            )
+            lo = hi
+
+
+@dataclass
 class BmsNode:
     config: NodeConfig
     codec: Codec = field(default_factory=get_codec)
@@ -122,7 +221,17 @@ class BmsNode:
         }
         for j in cfg.neighbours:
             self._ids[self.codec.frame_id("Est", j)] = j
-        self.neighbours: dict[int, _Neighbour] = {j: _Neighbour() for j in cfg.neighbours}
+        # ascending id: the kernel's summation order
+        self.neighbours: dict[int, _Neighbour] = {j: _Neighbour() for j in sorted(cfg.neighbours)}
+        self.reopen = getattr(cfg.estimator, "on_escape", "reopen") == "reopen"
+        # nodes whose kernel_key is equal may be integrated in one kernel call
+        self.kernel_key = (
+            repr(self.est_power),
+            repr(self.est_soc),
+            self.sub_power,
+            self.sub_soc,
+            self.reopen,
+        )
         self.reset()
 
     # ----------------------------------------------------------------------------- state
@@ -153,6 +262,11 @@ class BmsNode:
     def drops(self) -> Counter[str]:
         return self.checker.drops
 
+    @property
+    def frame_ids(self) -> frozenset[int]:
+        """The frame ids this node listens to: Sync, its own Meas, its neighbours' Est."""
+        return frozenset(self._ids)
+
     def wants(self, frame_id: int) -> bool:
         """True for the frames this node listens to (cheap pre-filter before decoding)."""
         return frame_id in self._ids
@@ -160,26 +274,33 @@ class BmsNode:
     # ----------------------------------------------------------------------------- frames
     def on_frame(self, msg: can.Message) -> list[can.Message]:
         """Handle one received frame; returns the frames to send (empty unless it was Sync)."""
+        sync = self.take(msg)
+        return [] if sync is None else self._on_sync(*sync)
+
+    def take(self, msg: can.Message) -> tuple[int, float] | None:
+        """Check and take in one received frame; an accepted Sync is returned as
+        ``(tick, period_ms)`` for the caller to step the node with (:meth:`on_frame` does
+        at once, :class:`bms_node.group.NodeGroup` for all its nodes together)."""
         who = self._ids.get(msg.arbitration_id)
         if who is None or msg.is_error_frame or msg.is_remote_frame:
-            return []
+            return None
         try:
             decoded = self.checker.check(msg)
         except DecodeError:
-            return []  # counted by the checker
+            return None  # counted by the checker
         sig = decoded.signals
         if who == "sync":
-            return self._on_sync(int(sig["Tick"]), float(sig["PeriodMs"]))
+            return int(sig["Tick"]), float(sig["PeriodMs"])
         if who == "meas":
             if sig["SoC"] is None or sig["Load"] is None:
                 self.checker.drops[SNA_VALUE] += 1
-                return []
+                return None
             self.soc, self.load = float(sig["SoC"]), float(sig["Load"])
-            return []
+            return None
         nb = self.neighbours[who]
         if sig["PowerEstimate"] is None or sig["SocEstimate"] is None:
             self.checker.drops[SNA_VALUE] += 1
-            return []
+            return None
         power, soc = float(sig["PowerEstimate"]), float(sig["SocEstimate"])
         if self.last_tick is None or decoded.counter == (self.last_tick + 1) & 0xF:
             # Sent after a Sync this node has not handled yet (a bus that delivers the Sync to
@@ -187,10 +308,10 @@ class BmsNode:
             # heard before the node's first Sync: taken in after that Sync, so the node's
             # answers do not depend on the delivery order.
             self._early[who] = (power, soc)
-            return []
+            return None
         nb.power, nb.soc = power, soc
         nb.tick = self.last_tick
-        return []
+        return None
 
     def step(
         self, tick: int, period_ms: float, heard: Iterable[int] = (), resume: bool = False
@@ -204,15 +325,19 @@ class BmsNode:
                 with one period's step from where it was, instead of integrating the whole gap
                 with its neighbours' values held that long
         """
+        self.prepare_step(tick, heard, resume)
+        return self._on_sync(tick, period_ms)
+
+    def prepare_step(self, tick: int, heard: Iterable[int] = (), resume: bool = False) -> None:
+        """The part of :meth:`step` before the Sync handling (see there)."""
         for j in heard:
             self.neighbours[j].tick = tick - 1
         if resume and self.last_tick is not None:
             self.last_tick = tick - 1
-        return self._on_sync(tick, period_ms)
 
-    def _active_neighbours(self, tick: int) -> list[_Neighbour]:
+    def _active_neighbours(self, tick: int) -> list[tuple[int, _Neighbour]]:
         active = []
-        for nb in self.neighbours.values():
+        for j, nb in self.neighbours.items():
             fresh = nb.tick is not None and (tick - 1) - nb.tick < self.config.silence_ticks
             if fresh and not nb.live:
                 if nb.ever_live:
@@ -222,72 +347,82 @@ class BmsNode:
                 nb.live = False
                 self.neighbour_drops += 1
             if nb.live:
-                active.append(nb)
+                active.append((j, nb))
         return active
 
     def _on_sync(self, tick: int, period_ms: float) -> list[can.Message]:
-        if self.soc is None or self.load is None:
-            return []  # nothing measured yet: stay silent until the plant has spoken
-        period_h = period_ms / 3.6e6
-        active = self._active_neighbours(tick)
-        if self.last_tick is not None and tick > self.last_tick:
-            dt = (tick - self.last_tick) * period_h
-            t_prev = self.last_tick * period_h
-            reopen = getattr(self.config.estimator, "on_escape", "reopen") == "reopen"
-            wp = ([nb.widen_power[0] for nb in active], [nb.widen_power[1] for nb in active])
-            we = ([nb.widen_soc[0] for nb in active], [nb.widen_soc[1] for nb in active])
-            z_p, worst_p = integrate_node(
-                self.est_power,
-                t_prev,
-                dt,
-                self.z_power,
-                self.x_prev_power,
-                [nb.power for nb in active],
-                self.sub_power,
-                wp if reopen else None,
-            )
-            z_e, worst_e = integrate_node(
-                self.est_soc,
-                t_prev,
-                dt,
-                self.z_soc,
-                self.x_prev_soc,
-                [nb.soc for nb in active],
-                self.sub_soc,
-                we if reopen else None,
-            )
-            for idx, nb in enumerate(active):
-                nb.widen_power = (wp[0][idx], wp[1][idx])
-                nb.widen_soc = (we[0][idx], we[1][idx])
-            ids = [j for j, nb in self.neighbours.items() if nb.live]
-            for channel, worst in (("power", worst_p), ("soc", worst_e)):
-                for j, value in zip(ids, worst):
-                    if value > self.max_xi_since_heartbeat:
-                        self.max_xi_since_heartbeat = value
-                    if value >= 1.0:
-                        self.violations.append(Violation(tick, channel, j, value))
-            if math.isfinite(z_p):
-                self.z_power = z_p
-            else:  # pragma: no cover - the bounded coupling keeps z finite
-                self.violations.append(Violation(tick, "power", -1, math.inf))
-            if math.isfinite(z_e):
-                self.z_soc = z_e
-            else:  # pragma: no cover
-                self.violations.append(Violation(tick, "soc", -1, math.inf))
-        self.last_tick = tick
-        self.phat = self.z_power + self.load
-        self.ehat = self.z_soc + self.soc
-        self.x_prev_power, self.x_prev_soc = self.load, self.soc
-        self.power = float(
+        step = self.begin_sync(tick, period_ms)
+        if step is None:
+            return []
+        if step.integrate:
+            batch = SyncBatch()
+            batch.add(self, step)
+            batch.run()
+        self.estimate(step)
+        power = float(
             allocate(
                 self.phat, self.ehat, self.soc, self.config.a1, self.config.a2, self.config.rating
             )
         )
+        return self.end_sync(step, power)
+
+    # The three phases of a Sync, public for NodeGroup (which runs the kernel and the
+    # allocation once for all its nodes between them): begin_sync, [SyncBatch], estimate,
+    # allocation, end_sync. BmsNode._on_sync is the batch of one.
+    def begin_sync(self, tick: int, period_ms: float) -> SyncStep | None:
+        """Neighbour liveness for ``tick`` and the step to integrate; ``None``: the node
+        stays silent (nothing measured yet)."""
+        if self.soc is None or self.load is None:
+            return None  # nothing measured yet: stay silent until the plant has spoken
+        active = self._active_neighbours(tick)
+        step = SyncStep(tick, active)
+        if self.last_tick is not None and tick > self.last_tick:
+            step.integrate = True
+            step.t0, step.dt = step_times(self.last_tick, tick, period_ms)
+        return step
+
+    def apply_kernel(
+        self,
+        step: SyncStep,
+        z: tuple[float, float],
+        worst: tuple[list[float], list[float]],
+        nonfinite: tuple[bool, bool],
+        widening: tuple[list[tuple[float, float]], list[tuple[float, float]]] | None,
+    ) -> None:
+        """Take in the kernel's result for this node: z per channel, worst |xi| per active
+        neighbour and channel, the re-opened funnels (per channel, per active neighbour)."""
+        tick = step.tick
+        if widening is not None:
+            for idx, (_, nb) in enumerate(step.active):
+                nb.widen_power = widening[0][idx]
+                nb.widen_soc = widening[1][idx]
+        for channel, values in zip(("power", "soc"), worst):
+            for (j, _), value in zip(step.active, values):
+                if value > self.max_xi_since_heartbeat:
+                    self.max_xi_since_heartbeat = value
+                if value >= 1.0:
+                    self.violations.append(Violation(tick, channel, j, value))
+        for channel, bad in zip(("power", "soc"), nonfinite):
+            if bad:  # pragma: no cover - the bounded coupling keeps z finite
+                self.violations.append(Violation(tick, channel, -1, math.inf))
+        self.z_power, self.z_soc = z
+
+    def estimate(self, step: SyncStep) -> None:
+        """xhat(t_k) = z(t_k) + x(t_k) from the new measurement; the tick is done."""
+        self.last_tick = step.tick
+        self.phat = self.z_power + self.load
+        self.ehat = self.z_soc + self.soc
+        self.x_prev_power, self.x_prev_soc = self.load, self.soc
+
+    def end_sync(self, step: SyncStep, power: float) -> list[can.Message]:
+        """The set-point ``power`` (from :func:`allocate`) and the answer frames."""
+        tick = step.tick
+        self.power = power
         self.max_xi = max(self.max_xi, self.max_xi_since_heartbeat)
-        out = self._frames(tick, len(active))
-        for who, (power, soc) in self._early.items():
+        out = self._frames(tick, len(step.active))
+        for who, (p, soc) in self._early.items():
             nb = self.neighbours[who]
-            nb.power, nb.soc, nb.tick = power, soc, tick
+            nb.power, nb.soc, nb.tick = p, soc, tick
         self._early.clear()
         return out
 

@@ -12,7 +12,9 @@ and allocation (:mod:`bms_node.allocation`):
     k (time t_k = k * period) every live node
 
     1. integrates its own z over [t_{k-1}, t_k] in ``substeps`` sub-steps, holding its own last
-       measurement x(t_{k-1}) and its neighbours' estimates sent at tick k-1;
+       measurement x(t_{k-1}) and its neighbours' estimates sent at tick k-1, with the
+       nodes' numerical kernel (:func:`bms_node.kernel.integrate`): fed the same values, a
+       :class:`bms_node.node.BmsNode` computes the same bits;
     2. forms xhat(t_k) = z(t_k) + x(t_k) from its new measurement and sends it;
     3. computes its set-point P_i(t_k), which the plant holds over [t_k, t_{k+1}].
 
@@ -33,8 +35,9 @@ from scipy.integrate import solve_ivp
 
 from bms_node.allocation import allocate
 from bms_node.config import make_pair
-from bms_node.estimators import ConsensusEstimator, integrate_held
+from bms_node.estimators import ConsensusEstimator
 from bms_node.graph import directed_edge_arrays
+from bms_node.kernel import integrate, step_times
 from bus_sim.loads import LoadSet
 from bus_sim.plant import PlantParams, step_held
 from bus_sim.trace import Trace, Violation
@@ -58,6 +61,9 @@ def _topology(scenario: Scenario) -> _Topology:
     ids = scenario.node_ids
     edges = [tuple(e) for e in scenario.edges]
     src, dst = directed_edge_arrays(ids, edges)
+    # by owner, then ascending neighbour: the kernel's summation order (as in the node)
+    order = np.lexsort((dst, src))
+    src, dst = src[order], dst[order]
     pos = {i: p for p, i in enumerate(ids)}
     index = {(pos[a], pos[b]): e for e, (a, b) in enumerate(edges)}
     index.update({(pos[b], pos[a]): e for e, (a, b) in enumerate(edges)})
@@ -133,10 +139,10 @@ def _simulate_fixed(
 
     reopen = getattr(scenario.estimator, "on_escape", "reopen") == "reopen"
     n_dir = topo.src.shape[0]
-    widen_p = (np.zeros(n_dir), np.zeros(n_dir))  # re-opened funnels: (extra, t_open)
-    widen_e = (np.zeros(n_dir), np.zeros(n_dir))
-    sub_p = est_p.substeps_for(timing.substeps)
-    sub_e = est_e.substeps_for(timing.substeps)
+    # re-opened funnels per channel (power, SoC) and directed edge: (extra, t_open)
+    widen = (np.zeros((2, n_dir)), np.zeros((2, n_dir)))
+    subs = (est_p.substeps_for(timing.substeps), est_e.substeps_for(timing.substeps))
+    period_ms = timing.period_s * 1000.0
     K = n_ticks + 1
     out = {name: np.zeros((K, n)) for name in ("soc", "power", "load", "phat", "ehat")}
     alive_out = np.zeros((K, n), dtype=bool)
@@ -158,24 +164,27 @@ def _simulate_fixed(
         alive = k < dead_from
         load = loads(t)
         if k > 0:
-            t_prev = t - dt
+            t0, step = step_times(k - 1, k, period_ms)
             edge_on = alive[topo.src] & ((k - 1) - last_sent[topo.dst] < timing.silence_ticks)
             src, dst, und = topo.src[edge_on], topo.dst[edge_on], topo.undirected[edge_on]
-            wp = (widen_p[0][edge_on], widen_p[1][edge_on]) if reopen else None
-            we = (widen_e[0][edge_on], widen_e[1][edge_on]) if reopen else None
-            new_p, worst_p = integrate_held(
-                est_p, t_prev, dt, z_p, x_prev_p, sent_p[dst], src, sub_p, wp
+            sub_widen = (widen[0][:, edge_on], widen[1][:, edge_on]) if reopen else None
+            res = integrate(
+                (est_p, est_e),
+                subs,
+                np.full(n, t0),
+                np.full(n, step),
+                np.stack([z_p, z_e]),
+                np.stack([x_prev_p, x_prev_e]),
+                np.stack([sent_p[dst], sent_e[dst]]),
+                src,
+                sub_widen,
             )
-            new_e, worst_e = integrate_held(
-                est_e, t_prev, dt, z_e, x_prev_e, sent_e[dst], src, sub_e, we
-            )
-            if reopen:
-                for widen, sub in ((widen_p, wp), (widen_e, we)):
-                    widen[0][edge_on], widen[1][edge_on] = sub
-            z_p = np.where(alive, new_p, z_p)
-            z_e = np.where(alive, new_e, z_e)
-            xi_p_out[k] = _edge_max(worst_p, und, m)
-            xi_e_out[k] = _edge_max(worst_e, und, m)
+            if sub_widen is not None:
+                widen[0][:, edge_on], widen[1][:, edge_on] = sub_widen
+            z_p = np.where(alive, res.z[0], z_p)
+            z_e = np.where(alive, res.z[1], z_e)
+            xi_p_out[k] = _edge_max(res.worst[0], und, m)
+            xi_e_out[k] = _edge_max(res.worst[1], und, m)
             violations += _violations(t, "power", xi_p_out[k], topo.edges)
             violations += _violations(t, "soc", xi_e_out[k], topo.edges)
         phat = z_p + load

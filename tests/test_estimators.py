@@ -1,4 +1,5 @@
-"""Estimator math: robustness to initialisation, single-node vs vectorised, funnel fallback."""
+"""Estimator math: robustness to initialisation, funnel fallback (the tick integration of every
+path: tests/test_kernel.py)."""
 
 from __future__ import annotations
 
@@ -14,8 +15,6 @@ from bms_node.estimators import (
     PPCEstimator,
     PrescribedTimeEstimator,
     funnel_escapes,
-    integrate_held,
-    integrate_node,
 )
 from bms_node.graph import directed_edge_arrays, ring
 
@@ -50,32 +49,6 @@ def test_mean_of_z_decays_at_k_r_from_any_initial_z(est):
     np.testing.assert_allclose(sol.y.mean(axis=0), expected, rtol=1e-6)
 
 
-@pytest.mark.parametrize(
-    "est",
-    [
-        PPCEstimator(k=3e-3, k_r=5.0, rho0=0.1, rho_inf=0.005, lam=2.0),
-        LinearEstimator(k=1.0, k_r=5.0),
-        PrescribedTimeEstimator(alpha=1.0, beta=0.01, t_p=1.0, h=1.0, mu_max=20.0),
-    ],
-    ids=lambda e: e.kind,
-)
-def test_single_node_path_matches_vectorised_path(est):
-    rng = np.random.default_rng(3)
-    for t in (0.0, 0.3, 2.0, 7.5):
-        diff = rng.uniform(-0.2, 0.2, 50)
-        one = np.array([est.coupling_one(t, float(d)) for d in diff])
-        np.testing.assert_allclose(one, est.coupling(t, diff), rtol=1e-12, atol=1e-15)
-    z = rng.uniform(-0.01, 0.01, 5)
-    x = _x(0.4)
-    nbr = (z + x)[DST] + rng.uniform(-1e-3, 1e-3, DST.size)
-    z_all, worst_all = integrate_held(est, 0.4, 10 / 3600, z, x, nbr, SRC, 20)
-    for i in range(5):
-        mine = SRC == i
-        z_i, worst_i = integrate_node(est, 0.4, 10 / 3600, z[i], x[i], list(nbr[mine]), 20)
-        assert z_i == pytest.approx(z_all[i], rel=1e-12, abs=1e-15)
-        np.testing.assert_allclose(worst_i, worst_all[mine], rtol=1e-12)
-
-
 def test_funnel_escape_is_bounded_and_reported():
     est = PPCEstimator(k=3e-3, k_r=5.0, rho0=0.1, rho_inf=0.005, lam=2.0)
     t = 3.0
@@ -86,7 +59,7 @@ def test_funnel_escape_is_bounded_and_reported():
     cap = est.k / rho * math.atanh(XI_SATURATION) / (1 - XI_SATURATION**2)
     assert np.abs(flow).max() == pytest.approx(cap)
     assert list(funnel_escapes(est, t, diff)) == [1, 2, 3]
-    assert est.coupling_one(t, float("1e300")) == pytest.approx(cap)
+    assert est.coupling(t, np.array([1e300]))[0] == pytest.approx(cap)
 
 
 def test_funnel_is_the_papers_exponential():
