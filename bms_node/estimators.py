@@ -70,16 +70,22 @@ class ConsensusEstimator(ABC):
 
     @staticmethod
     @abstractmethod
-    def flow(diff: np.ndarray, factor: np.ndarray | float, **params) -> np.ndarray:
-        """Edge term ``c`` elementwise, in estimate units per hour.
+    def prepare(factor: np.ndarray, **params) -> tuple[np.ndarray, ...]:
+        """The coupling's coefficients that do not depend on the state, elementwise.
 
-        diff    ``xhat_i - xhat_j`` per directed edge
-        factor  :meth:`time_factor` per edge (or one float); for PPC a re-opened funnel's
-                widened rho (see :mod:`bms_node.kernel`)
-        params  :meth:`edge_params`, floats or per-edge arrays (the kernel stacks channels)
+        factor  :meth:`time_factor` per edge (any shape; the kernel passes all sub-steps of
+                a tick at once); for PPC a re-opened funnel's widened rho
+        params  :meth:`edge_params`, floats or arrays of factor's shape
+        """
 
-        Only IEEE-exact operations and numpy ufuncs, so a value does not depend on the shape
-        or position of the array it is computed in.
+    @staticmethod
+    @abstractmethod
+    def flow(diff: np.ndarray, *coefficients: np.ndarray) -> np.ndarray:
+        """Edge term ``c`` elementwise, in estimate units per hour, from ``diff`` =
+        ``xhat_i - xhat_j`` and :meth:`prepare`'s coefficients (same shape as diff).
+
+        :meth:`prepare` and :meth:`flow` use only IEEE-exact operations and numpy ufuncs, so
+        a value does not depend on the shape or position of the array it is computed in.
         """
 
     def coupling(self, t: float, diff: np.ndarray, rho: np.ndarray | None = None) -> np.ndarray:
@@ -88,8 +94,10 @@ class ConsensusEstimator(ABC):
         ``rho``: per-edge funnel widths to use instead of ``funnel(t)`` (a re-opened funnel);
         ignored by estimators without a funnel.
         """
+        diff = np.asarray(diff, dtype=float)
         factor = rho if rho is not None and self.has_funnel else self.time_factor(t)
-        return self.flow(np.asarray(diff, dtype=float), factor, **self.edge_params())
+        factor = np.broadcast_to(np.asarray(factor, dtype=float), diff.shape)
+        return self.flow(diff, *self.prepare(factor, **self.edge_params()))
 
     def funnel(self, t: float) -> float:
         """Funnel width rho(t); ``inf`` for estimators without a funnel."""
@@ -156,10 +164,21 @@ class PPCEstimator(ConsensusEstimator):
         return {"k": self.k}
 
     @staticmethod
-    def flow(diff: np.ndarray, factor: np.ndarray | float, *, k) -> np.ndarray:
-        # factor = rho (per edge): xi saturated at +-XI_SATURATION, c = k/rho J_T(xi) T(xi)
-        xi = np.minimum(np.maximum(diff / factor, -XI_SATURATION), XI_SATURATION)
-        return (k / factor) * np.arctanh(xi) / (1.0 - xi * xi)
+    def prepare(factor: np.ndarray, *, k) -> tuple[np.ndarray, ...]:
+        return factor, k / factor  # rho, k / rho
+
+    @staticmethod
+    def flow(diff: np.ndarray, rho: np.ndarray, gain: np.ndarray) -> np.ndarray:
+        # xi saturated at +-XI_SATURATION; c = (k / rho) J_T(xi) T(xi)
+        xi = diff / rho
+        np.maximum(xi, -XI_SATURATION, out=xi)
+        np.minimum(xi, XI_SATURATION, out=xi)
+        out = np.arctanh(xi)
+        out *= gain
+        xi *= xi
+        np.subtract(1.0, xi, out=xi)
+        out /= xi
+        return out
 
 
 @dataclass
@@ -175,7 +194,11 @@ class LinearEstimator(ConsensusEstimator):
         return {"k": self.k}
 
     @staticmethod
-    def flow(diff: np.ndarray, factor: np.ndarray | float, *, k) -> np.ndarray:
+    def prepare(factor: np.ndarray, *, k) -> tuple[np.ndarray, ...]:
+        return (np.broadcast_to(np.asarray(k, dtype=float), factor.shape),)
+
+    @staticmethod
+    def flow(diff: np.ndarray, k: np.ndarray) -> np.ndarray:
         return k * diff
 
 
@@ -215,9 +238,17 @@ class PrescribedTimeEstimator(ConsensusEstimator):
         return {"alpha": self.alpha, "beta": self.beta}
 
     @staticmethod
-    def flow(diff: np.ndarray, factor: np.ndarray | float, *, alpha, beta) -> np.ndarray:
-        # factor = mu(t)
-        return factor * (alpha * diff + beta * np.sign(diff))
+    def prepare(factor: np.ndarray, *, alpha, beta) -> tuple[np.ndarray, ...]:
+        shape = factor.shape
+        return (
+            factor,  # mu(t)
+            np.broadcast_to(np.asarray(alpha, dtype=float), shape),
+            np.broadcast_to(np.asarray(beta, dtype=float), shape),
+        )
+
+    @staticmethod
+    def flow(diff: np.ndarray, mu: np.ndarray, alpha: np.ndarray, beta: np.ndarray) -> np.ndarray:
+        return mu * (alpha * diff + beta * np.sign(diff))
 
 
 def funnel_escapes(estimator: ConsensusEstimator, t: float, diff: np.ndarray) -> np.ndarray:

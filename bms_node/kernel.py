@@ -132,45 +132,77 @@ def _time_groups(t0: np.ndarray, dt: np.ndarray) -> tuple[list[tuple[float, floa
     return list(index), np.asarray(of_node, dtype=np.intp)
 
 
+_CACHE_SIZE = 4096
+_plans: dict[tuple, tuple] = {}
+_tables: dict[tuple, tuple] = {}
+
+
+def _plan(estimators, keys: tuple[str, ...], n: int, owner: np.ndarray) -> tuple:
+    """The arrays that depend only on the estimators and the edge structure (cached)."""
+    key = (keys, n, owner.tobytes())
+    plan = _plans.get(key)
+    if plan is None:
+        c, m = len(estimators), owner.shape[0]
+        lane_owner = (owner[None, :] + n * np.arange(c)[:, None]).ravel()
+        neg_k_r = np.repeat(np.array([-e.k_r for e in estimators], dtype=float), n)
+        names = estimators[0].edge_params()
+        params = {
+            name: np.repeat(np.array([e.edge_params()[name] for e in estimators]), m)
+            for name in names
+        }
+        lam = None
+        if estimators[0].has_funnel:
+            lam = np.repeat(np.array([e.lam for e in estimators], dtype=float), m)
+        if len(_plans) >= _CACHE_SIZE:
+            _plans.clear()
+        plan = _plans[key] = (lane_owner, neg_k_r, params, lam)
+    return plan
+
+
+def _table(estimators, keys, substeps: int, groups: list[tuple[float, float]]) -> tuple:
+    """Sub-step times (substeps, groups) and time factors (substeps, c * groups) (cached)."""
+    key = (keys, substeps, tuple(groups))
+    found = _tables.get(key)
+    if found is None:
+        times = []
+        t_now = [g[0] for g in groups]
+        steps = [g[1] / substeps for g in groups]
+        for _ in range(substeps):  # accumulated in plain floats, as t += h
+            times.append(t_now)
+            t_now = [t + h for t, h in zip(t_now, steps)]
+        factors = [[e.time_factor(t) for e in estimators for t in row] for row in times]
+        if len(_tables) >= _CACHE_SIZE:
+            _tables.clear()
+        found = _tables[key] = (np.array(times, dtype=float), np.array(factors, dtype=float))
+    return found
+
+
 def _integrate(estimators, substeps, t0, dt, z, x_held, neighbour, owner, widening):
     c, n = z.shape
     m = owner.shape[0]
     est0 = estimators[0]
+    keys = tuple(repr(e) for e in estimators)
     groups, node_group = _time_groups(t0, dt)
     n_groups = len(groups)
-    # sub-step times per group, accumulated in plain floats: times[s][g]
-    times = []
-    t_now = [g[0] for g in groups]
-    steps = [g[1] / substeps for g in groups]
-    for _ in range(substeps):
-        times.append(list(t_now))
-        t_now = [t + h for t, h in zip(t_now, steps)]
+    times, table = _table(estimators, keys, substeps, groups)
+    lane_owner, neg_k_r, params, lam = _plan(estimators, keys, n, owner)
     # lanes: channel-major (c * n); edges likewise (c * m)
-    lane_owner = (owner[None, :] + n * np.arange(c)[:, None]).ravel()
     lane_h = np.tile(dt / substeps, c)
-    k_r = np.repeat(np.array([e.k_r for e in estimators], dtype=float), n)
-    params = {
-        name: np.repeat(np.array([e.edge_params()[name] for e in estimators], dtype=float), m)
-        for name in est0.edge_params()
-    }
-    # the time factor per sub-step and edge: table (substeps, c * groups) -> (substeps, c * m)
+    # the time factor per sub-step and edge: (substeps, c * groups) -> (substeps, c * m)
     edge_group = node_group[owner]
-    edge_col = (edge_group[None, :] + n_groups * np.arange(c)[:, None]).ravel()
-    table = np.array(
-        [[e.time_factor(t) for e in estimators for t in row] for row in times], dtype=float
-    ).reshape(substeps, c * n_groups)
-    factor = table[:, edge_col]
+    if n_groups == 1:
+        factor = np.repeat(table, m, axis=1)
+    else:
+        factor = table[:, (edge_group[None, :] + n_groups * np.arange(c)[:, None]).ravel()]
     funnel = est0.has_funnel
     nbr = neighbour.ravel()
     zz = z.ravel().copy()
     xx = x_held.ravel()
     rho = factor  # the coupling's rho: the funnel, widened where re-opened
-    if funnel and widening is not None:
+    if funnel and widening is not None and m:
         extra = np.ascontiguousarray(widening[0], dtype=float).ravel()
         t_open = np.ascontiguousarray(widening[1], dtype=float).ravel()
-        lam = np.repeat(np.array([e.lam for e in estimators], dtype=float), m)
-        t_edge = np.array(times, dtype=float).reshape(substeps, n_groups)[:, edge_group]
-        t_edge = np.tile(t_edge, (1, c))
+        t_edge = np.tile(times[:, edge_group], (1, c))
         # re-open the edges that are at or beyond their (widened) funnel at t0
         gap = np.abs((zz + xx)[lane_owner] - nbr)
         escaped = gap >= factor[0] + extra * np.exp(-lam * (t_edge[0] - t_open))
@@ -180,13 +212,14 @@ def _integrate(estimators, substeps, t0, dt, z, x_held, neighbour, owner, wideni
         rho = factor + extra * np.exp(-lam * (t_edge - t_open))
         widening[0][...] = extra.reshape(c, m)
         widening[1][...] = t_open.reshape(c, m)
+    coefficients = list(zip(*est0.prepare(rho, **params)))  # per sub-step
     flow = est0.flow
     size = c * n
     diffs = np.empty((substeps, c * m))  # the edge differences at the sub-step points
     for s in range(substeps):
         diff = np.subtract((zz + xx)[lane_owner], nbr, out=diffs[s])
-        total = np.bincount(lane_owner, weights=flow(diff, rho[s], **params), minlength=size)
-        zz = zz + lane_h * (-k_r * zz - total)
+        total = np.bincount(lane_owner, weights=flow(diff, *coefficients[s]), minlength=size)
+        zz = zz + lane_h * (neg_k_r * zz - total)
     worst = (np.abs(diffs) / factor).max(axis=0) if funnel and m else np.zeros(c * m)
     new = zz.reshape(c, n)
     finite = np.isfinite(new)

@@ -31,7 +31,7 @@ from bus_sim.loads import LoadSet
 from bus_sim.plant import PlantParams, step_held
 from bus_sim.reference import simulate
 from hil_scenarios import shipped
-from hil_scenarios.loader import load_scenario
+from hil_scenarios.loader import load_scenario, loads_scenario
 
 ESTIMATORS = [
     PPCEstimator(k=3e-3, k_r=5.0, rho0=0.1, rho_inf=0.005, lam=2.0),
@@ -229,18 +229,35 @@ def test_case1_on_the_kernel_matches_the_plain_float_scheme():
 
 
 # --------------------------------------------------------------------- the three paths agree
-def _step_load_case1():
-    from test_reference_cases import _step_load_scenario
+def _shortened(name: str, hours: float, **changes: str):
+    """A shipped case cut to ``hours``, with text replacements (old -> new)."""
+    text = shipped(name).read_text().replace("duration_h = 10.0", f"duration_h = {hours}")
+    for old, new in changes.items():
+        assert old in text
+        text = text.replace(old, new, 1)
+    return loads_scenario(text, source=f"{name}.toml", name=f"{name}_{hours}h")
 
-    return _step_load_scenario("reopen", duration_h=5.0)
 
-
+# each case cut to the hours that hold what it tests (the tick cost is the nodes')
 SCENARIOS = {
-    "case1": lambda: (load_scenario(shipped("case1")), None),
-    "case3-node-loss": lambda: (load_scenario(shipped("case3")), None),
-    "case2-linear": lambda: (load_scenario(shipped("case2")), "linear"),
-    "case2-prescribed": lambda: (load_scenario(shipped("case2")), "prescribed_time"),
-    "escape-reopen": lambda: (_step_load_case1(), None),
+    "case1": lambda: (_shortened("case1", 2.0), None),
+    # node 3 lost at 1 h: its neighbours drop it after 3 silent ticks
+    "case3-node-loss": lambda: (_shortened("case3", 1.5, **{"t_h = 5.0": "t_h = 1.0"}), None),
+    "case2-linear": lambda: (_shortened("case2", 1.0), "linear"),
+    "case2-prescribed": lambda: (_shortened("case2", 1.5), "prescribed_time"),
+    # node 1's load steps 1.8 x at 1 h: funnel escapes, re-opened funnels
+    "escape-reopen": lambda: (
+        _shortened(
+            "case1",
+            2.0,
+            **{
+                'load = { kind = "sine", offset = 0.06, amplitude = 0.01, omega = 1.0, '
+                "phase = 0.0 }": 'load = { kind = "steps", times = [0.0, 1.0], '
+                "values = [0.06, 0.168] }"
+            },
+        ),
+        None,
+    ),
 }
 
 
