@@ -5,7 +5,9 @@ and fault state stay per node, in :attr:`NodeGroup.nodes`) and takes frames for 
 
 * routing by frame id: ``Sync`` goes to every node, ``Meas`` of node i to node i, ``Est`` of
   node j to j's neighbours; every other frame is ignored; each receiving node E2E-checks the
-  frame itself, as a lone node does;
+  frame itself, as a lone node does (its own alive-counter and Sync-sequence state, its own
+  drop counts); only the stateless part, decoding the bytes and verifying length and CRC, is
+  done once per frame for all receivers (:class:`SharedDecode`);
 * on an accepted ``Sync(k)`` every receiving node steps, and the estimator integration of all
   of them is one call of the numerical kernel (:func:`bms_node.kernel.integrate`), the set-point
   allocation one vectorised call; the answers come back in node order.
@@ -35,8 +37,48 @@ import can
 import numpy as np
 
 from bms_node.allocation import allocate
-from bms_node.codec import Codec, get_codec
+from bms_node.codec import Codec, Decoded, FrameChecker, get_codec
+from bms_node.errors import DecodeError
 from bms_node.node import BmsNode, NodeConfig, SyncBatch, SyncStep
+
+
+class SharedDecode:
+    """A codec whose :meth:`decode` remembers its last results: a frame handed to several
+    nodes is decoded and CRC-checked once. Decoding is a function of the frame's id, flags and
+    bytes alone, which form the key; everything else is the wrapped codec's."""
+
+    def __init__(self, codec: Codec, size: int = 256) -> None:
+        self._codec = codec
+        self._size = size
+        self._memo: dict[tuple, Decoded | tuple[int | None, str, str]] = {}
+
+    def __getattr__(self, name: str):
+        return getattr(self._codec, name)
+
+    def checker(self, max_delta: int = 3) -> FrameChecker:
+        return FrameChecker(self, max_delta)  # decodes through this object
+
+    def decode(self, msg: can.Message) -> Decoded:
+        key = (
+            msg.arbitration_id,
+            bytes(msg.data),
+            msg.is_extended_id,
+            msg.is_remote_frame,
+            msg.is_error_frame,
+            msg.is_fd,
+        )
+        found = self._memo.get(key)
+        if found is None:
+            try:
+                found = self._codec.decode(msg)
+            except DecodeError as exc:
+                found = (exc.frame_id, exc.kind, exc.reason)
+            if len(self._memo) >= self._size:
+                self._memo.clear()
+            self._memo[key] = found
+        if type(found) is tuple:  # a DecodeError (Decoded is a NamedTuple)
+            raise DecodeError(*found)  # a fresh exception per receiver
+        return found
 
 
 class NodeGroup:
@@ -44,11 +86,12 @@ class NodeGroup:
 
     def __init__(self, configs: Iterable[NodeConfig], codec: Codec | None = None) -> None:
         self.codec = codec or get_codec()
+        shared = SharedDecode(self.codec)
         self.nodes: dict[int, BmsNode] = {}
         for cfg in configs:
             if cfg.node_id in self.nodes:
                 raise ValueError(f"node {cfg.node_id} is in the group twice")
-            self.nodes[cfg.node_id] = BmsNode(cfg, self.codec)
+            self.nodes[cfg.node_id] = BmsNode(cfg, shared)
         routes: dict[int, list[BmsNode]] = {}
         for node in self.nodes.values():
             for fid in sorted(node.frame_ids):
