@@ -8,19 +8,20 @@ frame handed only to the nodes that listen to it, no bus, no log):
 * ``BmsNode x n``  one :class:`bms_node.node.BmsNode` per node (the kernel as a batch of one),
 * ``NodeGroup``    one :class:`bms_node.group.NodeGroup` (the kernel once per tick for all),
 
-the wall time of the nodes' whole work per tick (E2E checks, integration, allocation,
+the median wall time of the nodes' whole work per tick (E2E checks, integration, allocation,
 encoding), and the reference runner's fixed-step mode (:func:`bus_sim.reference.simulate`,
-the same kernel over the whole network, no frames) per tick. Ratios are from the same run.
+the same kernel over the whole network, no frames) per tick, best of three runs (the whole
+simulation, plant and allocation included). Ratios are from the same run.
 Figures, not assertions.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 
-from bms_node.graph import random_connected
 from bus_sim.ideal import run_ideal
 from bus_sim.reference import simulate
 from hil_scenarios import shipped
@@ -67,14 +68,16 @@ def bench(n: int, ticks: int) -> dict[str, float]:
     degree = 2 * len(scenario.edges) / n
     single = run_ideal(scenario, "single", ticks=ticks)
     group = run_ideal(scenario, "group", ticks=ticks)
-    started = time.perf_counter()
-    trace = simulate(scenario, "fixed")
-    ref_ms = 1e3 * (time.perf_counter() - started) / trace.t.size
+    ref_ms = math.inf
+    for _ in range(3):  # the best of three: the machine may be busy with other work
+        started = time.perf_counter()
+        trace = simulate(scenario, "fixed")
+        ref_ms = min(ref_ms, 1e3 * (time.perf_counter() - started) / trace.t.size)
     return {
         "n": n,
         "degree": degree,
-        "single": single.node_ms_per_tick,
-        "group": group.node_ms_per_tick,
+        "single": single.node_ms_median,
+        "group": group.node_ms_median,
         "reference": ref_ms,
     }
 
@@ -85,7 +88,10 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--ticks", type=int, default=60, help="ticks per run (default 60)")
     args = parser.parse_args(argv)
     rows = [bench(n, args.ticks) for n in args.counts]
-    print(f"node math per tick, lockstep with ideal delivery, {args.ticks} ticks, 20 sub-steps")
+    print(
+        f"node math per tick (median), lockstep with ideal delivery, {args.ticks} ticks, "
+        "20 sub-steps"
+    )
     print(
         f"{'nodes':>5} {'degree':>6} | {'BmsNode x n':>11} {'NodeGroup':>10} {'reference':>10}"
         f" | {'single/group':>12} {'group/ref':>9}"

@@ -37,9 +37,10 @@ import can
 import numpy as np
 
 from bms_node.allocation import allocate
+from bms_node.batch import SyncBatch, SyncStep
 from bms_node.codec import Codec, Decoded, FrameChecker, get_codec
 from bms_node.errors import DecodeError
-from bms_node.node import BmsNode, NodeConfig, SyncBatch, SyncStep
+from bms_node.node import BmsNode, NodeConfig
 
 
 class SharedDecode:

@@ -155,7 +155,7 @@ def _plan(estimators, keys: tuple[str, ...], n: int, owner: np.ndarray) -> tuple
             lam = np.repeat(np.array([e.lam for e in estimators], dtype=float), m)
         if len(_plans) >= _CACHE_SIZE:
             _plans.clear()
-        plan = _plans[key] = (lane_owner, neg_k_r, params, lam)
+        plan = _plans[key] = _frozen((lane_owner, neg_k_r, params, lam))
     return plan
 
 
@@ -173,8 +173,17 @@ def _table(estimators, keys, substeps: int, groups: list[tuple[float, float]]) -
         factors = [[e.time_factor(t) for e in estimators for t in row] for row in times]
         if len(_tables) >= _CACHE_SIZE:
             _tables.clear()
-        found = _tables[key] = (np.array(times, dtype=float), np.array(factors, dtype=float))
+        found = _tables[key] = _frozen((np.array(times), np.array(factors)))
     return found
+
+
+def _frozen(arrays: tuple) -> tuple:
+    """Mark cached arrays read-only (they are shared between calls and threads)."""
+    for a in arrays:
+        for arr in a.values() if isinstance(a, dict) else (a,):
+            if isinstance(arr, np.ndarray):
+                arr.flags.writeable = False
+    return arrays
 
 
 def _integrate(estimators, substeps, t0, dt, z, x_held, neighbour, owner, widening):
@@ -187,7 +196,8 @@ def _integrate(estimators, substeps, t0, dt, z, x_held, neighbour, owner, wideni
     times, table = _table(estimators, keys, substeps, groups)
     lane_owner, neg_k_r, params, lam = _plan(estimators, keys, n, owner)
     # lanes: channel-major (c * n); edges likewise (c * m)
-    lane_h = np.tile(dt / substeps, c)
+    lane_h = np.empty(c * n)
+    lane_h.reshape(c, n)[...] = dt / substeps
     # the time factor per sub-step and edge: (substeps, c * groups) -> (substeps, c * m)
     edge_group = node_group[owner]
     if n_groups == 1:
@@ -202,7 +212,9 @@ def _integrate(estimators, substeps, t0, dt, z, x_held, neighbour, owner, wideni
     if funnel and widening is not None and m:
         extra = np.ascontiguousarray(widening[0], dtype=float).ravel()
         t_open = np.ascontiguousarray(widening[1], dtype=float).ravel()
-        t_edge = np.tile(times[:, edge_group], (1, c))
+        t_edge = np.empty((substeps, c, m))
+        t_edge[...] = times[:, edge_group][:, None, :]
+        t_edge = t_edge.reshape(substeps, c * m)
         # re-open the edges that are at or beyond their (widened) funnel at t0
         gap = np.abs((zz + xx)[lane_owner] - nbr)
         escaped = gap >= factor[0] + extra * np.exp(-lam * (t_edge[0] - t_open))
@@ -223,7 +235,7 @@ def _integrate(estimators, substeps, t0, dt, z, x_held, neighbour, owner, wideni
     worst = (np.abs(diffs) / factor).max(axis=0) if funnel and m else np.zeros(c * m)
     new = zz.reshape(c, n)
     finite = np.isfinite(new)
-    if not finite.all():  # pragma: no cover - the bounded coupling keeps z finite
+    if not finite.all():  # the bounded coupling should make this impossible
         new = np.where(finite, new, z)
     return KernelResult(new, worst.reshape(c, m), ~finite)
 

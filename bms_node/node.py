@@ -36,13 +36,13 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import can
-import numpy as np
 
 from bms_node.allocation import allocate, mode_of
+from bms_node.batch import SyncBatch, SyncStep
 from bms_node.codec import Codec, DropReason, get_codec
 from bms_node.config import make_pair
 from bms_node.errors import DecodeError
-from bms_node.kernel import integrate, step_times
+from bms_node.kernel import step_times
 
 #: Signal ranges the node saturates to before encoding (the codec refuses out-of-range values).
 ESTIMATE_LIMIT = 5.0
@@ -105,102 +105,6 @@ class Violation:
     channel: str
     neighbour: int
     value: float
-
-
-@dataclass
-class SyncStep:
-    """One node's step at one Sync: the tick, its live neighbours (ascending id) and, if it
-    integrates, its step [t0, t0 + dt] in hours."""
-
-    tick: int
-    active: list[tuple[int, _Neighbour]]
-    integrate: bool = False
-    t0: float = 0.0
-    dt: float = 0.0
-
-
-class SyncBatch:
-    """Nodes integrating at one Sync, gathered into one :func:`bms_node.kernel.integrate` call.
-
-    All nodes of a batch must have the same :attr:`BmsNode.kernel_key` (estimators and
-    sub-steps) and on_escape rule. :meth:`add` each node's step, :meth:`run` once: the kernel
-    integrates both channels of every node and each node takes in its part
-    (:meth:`BmsNode.apply_kernel`).
-    """
-
-    def __init__(self) -> None:
-        self.items: list[tuple[BmsNode, SyncStep]] = []
-        self._t0: list[float] = []
-        self._dt: list[float] = []
-        self._z = ([], [])
-        self._x = ([], [])
-        self._nbr = ([], [])
-        self._owner: list[int] = []
-        self._widen: tuple[list[float], ...] = ([], [], [], [])  # extra_p, t_p, extra_e, t_e
-
-    def add(self, node: BmsNode, step: SyncStep) -> None:
-        idx = len(self.items)
-        self.items.append((node, step))
-        self._t0.append(step.t0)
-        self._dt.append(step.dt)
-        self._z[0].append(node.z_power)
-        self._z[1].append(node.z_soc)
-        self._x[0].append(node.x_prev_power)
-        self._x[1].append(node.x_prev_soc)
-        active = step.active
-        self._owner.extend([idx] * len(active))
-        self._nbr[0].extend([nb.power for _, nb in active])
-        self._nbr[1].extend([nb.soc for _, nb in active])
-        ep, tp, ee, te = self._widen
-        for _, nb in active:
-            ep.append(nb.widen_power[0])
-            tp.append(nb.widen_power[1])
-            ee.append(nb.widen_soc[0])
-            te.append(nb.widen_soc[1])
-
-    def run(self) -> None:
-        if not self.items:
-            return
-        node0 = self.items[0][0]
-        est = (node0.est_power, node0.est_soc)
-        widen = node0.reopen and est[0].has_funnel
-        widening = None
-        if widen:
-            ep, tp, ee, te = self._widen
-            widening = (np.array([ep, ee], dtype=float), np.array([tp, te], dtype=float))
-        res = integrate(
-            est,
-            (node0.sub_power, node0.sub_soc),
-            np.array(self._t0),
-            np.array(self._dt),
-            np.array(self._z, dtype=float),
-            np.array(self._x, dtype=float),
-            np.array(self._nbr, dtype=float).reshape(2, -1),
-            np.array(self._owner, dtype=np.intp),
-            widening,
-        )
-        z = res.z.tolist()
-        worst = res.worst.tolist()
-        bad = res.nonfinite.tolist()
-        if widening is not None:
-            extra, t_open = widening[0].tolist(), widening[1].tolist()
-        lo = 0
-        for idx, (node, step) in enumerate(self.items):
-            hi = lo + len(step.active)
-            w = None
-            if widening is not None:
-                w = (
-                    list(zip(extra[0][lo:hi], t_open[0][lo:hi])),
-                    list(zip(extra[1][lo:hi], t_open[1][lo:hi])),
-                )
-            node.apply_kernel(
-                step,
-                (z[0][idx], z[1][idx]),
-                (worst[0][lo:hi], worst[1][lo:hi]),
-                (bad[0][idx], bad[1][idx]),
-                w,
-            )
-            lo = hi
 
 
 @dataclass

@@ -65,12 +65,18 @@ class IdealRun:
 
     ticks: int
     node_s: float  # wall time spent handing frames to the nodes (their whole work)
+    tick_s: list[float] = field(default_factory=list)  # the same per tick
     frames: list[tuple[int, bytes]] = field(default_factory=list)  # every node answer, in order
     nodes: dict = field(default_factory=dict)  # node id -> BmsNode (final state)
 
     @property
     def node_ms_per_tick(self) -> float:
         return 1e3 * self.node_s / max(self.ticks, 1)
+
+    @property
+    def node_ms_median(self) -> float:
+        """Median per-tick cost (robust against other load on the machine)."""
+        return 1e3 * float(np.median(self.tick_s)) if self.tick_s else 0.0
 
 
 def run_ideal(
@@ -123,7 +129,9 @@ def run_ideal(
         )
         for msg in replies:
             nodes.deliver(msg, live)
-        run.node_s += time.perf_counter() - started
+        spent = time.perf_counter() - started
+        run.node_s += spent
+        run.tick_s.append(spent)
         if record:
             run.frames.extend((m.arbitration_id, bytes(m.data)) for m in replies)
         if on_tick is not None:

@@ -301,3 +301,16 @@ def test_reference_nodes_and_group_agree_bit_for_bit(name):
         assert escapes and len(ref.violations) > 0
     if name == "case3-node-loss":
         assert sum(n.neighbour_drops for n in singles.values()) == 2  # node 3's two neighbours
+
+
+def test_kernel_never_returns_a_non_finite_z():
+    """An overflowing coupling (a linear gain of 1e300) gives inf/NaN inside the kernel: the
+    previous z is kept and the lane flagged; the other lanes are untouched."""
+    est = LinearEstimator(k=1e300, k_r=5.0)
+    owner = np.array([0], dtype=np.intp)
+    z = np.array([[0.01, 0.02]])
+    with np.errstate(over="ignore", invalid="ignore"):
+        res = integrate((est,), (20,), [0.0, 0.0], [1.0, 1.0], z, [[0.0, 0.0]], [[1e300]], owner)
+    assert res.nonfinite.tolist() == [[True, False]]
+    assert res.z[0, 0] == 0.01 and np.isfinite(res.z).all()
+    assert res.z[0, 1] == pytest.approx(0.02 * (1 - 5.0 / 20) ** 20)
