@@ -8,10 +8,12 @@ frame handed only to the nodes that listen to it, no bus, no log):
 * ``BmsNode x n``  one :class:`bms_node.node.BmsNode` per node (the kernel as a batch of one),
 * ``NodeGroup``    one :class:`bms_node.group.NodeGroup` (the kernel once per tick for all),
 
-the median wall time of the nodes' whole work per tick (E2E checks, integration, allocation,
+the median CPU time (of the running thread: less sensitive than wall time to other work on a
+shared machine) of the nodes' whole work per tick (E2E checks, integration, allocation,
 encoding), and the reference runner's fixed-step mode (:func:`bus_sim.reference.simulate`,
 the same kernel over the whole network, no frames) per tick, best of three runs (the whole
-simulation, plant and allocation included). Ratios are from the same run.
+simulation, plant and allocation included). Ratios are from the same run; the NodeGroup's
+median wall time per tick is printed too.
 Figures, not assertions.
 """
 
@@ -70,14 +72,15 @@ def bench(n: int, ticks: int) -> dict[str, float]:
     group = run_ideal(scenario, "group", ticks=ticks)
     ref_ms = math.inf
     for _ in range(3):  # the best of three: the machine may be busy with other work
-        started = time.perf_counter()
+        started = time.thread_time()
         trace = simulate(scenario, "fixed")
-        ref_ms = min(ref_ms, 1e3 * (time.perf_counter() - started) / trace.t.size)
+        ref_ms = min(ref_ms, 1e3 * (time.thread_time() - started) / trace.t.size)
     return {
         "n": n,
         "degree": degree,
-        "single": single.node_ms_median,
-        "group": group.node_ms_median,
+        "single": single.node_cpu_ms_median,
+        "group": group.node_cpu_ms_median,
+        "group_wall": group.node_ms_median,
         "reference": ref_ms,
     }
 
@@ -89,18 +92,18 @@ def main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     rows = [bench(n, args.ticks) for n in args.counts]
     print(
-        f"node math per tick (median), lockstep with ideal delivery, {args.ticks} ticks, "
+        f"node math per tick (median CPU ms), lockstep with ideal delivery, {args.ticks} ticks, "
         "20 sub-steps"
     )
     print(
         f"{'nodes':>5} {'degree':>6} | {'BmsNode x n':>11} {'NodeGroup':>10} {'reference':>10}"
-        f" | {'single/group':>12} {'group/ref':>9}"
+        f" | {'single/group':>12} {'group/ref':>9} | {'group wall':>10}"
     )
     for r in rows:
         print(
             f"{r['n']:5d} {r['degree']:6.1f} | {r['single']:8.2f} ms {r['group']:7.2f} ms"
             f" {r['reference']:7.2f} ms | {r['single'] / r['group']:11.1f}x"
-            f" {r['group'] / r['reference']:8.1f}x"
+            f" {r['group'] / r['reference']:8.1f}x | {r['group_wall']:7.2f} ms"
         )
     if len(rows) > 1:
         lo, hi = rows[0], rows[-1]

@@ -66,6 +66,7 @@ class IdealRun:
     ticks: int
     node_s: float  # wall time spent handing frames to the nodes (their whole work)
     tick_s: list[float] = field(default_factory=list)  # the same per tick
+    tick_cpu_s: list[float] = field(default_factory=list)  # CPU time of this thread per tick
     frames: list[tuple[int, bytes]] = field(default_factory=list)  # every node answer, in order
     nodes: dict = field(default_factory=dict)  # node id -> BmsNode (final state)
 
@@ -75,8 +76,14 @@ class IdealRun:
 
     @property
     def node_ms_median(self) -> float:
-        """Median per-tick cost (robust against other load on the machine)."""
+        """Median per-tick wall time."""
         return 1e3 * float(np.median(self.tick_s)) if self.tick_s else 0.0
+
+    @property
+    def node_cpu_ms_median(self) -> float:
+        """Median per-tick CPU time of the thread (less sensitive to other load on the
+        machine than wall time)."""
+        return 1e3 * float(np.median(self.tick_cpu_s)) if self.tick_cpu_s else 0.0
 
 
 def run_ideal(
@@ -119,7 +126,7 @@ def run_ideal(
         live = {nid for nid in ids if alive[pos[nid]]}
         load = loads(t_h)
         own = plant_frames(codec, ids, soc, load, alive, k, period_ms, lambda nid: False)
-        started = time.perf_counter()
+        started, cpu = time.perf_counter(), time.thread_time()
         answers: dict[int, list[can.Message]] = {}
         for msg in own:
             for nid, frames in nodes.deliver(msg, live).items():
@@ -132,6 +139,7 @@ def run_ideal(
         spent = time.perf_counter() - started
         run.node_s += spent
         run.tick_s.append(spent)
+        run.tick_cpu_s.append(time.thread_time() - cpu)
         if record:
             run.frames.extend((m.arbitration_id, bytes(m.data)) for m in replies)
         if on_tick is not None:

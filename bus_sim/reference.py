@@ -61,8 +61,8 @@ def _topology(scenario: Scenario) -> _Topology:
     ids = scenario.node_ids
     edges = [tuple(e) for e in scenario.edges]
     src, dst = directed_edge_arrays(ids, edges)
-    # by owner, then ascending neighbour: the kernel's summation order (as in the node)
-    order = np.lexsort((dst, src))
+    # by owner, then ascending neighbour id: the kernel's summation order (as in the node)
+    order = np.lexsort((np.asarray(ids)[dst], src))
     src, dst = src[order], dst[order]
     pos = {i: p for p, i in enumerate(ids)}
     index = {(pos[a], pos[b]): e for e, (a, b) in enumerate(edges)}

@@ -238,8 +238,20 @@ def _shortened(name: str, hours: float, **changes: str):
     return loads_scenario(text, source=f"{name}.toml", name=f"{name}_{hours}h")
 
 
+def _reversed_nodes(name: str, hours: float):
+    """A shipped case with its [[nodes]] listed in reverse id order (ids no longer ascending
+    with the position: the summation order is by neighbour id, not by position)."""
+    head, *nodes = shipped(name).read_text().split("[[nodes]]")
+    text = head + "".join("[[nodes]]" + block.rstrip() + "\n\n" for block in reversed(nodes))
+    text = text.replace("duration_h = 10.0", f"duration_h = {hours}")
+    scenario = loads_scenario(text, source=f"{name}.toml", name=f"{name}_reversed")
+    assert scenario.node_ids == sorted(scenario.node_ids, reverse=True)
+    return scenario
+
+
 # each case cut to the hours that hold what it tests (the tick cost is the nodes')
 SCENARIOS = {
+    "case4-reversed-ids": lambda: (_reversed_nodes("case4", 0.5), None),
     "case1": lambda: (_shortened("case1", 2.0), None),
     # node 3 lost at 1 h: its neighbours drop it after 3 silent ticks
     "case3-node-loss": lambda: (_shortened("case3", 1.5, **{"t_h = 5.0": "t_h = 1.0"}), None),
