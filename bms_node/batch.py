@@ -50,6 +50,7 @@ class SyncBatch:
         self._x = ([], [])
         self._nbr = ([], [])
         self._owner: list[int] = []
+        self._edges: list[tuple[int, Any]] = []  # (neighbour id, its state) per edge
         self._widen: tuple[list[float], ...] = ([], [], [], [])  # extra_p, t_p, extra_e, t_e
 
     def add(self, node: BmsNode, step: SyncStep) -> None:
@@ -62,6 +63,7 @@ class SyncBatch:
         self._x[0].append(node.x_prev_power)
         self._x[1].append(node.x_prev_soc)
         active = step.active
+        self._edges.extend(active)
         self._owner.extend([idx] * len(active))
         self._nbr[0].extend([nb.power for _, nb in active])
         self._nbr[1].extend([nb.soc for _, nb in active])
@@ -77,11 +79,12 @@ class SyncBatch:
             return
         node0 = self.items[0][0]
         est = (node0.est_power, node0.est_soc)
-        widen = node0.reopen and est[0].has_funnel
         widening = None
-        if widen:
+        if node0.reopen and est[0].has_funnel:
             ep, tp, ee, te = self._widen
             widening = (np.array([ep, ee], dtype=float), np.array([tp, te], dtype=float))
+        owner = np.array(self._owner, dtype=np.intp)
+        n = len(self.items)
         res = integrate(
             est,
             (node0.sub_power, node0.sub_soc),
@@ -90,31 +93,43 @@ class SyncBatch:
             np.array(self._z, dtype=float),
             np.array(self._x, dtype=float),
             np.array(self._nbr, dtype=float).reshape(2, -1),
-            np.array(self._owner, dtype=np.intp),
+            owner,
             widening,
         )
         z = res.z.tolist()
-        worst = res.worst.tolist()
         bad = res.nonfinite.tolist()
-        if widening is not None:
-            extra, t_open = widening[0].tolist(), widening[1].tolist()
-        lo = 0
+        # per node, the largest |xi| over its edges and both channels (max: order-free)
+        node_max = [0.0] * n
+        escapes: list[list[tuple[str, int, float]]] = [[] for _ in range(n)]
+        if owner.size:
+            largest = np.zeros(n)
+            np.maximum.at(largest, owner, res.worst.max(axis=0))
+            node_max = largest.tolist()
+            # escapes in the order channel, then neighbour (ascending id)
+            for ch, e in zip(*(a.tolist() for a in np.nonzero(res.escaped))):
+                value = float(res.worst[ch, e])
+                escapes[self._owner[e]].append((CHANNELS[ch], self._edges[e][0], value))
+        if widening is not None and res.reopened is not None:
+            # only the re-opened edges' funnels changed
+            for ch, e in zip(*(a.tolist() for a in np.nonzero(res.reopened))):
+                value = (float(widening[0][ch, e]), float(widening[1][ch, e]))
+                nb = self._edges[e][1]
+                if ch == 0:
+                    nb.widen_power = value
+                else:
+                    nb.widen_soc = value
         for idx, (node, step) in enumerate(self.items):
-            hi = lo + len(step.active)
-            w = None
-            if widening is not None:
-                w = (
-                    list(zip(extra[0][lo:hi], t_open[0][lo:hi])),
-                    list(zip(extra[1][lo:hi], t_open[1][lo:hi])),
-                )
             node.apply_kernel(
                 step,
                 (z[0][idx], z[1][idx]),
-                (worst[0][lo:hi], worst[1][lo:hi]),
+                node_max[idx],
+                escapes[idx],
                 (bad[0][idx], bad[1][idx]),
-                w,
             )
-            lo = hi
+
+
+#: The channels of a node's two estimators, in kernel order.
+CHANNELS = ("power", "soc")
 
 
 __all__ = ["SyncBatch", "SyncStep"]

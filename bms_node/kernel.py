@@ -62,11 +62,17 @@ class KernelResult:
     z: np.ndarray  # (c, n) new z; where not finite, the previous z
     worst: np.ndarray  # (c, m) largest |xi| per edge at the sub-step points (0 without funnel)
     nonfinite: np.ndarray  # (c, n) bool: the integration gave a non-finite z (kept the old one)
+    reopened: np.ndarray | None = None  # (c, m) bool: funnels re-opened at t0 (with widening)
 
     @property
     def escaped(self) -> np.ndarray:
         """(c, m) bool: the edge's modulated error left the paper's funnel (|xi| >= 1)."""
         return self.worst >= 1.0
+
+    @property
+    def escapes(self) -> int:
+        """How many (channel, edge) pairs escaped the funnel during the step."""
+        return int(np.count_nonzero(self.escaped))
 
 
 def integrate(
@@ -115,10 +121,12 @@ def integrate(
             )
             for ch in range(c)
         ]
+        reopened = [p.reopened for p in parts]
         return KernelResult(
             np.concatenate([p.z for p in parts]),
             np.concatenate([p.worst for p in parts]),
             np.concatenate([p.nonfinite for p in parts]),
+            None if any(r is None for r in reopened) else np.concatenate(reopened),
         )
     return _integrate(estimators, substeps[0], t0, dt, z, x_held, neighbour, owner, widening)
 
@@ -209,7 +217,8 @@ def _integrate(estimators, substeps, t0, dt, z, x_held, neighbour, owner, wideni
     zz = z.ravel().copy()
     xx = x_held.ravel()
     rho = factor  # the coupling's rho: the funnel, widened where re-opened
-    if funnel and widening is not None and m:
+    escaped = None
+    if funnel and widening is not None:
         extra = np.ascontiguousarray(widening[0], dtype=float).ravel()
         t_open = np.ascontiguousarray(widening[1], dtype=float).ravel()
         t_edge = np.empty((substeps, c, m))
@@ -237,7 +246,8 @@ def _integrate(estimators, substeps, t0, dt, z, x_held, neighbour, owner, wideni
     finite = np.isfinite(new)
     if not finite.all():  # the bounded coupling should make this impossible
         new = np.where(finite, new, z)
-    return KernelResult(new, worst.reshape(c, m), ~finite)
+    reopened = None if escaped is None else escaped.reshape(c, m)
+    return KernelResult(new, worst.reshape(c, m), ~finite, reopened)
 
 
 __all__ = ["KernelResult", "MS_PER_HOUR", "integrate", "step_times"]

@@ -289,23 +289,19 @@ class BmsNode:
         self,
         step: SyncStep,
         z: tuple[float, float],
-        worst: tuple[list[float], list[float]],
+        max_xi: float,
+        escapes: list[tuple[str, int, float]],
         nonfinite: tuple[bool, bool],
-        widening: tuple[list[tuple[float, float]], list[tuple[float, float]]] | None,
     ) -> None:
-        """Take in the kernel's result for this node: z per channel, worst |xi| per active
-        neighbour and channel, the re-opened funnels (per channel, per active neighbour)."""
+        """Take in the kernel's result for this node (:class:`bms_node.batch.SyncBatch`): the
+        new z per channel, the largest |xi| over its edges and channels, the edges that left
+        the funnel as (channel, neighbour id, |xi|) in channel then neighbour order, and per
+        channel whether the integration was not finite (z kept)."""
         tick = step.tick
-        if widening is not None:
-            for idx, (_, nb) in enumerate(step.active):
-                nb.widen_power = widening[0][idx]
-                nb.widen_soc = widening[1][idx]
-        for channel, values in zip(("power", "soc"), worst):
-            for (j, _), value in zip(step.active, values):
-                if value > self.max_xi_since_heartbeat:
-                    self.max_xi_since_heartbeat = value
-                if value >= 1.0:
-                    self.violations.append(Violation(tick, channel, j, value))
+        if max_xi > self.max_xi_since_heartbeat:
+            self.max_xi_since_heartbeat = max_xi
+        for channel, j, value in escapes:
+            self.violations.append(Violation(tick, channel, j, value))
         for channel, bad in zip(("power", "soc"), nonfinite):
             if bad:  # pragma: no cover - the bounded coupling keeps z finite
                 self.violations.append(Violation(tick, channel, -1, math.inf))

@@ -129,7 +129,7 @@ def test_kernel_escapes_are_bounded_counted_and_reopened():
     owner = np.zeros(3, dtype=np.intp)
     saturated = integrate((est, est), (20, 20), [t0], [dt], z, z, nbr, owner)
     assert np.isfinite(saturated.z).all() and not saturated.nonfinite.any()
-    assert saturated.escaped.tolist() == [[False, True, True]] * 2
+    assert saturated.escaped.tolist() == [[False, True, True]] * 2 and saturated.escapes == 4
     widening = (np.zeros((2, 3)), np.zeros((2, 3)))
     reopened = integrate((est, est), (20, 20), [t0], [dt], z, z, nbr, owner, widening)
     assert np.isfinite(reopened.z).all()
