@@ -8,8 +8,10 @@ The node knows only what crosses the bus (DESIGN.md section 2):
 * ``Sync`` frames carrying the tick k and the period.
 
 On ``Sync(k)`` it advances both estimators (power channel x = D_i, SoC channel x = E_i) over
-[t_{k-1}, t_k] with :func:`bms_node.estimators.integrate_node`, holding its own last measurement
-and its neighbours' last received estimates (those sent at tick k-1), forms
+[t_{k-1}, t_k] with the numerical kernel :func:`bms_node.kernel.integrate` (as a batch of one;
+:class:`bms_node.group.NodeGroup` batches many nodes through the same code, with bit-identical
+results), holding its own last measurement and its neighbours' last received estimates (those
+sent at tick k-1, summed in ascending neighbour id), forms
 xhat_i(t_k) = z_i(t_k) + x_i(t_k), computes its set-point with :func:`bms_node.allocation.allocate`
 and answers ``Est(k)``, every ``heartbeat_ticks`` ticks its ``Diag`` (max |xi| per channel since
 the last one, funnel violations, dropped frames, live neighbours) and its CiA 301 ``Heartbeat``
@@ -37,10 +39,11 @@ from dataclasses import dataclass, field
 import can
 
 from bms_node.allocation import allocate, mode_of
+from bms_node.batch import SyncBatch, SyncStep
 from bms_node.codec import Codec, DropReason, get_codec
 from bms_node.config import make_pair
 from bms_node.errors import DecodeError
-from bms_node.estimators import integrate_node
+from bms_node.kernel import step_times
 
 #: Signal ranges the node saturates to before encoding (the codec refuses out-of-range values).
 ESTIMATE_LIMIT = 5.0
@@ -123,7 +126,17 @@ class BmsNode:
         }
         for j in cfg.neighbours:
             self._ids[self.codec.frame_id("Est", j)] = j
-        self.neighbours: dict[int, _Neighbour] = {j: _Neighbour() for j in cfg.neighbours}
+        # ascending id: the kernel's summation order
+        self.neighbours: dict[int, _Neighbour] = {j: _Neighbour() for j in sorted(cfg.neighbours)}
+        self.reopen = getattr(cfg.estimator, "on_escape", "reopen") == "reopen"
+        # nodes whose kernel_key is equal may be integrated in one kernel call
+        self.kernel_key = (
+            repr(self.est_power),
+            repr(self.est_soc),
+            self.sub_power,
+            self.sub_soc,
+            self.reopen,
+        )
         self.reset()
 
     # ----------------------------------------------------------------------------- state
@@ -155,6 +168,11 @@ class BmsNode:
     def drops(self) -> Counter[str]:
         return self.checker.drops
 
+    @property
+    def frame_ids(self) -> frozenset[int]:
+        """The frame ids this node listens to: Sync, its own Meas, its neighbours' Est."""
+        return frozenset(self._ids)
+
     def wants(self, frame_id: int) -> bool:
         """True for the frames this node listens to (cheap pre-filter before decoding)."""
         return frame_id in self._ids
@@ -162,26 +180,33 @@ class BmsNode:
     # ----------------------------------------------------------------------------- frames
     def on_frame(self, msg: can.Message) -> list[can.Message]:
         """Handle one received frame; returns the frames to send (empty unless it was Sync)."""
+        sync = self.take(msg)
+        return [] if sync is None else self._on_sync(*sync)
+
+    def take(self, msg: can.Message) -> tuple[int, float] | None:
+        """Check and take in one received frame; an accepted Sync is returned as
+        ``(tick, period_ms)`` for the caller to step the node with (:meth:`on_frame` does
+        at once, :class:`bms_node.group.NodeGroup` for all its nodes together)."""
         who = self._ids.get(msg.arbitration_id)
         if who is None or msg.is_error_frame or msg.is_remote_frame:
-            return []
+            return None
         try:
             decoded = self.checker.check(msg)
         except DecodeError:
-            return []  # counted by the checker
+            return None  # counted by the checker
         sig = decoded.signals
         if who == "sync":
-            return self._on_sync(int(sig["Tick"]), float(sig["PeriodMs"]))
+            return int(sig["Tick"]), float(sig["PeriodMs"])
         if who == "meas":
             if sig["SoC"] is None or sig["Load"] is None:
                 self.checker.drops[SNA_VALUE] += 1
-                return []
+                return None
             self.soc, self.load = float(sig["SoC"]), float(sig["Load"])
-            return []
+            return None
         nb = self.neighbours[who]
         if sig["PowerEstimate"] is None or sig["SocEstimate"] is None:
             self.checker.drops[SNA_VALUE] += 1
-            return []
+            return None
         power, soc = float(sig["PowerEstimate"]), float(sig["SocEstimate"])
         if self.last_tick is None or decoded.counter == (self.last_tick + 1) & 0xF:
             # Sent after a Sync this node has not handled yet (a bus that delivers the Sync to
@@ -189,10 +214,10 @@ class BmsNode:
             # heard before the node's first Sync: taken in after that Sync, so the node's
             # answers do not depend on the delivery order.
             self._early[who] = (power, soc)
-            return []
+            return None
         nb.power, nb.soc = power, soc
         nb.tick = self.last_tick
-        return []
+        return None
 
     def step(
         self, tick: int, period_ms: float, heard: Iterable[int] = (), resume: bool = False
@@ -206,15 +231,19 @@ class BmsNode:
                 with one period's step from where it was, instead of integrating the whole gap
                 with its neighbours' values held that long
         """
+        self.prepare_step(tick, heard, resume)
+        return self._on_sync(tick, period_ms)
+
+    def prepare_step(self, tick: int, heard: Iterable[int] = (), resume: bool = False) -> None:
+        """The part of :meth:`step` before the Sync handling (see there)."""
         for j in heard:
             self.neighbours[j].tick = tick - 1
         if resume and self.last_tick is not None:
             self.last_tick = tick - 1
-        return self._on_sync(tick, period_ms)
 
-    def _active_neighbours(self, tick: int) -> list[_Neighbour]:
+    def _active_neighbours(self, tick: int) -> list[tuple[int, _Neighbour]]:
         active = []
-        for nb in self.neighbours.values():
+        for j, nb in self.neighbours.items():
             fresh = nb.tick is not None and (tick - 1) - nb.tick < self.config.silence_ticks
             if fresh and not nb.live:
                 if nb.ever_live:
@@ -224,72 +253,79 @@ class BmsNode:
                 nb.live = False
                 self.neighbour_drops += 1
             if nb.live:
-                active.append(nb)
+                active.append((j, nb))
         return active
 
     def _on_sync(self, tick: int, period_ms: float) -> list[can.Message]:
-        if self.soc is None or self.load is None:
-            return []  # nothing measured yet: stay silent until the plant has spoken
-        period_h = period_ms / 3.6e6
-        active = self._active_neighbours(tick)
-        if self.last_tick is not None and tick > self.last_tick:
-            dt = (tick - self.last_tick) * period_h
-            t_prev = self.last_tick * period_h
-            reopen = getattr(self.config.estimator, "on_escape", "reopen") == "reopen"
-            wp = ([nb.widen_power[0] for nb in active], [nb.widen_power[1] for nb in active])
-            we = ([nb.widen_soc[0] for nb in active], [nb.widen_soc[1] for nb in active])
-            z_p, worst_p = integrate_node(
-                self.est_power,
-                t_prev,
-                dt,
-                self.z_power,
-                self.x_prev_power,
-                [nb.power for nb in active],
-                self.sub_power,
-                wp if reopen else None,
-            )
-            z_e, worst_e = integrate_node(
-                self.est_soc,
-                t_prev,
-                dt,
-                self.z_soc,
-                self.x_prev_soc,
-                [nb.soc for nb in active],
-                self.sub_soc,
-                we if reopen else None,
-            )
-            for idx, nb in enumerate(active):
-                nb.widen_power = (wp[0][idx], wp[1][idx])
-                nb.widen_soc = (we[0][idx], we[1][idx])
-            ids = [j for j, nb in self.neighbours.items() if nb.live]
-            for channel, worst in (("power", worst_p), ("soc", worst_e)):
-                for j, value in zip(ids, worst):
-                    if value > self.max_xi_since_heartbeat[channel]:
-                        self.max_xi_since_heartbeat[channel] = value
-                    if value >= 1.0:
-                        self.violations.append(Violation(tick, channel, j, value))
-            if math.isfinite(z_p):
-                self.z_power = z_p
-            else:  # pragma: no cover - the bounded coupling keeps z finite
-                self.violations.append(Violation(tick, "power", -1, math.inf))
-            if math.isfinite(z_e):
-                self.z_soc = z_e
-            else:  # pragma: no cover
-                self.violations.append(Violation(tick, "soc", -1, math.inf))
-        self.last_tick = tick
-        self.phat = self.z_power + self.load
-        self.ehat = self.z_soc + self.soc
-        self.x_prev_power, self.x_prev_soc = self.load, self.soc
-        self.power = float(
+        step = self.begin_sync(tick, period_ms)
+        if step is None:
+            return []
+        if step.integrate:
+            batch = SyncBatch()
+            batch.add(self, step)
+            batch.run()
+        self.estimate(step)
+        power = float(
             allocate(
                 self.phat, self.ehat, self.soc, self.config.a1, self.config.a2, self.config.rating
             )
         )
+        return self.end_sync(step, power)
+
+    # The three phases of a Sync, public for NodeGroup (which runs the kernel and the
+    # allocation once for all its nodes between them): begin_sync, [SyncBatch], estimate,
+    # allocation, end_sync. BmsNode._on_sync is the batch of one.
+    def begin_sync(self, tick: int, period_ms: float) -> SyncStep | None:
+        """Neighbour liveness for ``tick`` and the step to integrate; ``None``: the node
+        stays silent (nothing measured yet)."""
+        if self.soc is None or self.load is None:
+            return None  # nothing measured yet: stay silent until the plant has spoken
+        active = self._active_neighbours(tick)
+        step = SyncStep(tick, active)
+        if self.last_tick is not None and tick > self.last_tick:
+            step.integrate = True
+            step.t0, step.dt = step_times(self.last_tick, tick, period_ms)
+        return step
+
+    def apply_kernel(
+        self,
+        step: SyncStep,
+        z: tuple[float, float],
+        max_xi: tuple[float, float],
+        escapes: list[tuple[str, int, float]],
+        nonfinite: tuple[bool, bool],
+    ) -> None:
+        """Take in the kernel's result for this node (:class:`bms_node.batch.SyncBatch`): the
+        new z per channel, the largest |xi| over its edges per channel (power, soc), the edges that left
+        the funnel as (channel, neighbour id, |xi|) in channel then neighbour order, and per
+        channel whether the integration was not finite (z kept)."""
+        tick = step.tick
+        for channel, value in zip(("power", "soc"), max_xi):
+            if value > self.max_xi_since_heartbeat[channel]:
+                self.max_xi_since_heartbeat[channel] = value
+        for channel, j, value in escapes:
+            self.violations.append(Violation(tick, channel, j, value))
+        for channel, bad in zip(("power", "soc"), nonfinite):
+            if bad:  # pragma: no cover - the bounded coupling keeps z finite
+                self.violations.append(Violation(tick, channel, -1, math.inf))
+        self.z_power, self.z_soc = z
+
+    def estimate(self, step: SyncStep) -> None:
+        """xhat(t_k) = z(t_k) + x(t_k) from the new measurement; the tick is done."""
+        self.last_tick = step.tick
+        self.phat = self.z_power + self.load
+        self.ehat = self.z_soc + self.soc
+        self.x_prev_power, self.x_prev_soc = self.load, self.soc
+
+    def end_sync(self, step: SyncStep, power: float) -> list[can.Message]:
+        """The set-point ``power`` (from :func:`allocate`) and the answer frames."""
+        tick = step.tick
+        self.power = power
         self.max_xi = max(self.max_xi, *self.max_xi_since_heartbeat.values())
-        out = self._frames(tick, len(active))
-        for who, (power, soc) in self._early.items():
+        out = self._frames(tick, len(step.active))
+        for who, (p, soc) in self._early.items():
             nb = self.neighbours[who]
-            nb.power, nb.soc, nb.tick = power, soc, tick
+            nb.power, nb.soc, nb.tick = p, soc, tick
         self._early.clear()
         return out
 
