@@ -93,7 +93,7 @@ def test_group_equals_separate_nodes_under_loss_overtaking_reboot_and_node_loss(
         nonlocal answered
         if rng.random() < 0.02:  # a corrupted copy first: every receiver's checker drops it
             bad = can.Message(arbitration_id=msg.arbitration_id, data=bytes(msg.data))
-            bad.data[7] ^= 0x5A
+            bad.data[-1] ^= 0x5A
             assert singles.deliver(bad, set(to)) == group.deliver(bad, to) == {}
         mine = [nid for nid in to if rng.random() >= 0.05]  # lost at the others
         a, b = singles.deliver(msg, set(mine)), group.deliver(msg, mine)
