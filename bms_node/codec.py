@@ -199,7 +199,9 @@ class Codec:
         except OSError as exc:
             raise DbcError(f"{self.path}: cannot read DBC file: {exc}") from exc
         self._db = None
-        if raw_text == _generated_dbc():
+        #: True when the file is the generator's own text (``python -m dbc.generate``)
+        self.generated = raw_text == _generated_dbc()
+        if self.generated:
             # the generator's own text: the layout is the DBC, no need to parse it
             self.messages: dict[str, MessageSpec] = {
                 m.kind: _spec_from_layout(m) for m in layout.MESSAGES

@@ -6,7 +6,9 @@ Written by :class:`bus_sim.runlog.RunLog` (:func:`embed_run_files`), read by
 - **MCAP attachments** hold the files themselves, byte for byte: the scenario
   (``scenario/<file name>``, ``application/toml``), every file the scenario uses, named as it is
   written in the scenario (``scenario/<name>``, e.g. the load CSVs, ``text/csv``), and the DBC
-  the run's codec was built from (``dbc/<file name>``, ``text/plain``). Attachments are the
+  of the run (``dbc/<file name>``, ``text/plain``): with the generated DBC, the layout written
+  for the scenario's node IDs only (``dbc/bess_hil_<scenario>.dbc``: it decodes every frame of
+  the run in any DBC tool); with another DBC (``BESS_HIL_DBC``), that file. Attachments are the
   MCAP record for files: ``mcap get attachment`` extracts them, Foxglove lists them, and each is
   written (and flushed) at the start, outside chunks, so a killed run keeps them.
 - **The metadata record** ``bess_hil.log`` says how to read them: ``format_version`` (an
@@ -37,13 +39,27 @@ SCENARIO_PREFIX = "scenario/"
 DBC_PREFIX = "dbc/"
 
 
+def _safe(name: str) -> str:
+    """``name`` as a file-name stem: letters, digits, ``-`` and ``_`` only."""
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in name) or "run"
+
+
 def embed_run_files(log: Any, scenario: Any, dbc_path: str | Path | None = None) -> None:
     """Attach the scenario, its files and the DBC to ``log`` (a :class:`McapLog`) and write the
     ``bess_hil.log`` record. ``dbc_path``: the DBC the run used (default: the codec's)."""
+    dbc_text: bytes | None = None
     if dbc_path is None:
         from bms_node.codec import get_codec
 
-        dbc_path = get_codec().path
+        codec = get_codec()
+        dbc_path = codec.path
+        if codec.generated:
+            # the generated layout: embed the scenario's own DBC (its node IDs only, about
+            # 1/30 of the full 1..127 file for 4 nodes), which decodes every frame of the run
+            from dbc.generate import render
+
+            dbc_text = render(scenario.node_ids).encode("utf-8")
+            dbc_path = Path(f"bess_hil_{_safe(scenario.name)}.dbc")
     dbc_path = Path(dbc_path)
     scenario_name = SCENARIO_PREFIX + (Path(str(scenario.source)).name or f"{scenario.name}.toml")
     if not scenario_name.endswith(".toml"):
@@ -56,7 +72,9 @@ def embed_run_files(log: Any, scenario: Any, dbc_path: str | Path | None = None)
         log.add_attachment(files[name], text.encode("utf-8"), media)
     dbc_name = DBC_PREFIX + dbc_path.name
     try:
-        log.add_attachment(dbc_name, dbc_path.read_bytes(), "text/plain")
+        if dbc_text is None:
+            dbc_text = dbc_path.read_bytes()
+        log.add_attachment(dbc_name, dbc_text, "text/plain")
     except OSError as exc:
         raise LogFileError(f"{dbc_path}: cannot read the DBC to embed: {exc}") from exc
     log.add_metadata(

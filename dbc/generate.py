@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Iterable
 from pathlib import Path
 
 from dbc.layout import (
@@ -73,8 +74,10 @@ def _all_signals(m: Message) -> list[Signal]:
     return sorted(sigs, key=lambda s: s.start)
 
 
-def _nodes(m: Message) -> list[int | None]:
-    return list(range(NODE_ID_MIN, NODE_ID_MAX + 1)) if m.per_node else [None]
+def _nodes(m: Message, node_ids: list[int] | None = None) -> list[int | None]:
+    if not m.per_node:
+        return [None]
+    return list(range(NODE_ID_MIN, NODE_ID_MAX + 1)) if node_ids is None else node_ids
 
 
 def _message_comment(m: Message, n: int | None) -> str:
@@ -83,13 +86,15 @@ def _message_comment(m: Message, n: int | None) -> str:
     return f"Node {n}: {m.comment}"
 
 
-def render() -> str:
-    """The DBC text of the layout."""
+def render(node_ids: Iterable[int] | None = None) -> str:
+    """The DBC text of the layout: every node-ID 1..127, or only ``node_ids`` (the DBC of one
+    scenario, as a run log embeds it)."""
+    ids = None if node_ids is None else sorted(set(node_ids))
     out: list[str] = [f'VERSION "{VERSION}"', "", "", "NS_ :"]
     out += [f"\t{s}" for s in _NEW_SYMBOLS]
     out += ["", "BS_:", "", "BU_: BusSim Node", "", ""]
     for m in MESSAGES:
-        for n in _nodes(m):
+        for n in _nodes(m, ids):
             out.append(f"BO_ {m.frame_id(n)} {m.name(n)}: {m.length} {m.sender}")
             for s in _all_signals(m):
                 receivers = ",".join(m.receivers)
@@ -103,7 +108,7 @@ def render() -> str:
     for name, text in NODE_COMMENTS.items():
         out.append(f"CM_ BU_ {name} {_quote(text)};")
     for m in MESSAGES:
-        for n in _nodes(m):
+        for n in _nodes(m, ids):
             fid = m.frame_id(n)
             out.append(f"CM_ BO_ {fid} {_quote(_message_comment(m, n))};")
             for s in _all_signals(m):
@@ -127,14 +132,14 @@ def render() -> str:
         f'BA_ "Baudrate" {BAUDRATE};',
     ]
     for m in MESSAGES:
-        for n in _nodes(m):
+        for n in _nodes(m, ids):
             fid = m.frame_id(n)
             out.append(f'BA_ "GenMsgCycleTime" BO_ {fid} {m.cycle_ms};')
             out.append(f'BA_ "FunctionCode" BO_ {fid} {m.function_code};')
             if n is not None:
                 out.append(f'BA_ "NodeId" BO_ {fid} {n};')
     for m in MESSAGES:
-        for n in _nodes(m):
+        for n in _nodes(m, ids):
             fid = m.frame_id(n)
             for s in _all_signals(m):
                 table = dict(s.choices or {})

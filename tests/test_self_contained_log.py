@@ -9,12 +9,14 @@ import re
 import shutil
 from pathlib import Path
 
+import cantools
 import pytest
 
 from bms_node.codec import get_codec
 from bus_sim.cli import main
 from bus_sim.logformat import LOG_FORMAT_VERSION, LOG_RECORD
 from bus_sim.mcap_can import McapLog, McapReader
+from dbc.generate import render
 from hil_scenarios import shipped
 
 CSV_LOADS = {
@@ -50,8 +52,21 @@ def test_the_log_embeds_the_scenario_its_csv_files_and_the_dbc(csv_run):
     assert attachments["scenario/load1.csv"].data == CSV_LOADS[1].encode()
     assert attachments["scenario/loads/load2.csv"].data == CSV_LOADS[2].encode()
     assert attachments["scenario/load1.csv"].media_type == "text/csv"
-    dbc = get_codec().path
-    assert attachments[f"dbc/{dbc.name}"].data == dbc.read_bytes()
+    # the generated DBC is embedded for the scenario's node IDs: the same layout, 1 + 5 x 4 messages
+    assert get_codec().generated
+    dbc_name = reader.metadata[LOG_RECORD]["dbc"]
+    assert dbc_name == "dbc/bess_hil_case1.dbc"  # named after the scenario
+    embedded = attachments[dbc_name].data.decode()
+    assert embedded == render([1, 2, 3, 4])
+    db = cantools.database.load_string(embedded, database_format="dbc")
+    assert sorted(m.name for m in db.messages) == sorted(
+        ["Sync"]
+        + [
+            f"{kind}_{n}"
+            for kind in ("Est", "Meas", "Cmd", "Diag", "Heartbeat")
+            for n in (1, 2, 3, 4)
+        ]
+    )
     record = reader.metadata[LOG_RECORD]
     assert record["format_version"] == str(LOG_FORMAT_VERSION)
     assert json.loads(record["files"]) == {
