@@ -32,6 +32,7 @@ import can
 from bms_node.codec import SIGNALS, Decoded
 from bus_sim.logformat import embed_run_files
 from bus_sim.mcap_can import McapLog
+from bus_sim.mcaplog.writer import DEFAULT_CHUNK_SECONDS
 
 TRUTH_TOPIC = "/sim/truth"
 EVENTS_TOPIC = "/sim/events"
@@ -86,11 +87,18 @@ def versions() -> dict[str, str]:
 
 
 class RunLog:
-    """Writes one run's MCAP file; always finished by :meth:`close` (use as a context manager)."""
+    """Writes one run's MCAP file; always finished by :meth:`close` (use as a context manager).
+
+    A lockstep run's chunks close by size only, so that two runs of a scenario give
+    byte-identical files (a chunk closed by its wall-clock age would depend on the machine's
+    speed); a real-time run's chunks also close after a second of wall time, so a killed
+    real-time run loses at most that second.
+    """
 
     def __init__(self, path: str, scenario, run_info: dict[str, str]) -> None:
         self.path = path
-        self.log = McapLog(path)
+        lockstep = str(run_info.get("mode", "lockstep")) == "lockstep"
+        self.log = McapLog(path, chunk_seconds=None if lockstep else DEFAULT_CHUNK_SECONDS)
         self.log.add_metadata(
             "scenario",
             {"name": scenario.name, "source": str(scenario.source), "text": scenario.text},
