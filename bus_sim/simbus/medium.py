@@ -1,0 +1,558 @@
+"""The wire of one simulated CAN channel: arbitration, wire time, delivery, error handling.
+
+A :class:`Medium` is shared by the :class:`~bus_sim.simbus.SimBus` instances (controllers)
+on one channel. Frames that buses ``send()`` are *offered*; the medium transmits them one
+at a time, the lowest :func:`~bus_sim.simbus.arbitration.arbitration_key` first among those
+offered when the wire becomes free, each for its wire time at the bitrate
+(:mod:`bus_sim.simbus.wire`). A frame is delivered (queued or handed to the listener of each
+receiving bus) when it has left the wire, with the end of its EOF as ``timestamp``.
+
+Clocks (``clock=``):
+
+- ``"lockstep"``: nothing is transmitted until a driver calls :meth:`Medium.run_until`;
+  that call is a *slot* (a tick's wire budget, from the previous call's time to ``t_s``):
+  frames offered before or during it get its end as deadline; the medium transmits pending
+  frames while the wire becomes free before ``t_s``. A frame that starts before ``t_s`` but
+  ends after it stays *in flight* and is delivered by a later call; frames that could not
+  start stay pending and go out later, in priority order, against newly offered ones. Both
+  arrive *late*: lateness = end of EOF - end of their slot.
+- ``"sim"`` (free-running, simulated clock): every ``send()`` is transmitted at once, in the
+  sender's thread; the clock starts at ``start_s`` and advances by the wire time of each
+  frame (back to back, in send order); :meth:`run_until` may insert idle time.
+- ``"wall"`` (free-running, wall clock): as ``"sim"`` but a frame starts no earlier than
+  ``time.time()`` at its ``send()``; timestamps are epoch seconds like python-can's, though
+  the frame is delivered at once rather than when the wall clock reaches its timestamp.
+
+A listener's ``send()`` during delivery is offered at the delivery time and competes in the
+arbitration for the next frame on the wire (same slot in lockstep; in free-running mode it
+is transmitted after the current delivery finishes, not nested inside it).
+
+Thread safety: one re-entrant lock per medium; ``send()`` may be called from any thread.
+Listeners run with the lock held and must not block on other threads that send.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+import threading
+import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Literal
+
+from can import Message
+
+from bms_node.errors import BessHilError
+
+from .arbitration import accepts, arbitration_key
+from .controller import RECOVERY_SEQUENCES, ErrorState
+from .faults import Corrupt, ErrorRate
+from .stats import ChannelStats, SlotStats
+from .wire import ERROR_FRAME_BITS, BitCache
+
+if TYPE_CHECKING:
+    from .bus import SimBus
+
+Clock = Literal["lockstep", "sim", "wall"]
+CLOCKS: tuple[str, ...] = ("lockstep", "sim", "wall")
+#: Recessive bits that end a frame and the next interframe space (ACK delimiter, EOF, IFS).
+_RECESSIVE_RUN = 11
+#: Bits of EOF + IFS, not on the wire when an error frame replaces them.
+_EOF_IFS = 10
+
+
+class MediumError(BessHilError, ValueError):
+    """A medium that cannot be set up or driven (bad bitrate, clock, time going back)."""
+
+
+class _Frame:
+    """A frame offered to the medium: its snapshot, sender and wire bits."""
+
+    __slots__ = ("msg", "bus", "key", "seq", "deadline", "attempts", "nominal", "data")
+
+    def __init__(self, msg: Message, bus: SimBus, key: int, seq: int, bits: tuple[int, int]):
+        self.msg = msg
+        self.bus = bus
+        self.key = key
+        self.seq = seq
+        self.deadline: float | None = None
+        self.attempts = 1
+        self.nominal, self.data = bits
+
+
+def _content(f: _Frame) -> tuple:
+    m = f.msg
+    return (m.dlc, bytes(m.data), m.is_fd, m.bitrate_switch)
+
+
+class Medium:
+    """One simulated CAN channel. See the module docstring for clocks and slots.
+
+    ``bitrate`` and ``data_bitrate`` (CAN FD data phase) in bit/s; ``start_s`` the initial
+    simulated time (ignored by ``clock="wall"``).
+    """
+
+    def __init__(
+        self,
+        channel: object = "simbus",
+        *,
+        bitrate: int = 500_000,
+        data_bitrate: int = 2_000_000,
+        clock: Clock = "lockstep",
+        start_s: float = 0.0,
+    ) -> None:
+        if clock not in CLOCKS:
+            raise MediumError(f"clock must be one of {', '.join(CLOCKS)}, not {clock!r}")
+        for name, value in (("bitrate", bitrate), ("data_bitrate", data_bitrate)):
+            if not isinstance(value, int) or value <= 0:
+                raise MediumError(f"{name} must be a positive integer (bit/s), not {value!r}")
+        if not math.isfinite(start_s):
+            raise MediumError(f"start_s must be finite, not {start_s}")
+        self.channel = channel
+        self.bitrate = bitrate
+        self.data_bitrate = data_bitrate
+        self.clock = clock
+        self._tbit = 1.0 / bitrate
+        self._tbit_data = 1.0 / data_bitrate
+        self._lockstep = clock == "lockstep"
+        self._wall = clock == "wall"
+        self._lock = threading.RLock()
+        self._buses: list[SimBus] = []
+        self._routes: dict[tuple[int, bool], tuple[SimBus, ...]] = {}
+        self._heap: list[tuple[int, int, _Frame]] = []
+        self._seq = itertools.count()
+        self._bit_cache = BitCache()
+        self._faults: list[Callable[[Message], bool]] = []
+        self._now = time.time() if self._wall else float(start_s)
+        self._wire_free = self._now  # wire idle (and idle time accounted) from here
+        self._flight: tuple | None = None  # a frame still on the wire at a slot's end
+        self._draining = False
+        self._running = False
+        self._recessive = 0  # sequences of 11 recessive bits seen so far
+        self._bus_off: list[SimBus] = []
+        self._rec_nonzero: set = set()  # controllers whose REC > 0
+        self._undated: list[_Frame] = []  # lockstep frames offered outside run_until
+        self._deadline: float | None = None
+        self._slot_start = self._now
+        self._slot_busy = 0.0
+        self._slot_frames = 0
+        self._slot_late = 0
+        self._carry_busy = 0.0
+        #: Live statistics of this channel.
+        self.stats = ChannelStats(channel, bitrate, data_bitrate)
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def now(self) -> float:
+        """Simulated time (s): the end of the last slot or of the last frame's EOF."""
+        return self._now
+
+    @property
+    def pending(self) -> int:
+        """Frames offered and not yet delivered (incl. one in flight)."""
+        with self._lock:
+            n = len(self._heap) + sum(len(b._txq) for b in self._buses)
+            if self._flight is not None:
+                n += len(self._flight[0]) + len(self._flight[1])
+            return n
+
+    @property
+    def buses(self) -> tuple[SimBus, ...]:
+        return tuple(self._buses)
+
+    def wire_time(self, msg: Message) -> float:
+        """Seconds the frame ``msg`` occupies the wire, EOF and IFS included."""
+        nominal, data = self._bit_cache.bits(msg)
+        return nominal * self._tbit + data * self._tbit_data
+
+    def __repr__(self) -> str:
+        return (
+            f"Medium({self.channel!r}, bitrate={self.bitrate}, clock={self.clock!r}, "
+            f"buses={len(self._buses)})"
+        )
+
+    # ------------------------------------------------------------------ faults
+    def corrupt(self, predicate: Callable[[Message], bool], times: int | None = None) -> Corrupt:
+        """Destroy transmission attempts of frames matching ``predicate`` (``times``: at most)."""
+        return self.add_fault(Corrupt(predicate, times))
+
+    def error_rate(
+        self, p: float, seed: int = 0, predicate: Callable[[Message], bool] | None = None
+    ) -> ErrorRate:
+        """Destroy each attempt with probability ``p`` (seeded; ``predicate`` narrows it)."""
+        return self.add_fault(ErrorRate(p, seed, predicate))
+
+    def add_fault(self, fault):
+        """Add a wire fault ``fault(msg) -> bool`` (see :mod:`bus_sim.simbus.faults`)."""
+        with self._lock:
+            self._faults.append(fault)
+        return fault
+
+    def clear_faults(self) -> None:
+        with self._lock:
+            self._faults.clear()
+
+    # ------------------------------------------------------------------ controllers
+    def attach(self, bus: SimBus) -> None:
+        """Connect a bus's controller (called by :class:`SimBus`)."""
+        with self._lock:
+            self._buses.append(bus)
+            self.stats.controllers.append(bus._ctrl)
+            self._routes.clear()
+
+    def detach(self, bus: SimBus) -> int:
+        """Disconnect a bus, dropping its pending frames; returns the buses left."""
+        with self._lock:
+            if bus in self._buses:
+                self._drop_pending(bus)
+                self._buses.remove(bus)
+                if bus in self._bus_off:
+                    self._bus_off.remove(bus)
+                self._rec_nonzero.discard(bus._ctrl)
+                bus._ctrl.attached = False
+                self._routes.clear()
+            return len(self._buses)
+
+    def filters_changed(self) -> None:
+        with self._lock:
+            self._routes.clear()
+
+    def restart(self, bus: SimBus) -> None:
+        """Host restart of a controller: error-active with TEC = REC = 0 at once."""
+        with self._lock:
+            if bus in self._bus_off:
+                self._bus_off.remove(bus)
+            bus._ctrl.restart()
+            self._rec_nonzero.discard(bus._ctrl)
+            self._routes.clear()
+
+    def flush(self, bus: SimBus) -> None:
+        """Discard the bus's frames not yet on the wire."""
+        with self._lock:
+            self._drop_pending(bus, count=False)
+
+    def _drop_pending(self, bus: SimBus, count: bool = True) -> None:
+        kept = [e for e in self._heap if e[2].bus is not bus]
+        dropped = len(self._heap) - len(kept) + len(bus._txq)
+        if dropped:
+            heapq.heapify(kept)
+            self._heap = kept
+            bus._txq.clear()
+            if count:
+                bus._ctrl.dropped += dropped
+                self.stats.dropped += dropped
+        bus._fifo_busy = False
+
+    def _route(self, arbitration_id: int, extended: bool) -> tuple[SimBus, ...]:
+        route = tuple(
+            b
+            for b in self._buses
+            if not b._ctrl.bus_off and accepts(b._filters, arbitration_id, extended)
+        )
+        self._routes[(arbitration_id, extended)] = route
+        return route
+
+    # ------------------------------------------------------------------ offering
+    def offer(self, bus: SimBus, msg: Message) -> None:
+        """Queue ``msg`` from ``bus`` for transmission (a snapshot; the caller keeps ``msg``)."""
+        snap = Message(
+            arbitration_id=msg.arbitration_id,
+            is_extended_id=msg.is_extended_id,
+            is_remote_frame=msg.is_remote_frame,
+            channel=self.channel,
+            dlc=msg.dlc,
+            data=bytearray(msg.data),
+            is_fd=msg.is_fd,
+            bitrate_switch=msg.bitrate_switch,
+            error_state_indicator=msg.error_state_indicator,
+        )
+        with self._lock:
+            ctrl = bus._ctrl
+            if ctrl.bus_off:
+                ctrl.dropped += 1
+                self.stats.dropped += 1
+                return
+            key = arbitration_key(snap.arbitration_id, snap.is_extended_id, snap.is_remote_frame)
+            f = _Frame(snap, bus, key, next(self._seq), self._bit_cache.bits(snap))
+            if self._lockstep:
+                if self._running:
+                    f.deadline = self._deadline
+                else:
+                    self._undated.append(f)
+            if bus.tx_fifo:
+                if bus._fifo_busy:
+                    bus._txq.append(f)
+                else:
+                    bus._fifo_busy = True
+                    heapq.heappush(self._heap, (key, f.seq, f))
+            else:
+                heapq.heappush(self._heap, (key, f.seq, f))
+            if not self._lockstep and not self._draining:
+                self._drain()
+
+    def _fifo_next(self, bus: SimBus) -> None:
+        if bus._txq:
+            f = bus._txq.popleft()
+            heapq.heappush(self._heap, (f.key, f.seq, f))
+        else:
+            bus._fifo_busy = False
+
+    def _drain(self) -> None:
+        self._draining = True
+        try:
+            while self._transmit(math.inf):
+                pass
+        finally:
+            self._draining = False
+
+    # ------------------------------------------------------------------ lockstep driver
+    def run_until(self, t_s: float) -> SlotStats:
+        """Advance simulated time to ``t_s``: one slot of the wire (see the module docstring).
+
+        Returns the slot's statistics (also appended to ``stats.slots`` in lockstep).
+        """
+        with self._lock:
+            if self._wall:
+                raise MediumError("run_until: a wall-clock medium is not driven")
+            if self._running:
+                raise MediumError("run_until: called from inside a delivery")
+            if not t_s >= self._now:
+                raise MediumError(f"run_until: time must not go back ({t_s} < {self._now})")
+            start = self._now
+            self._deadline = t_s
+            for f in self._undated:
+                f.deadline = t_s
+            self._undated.clear()
+            self._slot_start = start
+            carried = min(self._carry_busy, t_s - start)
+            self._carry_busy -= carried
+            self._slot_busy = carried
+            self._slot_frames = 0
+            self._slot_late = 0
+            self._running = True
+            try:
+                flight = self._flight
+                if flight is None or flight[4] <= t_s:
+                    if flight is not None:
+                        self._finish(flight)
+                    while self._transmit(t_s):
+                        pass
+            finally:
+                self._running = False
+            if self._wire_free < t_s:
+                self._idle(t_s - self._wire_free)
+                self._wire_free = t_s
+            self._now = t_s
+            slot = SlotStats(
+                start, t_s, self._slot_busy, self._slot_frames, self._slot_late, self.pending
+            )
+            if self._lockstep:
+                self.stats.record_slot(slot)
+            return slot
+
+    def run_for(self, dt_s: float) -> SlotStats:
+        """:meth:`run_until` ``now + dt_s``."""
+        return self.run_until(self._now + dt_s)
+
+    # ------------------------------------------------------------------ the wire
+    def _idle(self, gap_s: float) -> None:
+        self._recessive += int(gap_s * self.bitrate + 1e-9) // _RECESSIVE_RUN
+        if self._bus_off:
+            self._recover()
+
+    def _recover(self) -> None:
+        for bus in list(self._bus_off):
+            ctrl = bus._ctrl
+            if ctrl.auto_recover and self._recessive - ctrl.recovery_mark >= RECOVERY_SEQUENCES:
+                self._bus_off.remove(bus)
+                ctrl.restart()
+                self._routes.clear()
+
+    def _collect(self, f: _Frame) -> list[_Frame]:
+        """Frames of other controllers with ``f``'s arbitration key (a collision group)."""
+        heap = self._heap
+        same = []
+        while heap and heap[0][0] == f.key:
+            same.append(heapq.heappop(heap))
+        group = [f]
+        seen = {f.bus}
+        for entry in same:
+            g = entry[2]
+            if g.bus in seen:
+                heapq.heappush(heap, entry)  # the same controller's next frame: not a collision
+            else:
+                seen.add(g.bus)
+                group.append(g)
+        return group
+
+    def _transmit(self, t_end: float) -> bool:
+        """Put the next frame on the wire if it starts before ``t_end``; deliver it if it ends
+        by ``t_end``. False when nothing (more) goes on the wire before ``t_end``."""
+        heap = self._heap
+        if not heap:
+            return False
+        start = self._wire_free
+        now = time.time() if self._wall else self._now
+        if now > start:
+            self._idle(now - start)
+            start = self._wire_free = now
+        if start >= t_end:
+            return False
+        f = heapq.heappop(heap)[2]
+        group = self._collect(f) if heap and heap[0][0] == f.key else None
+        destroyed = False
+        for fault in self._faults:
+            if fault(f.msg):
+                destroyed = True
+                break
+        winners: list[_Frame] = [f]
+        failed: list[_Frame] = []
+        if group is not None:
+            self.stats.collisions += 1
+            contents = [_content(g) for g in group]
+            best = min(contents)
+            winners = [g for g, c in zip(group, contents) if c == best]
+            losers = [g for g, c in zip(group, contents) if c != best]
+            if any(g.bus._ctrl.state is ErrorState.ERROR_ACTIVE for g in losers):
+                destroyed = True  # an error-active loser's bit error flags the frame
+            if destroyed:
+                failed, winners = group, []
+            else:
+                failed = losers  # error-passive losers: recessive flags, the winner goes through
+            f = group[0]
+        elif destroyed:
+            failed, winners = [f], []
+        if destroyed:
+            bits_n = f.nominal - _EOF_IFS + ERROR_FRAME_BITS
+        else:
+            bits_n = f.nominal
+        end = start + bits_n * self._tbit + f.data * self._tbit_data
+        self._wire_free = end
+        self._busy(start, end)
+        flight = (winners, failed, destroyed, start, end)
+        if end > t_end:
+            self._flight = flight
+            return False
+        self._finish(flight)
+        return True
+
+    def _busy(self, start: float, end: float) -> None:
+        self.stats.busy_s += end - start
+        if self._lockstep and self._deadline is not None:
+            slot_end = self._deadline
+            inside = min(end, slot_end) - max(start, self._slot_start)
+            if inside > 0:
+                self._slot_busy += inside
+            if end > slot_end:
+                self._carry_busy += end - max(start, slot_end)
+
+    def _finish(self, flight: tuple) -> None:
+        winners, failed, destroyed, _start, end = flight
+        self._flight = None
+        if end > self._now:
+            self._now = end
+        self._recessive += 1
+        stats = self.stats
+        if destroyed:
+            self._error_frame(failed, end)
+        for g in failed:
+            if g.bus._ctrl.transmit_error():
+                self._go_bus_off(g.bus)
+                stats.dropped += 1
+                g.bus._ctrl.dropped += 1
+                if g.bus.tx_fifo:
+                    g.bus._fifo_busy = False
+            else:
+                g.attempts += 1
+                stats.retransmissions += 1
+                heapq.heappush(self._heap, (g.key, g.seq, g))
+        if self._bus_off:
+            self._recover()
+        if not winners:
+            return
+        w = winners[0]
+        msg = w.msg
+        msg.timestamp = end
+        stats.frames += 1
+        stats.bits += w.nominal + w.data
+        self._slot_frames += 1
+        if w.deadline is not None and end > w.deadline:
+            stats.record_late(msg.arbitration_id, w.deadline, end)
+            self._slot_late += 1
+        for g in winners:
+            g.bus._ctrl.transmit_ok()
+            if g.bus.tx_fifo:
+                self._fifo_next(g.bus)
+        if self._rec_nonzero:
+            senders = {g.bus._ctrl for g in winners}
+            for c in list(self._rec_nonzero):
+                if c not in senders:
+                    c.receive_ok()
+                    if not c.rec:
+                        self._rec_nonzero.discard(c)
+        route = self._routes.get((msg.arbitration_id, msg.is_extended_id))
+        if route is None:
+            route = self._route(msg.arbitration_id, msg.is_extended_id)
+        if len(winners) == 1:
+            sender = w.bus
+            for b in route:
+                if b is not sender:
+                    b._ctrl.rx_frames += 1
+                    b._sink(msg)
+        else:
+            sending = {g.bus for g in winners}
+            for b in route:
+                if b not in sending:
+                    b._ctrl.rx_frames += 1
+                    b._sink(msg)
+        for g in winners:
+            if g.bus.receive_own_messages and not g.bus._ctrl.bus_off:
+                echo = g.msg if g is not w else _copy(msg)
+                echo.timestamp = end
+                echo.is_rx = False
+                g.bus._sink(echo)
+
+    def _error_frame(self, failed: list[_Frame], end: float) -> None:
+        self.stats.error_frames += 1
+        transmitters = {g.bus for g in failed}
+        for b in self._buses:
+            if b not in transmitters and not b._ctrl.bus_off:
+                b._ctrl.receive_error()
+                self._rec_nonzero.add(b._ctrl)
+        first = failed[0].msg
+        for b in self._buses:
+            if b.receive_error_frames and not b._ctrl.bus_off:
+                b._sink(
+                    Message(
+                        timestamp=end,
+                        arbitration_id=first.arbitration_id,
+                        is_extended_id=first.is_extended_id,
+                        is_error_frame=True,
+                        channel=self.channel,
+                        is_rx=b not in transmitters,
+                        dlc=0,
+                    )
+                )
+
+    def _go_bus_off(self, bus: SimBus) -> None:
+        bus._ctrl.recovery_mark = self._recessive
+        self._bus_off.append(bus)
+        self._drop_pending(bus)
+        self._rec_nonzero.discard(bus._ctrl)
+        self._routes.clear()
+
+
+def _copy(msg: Message) -> Message:
+    return Message(
+        timestamp=msg.timestamp,
+        arbitration_id=msg.arbitration_id,
+        is_extended_id=msg.is_extended_id,
+        is_remote_frame=msg.is_remote_frame,
+        channel=msg.channel,
+        dlc=msg.dlc,
+        data=bytearray(msg.data),
+        is_fd=msg.is_fd,
+        bitrate_switch=msg.bitrate_switch,
+        error_state_indicator=msg.error_state_indicator,
+    )
