@@ -14,12 +14,18 @@ def _open_virtual_channels() -> dict[object, int]:
     except ImportError:  # pragma: no cover - python-can is a dependency
         return {}
     with virtual.channels_lock:
-        return {name: len(queues) for name, queues in virtual.channels.items()}
+        open_channels: dict[object, int] = {
+            name: len(queues) for name, queues in virtual.channels.items()
+        }
+    from bus_sim.simbus import shared_channels
+
+    open_channels.update({("simbus", name): n for name, n in shared_channels().items()})
+    return open_channels
 
 
 @pytest.fixture(autouse=True)
 def no_leaked_bus_or_thread():
-    """Fail the test that leaves a python-can virtual bus open or a thread running."""
+    """Fail the test that leaves a python-can virtual or simbus bus open or a thread running."""
     channels_before = _open_virtual_channels()
     threads_before = set(threading.enumerate())
     yield

@@ -129,7 +129,8 @@ class Medium:
         self._flight: tuple | None = None  # a frame still on the wire at a slot's end
         self._draining = False
         self._running = False
-        self._recessive = 0  # sequences of 11 recessive bits seen so far
+        # sequences of 11 recessive bits seen so far: one per frame end, idle bits / 11
+        self._recessive = 0.0
         self._bus_off: list[SimBus] = []
         self._rec_nonzero: set = set()  # controllers whose REC > 0
         self._undated: list[_Frame] = []  # lockstep frames offered outside run_until
@@ -357,14 +358,17 @@ class Medium:
 
     # ------------------------------------------------------------------ the wire
     def _idle(self, gap_s: float) -> None:
-        self._recessive += int(gap_s * self.bitrate + 1e-9) // _RECESSIVE_RUN
+        self._recessive += gap_s * self.bitrate / _RECESSIVE_RUN
         if self._bus_off:
             self._recover()
 
     def _recover(self) -> None:
         for bus in list(self._bus_off):
             ctrl = bus._ctrl
-            if ctrl.auto_recover and self._recessive - ctrl.recovery_mark >= RECOVERY_SEQUENCES:
+            if (
+                ctrl.auto_recover
+                and self._recessive - ctrl.recovery_mark >= RECOVERY_SEQUENCES - 1e-9
+            ):
                 self._bus_off.remove(bus)
                 ctrl.restart()
                 self._routes.clear()
@@ -454,8 +458,6 @@ class Medium:
             self._now = end
         self._recessive += 1
         stats = self.stats
-        if destroyed:
-            self._error_frame(failed, end)
         for g in failed:
             if g.bus._ctrl.transmit_error():
                 self._go_bus_off(g.bus)
@@ -469,6 +471,8 @@ class Medium:
                 heapq.heappush(self._heap, (g.key, g.seq, g))
         if self._bus_off:
             self._recover()
+        if destroyed:  # after the counters moved, so an error-frame listener sees them
+            self._error_frame(failed, end)
         if not winners:
             return
         w = winners[0]
