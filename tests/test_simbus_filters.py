@@ -114,3 +114,38 @@ def test_own_messages_come_back_when_they_leave_the_wire():
     finally:
         tx.shutdown()
         rx.shutdown()
+
+
+def test_exact_and_wide_filters_together_deliver_in_attach_order():
+    # exact filters go through the identifier index, wide ones through the filter check;
+    # the delivery order is still the order the buses were opened
+    m = Medium("mixed")
+    tx = _bus(m)
+    order = []
+    exact = _bus(m, can_filters=_only(0x181))
+    wide = _bus(m, can_filters=[{"can_id": 0x180, "can_mask": 0x780}])
+    both = _bus(m, can_filters=[{"can_id": 0x181, "can_mask": 0x1FFFFFFF}])  # std and ext
+    catch_all = _bus(m)
+    for name, bus in (("exact", exact), ("wide", wide), ("both", both), ("all", catch_all)):
+        bus.set_listener(lambda msg, name=name: order.append((name, msg.is_extended_id)))
+    try:
+        tx.send(_std(0x181))
+        tx.send(can.Message(arbitration_id=0x181, is_extended_id=True, data=b""))
+        tx.send(_std(0x182))
+        m.run_until(0.01)
+        # extended 0x181 has base identifier 0 and goes first; the unflagged filters take it
+        # (0x780 of the wide one only looks at the low 11 bits)
+        assert order == [
+            ("wide", True),
+            ("both", True),
+            ("all", True),
+            ("exact", False),
+            ("wide", False),
+            ("both", False),
+            ("all", False),
+            ("wide", False),  # 0x182
+            ("all", False),
+        ]
+    finally:
+        for b in (tx, exact, wide, both, catch_all):
+            b.shutdown()

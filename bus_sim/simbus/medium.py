@@ -120,6 +120,7 @@ class Medium:
         self._lock = threading.RLock()
         self._buses: list[SimBus] = []
         self._routes: dict[tuple[int, bool], tuple[SimBus, ...]] = {}
+        self._index: tuple | None = None  # exact-id filter index for building routes
         self._heap: list[tuple[int, int, _Frame]] = []
         self._seq = itertools.count()
         self._bit_cache = BitCache()
@@ -200,7 +201,7 @@ class Medium:
         with self._lock:
             self._buses.append(bus)
             self.stats.controllers.append(bus._ctrl)
-            self._routes.clear()
+            self._invalidate_routes()
 
     def detach(self, bus: SimBus) -> int:
         """Disconnect a bus, dropping its pending frames; returns the buses left."""
@@ -212,12 +213,16 @@ class Medium:
                     self._bus_off.remove(bus)
                 self._rec_nonzero.discard(bus._ctrl)
                 bus._ctrl.attached = False
-                self._routes.clear()
+                self._invalidate_routes()
             return len(self._buses)
+
+    def _invalidate_routes(self) -> None:
+        self._routes.clear()
+        self._index = None
 
     def filters_changed(self) -> None:
         with self._lock:
-            self._routes.clear()
+            self._invalidate_routes()
 
     def restart(self, bus: SimBus) -> None:
         """Host restart of a controller: error-active with TEC = REC = 0 at once."""
@@ -226,7 +231,7 @@ class Medium:
                 self._bus_off.remove(bus)
             bus._ctrl.restart()
             self._rec_nonzero.discard(bus._ctrl)
-            self._routes.clear()
+            self._invalidate_routes()
 
     def flush(self, bus: SimBus) -> None:
         """Discard the bus's frames not yet on the wire."""
@@ -246,13 +251,35 @@ class Medium:
         bus._fifo_busy = False
 
     def _route(self, arbitration_id: int, extended: bool) -> tuple[SimBus, ...]:
-        route = tuple(
-            b
-            for b in self._buses
-            if not b._ctrl.bus_off and accepts(b._filters, arbitration_id, extended)
-        )
+        """The buses whose acceptance filters take this identifier, in attach order."""
+        if self._index is None:
+            self._index = self._build_index()
+        exact, general, order = self._index
+        picked = exact.get((arbitration_id, extended), ())
+        more = [b for b in general if accepts(b._filters, arbitration_id, extended)]
+        if more:
+            picked = sorted({*picked, *more}, key=order.__getitem__)
+        route = tuple(picked)
         self._routes[(arbitration_id, extended)] = route
         return route
+
+    def _build_index(self) -> tuple:
+        """Buses whose filters are all exact identifiers, by identifier; the others; the
+        attach order."""
+        exact: dict[tuple[int, bool], list[SimBus]] = {}
+        general: list[SimBus] = []
+        for b in self._buses:
+            if b._ctrl.bus_off:
+                continue
+            keys = _exact_keys(b._filters)
+            if keys is None:
+                general.append(b)
+            else:
+                for key in keys:
+                    members = exact.setdefault(key, [])
+                    if not members or members[-1] is not b:
+                        members.append(b)
+        return exact, general, {b: k for k, b in enumerate(self._buses)}
 
     # ------------------------------------------------------------------ offering
     def offer(self, bus: SimBus, msg: Message) -> None:
@@ -371,7 +398,7 @@ class Medium:
             ):
                 self._bus_off.remove(bus)
                 ctrl.restart()
-                self._routes.clear()
+                self._invalidate_routes()
 
     def _collect(self, f: _Frame) -> list[_Frame]:
         """Frames of other controllers with ``f``'s arbitration key (a collision group)."""
@@ -544,7 +571,30 @@ class Medium:
         self._bus_off.append(bus)
         self._drop_pending(bus)
         self._rec_nonzero.discard(bus._ctrl)
-        self._routes.clear()
+        self._invalidate_routes()
+
+
+def _exact_keys(filters) -> list[tuple[int, bool]] | None:
+    """(identifier, extended) pairs of filters that each match exactly one identifier, or
+    None when some filter is wider (or absent: accept everything)."""
+    if not filters:
+        return None
+    keys = []
+    for f in filters:
+        ext = f.get("extended")
+        can_id, mask = f["can_id"], f["can_mask"]
+        if ext is None:  # both formats: exact only with the full 29-bit mask
+            if mask & 0x1FFFFFFF != 0x1FFFFFFF or can_id & ~0x1FFFFFFF:
+                return None
+            keys.append((can_id, True))
+            if can_id < 0x800:
+                keys.append((can_id, False))
+            continue
+        full = 0x1FFFFFFF if ext else 0x7FF
+        if mask & full != full or can_id & ~full:
+            return None
+        keys.append((can_id, bool(ext)))
+    return keys
 
 
 def _copy(msg: Message) -> Message:
