@@ -15,6 +15,10 @@ frame was copied into every receiver's queue). Best of R repeats; ratios from th
 Wire time: CPU microseconds per frame for random 8-byte frames of our identifiers: the
 table-driven count (``wire.classic_bits``), the medium's cached path on a miss and on a hit,
 and ``busload.exact_frame_bits`` (bit by bit). Both counts are checked equal.
+
+Load: the nodes' codec-encoded traffic of ``--ticks`` 100 ms ticks on one lockstep channel
+(the master's Meas and Sync in send order, each node's Est and Cmd, Heartbeats at 1 s) at
+250 k, 500 k and 1 Mbit/s: mean and worst load per tick, late frames, max lateness.
 """
 
 from __future__ import annotations
@@ -193,12 +197,87 @@ def wire_cost(number: int, repeat: int) -> dict[str, float]:
     return out
 
 
+def tick_frames(nodes: int, tick: int) -> tuple[list[can.Message], list[can.Message]]:
+    """One tick's frames as the simulator and the nodes offer them (codec-encoded): the
+    master's Meas per node and Sync; per node Est and Cmd, and a Heartbeat every tenth tick
+    (staggered by node-ID, the DBC's 1000 ms against the 100 ms tick)."""
+    from bms_node.codec import Mode, NodeState, get_codec
+
+    codec = get_codec()
+    rng = random.Random(tick)
+    master = [
+        codec.encode("Meas", n, {"SoC": rng.uniform(0.2, 0.9), "Load": rng.uniform(0, 0.2)}, tick)
+        for n in range(1, nodes + 1)
+    ]
+    master.append(codec.encode("Sync", None, {"Tick": tick, "PeriodMs": 10_000}))
+    node = []
+    for n in range(1, nodes + 1):
+        node.append(
+            codec.encode(
+                "Est",
+                n,
+                {"PowerEstimate": rng.uniform(0, 0.2), "SocEstimate": rng.uniform(0.2, 0.9)},
+                tick,
+            )
+        )
+        node.append(
+            codec.encode(
+                "Cmd", n, {"PowerSetpoint": rng.uniform(-1, 1), "Mode": Mode.Discharge}, tick
+            )
+        )
+        if (tick + n) % 10 == 0:
+            hb = {
+                "NodeState": NodeState.Operational,
+                "MaxXi": 0.5,
+                "FunnelViolations": 0,
+                "DroppedFrames": 0,
+                "Neighbours": 2,
+            }
+            node.append(codec.encode("Heartbeat", n, hb, tick))
+    return master, node
+
+
+def overload_table(nodes: int, ticks: int, cycle_s: float) -> None:
+    """Load per tick, late frames and lateness of the nodes' traffic at each bitrate."""
+    import warnings
+
+    from bus_sim.simbus import SimBusOverloadWarning
+
+    print(
+        f"{nodes} nodes, one channel, {cycle_s * 1e3:.0f} ms tick, {ticks} ticks (exact stuffing)"
+    )
+    print(f"{'bit/s':>9} {'load mean':>10} {'worst':>7} {'late frames':>12} {'max late ms':>12}")
+    frames = [tick_frames(nodes, k) for k in range(ticks)]
+    for bitrate in busload.BITRATES[1:]:
+        medium = Medium("load", bitrate=bitrate)
+        master = SimBus("load", medium=medium, tx_fifo=True)
+        node_bus = SimBus("load", medium=medium)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", SimBusOverloadWarning)
+                for k, (m_frames, n_frames) in enumerate(frames):
+                    for m in m_frames:
+                        master.send(m)
+                    for m in n_frames:
+                        node_bus.send(m)
+                    medium.run_until((k + 1) * cycle_s)
+            st = medium.stats
+            print(
+                f"{bitrate:>9} {st.load_mean:>10.1%} {st.load_worst:>7.1%} "
+                f"{st.late_frames:>12} {st.max_lateness_s * 1e3:>12.2f}"
+            )
+        finally:
+            master.shutdown()
+            node_bus.shutdown()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--frames", type=int, default=5000)
     parser.add_argument("--nodes", type=int, default=127)
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--wire-frames", type=int, default=20_000)
+    parser.add_argument("--ticks", type=int, default=30)
     args = parser.parse_args()
 
     msgs = traffic(args.nodes, args.frames)
@@ -235,6 +314,8 @@ def main() -> None:
     print(f"{'method':<36} {'us/frame':>9} {'x faster':>9}")
     for name, us in cost.items():
         print(f"{name:<36} {us:>9.2f} {exact / us:>9.1f}")
+    print()
+    overload_table(args.nodes, args.ticks, 0.1)
 
 
 if __name__ == "__main__":
