@@ -156,3 +156,53 @@ def test_two_channels_keep_their_own_stats():
     finally:
         p.shutdown()
         i.shutdown()
+
+
+def test_can_fd_frames_take_their_two_phase_wire_time():
+    m = Medium("fd", bitrate=500_000, data_bitrate=2_000_000)
+    tx = _bus(m, fd=True)
+    rx = _bus(m, fd=True)
+    try:
+        assert tx.protocol is can.CanProtocol.CAN_FD
+        msg = can.Message(
+            arbitration_id=0x181,
+            is_extended_id=False,
+            is_fd=True,
+            bitrate_switch=True,
+            data=bytes(range(48)),
+        )
+        tx.send(msg)
+        tx.send(_std(0x182))
+        m.run_until(0.01)
+        fd, classic = rx.recv(0), rx.recv(0)
+        assert fd.is_fd and fd.bitrate_switch and bytes(fd.data) == bytes(range(48))
+        from bus_sim.simbus import fd_bits
+
+        nominal, data = fd_bits(0x181, False, True, False, bytes(range(48)))
+        assert fd.timestamp == pytest.approx(nominal / 500_000 + data / 2_000_000, abs=1e-12)
+        assert classic.timestamp == pytest.approx(fd.timestamp + m.wire_time(classic), abs=1e-12)
+        assert m.stats.bits == nominal + data + round(m.wire_time(classic) * 500_000)
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+
+
+def test_run_until_inside_a_delivery_is_refused():
+    m = Medium("nested")
+    tx, rx = _bus(m), _bus(m)
+    caught = []
+
+    def listener(msg):
+        try:
+            m.run_until(1.0)
+        except MediumError as exc:
+            caught.append(str(exc))
+
+    rx.set_listener(listener)
+    try:
+        tx.send(_std(0x10))
+        m.run_until(0.01)
+        assert caught and "inside a delivery" in caught[0]
+    finally:
+        tx.shutdown()
+        rx.shutdown()

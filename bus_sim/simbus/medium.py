@@ -343,7 +343,7 @@ class Medium:
         with self._lock:
             if self._wall:
                 raise MediumError("run_until: a wall-clock medium is not driven")
-            if self._running:
+            if self._running or self._draining:
                 raise MediumError("run_until: called from inside a delivery")
             if not t_s >= self._now:
                 raise MediumError(f"run_until: time must not go back ({t_s} < {self._now})")
