@@ -45,7 +45,7 @@ def no_leaked_bus_or_thread():
         time.sleep(0.02)
     problems = []
     if leaked_buses:
-        problems.append(f"virtual or simbus buses left open: {leaked_buses}")
+        problems.append(f"virtual buses left open: {leaked_buses}")
     if leaked_threads:
         problems.append(f"threads left running: {[t.name for t in leaked_threads]}")
     if problems:

@@ -11,6 +11,8 @@ import pytest
 
 from bus_sim.simbus import Medium, SimBus, shared_channels, shared_medium
 
+pytest_plugins = ["pytester"]
+
 
 def _std(i: int, data: bytes = b"\x01") -> can.Message:
     return can.Message(arbitration_id=i, is_extended_id=False, data=data)
@@ -153,3 +155,26 @@ def test_sends_from_several_threads_are_all_delivered_in_order_of_transmission()
         finally:
             for b in buses:
                 b.shutdown()
+
+
+def test_the_leak_fixture_catches_a_simbus_bus_left_open(pytester):
+    from pathlib import Path
+
+    pytester.makeconftest(Path(__file__).with_name("conftest.py").read_text())
+    pytester.makepyfile(
+        """
+        import can
+
+        KEEP = []
+
+        def test_leaks_simbus():
+            KEEP.append(can.Bus(interface="simbus", channel="leak-test"))
+
+        def test_clean():
+            with can.Bus(interface="simbus", channel="clean-test"):
+                pass
+        """
+    )
+    result = pytester.runpytest_subprocess("-p", "no:cacheprovider")
+    result.assert_outcomes(passed=2, errors=1)
+    result.stdout.fnmatch_lines(["*buses left open*simbus*leak-test*"])

@@ -7,7 +7,8 @@ stuff bit starts the next run; one due right after the last CRC bit counts); plu
 delimiter, ACK slot, ACK delimiter, 7-bit EOF and the 3-bit interframe space. Remote frames
 (RTR) carry no data field. Both the CRC and the stuffing advance one byte at a time through
 precomputed tables (:data:`_CRC15` and the stuffing state machine :data:`_STUFF`), so a frame
-costs about a dozen table look-ups instead of a hundred Python-level bit steps.
+costs about a dozen table look-ups instead of a hundred Python-level bit steps, and the
+header part (SOF .. DLC) is cached per identifier and DLC.
 
 CAN FD frames (ISO 11898-1:2015), an honest model with these simplifications:
 
@@ -113,15 +114,14 @@ def _stuff_value(state: int, value: int, width: int) -> tuple[int, int]:
     return count, state
 
 
-def classic_bits(
-    arbitration_id: int, extended: bool, remote: bool, dlc: int, data: bytes | bytearray
-) -> int:
-    """Bits on the wire of a classic frame incl. stuff bits, EOF and IFS (``canbusload -e``).
+#: (crc, stuff bits, stuffing state, fixed bits) after SOF..DLC, by (id, extended, remote, dlc).
+_HEADS: dict[tuple[int, bool, bool, int], tuple[int, int, int, int]] = {}
+_HEADS_MAX = 1 << 16
 
-    ``data`` is the data field (ignored for a remote frame); ``dlc`` the 4-bit DLC code.
-    """
-    if remote:
-        data = b""
+
+def _head(arbitration_id: int, extended: bool, remote: bool, dlc: int) -> tuple[int, int, int, int]:
+    """CRC register, stuff bits and stuffing state after SOF .. DLC, and the frame's bits
+    without data and stuff bits up to the end of the CRC (34 standard, 54 extended)."""
     if extended:
         head = (
             ((arbitration_id >> 18) << 27)
@@ -144,18 +144,39 @@ def classic_bits(
         fixed = 34
     count = p >> 4
     state = p & 15
-    table = _CRC15
     for byte in rest:
-        crc = ((crc << 8) & 0x7FFF) ^ table[(crc >> 7) ^ byte]
+        crc = ((crc << 8) & 0x7FFF) ^ _CRC15[(crc >> 7) ^ byte]
         p = _ST8[(state << 8) | byte]
         count += p >> 4
         state = p & 15
+    return crc, count, state, fixed
+
+
+def classic_bits(
+    arbitration_id: int, extended: bool, remote: bool, dlc: int, data: bytes | bytearray
+) -> int:
+    """Bits on the wire of a classic frame incl. stuff bits, EOF and IFS (``canbusload -e``).
+
+    ``data`` is the data field (ignored for a remote frame); ``dlc`` the 4-bit DLC code.
+    The header part (SOF .. DLC) is computed once per identifier and DLC.
+    """
+    if remote:
+        data = b""
+    key = (arbitration_id, extended, remote, dlc)
+    found = _HEADS.get(key)
+    if found is None:
+        if len(_HEADS) >= _HEADS_MAX:
+            _HEADS.clear()
+        found = _HEADS[key] = _head(arbitration_id, extended, remote, dlc)
+    crc, count, state, fixed = found
+    table = _CRC15
+    st8 = _ST8
     for byte in data:
         crc = ((crc << 8) & 0x7FFF) ^ table[(crc >> 7) ^ byte]
-        p = _ST8[(state << 8) | byte]
+        p = st8[(state << 8) | byte]
         count += p >> 4
         state = p & 15
-    p = _ST8[(state << 8) | (crc >> 7)]
+    p = st8[(state << 8) | (crc >> 7)]
     count += p >> 4
     p = _ST7[((p & 15) << 7) | (crc & 0x7F)]
     count += p >> 4
