@@ -28,11 +28,12 @@ def test_frames_offered_in_one_slot_leave_lowest_identifier_first():
         assert [g.arbitration_id for g in got] == sorted(ids)
         stamps = [g.timestamp for g in got]
         assert stamps == sorted(stamps)
-        # back to back: each frame ends one wire time after the previous one
+        # back to back: each frame's EOF ends one wire time after the previous one's (the
+        # wire time includes the 3-bit interframe space after EOF)
         t = 0.0
         for g in got:
             t += m.wire_time(g)
-            assert abs(g.timestamp - t) < 1e-12
+            assert abs(g.timestamp - (t - 3 / 500_000)) < 1e-12
         assert rx.recv(0) is None
     finally:
         for b in [*senders, rx]:

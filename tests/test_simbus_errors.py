@@ -30,10 +30,11 @@ def test_a_destroyed_frame_is_answered_by_an_error_frame_and_retransmitted():
         assert err.is_error_frame and err.arbitration_id == 0x181
         assert not frame.is_error_frame and frame.arbitration_id == 0x181
         assert rx.recv(0) is None and other.recv(0) is None
-        # the error frame replaces EOF + IFS (10 bits) by flag, delimiter and IFS (17 bits)
+        # the error frame replaces EOF + IFS (10 bits) by flag, delimiter and IFS (17 bits);
+        # timestamps are taken at the end of the error delimiter / EOF, before the 3-bit IFS
         bits = round(m.wire_time(frame) * 500_000)
-        assert err.timestamp == pytest.approx((bits - 10 + 17) / 500_000)
-        assert frame.timestamp == pytest.approx((2 * bits + 7) / 500_000)
+        assert err.timestamp == pytest.approx((bits - 10 + 17 - 3) / 500_000)
+        assert frame.timestamp == pytest.approx((2 * bits + 7 - 3) / 500_000)
         assert fault.hits == 1
         st = m.stats
         assert (st.error_frames, st.retransmissions, st.frames) == (1, 1, 1)

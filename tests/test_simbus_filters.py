@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import can
+import pytest
 
 from bus_sim.simbus import Medium, SimBus
 
@@ -110,7 +111,7 @@ def test_own_messages_come_back_when_they_leave_the_wire():
         m.run_until(0.01)
         echo, other = tx.recv(0), rx.recv(0)
         assert echo is not other and not echo.is_rx and other.is_rx
-        assert echo.timestamp == other.timestamp == m.wire_time(other)
+        assert echo.timestamp == other.timestamp == pytest.approx(m.wire_time(other) - 3 / 500_000)
     finally:
         tx.shutdown()
         rx.shutdown()

@@ -46,15 +46,18 @@ def test_frames_beyond_the_budget_arrive_late_in_priority_order():
         end13 = sum(d[:4])
         end05 = end13 + m.wire_time(_std(0x05))
         end14 = end05 + d[4]
-        assert [f.timestamp for f in got] == pytest.approx([end13, end05, end14], abs=1e-12)
+        ifs = 3 / 500_000  # timestamps at the end of EOF, before the interframe space
+        assert [f.timestamp for f in got] == pytest.approx(
+            [end13 - ifs, end05 - ifs, end14 - ifs], abs=1e-12
+        )
         assert s2.frames == 3 and s2.late == 2 and s2.backlog == 0
         assert s2.busy_s == pytest.approx(end14 - slot)
         st = m.stats
         assert st.late_frames == 2
-        assert st.max_lateness_s == pytest.approx(end14 - slot)
+        assert st.max_lateness_s == pytest.approx(end14 - ifs - slot)
         assert [(x.arbitration_id, x.lateness_s) for x in st.late_log] == [
-            (0x13, pytest.approx(end13 - slot)),
-            (0x14, pytest.approx(end14 - slot)),
+            (0x13, pytest.approx(end13 - ifs - slot)),
+            (0x14, pytest.approx(end14 - ifs - slot)),
         ]
         assert st.load_worst == pytest.approx(1.0)
         assert st.load_mean == pytest.approx((1.0 + (end14 - slot) / slot) / 2)
@@ -101,7 +104,7 @@ def test_listener_replies_join_the_same_slot_in_arbitration_order():
         t = 0.0
         for g in got:
             t += m.wire_time(g)
-            assert g.timestamp == pytest.approx(t, abs=1e-12)
+            assert g.timestamp == pytest.approx(t - 3 / 500_000, abs=1e-12)
         assert m.stats.late_frames == 0
     finally:
         for b in [master, log, *nodes]:
@@ -179,7 +182,8 @@ def test_can_fd_frames_take_their_two_phase_wire_time():
         from bus_sim.simbus import fd_bits
 
         nominal, data = fd_bits(0x181, False, True, False, bytes(range(48)))
-        assert fd.timestamp == pytest.approx(nominal / 500_000 + data / 2_000_000, abs=1e-12)
+        ifs = 3 / 500_000
+        assert fd.timestamp == pytest.approx(nominal / 500_000 + data / 2_000_000 - ifs, abs=1e-12)
         assert classic.timestamp == pytest.approx(fd.timestamp + m.wire_time(classic), abs=1e-12)
         assert m.stats.bits == nominal + data + round(m.wire_time(classic) * 500_000)
     finally:

@@ -53,11 +53,12 @@ def test_free_running_simulated_clock_follows_the_send_order():
         tx.send(_std(0x100))  # sent later: leaves later despite the higher priority
         first, second = rx.recv(0), rx.recv(0)
         assert [first.arbitration_id, second.arbitration_id] == [0x300, 0x100]
-        assert first.timestamp == pytest.approx(m.wire_time(first))
+        ifs = 3 / m.bitrate  # timestamps at the end of EOF, before the interframe space
+        assert first.timestamp == pytest.approx(m.wire_time(first) - ifs)
         assert second.timestamp == pytest.approx(first.timestamp + m.wire_time(second))
         m.run_until(1.0)  # idle time may be inserted
         tx.send(_std(0x200))
-        assert rx.recv(0).timestamp == pytest.approx(1.0 + m.wire_time(_std(0x200)))
+        assert rx.recv(0).timestamp == pytest.approx(1.0 + m.wire_time(_std(0x200)) - ifs)
         assert m.stats.slots == []  # no slots without a driver
 
 

@@ -5,7 +5,9 @@ on one channel. Frames that buses ``send()`` are *offered*; the medium transmits
 at a time, the lowest :func:`~bus_sim.simbus.arbitration.arbitration_key` first among those
 offered when the wire becomes free, each for its wire time at the bitrate
 (:mod:`bus_sim.simbus.wire`). A frame is delivered (queued or handed to the listener of each
-receiving bus) when it has left the wire, with the end of its EOF as ``timestamp``.
+receiving bus) when it has left the wire, with the end of its EOF as ``timestamp``; the
+3-bit interframe space that follows keeps the wire busy (it counts in the load) but is
+not part of the frame's travel time.
 
 Clocks (``clock=``):
 
@@ -13,7 +15,7 @@ Clocks (``clock=``):
   that call is a *slot* (a tick's wire budget, from the previous call's time to ``t_s``):
   frames offered before or during it get its end as deadline; the medium transmits pending
   frames while the wire becomes free before ``t_s``. A frame that starts before ``t_s`` but
-  ends after it stays *in flight* and is delivered by a later call; frames that could not
+  whose EOF ends after it stays *in flight* and is delivered by a later call; frames that could not
   start stay pending and go out later, in priority order, against newly offered ones. Both
   arrive *late*: lateness = end of EOF - end of their slot.
 - ``"sim"`` (free-running, simulated clock): every ``send()`` is transmitted at once, in the
@@ -49,7 +51,7 @@ from .arbitration import accepts, arbitration_key
 from .controller import RECOVERY_SEQUENCES, ErrorState
 from .faults import Corrupt, ErrorRate
 from .stats import ChannelStats, SlotStats
-from .wire import ERROR_FRAME_BITS, BitCache
+from .wire import ERROR_FRAME_BITS, IFS_BITS, BitCache
 
 if TYPE_CHECKING:
     from .bus import SimBus
@@ -461,8 +463,9 @@ class Medium:
         end = start + bits_n * self._tbit + f.data * self._tbit_data
         self._wire_free = end
         self._busy(start, end)
-        flight = (winners, failed, destroyed, start, end)
-        if end > t_end:
+        left = end - IFS_BITS * self._tbit  # end of EOF (of the error delimiter)
+        flight = (winners, failed, destroyed, start, left)
+        if left > t_end:
             self._flight = flight
             return False
         self._finish(flight)

@@ -34,6 +34,8 @@ from can.util import dlc2len, len2dlc
 #: CRC delimiter, ACK slot, ACK delimiter (3), EOF (7), interframe space (3): recessive bits
 #: after the stuffed region of every frame.
 TRAILER_BITS = 13
+#: Interframe space after EOF (or after an error delimiter), bits.
+IFS_BITS = 3
 #: Bits of an error frame after the point of destruction: 6-bit error flag, 8-bit error
 #: delimiter, 3-bit interframe space.
 ERROR_FRAME_BITS = 17
