@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import can
 import pytest
 
@@ -19,7 +21,7 @@ def _bus(medium: Medium, **kw) -> SimBus:
 
 def test_a_destroyed_frame_is_answered_by_an_error_frame_and_retransmitted():
     m = Medium("err", bitrate=500_000)
-    tx = _bus(m)
+    tx = _bus(m, name="sender")
     rx = _bus(m, receive_error_frames=True)
     other = _bus(m, can_filters=[{"can_id": 0x7FF, "can_mask": 0x7FF}])
     try:
@@ -44,6 +46,19 @@ def test_a_destroyed_frame_is_answered_by_an_error_frame_and_retransmitted():
         # whatever its filters
         assert rx.controller.rec == other.controller.rec == 0
         assert rx.controller.rx_errors == other.controller.rx_errors == 1
+        d = json.loads(json.dumps(st.to_dict()))
+        assert (d["error_frames"], d["retransmissions"], d["frames"]) == (1, 1, 1)
+        assert d["controllers"]["sender"] == {
+            "state": "error-active",
+            "tec": 7,
+            "rec": 0,
+            "tx_frames": 1,
+            "rx_frames": 0,
+            "tx_errors": 1,
+            "rx_errors": 0,
+            "bus_off_count": 0,
+            "dropped": 0,
+        }
     finally:
         for b in (tx, rx, other):
             b.shutdown()

@@ -123,6 +123,42 @@ class ChannelStats:
                 stacklevel=4,
             )
 
+    def to_dict(self) -> dict:
+        """Plain numbers (JSON-ready) for a run summary or log metadata; times in seconds."""
+        return {
+            "channel": str(self.channel),
+            "bitrate": self.bitrate,
+            "data_bitrate": self.data_bitrate,
+            "frames": self.frames,
+            "bits": self.bits,
+            "busy_s": self.busy_s,
+            "slots": len(self.slots),
+            "load_mean": self.load_mean,
+            "load_worst": self.load_worst,
+            "overloaded_slots": self.overloaded_slots,
+            "late_frames": self.late_frames,
+            "max_lateness_s": self.max_lateness_s,
+            "mean_lateness_s": self.mean_lateness_s,
+            "collisions": self.collisions,
+            "error_frames": self.error_frames,
+            "retransmissions": self.retransmissions,
+            "dropped": self.dropped,
+            "controllers": {
+                c.name: {
+                    "state": c.state.value,
+                    "tec": c.tec,
+                    "rec": c.rec,
+                    "tx_frames": c.tx_frames,
+                    "rx_frames": c.rx_frames,
+                    "tx_errors": c.tx_errors,
+                    "rx_errors": c.rx_errors,
+                    "bus_off_count": c.bus_off_count,
+                    "dropped": c.dropped,
+                }
+                for c in self.controllers
+            },
+        }
+
     def summary(self) -> str:
         """A few lines for a run summary."""
         lines = [
