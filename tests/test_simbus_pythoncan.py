@@ -179,3 +179,17 @@ def test_the_leak_fixture_catches_a_simbus_bus_left_open(pytester):
     result = pytester.runpytest_subprocess("-p", "no:cacheprovider")
     result.assert_outcomes(passed=2, errors=1)
     result.stdout.fnmatch_lines(["*buses left open*simbus*leak-test*"])
+
+
+def test_send_periodic_runs_on_a_free_running_channel_and_stops_at_shutdown():
+    rx = can.Bus(interface="simbus", channel="periodic")
+    tx = can.Bus(interface="simbus", channel="periodic")
+    try:
+        tx.send_periodic(_std(0x700, b"\x05"), period=0.01)
+        got = [rx.recv(2.0) for _ in range(3)]
+        assert [g.arbitration_id for g in got] == [0x700] * 3
+        stamps = [g.timestamp for g in got]
+        assert stamps == sorted(stamps)
+    finally:
+        tx.shutdown()  # stops the periodic task's thread
+        rx.shutdown()
