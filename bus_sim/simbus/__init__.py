@@ -40,8 +40,13 @@ The pieces (one job per module):
   time, load per slot (mean, worst), late frames (count, max and mean lateness, a log),
   collisions, error frames, retransmissions, dropped frames, per-controller TEC/REC/state;
   ``summary()``; a :class:`SimBusOverloadWarning` the first time a slot overflows.
+- :mod:`.routes`: the receivers of each identifier, from the filters, cached (exact
+  single-identifier filters are indexed, so 127 filtered nodes cost a look-up per frame).
 - :mod:`.registry`: shared media by channel name (created on first open, removed when the
   last bus closes, like python-can's virtual interface).
+
+Driving it from threads: in lockstep a frame sent by a thread after ``run_until`` returned
+belongs to the next slot; nodes that must answer within the slot are listeners.
 
 Delivery shares one ``can.Message`` per frame among all its receivers (a second object only
 for a sender's own echo): receivers must not mutate it. ``send()`` copies the caller's

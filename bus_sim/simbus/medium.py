@@ -30,7 +30,10 @@ arbitration for the next frame on the wire (same slot in lockstep; in free-runni
 is transmitted after the current delivery finishes, not nested inside it).
 
 Thread safety: one re-entrant lock per medium; ``send()`` may be called from any thread.
-Listeners run with the lock held and must not block on other threads that send.
+Listeners run with the lock held and must not block on other threads that send. In
+lockstep, a frame a thread sends after :meth:`run_until` returned (e.g. a node thread
+answering a frame it got by ``recv()``) belongs to the next slot; only listeners answer
+within the slot. Free-running timestamps follow the order in which threads get the lock.
 """
 
 from __future__ import annotations
@@ -47,9 +50,10 @@ from can import Message
 
 from bms_node.errors import BessHilError
 
-from .arbitration import accepts, arbitration_key
+from .arbitration import arbitration_key
 from .controller import RECOVERY_SEQUENCES, ErrorState
 from .faults import Corrupt, ErrorRate
+from .routes import RouteTable
 from .stats import ChannelStats, SlotStats
 from .wire import ERROR_FRAME_BITS, IFS_BITS, BitCache
 
@@ -121,8 +125,7 @@ class Medium:
         self._wall = clock == "wall"
         self._lock = threading.RLock()
         self._buses: list[SimBus] = []
-        self._routes: dict[tuple[int, bool], tuple[SimBus, ...]] = {}
-        self._index: tuple | None = None  # exact-id filter index for building routes
+        self._routes = RouteTable(self._buses)
         self._heap: list[tuple[int, int, _Frame]] = []
         self._seq = itertools.count()
         self._bit_cache = BitCache()
@@ -219,8 +222,7 @@ class Medium:
             return len(self._buses)
 
     def _invalidate_routes(self) -> None:
-        self._routes.clear()
-        self._index = None
+        self._routes.invalidate()
 
     def filters_changed(self) -> None:
         with self._lock:
@@ -251,37 +253,6 @@ class Medium:
                 bus._ctrl.dropped += dropped
                 self.stats.dropped += dropped
         bus._fifo_busy = False
-
-    def _route(self, arbitration_id: int, extended: bool) -> tuple[SimBus, ...]:
-        """The buses whose acceptance filters take this identifier, in attach order."""
-        if self._index is None:
-            self._index = self._build_index()
-        exact, general, order = self._index
-        picked = exact.get((arbitration_id, extended), ())
-        more = [b for b in general if accepts(b._filters, arbitration_id, extended)]
-        if more:
-            picked = sorted({*picked, *more}, key=order.__getitem__)
-        route = tuple(picked)
-        self._routes[(arbitration_id, extended)] = route
-        return route
-
-    def _build_index(self) -> tuple:
-        """Buses whose filters are all exact identifiers, by identifier; the others; the
-        attach order."""
-        exact: dict[tuple[int, bool], list[SimBus]] = {}
-        general: list[SimBus] = []
-        for b in self._buses:
-            if b._ctrl.bus_off:
-                continue
-            keys = _exact_keys(b._filters)
-            if keys is None:
-                general.append(b)
-            else:
-                for key in keys:
-                    members = exact.setdefault(key, [])
-                    if not members or members[-1] is not b:
-                        members.append(b)
-        return exact, general, {b: k for k, b in enumerate(self._buses)}
 
     # ------------------------------------------------------------------ offering
     def offer(self, bus: SimBus, msg: Message) -> None:
@@ -525,9 +496,7 @@ class Medium:
                     c.receive_ok()
                     if not c.rec:
                         self._rec_nonzero.discard(c)
-        route = self._routes.get((msg.arbitration_id, msg.is_extended_id))
-        if route is None:
-            route = self._route(msg.arbitration_id, msg.is_extended_id)
+        route = self._routes.get(msg.arbitration_id, msg.is_extended_id)
         if len(winners) == 1:
             sender = w.bus
             for b in route:
@@ -575,29 +544,6 @@ class Medium:
         self._drop_pending(bus)
         self._rec_nonzero.discard(bus._ctrl)
         self._invalidate_routes()
-
-
-def _exact_keys(filters) -> list[tuple[int, bool]] | None:
-    """(identifier, extended) pairs of filters that each match exactly one identifier, or
-    None when some filter is wider (or absent: accept everything)."""
-    if not filters:
-        return None
-    keys = []
-    for f in filters:
-        ext = f.get("extended")
-        can_id, mask = f["can_id"], f["can_mask"]
-        if ext is None:  # both formats: exact only with the full 29-bit mask
-            if mask & 0x1FFFFFFF != 0x1FFFFFFF or can_id & ~0x1FFFFFFF:
-                return None
-            keys.append((can_id, True))
-            if can_id < 0x800:
-                keys.append((can_id, False))
-            continue
-        full = 0x1FFFFFFF if ext else 0x7FF
-        if mask & full != full or can_id & ~full:
-            return None
-        keys.append((can_id, bool(ext)))
-    return keys
 
 
 def _copy(msg: Message) -> Message:
