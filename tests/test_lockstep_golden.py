@@ -1,0 +1,103 @@
+"""Lockstep logs are byte-identical across runs, and equal to the logs of the simulator as it was
+before the tick engine (bus_sim/core/) replaced the two simulator loops: a digest of every frame,
+truth record and event of three runs, captured from that code, must not change."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from pathlib import Path
+
+import can
+import pytest
+
+from bms_node.codec import get_codec
+from bus_sim.inloop import run_in_loop
+from bus_sim.log_trace import load_run
+from bus_sim.mcap_can import iter_json
+from hil_scenarios import shipped
+from hil_scenarios.loader import loads_scenario
+
+EVERY_FAULT = "".join(
+    f"[[faults]]\n{row}\n"
+    for row in (
+        'kind = "reboot"\nnode = 3\nt_h = 0.5',
+        'kind = "stuck_estimate"\nnode = 1\nt_start_h = 0.2\nt_end_h = 0.3',
+        'kind = "frozen_counter"\nnode = 2\nt_start_h = 0.3\nt_end_h = 0.35',
+        'kind = "bad_crc"\nnode = 4\nt_start_h = 0.1\nt_end_h = 0.6\nrate = 0.2\nseed = 3',
+        'kind = "corrupt"\nt_start_h = 0.1\nt_end_h = 0.6\nrate = 0.05\nseed = 4',
+        'kind = "wrong_dlc"\nnode = 1\nt_start_h = 0.4\nt_end_h = 0.45\ndlc = 0',
+        'kind = "spoof"\nnode = 2\nas_node = 3\nt_start_h = 0.1\nt_end_h = 0.7',
+        'kind = "babble"\nnode = 1\nt_start_h = 0.6\nt_end_h = 0.65\nid = 0x181',
+        'kind = "delay"\nt_start_h = 0.7\nt_end_h = 0.8\nticks = 2\njitter = 1',
+        'kind = "frame_loss"\nt_start_h = 0.1\nrate = 0.02\nseed = 1',
+        'kind = "node_loss"\nnode = 4\nt_h = 0.9',
+    )
+)
+
+#: Digests of the logs of the lockstep simulator before the tick engine (same scenarios).
+GOLDEN = {
+    "plain": "cbdf87bb1495257c94649af20a7c1f5391a8523b21253cc2502595bbd2826512",
+    "every_fault": "322b46eef8939ff6fb7a001f3ecbb1a1c8b6e0fe1124026499276366bd61019f",
+    "garbage": "8beefdd9434bb18c5dec2491bb90eea466b12c55c1fb0701a72ee99856b7c13d",
+}
+
+
+def _scenario(name: str):
+    text = re.sub(r"duration_h = [0-9.]+", "duration_h = 1.0", shipped("case1").read_text())
+    if name == "every_fault":
+        text += "\n" + EVERY_FAULT
+    return loads_scenario(text, source=str(shipped("case1")), name=f"golden_{name}")
+
+
+def _inject(name: str):
+    if name != "garbage":
+        return None
+    codec = get_codec()
+
+    def inject(k: int) -> list[can.Message]:
+        if k % 7:
+            return []
+        bad = codec.encode("Est", 2, {"PowerEstimate": 0.1, "SocEstimate": 0.5}, counter=k)
+        bad.data[7] ^= 0x5A
+        short = can.Message(
+            arbitration_id=codec.frame_id("Meas", 1), data=b"\x01", is_extended_id=False
+        )
+        return [bad, short, can.Message(arbitration_id=0x555, data=bytes(8), is_extended_id=False)]
+
+    return inject
+
+
+def log_digest(path: Path) -> str:
+    """SHA-256 over every frame (time, id, data, direction, channel), truth record and event."""
+    h = hashlib.sha256()
+    for f in load_run(str(path), keep_frames=True).frames:
+        h.update(
+            f"{f.timestamp!r} {f.arbitration_id} {bytes(f.data).hex()} {f.is_rx} {f.channel}\n".encode()
+        )
+    for topic in ("/sim/truth", "/sim/events"):
+        for _, t, rec in iter_json(str(path), topic):
+            h.update(f"{topic} {t} {json.dumps(rec, sort_keys=True)}\n".encode())
+    return h.hexdigest()
+
+
+def _run(name: str, path: Path):
+    return run_in_loop(
+        _scenario(name), str(path), channel="golden", reply_timeout_s=2.0, inject=_inject(name)
+    )
+
+
+@pytest.mark.parametrize("name", sorted(GOLDEN))
+def test_lockstep_log_equals_the_log_before_the_engine(tmp_path, name):
+    path = tmp_path / f"{name}.mcap"
+    result = _run(name, path)
+    assert result.timeouts == 0
+    assert log_digest(path) == GOLDEN[name]
+
+
+def test_two_lockstep_runs_give_byte_identical_logs(tmp_path):
+    paths = [tmp_path / "a.mcap", tmp_path / "b.mcap"]
+    for p in paths:
+        _run("every_fault", p)
+    assert paths[0].read_bytes() == paths[1].read_bytes()
