@@ -26,8 +26,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from bus_sim.processes import RemoteServer, run_processes
-from bus_sim.realtime import RealtimeOptions
+from bus_sim.core.realtime import RealtimeOptions
+from bus_sim.runners.processes import RemoteServer, run_processes
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario
 

@@ -5,21 +5,13 @@ started and stopped by whoever runs it (the in-process runner, or ``bess-hil nod
 :meth:`NodeAgent.stop` joins the thread, so a stopped agent leaves no thread behind. The bus is
 closed by its owner.
 
-Fault injection hook: ``rx_filter(msg, node) -> bool`` is asked about every received frame the
-node listens to; False loses the frame before the node sees it (counted in
-:attr:`NodeAgent.rx_lost`), e.g. :class:`bus_sim.faults.RxLoss`. ``rx_hook(msg, node)``
-(asked after ``rx_filter``) returns the frames to hand to the node in place of ``msg``, in
-order: ``[msg]`` passes it, ``[]`` holds it back, more frames release held ones. It may be a
-generator: each frame it yields is handled (and the node's answers sent) before it resumes, so
-it can act after the node has handled a frame. ``tx_hook(frames, node)`` returns the frames to
-send in place of the node's answers (e.g. with a fault applied). Both:
-:class:`bus_sim.faults.NodeFaults`.
+Faults are not the agent's business: they sit in the bus it is given
+(:class:`bus_sim.core.faultbus.FaultBus`), so the agent is the same in every mode.
 """
 
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable, Iterable
 
 import can
 
@@ -67,15 +59,8 @@ class NodeAgent(AgentThread):
         node: BmsNode,
         bus: can.BusABC,
         poll_s: float = 0.05,
-        rx_filter: Callable[[can.Message, BmsNode], bool] | None = None,
-        rx_hook: Callable[[can.Message, BmsNode], Iterable[can.Message]] | None = None,
-        tx_hook: Callable[[list[can.Message], BmsNode], list[can.Message]] | None = None,
     ) -> None:
         self.node = node
-        self.rx_filter = rx_filter
-        self.rx_hook = rx_hook
-        self.tx_hook = tx_hook
-        self.rx_lost = 0
         self.bus = bus
         self.poll_s = poll_s
         self.sent = 0
@@ -85,8 +70,7 @@ class NodeAgent(AgentThread):
         self._thread: threading.Thread | None = None
 
     def _run(self) -> None:
-        node, bus, wants, rx_filter = self.node, self.bus, self.node.wants, self.rx_filter
-        rx_hook, tx_hook = self.rx_hook, self.tx_hook
+        node, bus, wants = self.node, self.bus, self.node.wants
         try:
             while not self._stop.is_set():
                 msg = bus.recv(self.poll_s)
@@ -95,15 +79,8 @@ class NodeAgent(AgentThread):
                 self.received += 1
                 if not wants(msg.arbitration_id):
                     continue
-                if rx_filter is not None and not rx_filter(msg, node):
-                    self.rx_lost += 1
-                    continue
-                for frame in (msg,) if rx_hook is None else rx_hook(msg, node):
-                    answers = node.on_frame(frame)
-                    if answers and tx_hook is not None:
-                        answers = tx_hook(answers, node)
-                    for out in answers:
-                        bus.send(out)
-                        self.sent += 1
+                for out in node.on_frame(msg):
+                    bus.send(out)
+                    self.sent += 1
         except BaseException as exc:  # reported by the runner, never swallowed
             self.error = exc

@@ -24,6 +24,10 @@ Every frame addressed to the node (own Meas, neighbours' Est, Sync) goes through
 checker; a bad frame is dropped and counted by reason (:attr:`BmsNode.drops`). Estimates never
 leave the node as NaN or inf: a non-finite result (which the bounded coupling should make
 impossible) is counted as a funnel violation and replaced by the last finite value.
+
+NMT: a CANopen "reset node" command (id 0x000, data ``[0x81, node id]``, node id 0 for every
+node) resets the node to its boot state (:meth:`BmsNode.reset`); the ``reboot`` fault is
+delivered this way by the node's bus layer.
 """
 
 from __future__ import annotations
@@ -46,6 +50,9 @@ ESTIMATE_LIMIT = 5.0
 MAX_XI_LIMIT = 4.094
 NMT_OPERATIONAL = 5
 NMT_BOOT_UP = 0
+#: CANopen NMT command frame (id 0x000: [command specifier, node id or 0 for all]).
+NMT_ID = 0x000
+NMT_RESET_NODE = 0x81
 #: Drop reason of a frame whose needed signal is "not available" (all-ones raw value).
 SNA_VALUE = "sna_value"
 
@@ -117,6 +124,7 @@ class BmsNode:
         self.checker = self.codec.checker()
         self.node_id = cfg.node_id
         self._ids = {
+            NMT_ID: "nmt",
             self.codec.frame_id("Sync"): "sync",
             self.codec.frame_id("Meas", cfg.node_id): "meas",
         }
@@ -163,6 +171,8 @@ class BmsNode:
         who = self._ids.get(msg.arbitration_id)
         if who is None or msg.is_error_frame or msg.is_remote_frame:
             return []
+        if who == "nmt":
+            return self._on_nmt(msg)
         try:
             decoded = self.checker.check(msg)
         except DecodeError:
@@ -190,6 +200,13 @@ class BmsNode:
             return []
         nb.power, nb.soc = power, soc
         nb.tick = self.last_tick
+        return []
+
+    def _on_nmt(self, msg: can.Message) -> list[can.Message]:
+        """CANopen NMT command: "reset node" addressed to this node (or to all) resets it."""
+        data = bytes(msg.data)
+        if len(data) == 2 and data[0] == NMT_RESET_NODE and data[1] in (0, self.node_id):
+            self.reset()
         return []
 
     def step(

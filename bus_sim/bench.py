@@ -20,7 +20,7 @@ from pathlib import Path
 import can
 
 from bms_node.codec import get_codec
-from bus_sim.inloop import run_in_loop
+from bus_sim.runners import run_in_loop
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario
 

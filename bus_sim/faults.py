@@ -7,7 +7,7 @@
   (:class:`MeasLoss`, one numpy Generator per fault seeded from ``(seed, 0)``, one draw per
   Meas frame of the window, in the order the simulator builds them);
 * a node does not receive a frame it listens to with probability ``rate``
-  (:class:`RxLoss`, the :class:`bms_node.agent.NodeAgent` ``rx_filter`` hook). The frame is on
+  (:class:`RxLoss`, asked by the node's bus layer, :class:`bus_sim.core.faultbus.NodeFaultLayer`). The frame is on
   the bus and in the log; only that receiver misses it. One Generator per (fault, node,
   frame id), seeded from ``(seed, node, frame id)``, one draw per received frame of that id.
   The frames of one sender reach a receiver in the order they were sent, so the draws do
@@ -76,7 +76,7 @@ class MeasLoss:
 
 
 class RxLoss:
-    """Node side: ``rx_filter`` for a NodeAgent; returns False for a frame to lose."""
+    """Node side: called with a received frame and the node (``last_tick``); False loses it."""
 
     def __init__(self, scenario, node_id: int) -> None:
         self.specs = [s for s in loss_specs(scenario) if s.hits(node_id)]
@@ -108,9 +108,11 @@ class RxLoss:
 
 # ============================================================================ more fault kinds
 #
-# Node side (:class:`NodeFaults`, the NodeAgent's ``rx_hook`` and ``tx_hook``):
+# Node side (:class:`NodeFaults`, applied by the node's bus layer,
+# :class:`bus_sim.core.faultbus.NodeFaultLayer`, and by the re-run):
 #
-#   reboot          the node's state is reset (BmsNode.reset(): z = 0, nothing heard) when its
+#   reboot          the node's state is reset (``node.reset()``; the bus layer sends the node a
+#                   CANopen NMT reset command: BmsNode.reset(), z = 0, nothing heard) when its
 #                   Meas frame of the first tick at or after t_start_h arrives (or, if that
 #                   Meas frame is lost, its Sync); it answers from that tick on as a fresh node.
 #   stuck_estimate  the node's Est frames repeat an old value (``power``, ``soc``; default the
@@ -136,8 +138,8 @@ class RxLoss:
 #   frame, default 1) and ``seed``. Without ``node`` they hit every node. A node's window is
 #   judged by the tick of the Sync it answers. Several faults on one node apply in file order.
 #
-# Simulator side (:class:`SimFaults`, frames the lockstep master sends first in a tick, like
-# its ``inject`` hook, so the receive order stays deterministic):
+# Simulator side (:class:`SimFaults`, frames the simulator's bus layer sends first in a tick, after
+# the ``inject`` hook's frames, so the receive order stays deterministic):
 #
 #   babble          ``count`` frames per tick (1..1000, default 20) on id ``id`` (default 0x080,
 #                   the highest-priority id of the bus), ``data`` (hex, default 8 x FF),
@@ -343,7 +345,8 @@ class NodeFaults:
 
     # ------------------------------------------------------------------ receive side
     def rx(self, msg: can.Message, node):
-        """Generator of the frames to hand to ``node`` for ``msg`` (see NodeAgent.rx_hook)."""
+        """Generator of the frames to hand to ``node`` for ``msg``: ``msg`` passes, nothing holds
+        it back, more frames release held ones; each is handled before the generator resumes."""
         fid = msg.arbitration_id
         if fid == self.meas_id or fid == self.sync_id:
             # the tick this Meas or Sync belongs to (a lost Meas: the Sync reboots the node)

@@ -24,11 +24,11 @@ import pytest
 
 from bms_node.codec import SIGNALS, get_codec
 from bms_node.graph import diameter
-from bus_sim.inloop import run_in_loop
 from bus_sim.log_trace import load_run
 from bus_sim.mcap_can import McapReader, iter_json
 from bus_sim.metrics import compute, format_table
 from bus_sim.reference import simulate
+from bus_sim.runners import run_in_loop
 from dbc import dbc_path
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario

@@ -12,11 +12,11 @@ import pytest
 from bms_node.codec import get_codec
 from bms_node.e2e import e2e_crc
 from bms_node.errors import ScenarioError
-from bus_sim.inloop import run_in_loop
 from bus_sim.log_trace import load_run
 from bus_sim.mcap_can import iter_json
 from bus_sim.metrics import compute
 from bus_sim.rerun import rerun_log
+from bus_sim.runners import run_in_loop
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario
 

@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bus_sim.inloop import run_in_loop
 from bus_sim.log_trace import load_run
 from bus_sim.metrics import compute
+from bus_sim.runners import run_in_loop
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario
 

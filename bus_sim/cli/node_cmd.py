@@ -2,7 +2,9 @@
 
 The node takes only its own part of the scenario (its id, its neighbours, its gains and
 limits), announces itself with a boot-up heartbeat, and answers every Sync until SIGINT or
-SIGTERM, then closes its bus and exits 0.
+SIGTERM, then closes its bus and exits 0. The scenario's faults at this node (node_loss,
+frame_loss, reboot, delay, stuck_estimate, frozen_counter, bad_crc, corrupt, wrong_dlc) apply in
+its bus layer (:class:`bus_sim.core.faultbus.NodeFaultLayer`), as in an in-process run.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from bms_node.agent import NodeAgent
     from bms_node.node import BmsNode, NodeConfig
+    from bus_sim.core.faultbus import FaultBus, NodeFaultLayer
     from hil_scenarios.loader import load_scenario
 
     scenario = load_scenario(args.scenario)
@@ -46,13 +49,14 @@ def run(args: argparse.Namespace) -> int:
             f"(nodes {', '.join(map(str, scenario.node_ids))})"
         )
     node = BmsNode(NodeConfig.from_scenario(scenario, args.node_id, args.estimator))
-    bus = open_bus_from_args(args)
+    layer = NodeFaultLayer(scenario, args.node_id)  # checks the fault parameters first
+    bus = FaultBus(open_bus_from_args(args), layer)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     if args.realtime:
         from bms_node.realtime_agent import RealtimeAgent
-        from bus_sim.realtime import RealtimeOptions
+        from bus_sim.core.realtime import RealtimeOptions
 
         try:
             opts = RealtimeOptions.make(scenario, args.cycle_ms, args.time_scale)
@@ -85,11 +89,22 @@ def run(args: argparse.Namespace) -> int:
         f"{node.neighbour_drops} neighbour drops, {node.neighbour_rejoins} rejoins",
         file=sys.stderr,
     )
+    if layer:
+        print(f"node {args.node_id}: faults {fault_counts(layer)}", file=sys.stderr)
     if args.realtime:
         import json
 
-        from bus_sim.realtime import STATS_PREFIX
+        from bus_sim.core.realtime import STATS_PREFIX
 
         stats = dict(agent.stats.as_dict(), max_xi=node.max_xi, node=args.node_id)
         print(STATS_PREFIX + json.dumps(stats), file=sys.stderr)
     return 0
+
+
+def fault_counts(layer) -> str:
+    """What the node's bus layer did, as ``key=value`` pairs (read back by tests and people)."""
+    f = layer.faults
+    parts = [f"rx_lost={layer.rx_lost}", f"held={f.held}", f"rebooted={f.rebooted}"]
+    parts += [f"blocked_{k}={v}" for k, v in sorted(layer.blocked.items())]
+    parts += [f"{kind}/{msg}={n}" for (kind, msg), n in sorted(f.applied.items())]
+    return " ".join(parts)

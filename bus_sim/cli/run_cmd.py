@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from bms_node.errors import BessHilError
@@ -29,7 +31,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--check", action="store_true", help="exit 1 if a metric is outside its bound"
     )
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    multi = parser.add_argument_group("separate processes and real time (bus_sim/processes.py)")
+    multi = parser.add_argument_group("separate processes and real time (bus_sim/runners/)")
     multi.add_argument(
         "--processes",
         action="store_true",
@@ -46,13 +48,17 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     multi.add_argument(
         "--cycle-ms", type=float, help="real time: wall cycle, ms (default: the DBC's 100 ms)"
     )
+    parser.add_argument(
+        "--per-node",
+        action="store_true",
+        help="print every node's figures (default beyond 8 nodes: min / median / max)",
+    )
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from bus_sim.inloop import run_in_loop
-    from bus_sim.log_trace import load_run
-    from bus_sim.metrics import compute, format_table
+    from bus_sim.core.realtime import RealtimeOptions
+    from bus_sim.runners import run as run_scenario
     from hil_scenarios.loader import load_scenario
 
     scenario = load_scenario(args.scenario)
@@ -64,53 +70,97 @@ def run(args: argparse.Namespace) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     if args.timeout <= 0:
         raise BessHilError(f"--timeout {args.timeout}: must be positive")
-    if getattr(args, "processes", False) or getattr(args, "realtime", False):
-        from bus_sim.processes import run_cli
+    processes = getattr(args, "processes", False)
+    realtime = RealtimeOptions.from_args(args, scenario) if args.realtime else None
+    if (
+        processes or realtime is not None
+    ) and threading.current_thread() is threading.main_thread():
 
-        return run_cli(args, scenario, out)
-    result = run_in_loop(
+        def terminate(*_):
+            raise KeyboardInterrupt  # SIGTERM ends the run like Ctrl-C: log finished, children stopped
+
+        signal.signal(signal.SIGTERM, terminate)
+    run = run_scenario(
         scenario,
         str(out),
+        processes=processes,
+        realtime=realtime,
         interface=args.interface,
         channel=args.channel,
-        kind=args.estimator,
-        progress=not args.quiet,
+        estimator=args.estimator,
         reply_timeout_s=args.timeout,
+        progress=not args.quiet,
+        remote_port=args.remote_port,
     )
-    logged = load_run(str(out))
-    metrics = compute(logged.trace, logged.scenario)
+    return print_summary(run, scenario, out, args)
+
+
+def print_summary(run, scenario, out: Path, args: argparse.Namespace) -> int:
+    """Print the run's summary (metrics from the log); returns the exit code."""
+    from bus_sim.cli.summary import drops_line, load_line, metrics_table, realtime_lines
+    from bus_sim.core.liveness import logged_losses, with_detected_losses
+    from bus_sim.log_trace import load_run
+    from bus_sim.metrics import compute
+    from bus_sim.runners.processes import exit_description
+
+    per_node = getattr(args, "per_node", False)
+    result = run.result
+    losses = logged_losses(str(out))
+    if run.realtime is not None:
+        from bus_sim.realtime_metrics import realtime_metrics
+
+        logged, metrics = realtime_metrics(str(out))
+    else:
+        logged = load_run(str(out))
+        metrics = compute(logged.trace, with_detected_losses(logged.scenario, losses))
     sim_s = max(result.ticks - 1, 0) * scenario.timing.period_s
-    print(
-        f"{scenario.name}: {scenario.n} nodes, {result.ticks} ticks ({sim_s / 3600:g} h simulated) "
-        f"in {result.wall_s:.2f} s wall, {result.frames / max(result.wall_s, 1e-9):,.0f} frames/s"
-        + ("  [interrupted]" if result.interrupted else "")
-    )
-    print("metrics from the log:")
-    print(format_table([metrics]))
-    print(_load_line(logged, scenario))
+    speed = (
+        f"{result.ticks} ticks ({sim_s / 3600:g} h simulated) in {result.wall_s:.2f} s wall, "
+        f"{result.frames / max(result.wall_s, 1e-9):,.0f} frames/s"
+    ) + ("  [interrupted]" if result.interrupted else "")
+    if run.processes or run.realtime is not None:
+        mode = "real time" if run.realtime is not None else "lockstep"
+        where = f"{run.interface} {run.channel}" + (
+            " (server started by us)" if run.server_url else ""
+        )
+        what = "processes" if run.processes else "threads"
+        print(f"{scenario.name}: {scenario.n} node {what}, {mode}, on {where}: {speed}")
+    else:
+        print(f"{scenario.name}: {scenario.n} nodes, {speed}")
+    print("metrics from the log" + (" (over the remaining nodes)" if losses else "") + ":")
+    print(metrics_table(metrics, logged.trace, per_node))
+    print(load_line(scenario))
     counts = ", ".join(f"{k} {v}" for k, v in sorted(logged.frame_counts.items()))
     print(f"frames: {counts}; total {sum(logged.frame_counts.values())}")
     if result.drops:
         print("dropped by the simulator: " + ", ".join(f"{k} {v}" for k, v in result.drops.items()))
+    dropped = drops_line(result.node_drops, per_node)
+    if dropped:
+        print(dropped)
     if result.timeouts:
         print(f"lockstep timeouts: {result.timeouts} (node, tick) replies missed")
+    for rec in losses:
+        print(
+            f"node {rec['node']} lost at t = {rec['t_h']:.4f} h (no frame for "
+            f"{rec['detail'].get('silence_ticks')} periods; last heard at tick "
+            f"{rec['detail'].get('last_heard_tick')})"
+        )
+    for node in run.nodes:
+        if node.node_id in run.early_exits:
+            print(
+                f"node {node.node_id}: process exited early with "
+                f"{exit_description(run.early_exits[node.node_id])} at tick {node.exited_at_tick}"
+            )
+        elif node.proc.returncode not in (0, None):
+            print(
+                f"node {node.node_id}: process ended with {exit_description(node.proc.returncode)}"
+            )
+    if run.realtime is not None:
+        run.realtime.set_max_xi_from_trace(logged.trace)
+        print(realtime_lines(run.realtime, per_node))
     print(f"log: {out}")
     if result.interrupted:
         return 130
     if args.check and not all(metrics.within_bounds.values()):
         return 1
     return 0
-
-
-def _load_line(logged, scenario) -> str:
-    """Bus load of the run's traffic at the scenario's bitrate, at the DBC's 100 ms tick."""
-    from bus_sim.busload import scenario_load
-
-    bitrate = scenario.timing.bitrate
-    report = scenario_load(scenario, bitrates=(bitrate,))
-    load = report.loads[bitrate]
-    warn = "  WARNING: above 70 %" if load > 0.7 else ""
-    return (
-        f"bus load at {bitrate // 1000} kbit/s (100 ms tick, worst-case stuffing): "
-        f"{load * 100:.1f} % ({report.frames_per_s:.0f} frames/s){warn}"
-    )

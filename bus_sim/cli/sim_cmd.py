@@ -1,8 +1,9 @@
 """``bess-hil sim SCENARIO``: the bus simulator (plant and clock) as its own process, lockstep.
 
 Waits for the boot-up heartbeats of every node (``--startup-timeout``; the boot-ups are not
-logged, so the log equals an in-process run's), then runs the lockstep master with the MCAP log
-and prints the metrics computed from the log. SIGINT/SIGTERM end the run with a finished log.
+logged, so the log equals an in-process run's), then drives the tick engine with the lockstep
+clock and the MCAP log (the simulator-side faults in its bus layer) and prints the metrics
+computed from the log. SIGINT/SIGTERM end the run with a finished log.
 """
 
 from __future__ import annotations
@@ -32,10 +33,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from bms_node.codec import get_codec
-    from bus_sim.busmaster import LockstepMaster
+    from bus_sim.core.bootup import wait_for_boot_ups
+    from bus_sim.core.engine import TickEngine
+    from bus_sim.core.lockstep import LockstepClock
     from bus_sim.log_trace import load_run
     from bus_sim.metrics import compute, format_table
-    from bus_sim.processes import wait_for_boot_ups
     from bus_sim.progress import Progress
     from bus_sim.runlog import RunLog
     from hil_scenarios.loader import load_scenario
@@ -65,18 +67,14 @@ def run(args: argparse.Namespace) -> int:
                 "period_s": scenario.timing.period_s,
             },
         ) as log:
-            master = LockstepMaster(
-                scenario,
-                bus,
-                log=log,
-                codec=codec,
-                channel="can0",
-                reply_timeout_s=args.timeout,
+            engine = TickEngine(scenario, bus, log=log, codec=codec, channel="can0")
+            clock = LockstepClock(
+                args.timeout,
                 progress=None
                 if args.quiet
                 else Progress(scenario.timing.duration_h, scenario.name),
             )
-            result = master.run()
+            result = clock.run(engine)
     finally:
         bus.shutdown()
     logged = load_run(str(out))

@@ -1,0 +1,121 @@
+"""The printed summary of ``bess-hil run``: readable at 127 nodes.
+
+Per-node figures (a2 reach times, receiver drops, real-time jitter and Cmd timing) are shown as
+min / median / max with the extreme nodes named; ``--per-node`` prints the full per-node tables
+(the metrics table with every node's a2 time, the real-time table one row per node). Runs of at
+most :data:`PER_NODE_MAX` nodes print the full tables anyway (they fit a terminal line).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import Counter
+from collections.abc import Mapping
+
+#: Up to this many nodes the per-node tables are printed in full.
+PER_NODE_MAX = 8
+A2_ROW = "a2 reached at (h)"
+
+
+def spread(values: Mapping[int, float], spec: str = ".3f", unit: str = "") -> str:
+    """``min X (node i) / median Y / max Z (node j)`` over the nodes' finite values."""
+    finite = {nid: v for nid, v in values.items() if v is not None and math.isfinite(v)}
+    missing = len(values) - len(finite)
+    if not finite:
+        return "n/a"
+    order = sorted(finite, key=lambda nid: (finite[nid], nid))
+    vals = [finite[nid] for nid in order]
+    mid = len(vals) // 2
+    median = vals[mid] if len(vals) % 2 else (vals[mid - 1] + vals[mid]) / 2
+    lo, hi = order[0], order[-1]
+    out = (
+        f"min {format(finite[lo], spec)}{unit} (node {lo}) / median {format(median, spec)}{unit}"
+        f" / max {format(finite[hi], spec)}{unit} (node {hi})"
+    )
+    if missing:
+        out += f"; {missing} node(s) n/a"
+    return out
+
+
+def metrics_table(metrics, trace, per_node: bool = False) -> str:
+    """:func:`bus_sim.metrics.format_table` of one run, its a2 row summarised unless
+    ``per_node`` or a small network."""
+    from bus_sim.metrics import format_table
+
+    live = [nid for nid, a in zip(trace.node_ids, trace.alive[-1]) if a]
+    if per_node or len(live) <= PER_NODE_MAX:
+        return format_table([metrics])
+    table = format_table([dataclasses.replace(metrics, reach_times_h=[])])
+    row = f"{A2_ROW}  " + spread(dict(zip(live, metrics.reach_times_h)))
+    lines = [row if line.startswith(A2_ROW) else line for line in table.splitlines()]
+    width = max(len(line) for line in lines if not set(line) <= {"-"})
+    return "\n".join("-" * width if set(line) <= {"-"} else line for line in lines)
+
+
+def drops_line(node_drops: Mapping[int, Counter], per_node: bool = False) -> str | None:
+    """Frames the nodes' checkers dropped: totals by reason and the spread over the nodes."""
+    if not node_drops or not any(sum(c.values()) for c in node_drops.values()):
+        return None
+    reasons: Counter = Counter()
+    for c in node_drops.values():
+        reasons.update(c)
+    totals = {nid: sum(c.values()) for nid, c in node_drops.items()}
+    why = ", ".join(f"{k} {v}" for k, v in sorted(reasons.items()))
+    line = f"dropped by the nodes: {why}; per node {spread(totals, 'd')}"
+    if per_node or len(totals) <= PER_NODE_MAX:
+        line += "\n  " + ", ".join(
+            f"node {nid}: {totals[nid]}" for nid in sorted(totals) if totals[nid]
+        )
+    return line
+
+
+def realtime_lines(report, per_node: bool = False) -> str:
+    """The real-time figures: the full table (``per_node`` or a small network) or spreads."""
+    if per_node or len(report.nodes) <= PER_NODE_MAX:
+        return report.format()
+
+    def trio(d) -> str:
+        return " / ".join("n/a" if math.isnan(d[k]) else f"{d[k]:.2f}" for k in d)
+
+    nodes = report.nodes
+    timer_p99 = {
+        nid: (math.nan if r.timer is None else r.timer["jitter_ms"]["p99"])
+        for nid, r in nodes.items()
+    }
+    lines = [
+        f"real time: x{report.time_scale:g}, simulator period {report.tick_wall_s * 1e3:g} ms "
+        f"wall; simulator jitter p50/p99/max {trio(report.sim_jitter())} ms, "
+        f"{report.sim_late} firings late",
+        f"  node timer jitter p99: {spread(timer_p99, '.2f', ' ms')}",
+        "  Cmd arrival jitter p99: "
+        + spread({nid: report.arrival_jitter(nid)["p99"] for nid in nodes}, ".2f", " ms"),
+        f"  Cmd on time: {spread({nid: r.on_time for nid, r in nodes.items()}, 'd')}",
+        f"  Cmd late: {spread({nid: r.late for nid, r in nodes.items()}, 'd')}",
+        f"  Cmd missed: {spread({nid: r.missed for nid, r in nodes.items()}, 'd')}",
+        "  timer ticks skipped: "
+        + spread(
+            {
+                nid: (math.nan if r.timer is None else r.timer["skipped"])
+                for nid, r in nodes.items()
+            },
+            ".0f",
+        ),
+        "  max |xi|: "
+        + spread({nid: (math.nan if r.max_xi is None else r.max_xi) for nid, r in nodes.items()}),
+    ]
+    return "\n".join(lines)
+
+
+def load_line(scenario) -> str:
+    """Bus load of the run's traffic at the scenario's bitrate, at the DBC's 100 ms tick."""
+    from bus_sim.busload import scenario_load
+
+    bitrate = scenario.timing.bitrate
+    report = scenario_load(scenario, bitrates=(bitrate,))
+    load = report.loads[bitrate]
+    warn = "  WARNING: above 70 %" if load > 0.7 else ""
+    return (
+        f"bus load at {bitrate // 1000} kbit/s (100 ms tick, worst-case stuffing): "
+        f"{load * 100:.1f} % ({report.frames_per_s:.0f} frames/s){warn}"
+    )

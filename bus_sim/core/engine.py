@@ -1,0 +1,226 @@
+"""The tick engine: the one owner of the plant, the loads, the faults, frame accounting and the log.
+
+A clock drives it (:mod:`bus_sim.core.lockstep`: the nodes answer every tick before the next;
+:mod:`bus_sim.core.realtime`: the simulator and the nodes on their own wall-clock timers). Per
+tick ``k`` (``t_k = k * period``, hours) the clock asks the engine to
+
+1. :meth:`TickEngine.begin`: log the ``node_loss`` of nodes lost from this tick and the start and
+   end of every other fault window (``/sim/events``, ``phase`` "start"/"end");
+2. :meth:`TickEngine.send_tick`: send the tick's frames: the ``inject`` hook's frames first (a
+   test's garbage, past the fault layer), then the simulator-side fault frames (babble, spoof:
+   :class:`bus_sim.core.faultbus.SimFaultLayer`), then ``Meas(k)`` of every live node (unless
+   frame_loss loses it in the layer) and ``Sync(k)``;
+3. :meth:`TickEngine.account` every frame: checked (E2E), counted by kind or drop reason, logged;
+   :meth:`TickEngine.command` takes a Cmd's set-point (held until the node's next one, as a
+   converter holds its reference);
+4. :meth:`TickEngine.truth` and :meth:`TickEngine.advance`: log the ground truth, advance the plant
+   with the zero-order hold (:func:`bus_sim.plant.step_held`).
+
+``node_loss``: from the first tick at or after its time the node gets no Meas frames, supplies no
+power and its load leaves the network (its own bus, :class:`bus_sim.core.faultbus.NodeFaultLayer`,
+stops passing its frames). The bus the engine is given is any python-can bus; the engine sends
+and receives through a :class:`bus_sim.core.faultbus.FaultBus` over it.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+import can
+import numpy as np
+
+from bms_node.codec import Codec, Decoded, get_codec
+from bms_node.errors import DecodeError
+from bus_sim.core.bootup import is_boot_up
+from bus_sim.core.faultbus import FaultBus, SimFaultLayer
+from bus_sim.core.liveness import HEARTBEAT_LOSS, LostNode
+from bus_sim.core.result import BusRunResult
+from bus_sim.loads import LoadSet
+from bus_sim.plant import PlantParams, step_held
+from bus_sim.reference import loss_times
+from bus_sim.runlog import RunLog
+
+
+def plant_frames(
+    codec: Codec,
+    ids: list[int],
+    soc: np.ndarray,
+    load: np.ndarray,
+    alive: np.ndarray,
+    tick: int,
+    period_ms: int,
+    lost: Callable[[int], bool] | None = None,
+) -> list[can.Message]:
+    """One tick's frames from the plant: Meas(tick) of every live node (unless ``lost``
+    says the frame is lost), then Sync(tick)."""
+    frames = [
+        codec.encode("Meas", nid, {"SoC": float(soc[i]), "Load": float(load[i])}, counter=tick)
+        for i, nid in enumerate(ids)
+        if alive[i] and (lost is None or not lost(nid))
+    ]
+    frames.append(codec.encode("Sync", None, {"Tick": tick % 2**32, "PeriodMs": period_ms}))
+    return frames
+
+
+class TickEngine:
+    """The plant of ``scenario`` on ``bus``; see the module docstring."""
+
+    def __init__(
+        self,
+        scenario,
+        bus: can.BusABC,
+        *,
+        log: RunLog | None = None,
+        codec: Codec | None = None,
+        channel: str = "can0",
+        inject: Callable[[int], list[can.Message]] | None = None,
+    ) -> None:
+        self.scenario = scenario
+        self.layer = SimFaultLayer(scenario)
+        self.bus = FaultBus(bus, self.layer, record=True, owns_bus=False)
+        self.log = log
+        self.codec = codec or get_codec()
+        self.checker = self.codec.checker()
+        self.channel = channel
+        self.inject = inject
+        timing = scenario.timing
+        self.dt_h = timing.period_h
+        self.period_ms = int(round(timing.period_s * 1000))
+        self.ids = list(scenario.node_ids)
+        self.pos = {nid: i for i, nid in enumerate(self.ids)}
+        self.loads = LoadSet(scenario.nodes)
+        self.params = PlantParams()
+        self.dead_from = {
+            nid: (math.inf if math.isinf(t) else math.ceil(t / self.dt_h - 1e-9))
+            for nid, t in zip(self.ids, loss_times(scenario))
+        }
+        self.scripted_loss = {nid for nid, k in self.dead_from.items() if not math.isinf(k)}
+        self.soc = np.array([node.soc0 for node in scenario.nodes], dtype=float)
+        self.power = np.zeros(len(self.ids))
+        self.result = BusRunResult(ticks=0, frames=0, wall_s=0.0)
+        self.cmd_ids = {self.codec.frame_id("Cmd", nid): nid for nid in self.ids}
+        self.node_of = {
+            self.codec.frame_id(kind, nid): nid
+            for nid in self.ids
+            for kind in ("Cmd", "Est", "Heartbeat")
+        }
+        self._loss_logged: set[int] = set()
+        self._windows = [
+            (f, math.ceil(f.t_start_h / self.dt_h - 1e-9),
+             None if f.t_end_h is None else math.ceil(f.t_end_h / self.dt_h - 1e-9))
+            for f in scenario.faults
+            if f.kind != "node_loss"
+        ]  # fmt: skip
+        self._started = time.perf_counter()
+
+    # ------------------------------------------------------------------ tick phases
+    def start(self) -> None:
+        """The run starts now (its wall time is counted from here)."""
+        self._started = time.perf_counter()
+
+    def alive(self, tick: int) -> np.ndarray:
+        return np.array([tick < self.dead_from[nid] for nid in self.ids])
+
+    def begin(self, tick: int, t_h: float) -> np.ndarray:
+        """Events of the tick's start (node losses, fault windows); returns the live mask."""
+        alive = self.alive(tick)
+        for nid in self.ids:
+            if not alive[self.pos[nid]] and nid not in self._loss_logged:
+                self._loss_logged.add(nid)
+                if self.log is not None:
+                    self.log.event(t_h, "node_loss", nid)
+        if self.log is not None:
+            for f, k0, k1 in self._windows:
+                detail = {str(key): value for key, value in f.params.items()}
+                if tick == k0:
+                    self.log.event(t_h, f.kind, f.node, phase="start", t_end_h=f.t_end_h, **detail)
+                if tick == k1:
+                    self.log.event(t_h, f.kind, f.node, phase="end", **detail)
+        return alive
+
+    def send_tick(self, tick: int, load: np.ndarray, alive: np.ndarray) -> list[can.Message]:
+        """Send the tick's frames (see the module docstring); returns them as sent."""
+        bus = self.bus
+        if self.inject is not None:
+            extra = list(self.inject(tick))
+            self.result.injected += len(extra)
+            for msg in extra:
+                bus.send_unfaulted(msg)
+        bus.start_tick(tick)
+        for msg in plant_frames(self.codec, self.ids, self.soc, load, alive, tick, self.period_ms):
+            bus.send(msg)
+        return bus.take_transmitted()
+
+    def recv(self, timeout: float) -> can.Message | None:
+        """The next frame from the bus that is part of the run (boot-ups are not)."""
+        msg = self.bus.recv(timeout)
+        if msg is not None and is_boot_up(self.codec, msg):
+            return None
+        return msg
+
+    def account(self, msg: can.Message, tick: int, t_s: float, is_rx: bool) -> Decoded | None:
+        """Check, count and log one frame at simulated time ``t_s`` (s); returns it decoded."""
+        msg.timestamp = t_s
+        msg.channel = self.channel
+        msg.is_rx = is_rx
+        result = self.result
+        try:
+            decoded = self.checker.check(msg)
+        except DecodeError as exc:
+            result.drops[exc.kind] += 1
+            decoded = None
+        if decoded is not None:
+            result.frame_counts[decoded.kind] += 1
+        result.frames += 1
+        if self.log is not None:
+            self.log.frame(msg, decoded, tick)
+        return decoded
+
+    def command(self, decoded: Decoded | None) -> int | None:
+        """Take the set-point of a decoded Cmd frame; returns its node id (None: not a Cmd)."""
+        if decoded is None or decoded.kind != "Cmd":
+            return None
+        if decoded.signals["PowerSetpoint"] is not None:
+            self.power[self.pos[decoded.node_id]] = float(decoded.signals["PowerSetpoint"])
+        return decoded.node_id
+
+    def hold_lost(self, alive: np.ndarray) -> None:
+        """A lost node supplies no power (until it gives a new set-point)."""
+        self.power = np.where(alive, self.power, 0.0)
+
+    def truth(self, tick: int, t_h: float, load: np.ndarray, alive: np.ndarray) -> None:
+        if self.log is not None:
+            self.log.truth(tick, t_h, self.ids, self.soc, self.power, load, alive)
+
+    def advance(self, dt_h: float, alive: np.ndarray | None = None) -> None:
+        """The plant over ``dt_h`` hours with the held set-points (of the ``alive`` nodes)."""
+        power = self.power if alive is None else np.where(alive, self.power, 0.0)
+        self.soc = step_held(self.soc, power, dt_h, self.params)
+
+    def heartbeat_loss(self, lost: LostNode, silence_ticks: int) -> None:
+        """Log a detected loss (the one writer of the ``heartbeat_loss`` event)."""
+        if self.log is not None:
+            t_silent = 0 if lost.last_heard is None else lost.last_heard + 1
+            self.log.event(
+                lost.t_h,
+                HEARTBEAT_LOSS,
+                lost.node,
+                last_heard_tick=lost.last_heard,
+                silence_ticks=silence_ticks,
+                t_silent_h=t_silent * self.dt_h,
+            )
+
+    def event(self, t_h: float, kind: str, node: int | None = None, **detail) -> None:
+        if self.log is not None:
+            self.log.event(t_h, kind, node, **detail)
+
+    def finish(self) -> BusRunResult:
+        """The run's counts (Meas lost, fault frames, wall time); closes the fault layer."""
+        result = self.result
+        result.meas_lost = self.layer.meas_loss.lost
+        result.fault_frames = self.layer.sim_faults.sent.copy()
+        result.wall_s = time.perf_counter() - self._started
+        self.bus.shutdown()
+        return result

@@ -1,0 +1,90 @@
+"""Lost-node detection: a node silent for ``silence_ticks`` periods is lost.
+
+A node is heard in a tick when any of its frames (Cmd, Est or Heartbeat) arrives during it. A
+node not heard for ``silence_ticks`` consecutive ticks (the scenario's ``timing.silence_ticks``,
+the same rule the nodes apply to their neighbours) is declared lost at the end of the tick in
+which the count is reached, and a ``heartbeat_loss`` event goes to the MCAP ``/sim/events``
+(:meth:`bus_sim.core.engine.TickEngine.heartbeat_loss`; detail: the last tick it was heard, the
+silence in ticks). What the loss does to the plant is the clock's business: lockstep treats it
+as a ``node_loss`` from the next tick on (no Meas, no power, no longer waited for), real time
+only reports it (a stalled node is silent too; the converter holds its last set-point).
+
+Metrics over the remaining nodes use :func:`with_detected_losses`: the detected losses become
+``node_loss`` faults of the scenario, so the settled window excludes the re-convergence.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from bus_sim.mcap_can import iter_json
+from bus_sim.runlog import EVENTS_TOPIC
+
+HEARTBEAT_LOSS = "heartbeat_loss"
+
+
+@dataclasses.dataclass
+class LostNode:
+    node: int
+    tick: int  # tick at whose end the loss was detected
+    t_h: float
+    last_heard: int | None  # last tick the node was heard in (None: never)
+
+
+class SilenceMonitor:
+    """Per node, the last tick it was heard in; :meth:`lost` names the nodes silent too long."""
+
+    def __init__(self, node_ids, silence_ticks: int, start_tick: int = 0) -> None:
+        self.silence_ticks = max(int(silence_ticks), 1)
+        self.last_heard: dict[int, int | None] = {nid: None for nid in node_ids}
+        self._start = start_tick - 1  # silence is counted from the first tick
+        self.declared: set[int] = set()
+
+    def heard(self, node: int, tick: int) -> None:
+        if node in self.last_heard:
+            self.last_heard[node] = tick
+
+    def silent_for(self, node: int, tick: int) -> int:
+        last = self.last_heard[node]
+        return tick - (self._start if last is None else last)
+
+    def lost(self, tick: int, watched) -> list[int]:
+        """Nodes of ``watched`` not yet declared whose silence reached the limit at ``tick``."""
+        out = [
+            nid
+            for nid in watched
+            if nid not in self.declared and self.silent_for(nid, tick) >= self.silence_ticks
+        ]
+        self.declared.update(out)
+        return out
+
+
+def logged_losses(path: str) -> list[dict]:
+    """The ``heartbeat_loss`` events of a run log (``t_h``, ``node``, ``detail``)."""
+    return [
+        record
+        for _, _, record in iter_json(path, EVENTS_TOPIC)
+        if record.get("kind") == HEARTBEAT_LOSS
+    ]
+
+
+def with_detected_losses(scenario, losses) -> object:
+    """``scenario`` with each detected loss (``heartbeat_loss`` records) as a node_loss fault.
+
+    Only for computing metrics: the settled window then excludes each re-convergence, as for a
+    scripted Case 3 loss. The fault starts when the node fell silent (``t_silent_h``: the tick
+    after it was last heard), not when the silence was detected.
+    """
+    from hil_scenarios.model import Fault
+
+    def start(rec) -> float:
+        return float(rec.get("detail", {}).get("t_silent_h", rec["t_h"]))
+
+    extra = tuple(
+        Fault(kind="node_loss", t_start_h=start(rec), node=int(rec["node"]))
+        for rec in losses
+        if not any(f.kind == "node_loss" and f.node == rec["node"] for f in scenario.faults)
+    )
+    if not extra:
+        return scenario
+    return dataclasses.replace(scenario, faults=tuple(scenario.faults) + extra)

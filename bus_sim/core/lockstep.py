@@ -1,0 +1,132 @@
+"""The lockstep clock: every tick waits for every live node's answer before the next.
+
+Per tick k (t_k = k * period, hours), driving a :class:`bus_sim.core.engine.TickEngine`:
+
+1. the tick's frames go out (injected frames, fault frames, ``Meas(k)`` per live node, ``Sync(k)``);
+2. receive until the ``Cmd(k)`` frame of every live node is in, waiting at most
+   ``reply_timeout_s`` of wall time (a node that misses it is counted in ``timeouts`` and its
+   last set-point is held, as a real converter holds its last reference);
+3. log the tick, apply the set-points and advance the plant by one period.
+
+Determinism: every frame of a tick is logged in a canonical order, whatever the thread or
+process scheduling: the simulator's own frames in the order it sent them, then the nodes'
+frames by arbitration id (the order CAN arbitration gives frames queued at once), each node's
+frames in the order it sent them. Frame timestamps are simulated time: t_k plus the wire time
+of the frames before it in the tick (worst-case bit stuffing at the scenario's bitrate). Two runs
+of a scenario therefore give identical logs.
+
+With ``detect`` (node processes, which may die), a node silent for ``silence_ticks`` ticks is
+declared lost (:class:`bus_sim.core.liveness.SilenceMonitor`, a ``heartbeat_loss`` event) and
+treated as a ``node_loss`` from the next tick on, so a dead node costs at most
+``silence_ticks`` reply timeouts. ``on_tick(tick)`` is called at the start of every tick's reply
+collection (the process runner polls its node processes there), ``on_lost(LostNode)`` once per
+detected loss.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import can
+
+from bus_sim.busload import frame_bits
+from bus_sim.core.engine import TickEngine
+from bus_sim.core.liveness import LostNode, SilenceMonitor
+from bus_sim.core.result import BusRunResult
+from bus_sim.progress import Progress
+
+
+class LockstepClock:
+    """Drives a :class:`TickEngine` in lockstep; see the module docstring."""
+
+    def __init__(
+        self,
+        reply_timeout_s: float = 5.0,
+        *,
+        detect: bool = False,
+        on_tick: Callable[[int], None] | None = None,
+        on_lost: Callable[[LostNode], None] | None = None,
+        progress: Progress | None = None,
+    ) -> None:
+        self.reply_timeout_s = reply_timeout_s
+        self.detect = detect
+        self.on_tick = on_tick
+        self.on_lost = on_lost
+        self.progress = progress
+        self.lost_nodes: list[LostNode] = []
+        self.monitor: SilenceMonitor | None = None
+
+    def run(self, engine: TickEngine) -> BusRunResult:
+        sc = engine.scenario
+        if self.detect:
+            self.monitor = SilenceMonitor(engine.ids, sc.timing.silence_ticks)
+        frame_s = frame_bits(8) * (1.0 / sc.timing.bitrate)
+        result = engine.result
+        engine.start()
+        try:
+            for k in range(sc.timing.n_ticks + 1):
+                t_h = k * engine.dt_h
+                alive = engine.begin(k, t_h)
+                load = engine.loads(t_h)
+                own = engine.send_tick(k, load, alive)
+                pending = {nid for nid in engine.ids if alive[engine.pos[nid]]}
+                replies = self._collect(engine, k, pending)
+                # canonical order: own frames as sent, then the replies by arbitration id
+                # (stable: each node's own order kept)
+                replies.sort(key=lambda m: m.arbitration_id)
+                t_s = t_h * 3600.0
+                for idx, msg in enumerate(own + replies):
+                    decoded = engine.account(msg, k, t_s + idx * frame_s, idx >= len(own))
+                    engine.command(decoded)
+                engine.hold_lost(alive)
+                engine.truth(k, t_h, load, alive)
+                engine.advance(engine.dt_h)
+                result.ticks = k + 1
+                if self.progress is not None:
+                    self.progress.update(t_h, result.frames)
+        except KeyboardInterrupt:
+            result.interrupted = True
+        engine.finish()
+        if self.progress is not None:
+            self.progress.close(max(result.ticks - 1, 0) * engine.dt_h, result.frames)
+        return result
+
+    def _collect(self, engine: TickEngine, tick: int, pending: set[int]) -> list[can.Message]:
+        """Receive until every pending node's Cmd arrived (or the wall-time deadline)."""
+        if self.on_tick is not None:
+            self.on_tick(tick)
+        watched = sorted(pending)
+        replies: list[can.Message] = []
+        deadline = time.monotonic() + self.reply_timeout_s
+        cmd_ids = engine.cmd_ids
+        while pending:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                engine.result.timeouts += len(pending)
+                break
+            msg = engine.recv(remaining)
+            if msg is None:
+                continue
+            replies.append(msg)
+            nid = cmd_ids.get(msg.arbitration_id)
+            if nid is not None:
+                pending.discard(nid)
+        if self.monitor is not None:
+            self._detect(engine, tick, replies, watched)
+        return replies
+
+    def _detect(self, engine: TickEngine, tick: int, replies, watched: list[int]) -> None:
+        monitor = self.monitor
+        for msg in replies:
+            nid = engine.node_of.get(msg.arbitration_id)
+            if nid is not None:
+                monitor.heard(nid, tick)
+        for nid in monitor.lost(tick, watched):
+            lost = LostNode(nid, tick, tick * engine.dt_h, monitor.last_heard[nid])
+            self.lost_nodes.append(lost)
+            # from the next tick on: a node_loss (no Meas, no power, not waited for)
+            engine.dead_from[nid] = min(engine.dead_from[nid], tick + 1)
+            engine.heartbeat_loss(lost, monitor.silence_ticks)
+            if self.on_lost is not None:
+                self.on_lost(lost)

@@ -1,0 +1,24 @@
+"""What a run of the tick engine counted (:class:`BusRunResult`), whatever clock drove it."""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+
+
+@dataclass
+class BusRunResult:
+    ticks: int
+    frames: int
+    wall_s: float
+    frame_counts: Counter = field(default_factory=Counter)  # by message kind
+    drops: Counter = field(default_factory=Counter)  # frames the simulator could not decode
+    timeouts: int = 0  # (tick, node) pairs whose Cmd did not arrive in time (lockstep)
+    log_path: str | None = None
+    interrupted: bool = False
+    meas_lost: int = 0  # Meas frames the simulator did not send (frame_loss)
+    injected: int = 0  # frames sent by the ``inject`` hook
+    node_drops: dict = field(default_factory=dict)  # node id -> Counter of its checker drops
+    node_lost: dict = field(default_factory=dict)  # node id -> frames lost on receive
+    node_faults: dict = field(default_factory=dict)  # node id -> its bus_sim.faults.NodeFaults
+    fault_frames: Counter = field(default_factory=Counter)  # babble/spoof frames sent, by kind

@@ -1,0 +1,162 @@
+"""Every node in this process: each its own python-can bus (behind its fault layer) and thread.
+
+:func:`run_inprocess` opens one bus per node and one for the simulator on the same channel of
+any python-can interface (default: the in-process ``virtual`` interface on a channel unique to
+the run), wraps each node's bus in a :class:`bus_sim.core.faultbus.FaultBus` with the node's
+faults, starts a :class:`bms_node.agent.NodeAgent` (lockstep) or
+:class:`bms_node.realtime_agent.RealtimeAgent` (real time) per node, drives the
+:class:`bus_sim.core.engine.TickEngine` with the clock of the mode and an MCAP
+:class:`bus_sim.runlog.RunLog`, and always stops every thread and closes every bus and the log,
+also on an error or Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import uuid
+from contextlib import ExitStack
+from typing import Any
+
+from bms_node.agent import NodeAgent
+from bms_node.errors import RunError
+from bms_node.node import BmsNode, NodeConfig
+from bms_node.realtime_agent import RealtimeAgent
+from bus_sim.core.engine import TickEngine
+from bus_sim.core.faultbus import FaultBus, NodeFaultLayer
+from bus_sim.core.lockstep import LockstepClock
+from bus_sim.core.realtime import REALTIME_SWITCH_S, RealtimeClock, RealtimeOptions
+from bus_sim.core.result import BusRunResult
+from bus_sim.progress import Progress
+from bus_sim.runlog import RunLog
+from bus_sim.runners.buses import open_bus, run_info
+from bus_sim.runners.result import RunResult
+
+
+def run_inprocess(
+    scenario,
+    log_path: str | None = None,
+    *,
+    realtime: RealtimeOptions | None = None,
+    interface: str = "virtual",
+    channel: str | None = None,
+    estimator: str | None = None,
+    progress: bool = False,
+    bus_kwargs: dict[str, Any] | None = None,
+    reply_timeout_s: float = 5.0,
+    inject=None,
+    settle_s: float = 0.2,
+) -> RunResult:
+    """Run ``scenario`` with every node a thread of this process; see the module docstring."""
+    bus_kwargs = dict(bus_kwargs or {})
+    if channel is None:
+        prefix = "bess-hil-rt" if realtime is not None else "bess-hil"
+        channel = f"{prefix}-{uuid.uuid4().hex[:8]}" if interface == "virtual" else "can0"
+    kind = estimator or scenario.estimator.kind
+    with ExitStack() as stack:
+        sim_bus = open_bus(interface, channel, **bus_kwargs)
+        stack.callback(sim_bus.shutdown)
+        agents: dict[int, NodeAgent | RealtimeAgent] = {}
+        layers: dict[int, NodeFaultLayer] = {}
+        for nid in scenario.node_ids:
+            layer = layers[nid] = NodeFaultLayer(scenario, nid)
+            bus = FaultBus(open_bus(interface, channel, **bus_kwargs), layer)
+            stack.callback(bus.shutdown)
+            node = BmsNode(NodeConfig.from_scenario(scenario, nid, kind))
+            if realtime is None:
+                agents[nid] = NodeAgent(node, bus)
+            else:
+                agents[nid] = RealtimeAgent(node, bus, realtime.cycle_s, realtime.time_scale)
+            stack.callback(agents[nid].stop)  # runs before its bus is shut down (LIFO)
+        log = None
+        if log_path is not None:
+            mode = "lockstep" if realtime is None else "realtime"
+            log = RunLog(
+                log_path, scenario, run_info(scenario, interface, channel, mode, kind, realtime)
+            )
+            stack.callback(log.close)
+        if realtime is not None:
+            switch = sys.getswitchinterval()
+            sys.setswitchinterval(REALTIME_SWITCH_S)  # threads wait for the GIL 0.5 ms, not 5
+            stack.callback(sys.setswitchinterval, switch)
+        for agent in agents.values():
+            agent.start()
+        bar = Progress(scenario.timing.duration_h, scenario.name) if progress else None
+        engine = TickEngine(scenario, sim_bus, log=log, channel=channel, inject=inject)
+        if realtime is None:
+            clock = LockstepClock(reply_timeout_s, progress=bar)
+        else:
+            time.sleep(settle_s)  # the threads are receiving before the first Sync
+            clock = RealtimeClock(realtime, progress=bar)
+        result = clock.run(engine)
+        result.log_path = log_path
+        for nid, agent in agents.items():
+            agent.stop()  # joined before its counters are read
+            result.node_drops[nid] = agent.node.drops.copy()
+            result.node_lost[nid] = layers[nid].rx_lost
+            result.node_faults[nid] = layers[nid].faults
+        if realtime is not None:
+            for nid, agent in agents.items():
+                clock.report.nodes[nid].timer = agent.stats.as_dict()
+        failed = {nid: a.error for nid, a in agents.items() if a.error is not None}
+        if failed:
+            nid, exc = next(iter(failed.items()))
+            raise RunError(f"node {nid} failed: {type(exc).__name__}: {exc}") from exc
+        return RunResult(
+            result=result,
+            lost=clock.lost_nodes,
+            interface=interface,
+            channel=channel,
+            realtime=clock.report if realtime is not None else None,
+        )
+
+
+def run_in_loop(
+    scenario,
+    log_path: str | None = None,
+    interface: str = "virtual",
+    channel: str | None = None,
+    kind: str | None = None,
+    progress: bool = False,
+    bus_kwargs: dict[str, Any] | None = None,
+    reply_timeout_s: float = 5.0,
+    inject=None,
+) -> BusRunResult:
+    """Lockstep, every node in this process: the engine's counts (:func:`run_inprocess`)."""
+    return run_inprocess(
+        scenario,
+        log_path,
+        interface=interface,
+        channel=channel,
+        estimator=kind,
+        progress=progress,
+        bus_kwargs=bus_kwargs,
+        reply_timeout_s=reply_timeout_s,
+        inject=inject,
+    ).result
+
+
+def run_realtime_inprocess(
+    scenario,
+    log_path: str,
+    options: RealtimeOptions,
+    *,
+    interface: str = "virtual",
+    channel: str | None = None,
+    estimator: str | None = None,
+    progress: bool = False,
+    bus_kwargs: dict | None = None,
+    settle_s: float = 0.2,
+) -> RunResult:
+    """Real time, every node a thread of this process (:func:`run_inprocess`)."""
+    return run_inprocess(
+        scenario,
+        log_path,
+        realtime=options,
+        interface=interface,
+        channel=channel,
+        estimator=estimator,
+        progress=progress,
+        bus_kwargs=bus_kwargs,
+        settle_s=settle_s,
+    )

@@ -1,0 +1,313 @@
+"""Every node its own ``bess-hil node`` process; the simulator in this one.
+
+:func:`run_processes`
+
+1. when the interface is ``remote`` and no server URL is given (``-c``), starts a
+   python-can-remote server (``python -m can_remote``, a python-can virtual bus behind a
+   websocket) bound to 127.0.0.1 on ``remote_port`` (default: a free port), and stops it at the
+   end; any other interface (e.g. ``socketcan`` on ``vcan0``) is used as given;
+2. starts one ``bess-hil node`` process per scenario node on that bus (their stderr goes to a
+   temporary file, printed in the summary); each applies its own faults in its bus layer
+   (:class:`bus_sim.core.faultbus.NodeFaultLayer`);
+3. drives the tick engine in this process: waits for every node's boot-up announcement, then the
+   lockstep clock with lost-node detection or the real-time clock, with the MCAP run log;
+4. polls the node processes every tick: a process that exits is reported with its exit code
+   (``process_exit`` event in the log) and the run carries on with the others (the simulator
+   declares the node lost after ``silence_ticks`` silent ticks);
+5. always, also on an error or Ctrl-C: SIGTERM to every node process still running (SIGKILL
+   after a grace period), the server stopped, the log finished.
+
+Messages about node processes go to ``stream`` as they happen (the runner's only output).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from contextlib import ExitStack
+from dataclasses import dataclass
+from typing import Any
+
+from bms_node.errors import BusError, RunError
+from bus_sim.core.bootup import wait_for_boot_ups
+from bus_sim.core.engine import TickEngine
+from bus_sim.core.liveness import LostNode
+from bus_sim.core.lockstep import LockstepClock
+from bus_sim.core.realtime import RealtimeClock, parse_node_stats
+from bus_sim.progress import Progress
+from bus_sim.runlog import RunLog
+from bus_sim.runners.buses import bus_cli_args, open_bus, run_info
+from bus_sim.runners.result import RunResult
+
+BESS_HIL = [sys.executable, "-m", "bus_sim"]
+#: Seconds a node process gets to exit after SIGTERM before it is killed.
+TERM_GRACE_S = 10.0
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_port(port: int, timeout_s: float = 15.0, proc: subprocess.Popen | None = None) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc is not None and proc.poll() is not None:
+            raise RunError(f"python-can-remote server exited with code {proc.returncode}")
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise RunError(f"python-can-remote server did not listen on 127.0.0.1:{port}")
+
+
+class RemoteServer:
+    """A python-can-remote server on 127.0.0.1 hosting a virtual bus; a context manager."""
+
+    def __init__(self, port: int | None = None, bitrate: int | None = None) -> None:
+        try:
+            import can_remote  # noqa: F401
+        except ImportError as exc:
+            raise BusError(
+                "interface remote: python-can-remote is not installed (pip install "
+                "python-can-remote), or give a server URL with -c"
+            ) from exc
+        self.port = port or free_port()
+        self.url = f"ws://127.0.0.1:{self.port}/"
+        cmd = [sys.executable, "-m", "can_remote", "-i", "virtual",
+               "-c", f"bess-hil-{uuid.uuid4().hex[:8]}", "-H", "127.0.0.1", "-p", str(self.port)]  # fmt: skip
+        if bitrate:
+            cmd += ["-b", str(bitrate)]
+        self.proc = subprocess.Popen(
+            cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+        )
+        try:
+            wait_port(self.port, proc=self.proc)
+        except BaseException:
+            self.stop()
+            raise
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(5.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+    def __enter__(self) -> RemoteServer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+@dataclass
+class NodeProcess:
+    node_id: int
+    proc: subprocess.Popen
+    stderr_path: str
+    exited_at_tick: int | None = None  # tick during which it was seen to have exited early
+    stderr: str | None = None  # its whole stderr, kept once it has exited
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def stderr_text(self) -> str:
+        if self.stderr is not None:
+            return self.stderr
+        try:
+            with open(self.stderr_path, encoding="utf-8", errors="replace") as fh:
+                text = fh.read()
+        except OSError:
+            return ""
+        if self.proc.poll() is not None:
+            self.stderr = text
+        return text
+
+
+def exit_description(code: int | None) -> str:
+    if code is None:
+        return "still running"
+    if code < 0:
+        try:
+            return f"exit code {code} ({signal.Signals(-code).name})"
+        except ValueError:
+            return f"exit code {code}"
+    return f"exit code {code}"
+
+
+def start_nodes(
+    scenario_path: str,
+    node_ids,
+    bus_args: list[str],
+    stack: ExitStack,
+    estimator: str | None = None,
+    extra_args: list[str] | None = None,
+) -> list[NodeProcess]:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    tmpdir = stack.enter_context(tempfile.TemporaryDirectory(prefix="bess-hil-nodes-"))
+    nodes: list[NodeProcess] = []
+    stack.callback(stop_nodes, nodes)
+    for nid in node_ids:
+        cmd = [*BESS_HIL, "node", "--node-id", str(nid), scenario_path, *bus_args]
+        if estimator:
+            cmd += ["--estimator", estimator]
+        cmd += list(extra_args or [])
+        err_path = os.path.join(tmpdir, f"node{nid}.err")
+        with open(err_path, "wb") as err:
+            proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, env=env)
+        nodes.append(NodeProcess(nid, proc, err_path))
+    return nodes
+
+
+def stop_nodes(nodes: list[NodeProcess], grace_s: float = TERM_GRACE_S) -> None:
+    """SIGTERM every running node process, SIGKILL those still running after ``grace_s``."""
+    for node in nodes:
+        if node.proc.poll() is None:
+            node.proc.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + grace_s
+    for node in nodes:
+        try:
+            node.proc.wait(max(deadline - time.monotonic(), 0.01))
+        except subprocess.TimeoutExpired:
+            node.proc.kill()
+            node.proc.wait()
+        node.stderr_text()  # kept before its temporary file goes
+
+
+def wait_for_boot(bus, nodes: list[NodeProcess], timeout_s: float, report) -> None:
+    """:func:`wait_for_boot_ups` of node processes; one that exits is reported, not waited for."""
+    reported: set[int] = set()
+
+    def gone() -> list[int]:
+        out = []
+        for node in nodes:
+            if node.node_id not in reported and node.proc.poll() is not None:
+                report(node, 0)
+                reported.add(node.node_id)
+                out.append(node.node_id)
+        return out
+
+    wait_for_boot_ups(bus, [n.node_id for n in nodes], timeout_s, gone)
+
+
+def run_processes(
+    scenario,
+    log_path: str,
+    *,
+    interface: str = "remote",
+    channel: str | None = None,
+    bus_kwargs: dict[str, Any] | None = None,
+    remote_port: int | None = None,
+    estimator: str | None = None,
+    reply_timeout_s: float = 5.0,
+    startup_timeout_s: float = 60.0,
+    progress: bool = False,
+    on_tick=None,
+    realtime=None,
+    stream=None,
+) -> RunResult:
+    """Run ``scenario`` with one process per node; see the module docstring.
+
+    ``on_tick(tick, nodes)`` is called every tick (tests kill a process there); ``realtime``
+    is a :class:`bus_sim.core.realtime.RealtimeOptions` for the real-time mode (default:
+    lockstep). Messages about node processes go to ``stream`` (default stderr) as they happen.
+    """
+    stream = stream or sys.stderr
+    bus_kwargs = dict(bus_kwargs or {})
+    kind = estimator or scenario.estimator.kind
+    with ExitStack() as stack:
+        server_url = None
+        if interface == "remote" and not channel:
+            server = stack.enter_context(RemoteServer(remote_port))
+            channel = server_url = server.url
+        if interface == "virtual":
+            raise BusError(
+                "--processes: the virtual interface does not cross processes; use -i remote "
+                "(python-can-remote on 127.0.0.1), socketcan or another interface"
+            )
+        if not channel:
+            raise BusError(f"--processes with interface {interface}: give the channel with -c")
+        bus_args = bus_cli_args(interface, channel, bus_kwargs)
+        extra = realtime.node_args() if realtime is not None else []
+        nodes = start_nodes(str(scenario.source), scenario.node_ids, bus_args, stack, kind, extra)
+        by_id = {n.node_id: n for n in nodes}
+        early: dict[int, int] = {}
+        log: RunLog | None = None
+
+        def report(node: NodeProcess, tick: int) -> None:
+            code = node.proc.returncode
+            early[node.node_id] = code
+            node.exited_at_tick = tick
+            print(
+                f"bess-hil: node {node.node_id} (pid {node.pid}) exited with "
+                f"{exit_description(code)} at tick {tick}; the others carry on",
+                file=stream,
+            )
+            tail = node.stderr_text().strip().splitlines()[-3:]
+            for line in tail:
+                print(f"  node {node.node_id}: {line}", file=stream)
+            if log is not None:
+                log.event(tick * scenario.timing.period_h, "process_exit", node.node_id,
+                          returncode=code, pid=node.pid)  # fmt: skip
+
+        bus = open_bus(interface, channel, **bus_kwargs)
+        stack.callback(bus.shutdown)
+        wait_for_boot(bus, nodes, startup_timeout_s, report)
+        mode = ("realtime" if realtime is not None else "lockstep") + ", processes"
+        log = RunLog(
+            log_path, scenario, run_info(scenario, interface, channel, mode, kind, realtime)
+        )
+        stack.callback(log.close)
+
+        def tick_hook(tick: int) -> None:
+            if on_tick is not None:
+                on_tick(tick, by_id)
+            for node in nodes:
+                if node.node_id not in early and node.proc.poll() is not None:
+                    report(node, tick)
+
+        def on_lost(lost: LostNode) -> None:
+            print(
+                f"bess-hil: node {lost.node} lost at tick {lost.tick} "
+                f"(t = {lost.t_h:.4f} h): last heard at tick {lost.last_heard}",
+                file=stream,
+            )
+
+        bar = Progress(scenario.timing.duration_h, scenario.name) if progress else None
+        engine = TickEngine(scenario, bus, log=log, channel=channel)
+        if realtime is None:
+            clock = LockstepClock(
+                reply_timeout_s, detect=True, on_tick=tick_hook, on_lost=on_lost, progress=bar
+            )
+        else:
+            clock = RealtimeClock(realtime, on_tick=tick_hook, on_lost=on_lost, progress=bar)
+        result = clock.run(engine)
+        result.log_path = log_path
+        log.close()
+        stop_nodes(nodes)
+        if realtime is not None:
+            for node in nodes:
+                clock.report.nodes[node.node_id].timer = parse_node_stats(node.stderr_text())
+        return RunResult(
+            result=result,
+            nodes=nodes,
+            lost=clock.lost_nodes,
+            interface=interface,
+            channel=channel,
+            server_url=server_url,
+            early_exits=early,
+            realtime=clock.report if realtime is not None else None,
+            processes=True,
+        )
