@@ -96,8 +96,16 @@ def test_lockstep_log_equals_the_log_before_the_engine(tmp_path, name):
     assert log_digest(path) == GOLDEN[name]
 
 
-def test_two_lockstep_runs_give_byte_identical_logs(tmp_path):
+def test_two_lockstep_runs_give_identical_logs(tmp_path):
+    """Every record of every topic, in order. (The files' bytes may differ: the MCAP writer also
+    closes a chunk when it has been open for a wall-clock interval, bus_sim/mcap_can.py.)"""
     paths = [tmp_path / "a.mcap", tmp_path / "b.mcap"]
     for p in paths:
         _run("every_fault", p)
-    assert paths[0].read_bytes() == paths[1].read_bytes()
+    frames = [
+        [(f.timestamp, f.arbitration_id, bytes(f.data), f.is_rx, f.channel) for f in
+         load_run(str(p), keep_frames=True).frames]
+        for p in paths
+    ]  # fmt: skip
+    assert frames[0] == frames[1] and len(frames[0]) > 5000
+    assert log_digest(paths[0]) == log_digest(paths[1])

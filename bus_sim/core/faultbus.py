@@ -90,7 +90,7 @@ class FaultBus(can.BusABC):
     ) -> None:
         self.bus = bus
         self.owns_bus = owns_bus
-        self.layer = layer or FaultLayer()
+        self.layer = layer if layer is not None else FaultLayer()
         self.record = record
         self.transmitted: list[can.Message] = []
         self._ready: deque[can.Message] = deque()
@@ -186,6 +186,7 @@ class NodeFaultLayer(FaultLayer):
         self.dead_from = math.inf if math.isinf(lost_h) else math.ceil(lost_h / dt_h - 1e-9)
         self.dead = False
         self.sync_id = codec.frame_id("Sync")
+        self._sync_checker = codec.checker()
         self.meas_id = codec.frame_id("Meas", node_id)
         self.listens = {self.sync_id, self.meas_id} | {
             codec.frame_id("Est", j) for j in scenario.neighbours(node_id)
@@ -206,10 +207,12 @@ class NodeFaultLayer(FaultLayer):
         return self.faults.rebooted
 
     def _sync_tick(self, msg: can.Message) -> int | None:
+        """The tick of a good Sync frame, judged as the node's checker judges it (E2E and the
+        sequence rule: a babbled or spoofed Sync does not move the layer's clock)."""
         try:
-            return int(self.codec.decode(msg).signals["Tick"])
+            return int(self._sync_checker.check(msg).signals["Tick"])
         except (DecodeError, TypeError, ValueError, KeyError):
-            return None  # a bad Sync: the node's checker drops it
+            return None  # a bad Sync: the node's checker drops it too
 
     def rx(self, msg: can.Message) -> list[can.Message]:
         if self.dead:

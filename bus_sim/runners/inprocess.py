@@ -46,8 +46,13 @@ def run_inprocess(
     reply_timeout_s: float = 5.0,
     inject=None,
     settle_s: float = 0.2,
+    node_layer=NodeFaultLayer,
 ) -> RunResult:
-    """Run ``scenario`` with every node a thread of this process; see the module docstring."""
+    """Run ``scenario`` with every node a thread of this process; see the module docstring.
+
+    ``node_layer(scenario, node_id)`` makes each node's fault layer (default: the scenario's
+    faults, :class:`bus_sim.core.faultbus.NodeFaultLayer`).
+    """
     bus_kwargs = dict(bus_kwargs or {})
     if channel is None:
         prefix = "bess-hil-rt" if realtime is not None else "bess-hil"
@@ -59,7 +64,7 @@ def run_inprocess(
         agents: dict[int, NodeAgent | RealtimeAgent] = {}
         layers: dict[int, NodeFaultLayer] = {}
         for nid in scenario.node_ids:
-            layer = layers[nid] = NodeFaultLayer(scenario, nid)
+            layer = layers[nid] = node_layer(scenario, nid)
             bus = FaultBus(open_bus(interface, channel, **bus_kwargs), layer)
             stack.callback(bus.shutdown)
             node = BmsNode(NodeConfig.from_scenario(scenario, nid, kind))
