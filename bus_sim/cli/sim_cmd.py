@@ -33,11 +33,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from bms_node.codec import get_codec
+    from bus_sim.cli.summary import metrics_table
     from bus_sim.core.bootup import wait_for_boot_ups
     from bus_sim.core.engine import TickEngine
     from bus_sim.core.lockstep import LockstepClock
     from bus_sim.log_trace import load_run
-    from bus_sim.metrics import compute, format_table
+    from bus_sim.metrics import compute
     from bus_sim.progress import Progress
     from bus_sim.runlog import RunLog
     from hil_scenarios.loader import load_scenario
@@ -81,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"{scenario.name}: {result.ticks} ticks in {result.wall_s:.2f} s wall, {result.frames} frames"
     )
-    print(format_table([compute(logged.trace, logged.scenario)]))
+    print(metrics_table(compute(logged.trace, logged.scenario), logged.trace))
     if result.timeouts:
         print(f"lockstep timeouts: {result.timeouts}", file=sys.stderr)
     print(f"log: {out}")
