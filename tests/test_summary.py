@@ -84,3 +84,37 @@ def test_drops_and_real_time_figures_as_spreads():
     assert len(text.splitlines()) < 12 and max(len(x) for x in text.splitlines()) < 120
     assert "node timer jitter p99: min 0.01 ms (node 1)" in text and "(node 127)" in text
     assert len(realtime_lines(report, per_node=True).splitlines()) == N + 2
+
+
+def test_bess_hil_run_summary_of_12_nodes_fits_a_line_and_per_node_gives_every_node(
+    tmp_path, capsys
+):
+    from bus_sim.cli import main
+
+    nodes = "".join(
+        f"[[nodes]]\nid = {i}\nsoc0 = {0.5 + 0.02 * i:.2f}\n"
+        f'load = {{ kind = "sine", offset = 0.06, amplitude = 0.01, omega = 1.0, phase = {i}.0 }}\n'
+        for i in range(1, 13)
+    )
+    text = (
+        'name = "ring12"\na1 = 0.9\na2 = 0.1\n[timing]\nduration_h = 0.5\nperiod_s = 10.0\n'
+        'substeps = 20\nbitrate = 500000\n[estimator]\nkind = "ppc"\nk = 3e-3\nk_r = 5.0\n'
+        'rho_inf = 0.005\nlambda = 2.0\nrho0 = "auto"\n[graph]\nkind = "ring"\n'
+        + nodes
+        + '[[faults]]\nkind = "bad_crc"\nnode = 5\nt_start_h = 0.1\nt_end_h = 0.2\n'
+    )
+    path = tmp_path / "ring12.toml"
+    path.write_text(text)
+    outs = []
+    for extra in ([], ["--per-node"]):
+        log = tmp_path / f"r{len(extra)}.mcap"
+        assert main(["run", str(path), "-o", str(log), "-q", *extra]) == 0
+        outs.append(capsys.readouterr().out)
+    short, full = outs
+    assert max(len(line.rstrip()) for line in short.splitlines()) < 160, short
+    [drops] = [line for line in short.splitlines() if line.startswith("dropped by the nodes")]
+    # node 5's neighbours on the ring (4 and 6) drop its bad-CRC Est frames; the others none
+    assert "bad_crc" in drops and "min 0 (node 1)" in drops and "(node 6)" in drops, drops
+    assert "node 4: " in full and "node 6: " in full and "node 1: " not in full
+    [a2] = [line for line in full.splitlines() if line.startswith("a2 reached at (h)")]
+    assert a2.split()[4:] == ["n/a"] * 12  # not reached in half an hour: one figure per node

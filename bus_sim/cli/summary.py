@@ -18,6 +18,12 @@ PER_NODE_MAX = 8
 A2_ROW = "a2 reached at (h)"
 
 
+def _fmt(value: float, spec: str) -> str:
+    if spec.endswith("d") and not float(value).is_integer():
+        return f"{value:.1f}"  # the median of an even count of integers
+    return format(int(value) if spec.endswith("d") else value, spec)
+
+
 def spread(values: Mapping[int, float], spec: str = ".3f", unit: str = "") -> str:
     """``min X (node i) / median Y / max Z (node j)`` over the nodes' finite values."""
     finite = {nid: v for nid, v in values.items() if v is not None and math.isfinite(v)}
@@ -30,8 +36,8 @@ def spread(values: Mapping[int, float], spec: str = ".3f", unit: str = "") -> st
     median = vals[mid] if len(vals) % 2 else (vals[mid - 1] + vals[mid]) / 2
     lo, hi = order[0], order[-1]
     out = (
-        f"min {format(finite[lo], spec)}{unit} (node {lo}) / median {format(median, spec)}{unit}"
-        f" / max {format(finite[hi], spec)}{unit} (node {hi})"
+        f"min {_fmt(finite[lo], spec)}{unit} (node {lo}) / median {_fmt(median, spec)}{unit}"
+        f" / max {_fmt(finite[hi], spec)}{unit} (node {hi})"
     )
     if missing:
         out += f"; {missing} node(s) n/a"
@@ -47,7 +53,9 @@ def metrics_table(metrics, trace, per_node: bool = False) -> str:
     if per_node or len(live) <= PER_NODE_MAX:
         return format_table([metrics])
     table = format_table([dataclasses.replace(metrics, reach_times_h=[])])
-    row = f"{A2_ROW}  " + spread(dict(zip(live, metrics.reach_times_h)))
+    first = table.splitlines()[0]  # "estimator" padded to the label column, then the value
+    col = len(first) - len(first[len("estimator") :].lstrip())
+    row = A2_ROW.ljust(col) + spread(dict(zip(live, metrics.reach_times_h)))
     lines = [row if line.startswith(A2_ROW) else line for line in table.splitlines()]
     width = max(len(line) for line in lines if not set(line) <= {"-"})
     return "\n".join("-" * width if set(line) <= {"-"} else line for line in lines)

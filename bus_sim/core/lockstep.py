@@ -87,7 +87,8 @@ class LockstepClock:
                     self.progress.update(t_h, result.frames)
         except KeyboardInterrupt:
             result.interrupted = True
-        engine.finish()
+        finally:
+            engine.finish()
         if self.progress is not None:
             self.progress.close(max(result.ticks - 1, 0) * engine.dt_h, result.frames)
         return result

@@ -289,7 +289,8 @@ class RealtimeClock:
                 k += 1
         except KeyboardInterrupt:
             result.interrupted = True
-        engine.finish()
+        finally:
+            engine.finish()
         if self.progress is not None:
             self.progress.close(max(result.ticks - 1, 0) * engine.dt_h, result.frames)
         return result
