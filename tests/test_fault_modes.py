@@ -214,3 +214,21 @@ def test_node_processes_in_real_time_apply_every_kind(tmp_path):
     assert r.fault_frames["babble"] == 5 * BABBLE_TICKS and r.fault_frames["spoof"] > 0
     assert _last_frame_s(log, 4) < 0.18 * 3600 + 2 * scenario.timing.period_s
     assert all(rec.timer is not None for rec in run.realtime.nodes.values())
+
+
+def test_any_python_can_bus_plugs_in_one_per_node_and_one_for_the_simulator(tmp_path):
+    scenario = _scenario(tmp_path, faults="", name="plug")
+    opened: list = []
+
+    def factory(who):
+        bus = can.Bus(interface="virtual", channel="plug-in", receive_own_messages=False)
+        opened.append((who, bus))
+        return bus
+
+    logs = [tmp_path / "default.mcap", tmp_path / "factory.mcap"]
+    run_inprocess(scenario, str(logs[0]), channel="plug-in")
+    run = run_inprocess(scenario, str(logs[1]), channel="plug-in", bus_factory=factory)
+    assert [who for who, _ in opened] == [None, *scenario.node_ids]
+    assert len({id(bus) for _, bus in opened}) == len(opened)  # never shared
+    assert all(bus._is_shutdown for _, bus in opened)
+    assert run.result.timeouts == 0 and _frames(logs[1]) == _frames(logs[0])

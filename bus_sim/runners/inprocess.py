@@ -47,25 +47,33 @@ def run_inprocess(
     inject=None,
     settle_s: float = 0.2,
     node_layer=NodeFaultLayer,
+    bus_factory=None,
 ) -> RunResult:
     """Run ``scenario`` with every node a thread of this process; see the module docstring.
 
     ``node_layer(scenario, node_id)`` makes each node's fault layer (default: the scenario's
-    faults, :class:`bus_sim.core.faultbus.NodeFaultLayer`).
+    faults, :class:`bus_sim.core.faultbus.NodeFaultLayer`). ``bus_factory(who)`` opens the
+    bus of the simulator (``who`` None) or of node ``who`` (default: :func:`open_bus` of
+    ``interface`` and ``channel``); every node and the simulator get a bus of their own.
     """
     bus_kwargs = dict(bus_kwargs or {})
     if channel is None:
         prefix = "bess-hil-rt" if realtime is not None else "bess-hil"
         channel = f"{prefix}-{uuid.uuid4().hex[:8]}" if interface == "virtual" else "can0"
     kind = estimator or scenario.estimator.kind
+    if bus_factory is None:
+
+        def bus_factory(_who):
+            return open_bus(interface, channel, **bus_kwargs)
+
     with ExitStack() as stack:
-        sim_bus = open_bus(interface, channel, **bus_kwargs)
+        sim_bus = bus_factory(None)
         stack.callback(sim_bus.shutdown)
         agents: dict[int, NodeAgent | RealtimeAgent] = {}
         layers: dict[int, NodeFaultLayer] = {}
         for nid in scenario.node_ids:
             layer = layers[nid] = node_layer(scenario, nid)
-            bus = FaultBus(open_bus(interface, channel, **bus_kwargs), layer)
+            bus = FaultBus(bus_factory(nid), layer)
             stack.callback(bus.shutdown)
             node = BmsNode(NodeConfig.from_scenario(scenario, nid, kind))
             if realtime is None:
