@@ -47,6 +47,7 @@ def test_sigkilled_node_is_dropped_and_the_others_reconverge(tmp_path):
     assert result.ticks == scenario.timing.n_ticks + 1 and not result.interrupted
     # the process is reported with its exit code, the others end cleanly on SIGTERM
     assert run.early_exits == {3: -signal.SIGKILL}, run.early_exits
+    assert any("node 3" in m and "(SIGKILL)" in m for m in run.messages), run.messages
     assert KILL_TICK <= run.nodes[2].exited_at_tick <= KILL_TICK + 1, run.nodes[2]
     for node in run.nodes:
         if node.node_id != 3:

@@ -91,6 +91,7 @@ def run(args: argparse.Namespace) -> int:
         reply_timeout_s=args.timeout,
         progress=not args.quiet,
         remote_port=args.remote_port,
+        notify=lambda line: print(line, file=sys.stderr),
     )
     return print_summary(run, scenario, out, args)
 

@@ -4,7 +4,7 @@
 ``bess-hil node`` processes, :mod:`bus_sim.runners.processes`), drives the tick engine
 (:mod:`bus_sim.core`) with the clock of the mode and returns a
 :class:`bus_sim.runners.result.RunResult`. Runners print nothing (the command line does);
-the process runner's messages about its children go to the ``stream`` it is given.
+the process runner hands its messages about its children to ``notify``.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ def run(
     progress: bool = False,
     remote_port: int | None = None,
     bus_kwargs: dict | None = None,
-    stream=None,
+    notify=None,
 ) -> RunResult:
     """Run ``scenario``: nodes in ``processes`` or threads, ``realtime``
     (a :class:`bus_sim.core.realtime.RealtimeOptions`) or lockstep (None)."""
@@ -45,7 +45,7 @@ def run(
             reply_timeout_s=reply_timeout_s,
             progress=progress,
             realtime=realtime,
-            stream=stream,
+            notify=notify,
         )
     return run_inprocess(
         scenario,

@@ -17,7 +17,9 @@
 5. always, also on an error or Ctrl-C: SIGTERM to every node process still running (SIGKILL
    after a grace period), the server stopped, the log finished.
 
-Messages about node processes go to ``stream`` as they happen (the runner's only output).
+Messages about node processes (an early exit, a detected loss) are lines handed to
+``notify`` as they happen and kept in :attr:`RunResult.messages`; the runner prints nothing
+(the command line prints them on stderr).
 """
 
 from __future__ import annotations
@@ -217,14 +219,24 @@ def run_processes(
     on_tick=None,
     realtime=None,
     stream=None,
+    notify=None,
 ) -> RunResult:
     """Run ``scenario`` with one process per node; see the module docstring.
 
     ``on_tick(tick, nodes)`` is called every tick (tests kill a process there); ``realtime``
     is a :class:`bus_sim.core.realtime.RealtimeOptions` for the real-time mode (default:
-    lockstep). Messages about node processes go to ``stream`` (default stderr) as they happen.
+    lockstep). Messages about node processes go to ``notify(line)`` as they happen (or, given
+    a ``stream``, are written to it) and into the result's ``messages``.
     """
-    stream = stream or sys.stderr
+    messages: list[str] = []
+
+    def say(line: str) -> None:
+        messages.append(line)
+        if notify is not None:
+            notify(line)
+        if stream is not None:
+            print(line, file=stream)
+
     bus_kwargs = dict(bus_kwargs or {})
     kind = estimator or scenario.estimator.kind
     with ExitStack() as stack:
@@ -250,14 +262,13 @@ def run_processes(
             code = node.proc.returncode
             early[node.node_id] = code
             node.exited_at_tick = tick
-            print(
+            say(
                 f"bess-hil: node {node.node_id} (pid {node.pid}) exited with "
-                f"{exit_description(code)} at tick {tick}; the others carry on",
-                file=stream,
+                f"{exit_description(code)} at tick {tick}; the others carry on"
             )
             tail = node.stderr_text().strip().splitlines()[-3:]
             for line in tail:
-                print(f"  node {node.node_id}: {line}", file=stream)
+                say(f"  node {node.node_id}: {line}")
             if log is not None:
                 log.event(tick * scenario.timing.period_h, "process_exit", node.node_id,
                           returncode=code, pid=node.pid)  # fmt: skip
@@ -279,10 +290,9 @@ def run_processes(
                     report(node, tick)
 
         def on_lost(lost: LostNode) -> None:
-            print(
+            say(
                 f"bess-hil: node {lost.node} lost at tick {lost.tick} "
-                f"(t = {lost.t_h:.4f} h): last heard at tick {lost.last_heard}",
-                file=stream,
+                f"(t = {lost.t_h:.4f} h): last heard at tick {lost.last_heard}"
             )
 
         bar = Progress(scenario.timing.duration_h, scenario.name) if progress else None
@@ -310,4 +320,5 @@ def run_processes(
             early_exits=early,
             realtime=clock.report if realtime is not None else None,
             processes=True,
+            messages=messages,
         )

@@ -19,6 +19,7 @@ class RunResult:
     early_exits: dict[int, int] = field(default_factory=dict)  # node id -> exit code
     realtime: object | None = None  # bus_sim.core.realtime.RealtimeReport in real-time mode
     processes: bool = False  # nodes as bess-hil node processes (else threads of this process)
+    messages: list[str] = field(default_factory=list)  # about node processes, as they came
 
 
 #: The name the process runner used for it.
