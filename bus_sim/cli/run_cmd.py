@@ -58,6 +58,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from bus_sim.core.realtime import RealtimeOptions
+    from bus_sim.progress import Progress
     from bus_sim.runners import run as run_scenario
     from hil_scenarios.loader import load_scenario
 
@@ -89,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
         channel=args.channel,
         estimator=args.estimator,
         reply_timeout_s=args.timeout,
-        progress=not args.quiet,
+        progress=None if args.quiet else Progress(scenario.timing.duration_h, scenario.name),
         remote_port=args.remote_port,
         notify=lambda line: print(line, file=sys.stderr),
     )

@@ -24,7 +24,7 @@ def run(
     channel: str | None = None,
     estimator: str | None = None,
     reply_timeout_s: float = 5.0,
-    progress: bool = False,
+    progress=False,
     remote_port: int | None = None,
     bus_kwargs: dict | None = None,
     notify=None,

@@ -1,4 +1,5 @@
-"""Opening buses for a run: python-can errors as one line, bus options for child processes."""
+"""Setting up a run: buses (python-can errors as one line, options for child processes), the
+log's run record, the progress bar."""
 
 from __future__ import annotations
 
@@ -43,3 +44,16 @@ def run_info(scenario, interface: str, channel: str, mode: str, kind: str, realt
         info["time_scale"] = realtime.time_scale
         info["cycle_ms"] = realtime.cycle_s * 1e3
     return info
+
+
+def progress_bar(progress, scenario):
+    """The run's progress display: one given by the caller (an object with ``update(t_h,
+    frames)`` and ``close(t_h, frames)``, e.g. the command line's), a new
+    :class:`bus_sim.progress.Progress` for ``True``, or None."""
+    if progress is None or progress is False:
+        return None
+    if progress is True:
+        from bus_sim.progress import Progress
+
+        return Progress(scenario.timing.duration_h, scenario.name)
+    return progress

@@ -27,9 +27,8 @@ from bus_sim.core.faultbus import FaultBus, NodeFaultLayer
 from bus_sim.core.lockstep import LockstepClock
 from bus_sim.core.realtime import REALTIME_SWITCH_S, RealtimeClock, RealtimeOptions
 from bus_sim.core.result import BusRunResult
-from bus_sim.progress import Progress
 from bus_sim.runlog import RunLog
-from bus_sim.runners.buses import open_bus, run_info
+from bus_sim.runners.buses import open_bus, progress_bar, run_info
 from bus_sim.runners.result import RunResult
 
 
@@ -41,7 +40,7 @@ def run_inprocess(
     interface: str = "virtual",
     channel: str | None = None,
     estimator: str | None = None,
-    progress: bool = False,
+    progress=False,
     bus_kwargs: dict[str, Any] | None = None,
     reply_timeout_s: float = 5.0,
     inject=None,
@@ -94,7 +93,7 @@ def run_inprocess(
             stack.callback(sys.setswitchinterval, switch)
         for agent in agents.values():
             agent.start()
-        bar = Progress(scenario.timing.duration_h, scenario.name) if progress else None
+        bar = progress_bar(progress, scenario)
         engine = TickEngine(scenario, sim_bus, log=log, channel=channel, inject=inject)
         if realtime is None:
             clock = LockstepClock(reply_timeout_s, progress=bar)
@@ -130,7 +129,7 @@ def run_in_loop(
     interface: str = "virtual",
     channel: str | None = None,
     kind: str | None = None,
-    progress: bool = False,
+    progress=False,
     bus_kwargs: dict[str, Any] | None = None,
     reply_timeout_s: float = 5.0,
     inject=None,
@@ -157,7 +156,7 @@ def run_realtime_inprocess(
     interface: str = "virtual",
     channel: str | None = None,
     estimator: str | None = None,
-    progress: bool = False,
+    progress=False,
     bus_kwargs: dict | None = None,
     settle_s: float = 0.2,
 ) -> RunResult:

@@ -42,9 +42,8 @@ from bus_sim.core.engine import TickEngine
 from bus_sim.core.liveness import LostNode
 from bus_sim.core.lockstep import LockstepClock
 from bus_sim.core.realtime import RealtimeClock, parse_node_stats
-from bus_sim.progress import Progress
 from bus_sim.runlog import RunLog
-from bus_sim.runners.buses import bus_cli_args, open_bus, run_info
+from bus_sim.runners.buses import bus_cli_args, open_bus, progress_bar, run_info
 from bus_sim.runners.result import RunResult
 
 BESS_HIL = [sys.executable, "-m", "bus_sim"]
@@ -215,7 +214,7 @@ def run_processes(
     estimator: str | None = None,
     reply_timeout_s: float = 5.0,
     startup_timeout_s: float = 60.0,
-    progress: bool = False,
+    progress=False,
     on_tick=None,
     realtime=None,
     stream=None,
@@ -295,7 +294,7 @@ def run_processes(
                 f"(t = {lost.t_h:.4f} h): last heard at tick {lost.last_heard}"
             )
 
-        bar = Progress(scenario.timing.duration_h, scenario.name) if progress else None
+        bar = progress_bar(progress, scenario)
         engine = TickEngine(scenario, bus, log=log, channel=channel)
         if realtime is None:
             clock = LockstepClock(
