@@ -22,14 +22,15 @@ from typing import Any
 
 import can
 import can.cli
-from can.typechecking import BitTimingDict, BitTimingFdDict
 
 from bms_node.errors import BusError
+from bus_sim.runners.buses import config_cli_args
+
+#: The options that give a bus config back (for the ``bess-hil node`` processes of a run).
+bus_cli_args = config_cli_args
 
 #: Namespace attributes ``can.cli`` fills (its ``dest`` names), in its order.
 BUS_KEYS = ("channel", "interface", "bitrate", "fd", "data_bitrate", "can_filters", "timing")
-#: python-can's flag for an inverted filter (``ID~MASK``).
-CAN_INV_FILTER = 0x20000000
 
 
 class _OneLineAction(argparse.Action):
@@ -120,35 +121,6 @@ def bus_error(config: dict[str, Any], exc: BaseException) -> BusError:
         )
     where = ", ".join(f"{k}={v!r}" for k, v in config.items()) or "python-can configuration"
     return BusError(f"cannot open CAN bus ({where}): {_one_line(exc)}")
-
-
-def bus_cli_args(config: dict[str, Any]) -> list[str]:
-    """The options that give ``config`` back (for the ``bess-hil node`` processes of a run)."""
-    rest = dict(config)
-    out: list[str] = []
-    for key, flag in (("interface", "-i"), ("channel", "-c"), ("bitrate", "-b")):
-        if rest.get(key) is not None:
-            out += [flag, str(rest.pop(key))]
-    if rest.pop("fd", False):
-        out.append("--fd")
-    if rest.get("data_bitrate") is not None:
-        out += ["--data-bitrate", str(rest.pop("data_bitrate"))]
-    timing = rest.pop("timing", None)
-    if timing is not None:
-        keys = BitTimingFdDict if isinstance(timing, can.BitTimingFd) else BitTimingDict
-        out += ["--timing", *(f"{k}={getattr(timing, k)}" for k in keys.__annotations__)]
-    filters = rest.pop("can_filters", None)
-    if filters:
-        out.append("--filter")
-        for f in filters:
-            can_id, mask = int(f["can_id"]), int(f["can_mask"])
-            if can_id & CAN_INV_FILTER:
-                out.append(f"{can_id & ~CAN_INV_FILTER:x}~{mask:x}")
-            else:
-                out.append(f"{can_id:x}:{mask:x}")
-    if rest:
-        out += ["--bus-kwargs", *(f"{k}={v}" for k, v in rest.items())]
-    return out
 
 
 def _one_line(exc: BaseException) -> str:
