@@ -1,6 +1,11 @@
-"""Lockstep logs are byte-identical across runs, and equal to the logs of the simulator as it was
-before the tick engine (bus_sim/core/) replaced the two simulator loops: a digest of every frame,
-truth record and event of three runs, captured from that code, must not change."""
+"""Lockstep logs are identical across runs, and a digest of every frame, truth record and event of
+three runs must not change: a refactor that keeps behaviour keeps them.
+
+The digests were first captured from the two simulator loops before the tick engine
+(bus_sim/core/) replaced them, and the engine reproduced them exactly; they were captured again
+when the frame layout changed on purpose (the CiA 301 heartbeat and the Diag message,
+dbc/layout.py) and the nodes moved to the shared numerical kernel (bms_node/kernel.py: sums in
+ascending neighbour id, so estimates moved in their last bits)."""
 
 from __future__ import annotations
 
@@ -36,11 +41,11 @@ EVERY_FAULT = "".join(
     )
 )
 
-#: Digests of the logs of the lockstep simulator before the tick engine (same scenarios).
+#: Digests of the three lockstep logs on python-can's virtual bus (see the module docstring).
 GOLDEN = {
-    "plain": "cbdf87bb1495257c94649af20a7c1f5391a8523b21253cc2502595bbd2826512",
-    "every_fault": "322b46eef8939ff6fb7a001f3ecbb1a1c8b6e0fe1124026499276366bd61019f",
-    "garbage": "8beefdd9434bb18c5dec2491bb90eea466b12c55c1fb0701a72ee99856b7c13d",
+    "plain": "18076415c8be41d8ce899c41e412e60b4c9111c10a417d39f6971ea5a696b648",
+    "every_fault": "cecb5c4ae0c780cb25fd9d45acdb3e00d65c68cea18ea9e8fc18c6a666767880",
+    "garbage": "cfcb260ac9d882ec5d8b38c8fec52b03368cc6fc614cbf42d65a60eff2d69eb0",
 }
 
 
@@ -84,12 +89,17 @@ def log_digest(path: Path) -> str:
 
 def _run(name: str, path: Path):
     return run_in_loop(
-        _scenario(name), str(path), channel="golden", reply_timeout_s=2.0, inject=_inject(name)
+        _scenario(name),
+        str(path),
+        interface="virtual",
+        channel="golden",
+        reply_timeout_s=2.0,
+        inject=_inject(name),
     )
 
 
 @pytest.mark.parametrize("name", sorted(GOLDEN))
-def test_lockstep_log_equals_the_log_before_the_engine(tmp_path, name):
+def test_lockstep_log_equals_its_recorded_digest(tmp_path, name):
     path = tmp_path / f"{name}.mcap"
     result = _run(name, path)
     assert result.timeouts == 0
@@ -97,8 +107,8 @@ def test_lockstep_log_equals_the_log_before_the_engine(tmp_path, name):
 
 
 def test_two_lockstep_runs_give_identical_logs(tmp_path):
-    """Every record of every topic, in order. (The files' bytes may differ: the MCAP writer also
-    closes a chunk when it has been open for a wall-clock interval, bus_sim/mcap_can.py.)"""
+    """Every record of every topic, in order, and the files' bytes (a lockstep log's chunks
+    close by size only, bus_sim/runlog.py)."""
     paths = [tmp_path / "a.mcap", tmp_path / "b.mcap"]
     for p in paths:
         _run("every_fault", p)
@@ -109,3 +119,4 @@ def test_two_lockstep_runs_give_identical_logs(tmp_path):
     ]  # fmt: skip
     assert frames[0] == frames[1] and len(frames[0]) > 5000
     assert log_digest(paths[0]) == log_digest(paths[1])
+    assert paths[0].read_bytes() == paths[1].read_bytes()
