@@ -48,6 +48,13 @@ REACH_TOLERANCE = 1e-4
 #: The supply window ends this long before the first BESS reaches a2 (h): in the last minutes
 #: every allocation denominator (Ehat_i - a2) tends to 0 and the relative estimation error grows.
 SUPPLY_MARGIN_H = 0.25
+#: Names of the checks in the verdict line (the table rows above it give the figures).
+SHORT_NAMES = {
+    "power estimate error": "power error",
+    "SoC estimate error": "SoC error",
+    "a2 reached within 1 min": "a2 spread",
+    "supply-demand mismatch": "mismatch",
+}
 
 
 @dataclass
@@ -289,7 +296,8 @@ def format_table(metrics: list[Metrics]) -> str:
         failed = [name for name, ok in m.within_bounds.items() if not ok]
         verdict = "all within paper bounds" if not failed else "outside: " + ", ".join(failed)
         if m.not_applicable:
-            verdict += " (n/a for this run: " + ", ".join(m.not_applicable) + ")"
+            short = ", ".join(SHORT_NAMES.get(name, name) for name in m.not_applicable)
+            verdict += f" (n/a for this run: {short})"
         verdicts.append(verdict)
     lines.append("  ".join(["verdict".ljust(width0)] + [v for v in verdicts]))
     return "\n".join(lines)

@@ -29,7 +29,7 @@ def test_bus_run_without_a2_passes_check_and_says_not_reached(tmp_path, capsys):
     assert "not reached" in out and "n/a (a2 not reached)" in out
     verdict = next(line for line in out.splitlines() if line.startswith("verdict"))
     assert "all within paper bounds" in verdict and "outside" not in verdict
-    assert "n/a for this run: a2 reached within 1 min" in verdict
+    assert "n/a for this run: a2 spread" in verdict
 
 
 def test_too_short_a_run_computes_only_the_funnel(tmp_path):

@@ -117,4 +117,4 @@ def test_bess_hil_run_summary_of_12_nodes_fits_a_line_and_per_node_gives_every_n
     assert "bad_crc" in drops and "min 0 (node 1)" in drops and "(node 6)" in drops, drops
     assert "node 4: " in full and "node 6: " in full and "node 1: " not in full
     [a2] = [line for line in full.splitlines() if line.startswith("a2 reached at (h)")]
-    assert a2.split()[4:] == ["n/a"] * 12  # not reached in half an hour: one figure per node
+    assert "not reached (run ends at 0.5 h)" in a2  # no BESS reaches a2 in half an hour

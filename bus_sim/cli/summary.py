@@ -8,7 +8,6 @@ most :data:`PER_NODE_MAX` nodes print the full tables anyway (they fit a termina
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections import Counter
 from collections.abc import Mapping
@@ -52,11 +51,12 @@ def metrics_table(metrics, trace, per_node: bool = False) -> str:
     live = [nid for nid, a in zip(trace.node_ids, trace.alive[-1]) if a]
     if per_node or len(live) <= PER_NODE_MAX:
         return format_table([metrics])
-    table = format_table([dataclasses.replace(metrics, reach_times_h=[])])
+    table = format_table([metrics])
     first = table.splitlines()[0]  # "estimator" padded to the label column, then the value
     col = len(first) - len(first[len("estimator") :].lstrip())
     row = A2_ROW.ljust(col) + spread(dict(zip(live, metrics.reach_times_h)))
-    lines = [row if line.startswith(A2_ROW) else line for line in table.splitlines()]
+    # the a2 row (one figure per node) becomes its spread; the columns it widened shrink back
+    lines = [row if line.startswith(A2_ROW) else line.rstrip() for line in table.splitlines()]
     width = max(len(line) for line in lines if not set(line) <= {"-"})
     return "\n".join("-" * width if set(line) <= {"-"} else line for line in lines)
 
