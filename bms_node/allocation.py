@@ -1,4 +1,4 @@
-"""Power allocation with the unified discharge constraint (paper Section 2, DESIGN.md section 1).
+"""Power allocation with the unified discharge constraint (paper Section 2, equation (4); docs/DESIGN.md section 1).
 
 Proportional powers in 1/h (positive = discharge), SoC as a fraction::
 

@@ -7,7 +7,7 @@ Every estimator has the form (paper notation, time in hours)::
 
 and differs only in the edge coupling ``c``:
 
-* :class:`PPCEstimator` -- the paper's prescribed-performance estimator, equations (11a)-(11d):
+* :class:`PPCEstimator` -- the paper's prescribed-performance estimator, equations (9a)-(9d):
   ``c = k / rho(t) * J_T(xi) * T(xi)`` with ``xi = (xhat_i - xhat_j) / rho(t)``,
   ``T(xi) = atanh(xi)``, ``J_T(xi) = 1 / (1 - xi^2)`` and
   ``rho(t) = (rho0 - rho_inf) exp(-lambda t) + rho_inf``.
@@ -131,7 +131,7 @@ class ConsensusEstimator(ABC):
 
 @dataclass
 class PPCEstimator(ConsensusEstimator):
-    """The paper's prescribed-performance dynamic average estimator, equations (11a)-(11d).
+    """The paper's prescribed-performance dynamic average estimator, equations (9a)-(9d).
 
     k        coupling gain (estimate units^2 per hour)
     k_r      leak gain, 1/h; Theorem 1 needs k_r > lam

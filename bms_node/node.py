@@ -1,6 +1,6 @@
 """One BESS management node: frames in, frames out. No bus, no clock, no plant.
 
-The node knows only what crosses the bus (DESIGN.md section 2):
+The node knows only what crosses the bus (docs/DESIGN.md section 2):
 
 * its own ``Meas`` frame (SoC E_i and local proportional load D_i, from the plant),
 * the ``Est`` frames of its neighbours (the scenario's graph decides whom it listens to;

@@ -6,8 +6,8 @@ ways of running nodes (separate :class:`bms_node.node.BmsNode` objects, one
 :class:`bms_node.group.NodeGroup`) frame for frame (tests/test_group.py) and to time their
 per-tick cost (bench/bench_kernel.py).
 
-Per tick k the frames are those of the lockstep master (:mod:`bus_sim.busmaster`): Meas(k) of
-every live node and Sync(k) (:func:`bus_sim.busmaster.plant_frames`), then the nodes' answers in
+Per tick k the frames are those of the tick engine (:mod:`bus_sim.core.engine`): Meas(k) of
+every live node and Sync(k) (:func:`bus_sim.core.engine.plant_frames`), then the nodes' answers in
 arbitration order (Est, Heartbeat, Cmd), which are delivered to their listeners; the Cmd
 set-points drive the plant over [t_k, t_k+1]. Faults: only ``node_loss`` (a lost node is fed
 nothing from its loss on and supplies no power).
@@ -26,7 +26,7 @@ import numpy as np
 from bms_node.codec import get_codec
 from bms_node.group import NodeGroup
 from bms_node.node import BmsNode, NodeConfig
-from bus_sim.busmaster import plant_frames
+from bus_sim.core.engine import plant_frames
 from bus_sim.loads import LoadSet
 from bus_sim.plant import PlantParams, step_held
 from bus_sim.reference import loss_times

@@ -7,7 +7,7 @@ listens to (its Meas, the Sync, its neighbours' recorded Est frames, and anythin
 those ids), in log order, without any bus. What a node emits is compared, data byte by data
 byte and in order, with the frames that node sent in the same tick of the log.
 
-How a log is cut into ticks: the lockstep master logs each tick as the simulator's own frames
+How a log is cut into ticks: the lockstep clock (bus_sim/core/lockstep.py) logs each tick as the simulator's own frames
 (injected frames, Meas, Sync; ``is_rx`` false) followed by the nodes' replies (``is_rx`` true,
 sorted by arbitration id). A tick is one such run of own frames plus the replies after it; its
 number is the Tick of its Sync. A node's expected frames in a tick are everything it emitted
@@ -21,10 +21,10 @@ Faults are reproduced as the run applied them: a ``node_loss`` node is fed nothi
 it was stopped at; ``frame_loss`` receptions lost at a node are drawn with the same seeded
 :class:`bus_sim.faults.RxLoss` the node agent used; the node-side faults (reboot, delay,
 stuck_estimate, frozen_counter, bad_crc, corrupt, wrong_dlc) through a fresh
-:class:`bus_sim.faults.NodeFaults` per node, as the agent's hooks applied them (babble and spoof
+:class:`bus_sim.faults.NodeFaults` per node, as the nodes' fault layers (bus_sim/core/faultbus.py) applied them (babble and spoof
 frames are in the log). A truncated log is compared up to its last complete tick.
 
-The tick structure above is the lockstep master's; a log of a real-time run (``run`` mode
+The tick structure above is the lockstep clock's; a log of a real-time run (``run`` mode
 ``realtime``) has no such order, and the command line warns that a difference there may be one
 of timing, not of the nodes.
 """

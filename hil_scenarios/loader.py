@@ -60,7 +60,7 @@ FAULT_KINDS = (
 #: Fault kinds that must name a node.
 FAULTS_NEEDING_NODE = ("node_loss", "stuck_estimate", "reboot", "spoof")
 
-#: Estimator gains used when the scenario leaves them out (DESIGN.md section 1, checked values).
+#: Estimator gains used when the scenario leaves them out (checked on Case 1, docs/DESIGN.md section 1).
 DEFAULT_GAINS: dict[str, float] = {"k": 3e-3, "k_r": 5.0, "rho_inf": 0.005, "lambda": 2.0}
 #: Timing defaults.
 DEFAULT_SUBSTEPS = 20
@@ -849,7 +849,7 @@ def _stability_warnings(
     ids: list[int],
     edges: list[tuple[int, int]],
 ) -> None:
-    """Warn when the estimator sub-step exceeds DESIGN.md's explicit-integration estimate."""
+    """Warn when the estimator sub-step exceeds the explicit-integration estimate of docs/DESIGN.md section 1."""
     kinds = (est.kind, *est.compare)
     lmax = g.lambda_max(ids, edges)
     dt_h = timing.period_h / timing.substeps

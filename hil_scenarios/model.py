@@ -15,7 +15,7 @@ EstimatorKind = Literal["ppc", "linear", "prescribed_time"]
 LoadKind = Literal["constant", "sine", "steps", "piecewise_linear", "csv"]
 
 #: Smallest rho_inf a scenario may use. The DBC resolves estimate and power signals to 1e-5,
-#: 100 times finer than this (DESIGN section 3).
+#: 100 times finer than this (docs/DESIGN.md section 6).
 MIN_RHO_INF = 1e-3
 
 

@@ -14,7 +14,7 @@ from bus_sim.mcap_can import McapWriter
 
 
 def two_ticks() -> list[can.Message]:
-    """Ticks 0 and 1 of a 2-node bus as the lockstep master logs them, plus bad frames."""
+    """Ticks 0 and 1 of a 2-node bus as the lockstep clock logs them, plus bad frames."""
     c = get_codec()
     frames = []
     for k in (0, 1):

@@ -16,7 +16,7 @@ import pytest
 from bms_node.codec import get_codec
 from bms_node.group import NodeGroup
 from bms_node.node import BmsNode, NodeConfig
-from bus_sim.busmaster import plant_frames
+from bus_sim.core.engine import plant_frames
 from bus_sim.ideal import run_ideal
 from bus_sim.loads import LoadSet
 from bus_sim.plant import PlantParams, step_held

@@ -60,7 +60,11 @@ def test_sigkilled_node_is_dropped_and_the_others_reconverge(tmp_path):
     [lost] = run.lost
     assert lost.node == 3 and KILL_TICK - 1 <= lost.last_heard <= KILL_TICK, lost
     assert lost.tick - lost.last_heard == silence, lost
-    assert result.timeouts <= silence, result.timeouts
+    # its Cmd was missed from the kill's tick to the tick it was declared lost: silence_ticks
+    # ticks, one more when a frame it sent before its Cmd in the kill's tick (Est, Diag and
+    # Heartbeat go first; tick 1800 is a heartbeat tick) was still heard
+    assert result.timeouts == lost.tick - KILL_TICK + 1, (result.timeouts, lost)
+    assert result.timeouts <= silence + 1, result.timeouts
     [event] = logged_losses(str(log))
     assert event["node"] == 3 and event["t_h"] == pytest.approx(lost.t_h)
     exits = [r for _, _, r in iter_json(str(log), "/sim/events") if r["kind"] == "process_exit"]

@@ -52,7 +52,7 @@ def scenario(
     nodes: str = NODES,
     extra: str = "",
 ) -> str:
-    """A valid 4-node ring scenario (DESIGN.md's checked parameters), pieces replaceable."""
+    """A valid 4-node ring scenario (the checked parameters of docs/DESIGN.md section 1), pieces replaceable."""
     return "\n".join([top, timing, estimator, graph, nodes, extra])
 
 
