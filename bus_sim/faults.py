@@ -168,6 +168,7 @@ FAULT_PARAMS: dict[str, tuple[str, ...]] = {
     "delay": ("ticks", "jitter", "seed"),
     "babble": ("id", "count", "data"),
     "spoof": ("as_node", "crc"),
+    "wire_error": ("rate", "seed", "messages"),
 }
 
 

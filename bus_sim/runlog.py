@@ -11,6 +11,11 @@ Topics (JSON message encoding, JSON schemas; see README "MCAP log"):
                              ``{"tick", "t_h", "node_ids", "soc", "power", "load", "alive"}``.
 ``/sim/events``              faults and run events, schema ``bess_hil.SimEvent``:
                              ``{"t_h", "kind", "node", "detail"}``.
+``/sim/bus``                 simulated bus only: one record per tick and channel, schema
+                             ``bess_hil.SimBus``: ``{"tick", "t_h", "channel", "load",
+                             "frames", "late", "backlog", "error_frames", "retransmissions",
+                             "collisions"}`` (load: wire busy time / slot; the last three
+                             running totals).
 
 Metadata records, written first so that even a killed run's log names its scenario:
 ``scenario`` (name, source, text), ``versions`` (bess-hil, python-can, cantools, numpy, scipy,
@@ -36,6 +41,7 @@ from bus_sim.mcaplog.writer import DEFAULT_CHUNK_SECONDS
 
 TRUTH_TOPIC = "/sim/truth"
 EVENTS_TOPIC = "/sim/events"
+BUS_TOPIC = "/sim/bus"
 SIGNALS_PREFIX = "/signals/"
 
 _NUMBER_OR_NULL = {"type": ["number", "null"]}
@@ -62,6 +68,24 @@ EVENT_SCHEMA = {
         "kind": {"type": "string"},
         "node": {"type": ["integer", "null"]},
         "detail": {"type": "object"},
+    },
+}
+
+
+BUS_SCHEMA = {
+    "title": "bess_hil.SimBus",
+    "type": "object",
+    "properties": {
+        "tick": {"type": "integer"},
+        "t_h": {"type": "number"},
+        "channel": {"type": "string"},
+        "load": {"type": "number", "description": "wire busy time / slot length"},
+        "frames": {"type": "integer", "description": "frames that left the wire in the slot"},
+        "late": {"type": "integer", "description": "of which late (offered in an earlier slot)"},
+        "backlog": {"type": "integer", "description": "frames still pending at the slot end"},
+        "error_frames": {"type": "integer", "description": "running total"},
+        "retransmissions": {"type": "integer", "description": "running total"},
+        "collisions": {"type": "integer", "description": "running total"},
     },
 }
 
@@ -109,6 +133,7 @@ class RunLog:
         self._truth = self.log.add_channel(TRUTH_TOPIC, "bess_hil.SimTruth", TRUTH_SCHEMA)
         self._events = self.log.add_channel(EVENTS_TOPIC, "bess_hil.SimEvent", EVENT_SCHEMA)
         self._signal_channels: dict[tuple[str, int | None], int] = {}
+        self._bus: int | None = None
         self.frames = 0
 
     def __enter__(self) -> RunLog:
@@ -158,6 +183,12 @@ class RunLog:
     def event(self, t_h: float, kind: str, node: int | None = None, **detail: Any) -> None:
         record = {"t_h": t_h, "kind": kind, "node": node, "detail": detail}
         self.log.write_json(self._events, record, round(t_h * 3.6e12))
+
+    def bus(self, tick: int, t_h: float, record: dict[str, Any]) -> None:
+        """One slot of a simulated channel on ``/sim/bus`` (see the module docstring)."""
+        if self._bus is None:
+            self._bus = self.log.add_channel(BUS_TOPIC, "bess_hil.SimBus", BUS_SCHEMA)
+        self.log.write_json(self._bus, {"tick": tick, "t_h": t_h, **record}, round(t_h * 3.6e12))
 
     def close(self) -> None:
         self.log.close()

@@ -56,6 +56,7 @@ FAULT_KINDS = (
     "stuck_estimate",
     "reboot",
     "spoof",
+    "wire_error",
 )
 #: Fault kinds that must name a node.
 FAULTS_NEEDING_NODE = ("node_loss", "stuck_estimate", "reboot", "spoof")
@@ -83,7 +84,7 @@ TOP_KEYS = (
     "nodes",
     "faults",
 )
-TIMING_KEYS = ("duration_h", "period_s", "substeps", "bitrate", "silence_ticks")
+TIMING_KEYS = ("duration_h", "period_s", "substeps", "bitrate", "silence_ticks", "cycle_ms")
 GAIN_KEYS = ("k", "k_r", "rho0", "rho_inf", "lambda")
 ESTIMATOR_KEYS = (
     "kind",
@@ -404,12 +405,22 @@ def _timing(ctx: _Ctx, t: dict[str, Any]) -> Timing:
     silence = ctx.int_(t, "silence_ticks", p, DEFAULT_SILENCE_TICKS)
     if silence < 1:
         ctx.fail("timing.silence_ticks", f"silence_ticks = {silence} must be at least 1")
+    cycle_ms = None
+    if "cycle_ms" in t:
+        cycle_ms = ctx.num(t, "cycle_ms", p)
+        if not 0 < cycle_ms <= period_s * 1000.0:
+            ctx.fail(
+                "timing.cycle_ms",
+                f"cycle_ms = {_fmt(cycle_ms)} must be positive and at most the period "
+                f"({_fmt(period_s * 1000.0)} ms)",
+            )
     return Timing(
         duration_h=duration_h,
         period_s=period_s,
         substeps=substeps,
         bitrate=bitrate,
         silence_ticks=silence,
+        cycle_ms=cycle_ms,
     )
 
 

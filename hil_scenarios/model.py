@@ -108,6 +108,8 @@ class Timing:
     substeps: int  # estimator integration sub-steps per tick (zero-order hold of neighbours)
     bitrate: int  # CAN bitrate, bit/s, for bus-load figures
     silence_ticks: int  # a neighbour silent this many ticks is dropped from the neighbour set
+    # a tick's wire budget on the simulated bus, ms (None: the DBC's Sync cycle time, 100 ms)
+    cycle_ms: float | None = None
 
     @property
     def period_h(self) -> float:

@@ -9,9 +9,12 @@ the process runner hands its messages about its children to ``notify``.
 
 from __future__ import annotations
 
+from bms_node.errors import BessHilError
 from bus_sim.runners.inprocess import run_in_loop, run_inprocess, run_realtime_inprocess
 from bus_sim.runners.processes import run_processes
 from bus_sim.runners.result import RunResult
+from bus_sim.runners.wire import run_simbus
+from bus_sim.runners.wire_faults import refuse as refuse_wire_faults
 
 
 def run(
@@ -30,7 +33,29 @@ def run(
     notify=None,
 ) -> RunResult:
     """Run ``scenario``: nodes in ``processes`` or threads, ``realtime``
-    (a :class:`bus_sim.core.realtime.RealtimeOptions`) or lockstep (None)."""
+    (a :class:`bus_sim.core.realtime.RealtimeOptions`) or lockstep (None).
+
+    ``interface="simbus"``: the simulated CAN bus (:mod:`bus_sim.runners.wire`), in-process
+    lockstep only; the other compositions refuse it in one line, and refuse the
+    ``wire_error`` fault, which needs it.
+    """
+    if interface == "simbus":
+        if processes:
+            raise BessHilError(
+                "-i simbus with --processes: the simulated bus is in-process; "
+                "use -i remote (the default with --processes) or drop --processes"
+            )
+        if realtime is not None:
+            raise BessHilError(
+                "-i simbus with --realtime: the simulated bus runs in lockstep; "
+                "use -i virtual for real time"
+            )
+        return run_simbus(scenario, log_path, estimator=estimator, progress=progress,
+                          channel=channel)  # fmt: skip
+    mode = "node processes" if processes else "in-process"
+    refuse_wire_faults(
+        scenario, f"{mode} {'real time' if realtime is not None else 'lockstep'} on {interface}"
+    )
     if processes:
         if interface == "virtual":
             interface = "remote"  # the default bus, across processes
@@ -67,4 +92,5 @@ __all__ = [
     "run_inprocess",
     "run_processes",
     "run_realtime_inprocess",
+    "run_simbus",
 ]

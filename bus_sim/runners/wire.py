@@ -1,0 +1,189 @@
+"""Every node on the simulated CAN bus, driven without threads: :func:`run_simbus`.
+
+The run has a private lockstep :class:`bus_sim.simbus.Medium` (channel ``bess0``, the
+scenario's ``timing.bitrate``). Each node has its own :class:`bus_sim.simbus.SimBus` (its
+own controller: TEC, REC and bus-off are per node) whose acceptance filters are exactly what
+the node listens to (Sync, its Meas, its neighbours' Est, NMT), so the wire hands it only
+those. The bus's listener passes each frame through the node's
+:class:`bus_sim.core.faultbus.NodeFaultLayer` (``rx``) to a :class:`bms_node.group.NodeGroup`;
+a Sync is collected until it has been delivered to every node, then the group integrates all
+the nodes that took it in one kernel call, and each node's answers go through its layer's
+``tx`` onto its own bus, within the same slot (they compete in the arbitration that follows).
+
+The simulator's bus joins the medium last, so its listener is the last receiver of every
+frame (and, with ``receive_own_messages``, gets its own frames back when they leave the
+wire): it releases the collected Syncs and records the frames in wire order for
+:class:`bus_sim.core.wireclock.WireLockstepClock`. Its frames go out in send order
+(``tx_fifo``: the Meas before the Sync, as on the other buses). The results equal those of
+the threaded runner on python-can's virtual bus (tests/test_simbus_run.py) whenever the bus
+is not overloaded.
+"""
+
+from __future__ import annotations
+
+from contextlib import ExitStack
+
+import can
+
+from bms_node.group import NodeGroup
+from bus_sim.core.engine import TickEngine
+from bus_sim.core.faultbus import NodeFaultLayer
+from bus_sim.core.realtime import dbc_cycle_ms
+from bus_sim.core.wireclock import WireLockstepClock
+from bus_sim.runlog import RunLog
+from bus_sim.runners.buses import progress_bar, run_info
+from bus_sim.runners.result import RunResult
+from bus_sim.simbus import Medium, SimBus
+
+#: The logged channel of the simulated bus (and the medium's name).
+WIRE_CHANNEL = "bess0"
+
+
+def cycle_s(scenario) -> float:
+    """A tick's wire budget, s: ``timing.cycle_ms`` or the DBC's Sync cycle time."""
+    ms = scenario.timing.cycle_ms
+    return (ms if ms is not None else dbc_cycle_ms()) / 1000.0
+
+
+class WireNodes:
+    """The nodes of ``group`` as listeners on ``medium`` (see the module docstring)."""
+
+    def __init__(self, group: NodeGroup, layers: dict[int, NodeFaultLayer], medium: Medium):
+        self.group = group
+        self.layers = layers
+        self.buses: dict[int, SimBus] = {}
+        self._syncs: dict[int, tuple[can.Message, set[int]]] = {}  # id(msg) -> (msg, nodes)
+        self._after: dict[int, list[can.Message]] = {}  # frames behind a node's collected Sync
+        self._sync_id = group.codec.frame_id("Sync")
+        for nid, node in group.nodes.items():
+            filters = [
+                {"can_id": fid, "can_mask": 0x7FF, "extended": False}
+                for fid in sorted(node.frame_ids)
+            ]
+            self.buses[nid] = SimBus(
+                medium.channel,
+                can_filters=filters,
+                medium=medium,
+                name=f"node{nid}",
+                listener=self._listener(nid),
+            )
+
+    def _listener(self, nid: int):
+        layer = self.layers[nid]
+        after = self._after
+        deliver = self.group.deliver
+        sync_id = self._sync_id
+        syncs = self._syncs
+        to = {nid}
+
+        def on_frame(msg: can.Message) -> None:
+            for frame in layer.rx(msg):
+                queued = after.get(nid)
+                if queued is not None:
+                    queued.append(frame)  # behind this node's Sync, still collected
+                elif frame.arbitration_id == sync_id:
+                    entry = syncs.get(id(frame))
+                    if entry is None:
+                        syncs[id(frame)] = (frame, {nid})
+                    else:
+                        entry[1].add(nid)
+                    after[nid] = []
+                else:
+                    answers = deliver(frame, to=to)
+                    if answers:
+                        self._send(answers)
+
+        return on_frame
+
+    def release(self) -> None:
+        """Every collected Sync has reached all its receivers: step the nodes, send answers."""
+        if not self._syncs:
+            return
+        syncs, after = list(self._syncs.values()), list(self._after.items())
+        self._syncs.clear()  # in place: the listeners hold these dicts
+        self._after.clear()
+        for msg, nodes in syncs:
+            self._send(self.group.deliver(msg, to=nodes))
+        for nid, frames in after:
+            for frame in frames:
+                self._send(self.group.deliver(frame, to={nid}))
+
+    def _send(self, answers: dict[int, list[can.Message]]) -> None:
+        for nid, frames in answers.items():
+            layer, bus = self.layers[nid], self.buses[nid]
+            for frame in frames:
+                for out in layer.tx(frame):
+                    bus.send(out)
+
+    def shutdown(self) -> None:
+        for bus in self.buses.values():
+            bus.shutdown()
+
+
+def run_simbus(
+    scenario,
+    log_path: str | None = None,
+    *,
+    estimator: str | None = None,
+    progress=False,
+    inject=None,
+    node_layer=NodeFaultLayer,
+    wire_faults=None,
+    channel: str | None = None,
+) -> RunResult:
+    """Lockstep on the simulated CAN bus, every node in this process, no threads.
+
+    ``wire_faults(medium, scenario)``: a hook that adds CAN-layer faults to the medium
+    (default: the scenario's ``wire_error`` faults, :func:`bus_sim.runners.wire_faults.apply`).
+    """
+    from bus_sim.runners.wire_faults import apply as apply_wire_faults
+
+    kind = estimator or scenario.estimator.kind
+    slot_s = cycle_s(scenario)
+    name = WIRE_CHANNEL if channel is None else str(channel)
+    with ExitStack() as stack:
+        medium = Medium(name, bitrate=scenario.timing.bitrate, clock="lockstep")
+        group = NodeGroup.from_scenario(scenario, kind)
+        layers = {nid: node_layer(scenario, nid) for nid in scenario.node_ids}
+        nodes = WireNodes(group, layers, medium)
+        stack.callback(nodes.shutdown)
+        wire: list[can.Message] = []
+        sim_bus = SimBus(
+            name,
+            medium=medium,
+            receive_own_messages=True,
+            tx_fifo=True,
+            name="simulator",
+        )
+        stack.callback(sim_bus.shutdown)
+        log = None
+        if log_path is not None:
+            info = run_info(scenario, "simbus", name, "lockstep", kind)
+            info["bitrate"] = scenario.timing.bitrate
+            info["cycle_ms"] = slot_s * 1e3
+            log = RunLog(log_path, scenario, info)
+            stack.callback(log.close)
+        engine = TickEngine(scenario, sim_bus, log=log, channel=name, inject=inject)
+        sim_layer = engine.layer
+        release = nodes.release
+
+        def on_sim(msg: can.Message) -> None:
+            release()  # the simulator is the last receiver: the frame reached every node
+            if msg.is_rx and not msg.is_error_frame:
+                wire.extend(sim_layer.rx(msg))
+            elif not msg.is_error_frame:
+                wire.append(msg)
+
+        sim_bus.set_listener(on_sim)
+        (wire_faults or apply_wire_faults)(medium, scenario)
+        clock = WireLockstepClock([medium], wire, slot_s, progress=progress_bar(progress, scenario))
+        result = clock.run(engine)
+        result.log_path = log_path
+        result.timeouts = clock.late_cmds
+        for nid, node in group.nodes.items():
+            result.node_drops[nid] = node.drops.copy()
+            result.node_lost[nid] = layers[nid].rx_lost
+            result.node_faults[nid] = layers[nid].faults
+        run = RunResult(result=result, interface="simbus", channel=name)
+        run.bus = [medium.stats]
+        return run

@@ -1,0 +1,63 @@
+"""The ``wire_error`` fault: CAN errors on the simulated wire (below the E2E check).
+
+A ``wire_error`` row destroys transmission attempts on the medium with probability ``rate``
+(seeded by ``seed``) inside its window: the receivers see a CRC error, an error frame
+follows, the sender retransmits, TEC/REC move and a sender whose TEC passes 255 goes bus-off
+(:mod:`bus_sim.simbus.controller`). ``node``: only frames that node sends (its Est, Cmd,
+Diag, Heartbeat); ``messages``: only those kinds (of every node, or of ``node``); neither:
+every frame on the wire, Meas and Sync included. The window is in ticks of the run: the
+medium's bus time ``k * cycle_s`` starts tick k. Only the simulated bus has a wire:
+:func:`refuse` names the fault and the mode for every other one.
+"""
+
+from __future__ import annotations
+
+import math
+
+from bms_node.codec import get_codec
+from bms_node.errors import BessHilError, ScenarioError
+from bus_sim.faults import fault_specs
+
+KIND = "wire_error"
+_NODE_KINDS = ("Est", "Cmd", "Diag", "Heartbeat")
+
+
+def refuse(scenario, mode: str) -> None:
+    """One line naming the first ``wire_error`` fault when the run's ``mode`` has no wire."""
+    for i, f in enumerate(scenario.faults):
+        if f.kind == KIND:
+            raise BessHilError(
+                f"faults[{i}] wire_error: CAN errors on the wire need the simulated bus "
+                f"(in-process lockstep, -i simbus); not available in {mode}"
+            )
+
+
+def apply(medium, scenario, cycle_s: float | None = None) -> list:
+    """Add the scenario's ``wire_error`` faults to ``medium``; returns the wire faults."""
+    from bus_sim.runners.wire import cycle_s as scenario_cycle_s
+
+    slot = cycle_s if cycle_s is not None else scenario_cycle_s(scenario)
+    codec = get_codec()
+    out = []
+    for spec in fault_specs(scenario, (KIND,)):
+        rate = spec.params["rate"]
+        if rate >= 1.0:
+            raise ScenarioError(
+                scenario.source,
+                f"faults[{spec.index}].rate",
+                f"{rate} must be below 1 (a wire that destroys every frame carries nothing)",
+            )
+        raw = scenario.faults[spec.index].params
+        kinds = spec.params["messages"] if "messages" in raw else None
+        ids: set[int] | None = None
+        if spec.node is not None or kinds is not None:
+            nodes = [spec.node] if spec.node is not None else list(scenario.node_ids)
+            ids = {codec.frame_id(k, n) for n in nodes for k in (kinds or _NODE_KINDS)}
+        t0 = spec.k0 * slot
+        t1 = math.inf if math.isinf(spec.k1) else spec.k1 * slot
+
+        def hits(msg, ids=ids, t0=t0, t1=t1) -> bool:
+            return t0 <= medium.now < t1 and (ids is None or msg.arbitration_id in ids)
+
+        out.append(medium.error_rate(rate, seed=int(spec.params["seed"]), predicate=hits))
+    return out
