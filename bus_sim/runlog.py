@@ -13,9 +13,10 @@ Topics (JSON message encoding, JSON schemas; see README "MCAP log"):
                              ``{"t_h", "kind", "node", "detail"}``.
 ``/sim/bus``                 simulated bus only: one record per tick and channel, schema
                              ``bess_hil.SimBus``: ``{"tick", "t_h", "channel", "load",
-                             "frames", "late", "backlog", "error_frames", "retransmissions",
-                             "collisions"}`` (load: wire busy time / slot; the last three
-                             running totals).
+                             "offered", "frames", "late", "backlog", "error_frames", "retransmissions",
+                             "collisions"}`` (load: wire busy time / slot, at most 1;
+                             offered: wire time of the frames offered for the tick / slot,
+                             above 1 when they cannot fit; the last three running totals).
 
 Metadata records, written first so that even a killed run's log names its scenario:
 ``scenario`` (name, source, text), ``versions`` (bess-hil, python-can, cantools, numpy, scipy,
@@ -80,6 +81,7 @@ BUS_SCHEMA = {
         "t_h": {"type": "number"},
         "channel": {"type": "string"},
         "load": {"type": "number", "description": "wire busy time / slot length"},
+        "offered": {"type": "number", "description": "offered wire time / slot length"},
         "frames": {"type": "integer", "description": "frames that left the wire in the slot"},
         "late": {"type": "integer", "description": "of which late (offered in an earlier slot)"},
         "backlog": {"type": "integer", "description": "frames still pending at the slot end"},
@@ -119,10 +121,23 @@ class RunLog:
     real-time run loses at most that second.
     """
 
-    def __init__(self, path: str, scenario, run_info: dict[str, str]) -> None:
+    def __init__(
+        self,
+        path: str,
+        scenario,
+        run_info: dict[str, str],
+        *,
+        frames_per_message: int = 1,
+        signals: bool = True,
+    ) -> None:
         self.path = path
         lockstep = str(run_info.get("mode", "lockstep")) == "lockstep"
-        self.log = McapLog(path, chunk_seconds=None if lockstep else DEFAULT_CHUNK_SECONDS)
+        self.log = McapLog(
+            path,
+            chunk_seconds=None if lockstep else DEFAULT_CHUNK_SECONDS,
+            frames_per_message=frames_per_message,
+        )
+        self.signals = signals
         self.log.add_metadata(
             "scenario",
             {"name": scenario.name, "source": str(scenario.source), "text": scenario.text},
@@ -146,7 +161,7 @@ class RunLog:
         """Log a raw frame and, if it decoded, its signals (log time = ``msg.timestamp``, s)."""
         self.log.write_frame(msg)
         self.frames += 1
-        if decoded is None:
+        if decoded is None or not self.signals:
             return
         key = (decoded.kind, decoded.node_id)
         channel = self._signal_channels.get(key)

@@ -55,7 +55,8 @@ def test_classic_timing_and_the_defaults():
     args = parse("node", SCENARIO, "--node-id", "1", "--timing",
                  *"f_clock=8000000 brp=1 tseg1=5 tseg2=2 sjw=1 nof_samples=1".split())  # fmt: skip
     assert bus_config(args) == {"timing": can.BitTiming(8_000_000, 1, 5, 2, 1, 1, strict=False)}
-    assert bus_config(parse("run", SCENARIO)) == {"interface": "virtual"}
+    # run: no -i means the mode picks (simbus in lockstep, virtual / remote otherwise)
+    assert bus_config(parse("run", SCENARIO)) == {}
     assert bus_config(parse("replay", "x.mcap")) == {"interface": "virtual"}
     assert bus_config(parse("sim", SCENARIO)) == {}  # python-can's configuration decides
 

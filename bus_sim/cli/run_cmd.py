@@ -8,14 +8,14 @@ import sys
 import threading
 from pathlib import Path
 
-from bms_node.errors import BessHilError
+from bms_node.errors import BessHilError, LogFileError
 from bus_sim.cli.busopts import add_bus_arguments, bus_kwargs
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "run",
-        help="run a scenario with every node on a CAN bus (default: python-can virtual bus)",
+        help="run a scenario with every node on a CAN bus (default: the simulated CAN bus)",
         description="Run a scenario CAN-in-the-loop: the bus simulator (plant and clock) and one "
         "BESS management node per scenario node, each its own python-can Bus, in lockstep. "
         "Every frame goes to an MCAP log; the metrics are computed from the log.",
@@ -32,9 +32,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     add_bus_arguments(
         parser,
-        default_interface="virtual",
-        channel_help="channel (default on virtual: a bus private to the run, logged as bess0)",
+        default_interface="simbus (lockstep; virtual with --realtime, remote with --processes)",
+        channel_help="channel (default on simbus and virtual: a bus private to the run, "
+        "logged as bess0)",
     )
+    parser.set_defaults(interface=None)  # picked by the mode, see run()
     multi = parser.add_argument_group("separate processes and real time (bus_sim/runners/)")
     multi.add_argument(
         "--processes",
@@ -77,6 +79,9 @@ def run(args: argparse.Namespace) -> int:
         raise BessHilError(f"--timeout {args.timeout}: must be positive")
     processes = getattr(args, "processes", False)
     realtime = RealtimeOptions.from_args(args, scenario) if args.realtime else None
+    interface = args.interface
+    if interface is None:  # the simulated bus in lockstep; python-can's virtual bus otherwise
+        interface = "virtual" if processes or realtime is not None else "simbus"
     if (
         processes or realtime is not None
     ) and threading.current_thread() is threading.main_thread():
@@ -90,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
         str(out),
         processes=processes,
         realtime=realtime,
-        interface=args.interface,
+        interface=interface,
         channel=args.channel,
         estimator=args.estimator,
         reply_timeout_s=args.timeout,
@@ -104,7 +109,13 @@ def run(args: argparse.Namespace) -> int:
 
 def print_summary(run, scenario, out: Path, args: argparse.Namespace) -> int:
     """Print the run's summary (metrics from the log); returns the exit code."""
-    from bus_sim.cli.summary import drops_line, load_line, metrics_table, realtime_lines
+    from bus_sim.cli.summary import (
+        drops_line,
+        load_line,
+        metrics_table,
+        realtime_lines,
+        wire_lines,
+    )
     from bus_sim.core.liveness import logged_losses, with_detected_losses
     from bus_sim.log_trace import load_run
     from bus_sim.metrics import compute
@@ -118,7 +129,17 @@ def print_summary(run, scenario, out: Path, args: argparse.Namespace) -> int:
 
         logged, metrics = realtime_metrics(str(out))
     else:
-        logged = load_run(str(out))
+        try:
+            logged = load_run(str(out))
+        except LogFileError as exc:
+            if not run.bus:
+                raise
+            # an overloaded simulated bus may carry no Cmd at all: the bus figures say why
+            print(f"{scenario.name}: {scenario.n} nodes on simbus: no metrics: {exc}")
+            for report in run.bus:
+                print(wire_lines(report, scenario))
+            print(f"log: {out}")
+            return 1
         metrics = compute(logged.trace, with_detected_losses(logged.scenario, losses))
     sim_s = max(result.ticks - 1, 0) * scenario.timing.period_s
     speed = (
@@ -137,6 +158,8 @@ def print_summary(run, scenario, out: Path, args: argparse.Namespace) -> int:
     print("metrics from the log" + (" (over the remaining nodes)" if losses else "") + ":")
     print(metrics_table(metrics, logged.trace, per_node))
     print(load_line(scenario))
+    for stats in run.bus:
+        print(wire_lines(stats, scenario))
     counts = ", ".join(f"{k} {v}" for k, v in sorted(logged.frame_counts.items()))
     print(f"frames: {counts}; total {sum(logged.frame_counts.values())}")
     if result.drops:
@@ -144,7 +167,12 @@ def print_summary(run, scenario, out: Path, args: argparse.Namespace) -> int:
     dropped = drops_line(result.node_drops, per_node)
     if dropped:
         print(dropped)
-    if result.timeouts:
+    if result.timeouts and run.bus:
+        print(
+            f"late set-points: {result.timeouts} (node, tick) Cmd frames not in their tick's "
+            "slot (the converter held its last set-point)"
+        )
+    elif result.timeouts:
         print(f"lockstep timeouts: {result.timeouts} (node, tick) replies missed")
     for rec in losses:
         print(

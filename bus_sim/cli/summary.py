@@ -127,3 +127,41 @@ def load_line(scenario) -> str:
         f"bus load at {bitrate // 1000} kbit/s (100 ms tick, worst-case stuffing): "
         f"{load * 100:.1f} % ({report.frames_per_s:.0f} frames/s){warn}"
     )
+
+
+def wire_lines(report, scenario) -> str:
+    """The simulated bus of a run (a :class:`bus_sim.runners.wire.WireReport`): offered load
+    per tick with exact stuffing, late frames, CAN errors and the controllers in trouble; a
+    warning line when the bus was overloaded."""
+    stats = report.stats
+    slot_ms = report.cycle_s * 1e3
+    lines = [
+        f"simulated bus {stats.channel} at {stats.bitrate // 1000} kbit/s, {slot_ms:g} ms per "
+        f"tick (exact stuffing): load mean {report.offered_mean:.1%}, worst "
+        f"{report.offered_worst:.1%}; {stats.frames} frames, late {stats.late_frames} "
+        f"(max {stats.max_lateness_s * 1e3:.3f} ms)",
+        f"  CAN errors: error frames {stats.error_frames}, retransmissions "
+        f"{stats.retransmissions}, collisions {stats.collisions}, frames dropped {stats.dropped}",
+    ]
+    if report.overwritten:
+        lines.append(
+            f"  {report.overwritten} unsent node frames replaced by the node's next ones "
+            "(one transmit buffer per message)"
+        )
+    troubled = [c for c in stats.controllers if c.tec or c.rec or c.bus_off_count]
+    if troubled:
+        worst = sorted(troubled, key=lambda c: (-c.bus_off_count, -c.tec, c.name))
+        shown = ", ".join(
+            f"{c.name} {c.state.value} TEC {c.tec} REC {c.rec}"
+            + (f" bus-off {c.bus_off_count}x" if c.bus_off_count else "")
+            for c in worst[:5]
+        )
+        more = f" (+{len(worst) - 5} more)" if len(worst) > 5 else ""
+        lines.append(f"  controllers: {shown}{more}")
+    if stats.overloaded or report.offered_worst > 1.0:
+        lines.append(
+            f"  WARNING: bus overloaded: {stats.overloaded_slots} of {len(stats.slots)} ticks "
+            f"did not carry their frames within {slot_ms:g} ms; {stats.late_frames} frames "
+            "arrived late"
+        )
+    return "\n".join(lines)

@@ -33,9 +33,18 @@ class WireLockstepClock:
     """
 
     def __init__(
-        self, media, wire: list, cycle_s: float, *, progress: Progress | None = None
+        self,
+        media,
+        wire: list,
+        cycle_s: float,
+        *,
+        progress: Progress | None = None,
+        nodes=None,
+        offered: list[float] | None = None,
     ) -> None:
         self.media = list(media)
+        self.nodes = nodes  # has offered_s: wire time the nodes offered since the last reset
+        self.offered = offered if offered is not None else []
         self.wire = wire
         self.cycle_s = cycle_s
         self.progress = progress
@@ -48,15 +57,23 @@ class WireLockstepClock:
         cycle_s = self.cycle_s
         wire = self.wire
         cmd_ids = engine.cmd_ids
+        wire_time = self.media[0].wire_time
         engine.start()
         try:
             for k in range(sc.timing.n_ticks + 1):
                 t_h = k * engine.dt_h
                 alive = engine.begin(k, t_h)
                 load = engine.loads(t_h)
-                engine.send_tick(k, load, alive)
+                own = engine.send_tick(k, load, alive)
                 slot_start = k * cycle_s
                 slots = [m.run_until(slot_start + cycle_s) for m in self.media]
+                offered_s = sum(map(wire_time, own))
+                if self.nodes is not None:
+                    offered_s += self.nodes.offered_s
+                    self.nodes.offered_s = 0.0
+                self.offered.append(offered_s / cycle_s)
+                if self.nodes is not None:
+                    self.nodes.congested = any(slot.backlog for slot in slots)
                 frames = sorted(wire, key=_wire_order) if len(self.media) > 1 else list(wire)
                 wire.clear()
                 pending = {nid for nid in engine.ids if alive[engine.pos[nid]]}
@@ -76,7 +93,9 @@ class WireLockstepClock:
                 engine.truth(k, t_h, load, alive)
                 if engine.log is not None:
                     for medium, slot in zip(self.media, slots):
-                        engine.log.bus(k, t_h, _slot_record(medium, slot))
+                        record = _slot_record(medium, slot)
+                        record["offered"] = self.offered[-1]
+                        engine.log.bus(k, t_h, record)
                 engine.advance(engine.dt_h)
                 result.ticks = k + 1
                 if self.progress is not None:

@@ -22,6 +22,7 @@ is not overloaded.
 from __future__ import annotations
 
 from contextlib import ExitStack
+from dataclasses import dataclass, field
 
 import can
 
@@ -37,12 +38,48 @@ from bus_sim.simbus import Medium, SimBus
 
 #: The logged channel of the simulated bus (and the medium's name).
 WIRE_CHANNEL = "bess0"
+#: Frames per ``bess_hil.CanFrameBatch`` message of a simulated-bus run log (about a tick of
+#: 127 nodes): the MCAP library's per-message cost is paid once per batch, not per frame.
+FRAMES_PER_MESSAGE = 512
+#: Beyond this many nodes a simulated-bus run log has no ``/signals`` topics (one JSON message
+#: per frame, half the cost of a 127-node run) unless asked for; every reader works from the
+#: raw frames.
+SIGNALS_MAX_NODES = 32
 
 
 def cycle_s(scenario) -> float:
     """A tick's wire budget, s: ``timing.cycle_ms`` or the DBC's Sync cycle time."""
     ms = scenario.timing.cycle_ms
     return (ms if ms is not None else dbc_cycle_ms()) / 1000.0
+
+
+@dataclass
+class WireReport:
+    """One simulated channel of a run: the medium's statistics and the offered load per tick
+    (wire time of the frames offered for the tick's slot / slot length; above 1.0 the tick's
+    frames cannot fit, whereas the carried load per slot, ``stats.slots``, stops at 1.0)."""
+
+    stats: object  # bus_sim.simbus.ChannelStats
+    cycle_s: float
+    offered: list[float] = field(default_factory=list)
+    overwritten: int = 0  # unsent node frames replaced by the node's next ones (congestion)
+
+    @property
+    def offered_mean(self) -> float:
+        return sum(self.offered) / len(self.offered) if self.offered else 0.0
+
+    @property
+    def offered_worst(self) -> float:
+        return max(self.offered, default=0.0)
+
+    def to_dict(self) -> dict:
+        return {
+            **self.stats.to_dict(),
+            "cycle_s": self.cycle_s,
+            "offered_mean": self.offered_mean,
+            "offered_worst": self.offered_worst,
+            "overwritten": self.overwritten,
+        }
 
 
 class WireNodes:
@@ -52,6 +89,14 @@ class WireNodes:
         self.group = group
         self.layers = layers
         self.buses: dict[int, SimBus] = {}
+        self.offered_s = 0.0  # wire time of the frames the nodes offered (reset by the clock)
+        #: set by the clock when the last slot ended with frames pending: a node's new answers
+        #: then replace its unsent older ones (one transmit buffer per message, as a CANopen
+        #: PDO's), counted in :attr:`overwritten`
+        self.congested = False
+        self.overwritten = 0
+        self._medium = medium
+        self._wire_time = medium.wire_time
         self._syncs: dict[int, tuple[can.Message, set[int]]] = {}  # id(msg) -> (msg, nodes)
         self._after: dict[int, list[can.Message]] = {}  # frames behind a node's collected Sync
         self._sync_id = group.codec.frame_id("Sync")
@@ -111,9 +156,14 @@ class WireNodes:
     def _send(self, answers: dict[int, list[can.Message]]) -> None:
         for nid, frames in answers.items():
             layer, bus = self.layers[nid], self.buses[nid]
+            if self.congested and frames:
+                before = self._medium.queued
+                bus.flush_tx_buffer()
+                self.overwritten += before - self._medium.queued
             for frame in frames:
                 for out in layer.tx(frame):
                     bus.send(out)
+                    self.offered_s += self._wire_time(out)
 
     def shutdown(self) -> None:
         for bus in self.buses.values():
@@ -130,12 +180,18 @@ def run_simbus(
     node_layer=NodeFaultLayer,
     wire_faults=None,
     channel: str | None = None,
+    signals: bool | None = None,
 ) -> RunResult:
     """Lockstep on the simulated CAN bus, every node in this process, no threads.
 
     ``wire_faults(medium, scenario)``: a hook that adds CAN-layer faults to the medium
     (default: the scenario's ``wire_error`` faults, :func:`bus_sim.runners.wire_faults.apply`).
+    The log writes the frames in the compact ``bess_hil.CanFrameBatch`` form
+    (:data:`FRAMES_PER_MESSAGE`) and the ``/signals`` topics when ``signals`` (default: up to
+    :data:`SIGNALS_MAX_NODES` nodes).
     """
+    if signals is None:
+        signals = scenario.n <= SIGNALS_MAX_NODES
     from bus_sim.runners.wire_faults import apply as apply_wire_faults
 
     kind = estimator or scenario.estimator.kind
@@ -161,7 +217,9 @@ def run_simbus(
             info = run_info(scenario, "simbus", name, "lockstep", kind)
             info["bitrate"] = scenario.timing.bitrate
             info["cycle_ms"] = slot_s * 1e3
-            log = RunLog(log_path, scenario, info)
+            log = RunLog(
+                log_path, scenario, info, frames_per_message=FRAMES_PER_MESSAGE, signals=signals
+            )
             stack.callback(log.close)
         engine = TickEngine(scenario, sim_bus, log=log, channel=name, inject=inject)
         sim_layer = engine.layer
@@ -176,7 +234,11 @@ def run_simbus(
 
         sim_bus.set_listener(on_sim)
         (wire_faults or apply_wire_faults)(medium, scenario)
-        clock = WireLockstepClock([medium], wire, slot_s, progress=progress_bar(progress, scenario))
+        report = WireReport(medium.stats, slot_s)
+        clock = WireLockstepClock(
+            [medium], wire, slot_s, progress=progress_bar(progress, scenario), nodes=nodes,
+            offered=report.offered,
+        )  # fmt: skip
         result = clock.run(engine)
         result.log_path = log_path
         result.timeouts = clock.late_cmds
@@ -185,5 +247,6 @@ def run_simbus(
             result.node_lost[nid] = layers[nid].rx_lost
             result.node_faults[nid] = layers[nid].faults
         run = RunResult(result=result, interface="simbus", channel=name)
-        run.bus = [medium.stats]
+        report.overwritten = nodes.overwritten
+        run.bus = [report]
         return run

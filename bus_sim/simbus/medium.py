@@ -165,6 +165,11 @@ class Medium:
             return n
 
     @property
+    def queued(self) -> int:
+        """Frames waiting for arbitration (not counting FIFO-held ones or one in flight)."""
+        return len(self._heap)
+
+    @property
     def buses(self) -> tuple[SimBus, ...]:
         return tuple(self._buses)
 
