@@ -1,28 +1,44 @@
-"""Benchmark: lockstep CAN-in-the-loop runs against the bare python-can virtual bus.
+"""Benchmark: lockstep CAN-in-the-loop runs on the simulated bus and on python-can's virtual bus.
 
-``python -m bus_sim.bench [case1 case4 ...]`` runs each shipped case in lockstep with MCAP
-logging and prints wall time, simulated hours per wall second, frames per second and the peak
-memory, then carries the same frames (same counts per tick, same handshake: Meas + Sync out,
-wait for every node's Cmd) between the same number of bare ``can.Bus`` objects and threads, with
-no estimator, plant, codec or log, and prints the ratio. Figures, not assertions.
+``python -m bus_sim.bench [--quick]`` prints, all figures from this one run (wall seconds on
+this machine, CPU seconds of this process next to them, as other work on the machine inflates
+wall time):
+
+1. per-tick cost on the simulated bus with the MCAP log at 12, 32, 64 and 127 nodes (the first
+   n nodes of ``fleet127`` on a seeded random graph of the same mean degree, the paper's
+   gains), and the 127 / 12 ratio;
+2. the full ``fleet127`` run as ``bess-hil run`` does it (10 h, lockstep, log and printed
+   summary, in a child process): wall time and peak memory, and its ratio to
+   ``bess-hil simulate`` (the vectorised reference, no CAN) of the same scenario;
+3. Case 1 and Case 4 on the simulated bus and on python-can's virtual bus (one thread per
+   node), the ratio; and the virtual-bus run against bare python-can virtual transport of the
+   same frames (same counts per tick, no estimator, plant, codec or log);
+4. ``fleet127`` on one channel at 250 kbit/s and at 1 Mbit/s (100 ms cycle): offered load
+   mean / worst per tick (exact stuffing), late frames and late Est frames, set-points that
+   missed their tick, the metrics.
+
+``--quick``: shorter runs (2 h instead of 10 h where a full run is not the point).
 """
 
 from __future__ import annotations
 
 import resource
+import subprocess
 import sys
 import tempfile
 import threading
 import time
 import uuid
+import warnings
 from pathlib import Path
 
 import can
 
 from bms_node.codec import get_codec
 from bus_sim.runners import run_in_loop
+from bus_sim.runners.wire import run_simbus
 from hil_scenarios import shipped
-from hil_scenarios.loader import load_scenario
+from hil_scenarios.loader import load_scenario, loads_scenario
 
 
 def _bare(n_nodes: int, n_ticks: int, heartbeat_ticks: int = 10) -> tuple[float, int]:
@@ -94,31 +110,137 @@ def _bare(n_nodes: int, n_ticks: int, heartbeat_ticks: int = 10) -> tuple[float,
     return wall, frames
 
 
-def bench(name: str) -> None:
-    scenario = load_scenario(shipped(name))
+def fleet(n: int, hours: float | None = None, bitrate: int | None = None):
+    """The first ``n`` nodes of fleet127 (random graph of fleet127's mean degree), optionally
+    cut to ``hours`` and at ``bitrate``."""
+    path = shipped("fleet127")
+    text = path.read_text()
+    head, *blocks = text.split("[[nodes]]")
+    head = head.replace("p = 0.03", f"p = {0.03 * 126 / max(n - 1, 1):.6g}")
+    if hours is not None:
+        head = head.replace("duration_h = 10.0", f"duration_h = {hours:g}")
+    if bitrate is not None:
+        head = head.replace("bitrate = 500000", f"bitrate = {bitrate}")
+    body = "[[nodes]]".join(["", *blocks[:n]])
+    return loads_scenario(head + body, str(path), base_dir=path.parent, name=f"fleet{n}")
+
+
+def _timed(fn, *args, **kwargs):
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    out = fn(*args, **kwargs)
+    return out, time.perf_counter() - wall0, time.process_time() - cpu0
+
+
+def per_tick(hours: float) -> None:
+    print(f"1. per-tick cost, simulated bus + MCAP log, {hours:g} h runs (fleet127 subsets)")
+    print("   nodes  ticks  frames/tick   wall ms/tick   CPU ms/tick")
+    costs = {}
     with tempfile.TemporaryDirectory() as tmp:
-        log = Path(tmp) / f"{name}.mcap"
-        started = time.perf_counter()
-        result = run_in_loop(scenario, str(log))
-        wall = time.perf_counter() - started
-        size = log.stat().st_size
-    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    bare_wall, bare_frames = _bare(scenario.n, result.ticks)
-    sim_h = (result.ticks - 1) * scenario.timing.period_h
+        for n in (12, 32, 64, 127):
+            sc = fleet(n, hours)
+            run, wall, cpu = _timed(run_simbus, sc, str(Path(tmp) / f"f{n}.mcap"))
+            ticks = run.result.ticks
+            costs[n] = (wall / ticks, cpu / ticks)
+            print(
+                f"   {n:5d}  {ticks:5d}  {run.result.frames / ticks:11.0f}   "
+                f"{wall / ticks * 1e3:12.2f}   {cpu / ticks * 1e3:11.2f}"
+            )
     print(
-        f"{name}: {scenario.n} nodes, {result.ticks} ticks, {sim_h:g} h simulated\n"
-        f"  bess-hil lockstep + MCAP : {wall:7.2f} s wall, {sim_h / wall:7.2f} sim-h/s, "
-        f"{result.frames / wall:9.0f} frames/s, log {size / 1e6:.1f} MB "
-        f"({size / result.frames:.1f} B/frame), peak RSS {peak_mb:.0f} MB\n"
-        f"  bare python-can virtual  : {bare_wall:7.2f} s wall, "
-        f"{bare_frames / bare_wall:9.0f} frames/s ({bare_frames} frames)\n"
-        f"  ratio ours / bare        : {wall / bare_wall:7.2f}x"
+        f"   127 / 12 nodes: {costs[127][0] / costs[12][0]:.1f}x wall, "
+        f"{costs[127][1] / costs[12][1]:.1f}x CPU (target <= 12x)"
     )
 
 
+def _child(args: list[str]) -> tuple[float, float, str]:
+    """Wall s, peak RSS MB and stdout of ``bess-hil ARGS`` in a child process."""
+    code = "import sys; from bus_sim.cli import main; sys.exit(main(sys.argv[1:]))"
+    started = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, "-c", code, *args], capture_output=True, text=True, check=False
+    )
+    wall = time.perf_counter() - started
+    if proc.returncode not in (0, 1):
+        raise RuntimeError(f"bess-hil {' '.join(args)} failed: {proc.stderr.strip()}")
+    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    return wall, peak, proc.stdout
+
+
+def full_fleet() -> None:
+    print("2. fleet127, 10 h lockstep on the simulated bus, MCAP log and printed summary")
+    with tempfile.TemporaryDirectory() as tmp:
+        log = Path(tmp) / "fleet127.mcap"
+        wall, peak, out = _child(["run", str(shipped("fleet127")), "-q", "-o", str(log)])
+        size = log.stat().st_size
+        sim_wall, _, _ = _child(["simulate", str(shipped("fleet127"))])
+    first = out.splitlines()[0] if out else ""
+    print(f"   bess-hil run      : {wall:7.2f} s wall (target < 120 s), peak RSS {peak:.0f} MB "
+          f"(target < 500 MB), log {size / 1e6:.1f} MB")  # fmt: skip
+    print(f"                       {first}")
+    print(f"   bess-hil simulate : {sim_wall:7.2f} s wall; run / simulate {wall / sim_wall:.1f}x")
+
+
+def cases(hours: float | None) -> None:
+    what = "full runs" if hours is None else f"{hours:g} h runs"
+    print(f"3. simulated bus vs python-can virtual bus ({what}, MCAP log)")
+    for name in ("case1", "case4"):
+        sc = load_scenario(shipped(name))
+        if hours is not None:
+            text = sc.text.replace("duration_h = 10.0", f"duration_h = {hours:g}")
+            sc = loads_scenario(text, str(sc.source), base_dir=Path(sc.source).parent, name=name)
+        with tempfile.TemporaryDirectory() as tmp:
+            sim, sim_wall, _ = _timed(run_simbus, sc, str(Path(tmp) / "s.mcap"))
+            virt, virt_wall, _ = _timed(run_in_loop, sc, str(Path(tmp) / "v.mcap"))
+        bare_wall, bare_frames = _bare(sc.n, virt.ticks)
+        print(
+            f"   {name}: {sc.n} nodes, {virt.ticks} ticks, {virt.frames} frames\n"
+            f"     simbus  : {sim_wall:7.2f} s wall, {sim.result.frames / sim_wall:9.0f} frames/s\n"
+            f"     virtual : {virt_wall:7.2f} s wall, {virt.frames / virt_wall:9.0f} frames/s; "
+            f"simbus {virt_wall / sim_wall:.1f}x faster (target >= 3x)\n"
+            f"     bare python-can virtual transport of the same frames: {bare_wall:.2f} s; "
+            f"virtual run / bare {virt_wall / bare_wall:.2f}x, simbus run / bare "
+            f"{sim_wall / bare_wall:.2f}x"
+        )
+
+
+def overload(hours: float) -> None:
+    from bus_sim.log_trace import load_run
+    from bus_sim.metrics import compute
+
+    print(f"4. fleet127 on one channel, 100 ms cycle, {hours:g} h")
+    est = {get_codec().frame_id("Est", nid) for nid in range(1, 128)}
+    for bitrate in (250_000, 1_000_000):
+        sc = fleet(127, hours, bitrate)
+        with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            log = str(Path(tmp) / "o.mcap")
+            run, wall, _ = _timed(run_simbus, sc, log)
+            try:
+                logged = load_run(log)
+                m = compute(logged.trace, logged.scenario)
+                metrics = (
+                    f"max |xi| {m.max_xi_power:.3g}/{m.max_xi_soc:.3g}, |Phat-Pa| "
+                    f"{m.err_power:.3g}, |sum P - sum D| {m.mismatch:.3g}, within bounds: "
+                    f"{all(m.within_bounds.values())}"
+                )
+            except Exception as exc:  # noqa: BLE001 - the figure is the failure
+                metrics = f"none ({exc.__class__.__name__}: {str(exc).split(': ')[-1]})"
+        rep, stats = run.bus[0], run.bus[0].stats
+        late_est = sum(1 for f in stats.late_log if f.arbitration_id in est)
+        print(
+            f"   {bitrate // 1000:4d} kbit/s: offered load mean {rep.offered_mean:.1%}, worst "
+            f"{rep.offered_worst:.1%}; late frames {stats.late_frames} (Est {late_est}, max "
+            f"{stats.max_lateness_s * 1e3:.1f} ms); frames replaced {rep.overwritten}; Cmd "
+            f"{run.result.frame_counts['Cmd']}, set-points late {run.result.timeouts}; "
+            f"{wall:.1f} s wall\n     metrics: {metrics}"
+        )
+
+
 def main(argv: list[str]) -> int:
-    for name in argv or ["case1", "case4"]:
-        bench(name)
+    quick = "--quick" in argv
+    per_tick(0.5)
+    full_fleet()
+    cases(2.0 if quick else None)
+    overload(1.0 if quick else 2.0)
     return 0
 
 

@@ -99,7 +99,7 @@ def test_run_takes_bus_options_to_every_bus(tmp_path, capsys, monkeypatch):
     text = shipped("case1").read_text().replace("duration_h = 10.0", "duration_h = 0.01")
     (tmp_path / "s.toml").write_text(text)
     rc = main(["run", str(tmp_path / "s.toml"), "-o", str(tmp_path / "s.mcap"), "-q",
-               "--data-bitrate", "2000000", "--fd"])  # fmt: skip
+               "-i", "virtual", "--data-bitrate", "2000000", "--fd"])  # fmt: skip
     capsys.readouterr()
     assert rc == 0
     assert len(seen) == 5  # the simulator's and four nodes' buses

@@ -45,6 +45,11 @@ def run(
                 "-i simbus with --processes: the simulated bus is in-process; "
                 "use -i remote (the default with --processes) or drop --processes"
             )
+        if bus_kwargs:
+            raise BessHilError(
+                f"-i simbus: python-can bus options ({', '.join(sorted(bus_kwargs))}) are for "
+                "other interfaces; the simulated bus takes [timing] bitrate from the scenario"
+            )
         if realtime is not None:
             raise BessHilError(
                 "-i simbus with --realtime: the simulated bus runs in lockstep; "

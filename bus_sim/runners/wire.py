@@ -34,6 +34,7 @@ from bus_sim.core.wireclock import WireLockstepClock
 from bus_sim.runlog import RunLog
 from bus_sim.runners.buses import progress_bar, run_info
 from bus_sim.runners.result import RunResult
+from bus_sim.runners.wire_faults import apply as apply_wire_faults
 from bus_sim.simbus import Medium, SimBus
 
 #: The logged channel of the simulated bus (and the medium's name).
@@ -121,8 +122,10 @@ class WireNodes:
         syncs = self._syncs
         to = {nid}
 
+        passthrough = not layer  # no fault of this node: the layer would pass every frame
+
         def on_frame(msg: can.Message) -> None:
-            for frame in layer.rx(msg):
+            for frame in (msg,) if passthrough else layer.rx(msg):
                 queued = after.get(nid)
                 if queued is not None:
                     queued.append(frame)  # behind this node's Sync, still collected
@@ -161,7 +164,7 @@ class WireNodes:
                 bus.flush_tx_buffer()
                 self.overwritten += before - self._medium.queued
             for frame in frames:
-                for out in layer.tx(frame):
+                for out in layer.tx(frame) if layer else (frame,):
                     bus.send(out)
                     self.offered_s += self._wire_time(out)
 
@@ -184,7 +187,7 @@ def run_simbus(
 ) -> RunResult:
     """Lockstep on the simulated CAN bus, every node in this process, no threads.
 
-    ``wire_faults(medium, scenario)``: a hook that adds CAN-layer faults to the medium
+    ``wire_faults(medium, scenario, cycle_s)``: a hook that adds CAN-layer faults to the medium
     (default: the scenario's ``wire_error`` faults, :func:`bus_sim.runners.wire_faults.apply`).
     The log writes the frames in the compact ``bess_hil.CanFrameBatch`` form
     (:data:`FRAMES_PER_MESSAGE`) and the ``/signals`` topics when ``signals`` (default: up to
@@ -192,8 +195,6 @@ def run_simbus(
     """
     if signals is None:
         signals = scenario.n <= SIGNALS_MAX_NODES
-    from bus_sim.runners.wire_faults import apply as apply_wire_faults
-
     kind = estimator or scenario.estimator.kind
     slot_s = cycle_s(scenario)
     name = WIRE_CHANNEL if channel is None else str(channel)
@@ -233,7 +234,7 @@ def run_simbus(
                 wire.append(msg)
 
         sim_bus.set_listener(on_sim)
-        (wire_faults or apply_wire_faults)(medium, scenario)
+        (wire_faults or apply_wire_faults)(medium, scenario, slot_s)
         report = WireReport(medium.stats, slot_s)
         clock = WireLockstepClock(
             [medium], wire, slot_s, progress=progress_bar(progress, scenario), nodes=nodes,

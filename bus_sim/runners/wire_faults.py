@@ -32,11 +32,10 @@ def refuse(scenario, mode: str) -> None:
             )
 
 
-def apply(medium, scenario, cycle_s: float | None = None) -> list:
-    """Add the scenario's ``wire_error`` faults to ``medium``; returns the wire faults."""
-    from bus_sim.runners.wire import cycle_s as scenario_cycle_s
-
-    slot = cycle_s if cycle_s is not None else scenario_cycle_s(scenario)
+def apply(medium, scenario, cycle_s: float) -> list:
+    """Add the scenario's ``wire_error`` faults to ``medium`` (ticks of ``cycle_s`` bus
+    seconds); returns the wire faults."""
+    slot = cycle_s
     codec = get_codec()
     out = []
     for spec in fault_specs(scenario, (KIND,)):
