@@ -138,7 +138,9 @@ def per_tick(hours: float) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for n in (12, 32, 64, 127):
             sc = fleet(n, hours)
-            run, wall, cpu = _timed(run_simbus, sc, str(Path(tmp) / f"f{n}.mcap"))
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # 127 nodes overload 500 kbit/s in Diag ticks
+                run, wall, cpu = _timed(run_simbus, sc, str(Path(tmp) / f"f{n}.mcap"))
             ticks = run.result.ticks
             costs[n] = (wall / ticks, cpu / ticks)
             print(

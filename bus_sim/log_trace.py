@@ -45,12 +45,33 @@ class LoggedRun:
     diagnostics: dict = field(default_factory=dict)
 
 
+_VALUES = ("soc", "load", "phat", "ehat", "power", "maxxi_p", "maxxi_e")
+_FLAGS = ("alive", "fresh", "diag")
+
+
+def _pack(row: dict, n: int) -> dict:
+    """A complete tick's ``{(name, i): value}`` as arrays: name -> (values, present) for the
+    values (None, SNA, is absent), name -> bool array for the flags. A tick of 127 nodes
+    then holds a few kB instead of a thousand dictionary entries (10 h: 3,601 ticks)."""
+    out: dict = {}
+    for name in _VALUES:
+        values, has = np.zeros(n), np.zeros(n, dtype=bool)
+        for i in range(n):
+            v = row.get((name, i))
+            if v is not None:
+                values[i], has[i] = v, True
+        out[name] = (values, has)
+    for name in _FLAGS:
+        out[name] = np.array([(name, i) in row for i in range(n)], dtype=bool)
+    return out
+
+
 def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
     """Read the MCAP log of ``bess-hil run`` at ``path``; see the module docstring."""
     codec = get_codec()
     reader = McapReader(path)
-    frames = list(reader)
-    meta = reader.metadata
+    meta = reader.metadata  # from the summary (or a pass over a cut file): frames stream
+    frames = list(reader) if keep_frames or "scenario" not in meta else reader
     if "scenario" not in meta and reader.truncated:
         raise LogFileError(f"{path}: truncated ({reader.problem}) before its metadata records")
     if "scenario" not in meta:
@@ -86,6 +107,8 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
                 drops["bad_sync"] += 1
                 continue
             counts[d.kind] += 1
+            if tick is not None and new != tick and tick in rows:
+                rows[tick] = _pack(rows[tick], n)  # complete: later frames go to the new tick
             tick = new
             rows.setdefault(tick, {}).update(meas)
             meas.clear()
@@ -122,7 +145,9 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
             row[("maxxi_e", i)] = s["MaxXiSoc"] or 0.0
     # the Meas/Sync of a tick precede its replies; a tick without replies (the log was cut
     # while it was under way) is dropped
-    ticks = sorted(k for k, row in rows.items() if any(key[0] == "alive" for key in row))
+    if tick is not None and "alive" not in rows[tick]:  # packed rows have string keys
+        rows[tick] = _pack(rows[tick], n)
+    ticks = sorted(k for k, row in rows.items() if row["alive"].any())
     if not ticks:
         raise LogFileError(f"{path}: the log holds no complete tick")
     K = len(ticks)
@@ -136,18 +161,13 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
     last = {name: np.zeros(n) for name in ("soc", "load", "phat", "ehat")}
     for r, k in enumerate(ticks):
         row = rows[k]
-        for i in range(n):
-            for name in ("soc", "load", "phat", "ehat"):
-                value = row.get((name, i))
-                if value is not None:
-                    last[name][i] = value
-                arrays[name][r, i] = last[name][i]
-            arrays["power"][r, i] = row.get(("power", i)) or 0.0
-            arrays["maxxi_p"][r, i] = row.get(("maxxi_p", i), 0.0)
-            arrays["maxxi_e"][r, i] = row.get(("maxxi_e", i), 0.0)
-            alive[r, i] = row.get(("alive", i), False)
-            fresh[r, i] = row.get(("fresh", i), False)
-            diag[r, i] = ("diag", i) in row
+        for name in ("soc", "load", "phat", "ehat"):
+            values, has = row[name]
+            last[name] = np.where(has, values, last[name])
+            arrays[name][r] = last[name]
+        for name in ("power", "maxxi_p", "maxxi_e"):
+            arrays[name][r] = row[name][0]  # absent or SNA: 0
+        alive[r], fresh[r], diag[r] = row["alive"], row["fresh"], row["diag"]
     period_h = scenario.timing.period_h
     t = np.array(ticks, dtype=float) * period_h
     est_p, est_e = make_pair(scenario.estimator, kind)
