@@ -249,6 +249,11 @@ def _compare(
         first: tuple[int, Difference] | None = None
         for nid in ids:
             now = sorted(emitted[nid], key=lambda m: m.arbitration_id)  # stable
+            # a node's frames in arbitration order (on one channel the log's order already;
+            # with a plant channel its Cmd and Est travel on two wires at once)
+            order = sorted(range(len(recorded[nid])), key=lambda i: recorded[nid][i].arbitration_id)
+            recorded[nid] = [recorded[nid][i] for i in order]
+            positions[nid] = [positions[nid][i] for i in order]
             rec = recorded[nid]
             for i in range(max(len(now), len(rec))):
                 a = rec[i] if i < len(rec) else None

@@ -84,7 +84,8 @@ TOP_KEYS = (
     "nodes",
     "faults",
 )
-TIMING_KEYS = ("duration_h", "period_s", "substeps", "bitrate", "silence_ticks", "cycle_ms")
+TIMING_KEYS = ("duration_h", "period_s", "substeps", "bitrate", "silence_ticks", "cycle_ms",
+               "plant_channel")  # fmt: skip
 GAIN_KEYS = ("k", "k_r", "rho0", "rho_inf", "lambda")
 ESTIMATOR_KEYS = (
     "kind",
@@ -414,6 +415,9 @@ def _timing(ctx: _Ctx, t: dict[str, Any]) -> Timing:
                 f"cycle_ms = {_fmt(cycle_ms)} must be positive and at most the period "
                 f"({_fmt(period_s * 1000.0)} ms)",
             )
+    plant = t.get("plant_channel", False)
+    if not isinstance(plant, bool):
+        ctx.fail("timing.plant_channel", f"expected true or false, got {_describe(plant)}")
     return Timing(
         duration_h=duration_h,
         period_s=period_s,
@@ -421,6 +425,7 @@ def _timing(ctx: _Ctx, t: dict[str, Any]) -> Timing:
         bitrate=bitrate,
         silence_ticks=silence,
         cycle_ms=cycle_ms,
+        plant_channel=plant,
     )
 
 

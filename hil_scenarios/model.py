@@ -110,6 +110,8 @@ class Timing:
     silence_ticks: int  # a neighbour silent this many ticks is dropped from the neighbour set
     # a tick's wire budget on the simulated bus, ms (None: the DBC's Sync cycle time, 100 ms)
     cycle_ms: float | None = None
+    # simulated bus: Meas and Cmd on a channel of their own (bess1), the rest on bess0
+    plant_channel: bool = False
 
     @property
     def period_h(self) -> float:

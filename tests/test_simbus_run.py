@@ -168,3 +168,35 @@ def test_cycle_ms_validated():
         loads_scenario(text)
     ok = loads_scenario(text.replace("cycle_ms = 0", "cycle_ms = 50"))
     assert ok.timing.cycle_ms == 50
+
+
+def test_plant_channel_equals_one_channel(tmp_path):
+    """Meas and Cmd on bess1: the estimates and set-points per tick and node are those of the
+    one-channel run (and of the virtual bus), the log has both channels, rerun is exact."""
+    one = _short("case1", "1.0")
+    two = _short("case1", "1.0", plant_channel="true")
+    assert two.timing.plant_channel and not one.timing.plant_channel
+    a, b = tmp_path / "one.mcap", tmp_path / "two.mcap"
+    run(one, str(a), interface="simbus")
+    res = run(two, str(b), interface="simbus")
+    assert [r.stats.channel for r in res.bus] == ["bess0", "bess1"]
+    assert res.bus[1].stats.frames == 2 * 4 * (one.timing.n_ticks + 1)  # Meas + Cmd
+    ta, tb = load_run(str(a)).trace, load_run(str(b)).trace
+    for name in ("phat", "ehat", "power", "soc"):
+        assert (getattr(ta, name) == getattr(tb, name)).all(), name
+    channels = {m.channel for m in load_run(str(b), True).frames}
+    assert channels == {"bess0", "bess1"}
+    assert rerun_log(str(b)).identical
+
+
+def test_plant_channel_relieves_127_nodes_at_500k(tmp_path):
+    sc = load_scenario(shipped("fleet127"))
+    text = sc.text.replace("duration_h = 10.0", "duration_h = 0.1")
+    one = loads_scenario(text, name="fleet127")
+    two = loads_scenario(text.replace("[timing]\n", "[timing]\nplant_channel = true\n"))
+    with pytest.warns(Warning, match="overloaded"):
+        a = run(one, str(tmp_path / "one.mcap"), interface="simbus")
+    b = run(two, str(tmp_path / "two.mcap"), interface="simbus")
+    assert a.bus[0].offered_worst > 1.0  # the Diag / Heartbeat ticks do not fit
+    assert all(r.offered_worst < 1.0 for r in b.bus)
+    assert b.bus[1].stats.late_frames == 0 and b.result.timeouts == 0

@@ -160,7 +160,7 @@ def wire_lines(report, scenario) -> str:
         lines.append(f"  controllers: {shown}{more}")
     if stats.overloaded or report.offered_worst > 1.0:
         lines.append(
-            f"  WARNING: bus overloaded: {stats.overloaded_slots} of {len(stats.slots)} ticks "
+            f"  WARNING: bus overloaded: {report.overloaded_ticks} of {len(report.offered)} ticks "
             f"did not carry their frames within {slot_ms:g} ms; {stats.late_frames} frames "
             "arrived late"
         )

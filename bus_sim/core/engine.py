@@ -160,10 +160,13 @@ class TickEngine:
             return None
         return msg
 
-    def account(self, msg: can.Message, tick: int, t_s: float, is_rx: bool) -> Decoded | None:
-        """Check, count and log one frame at simulated time ``t_s`` (s); returns it decoded."""
+    def account(
+        self, msg: can.Message, tick: int, t_s: float, is_rx: bool, channel: str | None = None
+    ) -> Decoded | None:
+        """Check, count and log one frame at simulated time ``t_s`` (s) on ``channel`` (default
+        the engine's); returns it decoded."""
         msg.timestamp = t_s
-        msg.channel = self.channel
+        msg.channel = self.channel if channel is None else channel
         msg.is_rx = is_rx
         result = self.result
         try:

@@ -22,14 +22,25 @@ from __future__ import annotations
 from bus_sim.core.engine import TickEngine
 from bus_sim.core.result import BusRunResult
 from bus_sim.progress import Progress
+from bus_sim.simbus import SlotStats
 
 
 class WireLockstepClock:
     """Drives a :class:`TickEngine` slot by slot on ``media`` (see the module docstring).
 
-    ``media``: the run's lockstep media (the first carries the Sync), all driven to the same
-    slot end; ``wire``: the list the simulator bus's listener appends delivered frames to, in
-    wire order (taken and cleared every slot); ``cycle_s``: the slot length, bus seconds.
+    ``media``: the run's lockstep media (the first carries the Sync; a second one the plant
+    I/O, Meas and Cmd); ``wire``: the list the simulator buses' listeners append delivered
+    frames to, in wire order (taken and cleared every slot); ``cycle_s``: the slot length,
+    bus seconds; ``nodes``: the :class:`bus_sim.runners.wire.WireNodes` (their offered wire
+    time, congestion flag); ``reports``: a :class:`bus_sim.runners.wire.WireReport` per
+    medium (offered load per tick appended); ``split``: with a plant channel, the
+    simulator's :class:`bus_sim.runners.wire.PlantSplit`.
+
+    With a plant channel a tick's slot has two phases: the plant wire carries the Meas
+    frames first (for their wire time, at most the slot), while the main wire carries what
+    is left of earlier slots; then the Sync and every other simulator frame is offered on the
+    main wire, and both run to the slot's end (the nodes' Est on the main, Cmd on the plant
+    wire). The frames of both are logged merged by the time they left their wire.
     """
 
     def __init__(
@@ -40,16 +51,44 @@ class WireLockstepClock:
         *,
         progress: Progress | None = None,
         nodes=None,
-        offered: list[float] | None = None,
+        reports=None,
+        split=None,
     ) -> None:
         self.media = list(media)
-        self.nodes = nodes  # has offered_s: wire time the nodes offered since the last reset
-        self.offered = offered if offered is not None else []
         self.wire = wire
         self.cycle_s = cycle_s
         self.progress = progress
+        self.nodes = nodes
+        self.reports = reports
+        self.split = split
         self.lost_nodes: list = []
         self.late_cmds = 0
+
+    def _slots(self, own, slot_start: float) -> list:
+        end = slot_start + self.cycle_s
+        if self.split is None:
+            return [m.run_until(end) for m in self.media]
+        main, plant = self.media
+        ids = self.split.plant_ids
+        meas_s = sum(plant.wire_time(m) for m in own if m.arbitration_id in ids)
+        t_meas = slot_start + min(self.cycle_s, meas_s)
+        a_plant = plant.run_until(t_meas)
+        a_main = main.run_until(t_meas)
+        self.split.release()
+        b_main = main.run_until(end)
+        # the nodes answered the Sync when it left the main wire: their Cmd frames start on
+        # the plant wire no earlier than that
+        sync_id = self.split.sync_id
+        t_sync = min(
+            (m.timestamp for m in self.wire if m.arbitration_id == sync_id and not m.is_rx),
+            default=t_meas,
+        )
+        b_plant = plant.run_until(min(max(t_sync, t_meas), end))
+        for bus, msg in self.nodes.plant_out:
+            bus.send(msg)
+        self.nodes.plant_out.clear()
+        c_plant = plant.run_until(end)
+        return [_merge(a_main, b_main), _merge(_merge(a_plant, b_plant), c_plant)]
 
     def run(self, engine: TickEngine) -> BusRunResult:
         sc = engine.scenario
@@ -57,30 +96,43 @@ class WireLockstepClock:
         cycle_s = self.cycle_s
         wire = self.wire
         cmd_ids = engine.cmd_ids
-        wire_time = self.media[0].wire_time
+        two = len(self.media) > 1
+        plant_ids = self.split.plant_ids if self.split is not None else set()
+        nodes = self.nodes
+        reports = self.reports
         engine.start()
         try:
             for k in range(sc.timing.n_ticks + 1):
                 t_h = k * engine.dt_h
                 alive = engine.begin(k, t_h)
                 load = engine.loads(t_h)
+                if nodes is not None:
+                    nodes.new_tick()
                 own = engine.send_tick(k, load, alive)
                 slot_start = k * cycle_s
-                slots = [m.run_until(slot_start + cycle_s) for m in self.media]
-                offered_s = sum(map(wire_time, own))
-                if self.nodes is not None:
-                    offered_s += self.nodes.offered_s
-                    self.nodes.offered_s = 0.0
-                self.offered.append(offered_s / cycle_s)
-                if self.nodes is not None:
-                    self.nodes.congested = any(slot.backlog for slot in slots)
-                frames = sorted(wire, key=_wire_order) if len(self.media) > 1 else list(wire)
+                slots = self._slots(own, slot_start)
+                if reports is not None:
+                    offered = [0.0 for _ in self.media]
+                    for m in own:
+                        i = 1 if two and m.arbitration_id in plant_ids else 0
+                        offered[i] += self.media[i].wire_time(m)
+                    for i, report in enumerate(reports):
+                        if nodes is not None:
+                            offered[i] += nodes.offered[i]
+                            nodes.offered[i] = 0.0
+                        report.offered.append(offered[i] / cycle_s)
+                        if slots[i].backlog:
+                            report.overloaded_ticks += 1
+                if nodes is not None:
+                    nodes.congested = any(slot.backlog for slot in slots)
+                frames = sorted(wire, key=_wire_order) if two else list(wire)
                 wire.clear()
                 pending = {nid for nid in engine.ids if alive[engine.pos[nid]]}
                 counter = k & 0xF
                 t_s = t_h * 3600.0 - slot_start
                 for msg in frames:
-                    decoded = engine.account(msg, k, t_s + msg.timestamp, msg.is_rx)
+                    channel = msg.channel if two else None
+                    decoded = engine.account(msg, k, t_s + msg.timestamp, msg.is_rx, channel)
                     nid = engine.command(decoded)
                     if (
                         nid is not None
@@ -92,9 +144,10 @@ class WireLockstepClock:
                 engine.hold_lost(alive)
                 engine.truth(k, t_h, load, alive)
                 if engine.log is not None:
-                    for medium, slot in zip(self.media, slots):
+                    for i, (medium, slot) in enumerate(zip(self.media, slots)):
                         record = _slot_record(medium, slot)
-                        record["offered"] = self.offered[-1]
+                        if reports is not None:
+                            record["offered"] = reports[i].offered[-1]
                         engine.log.bus(k, t_h, record)
                 engine.advance(engine.dt_h)
                 result.ticks = k + 1
@@ -107,6 +160,13 @@ class WireLockstepClock:
         if self.progress is not None:
             self.progress.close(max(result.ticks - 1, 0) * engine.dt_h, result.frames)
         return result
+
+
+def _merge(a: SlotStats, b: SlotStats) -> SlotStats:
+    """The two phases of a tick's slot as one."""
+    return SlotStats(
+        a.start_s, b.end_s, a.busy_s + b.busy_s, a.frames + b.frames, a.late + b.late, b.backlog
+    )
 
 
 def _wire_order(msg) -> float:

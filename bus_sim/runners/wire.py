@@ -39,6 +39,8 @@ from bus_sim.simbus import Medium, SimBus
 
 #: The logged channel of the simulated bus (and the medium's name).
 WIRE_CHANNEL = "bess0"
+#: The plant channel (Meas, Cmd) of a scenario with ``[timing] plant_channel = true``.
+PLANT_CHANNEL = "bess1"
 #: Frames per ``bess_hil.CanFrameBatch`` message of a simulated-bus run log (about a tick of
 #: 127 nodes): the MCAP library's per-message cost is paid once per batch, not per frame.
 FRAMES_PER_MESSAGE = 512
@@ -64,6 +66,7 @@ class WireReport:
     cycle_s: float
     offered: list[float] = field(default_factory=list)
     overwritten: int = 0  # unsent node frames replaced by the node's next ones (congestion)
+    overloaded_ticks: int = 0  # ticks whose slot ended with frames still pending
 
     @property
     def offered_mean(self) -> float:
@@ -80,39 +83,61 @@ class WireReport:
             "offered_mean": self.offered_mean,
             "offered_worst": self.offered_worst,
             "overwritten": self.overwritten,
+            "overloaded_ticks": self.overloaded_ticks,
         }
 
 
 class WireNodes:
-    """The nodes of ``group`` as listeners on ``medium`` (see the module docstring)."""
+    """The nodes of ``group`` as listeners on ``medium`` (and Meas / Cmd on ``plant``, if
+    given); see the module docstring."""
 
-    def __init__(self, group: NodeGroup, layers: dict[int, NodeFaultLayer], medium: Medium):
+    def __init__(
+        self,
+        group: NodeGroup,
+        layers: dict[int, NodeFaultLayer],
+        medium: Medium,
+        plant: Medium | None = None,
+    ):
         self.group = group
         self.layers = layers
+        self.media = [medium] if plant is None else [medium, plant]
         self.buses: dict[int, SimBus] = {}
-        self.offered_s = 0.0  # wire time of the frames the nodes offered (reset by the clock)
+        self.plant_buses: dict[int, SimBus] = {}
+        #: wire time of the frames the nodes offered, per medium (reset by the clock)
+        self.offered = [0.0 for _ in self.media]
         #: set by the clock when the last slot ended with frames pending: a node's new answers
         #: then replace its unsent older ones (one transmit buffer per message, as a CANopen
         #: PDO's), counted in :attr:`overwritten`
         self.congested = False
         self.overwritten = 0
-        self._medium = medium
-        self._wire_time = medium.wire_time
+        self.sim_buses: list[SimBus] = []  # the simulator's: its stale frames are replaced too
+        self.plant_out: list[tuple[SimBus, can.Message]] = []  # Cmd frames for the plant wire
         self._syncs: dict[int, tuple[can.Message, set[int]]] = {}  # id(msg) -> (msg, nodes)
         self._after: dict[int, list[can.Message]] = {}  # frames behind a node's collected Sync
-        self._sync_id = group.codec.frame_id("Sync")
+        codec = group.codec
+        self._sync_id = codec.frame_id("Sync")
+        self._cmd_ids = {codec.frame_id("Cmd", nid) for nid in group.nodes}
         for nid, node in group.nodes.items():
-            filters = [
-                {"can_id": fid, "can_mask": 0x7FF, "extended": False}
-                for fid in sorted(node.frame_ids)
-            ]
+            meas = codec.frame_id("Meas", nid)
+            ids = sorted(node.frame_ids - {meas}) if plant is not None else sorted(node.frame_ids)
             self.buses[nid] = SimBus(
                 medium.channel,
-                can_filters=filters,
+                can_filters=_exact(ids),
                 medium=medium,
                 name=f"node{nid}",
                 listener=self._listener(nid),
             )
+            if plant is not None:
+                self.plant_buses[nid] = SimBus(
+                    plant.channel,
+                    can_filters=_exact([meas]),
+                    medium=plant,
+                    name=f"node{nid}",
+                    listener=self._listener(nid),
+                )
+
+    def _queued(self) -> int:
+        return sum(m.pending for m in self.media)
 
     def _listener(self, nid: int):
         layer = self.layers[nid]
@@ -156,21 +181,70 @@ class WireNodes:
             for frame in frames:
                 self._send(self.group.deliver(frame, to={nid}))
 
+    def new_tick(self) -> None:
+        """Before the simulator offers a tick's frames: under congestion its unsent frames
+        of earlier ticks (Meas, Sync) are replaced by the new ones, as the nodes' are."""
+        if self.congested and self.sim_buses:
+            before = self._queued()
+            for bus in self.sim_buses:
+                bus.flush_tx_buffer()
+            self.overwritten += before - self._queued()
+
     def _send(self, answers: dict[int, list[can.Message]]) -> None:
+        plant, cmd_ids = bool(self.plant_buses), self._cmd_ids
         for nid, frames in answers.items():
             layer, bus = self.layers[nid], self.buses[nid]
             if self.congested and frames:
-                before = self._medium.queued
+                before = sum(m.queued for m in self.media)
                 bus.flush_tx_buffer()
-                self.overwritten += before - self._medium.queued
+                if plant:
+                    self.plant_buses[nid].flush_tx_buffer()
+                self.overwritten += before - sum(m.queued for m in self.media)
             for frame in frames:
                 for out in layer.tx(frame) if layer else (frame,):
-                    bus.send(out)
-                    self.offered_s += self._wire_time(out)
+                    if plant and out.arbitration_id in cmd_ids:
+                        # offered when the clock has brought the plant wire up to this
+                        # moment of the main wire (two wires, one causality)
+                        self.plant_out.append((self.plant_buses[nid], out))
+                        self.offered[1] += self.media[1].wire_time(out)
+                    else:
+                        bus.send(out)
+                        self.offered[0] += self.media[0].wire_time(out)
 
     def shutdown(self) -> None:
-        for bus in self.buses.values():
+        for bus in [*self.buses.values(), *self.plant_buses.values()]:
             bus.shutdown()
+
+
+def _exact(ids) -> list[dict]:
+    return [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in ids]
+
+
+class PlantSplit(can.BusABC):
+    """The simulator's bus with a plant channel: Meas frames go to ``plant`` at once, every
+    other frame is held until :meth:`release` (the clock sends the Sync once the tick's Meas
+    frames are on the plant wire, as a simulator samples its plant before it syncs)."""
+
+    def __init__(self, main: SimBus, plant: SimBus, plant_ids: set[int]) -> None:
+        self.main, self.plant, self.plant_ids = main, plant, plant_ids
+        self.sync_id = 0x080  # CANopen SYNC
+        self.held: list[can.Message] = []
+        self.channel_info = f"{main.channel} + plant {plant.channel}"
+        super().__init__(channel=main.channel)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if msg.arbitration_id in self.plant_ids:
+            self.plant.send(msg)
+        else:
+            self.held.append(msg)
+
+    def release(self) -> None:
+        held, self.held = self.held, []
+        for msg in held:
+            self.main.send(msg)
+
+    def _recv_internal(self, timeout: float | None):
+        return None, False
 
 
 def run_simbus(
@@ -199,30 +273,41 @@ def run_simbus(
     slot_s = cycle_s(scenario)
     name = WIRE_CHANNEL if channel is None else str(channel)
     with ExitStack() as stack:
-        medium = Medium(name, bitrate=scenario.timing.bitrate, clock="lockstep")
+        bitrate = scenario.timing.bitrate
+        medium = Medium(name, bitrate=bitrate, clock="lockstep")
+        plant = None
+        if scenario.timing.plant_channel:
+            plant = Medium(PLANT_CHANNEL, bitrate=bitrate, clock="lockstep")
         group = NodeGroup.from_scenario(scenario, kind)
         layers = {nid: node_layer(scenario, nid) for nid in scenario.node_ids}
-        nodes = WireNodes(group, layers, medium)
+        nodes = WireNodes(group, layers, medium, plant)
         stack.callback(nodes.shutdown)
         wire: list[can.Message] = []
-        sim_bus = SimBus(
-            name,
-            medium=medium,
-            receive_own_messages=True,
-            tx_fifo=True,
-            name="simulator",
-        )
-        stack.callback(sim_bus.shutdown)
+        sims = [
+            SimBus(m.channel, medium=m, receive_own_messages=True, tx_fifo=True, name="simulator")
+            for m in nodes.media
+        ]  # joined last: the last receiver of every frame
+        for bus in sims:
+            stack.callback(bus.shutdown)
+        nodes.sim_buses = sims
+        split = None
+        engine_bus: can.BusABC = sims[0]
+        if plant is not None:
+            meas_ids = {group.codec.frame_id("Meas", nid) for nid in scenario.node_ids}
+            split = engine_bus = PlantSplit(sims[0], sims[1], meas_ids)
+            stack.callback(split.shutdown)  # the wrapper only: the sims close on their own
         log = None
         if log_path is not None:
             info = run_info(scenario, "simbus", name, "lockstep", kind)
-            info["bitrate"] = scenario.timing.bitrate
+            info["bitrate"] = bitrate
             info["cycle_ms"] = slot_s * 1e3
+            if plant is not None:
+                info["plant_channel"] = PLANT_CHANNEL
             log = RunLog(
                 log_path, scenario, info, frames_per_message=FRAMES_PER_MESSAGE, signals=signals
             )
             stack.callback(log.close)
-        engine = TickEngine(scenario, sim_bus, log=log, channel=name, inject=inject)
+        engine = TickEngine(scenario, engine_bus, log=log, channel=name, inject=inject)
         sim_layer = engine.layer
         release = nodes.release
 
@@ -233,12 +318,14 @@ def run_simbus(
             elif not msg.is_error_frame:
                 wire.append(msg)
 
-        sim_bus.set_listener(on_sim)
-        (wire_faults or apply_wire_faults)(medium, scenario, slot_s)
-        report = WireReport(medium.stats, slot_s)
+        for bus in sims:
+            bus.set_listener(on_sim)
+        for m in nodes.media:
+            (wire_faults or apply_wire_faults)(m, scenario, slot_s)
+        reports = [WireReport(m.stats, slot_s) for m in nodes.media]
         clock = WireLockstepClock(
-            [medium], wire, slot_s, progress=progress_bar(progress, scenario), nodes=nodes,
-            offered=report.offered,
+            nodes.media, wire, slot_s, progress=progress_bar(progress, scenario), nodes=nodes,
+            reports=reports, split=split,
         )  # fmt: skip
         result = clock.run(engine)
         result.log_path = log_path
@@ -248,6 +335,6 @@ def run_simbus(
             result.node_lost[nid] = layers[nid].rx_lost
             result.node_faults[nid] = layers[nid].faults
         run = RunResult(result=result, interface="simbus", channel=name)
-        report.overwritten = nodes.overwritten
-        run.bus = [report]
+        reports[0].overwritten = nodes.overwritten
+        run.bus = reports
         return run
