@@ -13,9 +13,10 @@ wall time):
 3. Case 1 and Case 4 on the simulated bus and on python-can's virtual bus (one thread per
    node), the ratio; and the virtual-bus run against bare python-can virtual transport of the
    same frames (same counts per tick, no estimator, plant, codec or log);
-4. ``fleet127`` on one channel at 250 kbit/s and at 1 Mbit/s (100 ms cycle): offered load
-   mean / worst per tick (exact stuffing), late frames and late Est frames, set-points that
-   missed their tick, the metrics.
+4. ``fleet127`` on one channel at 250 kbit/s, 500 kbit/s and 1 Mbit/s and at 500 kbit/s with
+   the plant channel (100 ms cycle): offered load mean / worst per tick and channel (exact
+   stuffing), late frames and late Est frames, set-points that missed their tick, the
+   metrics.
 
 ``--quick``: shorter runs (2 h instead of 10 h where a full run is not the point).
 """
@@ -204,14 +205,21 @@ def cases(hours: float | None) -> None:
         )
 
 
+def fleet_text_plant(sc):
+    text = sc.text.replace("[timing]\n", "[timing]\nplant_channel = true\n", 1)
+    return loads_scenario(text, str(sc.source), base_dir=Path(sc.source).parent, name=sc.name)
+
+
 def overload(hours: float) -> None:
     from bus_sim.log_trace import load_run
     from bus_sim.metrics import compute
 
-    print(f"4. fleet127 on one channel, 100 ms cycle, {hours:g} h")
+    print(f"4. fleet127, 100 ms cycle, {hours:g} h")
     est = {get_codec().frame_id("Est", nid) for nid in range(1, 128)}
-    for bitrate in (250_000, 1_000_000):
+    for bitrate, plant in ((250_000, False), (500_000, False), (500_000, True), (1_000_000, False)):
         sc = fleet(127, hours, bitrate)
+        if plant:
+            sc = fleet_text_plant(sc)
         with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
             warnings.simplefilter("ignore")
             log = str(Path(tmp) / "o.mcap")
@@ -226,15 +234,21 @@ def overload(hours: float) -> None:
                 )
             except Exception as exc:  # noqa: BLE001 - the figure is the failure
                 metrics = f"none ({exc.__class__.__name__}: {str(exc).split(': ')[-1]})"
-        rep, stats = run.bus[0], run.bus[0].stats
-        late_est = sum(1 for f in stats.late_log if f.arbitration_id in est)
+        where = " + plant channel" if plant else ""
         print(
-            f"   {bitrate // 1000:4d} kbit/s: offered load mean {rep.offered_mean:.1%}, worst "
-            f"{rep.offered_worst:.1%}; late frames {stats.late_frames} (Est {late_est}, max "
-            f"{stats.max_lateness_s * 1e3:.1f} ms); frames replaced {rep.overwritten}; Cmd "
-            f"{run.result.frame_counts['Cmd']}, set-points late {run.result.timeouts}; "
-            f"{wall:.1f} s wall\n     metrics: {metrics}"
+            f"   {bitrate // 1000:4d} kbit/s{where}: Cmd {run.result.frame_counts['Cmd']}, "
+            f"set-points late {run.result.timeouts}, frames replaced "
+            f"{run.bus[0].overwritten}; {wall:.1f} s wall"
         )
+        for rep in run.bus:
+            stats = rep.stats
+            late_est = sum(1 for f in stats.late_log if f.arbitration_id in est)
+            print(
+                f"     {stats.channel}: offered load mean {rep.offered_mean:.1%}, worst "
+                f"{rep.offered_worst:.1%}; late frames {stats.late_frames} (Est {late_est}, max "
+                f"{stats.max_lateness_s * 1e3:.1f} ms)"
+            )
+        print(f"     metrics: {metrics}")
 
 
 def main(argv: list[str]) -> int:
