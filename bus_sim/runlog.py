@@ -11,6 +11,12 @@ Topics (JSON message encoding, JSON schemas; see README "MCAP log"):
                              ``{"tick", "t_h", "node_ids", "soc", "power", "load", "alive"}``.
 ``/sim/events``              faults and run events, schema ``bess_hil.SimEvent``:
                              ``{"t_h", "kind", "node", "detail"}``.
+``/sim/bus``                 simulated bus only: one record per tick and channel, schema
+                             ``bess_hil.SimBus``: ``{"tick", "t_h", "channel", "load",
+                             "offered", "frames", "late", "backlog", "error_frames", "retransmissions",
+                             "collisions"}`` (load: wire busy time / slot, at most 1;
+                             offered: wire time of the frames offered for the tick / slot,
+                             above 1 when they cannot fit; the last three running totals).
 
 Metadata records, written first so that even a killed run's log names its scenario:
 ``scenario`` (name, source, text), ``versions`` (bess-hil, python-can, cantools, numpy, scipy,
@@ -36,6 +42,7 @@ from bus_sim.mcaplog.writer import DEFAULT_CHUNK_SECONDS
 
 TRUTH_TOPIC = "/sim/truth"
 EVENTS_TOPIC = "/sim/events"
+BUS_TOPIC = "/sim/bus"
 SIGNALS_PREFIX = "/signals/"
 
 _NUMBER_OR_NULL = {"type": ["number", "null"]}
@@ -62,6 +69,25 @@ EVENT_SCHEMA = {
         "kind": {"type": "string"},
         "node": {"type": ["integer", "null"]},
         "detail": {"type": "object"},
+    },
+}
+
+
+BUS_SCHEMA = {
+    "title": "bess_hil.SimBus",
+    "type": "object",
+    "properties": {
+        "tick": {"type": "integer"},
+        "t_h": {"type": "number"},
+        "channel": {"type": "string"},
+        "load": {"type": "number", "description": "wire busy time / slot length"},
+        "offered": {"type": "number", "description": "offered wire time / slot length"},
+        "frames": {"type": "integer", "description": "frames that left the wire in the slot"},
+        "late": {"type": "integer", "description": "of which late (offered in an earlier slot)"},
+        "backlog": {"type": "integer", "description": "frames still pending at the slot end"},
+        "error_frames": {"type": "integer", "description": "running total"},
+        "retransmissions": {"type": "integer", "description": "running total"},
+        "collisions": {"type": "integer", "description": "running total"},
     },
 }
 
@@ -95,10 +121,23 @@ class RunLog:
     real-time run loses at most that second.
     """
 
-    def __init__(self, path: str, scenario, run_info: dict[str, str]) -> None:
+    def __init__(
+        self,
+        path: str,
+        scenario,
+        run_info: dict[str, str],
+        *,
+        frames_per_message: int = 1,
+        signals: bool = True,
+    ) -> None:
         self.path = path
         lockstep = str(run_info.get("mode", "lockstep")) == "lockstep"
-        self.log = McapLog(path, chunk_seconds=None if lockstep else DEFAULT_CHUNK_SECONDS)
+        self.log = McapLog(
+            path,
+            chunk_seconds=None if lockstep else DEFAULT_CHUNK_SECONDS,
+            frames_per_message=frames_per_message,
+        )
+        self.signals = signals
         self.log.add_metadata(
             "scenario",
             {"name": scenario.name, "source": str(scenario.source), "text": scenario.text},
@@ -109,6 +148,7 @@ class RunLog:
         self._truth = self.log.add_channel(TRUTH_TOPIC, "bess_hil.SimTruth", TRUTH_SCHEMA)
         self._events = self.log.add_channel(EVENTS_TOPIC, "bess_hil.SimEvent", EVENT_SCHEMA)
         self._signal_channels: dict[tuple[str, int | None], int] = {}
+        self._bus: int | None = None
         self.frames = 0
 
     def __enter__(self) -> RunLog:
@@ -121,7 +161,7 @@ class RunLog:
         """Log a raw frame and, if it decoded, its signals (log time = ``msg.timestamp``, s)."""
         self.log.write_frame(msg)
         self.frames += 1
-        if decoded is None:
+        if decoded is None or not self.signals:
             return
         key = (decoded.kind, decoded.node_id)
         channel = self._signal_channels.get(key)
@@ -158,6 +198,12 @@ class RunLog:
     def event(self, t_h: float, kind: str, node: int | None = None, **detail: Any) -> None:
         record = {"t_h": t_h, "kind": kind, "node": node, "detail": detail}
         self.log.write_json(self._events, record, round(t_h * 3.6e12))
+
+    def bus(self, tick: int, t_h: float, record: dict[str, Any]) -> None:
+        """One slot of a simulated channel on ``/sim/bus`` (see the module docstring)."""
+        if self._bus is None:
+            self._bus = self.log.add_channel(BUS_TOPIC, "bess_hil.SimBus", BUS_SCHEMA)
+        self.log.write_json(self._bus, {"tick": tick, "t_h": t_h, **record}, round(t_h * 3.6e12))
 
     def close(self) -> None:
         self.log.close()

@@ -55,7 +55,8 @@ def test_classic_timing_and_the_defaults():
     args = parse("node", SCENARIO, "--node-id", "1", "--timing",
                  *"f_clock=8000000 brp=1 tseg1=5 tseg2=2 sjw=1 nof_samples=1".split())  # fmt: skip
     assert bus_config(args) == {"timing": can.BitTiming(8_000_000, 1, 5, 2, 1, 1, strict=False)}
-    assert bus_config(parse("run", SCENARIO)) == {"interface": "virtual"}
+    # run: no -i means the mode picks (simbus in lockstep, virtual / remote otherwise)
+    assert bus_config(parse("run", SCENARIO)) == {}
     assert bus_config(parse("replay", "x.mcap")) == {"interface": "virtual"}
     assert bus_config(parse("sim", SCENARIO)) == {}  # python-can's configuration decides
 
@@ -98,7 +99,7 @@ def test_run_takes_bus_options_to_every_bus(tmp_path, capsys, monkeypatch):
     text = shipped("case1").read_text().replace("duration_h = 10.0", "duration_h = 0.01")
     (tmp_path / "s.toml").write_text(text)
     rc = main(["run", str(tmp_path / "s.toml"), "-o", str(tmp_path / "s.mcap"), "-q",
-               "--data-bitrate", "2000000", "--fd"])  # fmt: skip
+               "-i", "virtual", "--data-bitrate", "2000000", "--fd"])  # fmt: skip
     capsys.readouterr()
     assert rc == 0
     assert len(seen) == 5  # the simulator's and four nodes' buses
