@@ -23,6 +23,7 @@ wall time):
 
 from __future__ import annotations
 
+import re
 import resource
 import subprocess
 import sys
@@ -121,7 +122,7 @@ def fleet(n: int, hours: float | None = None, bitrate: int | None = None):
     if hours is not None:
         head = head.replace("duration_h = 10.0", f"duration_h = {hours:g}")
     if bitrate is not None:
-        head = head.replace("bitrate = 500000", f"bitrate = {bitrate}")
+        head = re.sub(r"bitrate = \d+", f"bitrate = {bitrate}", head)
     body = "[[nodes]]".join(["", *blocks[:n]])
     return loads_scenario(head + body, str(path), base_dir=path.parent, name=f"fleet{n}")
 

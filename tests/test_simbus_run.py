@@ -3,6 +3,8 @@ python-can's virtual bus, byte-identical logs, overload, CAN errors and bus-off,
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from bms_node.codec import get_codec
@@ -85,8 +87,8 @@ def test_overload_127_nodes_at_250k(tmp_path):
     plant gets no set-points; at 1 Mbit/s everything fits."""
     sc = load_scenario(shipped("fleet127"))
     text = sc.text.replace("duration_h = 10.0", "duration_h = 0.1")
-    slow = loads_scenario(text.replace("bitrate = 500000", "bitrate = 250000"), name="fleet127")
-    fast = loads_scenario(text.replace("bitrate = 500000", "bitrate = 1000000"), name="fleet127")
+    slow = loads_scenario(re.sub(r"bitrate = \d+", "bitrate = 250000", text), name="fleet127")
+    fast = loads_scenario(re.sub(r"bitrate = \d+", "bitrate = 1000000", text), name="fleet127")
     assert slow.timing.bitrate == 250_000 and fast.timing.bitrate == 1_000_000
     with pytest.warns(Warning, match="overloaded"):
         over = run(slow, str(tmp_path / "slow.mcap"), interface="simbus")
@@ -192,6 +194,7 @@ def test_plant_channel_equals_one_channel(tmp_path):
 def test_plant_channel_relieves_127_nodes_at_500k(tmp_path):
     sc = load_scenario(shipped("fleet127"))
     text = sc.text.replace("duration_h = 10.0", "duration_h = 0.1")
+    text = re.sub(r"bitrate = \d+", "bitrate = 500000", text)  # shipped: 1 Mbit/s, it fits
     one = loads_scenario(text, name="fleet127")
     two = loads_scenario(text.replace("[timing]\n", "[timing]\nplant_channel = true\n"))
     with pytest.warns(Warning, match="overloaded"):
