@@ -273,8 +273,19 @@ def test_non_editable_install_finds_the_dbc(tmp_path):
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     env = dict(os.environ, PYTHONPATH=str(target))
+    # every package of the source tree is installed (a sub-package left out of pyproject.toml
+    # works in an editable install and fails in this one)
+    packages = sorted(
+        ".".join(init.parent.relative_to(repo).parts)
+        for top in ("bms_node", "bus_sim", "dbc", "hil_scenarios")
+        for init in (repo / top).rglob("__init__.py")
+    )
+    assert "bus_sim.runners" in packages and "bus_sim.core" in packages
     code = (
-        "import dbc, bms_node.codec as c; p = dbc.dbc_path(); "
+        "import importlib, dbc, bms_node.codec as c; p = dbc.dbc_path(); "
+        f"t = {str(target)!r}; "
+        f"bad = [m for m in {packages!r} if not importlib.import_module(m).__file__.startswith(t)]; "
+        "assert not bad, f'not installed: {bad}'; "
         "assert p.is_file(), p; print(p); print(len(c.Codec(p).messages))"
     )
     out = subprocess.run(
