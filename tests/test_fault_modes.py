@@ -19,6 +19,9 @@ from bus_sim.runners import run_in_loop, run_inprocess, run_processes, run_realt
 from hil_scenarios import shipped
 from hil_scenarios.loader import loads_scenario
 
+# wall-clock timing (real time, node processes): run alone, not beside other tests
+pytestmark = pytest.mark.wallclock
+
 # Case 1 for 0.2 h (10 s ticks: tick k at k / 360 h), every kind in a window of its own
 ALL_KINDS = "".join(
     f"[[faults]]\n{row}\n"

@@ -12,8 +12,13 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from bus_sim.log_trace import load_run
 from hil_scenarios import shipped
+
+# wall-clock timing (real time, node processes): run alone, not beside other tests
+pytestmark = pytest.mark.wallclock
 
 
 def _start(log) -> subprocess.Popen:

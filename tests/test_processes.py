@@ -24,6 +24,9 @@ from bus_sim.runners import run_in_loop
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario
 
+# wall-clock timing (real time, node processes): run alone, not beside other tests
+pytestmark = pytest.mark.wallclock
+
 pytest.importorskip("can_remote", reason="python-can-remote is not installed")
 BESS_HIL = [sys.executable, "-m", "bus_sim"]
 

@@ -20,6 +20,9 @@ from bus_sim.runners import run_realtime_inprocess
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario
 
+# wall-clock timing (real time, node processes): run alone, not beside other tests
+pytestmark = pytest.mark.wallclock
+
 
 def test_percentiles_and_timer_stats():
     assert percentiles_ms([]) == {"p50": math.nan, "p99": math.nan, "max": math.nan} or all(
