@@ -62,3 +62,7 @@ class RunError(BessHilError, RuntimeError):
     """A run could not be completed (node process died, lockstep timeout, ...)."""
 
     exit_code = 1
+
+
+class KeyFileError(BessHilError, OSError):
+    """A SecOC key file is missing, readable by group/other, or holds a malformed key."""

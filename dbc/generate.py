@@ -2,9 +2,10 @@
 
 Usage::
 
-    python -m dbc.generate            # rewrite the installed dbc/bess_hil.dbc
-    python -m dbc.generate PATH       # write it elsewhere ('-' for stdout)
-    python -m dbc.generate --check    # exit 1 if the shipped file differs from the layout
+    python -m dbc.generate            # rewrite dbc/bess_hil.dbc and the SecOC profiles' DBCs
+    python -m dbc.generate PATH       # write the plain DBC elsewhere ('-' for stdout)
+    python -m dbc.generate --profile classic [PATH]   # a secured layout (dbc/secoc_layout.py)
+    python -m dbc.generate --check    # exit 1 if a shipped file differs from the layout
 
 The text is deterministic (same layout, same bytes). Every per-node message is written for
 every node-ID 1..127, so any DBC tool decodes every node's frames without options.
@@ -58,6 +59,15 @@ NODE_COMMENTS = {
 }
 
 
+#: The frame formats of ``VFrameFormat``: the plain DBC's two, or Vector's list with CAN FD (14).
+_FRAME_FORMATS = {
+    False: '"StandardCAN","ExtendedCAN"',
+    True: '"StandardCAN","ExtendedCAN","reserved","reserved","reserved","reserved","reserved",'
+    '"reserved","reserved","reserved","reserved","reserved","reserved","reserved",'
+    '"StandardCAN_FD","ExtendedCAN_FD"',
+}
+
+
 def _num(x: float) -> str:
     """A number as the DBC writes it: integers plain, others in shortest round-trip form."""
     if float(x).is_integer():
@@ -86,14 +96,23 @@ def _message_comment(m: Message, n: int | None) -> str:
     return f"Node {n}: {m.comment}"
 
 
-def render(node_ids: Iterable[int] | None = None) -> str:
+def render(node_ids: Iterable[int] | None = None, profile: str | None = None) -> str:
     """The DBC text of the layout: every node-ID 1..127, or only ``node_ids`` (the DBC of one
-    scenario, as a run log embeds it)."""
+    scenario, as a run log embeds it); ``profile``: a SecOC profile's secured layout
+    (:mod:`dbc.secoc_layout`) instead of the plain one."""
     ids = None if node_ids is None else sorted(set(node_ids))
+    messages, fd = MESSAGES, set()
+    network_comment = NETWORK_COMMENT
+    if profile is not None:
+        from dbc import secoc_layout
+
+        messages = secoc_layout.messages(profile)
+        fd = {s.kind for s in secoc_layout.secured(profile).values() if s.fd}
+        network_comment = secoc_layout.network_comment(profile)
     out: list[str] = [f'VERSION "{VERSION}"', "", "", "NS_ :"]
     out += [f"\t{s}" for s in _NEW_SYMBOLS]
     out += ["", "BS_:", "", "BU_: BusSim Node", "", ""]
-    for m in MESSAGES:
+    for m in messages:
         for n in _nodes(m, ids):
             out.append(f"BO_ {m.frame_id(n)} {m.name(n)}: {m.length} {m.sender}")
             for s in _all_signals(m):
@@ -104,10 +123,10 @@ def render(node_ids: Iterable[int] | None = None) -> str:
                 )
             out.append("")
     out.append("")
-    out.append(f"CM_ {_quote(NETWORK_COMMENT)};")
+    out.append(f"CM_ {_quote(network_comment)};")
     for name, text in NODE_COMMENTS.items():
         out.append(f"CM_ BU_ {name} {_quote(text)};")
-    for m in MESSAGES:
+    for m in messages:
         for n in _nodes(m, ids):
             fid = m.frame_id(n)
             out.append(f"CM_ BO_ {fid} {_quote(_message_comment(m, n))};")
@@ -118,7 +137,7 @@ def render(node_ids: Iterable[int] | None = None) -> str:
         'BA_DEF_  "Baudrate" INT 10000 1000000;',
         'BA_DEF_ BO_  "GenMsgCycleTime" INT 0 65535;',
         'BA_DEF_ BO_  "GenMsgSendType" ENUM  "Cyclic","NotUsed","IfActive","NoMsgSendType";',
-        'BA_DEF_ BO_  "VFrameFormat" ENUM  "StandardCAN","ExtendedCAN";',
+        'BA_DEF_ BO_  "VFrameFormat" ENUM  ' + _FRAME_FORMATS[bool(fd)] + ";",
         'BA_DEF_ BO_  "FunctionCode" HEX 0 2047;',
         f'BA_DEF_ BO_  "NodeId" INT 0 {NODE_ID_MAX};',
         'BA_DEF_DEF_  "BusType" "CAN";',
@@ -131,14 +150,16 @@ def render(node_ids: Iterable[int] | None = None) -> str:
         'BA_ "BusType" "CAN";',
         f'BA_ "Baudrate" {BAUDRATE};',
     ]
-    for m in MESSAGES:
+    for m in messages:
         for n in _nodes(m, ids):
             fid = m.frame_id(n)
             out.append(f'BA_ "GenMsgCycleTime" BO_ {fid} {m.cycle_ms};')
             out.append(f'BA_ "FunctionCode" BO_ {fid} {m.function_code};')
             if n is not None:
                 out.append(f'BA_ "NodeId" BO_ {fid} {n};')
-    for m in MESSAGES:
+            if m.kind in fd:
+                out.append(f'BA_ "VFrameFormat" BO_ {fid} 14;')
+    for m in messages:
         for n in _nodes(m, ids):
             fid = m.frame_id(n)
             for s in _all_signals(m):
@@ -152,32 +173,50 @@ def render(node_ids: Iterable[int] | None = None) -> str:
     return "\n".join(out)
 
 
-def write(path: str | Path) -> Path:
-    """Write the DBC text to ``path``; returns the path."""
+def write(path: str | Path, profile: str | None = None) -> Path:
+    """Write the DBC text (of ``profile``, default the plain layout) to ``path``."""
     path = Path(path)
-    path.write_text(render(), encoding="utf-8", newline="\n")
+    path.write_text(render(profile=profile), encoding="utf-8", newline="\n")
     return path
 
 
-def main(argv: list[str] | None = None) -> int:
+def shipped() -> dict[str | None, Path]:
+    """The shipped DBC files: the plain one (key None) and one per SecOC profile."""
     from dbc import DBC_PATH
+    from dbc.secoc_layout import DBC_NAMES
+
+    return {None: DBC_PATH, **{p: DBC_PATH.with_name(n) for p, n in DBC_NAMES.items()}}
+
+
+def main(argv: list[str] | None = None) -> int:
+    from dbc.secoc_layout import PROFILES
 
     p = argparse.ArgumentParser(prog="python -m dbc.generate", description=__doc__.split("\n")[0])
-    p.add_argument("path", nargs="?", help=f"output file, '-' for stdout (default {DBC_PATH})")
-    p.add_argument("--check", action="store_true", help="exit 1 if the shipped DBC differs")
+    p.add_argument(
+        "path", nargs="?", help="output file, '-' for stdout (default: every shipped DBC)"
+    )
+    p.add_argument("--profile", choices=PROFILES, help="a SecOC profile's secured layout")
+    p.add_argument("--check", action="store_true", help="exit 1 if a shipped DBC differs")
     args = p.parse_args(argv)
     if args.check:
-        same = DBC_PATH.read_text(encoding="utf-8") == render()
-        if not same:
+        stale = [
+            path
+            for prof, path in shipped().items()
+            if path.read_text(encoding="utf-8") != render(profile=prof)
+        ]
+        for path in stale:
             print(
-                f"{DBC_PATH}: differs from dbc/layout.py; run python -m dbc.generate",
-                file=sys.stderr,
+                f"{path}: differs from dbc/layout.py; run python -m dbc.generate", file=sys.stderr
             )
-        return 0 if same else 1
+        return 1 if stale else 0
     if args.path == "-":
-        sys.stdout.write(render())
+        sys.stdout.write(render(profile=args.profile))
         return 0
-    print(write(args.path or DBC_PATH))
+    if args.path is None and args.profile is None:
+        for prof, path in shipped().items():
+            print(write(path, prof))
+        return 0
+    print(write(args.path or shipped()[args.profile], args.profile))
     return 0
 
 

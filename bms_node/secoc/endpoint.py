@@ -1,0 +1,373 @@
+"""One party's SecOC layer: protect the frames it sends, verify the frames it receives.
+
+A :class:`SecocEndpoint` sits between a party (a node, or the simulator) and the wire. Inside,
+frames keep the plain layout of ``dbc/bess_hil.dbc`` (CRC and alive counter), so the node and
+the engine are unchanged; on the wire they have the secured layout of the profile
+(:mod:`dbc.secoc_layout`). :meth:`protect` turns a plain frame into the secured one (MAC under
+the sender's key, freshness from the tick); :meth:`verify` rebuilds the freshness value,
+checks the MAC and the freshness, and returns the plain frame, or ``None`` with the drop counted
+in :attr:`drops`:
+
+- ``bad_mac``: the MAC does not match (forged, spoofed or damaged);
+- ``stale_freshness``: the MAC matches an older freshness value (a replayed frame: a frame of
+  an earlier tick, probed up to :data:`REPLAY_PROBES` windows back, or of an earlier epoch), or
+  the freshness value is not above the last one accepted from that data ID (a repeated frame);
+- ``wrong_length``: not the secured frame's length or frame format.
+
+The endpoint keeps its freshness state across a node reboot (it is the SecOC module's, not the
+application's); :meth:`state` and ``restore=`` model a power cycle that keeps only the epoch and
+the last Sync tick (non-volatile memory): frames of ticks up to that Sync are refused after it.
+"""
+
+from __future__ import annotations
+
+import hmac
+from collections import Counter
+from collections.abc import Iterable
+
+import can
+
+from bms_node.codec import Codec, get_codec
+from bms_node.e2e import e2e_crc
+from bms_node.errors import DecodeError
+from bms_node.secoc import keys as K
+from bms_node.secoc.cmac import Authenticator, mac_input
+from bms_node.secoc.freshness import rebuild, rebuild_wide
+from dbc.secoc_layout import NMT_ID, Secured, secured
+
+#: Windows of ticks probed behind the current one to tell a replayed frame from a forged one.
+REPLAY_PROBES = 4
+#: New epochs a node tries on a Sync it cannot verify (the simulator restarted).
+EPOCH_PROBES = 3
+BAD_MAC = "bad_mac"
+STALE = "stale_freshness"
+WRONG_LENGTH = "wrong_length"
+_SYNC_BITS_CLASSIC = 24
+
+
+class _Field:
+    """A secured message's packing plan: payload signals as (name, shift, mask, a, b, top, sna,
+    integer), value = (raw + b) / a."""
+
+    def __init__(self, sec: Secured) -> None:
+        self.sec = sec
+        self.length = sec.message.length
+        self.mac_mask = ((1 << sec.mac_bits) - 1) << sec.mac_start
+        self.fields = []
+        for s in sec.payload:
+            integer = s.scale == 1 and s.offset == 0
+            a = 1 if integer else round(1 / s.scale)
+            b = 0 if integer else round(s.offset / s.scale)
+            mask = (1 << s.length) - 1
+            top = mask - 1 if s.sna else mask
+            self.fields.append((s.name, s.start, mask, a, b, top, mask if s.sna else None, integer))
+
+
+class SecocEndpoint:
+    """The SecOC layer of node ``node_id`` (``None``: the simulator); see the module docstring.
+
+    ``keys``: the party's key ring (:mod:`bms_node.secoc.keys`); ``node_ids``: the run's nodes;
+    ``neighbours``: the node's neighbours (whose Est it verifies); ``epoch``: the simulator's
+    epoch (a node starts from its stored epoch and adopts a newer one from an authenticated
+    Sync).
+    """
+
+    def __init__(
+        self,
+        profile: str,
+        keys: K.KeyRing,
+        *,
+        node_id: int | None,
+        node_ids: Iterable[int],
+        neighbours: Iterable[int] = (),
+        epoch: int = 0,
+        restore: dict | None = None,
+        codec: Codec | None = None,
+    ) -> None:
+        self.profile = profile
+        self.node_id = node_id
+        self.codec = codec or get_codec()
+        self.spec = secured(profile)
+        self.drops: Counter[str] = Counter()
+        self.accepted = 0
+        self.protected = 0
+        self.saturated = 0  # values outside a narrower secured signal, sent saturated
+        self.epoch = epoch
+        self.sync_tick: int | None = None
+        self.tick: int | None = None  # the simulator's current tick (start_tick)
+        self._floor: tuple[int, int, int] = (-1, -1, -1)
+        if restore is not None:
+            self.epoch = int(restore["epoch"])
+            if restore.get("sync_tick") is not None:
+                self.sync_tick = int(restore["sync_tick"])
+                self._floor = (self.epoch, self.sync_tick, 255)
+        self._last: dict[int, tuple[int, int, int]] = {}
+        self._last_tx: dict[int, tuple[int, int, int]] = {}
+        self._plans: dict[str, _Field] = {k: _Field(s) for k, s in self.spec.items() if s.secured}
+        ids = sorted(node_ids)
+        nbrs = set(neighbours)
+        c = self.codec
+        tx: dict[int, tuple[str, int | None, str]] = {}
+        rx: dict[int, tuple[str, int | None, str]] = {}
+        sim = node_id is None
+        for kind in self._plans:
+            if kind in ("Sync", "Nmt"):
+                fid = NMT_ID if kind == "Nmt" else c.frame_id("Sync")
+                (tx if sim else rx)[fid] = (kind, None, K.SYNC_KEY)
+                continue
+            for n in ids:
+                fid = c.frame_id(kind, n)
+                if kind == "Est":
+                    entry = (kind, n, K.est_key(n))
+                    if sim or n in nbrs:
+                        rx[fid] = entry
+                    if n == node_id:
+                        tx[fid] = entry
+                elif kind == "Meas":
+                    if sim:
+                        tx[fid] = (kind, n, K.link_key(n))
+                    elif n == node_id:
+                        rx[fid] = (kind, n, K.link_key(n))
+                elif sim:
+                    rx[fid] = (kind, n, K.link_key(n))
+                elif n == node_id:
+                    tx[fid] = (kind, n, K.link_key(n))
+        self._tx = {f: (k, n, keys.auth(name)) for f, (k, n, name) in tx.items()}
+        self._rx = {f: (k, n, keys.auth(name)) for f, (k, n, name) in rx.items()}
+        self._secured_ids = {c.frame_id(k, n) for k in self._plans if k not in ("Sync", "Nmt")
+                             for n in range(1, 128)} | {NMT_ID, c.frame_id("Sync")}  # fmt: skip
+        self._own: dict[tuple[int, bytes], can.Message] = {}
+
+    # ------------------------------------------------------------------ state
+    def state(self) -> dict:
+        """What survives a power cycle (non-volatile memory): epoch and last Sync tick."""
+        return {"epoch": self.epoch, "sync_tick": self.sync_tick}
+
+    def start_tick(self, tick: int) -> None:
+        """The simulator starts ``tick`` (the freshness of what it sends next)."""
+        self.tick = tick
+
+    def _ref(self) -> int:
+        ref = self.tick if self.node_id is None else self.sync_tick
+        return -1 if ref is None else ref
+
+    # ------------------------------------------------------------------ send
+    def protect(self, msg: can.Message) -> can.Message | None:
+        """The secured frame for plain ``msg`` (unsecured kinds and foreign ids unchanged);
+        ``None`` when its freshness would repeat (counted in ``drops['tx_stale']``)."""
+        fid = msg.arbitration_id
+        entry = self._tx.get(fid)
+        if entry is None or msg.is_extended_id or msg.is_remote_frame:
+            return msg
+        kind, _node, auth = entry
+        plan = self._plans[kind]
+        damaged = False
+        seq = 0
+        if kind == "Nmt":
+            if len(msg.data) != 2:
+                return msg
+            values = {"Command": msg.data[0], "NodeId": msg.data[1]}
+            tick = self._ref()
+        else:
+            data = bytearray(msg.data)
+            if len(data) != self.codec.messages[kind].length:
+                return msg  # a wrong-DLC frame goes out as it is: receivers drop it by length
+            try:
+                d = self.codec.decode(msg)
+            except DecodeError:
+                if not self.codec.messages[kind].e2e:
+                    return msg
+                damaged = True  # an E2E-damaged frame (a fault) goes out with a wrong MAC
+                data[0] = e2e_crc(fid, data)
+                d = self.codec.decode(
+                    can.Message(arbitration_id=fid, data=data, is_extended_id=False)
+                )
+            values = dict(d.signals)
+            if kind == "Sync":
+                tick = int(values["Tick"])
+            else:
+                tick = self._ref()
+                if "AliveCounter" in (s.name for s in plan.sec.payload):
+                    values["AliveCounter"] = d.counter
+        fv = (self.epoch, tick, seq)
+        last = self._last_tx.get(fid)
+        if kind == "Nmt" and last is not None and last[:2] == fv[:2]:
+            fv = (self.epoch, tick, last[2] + 1)
+        if (last is not None and fv <= last) or fv[2] >= 1 << plan.sec.seq_bits:
+            self.drops["tx_stale"] += 1
+            return None
+        self._last_tx[fid] = fv
+        out = self._pack(plan, fid, auth, values, fv, damaged)
+        out.timestamp = msg.timestamp
+        out.channel = msg.channel
+        self.protected += 1
+        self._own[(fid, bytes(out.data))] = msg
+        if len(self._own) > 4096:
+            self._own.clear()
+        return out
+
+    def _pack(self, plan: _Field, fid, auth: Authenticator, values, fv, damaged=False):
+        sec = plan.sec
+        acc = 0
+        for name, shift, mask, a, b, top, sna, integer in plan.fields:
+            v = values[name]
+            if v is None:
+                raw = sna if sna is not None else 0
+            else:
+                raw = int(v) if integer else round(v * a) - b
+                if raw < 0 or raw > top:
+                    self.saturated += 1
+                    raw = min(max(raw, 0), top)
+            acc |= (raw & mask) << shift
+        epoch, tick, seq = fv
+        if sec.fresh_bits:
+            acc |= (tick & ((1 << sec.fresh_bits) - 1)) << sec.fresh_start
+        if sec.seq_bits:
+            acc |= seq << sec.seq_start
+        if sec.epoch_bits:
+            acc |= (epoch & ((1 << sec.epoch_bits) - 1)) << sec.epoch_start
+        authentic = acc.to_bytes(plan.length, "little")
+        mac = auth.truncated(mac_input(fid, authentic, epoch, tick, seq), sec.mac_bits)
+        if damaged:
+            mac ^= 1
+        acc |= mac << sec.mac_start
+        return can.Message(
+            arbitration_id=fid,
+            data=acc.to_bytes(plan.length, "little"),
+            is_extended_id=False,
+            is_fd=sec.fd,
+            bitrate_switch=sec.fd,
+        )
+
+    def own(self, msg: can.Message) -> can.Message | None:
+        """The plain frame this endpoint protected into ``msg`` (None: not one of ours)."""
+        plain = self._own.get((msg.arbitration_id, bytes(msg.data)))
+        if plain is None:
+            return None
+        return _restamp(plain, msg)
+
+    # ------------------------------------------------------------------ receive
+    def handles(self, frame_id: int) -> bool:
+        """True if ``frame_id`` is secured in this profile (verified here or not ours)."""
+        return frame_id in self._secured_ids
+
+    def verify(self, msg: can.Message) -> can.Message | None:
+        """The plain frame of secured ``msg``, or ``None`` (dropped and counted; a secured id
+        this party does not receive is ignored uncounted). Foreign ids pass unchanged."""
+        fid = msg.arbitration_id
+        entry = self._rx.get(fid)
+        if entry is None or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            if fid in self._secured_ids and not msg.is_extended_id:
+                return None
+            return msg
+        kind, node, auth = entry
+        plan = self._plans[kind]
+        sec = plan.sec
+        if len(msg.data) != plan.length or bool(msg.is_fd) != sec.fd:
+            self.drops[WRONG_LENGTH] += 1
+            return None
+        acc = int.from_bytes(msg.data, "little")
+        mac = (acc & plan.mac_mask) >> sec.mac_start
+        authentic = (acc & ~plan.mac_mask).to_bytes(plan.length, "little")
+        seq = (acc >> sec.seq_start) & ((1 << sec.seq_bits) - 1) if sec.seq_bits else 0
+
+        def ok(epoch: int, tick: int) -> bool:
+            if tick < 0 or epoch < 0:
+                return False
+            want = auth.truncated(mac_input(fid, authentic, epoch, tick, seq), sec.mac_bits)
+            return hmac.compare_digest(want.to_bytes(16, "big"), mac.to_bytes(16, "big"))
+
+        if kind == "Sync":
+            return self._verify_sync(msg, plan, acc, ok)
+        bits = sec.fresh_bits
+        trunc = (acc >> sec.fresh_start) & ((1 << bits) - 1)
+        tick = rebuild(trunc, bits, self._ref())
+        if not ok(self.epoch, tick):
+            old = [(self.epoch, tick - j * (1 << bits)) for j in range(1, REPLAY_PROBES + 1)]
+            old.append((self.epoch - 1, tick))
+            self.drops[STALE if any(ok(e, t) for e, t in old) else BAD_MAC] += 1
+            return None
+        fv = (self.epoch, tick, seq)
+        if fv <= max(self._last.get(fid, self._floor), self._floor):
+            self.drops[STALE] += 1
+            return None
+        self._last[fid] = fv
+        self.accepted += 1
+        values = self._values(plan, acc)
+        if kind == "Nmt":
+            plain = can.Message(
+                arbitration_id=NMT_ID, data=bytes([values["Command"], values["NodeId"]]),
+                is_extended_id=False,
+            )  # fmt: skip
+        else:
+            counter = values.pop("AliveCounter", tick)
+            plain = self.codec.encode(kind, node, values, counter=counter)
+        return _restamp(plain, msg)
+
+    def _verify_sync(self, msg, plan: _Field, acc: int, ok) -> can.Message | None:
+        sec = plan.sec
+        tick_sig = next(s for s in sec.payload if s.name == "Tick")
+        trunc = (acc >> tick_sig.start) & ((1 << tick_sig.length) - 1)
+        wide = tick_sig.length < 32
+        if sec.epoch_bits:
+            e_trunc = (acc >> sec.epoch_start) & ((1 << sec.epoch_bits) - 1)
+            epochs = [rebuild_wide(e_trunc, sec.epoch_bits, self.epoch)]
+        else:
+            epochs = [self.epoch + j for j in range(EPOCH_PROBES + 1)]
+        found = None
+        for e in epochs:
+            if e == self.epoch and self.sync_tick is not None and wide:
+                t = rebuild_wide(trunc, tick_sig.length, self.sync_tick)
+            else:
+                t = trunc
+            if ok(e, t):
+                found = (e, t)
+                break
+        if found is None:
+            probes = [(self.epoch - 1, trunc)]
+            if self.sync_tick is not None and wide:
+                probes.append((self.epoch, rebuild_wide(trunc, tick_sig.length, self.sync_tick)))
+            self.drops[STALE if any(ok(e, t) for e, t in probes) else BAD_MAC] += 1
+            return None
+        epoch, tick = found
+        if epoch < self.epoch:
+            self.drops[STALE] += 1
+            return None
+        if epoch == self.epoch and self.sync_tick is not None and tick <= self.sync_tick:
+            self.drops[STALE] += 1
+            return None
+        if epoch > self.epoch:
+            self.epoch = epoch  # the simulator restarted: everything earlier is stale
+            self._last.clear()
+            self._floor = (epoch, -1, -1)
+        self.sync_tick = tick
+        self.accepted += 1
+        values = self._values(plan, acc)
+        plain = self.codec.encode(
+            "Sync", None, {"Tick": tick % 2**32, "PeriodMs": values["PeriodMs"]}
+        )
+        return _restamp(plain, msg)
+
+    @staticmethod
+    def _values(plan: _Field, acc: int) -> dict:
+        values = {}
+        for name, shift, mask, a, b, _top, sna, integer in plan.fields:
+            raw = (acc >> shift) & mask
+            if raw == sna:
+                values[name] = None
+            elif integer:
+                values[name] = raw
+            else:
+                values[name] = (raw + b) / a
+        return values
+
+
+def _restamp(plain: can.Message, wire: can.Message) -> can.Message:
+    return can.Message(
+        timestamp=wire.timestamp,
+        arbitration_id=plain.arbitration_id,
+        data=plain.data,
+        is_extended_id=False,
+        is_rx=wire.is_rx,
+        channel=wire.channel,
+    )
