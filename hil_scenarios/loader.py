@@ -36,6 +36,7 @@ from hil_scenarios.model import (
     Scenario,
     Timing,
 )
+from hil_scenarios.security import ATTACK_KINDS, parse_security
 
 __all__ = ["load_scenario", "loads_scenario", "DEFAULT_GAINS", "FAULT_KINDS", "BITRATES"]
 
@@ -57,9 +58,10 @@ FAULT_KINDS = (
     "reboot",
     "spoof",
     "wire_error",
+    *ATTACK_KINDS,
 )
 #: Fault kinds that must name a node.
-FAULTS_NEEDING_NODE = ("node_loss", "stuck_estimate", "reboot", "spoof")
+FAULTS_NEEDING_NODE = ("node_loss", "stuck_estimate", "reboot", "spoof", "forge", "compromised")
 
 #: Estimator gains used when the scenario leaves them out (checked on Case 1, docs/DESIGN.md section 1).
 DEFAULT_GAINS: dict[str, float] = {"k": 3e-3, "k_r": 5.0, "rho_inf": 0.005, "lambda": 2.0}
@@ -83,6 +85,7 @@ TOP_KEYS = (
     "defaults",
     "nodes",
     "faults",
+    "security",
 )
 TIMING_KEYS = ("duration_h", "period_s", "substeps", "bitrate", "silence_ticks", "cycle_ms",
                "plant_channel")  # fmt: skip
@@ -357,6 +360,7 @@ def _build(ctx: _Ctx, data: dict[str, Any], text: str, default_name: str) -> Sce
     edges = _graph(ctx, ctx.table(ctx.get(data, "graph", ""), "graph"), ids)
     estimator = _estimator(ctx, ctx.table(data.get("estimator", {}), "estimator"), nodes, edges)
     faults = _faults(ctx, data, ids, timing)
+    security = parse_security(ctx, ctx.table(data.get("security", {}), "security"))
     _stability_warnings(ctx, estimator, timing, ids, edges)
     ticks = timing.duration_h / timing.period_h
     if abs(ticks - round(ticks)) > 1e-6 * max(1.0, ticks):
@@ -378,6 +382,7 @@ def _build(ctx: _Ctx, data: dict[str, Any], text: str, default_name: str) -> Sce
         faults=tuple(faults),
         files=tuple(ctx.files.items()),
         warnings=tuple(ctx.warnings),
+        security=security,
     )
 
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+from hil_scenarios.security import SecuritySpec
+
 EstimatorKind = Literal["ppc", "linear", "prescribed_time"]
 LoadKind = Literal["constant", "sine", "steps", "piecewise_linear", "csv"]
 
@@ -155,6 +157,7 @@ class Scenario:
     # the files the scenario read besides itself (load CSVs): (name as written in it, text),
     # embedded in run logs so that a log rebuilds its scenario anywhere
     files: tuple[tuple[str, str], ...] = ()
+    security: SecuritySpec = SecuritySpec()  # [security]: SecOC profile (off by default)
 
     @property
     def node_ids(self) -> list[int]:

@@ -85,6 +85,7 @@ class SecocEndpoint:
         codec: Codec | None = None,
     ) -> None:
         self.profile = profile
+        self.keys = keys
         self.node_id = node_id
         self.codec = codec or get_codec()
         self.spec = secured(profile)
@@ -207,6 +208,17 @@ class SecocEndpoint:
         return out
 
     def _pack(self, plan: _Field, fid, auth: Authenticator, values, fv, damaged=False):
+        out, authentic = self.pack_unsigned(plan.sec.kind, fid, values, fv)
+        epoch, tick, seq = fv
+        mac = auth.truncated(mac_input(fid, authentic, epoch, tick, seq), plan.sec.mac_bits)
+        if damaged:
+            mac ^= 1
+        return self.with_mac(out, plan.sec.kind, mac)
+
+    def pack_unsigned(self, kind: str, fid: int, values, fv) -> tuple[can.Message, bytes]:
+        """The secured frame of ``values`` and freshness ``fv`` with the MAC field zero, and
+        its authentic bytes (what an attacker without the key can build from the DBC)."""
+        plan = self._plans[kind]
         sec = plan.sec
         acc = 0
         for name, shift, mask, a, b, top, sna, integer in plan.fields:
@@ -227,17 +239,32 @@ class SecocEndpoint:
         if sec.epoch_bits:
             acc |= (epoch & ((1 << sec.epoch_bits) - 1)) << sec.epoch_start
         authentic = acc.to_bytes(plan.length, "little")
-        mac = auth.truncated(mac_input(fid, authentic, epoch, tick, seq), sec.mac_bits)
-        if damaged:
-            mac ^= 1
-        acc |= mac << sec.mac_start
-        return can.Message(
-            arbitration_id=fid,
-            data=acc.to_bytes(plan.length, "little"),
-            is_extended_id=False,
-            is_fd=sec.fd,
+        msg = can.Message(
+            arbitration_id=fid, data=authentic, is_extended_id=False, is_fd=sec.fd,
             bitrate_switch=sec.fd,
-        )
+        )  # fmt: skip
+        return msg, authentic
+
+    def with_mac(self, msg: can.Message, kind: str, mac: int) -> can.Message:
+        """``msg`` (from :meth:`pack_unsigned`) with ``mac`` in its MAC field."""
+        plan = self._plans[kind]
+        acc = int.from_bytes(msg.data, "little") | (mac << plan.sec.mac_start)
+        msg.data = bytearray(acc.to_bytes(plan.length, "little"))
+        return msg
+
+    def keys_auth(self, name: str) -> Authenticator:
+        """The authenticator of key ``name`` this party holds (KeyError if it does not)."""
+        return self.keys.auth(name)
+
+    def mac_bits(self, kind: str) -> int:
+        """The MAC width of ``kind`` in this profile (0: not secured)."""
+        plan = self._plans.get(kind)
+        return 0 if plan is None else plan.sec.mac_bits
+
+    def sign(self, kind: str, fid: int, values, fv, key: Authenticator) -> can.Message:
+        """A frame under ``key`` with freshness ``fv`` (a key holder's frame: the compromised
+        node's, or a frame as an earlier run sent it)."""
+        return self._pack(self._plans[kind], fid, key, values, fv)
 
     def own(self, msg: can.Message) -> can.Message | None:
         """The plain frame this endpoint protected into ``msg`` (None: not one of ours)."""

@@ -37,6 +37,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "logged as bess0)",
     )
     parser.set_defaults(interface=None)  # picked by the mode, see run()
+    parser.add_argument(
+        "--key-file",
+        metavar="PATH",
+        help="SecOC keys of a [security] run (docs/secoc.md; without it: simulation keys)",
+    )
     multi = parser.add_argument_group("separate processes and real time (bus_sim/runners/)")
     multi.add_argument(
         "--processes",
@@ -103,6 +108,7 @@ def run(args: argparse.Namespace) -> int:
         remote_port=args.remote_port,
         bus_kwargs=bus_kwargs(args),
         notify=lambda line: print(line, file=sys.stderr),
+        key_file=getattr(args, "key_file", None),
     )
     return print_summary(run, scenario, out, args)
 
@@ -167,6 +173,10 @@ def print_summary(run, scenario, out: Path, args: argparse.Namespace) -> int:
     dropped = drops_line(result.node_drops, per_node)
     if dropped:
         print(dropped)
+    from bus_sim.cli.security_summary import security_lines
+
+    for line in security_lines(result.security):
+        print(line)
     if result.timeouts and run.bus:
         print(
             f"late set-points: {result.timeouts} (node, tick) Cmd frames not in their tick's "

@@ -76,9 +76,13 @@ class TickEngine:
         codec: Codec | None = None,
         channel: str = "can0",
         inject: Callable[[int], list[can.Message]] | None = None,
+        security=None,
     ) -> None:
         self.scenario = scenario
         self.layer = SimFaultLayer(scenario)
+        self.security = security  # a bus_sim.core.secured.SecurityContext, or None
+        if security is not None:
+            self.layer = security.sim_layer(self.layer)
         self.bus = FaultBus(bus, self.layer, record=True, owns_bus=False)
         self.log = log
         self.codec = codec or get_codec()
@@ -165,6 +169,10 @@ class TickEngine:
     ) -> Decoded | None:
         """Check, count and log one frame at simulated time ``t_s`` (s) on ``channel`` (default
         the engine's); returns it decoded."""
+        if self.security is not None and not is_rx:
+            msg = self.layer.own(msg)  # the plain frame; an attack frame as the plant checks it
+            if msg is None:
+                return None  # dropped by the simulator's SecOC endpoint (counted there)
         msg.timestamp = t_s
         msg.channel = self.channel if channel is None else channel
         msg.is_rx = is_rx
@@ -225,5 +233,8 @@ class TickEngine:
         result.meas_lost = self.layer.meas_loss.lost
         result.fault_frames = self.layer.sim_faults.sent.copy()
         result.wall_s = time.perf_counter() - self._started
+        if self.security is not None:
+            result.drops.update(self.security.drops(None))
+            result.security = self.security.summary()
         self.bus.shutdown()
         return result

@@ -22,3 +22,4 @@ class BusRunResult:
     node_lost: dict = field(default_factory=dict)  # node id -> frames lost on receive
     node_faults: dict = field(default_factory=dict)  # node id -> its bus_sim.faults.NodeFaults
     fault_frames: Counter = field(default_factory=Counter)  # babble/spoof frames sent, by kind
+    security: dict | None = None  # SecOC counts (bus_sim.core.secured.SecurityContext.summary)

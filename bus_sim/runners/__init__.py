@@ -17,6 +17,17 @@ from bus_sim.runners.wire import run_simbus
 from bus_sim.runners.wire_faults import refuse as refuse_wire_faults
 
 
+def refuse_secured(scenario, key_file: str | None) -> None:
+    """SecOC profiles, attack faults and key files run on the simulated bus only (for now)."""
+    from bus_sim.attacks import attack_specs
+
+    if scenario.security.on or key_file is not None or attack_specs(scenario):
+        raise BessHilError(
+            "[security], attack faults and --key-file run on the simulated bus in lockstep "
+            "(-i simbus, the default of bess-hil run) only"
+        )
+
+
 def run(
     scenario,
     log_path: str,
@@ -31,6 +42,7 @@ def run(
     remote_port: int | None = None,
     bus_kwargs: dict | None = None,
     notify=None,
+    key_file: str | None = None,
 ) -> RunResult:
     """Run ``scenario``: nodes in ``processes`` or threads, ``realtime``
     (a :class:`bus_sim.core.realtime.RealtimeOptions`) or lockstep (None).
@@ -56,7 +68,8 @@ def run(
                 "use -i virtual for real time"
             )
         return run_simbus(scenario, log_path, estimator=estimator, progress=progress,
-                          channel=channel)  # fmt: skip
+                          channel=channel, key_file=key_file)  # fmt: skip
+    refuse_secured(scenario, key_file)
     mode = "node processes" if processes else "in-process"
     refuse_wire_faults(
         scenario, f"{mode} {'real time' if realtime is not None else 'lockstep'} on {interface}"

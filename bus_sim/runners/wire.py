@@ -30,6 +30,7 @@ from bms_node.group import NodeGroup
 from bus_sim.core.engine import TickEngine
 from bus_sim.core.faultbus import NodeFaultLayer
 from bus_sim.core.realtime import dbc_cycle_ms
+from bus_sim.core.secured import SecurityContext
 from bus_sim.core.wireclock import WireLockstepClock
 from bus_sim.runlog import RunLog
 from bus_sim.runners.buses import progress_bar, run_info
@@ -258,6 +259,7 @@ def run_simbus(
     wire_faults=None,
     channel: str | None = None,
     signals: bool | None = None,
+    key_file: str | None = None,
 ) -> RunResult:
     """Lockstep on the simulated CAN bus, every node in this process, no threads.
 
@@ -280,6 +282,9 @@ def run_simbus(
             plant = Medium(PLANT_CHANNEL, bitrate=bitrate, clock="lockstep")
         group = NodeGroup.from_scenario(scenario, kind)
         layers = {nid: node_layer(scenario, nid) for nid in scenario.node_ids}
+        security = SecurityContext.for_run(scenario, key_file)
+        if security is not None:
+            layers = {nid: security.node_layer(lay, nid) for nid, lay in layers.items()}
         nodes = WireNodes(group, layers, medium, plant)
         stack.callback(nodes.shutdown)
         wire: list[can.Message] = []
@@ -303,11 +308,15 @@ def run_simbus(
             info["cycle_ms"] = slot_s * 1e3
             if plant is not None:
                 info["plant_channel"] = PLANT_CHANNEL
+            if security is not None:
+                info["security"] = security.record()
             log = RunLog(
                 log_path, scenario, info, frames_per_message=FRAMES_PER_MESSAGE, signals=signals
             )
             stack.callback(log.close)
-        engine = TickEngine(scenario, engine_bus, log=log, channel=name, inject=inject)
+        engine = TickEngine(
+            scenario, engine_bus, log=log, channel=name, inject=inject, security=security
+        )
         sim_layer = engine.layer
         release = nodes.release
 
@@ -332,6 +341,8 @@ def run_simbus(
         result.timeouts = clock.late_cmds
         for nid, node in group.nodes.items():
             result.node_drops[nid] = node.drops.copy()
+            if security is not None:
+                result.node_drops[nid].update(security.drops(nid))
             result.node_lost[nid] = layers[nid].rx_lost
             result.node_faults[nid] = layers[nid].faults
         run = RunResult(result=result, interface="simbus", channel=name)

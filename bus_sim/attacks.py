@@ -1,0 +1,101 @@
+"""Attacks on the estimators' frames as fault kinds (docs/secoc.md), parameters checked.
+
+=============  =================================================================================
+forge          an outsider (no key) sends ``count`` frames per tick (default 1) of ``messages``
+               (default ["Est"]; any of Est, Cmd, Meas, Sync) of ``node``, each carrying the
+               next tick's freshness (the counter the victim will use) and a MAC drawn from a
+               generator seeded by (``seed``, fault index); the values are ``power`` / ``soc``
+               (default: the victim's last genuine values) plus ``offset`` (e.g. 0.9 rho_inf:
+               inside the funnel). Sent at the start of each tick, ahead of the genuine frames.
+replay         the recorded wire frames of ``messages`` (default ["Est"]) of ``node`` (of every
+               node without it) of tick k - ``ticks_back`` (default 1) are sent again at tick k;
+               with ``earlier_run = true`` the frames are those of an earlier run of the same
+               scenario and keys (the previous epoch), as an old log replayed onto the bus.
+compromised    ``node`` holds its valid keys and lies: its Est values get ``offset`` added
+               (``power_offset``, ``soc_offset``; 1/h and SoC fraction); with ``as_node`` it
+               also sends that neighbour's Est under the neighbour's key it holds (the key
+               model's stated limitation).
+=============  =================================================================================
+
+Windows (``t_h`` / ``t_start_h``, ``t_end_h``) as for the other faults. Without a SecOC profile
+(``[security] profile = "off"``) forge and replay frames carry a valid CRC and the counter the
+receivers expect (the attacks of the table in docs/secoc.md, security off).
+"""
+
+from __future__ import annotations
+
+from bus_sim.faults import FaultSpec, _window
+
+ATTACK_PARAMS: dict[str, tuple[str, ...]] = {
+    "forge": ("messages", "power", "soc", "offset", "count", "seed"),
+    "replay": ("messages", "ticks_back", "earlier_run"),
+    "compromised": ("power_offset", "soc_offset", "as_node"),
+}
+ATTACK_MESSAGES = ("Est", "Cmd", "Meas", "Sync")
+MAX_COUNT = 100
+
+
+def attack_specs(scenario) -> list[FaultSpec]:
+    """The scenario's attack faults, parameters checked (:class:`ScenarioError` in one line)."""
+    from bms_node.errors import ScenarioError
+
+    out = []
+    for i, f in enumerate(scenario.faults):
+        if f.kind not in ATTACK_PARAMS:
+            continue
+        where = f"faults[{i}]"
+
+        def fail(key: str, reason: str, where=where):
+            raise ScenarioError(scenario.source, f"{where}.{key}", reason)
+
+        allowed = ATTACK_PARAMS[f.kind]
+        for key in f.params:
+            if key not in allowed:
+                fail(key, f"{f.kind} takes no parameter {key!r} (it takes: {', '.join(allowed)})")
+        p = f.params
+
+        def number(key, default, lo, hi, integer=False, p=p, fail=fail):
+            v = p.get(key, default)
+            ok = isinstance(v, int) if integer else isinstance(v, (int, float))
+            if isinstance(v, bool) or not ok or not lo <= v <= hi:
+                fail(
+                    key,
+                    f"expected {'an integer' if integer else 'a number'} in [{lo}, {hi}], got {v!r}",
+                )
+            return v
+
+        params: dict = {}
+        if "messages" in allowed:
+            msgs = p.get("messages", ["Est"])
+            msgs = [msgs] if isinstance(msgs, str) else msgs
+            if (
+                not isinstance(msgs, list)
+                or not msgs
+                or any(m not in ATTACK_MESSAGES for m in msgs)
+            ):
+                fail("messages", f"expected a list of {', '.join(ATTACK_MESSAGES)}, got {msgs!r}")
+            params["messages"] = tuple(msgs)
+        if f.kind == "forge":
+            for key in ("power", "soc"):
+                if key in p:
+                    params[key] = float(number(key, 0.0, -5.0, 5.0))
+            params["offset"] = float(number("offset", 0.0, -5.0, 5.0))
+            params["count"] = number("count", 1, 1, MAX_COUNT, integer=True)
+            params["seed"] = number("seed", 0, 0, 2**63 - 1, integer=True)
+        elif f.kind == "replay":
+            params["ticks_back"] = number("ticks_back", 1, 1, 1000, integer=True)
+            early = p.get("earlier_run", False)
+            if not isinstance(early, bool):
+                fail("earlier_run", f"expected true or false, got {early!r}")
+            params["earlier_run"] = early
+        else:
+            params["power_offset"] = float(number("power_offset", 0.0, -5.0, 5.0))
+            params["soc_offset"] = float(number("soc_offset", 0.0, -5.0, 5.0))
+            if "as_node" in p:
+                victim = number("as_node", 0, 1, 127, integer=True)
+                if victim not in scenario.neighbours(f.node):
+                    fail("as_node", f"node {victim} is not a neighbour of node {f.node}")
+                params["as_node"] = victim
+        k0, k1 = _window(f, scenario.timing.period_h)
+        out.append(FaultSpec(i, f.kind, f.node, k0, k1, params))
+    return out

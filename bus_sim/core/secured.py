@@ -1,0 +1,379 @@
+"""SecOC on the bus: each party's endpoint as the outermost fault layer, and the attacks.
+
+A run with ``[security] profile`` other than "off" gets one :class:`SecurityContext`. It wraps
+each node's fault layer and the simulator's in a :class:`SecuredLayer`, between the party and
+the wire: frames inside keep the plain layout (the node, the engine and the log are
+unchanged: the log holds frames as their receivers authenticated them), frames on the wire
+have the profile's secured layout (:mod:`dbc.secoc_layout`), so the bus load is the secured
+frames'. The attacks (:mod:`bus_sim.attacks`) are sent by the simulator's layer at the start
+of a tick, past its endpoint, as a device on the bus would; every attack frame is registered,
+and a receiver that accepts one counts it in :attr:`SecurityContext.forged_accepted`.
+
+Keys: from ``key_file`` (the simulator's epoch then from ``<key file>.epoch``, incremented per
+start), else simulation keys from ``[security] seed`` (epoch
+:data:`bms_node.secoc.freshness.SIMULATION_EPOCH`), recorded in the log as simulation-only.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter, defaultdict
+
+import can
+import numpy as np
+
+from bms_node.codec import get_codec
+from bms_node.e2e import e2e_crc
+from bms_node.errors import DecodeError
+from bms_node.secoc import keys as K
+from bms_node.secoc.endpoint import SecocEndpoint
+from bms_node.secoc.freshness import SIMULATION_EPOCH, EpochStore
+from bus_sim.attacks import attack_specs
+from bus_sim.core.faultbus import FaultLayer
+
+
+class SecurityContext:
+    """The SecOC state of one run: keys, endpoints, attacks and their counts."""
+
+    def __init__(self, scenario, keys: K.KeyRing, epoch: int) -> None:
+        self.scenario = scenario
+        self.profile = scenario.security.profile
+        self.keys = keys
+        self.epoch = epoch
+        self.ids = list(scenario.node_ids)
+        self.endpoints: dict[int | None, SecocEndpoint] = {}
+        self.attacks = attack_specs(scenario)
+        self.injected: set[tuple[int, bytes]] = set()
+        self.sent: Counter[str] = Counter()  # attack frames sent, by kind
+        self.forged_accepted = 0
+        self.lies = 0  # Est frames a compromised node sent with its lie
+
+    @classmethod
+    def for_run(cls, scenario, key_file: str | None = None) -> SecurityContext | None:
+        """The run's context, or ``None`` with security off."""
+        spec = scenario.security
+        if not spec.on:
+            return cls(scenario, None, 0) if attack_specs(scenario) else None
+        names = K.all_keys(scenario.node_ids)
+        if key_file is not None:
+            keys = K.load_key_file(key_file).subset(names, "the simulator")
+            epoch = EpochStore(f"{key_file}.epoch").next()
+        else:
+            keys = K.simulation_keys(spec.seed, names)
+            epoch = SIMULATION_EPOCH
+        return cls(scenario, keys, epoch)
+
+    # ------------------------------------------------------------------ parties
+    def endpoint(self, nid: int | None) -> SecocEndpoint:
+        ep = self.endpoints.get(nid)
+        if ep is None:
+            if self.keys is None:
+                ep = _Open()
+            elif nid is None:
+                ep = SecocEndpoint(self.profile, self.keys, node_id=None, node_ids=self.ids,
+                                   epoch=self.epoch)  # fmt: skip
+            else:
+                nbrs = self.scenario.neighbours(nid)
+                share = self.keys.subset(K.node_keys(nid, nbrs), f"node {nid}")
+                ep = SecocEndpoint(self.profile, share, node_id=nid, node_ids=self.ids,
+                                   neighbours=nbrs, epoch=self.epoch)  # fmt: skip
+            self.endpoints[nid] = ep
+        return ep
+
+    def node_layer(self, inner: FaultLayer, nid: int) -> SecuredLayer:
+        return SecuredLayer(inner, self, nid)
+
+    def sim_layer(self, inner: FaultLayer) -> SecuredLayer:
+        return SecuredLayer(inner, self, None)
+
+    def verify(self, ep: SecocEndpoint, msg: can.Message) -> can.Message | None:
+        plain = ep.verify(msg)
+        if plain is not None and self.injected:
+            if (msg.arbitration_id, bytes(msg.data)) in self.injected:
+                self.forged_accepted += 1
+        return plain
+
+    # ------------------------------------------------------------------ reporting
+    def drops(self, nid: int | None) -> Counter[str]:
+        ep = self.endpoints.get(nid)
+        return Counter() if ep is None else Counter(ep.drops)
+
+    def record(self) -> dict:
+        """What the log's run metadata records: profile, key source and IDs, epoch."""
+        if self.keys is None:
+            return {"profile": "off"}
+        return {"profile": self.profile, "epoch": self.epoch, **self.keys.record()}
+
+    def summary(self) -> dict:
+        """Counts of the run: attack frames sent and accepted, drops by reason, forgery bound."""
+        drops: Counter[str] = Counter()
+        checked = 0
+        bits = []
+        for ep in self.endpoints.values():
+            drops.update(ep.drops)
+            checked += ep.accepted + sum(ep.drops.values())
+        sim = self.endpoints.get(None)
+        if sim is not None:
+            bits = [sim.mac_bits(k) for k in ("Est", "Cmd", "Meas", "Sync")]
+        m = min(b for b in bits if b) if bits else 0
+        sent = sum(self.sent.values())
+        return {
+            "profile": self.profile,
+            "attack_frames": dict(self.sent),
+            "attack_frames_total": sent,
+            "forged_accepted": self.forged_accepted,
+            "drops": dict(sorted(drops.items())),
+            "frames_checked": checked,
+            "min_mac_bits": m,
+            # chance that any forgery of the run passed, N * 2^-m, N = attack frames x receivers
+            "forgery_bound": (sent * len(self.ids)) * 2.0**-m if m else None,
+            "compromised_lies": self.lies,
+        }
+
+
+class SecuredLayer(FaultLayer):
+    """``inner`` (a node's or the simulator's fault layer) behind the party's SecOC endpoint."""
+
+    def __init__(self, inner: FaultLayer, ctx: SecurityContext, nid: int | None) -> None:
+        self.inner = inner
+        self.ctx = ctx
+        self.nid = nid
+        self.endpoint = ctx.endpoint(nid)
+        self.codec = get_codec()
+        self.attacker = _Attacker(ctx, self.endpoint) if nid is None else None
+        self.liar = None
+        if nid is not None:
+            for spec in ctx.attacks:
+                if spec.kind == "compromised" and spec.node == nid:
+                    self.liar = spec
+
+    def __getattr__(self, name: str):
+        return getattr(self.inner, name)  # rx_lost, faults, meas_loss, sim_faults, ...
+
+    def __bool__(self) -> bool:
+        return True
+
+    def rx(self, msg: can.Message) -> list[can.Message]:
+        if self.attacker is not None:
+            self.attacker.observe(msg)
+        plain = self.ctx.verify(self.endpoint, msg)
+        return [] if plain is None else self.inner.rx(plain)
+
+    def tx(self, msg: can.Message) -> list[can.Message]:
+        out = []
+        for m in self.inner.tx(msg):
+            extra = []
+            if self.liar is not None:
+                m, extra = self._lie(m)
+            s = self.endpoint.protect(m)
+            if s is not None:
+                out.append(s)
+            out.extend(extra)
+        return out
+
+    def start_tick(self, tick: int) -> list[can.Message]:
+        self.endpoint.start_tick(tick)
+        frames = list(self.inner.start_tick(tick))  # babble / spoof: no key, no MAC
+        if self.attacker is not None:
+            frames += self.attacker.frames(tick)
+        for f in frames:
+            self.ctx.injected.add((f.arbitration_id, bytes(f.data)))
+        return frames
+
+    def own(self, msg: can.Message) -> can.Message | None:
+        """The plain frame of a frame this party put on the wire; an attack frame sent through
+        this layer is checked as the simulator receives it (None: dropped)."""
+        plain = self.endpoint.own(msg)
+        if plain is not None:
+            if self.attacker is not None:
+                self.attacker.observe(msg, plain)
+            return plain
+        return self.ctx.verify(self.endpoint, msg)
+
+    def _lie(self, m: can.Message) -> tuple[can.Message, list[can.Message]]:
+        spec = self.liar
+        tick = self.endpoint.sync_tick
+        if not spec.active(tick):
+            return m, []
+        try:
+            d = self.codec.decode(m)
+        except DecodeError:
+            return m, []
+        if d.kind != "Est":
+            return m, []
+        p = spec.params
+        values = dict(d.signals)
+        for name, key in (("PowerEstimate", "power_offset"), ("SocEstimate", "soc_offset")):
+            if values[name] is not None:
+                values[name] = min(max(values[name] + p[key], -5.0), 5.0)
+        self.ctx.lies += 1
+        lie = self.codec.encode("Est", self.nid, values, counter=d.counter)
+        extra = []
+        victim = p.get("as_node")
+        if victim is not None:
+            fid = self.codec.frame_id("Est", victim)
+            key = self.endpoint.keys_auth(K.est_key(victim))
+            sec = self.endpoint.sign("Est", fid, values, (self.endpoint.epoch, tick, 0), key)
+            extra.append(sec)
+        return lie, extra
+
+
+class _Attacker:
+    """The attack faults' frames, built from what crosses the simulator's layer (the wire)."""
+
+    def __init__(self, ctx: SecurityContext, ep: SecocEndpoint) -> None:
+        self.ctx = ctx
+        self.ep = ep
+        self.codec = get_codec()
+        self.specs = [s for s in ctx.attacks if s.kind in ("forge", "replay")]
+        self.rng = {s.index: np.random.default_rng([s.params.get("seed", 0), s.index])
+                    for s in self.specs}  # fmt: skip
+        self.tick = -1
+        # frame id -> {tick: secured frame}, and the last plain values per frame id
+        self.wire: dict[int, dict[int, can.Message]] = defaultdict(dict)
+        self.plain: dict[int, dict] = {}
+        self.rho_inf = ctx.scenario.estimator.power.rho_inf if hasattr(
+            ctx.scenario.estimator, "power") else 0.005  # fmt: skip
+
+    def observe(self, msg: can.Message, plain: can.Message | None = None) -> None:
+        if not self.specs:
+            return
+        fid = msg.arbitration_id
+        if (fid, bytes(msg.data)) in self.ctx.injected:
+            return
+        self.wire[fid][self.tick] = msg
+        if len(self.wire[fid]) > 64:
+            del self.wire[fid][min(self.wire[fid])]
+        try:
+            d = self.codec.decode(plain if plain is not None else msg)
+        except DecodeError:
+            return
+        self.plain[fid] = d.signals
+
+    def _ids(self, spec) -> list[tuple[str, int | None, int]]:
+        nodes = [spec.node] if spec.node is not None else self.ctx.ids
+        out = []
+        for kind in spec.params["messages"]:
+            if kind == "Sync":
+                out.append((kind, None, self.codec.frame_id("Sync")))
+            else:
+                out += [(kind, n, self.codec.frame_id(kind, n)) for n in nodes]
+        return out
+
+    def frames(self, tick: int) -> list[can.Message]:
+        self.tick = tick
+        out: list[can.Message] = []
+        for spec in self.specs:
+            if not spec.active(tick):
+                continue
+            for kind, node, fid in self._ids(spec):
+                if spec.kind == "forge":
+                    out += self._forge(spec, kind, node, fid, tick)
+                else:
+                    out += self._replay(spec, kind, node, fid, tick)
+        for f in out:
+            f.timestamp = 0.0
+        return out
+
+    def _values(self, spec, kind: str, fid: int) -> dict | None:
+        last = self.plain.get(fid)
+        if last is None:
+            return None
+        values = dict(last)
+        p = spec.params
+        for name in values:
+            if name in ("PowerEstimate", "PowerSetpoint", "Load") and values[name] is not None:
+                values[name] = p.get("power", values[name]) + p["offset"]
+            elif name in ("SocEstimate", "SoC") and values[name] is not None:
+                values[name] = p.get("soc", values[name]) + p["offset"]
+        return values
+
+    def _forge(self, spec, kind, node, fid, tick) -> list[can.Message]:
+        values = self._values(spec, kind, fid)
+        if values is None:
+            return []
+        rng = self.rng[spec.index]
+        out = []
+        for _ in range(spec.params["count"]):
+            self.ctx.sent["forge"] += 1
+            if not self.ep.mac_bits(kind):  # security off / unsecured kind: a valid CRC
+                out.append(self._plain_forgery(kind, node, values, tick))
+                continue
+            msg, _ = self.ep.pack_unsigned(kind, fid, _clip(values), (self.ep.epoch, tick, 0))
+            bits = self.ep.mac_bits(kind)
+            mac = int.from_bytes(rng.bytes(16), "big") >> (128 - bits)
+            out.append(self.ep.with_mac(msg, kind, mac))
+        return out
+
+    def _plain_forgery(self, kind, node, values, tick) -> can.Message:
+        msg = self.codec.encode(kind, node, _clip(values), counter=tick)
+        msg.data[0] = e2e_crc(msg.arbitration_id, msg.data)
+        return msg
+
+    def _replay(self, spec, kind, node, fid, tick) -> list[can.Message]:
+        if spec.params["earlier_run"]:
+            values = self.plain.get(fid)
+            if values is None or not self.ep.mac_bits(kind):
+                return []
+            fv = (self.ep.epoch - 1, tick, 0)
+            key = self.ep.keys_auth(_key_of(kind, node))
+            self.ctx.sent["replay_earlier_run"] += 1
+            return [self.ep.sign(kind, fid, _clip(values), fv, key)]
+        old = self.wire.get(fid, {}).get(tick - spec.params["ticks_back"])
+        if old is None:
+            return []
+        self.ctx.sent["replay"] += 1
+        return [
+            can.Message(arbitration_id=fid, data=bytes(old.data), is_extended_id=False,
+                        is_fd=old.is_fd, bitrate_switch=old.bitrate_switch)
+        ]  # fmt: skip
+
+
+class _Open:
+    """Security off: frames cross unchanged (the attacks then carry a valid CRC and counter)."""
+
+    def __init__(self) -> None:
+        self.drops: Counter[str] = Counter()
+        self.accepted = 0
+        self.epoch = 0
+        self.sync_tick: int | None = None
+        self._codec = get_codec()
+        self._sync = self._codec.frame_id("Sync")
+
+    def protect(self, msg: can.Message) -> can.Message:
+        return msg
+
+    def verify(self, msg: can.Message) -> can.Message:
+        if msg.arbitration_id == self._sync:
+            try:
+                self.sync_tick = int(self._codec.decode(msg).signals["Tick"])
+            except DecodeError:
+                pass
+        self.accepted += 1
+        return msg
+
+    def own(self, msg: can.Message) -> None:
+        return None
+
+    def start_tick(self, tick: int) -> None:
+        self.sync_tick = tick
+
+    def mac_bits(self, kind: str) -> int:
+        return 0
+
+
+def _key_of(kind: str, node: int | None) -> str:
+    if kind == "Sync":
+        return K.SYNC_KEY
+    return K.est_key(node) if kind == "Est" else K.link_key(node)
+
+
+def _clip(values: dict) -> dict:
+    out = {}
+    for k, v in values.items():
+        out[k] = v if v is None or isinstance(v, int) else min(max(v, -4.99), 5.48)
+        if k == "SoC" and v is not None:
+            out[k] = min(max(v, 0.0), 1.3)
+        if isinstance(v, float) and not math.isfinite(v):
+            out[k] = None
+    return out
