@@ -203,8 +203,8 @@ class SecocEndpoint:
         out.channel = msg.channel
         self.protected += 1
         self._own[(fid, bytes(out.data))] = msg
-        if len(self._own) > 4096:
-            self._own.clear()
+        if len(self._own) > 4096:  # frames never taken back by own(): forget the oldest
+            del self._own[next(iter(self._own))]
         return out
 
     def _pack(self, plan: _Field, fid, auth: Authenticator, values, fv, damaged=False):
@@ -221,8 +221,9 @@ class SecocEndpoint:
         plan = self._plans[kind]
         sec = plan.sec
         acc = 0
+        epoch, tick, seq = fv
         for name, shift, mask, a, b, top, sna, integer in plan.fields:
-            v = values[name]
+            v = values[name] if name != "AliveCounter" else values.get(name, tick & 0xF)
             if v is None:
                 raw = sna if sna is not None else 0
             else:
@@ -231,7 +232,6 @@ class SecocEndpoint:
                     self.saturated += 1
                     raw = min(max(raw, 0), top)
             acc |= (raw & mask) << shift
-        epoch, tick, seq = fv
         if sec.fresh_bits:
             acc |= (tick & ((1 << sec.fresh_bits) - 1)) << sec.fresh_start
         if sec.seq_bits:
@@ -268,7 +268,7 @@ class SecocEndpoint:
 
     def own(self, msg: can.Message) -> can.Message | None:
         """The plain frame this endpoint protected into ``msg`` (None: not one of ours)."""
-        plain = self._own.get((msg.arbitration_id, bytes(msg.data)))
+        plain = self._own.pop((msg.arbitration_id, bytes(msg.data)), None)
         if plain is None:
             return None
         return _restamp(plain, msg)

@@ -24,8 +24,8 @@ def security_lines(sec: dict | None) -> list[str]:
         )
         if sec["forgery_bound"] is not None:
             lines.append(
-                f"forgery bound N * 2^-m: {sec['forgery_bound']:.2e} (N = attack frames x "
-                f"receivers, m = {sec['min_mac_bits']} MAC bits)"
+                f"forgery bound N * 2^-m: {sec['forgery_bound']:.2e} (N = forged and spoofed "
+                f"frames x receivers, m = {sec['min_mac_bits']} MAC bits)"
             )
     if sec.get("compromised_lies"):
         lines.append(

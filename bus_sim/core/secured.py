@@ -115,8 +115,9 @@ class SecurityContext:
         sim = self.endpoints.get(None)
         if sim is not None:
             bits = [sim.mac_bits(k) for k in ("Est", "Cmd", "Meas", "Sync")]
-        m = min(b for b in bits if b) if bits else 0
+        m = min((b for b in bits if b), default=0)
         sent = sum(self.sent.values())
+        guessed = self.sent["forge"] + self.sent["spoof_or_babble"]  # frames with a guessed MAC
         return {
             "profile": self.profile,
             "attack_frames": dict(self.sent),
@@ -125,8 +126,9 @@ class SecurityContext:
             "drops": dict(sorted(drops.items())),
             "frames_checked": checked,
             "min_mac_bits": m,
-            # chance that any forgery of the run passed, N * 2^-m, N = attack frames x receivers
-            "forgery_bound": (sent * len(self.ids)) * 2.0**-m if m else None,
+            # chance that any forgery of the run passed, N * 2^-m, N = frames with a guessed MAC
+            # x receivers (replays carry a genuine MAC: their freshness refuses them)
+            "forgery_bound": (guessed * len(self.ids)) * 2.0**-m if m else None,
             "compromised_lies": self.lies,
         }
 
@@ -154,9 +156,9 @@ class SecuredLayer(FaultLayer):
         return True
 
     def rx(self, msg: can.Message) -> list[can.Message]:
-        if self.attacker is not None:
-            self.attacker.observe(msg)
         plain = self.ctx.verify(self.endpoint, msg)
+        if self.attacker is not None and plain is not None:
+            self.attacker.observe(msg, plain)
         return [] if plain is None else self.inner.rx(plain)
 
     def tx(self, msg: can.Message) -> list[can.Message]:
@@ -174,6 +176,8 @@ class SecuredLayer(FaultLayer):
     def start_tick(self, tick: int) -> list[can.Message]:
         self.endpoint.start_tick(tick)
         frames = list(self.inner.start_tick(tick))  # babble / spoof: no key, no MAC
+        if frames:
+            self.ctx.sent["spoof_or_babble"] += len(frames)
         if self.attacker is not None:
             frames += self.attacker.frames(tick)
         for f in frames:

@@ -1,0 +1,68 @@
+"""SecOC in runs on the simulated bus: attacks dropped by reason, 0 forged frames accepted,
+Case 1 within the paper's bounds with security on, security off unchanged, log records."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from bms_node.errors import ScenarioError
+from bus_sim.log_trace import load_run
+from bus_sim.metrics import compute
+from bus_sim.runners.wire import run_simbus
+from hil_scenarios.loader import load_scenario, loads_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+ATTACK = ROOT / "hil_scenarios" / "case1_attack.toml"
+
+
+def _attack(profile: str, hours: float, count: int):
+    text = ATTACK.read_text()
+    text = re.sub(r"(?m)^duration_h = .*$", f"duration_h = {hours}", text)
+    text = re.sub(r'(?m)^profile = "classic"', f'profile = "{profile}"', text)
+    text = re.sub(r"(?m)^count = 2$", f"count = {count}", text)
+    return loads_scenario(text, source=str(ATTACK), base_dir=ATTACK.parent)
+
+
+@pytest.mark.parametrize("profile", ["classic", "fd"])
+def test_no_forged_replayed_or_spoofed_frame_accepted(profile, tmp_path):
+    sc = _attack(profile, 0.5, 50)
+    run = run_simbus(sc, str(tmp_path / "a.mcap"))
+    sec = run.result.security
+    assert sec["attack_frames_total"] >= 10_000
+    assert sec["forged_accepted"] == 0
+    drops = sec["drops"]
+    assert drops["bad_mac"] > 0 and drops["stale_freshness"] > 0
+    # every attack frame was refused by every party that checked it, by reason
+    assert sum(drops.values()) >= sec["attack_frames_total"]
+    # the genuine traffic got through: the nodes answered every tick
+    assert run.result.timeouts == 0
+    info = load_run(str(tmp_path / "a.mcap"))
+    assert info.frame_counts["Cmd"] == 4 * sc.timing.n_ticks + 4
+
+
+def test_case1_attack_within_bounds_and_log_records_key_ids(tmp_path):
+    assert load_scenario(ATTACK).security.profile == "classic"
+    sc = _attack("classic", 4.5, 2)  # past the settled window (3.55 h): the bounds apply
+    log = str(tmp_path / "a.mcap")
+    run = run_simbus(sc, log)
+    assert run.result.security["forged_accepted"] == 0
+    logged = load_run(log)
+    assert compute(logged.trace, sc).within_bounds
+    raw = Path(log).read_bytes()
+    assert b"simulation-only" in raw and b"key_ids" in raw and b"link.1:" in raw
+
+
+def test_security_off_attacks_are_accepted(tmp_path):
+    """The same attacks without SecOC: the forged frames carry a valid CRC and counter and
+    cross unchecked (the table's 'off' rows)."""
+    sc = _attack("off", 0.2, 1)
+    run = run_simbus(sc, str(tmp_path / "a.mcap"))
+    assert run.result.security["forged_accepted"] > 0
+
+
+def test_security_profile_is_checked():
+    with pytest.raises(ScenarioError, match=r"security.profile"):
+        loads_scenario(ATTACK.read_text().replace('profile = "classic"', 'profile = "tls"'))
