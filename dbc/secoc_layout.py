@@ -194,7 +194,7 @@ GIVEN_UP: dict[str, str] = {
     "Nmt": "nothing (the plain NMT frame has DLC 2; the secured one DLC 8).",
     "Est": "PowerEstimate and SocEstimate keep their 1e-5 resolution but shrink from 20 to 18 "
     "bits: PowerEstimate -1.31071 .. 1.31071 1/h (plain -5 .. 5.48574), SocEstimate -0.5 .. "
-    "2.12141 (plain -5 .. 5.48574); the sender saturates a value outside (counted).",
+    "2.12142 (plain -5 .. 5.48574); the sender saturates a value outside (counted).",
     "Meas": "nothing: SoC 17 and Load 20 bits as plain; the truncated freshness is 3 bits "
     "(a Meas may arrive up to 6 ticks late).",
     "Cmd": "nothing: Mode and PowerSetpoint as plain, 8 bits of freshness, a 32-bit MAC.",
@@ -299,7 +299,8 @@ def network_comment(profile: str) -> str:
         "truncated to the Mac field(s). Freshness carries the low bits of the tick; receivers "
         "rebuild the full value from their last authenticated Sync and drop a frame as bad_mac "
         "or stale_freshness. The MAC replaces CRC and alive counter. Keys: per-link for Meas, "
-        "Cmd and NMT, per-sender for Est, one network key for Sync (docs/secoc.md). "
+        "Cmd and (CAN FD) Diag, per-sender for Est, one network key for Sync and NMT "
+        "(docs/secoc.md). "
         "Identifiers, byte order and SNA as in bess_hil.dbc. Generated from dbc/secoc_layout.py "
         "by python -m dbc.generate: edit the layout, not this file."
     )

@@ -260,3 +260,36 @@ def test_key_ids_not_keys_in_record():
     assert ring.record()["key_ids"]["sync"] == key_id(
         "sync", simulation_keys(3, ["sync"])._keys["sync"]
     )
+
+
+@pytest.mark.parametrize(("profile", "name", "length", "fd"), [
+    ("classic", "bess_hil_secoc.dbc", 8, False), ("fd", "bess_hil_secoc_fd.dbc", 24, True),
+])  # fmt: skip
+def test_profile_dbc_loads_in_cantools_with_the_secured_layout(profile, name, length, fd):
+    import cantools
+
+    from dbc import DBC_PATH
+
+    db = cantools.database.load_file(str(DBC_PATH.with_name(name)), strict=True)
+    est = db.get_message_by_name("Est_5")
+    assert (est.frame_id, est.length, est.is_fd) == (0x185, length, fd)
+    mac = {"classic": ["Mac"], "fd": ["MacLo", "MacHi"]}[profile]
+    assert [s.name for s in est.signals if s.name.startswith("Mac")] == mac
+    assert db.get_message_by_name("Heartbeat_5").length == 1
+    # a secured frame of ours decodes with plain cantools at the values we sent
+    ring = simulation_keys(1, all_keys(IDS))
+    tx = _party(profile, ring, 1)
+    tx.sync_tick = 7
+    plain = get_codec().encode("Est", 1, {"PowerEstimate": 0.0625, "SocEstimate": 0.5}, counter=7)
+    sec = tx.protect(plain)
+    got = db.decode_message(sec.arbitration_id, bytes(sec.data))
+    assert got["PowerEstimate"] == pytest.approx(0.0625) and got["Freshness"] == 7
+
+
+def test_bess_hil_dbc_profile_prints_the_secured_layout():
+    out = subprocess.run(
+        [sys.executable, "-m", "bus_sim", "dbc", "--profile", "classic"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert "Est          8 classic    24" in out.stdout and "0..3      Freshness" in out.stdout

@@ -40,6 +40,11 @@ def add_subparser(subparsers) -> None:
         metavar="PATH",
         help="write the DBC (generated from dbc/layout.py) to PATH and exit",
     )
+    p.add_argument(
+        "--profile",
+        choices=("classic", "fd"),
+        help="the secured layout of a SecOC profile (with --write: its DBC); docs/secoc.md",
+    )
     p.set_defaults(func=run)
 
 
@@ -138,13 +143,18 @@ def load_table(report, title: str, marked: int | None = None) -> str:
 def run(args: argparse.Namespace) -> int:
     from bms_node.codec import get_codec
 
+    if getattr(args, "profile", None) and not args.write:
+        from bus_sim.cli.secoc_table import profile_table
+
+        print(profile_table(args.profile))
+        return 0
     if args.write:
         from dbc.generate import write
 
         if args.scenario or args.nodes is not None or args.bitrate or args.tick_ms:
             raise busload.BusLoadError("--write takes no SCENARIO, --nodes, --bitrate or --tick-ms")
         try:
-            print(write(args.write))
+            print(write(args.write, getattr(args, "profile", None)))
         except OSError as exc:
             raise DbcError(f"{args.write}: cannot write the DBC: {exc.strerror}") from exc
         return 0
