@@ -9,9 +9,9 @@
    2 Mbit/s) of Case 4 and fleet127 over the first ``--hours`` h, per profile: offered load
    mean and worst tick (the Diag ticks), frames late.
 3. The attack table: Case 1 over ``--attack-hours`` h with one attack at a time (the rows of
-   docs/secoc.md), security off / classic / fd: attack frames sent, attack frames accepted,
-   drops by reason, the largest |Ehat_i - E_a| and |Phat_i - P_a| after 1 h, the largest
-   |set-point| and the lowest SoC.
+   docs/secoc.md), security off / classic / fd: attack frames sent, attack frames accepted
+   (off: crossed unchecked), drops by reason, the largest change of any node's Ehat, Phat and
+   set-point against the same run without the attack, the largest |set-point|, the lowest SoC.
 """
 
 from __future__ import annotations
@@ -158,27 +158,38 @@ def bus_loads(hours: float) -> None:
                   f"{rep.offered_worst:7.1%} {late:5d}")  # fmt: skip
 
 
+def _trace(profile: str, hours: float, extra: str, tmp: str):
+    sc = _variant(SCEN / "case1.toml", profile, hours, extra, name="attack")
+    log = str(Path(tmp) / f"{profile}.mcap")
+    run = run_simbus(sc, log)
+    return run.result.security or {}, load_run(log).trace
+
+
 def attack_table(hours: float) -> None:
-    print(f"\nattack table: Case 1, first {hours} h, one attack per row")
-    head = f"{'attack':44} {'profile':8} {'sent':>6} {'accepted':>8} {'bad_mac':>8} {'stale':>6} {'|dE|max':>8} {'|dP|max':>8} {'|P|max':>7} {'SoC min':>7}"
+    """Each attack against the same run without it (same profile): how far the attack moved
+    any node's estimates and set-points."""
+    print(f"\nattack table: Case 1, first {hours} h, one attack per row; changes against the run "
+          "without the attack")  # fmt: skip
+    head = (
+        f"{'attack':44} {'profile':8} {'sent':>6} {'accepted':>8} {'bad_mac':>8} {'stale':>6} "
+        f"{'dEhat':>7} {'dPhat':>7} {'dP':>7} {'|P|max':>6} {'SoCmin':>6}"
+    )
     print(head)
     with tempfile.TemporaryDirectory() as tmp:
+        base = {p: _trace(p, hours, "", tmp)[1] for p in PROFILES}
         for label, extra in ATTACKS.items():
             for profile in PROFILES:
-                sc = _variant(SCEN / "case1.toml", profile, hours, extra, name="attack")
-                log = str(Path(tmp) / "a.mcap")
-                run = run_simbus(sc, log)
-                sec = run.result.security or {}
-                tr = load_run(log).trace
-                after = tr.t >= 1.0
-                e_err = np.abs(tr.ehat - tr.soc.mean(axis=1, keepdims=True))[after].max()
-                p_err = np.abs(tr.phat - tr.load.mean(axis=1, keepdims=True))[after].max()
+                sec, tr = _trace(profile, hours, extra, tmp)
+                b = base[profile]
+                d_e = np.abs(tr.ehat - b.ehat).max()
+                d_p = np.abs(tr.phat - b.phat).max()
+                d_set = np.abs(tr.power - b.power).max()
                 drops = sec.get("drops", {})
                 print(
                     f"{label:44} {profile:8} {sec.get('attack_frames_total', 0):6d} "
                     f"{sec.get('forged_accepted', 0):8d} {drops.get('bad_mac', 0):8d} "
-                    f"{drops.get('stale_freshness', 0):6d} {e_err:8.4f} {p_err:8.4f} "
-                    f"{np.abs(tr.power).max():7.3f} {tr.soc.min():7.3f}"
+                    f"{drops.get('stale_freshness', 0):6d} {d_e:7.4f} {d_p:7.4f} {d_set:7.4f} "
+                    f"{np.abs(tr.power).max():6.3f} {tr.soc.min():6.3f}"
                 )
 
 

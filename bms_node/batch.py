@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from bms_node.kernel import integrate
+from bms_node.wmsr import keep_mask
 
 if TYPE_CHECKING:
     from bms_node.node import BmsNode
@@ -85,6 +86,12 @@ class SyncBatch:
             widening = (np.array([ep, ee], dtype=float), np.array([tp, te], dtype=float))
         owner = np.array(self._owner, dtype=np.intp)
         n = len(self.items)
+        nbr = np.array(self._nbr, dtype=float).reshape(2, -1)
+        keep = None
+        trim = getattr(node0.config, "trim_f", 0)
+        if trim:
+            own = np.array(self._z, dtype=float) + np.array(self._x, dtype=float)
+            keep = keep_mask(own, nbr, owner, trim)
         res = integrate(
             est,
             (node0.sub_power, node0.sub_soc),
@@ -92,9 +99,10 @@ class SyncBatch:
             np.array(self._dt),
             np.array(self._z, dtype=float),
             np.array(self._x, dtype=float),
-            np.array(self._nbr, dtype=float).reshape(2, -1),
+            nbr,
             owner,
             widening,
+            keep,
         )
         z = res.z.tolist()
         bad = res.nonfinite.tolist()

@@ -160,3 +160,62 @@ def directed_edge_arrays(
         src += [i, j]
         dst += [j, i]
     return np.asarray(src, dtype=np.intp), np.asarray(dst, dtype=np.intp)
+
+
+#: Largest graph whose r-robustness is checked exactly (3^n subset pairs).
+ROBUST_EXACT_MAX = 10
+
+
+def _r_reachable(subset: int, adj_mask: list[int], r: int) -> bool:
+    """Some node of ``subset`` (a bit mask) has at least ``r`` neighbours outside it."""
+    s = subset
+    while s:
+        low = s & -s
+        i = low.bit_length() - 1
+        if bin(adj_mask[i] & ~subset).count("1") >= r:
+            return True
+        s ^= low
+    return False
+
+
+def is_r_robust(ids: Sequence[int], edges: Iterable[tuple[int, int]], r: int) -> bool:
+    """Exact r-robustness (LeBlanc et al. 2013): for every pair of disjoint nonempty node sets
+    S1, S2, at least one of them is r-reachable (holds a node with >= r neighbours outside
+    its set). Exponential: 3^n pairs; for ``len(ids) <= ROBUST_EXACT_MAX`` only."""
+    ids = list(ids)
+    n = len(ids)
+    if n > ROBUST_EXACT_MAX:
+        raise ValueError(f"exact robustness check is for up to {ROBUST_EXACT_MAX} nodes, not {n}")
+    pos = {v: i for i, v in enumerate(ids)}
+    adj_mask = [0] * n
+    for a, b in edges:
+        adj_mask[pos[a]] |= 1 << pos[b]
+        adj_mask[pos[b]] |= 1 << pos[a]
+    reach = [_r_reachable(s, adj_mask, r) for s in range(1 << n)]
+    full = (1 << n) - 1
+    for s1 in range(1, full + 1):
+        if reach[s1]:
+            continue
+        rest = full & ~s1
+        s2 = rest
+        while s2:  # every nonempty subset of the rest
+            if not reach[s2]:
+                return False
+            s2 = (s2 - 1) & rest
+    return True
+
+
+def robust_enough(ids: Sequence[int], edges: Iterable[tuple[int, int]], r: int) -> tuple[bool, str]:
+    """Whether the graph is r-robust, and how that was decided: exactly up to
+    :data:`ROBUST_EXACT_MAX` nodes, above by the sufficient condition min degree >=
+    floor(n / 2) + r - 1 (LeBlanc et al. 2013, Lemma 7), which may refuse a robust graph."""
+    ids = list(ids)
+    edges = list(edges)
+    if len(ids) <= ROBUST_EXACT_MAX:
+        return is_r_robust(ids, edges, r), "exact check"
+    deg = {v: 0 for v in ids}
+    for a, b in edges:
+        deg[a] += 1
+        deg[b] += 1
+    need = len(ids) // 2 + r - 1
+    return min(deg.values()) >= need, f"sufficient condition min degree >= {need}"

@@ -85,6 +85,7 @@ def integrate(
     neighbour: np.ndarray,
     owner: np.ndarray,
     widening: tuple[np.ndarray, np.ndarray] | None = None,
+    keep: np.ndarray | None = None,
 ) -> KernelResult:
     """Advance the z of ``n`` nodes over their steps, ``c`` estimator channels at once.
 
@@ -97,6 +98,8 @@ def integrate(
                 order listed (ascending neighbour id by convention)
     widening    re-opened funnels ``(extra, t_open)``, each (c, m), updated in place; ``None``:
                 saturate only (``on_escape = "saturate"``, or an estimator without a funnel)
+    keep        (c, m) edge weights, 0 where the resilient rule trims the edge
+                (:mod:`bms_node.wmsr`); ``None``: every edge counts
     """
     z = np.asarray(z, dtype=float)
     c, n = z.shape
@@ -106,6 +109,8 @@ def integrate(
     t0 = np.asarray(t0, dtype=float).reshape(n)
     dt = np.asarray(dt, dtype=float).reshape(n)
     same = len({type(e) for e in estimators}) == 1 and len(set(substeps)) == 1
+    if c > 1 and not same and keep is not None:
+        raise ValueError("the resilient rule needs channels of one estimator kind")
     if c > 1 and not same:  # channels that cannot share a pass: one pass each
         parts = [
             integrate(
@@ -128,7 +133,7 @@ def integrate(
             np.concatenate([p.nonfinite for p in parts]),
             None if any(r is None for r in reopened) else np.concatenate(reopened),
         )
-    return _integrate(estimators, substeps[0], t0, dt, z, x_held, neighbour, owner, widening)
+    return _integrate(estimators, substeps[0], t0, dt, z, x_held, neighbour, owner, widening, keep)
 
 
 def _time_groups(t0: np.ndarray, dt: np.ndarray) -> tuple[list[tuple[float, float]], np.ndarray]:
@@ -194,7 +199,7 @@ def _frozen(arrays: tuple) -> tuple:
     return arrays
 
 
-def _integrate(estimators, substeps, t0, dt, z, x_held, neighbour, owner, widening):
+def _integrate(estimators, substeps, t0, dt, z, x_held, neighbour, owner, widening, keep=None):
     c, n = z.shape
     m = owner.shape[0]
     est0 = estimators[0]
@@ -237,9 +242,13 @@ def _integrate(estimators, substeps, t0, dt, z, x_held, neighbour, owner, wideni
     flow = est0.flow
     size = c * n
     diffs = np.empty((substeps, c * m))  # the edge differences at the sub-step points
+    weight = None if keep is None else np.asarray(keep, dtype=float).ravel()
     for s in range(substeps):
         diff = np.subtract((zz + xx)[lane_owner], nbr, out=diffs[s])
-        total = np.bincount(lane_owner, weights=flow(diff, *coefficients[s]), minlength=size)
+        terms = flow(diff, *coefficients[s])
+        if weight is not None:
+            terms = terms * weight
+        total = np.bincount(lane_owner, weights=terms, minlength=size)
         zz = zz + lane_h * (neg_k_r * zz - total)
     worst = (np.abs(diffs) / factor).max(axis=0) if funnel and m else np.zeros(c * m)
     new = zz.reshape(c, n)

@@ -78,6 +78,7 @@ class NodeConfig:
     substeps: int
     silence_ticks: int = 3
     heartbeat_ticks: int = 10
+    trim_f: int = 0  # W-MSR-style resilient rule: neighbour values trimmed per side (wmsr.py)
 
     @classmethod
     def from_scenario(cls, scenario, node_id: int, kind: str | None = None) -> NodeConfig:
@@ -92,6 +93,7 @@ class NodeConfig:
             rating=spec.rating,
             substeps=scenario.timing.substeps,
             silence_ticks=scenario.timing.silence_ticks,
+            trim_f=scenario.security.resilient_f,
         )
 
 

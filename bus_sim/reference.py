@@ -38,6 +38,7 @@ from bms_node.config import make_pair
 from bms_node.estimators import ConsensusEstimator
 from bms_node.graph import directed_edge_arrays
 from bms_node.kernel import integrate, step_times
+from bms_node.wmsr import keep_mask
 from bus_sim.loads import LoadSet
 from bus_sim.plant import PlantParams, step_held
 from bus_sim.trace import Trace, Violation
@@ -168,6 +169,11 @@ def _simulate_fixed(
             edge_on = alive[topo.src] & ((k - 1) - last_sent[topo.dst] < timing.silence_ticks)
             src, dst, und = topo.src[edge_on], topo.dst[edge_on], topo.undirected[edge_on]
             sub_widen = (widen[0][:, edge_on], widen[1][:, edge_on]) if reopen else None
+            held = np.stack([sent_p[dst], sent_e[dst]])
+            keep = None
+            if scenario.security.resilient_f:  # the W-MSR-style rule, as the nodes apply it
+                own = np.stack([z_p, z_e]) + np.stack([x_prev_p, x_prev_e])
+                keep = keep_mask(own, held, src, scenario.security.resilient_f)
             res = integrate(
                 (est_p, est_e),
                 subs,
@@ -175,9 +181,10 @@ def _simulate_fixed(
                 np.full(n, step),
                 np.stack([z_p, z_e]),
                 np.stack([x_prev_p, x_prev_e]),
-                np.stack([sent_p[dst], sent_e[dst]]),
+                held,
                 src,
                 sub_widen,
+                keep,
             )
             if sub_widen is not None:
                 widen[0][:, edge_on], widen[1][:, edge_on] = sub_widen

@@ -36,7 +36,7 @@ from hil_scenarios.model import (
     Scenario,
     Timing,
 )
-from hil_scenarios.security import ATTACK_KINDS, parse_security
+from hil_scenarios.security import ATTACK_KINDS, check_resilience, parse_security
 
 __all__ = ["load_scenario", "loads_scenario", "DEFAULT_GAINS", "FAULT_KINDS", "BITRATES"]
 
@@ -361,6 +361,7 @@ def _build(ctx: _Ctx, data: dict[str, Any], text: str, default_name: str) -> Sce
     estimator = _estimator(ctx, ctx.table(data.get("estimator", {}), "estimator"), nodes, edges)
     faults = _faults(ctx, data, ids, timing)
     security = parse_security(ctx, ctx.table(data.get("security", {}), "security"))
+    check_resilience(ctx, security, ids, edges)
     _stability_warnings(ctx, estimator, timing, ids, edges)
     ticks = timing.duration_h / timing.period_h
     if abs(ticks - round(ticks)) > 1e-6 * max(1.0, ticks):

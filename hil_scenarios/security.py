@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 PROFILES = ("off", "classic", "fd")
-SECURITY_KEYS = ("profile", "seed")
+SECURITY_KEYS = ("profile", "seed", "resilient_f")
 #: The attack fault kinds (bus_sim/attacks.py); they need a profile other than "off" to be
 #: told from genuine frames, but run with security off too (the attack table's "off" rows).
 ATTACK_KINDS = ("forge", "replay", "compromised")
@@ -23,6 +23,7 @@ ATTACK_KINDS = ("forge", "replay", "compromised")
 class SecuritySpec:
     profile: str = "off"
     seed: int = 0
+    resilient_f: int = 0  # W-MSR-style trimming of F neighbour values per side (bms_node/wmsr.py)
 
     @property
     def on(self) -> bool:
@@ -38,4 +39,25 @@ def parse_security(ctx, table: dict) -> SecuritySpec:
     seed = ctx.int_(table, "seed", "security", 0)
     if not 0 <= seed < 2**63:
         ctx.fail("security.seed", f"seed = {seed} is outside [0, 2^63)")
-    return SecuritySpec(profile=profile, seed=seed)
+    f = ctx.int_(table, "resilient_f", "security", 0)
+    if not 0 <= f <= 3:
+        ctx.fail("security.resilient_f", f"resilient_f = {f} is outside [0, 3]")
+    return SecuritySpec(profile=profile, seed=seed, resilient_f=f)
+
+
+def check_resilience(ctx, spec: SecuritySpec, ids, edges) -> None:
+    """F > 0 needs a (2F + 1)-robust graph (checked exactly up to 10 nodes, else by a stated
+    sufficient condition): a one-line error naming the field when it fails."""
+    from bms_node.graph import robust_enough
+
+    f = spec.resilient_f
+    if f <= 0:
+        return
+    r = 2 * f + 1
+    ok, how = robust_enough(ids, edges, r)
+    if not ok:
+        ctx.fail(
+            "security.resilient_f",
+            f"resilient_f = {f} needs a {r}-robust graph; this graph of {len(ids)} nodes is "
+            f"not ({how}; F = 1 needs at least 5 nodes, e.g. a complete graph)",
+        )
