@@ -193,6 +193,40 @@ def attack_table(hours: float) -> None:
                 )
 
 
+def insider_table(hours: float) -> None:
+    """hil_scenarios/case1_wmsr.toml (5 nodes, complete graph): one compromised node (+0.05 on
+    both its Est values, valid MAC) with the resilient rule off (F = 0) and on (F = 1)."""
+    path = SCEN / "case1_wmsr.toml"
+    lie = '\n[[faults]]\nkind = "compromised"\nnode = 2\nt_h = 0.0\n'
+    lie += "soc_offset = 0.05\npower_offset = 0.05\n"
+    print(f"\ninsider: {path.name}, first {hours} h; honest nodes' errors after 3.6 h and the "
+          "compromised node's pull on them")  # fmt: skip
+    print(f"{'F':>2} {'attacker':>8} {'|Ehat-Ea|':>10} {'|Phat-Pa|':>10} {'escapes':>7} "
+          f"{'pull Ehat':>9} {'pull Phat':>9}")  # fmt: skip
+    with tempfile.TemporaryDirectory() as tmp:
+        for f in (0, 1):
+            traces = {}
+            for attack in (False, True):
+                text = path.read_text().replace("resilient_f = 1", f"resilient_f = {f}")
+                text = re.sub(r"(?m)^duration_h = .*$", f"duration_h = {hours}", text)
+                sc = loads_scenario(text + (lie if attack else ""), source=str(path),
+                                    base_dir=path.parent)  # fmt: skip
+                log = str(Path(tmp) / f"{f}{attack}.mcap")
+                run_simbus(sc, log)
+                tr = traces[attack] = load_run(log).trace
+                honest = [i for i, n in enumerate(tr.node_ids) if n != 2]
+                after = tr.t >= 3.6
+                e = np.abs(tr.ehat[:, honest] - tr.soc.mean(axis=1, keepdims=True))[after].max()
+                p = np.abs(tr.phat[:, honest] - tr.load.mean(axis=1, keepdims=True))[after].max()
+                pull = ("", "")
+                if attack:
+                    pe = np.abs(tr.ehat - traces[False].ehat)[:, honest].max()
+                    pp = np.abs(tr.phat - traces[False].phat)[:, honest].max()
+                    pull = (f"{pe:.4f}", f"{pp:.4f}")
+                print(f"{f:2d} {str(attack):>8} {e:10.4f} {p:10.4f} {len(tr.violations):7d} "
+                      f"{pull[0]:>9} {pull[1]:>9}")  # fmt: skip
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--frames", type=int, default=5000)
@@ -204,6 +238,7 @@ def main() -> None:
     bus_loads(args.hours)
     if not args.skip_attacks:
         attack_table(args.attack_hours)
+        insider_table(max(args.attack_hours, 5.0))
 
 
 if __name__ == "__main__":
