@@ -10,7 +10,8 @@ forge          an outsider (no key) sends ``count`` frames per tick (default 1) 
 replay         the recorded wire frames of ``messages`` (default ["Est"]) of ``node`` (of every
                node without it) of tick k - ``ticks_back`` (default 1) are sent again at tick k;
                with ``earlier_run = true`` the frames are those of an earlier run of the same
-               scenario and keys (the previous epoch), as an old log replayed onto the bus.
+               scenario and keys (the previous epoch), as an old log replayed onto the bus
+               (security off: the frames of ``ticks_back`` before with the counters of now).
 compromised    ``node`` holds its valid keys and lies: its Est values get ``offset`` added
                (``power_offset``, ``soc_offset``; 1/h and SoC fraction); with ``as_node`` it
                also sends that neighbour's Est under the neighbour's key it holds (the key

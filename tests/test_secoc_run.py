@@ -66,3 +66,31 @@ def test_security_off_attacks_are_accepted(tmp_path):
 def test_security_profile_is_checked():
     with pytest.raises(ScenarioError, match=r"security.profile"):
         loads_scenario(ATTACK.read_text().replace('profile = "classic"', 'profile = "tls"'))
+
+
+def test_key_file_run_records_key_ids_and_a_new_epoch(tmp_path):
+    from bms_node.secoc.keys import all_keys, write_key_file
+
+    sc = _attack("classic", 0.1, 1)
+    keys = write_key_file(tmp_path / "keys", all_keys(sc.node_ids))
+    for epoch in (1, 2):
+        log = tmp_path / f"k{epoch}.mcap"
+        run = run_simbus(sc, str(log), key_file=str(keys))
+        assert run.result.security["forged_accepted"] == 0
+        raw = log.read_bytes()
+        assert b"'source': 'file'" in raw and b"simulation-only" not in raw
+        assert f"'epoch': {epoch},".encode() in raw
+        assert keys.read_text().split()[-1].encode() not in raw  # no key in the log
+
+
+def test_key_file_errors_are_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-m", "bus_sim", "run", str(ATTACK), "-q", "-o",
+         str(tmp_path / "x.mcap"), "--key-file", str(tmp_path / "missing")],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert out.returncode == 2
+    assert out.stderr.strip().count("\n") == 0 and "no such key file" in out.stderr

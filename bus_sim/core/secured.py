@@ -236,6 +236,7 @@ class _Attacker:
         # frame id -> {tick: secured frame}, and the last plain values per frame id
         self.wire: dict[int, dict[int, can.Message]] = defaultdict(dict)
         self.plain: dict[int, dict] = {}
+        self.history: dict[int, dict[int, dict]] = defaultdict(dict)  # fid -> tick -> values
         self.rho_inf = ctx.scenario.estimator.power.rho_inf if hasattr(
             ctx.scenario.estimator, "power") else 0.005  # fmt: skip
 
@@ -253,6 +254,10 @@ class _Attacker:
         except DecodeError:
             return
         self.plain[fid] = d.signals
+        hist = self.history[fid]
+        hist[self.tick] = d.signals
+        if len(hist) > 64:
+            del hist[min(hist)]
 
     def _ids(self, spec) -> list[tuple[str, int | None, int]]:
         nodes = [spec.node] if spec.node is not None else self.ctx.ids
@@ -315,9 +320,20 @@ class _Attacker:
         return msg
 
     def _replay(self, spec, kind, node, fid, tick) -> list[can.Message]:
+        if spec.params["earlier_run"] and not self.ep.mac_bits(kind):
+            # no MAC: the old log's frame of ``ticks_back`` before, with the counter (Sync:
+            # the tick) of now, as a log replayed from the matching point in its time
+            old = self.history.get(fid, {}).get(tick - spec.params["ticks_back"])
+            if old is None:
+                return []
+            values = dict(old)
+            if kind == "Sync":
+                values["Tick"] = tick
+            self.ctx.sent["replay_earlier_run"] += 1
+            return [self._plain_forgery(kind, node, values, tick)]
         if spec.params["earlier_run"]:
             values = self.plain.get(fid)
-            if values is None or not self.ep.mac_bits(kind):
+            if values is None:
                 return []
             fv = (self.ep.epoch - 1, tick, 0)
             key = self.ep.keys_auth(_key_of(kind, node))
