@@ -70,12 +70,13 @@ t_h = 0.0
 messages = ["Cmd"]
 power = 5.0
 """,
-    "old log replayed (Sync, Meas, Cmd)": """
+    "old log (1 h earlier) replayed (Sync, Meas, Cmd)": """
 [[faults]]
 kind = "replay"
 t_h = 0.0
 messages = ["Sync", "Meas", "Cmd"]
 earlier_run = true
+ticks_back = 360
 """,
     "insider: node 2 compromised (+0.05 SoC)": """
 [[faults]]

@@ -84,7 +84,7 @@ def attack_specs(scenario) -> list[FaultSpec]:
             params["count"] = number("count", 1, 1, MAX_COUNT, integer=True)
             params["seed"] = number("seed", 0, 0, 2**63 - 1, integer=True)
         elif f.kind == "replay":
-            params["ticks_back"] = number("ticks_back", 1, 1, 1000, integer=True)
+            params["ticks_back"] = number("ticks_back", 1, 1, 1000, integer=True)  # HISTORY_TICKS
             early = p.get("earlier_run", False)
             if not isinstance(early, bool):
                 fail("earlier_run", f"expected true or false, got {early!r}")

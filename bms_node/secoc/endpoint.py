@@ -186,6 +186,7 @@ class SecocEndpoint:
             values = dict(d.signals)
             if kind == "Sync":
                 tick = int(values["Tick"])
+                values["Tick"] = tick % (1 << _tick_bits(plan.sec))  # the truncated tick
             else:
                 tick = self._ref()
                 if "AliveCounter" in (s.name for s in plan.sec.payload):
@@ -387,6 +388,10 @@ class SecocEndpoint:
             else:
                 values[name] = (raw + b) / a
         return values
+
+
+def _tick_bits(sec: Secured) -> int:
+    return next(s.length for s in sec.payload if s.name == "Tick")
 
 
 def _restamp(plain: can.Message, wire: can.Message) -> can.Message:

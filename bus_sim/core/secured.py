@@ -31,6 +31,9 @@ from bms_node.secoc.freshness import SIMULATION_EPOCH, EpochStore
 from bus_sim.attacks import attack_specs
 from bus_sim.core.faultbus import FaultLayer
 
+#: Ticks of wire frames the attacker keeps (the largest useful ``ticks_back``).
+HISTORY_TICKS = 1000
+
 
 class SecurityContext:
     """The SecOC state of one run: keys, endpoints, attacks and their counts."""
@@ -247,7 +250,7 @@ class _Attacker:
         if (fid, bytes(msg.data)) in self.ctx.injected:
             return
         self.wire[fid][self.tick] = msg
-        if len(self.wire[fid]) > 64:
+        if len(self.wire[fid]) > HISTORY_TICKS:
             del self.wire[fid][min(self.wire[fid])]
         try:
             d = self.codec.decode(plain if plain is not None else msg)
@@ -256,7 +259,7 @@ class _Attacker:
         self.plain[fid] = d.signals
         hist = self.history[fid]
         hist[self.tick] = d.signals
-        if len(hist) > 64:
+        if len(hist) > HISTORY_TICKS:
             del hist[min(hist)]
 
     def _ids(self, spec) -> list[tuple[str, int | None, int]]:
@@ -335,6 +338,8 @@ class _Attacker:
             values = self.plain.get(fid)
             if values is None:
                 return []
+            if kind == "Sync":  # the old run's Sync of this tick
+                values = {**values, "Tick": tick % (1 << 24)}
             fv = (self.ep.epoch - 1, tick, 0)
             key = self.ep.keys_auth(_key_of(kind, node))
             self.ctx.sent["replay_earlier_run"] += 1
