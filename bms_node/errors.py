@@ -62,3 +62,7 @@ class RunError(BessHilError, RuntimeError):
     """A run could not be completed (node process died, lockstep timeout, ...)."""
 
     exit_code = 1
+
+
+class ResourceError(BessHilError, MemoryError):
+    """A job needs more than the machine has (memory for a horizon, ...): refused up front."""

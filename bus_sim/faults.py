@@ -21,6 +21,7 @@ node's Meas frames and receptions are hit; without, every node's.
 
 from __future__ import annotations
 
+import difflib
 from collections import Counter
 from dataclasses import dataclass
 
@@ -46,15 +47,12 @@ class LossSpec:
 
 
 def loss_specs(scenario) -> list[LossSpec]:
+    """The scenario's frame_loss faults, parameters checked by :func:`fault_specs`."""
     out = []
-    for f in scenario.faults:
-        if f.kind != "frame_loss":
-            continue
-        rate = float(f.params.get("rate", 0.0))
-        if not 0.0 <= rate < 1.0:
-            raise ValueError(f"frame_loss rate {rate} is outside [0, 1)")
+    for spec in fault_specs(scenario, ("frame_loss",)):
+        f = scenario.faults[spec.index]
         end = f.t_end_h if f.t_end_h is not None else float("inf")
-        out.append(LossSpec(rate, int(f.params.get("seed", 0)), f.t_start_h, end, f.node))
+        out.append(LossSpec(spec.params["rate"], spec.params["seed"], f.t_start_h, end, f.node))
     return out
 
 
@@ -156,9 +154,22 @@ SIM_KINDS = ("babble", "spoof")
 MESSAGES = ("Est", "Cmd", "Diag")
 MAX_DELAY_TICKS = 14
 MAX_BABBLE = 1000
+#: Seeds: non-negative, as numpy's SeedSequence takes them, and at most 2^63 - 1.
+MAX_SEED = 2**63 - 1
+
+
+def estimate_range(name: str) -> tuple[float, float]:
+    """(lowest, highest) value the DBC's Est signal ``name`` carries (dbc/layout.py)."""
+    from dbc.layout import MESSAGES
+
+    sig = next(s for m in MESSAGES if m.kind == "Est" for s in m.signals if s.name == name)
+    return sig.minimum, sig.maximum
+
 
 #: Parameters each fault kind takes (besides kind, node, t_h/t_start_h, t_end_h).
 FAULT_PARAMS: dict[str, tuple[str, ...]] = {
+    "node_loss": (),
+    "frame_loss": ("rate", "seed"),
     "reboot": (),
     "stuck_estimate": ("power", "soc"),
     "frozen_counter": ("messages",),
@@ -218,8 +229,10 @@ def fault_specs(scenario, kinds=None) -> list[FaultSpec]:
         allowed = FAULT_PARAMS[f.kind]
         for key in f.params:
             if key not in allowed:
+                close = difflib.get_close_matches(key, allowed, n=1, cutoff=0.6)
+                hint = f"did you mean {close[0]!r}?" if close else ""
                 takes = ", ".join(allowed) if allowed else "none"
-                fail(key, f"{f.kind} takes no parameter {key!r} (it takes: {takes})")
+                fail(key, f"{f.kind} takes no parameter {key!r}; {hint or f'it takes: {takes}'}")
         p = dict(f.params)
 
         def number(key, default, lo, hi, integer=False, p=p, fail=fail):
@@ -228,7 +241,8 @@ def fault_specs(scenario, kinds=None) -> list[FaultSpec]:
             if isinstance(v, bool) or not ok:
                 fail(key, f"expected {'an integer' if integer else 'a number'}, got {v!r}")
             if not lo <= v <= hi:
-                fail(key, f"{v} is outside [{lo}, {hi}]")
+                show = str if integer else "{:g}".format
+                fail(key, f"{show(v)} is outside [{show(lo)}, {show(hi)}]")
             return v
 
         params: dict = {}
@@ -239,13 +253,21 @@ def fault_specs(scenario, kinds=None) -> list[FaultSpec]:
             if not isinstance(msgs, list) or not msgs or any(m not in MESSAGES for m in msgs):
                 fail("messages", f"expected a list of {', '.join(MESSAGES)}, got {msgs!r}")
             params["messages"] = tuple(msgs)
-        if "rate" in allowed:
+        if f.kind == "frame_loss":
+            if "rate" not in p:
+                fail("rate", "missing required key: the probability that a frame is lost")
+            params["rate"] = float(number("rate", 0.0, 0.0, 1.0))
+            if params["rate"] == 1.0:
+                fail("rate", "1 loses every frame but Sync: use node_loss, or a rate below 1")
+        elif "rate" in allowed:
             params["rate"] = float(number("rate", 1.0, 0.0, 1.0))
-            params["seed"] = number("seed", 0, 0, 2**63 - 1, integer=True)
+        if "seed" in allowed:
+            params["seed"] = number("seed", 0, 0, MAX_SEED, integer=True)
         if f.kind == "stuck_estimate":
-            for key in ("power", "soc"):
+            for key, name in (("power", "PowerEstimate"), ("soc", "SocEstimate")):
                 if key in p:
-                    params[key] = float(number(key, 0.0, -5.0, 5.0))
+                    lo, hi = estimate_range(name)
+                    params[key] = float(number(key, 0.0, lo, hi))
         elif f.kind == "bad_crc":
             params["mask"] = number("mask", 0xFF, 1, 0xFF, integer=True)
         elif f.kind == "corrupt":
@@ -257,7 +279,6 @@ def fault_specs(scenario, kinds=None) -> list[FaultSpec]:
             params["jitter"] = number(
                 "jitter", 0, 0, MAX_DELAY_TICKS - params["ticks"], integer=True
             )
-            params["seed"] = number("seed", 0, 0, 2**63 - 1, integer=True)
         elif f.kind == "babble":
             params["id"] = number("id", 0x080, 0, 0x7FF, integer=True)
             params["count"] = number("count", 20, 1, MAX_BABBLE, integer=True)

@@ -28,6 +28,7 @@ and its load leaves the network: the averages are over the remaining nodes).
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +36,7 @@ from scipy.integrate import solve_ivp
 
 from bms_node.allocation import allocate
 from bms_node.config import make_pair
+from bms_node.errors import ResourceError
 from bms_node.estimators import ConsensusEstimator
 from bms_node.graph import directed_edge_arrays
 from bms_node.kernel import integrate, step_times
@@ -93,10 +95,64 @@ def _violations(
     return [Violation(t, channel, edges[e], float(xi[e])) for e in np.flatnonzero(xi >= 1.0)]
 
 
+def trace_bytes(scenario: Scenario) -> int:
+    """Bytes of one :class:`Trace` of ``scenario``: per sample t, five float channels and
+    ``alive`` per node, two funnel widths and two margins per edge."""
+    n, m = scenario.n, len(scenario.edges)
+    per_sample = 8 * (1 + 5 * n + 2 + 2 * m) + n
+    return (scenario.timing.n_ticks + 1) * per_sample
+
+
+def available_memory() -> int | None:
+    """Bytes the machine can still give us (``MemAvailable``), or None where unknown."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+#: The traces are computed into working arrays and then the metrics copy them: about twice
+#: the traces' own size at the peak (measured on Case 1 with tracemalloc: 1.7x).
+WORKING_FACTOR = 2.0
+
+
+def check_memory(scenario: Scenario, traces: int = 1, available: int | None = None) -> int:
+    """Refuse, before anything is allocated, a horizon whose ``traces`` time series would not
+    fit in the memory the machine has; returns the estimate, bytes."""
+    need = int(WORKING_FACTOR * traces * trace_bytes(scenario))
+    have = available_memory() if available is None else available
+    if have is not None and need > have:
+        raise ResourceError(
+            f"{scenario.source}: timing: {scenario.timing.n_ticks:,} ticks of {scenario.n} "
+            f"nodes need about {_size(need)} of memory for the time series; "
+            f"{_size(have)} is available (shorten duration_h or lengthen period_s)"
+        )
+    return need
+
+
+def _size(n: float) -> str:
+    for unit in ("B", "kB", "MB", "GB", "TB", "PB"):
+        if n < 1000 or unit == "PB":
+            return f"{n:.3g} {unit}"
+        n /= 1000
+    return f"{n:.3g} EB"  # pragma: no cover
+
+
 def simulate(scenario: Scenario, mode: str = "fixed", kind: str | None = None) -> Trace:
-    """Run ``scenario`` with estimator ``kind`` (default: the scenario's) in ``mode``."""
+    """Run ``scenario`` with estimator ``kind`` (default: the scenario's) in ``mode``.
+
+    Raises :class:`bms_node.errors.ResourceError` if the horizon does not fit in memory.
+    """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, not {mode!r}")
+    check_memory(scenario)
     kind = kind or scenario.estimator.kind
     est_p, est_e = make_pair(scenario.estimator, kind)
     if mode == "fixed":
@@ -116,6 +172,7 @@ def simulate_all(scenario: Scenario, mode: str = "fixed") -> dict[str, Trace]:
     (its ``Trace.mode`` says so).
     """
     kinds = [scenario.estimator.kind, *scenario.estimator.compare]
+    check_memory(scenario, len(set(kinds)))  # every trace is held at once
     return {
         k: simulate(scenario, "fixed" if k in DISCONTINUOUS_KINDS else mode, k)
         for k in dict.fromkeys(kinds)

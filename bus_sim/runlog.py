@@ -27,8 +27,10 @@ it uses (load CSVs) and the DBC (:mod:`bus_sim.logformat`).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import platform
+import sys
 from collections.abc import Sequence
 from importlib import metadata as importlib_metadata
 from typing import Any
@@ -136,15 +138,20 @@ class RunLog:
             path,
             chunk_seconds=None if lockstep else DEFAULT_CHUNK_SECONDS,
             frames_per_message=frames_per_message,
+            atomic=True,
         )
         self.signals = signals
-        self.log.add_metadata(
-            "scenario",
-            {"name": scenario.name, "source": str(scenario.source), "text": scenario.text},
-        )
-        self.log.add_metadata("versions", versions())
-        self.log.add_metadata("run", {k: str(v) for k, v in run_info.items()})
-        embed_run_files(self.log, scenario)
+        try:
+            self.log.add_metadata(
+                "scenario",
+                {"name": scenario.name, "source": str(scenario.source), "text": scenario.text},
+            )
+            self.log.add_metadata("versions", versions())
+            self.log.add_metadata("run", {k: str(v) for k, v in run_info.items()})
+            embed_run_files(self.log, scenario)
+        except BaseException:
+            self.log.close(failed=True)
+            raise
         self._truth = self.log.add_channel(TRUTH_TOPIC, "bess_hil.SimTruth", TRUTH_SCHEMA)
         self._events = self.log.add_channel(EVENTS_TOPIC, "bess_hil.SimEvent", EVENT_SCHEMA)
         self._signal_channels: dict[tuple[str, int | None], int] = {}
@@ -155,7 +162,7 @@ class RunLog:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        self.close()
+        self.close(failed=exc[0] is not None)
 
     def frame(self, msg: can.Message, decoded: Decoded | None, tick: int) -> None:
         """Log a raw frame and, if it decoded, its signals (log time = ``msg.timestamp``, s)."""
@@ -205,5 +212,22 @@ class RunLog:
             self._bus = self.log.add_channel(BUS_TOPIC, "bess_hil.SimBus", BUS_SCHEMA)
         self.log.write_json(self._bus, {"tick": tick, "t_h": t_h, **record}, round(t_h * 3.6e12))
 
-    def close(self) -> None:
-        self.log.close()
+    def close(self, failed: bool | None = None) -> None:
+        """Finish the log. It is written as :func:`partial_path` of ``path`` and renamed to
+        ``path`` only when the run ends well, so a run that fails never truncates an
+        earlier log at ``path``. A failed run (``failed``, or by default: an exception is being
+        raised) keeps what it logged under the partial name, which the exception carries
+        (``partial_log``) for the command line's error line; one that logged no message
+        leaves nothing behind."""
+        in_flight = sys.exc_info()[1]
+        if failed is None:
+            failed = in_flight is not None
+        self.log.close(failed=failed)
+        if self.log.kept is not None and in_flight is not None:
+            with contextlib.suppress(AttributeError, TypeError):
+                in_flight.partial_log = self.log.kept  # type: ignore[attr-defined]
+
+    @property
+    def kept(self) -> str | None:
+        """Where a failed run's partial log is (None: none kept, or the run ended well)."""
+        return self.log.kept

@@ -25,6 +25,7 @@ else:  # pragma: no cover - python 3.10
 
 from bms_node import graph as g
 from bms_node.errors import ScenarioError
+from hil_scenarios import limits
 from hil_scenarios.model import (
     MIN_RHO_INF,
     EstimatorSpec,
@@ -166,6 +167,7 @@ class _Ctx:
         self.warnings: list[str] = []
         self.embedded = embedded  # texts of the files the scenario uses (from a log), or None
         self.files: dict[str, str] = {}  # the files read: name as written -> text
+        self.duration_h = 0.0  # the run's horizon, once timing is read
 
     def fail(self, field: str, reason: str) -> NoReturn:
         reason = " ".join(str(reason).split())  # one line, always
@@ -339,7 +341,7 @@ def _parse_toml(ctx: _Ctx, text: str) -> dict[str, Any]:
 
 def _build(ctx: _Ctx, data: dict[str, Any], text: str, default_name: str) -> Scenario:
     ctx.check_keys(data, "", TOP_KEYS)
-    name = ctx.str_(data, "name", "", default_name)
+    name = _name(ctx, data, default_name)
     description = ctx.str_(data, "description", "", "")
     units = ctx.choice(ctx.str_(data, "units", "", "proportional"), UNITS, "units", "units")
 
@@ -364,7 +366,10 @@ def _build(ctx: _Ctx, data: dict[str, Any], text: str, default_name: str) -> Sce
             f"timing: duration_h is not a whole number of periods ({ticks:.4g} ticks); "
             f"the run is rounded to {timing.n_ticks} ticks"
         )
-    return Scenario(
+    warning = limits.wall_time_warning(timing.n_ticks, len(nodes))
+    if warning:
+        ctx.warnings.append(warning)
+    scenario = Scenario(
         name=name,
         description=description,
         source=ctx.file,
@@ -379,6 +384,29 @@ def _build(ctx: _Ctx, data: dict[str, Any], text: str, default_name: str) -> Sce
         files=tuple(ctx.files.items()),
         warnings=tuple(ctx.warnings),
     )
+    _check_fault_params(scenario)
+    return scenario
+
+
+#: What a scenario name may hold: it names the default log ``runs/<name>.mcap``, so it must
+#: stay a plain file name (no directory part, no leading dot).
+_NAME_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+=-]{0,99}")
+
+
+def _name(ctx: _Ctx, data: dict[str, Any], default: str) -> str:
+    """The scenario's ``name``: a given one must be a plain file name (else an error); the
+    default (the file's stem) is made one (characters outside the set become ``_``)."""
+    if "name" not in data:
+        safe = re.sub(r"[^A-Za-z0-9_.+=-]", "_", default).lstrip(".")[:100]
+        return safe or "scenario"
+    name = ctx.str_(data, "name", "")
+    if not _NAME_RE.fullmatch(name):
+        ctx.fail(
+            "name",
+            f"{name!r} is not a plain file name (it names the default log runs/<name>.mcap): "
+            "use letters, digits and _ . + = - (at most 100, no leading dot or slash)",
+        )
+    return name
 
 
 def _timing(ctx: _Ctx, t: dict[str, Any]) -> Timing:
@@ -388,15 +416,39 @@ def _timing(ctx: _Ctx, t: dict[str, Any]) -> Timing:
     period_s = ctx.num(t, "period_s", p)
     if not period_s > 0:
         ctx.fail("timing.period_s", f"period_s = {_fmt(period_s)} must be positive")
+    lo_s, hi_s = limits.period_range_s()
+    if not lo_s <= period_s <= hi_s:
+        ctx.fail(
+            "timing.period_s",
+            f"period_s = {_fmt(period_s)} s is outside the {_fmt(lo_s)} .. {_fmt(hi_s)} s "
+            "the DBC's Sync.PeriodMs carries",
+        )
+    units = limits.period_units(period_s)
+    if abs(units - round(units)) > 1e-9 * units:
+        ctx.warnings.append(
+            f"timing: period_s = {_fmt(period_s)} s is not a whole number of the DBC's "
+            f"Sync.PeriodMs units; the nodes integrate over {_fmt(round(units) / 1e3)} s"
+        )
     if period_s > duration_h * 3600.0:
         ctx.fail(
             "timing.period_s",
             f"period_s = {_fmt(period_s)} s is longer than the run "
             f"(duration_h = {_fmt(duration_h)} h = {_fmt(duration_h * 3600.0)} s)",
         )
+    ticks = duration_h * 3600.0 / period_s
+    if not ticks <= limits.MAX_TICKS:
+        ctx.fail(
+            "timing.duration_h",
+            f"duration_h = {_fmt(duration_h)} h is {ticks:.3g} ticks of {_fmt(period_s)} s; "
+            f"the DBC's Sync.Tick counts {limits.MAX_TICKS:,} ticks",
+        )
+    ctx.duration_h = duration_h
     substeps = ctx.int_(t, "substeps", p, DEFAULT_SUBSTEPS)
-    if substeps < 1:
-        ctx.fail("timing.substeps", f"substeps = {substeps} must be at least 1")
+    if not 1 <= substeps <= limits.MAX_SUBSTEPS:
+        ctx.fail(
+            "timing.substeps",
+            f"substeps = {substeps} must be at least 1 and at most {limits.MAX_SUBSTEPS:,}",
+        )
     bitrate = ctx.int_(t, "bitrate", p, DEFAULT_BITRATE)
     if bitrate not in BITRATES:
         ctx.fail(
@@ -404,8 +456,11 @@ def _timing(ctx: _Ctx, t: dict[str, Any]) -> Timing:
             f"bitrate {bitrate} is not one of {', '.join(str(b) for b in BITRATES)} bit/s",
         )
     silence = ctx.int_(t, "silence_ticks", p, DEFAULT_SILENCE_TICKS)
-    if silence < 1:
-        ctx.fail("timing.silence_ticks", f"silence_ticks = {silence} must be at least 1")
+    if not 1 <= silence <= limits.MAX_TICKS:
+        ctx.fail(
+            "timing.silence_ticks",
+            f"silence_ticks = {silence} must be at least 1 and at most {limits.MAX_TICKS:,}",
+        )
     cycle_ms = None
     if "cycle_ms" in t:
         cycle_ms = ctx.num(t, "cycle_ms", p)
@@ -494,12 +549,14 @@ def _nodes(ctx: _Ctx, data: dict[str, Any], units: str, a1: float, a2: float) ->
             cap = ctx.positive(ctx.number(cap, cap_field), cap_field, "capacity_kwh")
             k_e = 1.0 / cap
             rating_kw, r_field = pick("rating_kw")
+            rating_kw_given = rating_kw is not _REQUIRED
             if rating_kw is _REQUIRED:
                 rating_kw = cap * DEFAULT_RATING  # 1 C
             else:
                 rating_kw = ctx.positive(ctx.number(rating_kw, r_field), r_field, "rating_kw")
             rating = rating_kw * k_e
             scale = k_e
+            _check_rating(ctx, rating, r_field if rating_kw_given else cap_field)
         else:
             k_e_raw, k_field = pick("k_e")
             k_e = (
@@ -514,15 +571,61 @@ def _nodes(ctx: _Ctx, data: dict[str, Any], units: str, a1: float, a2: float) ->
                 else ctx.positive(ctx.number(rating_raw, r_field), r_field, "rating")
             )
             scale = 1.0
+            _check_rating(ctx, rating, r_field)
 
         load_raw, load_field = pick("load")
         if load_raw is _REQUIRED:
             ctx.fail(load_field, "missing required key (give it here or in [defaults])")
         load = _load(ctx, load_raw, load_field, scale)
+        _check_load(ctx, load, load_field, scale)
         if not load.continuous:
             ctx.warnings.append(f"{load_field}: a steps profile {STEP_WARNING}")
         nodes.append(NodeSpec(id=node_id, soc0=soc0, k_e=k_e, rating=rating, load=load))
     return nodes
+
+
+def _check_rating(ctx: _Ctx, rating: float, field: str) -> None:
+    """A set-point up to the rating must fit the DBC's Cmd.PowerSetpoint."""
+    lo, hi = limits.power_range("Cmd", "PowerSetpoint")
+    top = min(-lo, hi)
+    if rating > top:
+        ctx.fail(
+            field,
+            f"the rating {_fmt(rating)} /h is above the {_fmt(top)} /h the DBC's "
+            f"Cmd.PowerSetpoint carries",
+        )
+
+
+#: |omega| x duration_h at most: beyond it sin() of a float has lost all precision.
+MAX_PHASE_RAD = 1e12
+
+
+def _check_load(ctx: _Ctx, load: LoadProfile, path: str, scale: float) -> None:
+    """Every value the profile takes must fit the DBC's Meas.Load (proportional, 1/h)."""
+    if load.kind == "constant":
+        values = [load.value]
+    elif load.kind == "sine":
+        if abs(load.omega) * ctx.duration_h > MAX_PHASE_RAD:
+            ctx.fail(
+                f"{path}.omega",
+                f"omega = {_fmt(load.omega)} rad/h turns {_fmt(abs(load.omega) * ctx.duration_h)} "
+                f"rad over the run; at most {_fmt(MAX_PHASE_RAD)}",
+            )
+        values = [load.offset - abs(load.amplitude), load.offset + abs(load.amplitude)]
+    elif load.kind == "steps":
+        values = list(load.values)
+    else:
+        values = [v for _, v in load.points]
+    lo, hi = limits.power_range("Meas", "Load")
+    low, high = min(values), max(values)
+    if low < lo or high > hi:
+        bad = low if low < lo else high
+        unit = "/h" if scale == 1.0 else f"/h ({_fmt(bad / scale)} kW)"
+        ctx.fail(
+            path,
+            f"the load reaches {_fmt(bad)} {unit}; the DBC's Meas.Load carries "
+            f"{_fmt(lo)} .. {_fmt(hi)} /h",
+        )
 
 
 def _increasing(ctx: _Ctx, times: list[float], path: str, label: str) -> None:
@@ -887,6 +990,20 @@ def _stability_warnings(
 # ---- faults --------------------------------------------------------------------------------
 
 
+def _fault_params(kind: str) -> tuple[str, ...] | None:
+    """The parameters fault ``kind`` takes (bus_sim/faults.py), None if it does not say."""
+    from bus_sim.faults import FAULT_PARAMS  # lazy: bus_sim imports the model, not the loader
+
+    return FAULT_PARAMS.get(kind)
+
+
+def _check_fault_params(scenario: Scenario) -> None:
+    """Every fault parameter in its range, as the run reads them (raises ScenarioError)."""
+    from bus_sim.faults import fault_specs
+
+    fault_specs(scenario)
+
+
 def _faults(ctx: _Ctx, data: dict[str, Any], ids: list[int], timing: Timing) -> list[Fault]:
     raw = ctx.array(data.get("faults", []), "faults")
     known = set(ids)
@@ -897,9 +1014,13 @@ def _faults(ctx: _Ctx, data: dict[str, Any], ids: list[int], timing: Timing) -> 
         tbl = ctx.table(row, path)
         kind = ctx.choice(ctx.str_(tbl, "kind", path), FAULT_KINDS, f"{path}.kind", "fault kind")
         params: dict[str, object] = {}
+        takes = _fault_params(kind)
         for key in tbl:
             if key in FAULT_KEYS:
                 continue
+            if takes is not None and key not in takes:
+                reason = _unknown(key, (*FAULT_KEYS, *takes), f"{kind} parameter")
+                ctx.fail(_join(path, key), reason)
             close = difflib.get_close_matches(key, FAULT_KEYS, n=1, cutoff=0.75)
             if close:
                 ctx.fail(_join(path, key), f"unknown key {key!r}; did you mean {close[0]!r}?")

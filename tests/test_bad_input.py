@@ -71,7 +71,7 @@ def test_bad_log_file(bad_logs, tmp_path, capsys, command, name):
     [
         (["run", "SCEN", "--timeout", "abc"], "invalid float value: 'abc'"),
         (["run", "SCEN", "--estimator", "kalman"], "invalid choice: 'kalman'"),
-        (["run", "SCEN", "--timeout", "-1"], "--timeout -1"),
+        (["run", "SCEN", "--timeout", "-1"], "--timeout: -1 is outside"),
         (["replay", "LOG", "--speed", "-3"], "--speed"),
         (["frobnicate"], "invalid choice: 'frobnicate'"),
     ],

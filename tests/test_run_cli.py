@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from bus_sim.cli import main
 from bus_sim.log_trace import load_run
 from hil_scenarios import shipped
@@ -19,6 +21,9 @@ def test_run_writes_log_prints_metrics_load_and_counts(tmp_path, capsys):
 
 def test_run_refuses_a_non_mcap_output_and_a_bad_timeout(tmp_path, capsys):
     assert main(["run", str(shipped("case1")), "-o", str(tmp_path / "x.csv")]) == 2
-    assert main(["run", str(shipped("case1")), "--timeout", "0"]) == 2
+    with pytest.raises(SystemExit) as exc:  # an argparse error (bus_sim/cli/argtypes.py)
+        main(["run", str(shipped("case1")), "--timeout", "0"])
+    assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 2 and all(line.startswith("bess-hil: error: ") for line in err)
+    assert len(err) == 2 and all(line.startswith("bess-hil") and "error: " in line for line in err)
+    assert "--timeout: 0 is outside (0, 86400]" in err[1]

@@ -337,7 +337,7 @@ BAD: list[tuple[str, str, str, str]] = [
     ),
     (
         "period-longer-than-run",
-        scenario(timing="[timing]\nduration_h = 1.0\nperiod_s = 4000\n"),
+        scenario(timing="[timing]\nduration_h = 0.01\nperiod_s = 60\n"),
         "timing.period_s",
         "longer than the run",
     ),
@@ -657,9 +657,9 @@ def test_load_kinds_and_csv(tmp_path: Path) -> None:
 
 
 def test_coarse_period_is_a_warning_not_an_error() -> None:
-    timing = "[timing]\nduration_h = 10.0\nperiod_s = 600.0\nsubsteps = 1\n"
+    timing = "[timing]\nduration_h = 10.0\nperiod_s = 60.0\nsubsteps = 1\n"
     sc = loads_scenario(scenario(timing=timing))
-    assert sc.timing.period_s == 600.0
+    assert sc.timing.period_s == 60.0
     assert any("stability estimate" in w for w in sc.warnings)
 
 
@@ -674,13 +674,13 @@ t_h = 5.0
 kind = "frame_loss"
 t_start_h = 1.0
 t_end_h = 2.0
-probability = 0.2
+rate = 0.2
 """
     sc = loads_scenario(scenario(extra=faults))
     f0, f1 = sc.faults
     assert (f0.kind, f0.node, f0.t_start_h, f0.t_end_h) == ("node_loss", 3, 5.0, None)
     assert (f1.kind, f1.node, f1.t_start_h, f1.t_end_h) == ("frame_loss", None, 1.0, 2.0)
-    assert f1.params == {"probability": 0.2}
+    assert f1.params == {"rate": 0.2}
 
 
 def test_min_rho_inf_is_accepted() -> None:

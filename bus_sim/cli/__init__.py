@@ -73,16 +73,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BessHilError as exc:
         if args.debug:
             raise
-        print(f"bess-hil: error: {exc}", file=sys.stderr)
+        print(f"bess-hil: error: {exc}{_kept(exc)}", file=sys.stderr)
         return exc.exit_code
-    except KeyboardInterrupt:
-        print("bess-hil: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        print(f"bess-hil: interrupted{_kept(exc)}", file=sys.stderr)
         return 130
     except BrokenPipeError:
         # the reader went away (``bess-hil dbc | head``): stop quietly, as can-utils do
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return 141
+
+
+def _kept(exc: BaseException) -> str:
+    """The tail of the error line naming the partial log a failed run left (bus_sim/runlog.py)."""
+    kept = getattr(exc, "partial_log", None)
+    return f" (what was logged is kept in {kept})" if kept else ""
 
 
 if __name__ == "__main__":  # pragma: no cover

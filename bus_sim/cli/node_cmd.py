@@ -15,7 +15,9 @@ import sys
 import threading
 
 from bms_node.errors import BessHilError
+from bus_sim.cli.argtypes import CYCLE_MS, TIME_SCALE, bounded_int
 from bus_sim.cli.busopts import add_bus_arguments, open_bus_from_args
+from dbc.layout import NODE_ID_MAX, NODE_ID_MIN
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -25,13 +27,18 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         description="Run one BESS management node until SIGINT/SIGTERM.",
     )
     parser.add_argument("scenario", help="scenario file (TOML)")
-    parser.add_argument("--node-id", type=int, required=True, help="CANopen node id of this node")
+    parser.add_argument(
+        "--node-id",
+        type=bounded_int(NODE_ID_MIN, NODE_ID_MAX),
+        required=True,
+        help="CANopen node id of this node",
+    )
     parser.add_argument("--estimator", choices=("ppc", "linear", "prescribed_time"))
     parser.add_argument(
         "--realtime", action="store_true", help="step on its own timer, not on each Sync"
     )
-    parser.add_argument("--time-scale", type=float, help="real time: simulated s per wall s")
-    parser.add_argument("--cycle-ms", type=float, help="real time: timer cycle (default: DBC)")
+    parser.add_argument("--time-scale", type=TIME_SCALE, help="real time: simulated s per wall s")
+    parser.add_argument("--cycle-ms", type=CYCLE_MS, help="real time: timer cycle (default: DBC)")
     add_bus_arguments(parser)
     parser.set_defaults(func=run)
 

@@ -9,6 +9,7 @@ import threading
 from pathlib import Path
 
 from bms_node.errors import BessHilError, LogFileError
+from bus_sim.cli.argtypes import CYCLE_MS, TIME_SCALE, TIMEOUT_S, port
 from bus_sim.cli.busopts import add_bus_arguments, bus_kwargs
 
 
@@ -25,7 +26,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--estimator", choices=("ppc", "linear", "prescribed_time"), help="override the estimator"
     )
-    parser.add_argument("--timeout", type=float, default=5.0, help="lockstep reply timeout, s")
+    parser.add_argument("--timeout", type=TIMEOUT_S, default=5.0, help="lockstep reply timeout, s")
     parser.add_argument(
         "--check", action="store_true", help="exit 1 if a metric is outside its bound"
     )
@@ -44,15 +45,17 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="one bess-hil node process per node (default bus: python-can-remote on 127.0.0.1, "
         "started by us unless -c gives a server URL)",
     )
-    multi.add_argument("--remote-port", type=int, help="port of the python-can-remote server")
+    multi.add_argument("--remote-port", type=port(), help="port of the python-can-remote server")
     multi.add_argument(
         "--realtime", action="store_true", help="free-running timers instead of lockstep"
     )
     multi.add_argument(
-        "--time-scale", type=float, help="real time: simulated s per wall s (default: period/cycle)"
+        "--time-scale",
+        type=TIME_SCALE,
+        help="real time: simulated s per wall s (default: period/cycle)",
     )
     multi.add_argument(
-        "--cycle-ms", type=float, help="real time: wall cycle, ms (default: the DBC's 100 ms)"
+        "--cycle-ms", type=CYCLE_MS, help="real time: wall cycle, ms (default: the DBC's 100 ms)"
     )
     parser.add_argument(
         "--per-node",
@@ -71,12 +74,11 @@ def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     for warning in scenario.warnings:
         print(f"bess-hil: warning: {scenario.source}: {warning}", file=sys.stderr)
-    out = Path(args.output) if args.output else Path("runs") / f"{scenario.name}.mcap"
-    if out.suffix != ".mcap":
-        raise BessHilError(f"-o {out}: the run log is written as .mcap")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    if args.timeout <= 0:
-        raise BessHilError(f"--timeout {args.timeout}: must be positive")
+    out = output_path(args.output, scenario.name)
+    if not args.realtime:
+        for option, value in (("--time-scale", args.time_scale), ("--cycle-ms", args.cycle_ms)):
+            if value is not None:
+                raise BessHilError(f"{option} {value:g}: only a --realtime run has a wall clock")
     processes = getattr(args, "processes", False)
     realtime = RealtimeOptions.from_args(args, scenario) if args.realtime else None
     interface = args.interface
@@ -105,6 +107,23 @@ def run(args: argparse.Namespace) -> int:
         notify=lambda line: print(line, file=sys.stderr),
     )
     return print_summary(run, scenario, out, args)
+
+
+def output_path(option: str | None, name: str) -> Path:
+    """The run log's path: ``-o`` (checked, never created) or ``runs/<name>.mcap``."""
+    from bus_sim.outpath import check_output_path
+
+    if option is None:
+        out = Path("runs") / f"{name}.mcap"  # the loader keeps the name a plain file name
+        if not out.parent.is_dir():
+            check_output_path(str(out.parent), "default log folder")
+            out.parent.mkdir()
+    else:
+        out = Path(option)
+    if out.suffix != ".mcap":
+        raise BessHilError(f"-o {out}: the run log is written as .mcap")
+    check_output_path(str(out), "-o" if option is not None else "")
+    return out
 
 
 def print_summary(run, scenario, out: Path, args: argparse.Namespace) -> int:

@@ -11,9 +11,10 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
-from pathlib import Path
 
+from bus_sim.cli.argtypes import TIMEOUT_S
 from bus_sim.cli.busopts import add_bus_arguments, bus_config, open_bus_from_args
+from bus_sim.cli.run_cmd import output_path
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -24,8 +25,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("scenario", help="scenario file (TOML)")
     parser.add_argument("-o", "--output", default=None, help="MCAP log (default: runs/<name>.mcap)")
-    parser.add_argument("--startup-timeout", type=float, default=30.0, help="wait for nodes, s")
-    parser.add_argument("--timeout", type=float, default=5.0, help="lockstep reply timeout, s")
+    parser.add_argument("--startup-timeout", type=TIMEOUT_S, default=30.0, help="wait for nodes, s")
+    parser.add_argument("--timeout", type=TIMEOUT_S, default=5.0, help="lockstep reply timeout, s")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     add_bus_arguments(parser)
     parser.set_defaults(func=run)
@@ -44,8 +45,7 @@ def run(args: argparse.Namespace) -> int:
     from hil_scenarios.loader import load_scenario
 
     scenario = load_scenario(args.scenario)
-    out = Path(args.output) if args.output else Path("runs") / f"{scenario.name}.mcap"
-    out.parent.mkdir(parents=True, exist_ok=True)
+    out = output_path(args.output, scenario.name)
     config = bus_config(args)
     channel = str(config.get("channel", "can0"))
     bus = open_bus_from_args(args)

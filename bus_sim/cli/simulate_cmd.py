@@ -43,6 +43,7 @@ def _output_path(base: Path, kind: str, main_kind: str) -> Path:
 
 def run(args: argparse.Namespace) -> int:
     from bus_sim.metrics import compute, format_table
+    from bus_sim.outpath import atomic_output, check_output_path
     from bus_sim.reference import simulate, simulate_all
     from hil_scenarios.loader import load_scenario
 
@@ -51,6 +52,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"bess-hil: warning: {scenario.source}: {warning}", file=sys.stderr)
     if args.output and Path(args.output).suffix not in (".csv", ".npz"):
         raise BessHilError(f"-o {args.output}: the time series is written as .csv or .npz")
+    if args.output:
+        check_output_path(args.output, "-o")
     started = time.perf_counter()
     try:
         if args.estimator:
@@ -72,7 +75,8 @@ def run(args: argparse.Namespace) -> int:
         main_kind = next(iter(traces))
         for kind, trace in traces.items():
             path = _output_path(base, kind, main_kind)
-            trace.save(str(path))
+            with atomic_output(str(path)) as tmp:
+                trace.save(tmp)
             print(f"time series ({kind}): {path}")
     if args.check and not all(all(m.within_bounds.values()) for m in metrics[:1]):
         return 1

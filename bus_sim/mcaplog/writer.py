@@ -9,8 +9,10 @@ flushed to the OS at once, so a killed process leaves every finished chunk reada
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import sys
 import threading
 import time
 from collections.abc import Mapping
@@ -28,6 +30,7 @@ from bus_sim.mcaplog.schema import (
     CAN_FRAME_SCHEMA_NAME,
     frame_topic,
 )
+from bus_sim.outpath import check_output_path, partial_path
 
 #: A chunk is closed once its uncompressed records reach this many bytes (about 2000 classic
 #: frames): large enough for zstd to compress well, small enough that a killed run loses little.
@@ -60,9 +63,16 @@ class McapLog:
         message (the compact form; a batch is also closed when the channel changes or it is
         ``chunk_seconds`` old, and by :meth:`flush` and :meth:`close`).
 
+    :param atomic: with a path: write to :func:`partial_path` next to it and rename that to
+        the path when :meth:`close` finishes a good file, so an existing file at the path is
+        left untouched until then. A log closed with ``failed=True`` (or while an exception is
+        raised) is not renamed: what it holds is kept at :attr:`kept` (``None`` when it holds
+        no message, then the partial file is removed).
+
     Every file has message indexes (Foxglove's indexed reader needs them). Thread-safe.
     :meth:`close` always finishes the file (summary, footer, magic), also after an exception or
-    Ctrl-C when used as ``with McapLog(path) as log: ...``.
+    Ctrl-C when used as ``with McapLog(path) as log: ...``. A failed write (a full disk) raises
+    :class:`bms_node.errors.LogFileError` naming the file and the reason.
     """
 
     def __init__(
@@ -75,6 +85,7 @@ class McapLog:
         profile: str = "",
         library: str | None = None,
         frames_per_message: int = 1,
+        atomic: bool = False,
     ) -> None:
         if int(frames_per_message) < 1:
             raise ValueError(f"frames_per_message {frames_per_message}: must be at least 1")
@@ -86,12 +97,20 @@ class McapLog:
         )  # fmt: skip
         self._batch_key: Any = None
         self._batch_opened = 0.0
+        self.target: str | None = None  # atomic: the path the finished file is renamed to
+        self.kept: str | None = None  # atomic, failed: where what was written is kept
+        self._ok = True  # False once a write failed (the file cannot be finished)
         if isinstance(file, (str, os.PathLike)):
             self.name = os.fspath(file)
+            if atomic:
+                self.target = self.name
+                check_output_path(self.name)
+                self.name = partial_path(self.name)
             try:
                 self._file: IO[bytes] = open(self.name, "wb")  # noqa: SIM115 - closed in close()
             except OSError as exc:
-                raise LogFileError(f"{self.name}: cannot write: {exc.strerror or exc}") from exc
+                shown = self.target or self.name
+                raise LogFileError(f"{shown}: cannot write: {exc.strerror or exc}") from exc
             self._own_file = True
         else:
             self.name = getattr(file, "name", "<stream>")
@@ -117,9 +136,19 @@ class McapLog:
         self._chunk_opened = time.monotonic()
         from bus_sim import __version__
 
-        self._writer.start(profile=profile, library=library or f"bess-hil {__version__}")
-        self._file.flush()
+        with self._io():
+            self._writer.start(profile=profile, library=library or f"bess-hil {__version__}")
+            self._file.flush()
         self._closed = False
+
+    @contextlib.contextmanager
+    def _io(self):
+        """Turn a failed write (ENOSPC, EIO, ...) into one-line :class:`LogFileError`."""
+        try:
+            yield
+        except OSError as exc:
+            self._ok = False
+            raise LogFileError(f"{self.name}: cannot write: {exc.strerror or exc}") from exc
 
     # -- context manager -----------------------------------------------------------------------
 
@@ -132,7 +161,7 @@ class McapLog:
     def __del__(self) -> None:  # last resort: a forgotten log still gets its summary
         try:
             if not self._closed:
-                self.close()
+                self.close(failed=self.target is not None)  # never rename an unfinished run
         except Exception:  # noqa: BLE001 - never raise from a finaliser
             pass
 
@@ -287,7 +316,8 @@ class McapLog:
         # caller holds the lock
         if self._closed:
             raise ValueError(f"{self.name}: MCAP log is closed")
-        self._writer.add_message(channel_id, log_time, payload, publish_time)
+        with self._io():
+            self._writer.add_message(channel_id, log_time, payload, publish_time)
         self._message_count += 1
         self._chunk_bytes += _MESSAGE_OVERHEAD + len(payload)
         if self._chunk_bytes >= self._chunk_size or (
@@ -298,7 +328,8 @@ class McapLog:
 
     def _finish_chunk(self) -> None:
         """Close the open chunk (the library writes it and its message indexes) and flush."""
-        self._writer.flush()
+        with self._io():
+            self._writer.flush()
         self._chunk_bytes = 0
         self._chunk_opened = time.monotonic()
 
@@ -308,8 +339,9 @@ class McapLog:
         """Write an MCAP metadata record ``name`` with string keys and values (flushed at once)."""
         with self._lock:
             self._check_open()
-            self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
-            self._file.flush()
+            with self._io():
+                self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+                self._file.flush()
 
     def add_attachment(
         self, name: str, data: bytes, media_type: str = "text/plain", log_time_ns: int = 0
@@ -317,14 +349,15 @@ class McapLog:
         """Write an MCAP attachment (a file: ``name``, its bytes and media type), flushed."""
         with self._lock:
             self._check_open()
-            self._writer.add_attachment(
-                create_time=0,
-                log_time=max(int(log_time_ns), 0),
-                name=name,
-                media_type=media_type,
-                data=bytes(data),
-            )
-            self._file.flush()
+            with self._io():
+                self._writer.add_attachment(
+                    create_time=0,
+                    log_time=max(int(log_time_ns), 0),
+                    name=name,
+                    media_type=media_type,
+                    data=bytes(data),
+                )
+                self._file.flush()
 
     # -- flushing and closing ------------------------------------------------------------------
 
@@ -339,18 +372,47 @@ class McapLog:
         if self._closed:
             raise ValueError(f"{self.name}: MCAP log is closed")
 
-    def close(self) -> None:
-        """Finish the last chunk, write the summary and footer, close the file. Idempotent."""
+    def close(self, failed: bool | None = None) -> None:
+        """Finish the last chunk, write the summary and footer, close the file. Idempotent.
+
+        ``failed`` (atomic logs): ``None`` judges by whether an exception is being raised.
+        """
+        if failed is None:
+            failed = sys.exc_info()[1] is not None
         with self._lock:
             if self._closed:
                 return
             try:
-                self._flush_batch()
+                if self._ok:
+                    self._flush_batch()
             finally:
                 self._closed = True
             try:
-                self._writer.finish()
-                self._file.flush()
+                if self._ok:
+                    with self._io():
+                        self._writer.finish()
+                        self._file.flush()
             finally:
                 if self._own_file:
-                    self._file.close()
+                    with contextlib.suppress(OSError):
+                        self._file.close()
+                if self.target is not None:
+                    self._settle(failed or not self._ok)
+
+    def _settle(self, failed: bool) -> None:
+        """Atomic log: rename the good file to its target, or keep / remove a failed one."""
+        if not failed:
+            try:
+                os.replace(self.name, self.target)
+            except OSError as exc:
+                self.kept = self.name
+                raise LogFileError(
+                    f"{self.target}: cannot write: {exc.strerror or exc} "
+                    f"(the log is kept in {self.name})"
+                ) from exc
+            self.name = self.target
+        elif self._message_count:
+            self.kept = self.name
+        else:
+            with contextlib.suppress(OSError):
+                os.remove(self.name)
