@@ -222,10 +222,18 @@ class RunLog:
         in_flight = sys.exc_info()[1]
         if failed is None:
             failed = in_flight is not None
-        self.log.close(failed=failed)
-        if self.log.kept is not None and in_flight is not None:
+        try:
+            self.log.close(failed=failed)
+        except BaseException as exc:  # a full disk at the last chunk: the log is kept
+            self._note_kept(exc)
+            raise
+        if in_flight is not None:
+            self._note_kept(in_flight)
+
+    def _note_kept(self, exc: BaseException) -> None:
+        if self.log.kept is not None:
             with contextlib.suppress(AttributeError, TypeError):
-                in_flight.partial_log = self.log.kept  # type: ignore[attr-defined]
+                exc.partial_log = self.log.kept  # type: ignore[attr-defined]
 
     @property
     def kept(self) -> str | None:

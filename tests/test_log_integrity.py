@@ -2,7 +2,8 @@
 it readable up to its last finished chunk, and ``bess-hil report`` works on it with a warning.
 
 The runs are Case 4 (12 nodes, several seconds of wall time), and the signal comes once the log
-holds 64 kB of finished chunks (chunks close every second of wall time), so it lands mid-run.
+holds a finished chunk (150 kB: its metadata and attachments alone are 67 kB), so it lands mid-run;
+the log is written as kill.partial.mcap and renamed to its name only when the run ends well.
 """
 
 from __future__ import annotations
@@ -30,8 +31,8 @@ def _start(log) -> subprocess.Popen:
     )
 
 
-def _wait_for_chunks(log, proc, min_bytes=64_000, timeout_s=20.0):
-    """Until the log holds a few finished chunks (chunks close every second of wall time)."""
+def _wait_for_chunks(log, proc, min_bytes=150_000, timeout_s=20.0):
+    """Until the log holds a finished chunk (the metadata and attachments alone are 67 kB)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and proc.poll() is None:
         if log.exists() and log.stat().st_size >= min_bytes:
@@ -45,7 +46,7 @@ def test_ctrl_c_finishes_the_log(tmp_path):
     log = tmp_path / "int.mcap"
     proc = _start(log)
     try:
-        _wait_for_chunks(log, proc)
+        _wait_for_chunks(tmp_path / "int.partial.mcap", proc)
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=30)
     finally:
@@ -60,8 +61,9 @@ def test_ctrl_c_finishes_the_log(tmp_path):
 
 
 def test_sigkill_leaves_a_readable_log_and_report_warns(tmp_path):
-    log = tmp_path / "kill.mcap"
-    proc = _start(log)
+    target = tmp_path / "kill.mcap"
+    log = tmp_path / "kill.partial.mcap"  # renamed to the target only when the run ends well
+    proc = _start(target)
     try:
         _wait_for_chunks(log, proc)
         proc.kill()
@@ -69,6 +71,7 @@ def test_sigkill_leaves_a_readable_log_and_report_warns(tmp_path):
     finally:
         proc.kill()
     assert proc.returncode == -signal.SIGKILL
+    assert not target.exists()
     logged = load_run(str(log))
     assert logged.truncated
     assert 0 < logged.trace.t.size < logged.scenario.timing.n_ticks + 1

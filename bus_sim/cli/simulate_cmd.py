@@ -44,10 +44,16 @@ def _output_path(base: Path, kind: str, main_kind: str) -> Path:
 def run(args: argparse.Namespace) -> int:
     from bus_sim.metrics import compute, format_table
     from bus_sim.outpath import atomic_output, check_output_path
-    from bus_sim.reference import simulate, simulate_all
+    from bus_sim.reference import check_memory, simulate, simulate_all
     from hil_scenarios.loader import load_scenario
 
     scenario = load_scenario(args.scenario)
+    kinds = (
+        {args.estimator}
+        if args.estimator
+        else {scenario.estimator.kind, *scenario.estimator.compare}
+    )
+    check_memory(scenario, len(kinds))  # refused before the warnings: one line
     for warning in scenario.warnings:
         print(f"bess-hil: warning: {scenario.source}: {warning}", file=sys.stderr)
     if args.output and Path(args.output).suffix not in (".csv", ".npz"):

@@ -148,7 +148,8 @@ class McapLog:
             yield
         except OSError as exc:
             self._ok = False
-            raise LogFileError(f"{self.name}: cannot write: {exc.strerror or exc}") from exc
+            where = self.target or self.name
+            raise LogFileError(f"{where}: cannot write: {exc.strerror or exc}") from exc
 
     # -- context manager -----------------------------------------------------------------------
 
