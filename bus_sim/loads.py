@@ -34,6 +34,16 @@ def _steps_at(times: np.ndarray, values: np.ndarray, t: np.ndarray | float) -> n
     return values[np.clip(idx, 0, len(values) - 1)]
 
 
+def check_finite(profile: LoadProfile, what: str = "load") -> None:
+    """Raise ValueError if a number of ``profile`` is NaN or infinite (the loader refuses
+    those in one line; a profile built in code is checked here, before any tick)."""
+    numbers = [profile.value, profile.offset, profile.amplitude, profile.omega, profile.phase]
+    numbers += [*profile.times, *profile.values, *(x for pt in profile.points for x in pt)]
+    bad = [x for x in numbers if not np.isfinite(x)]
+    if bad:
+        raise ValueError(f"{what}: {profile.kind} profile holds {bad[0]}; numbers must be finite")
+
+
 def evaluate(profile: LoadProfile, t: float | np.ndarray) -> float | np.ndarray:
     """D(t) of one profile; float for a scalar ``t``, an array of t's shape otherwise."""
     scalar = np.ndim(t) == 0
@@ -65,6 +75,8 @@ class LoadSet:
 
     def __init__(self, nodes: Sequence[NodeSpec] | Sequence[LoadProfile]) -> None:
         profiles = [n.load if isinstance(n, NodeSpec) else n for n in nodes]
+        for k, p in enumerate(profiles):
+            check_finite(p, f"load of node {k}")
         self.profiles: tuple[LoadProfile, ...] = tuple(profiles)
         self.n = len(profiles)
         # constant and sine share one formula: offset + amplitude * sin(omega t + phase)

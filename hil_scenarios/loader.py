@@ -933,8 +933,11 @@ def _estimator(
     base = PrescribedTimeGains()
     pt_vals = {key: ctx.num(pt_tbl, key, pt_path, getattr(base, key)) for key in PT_KEYS}
     pt_vals["substeps"] = ctx.int_(pt_tbl, "substeps", pt_path, base.substeps)
-    if pt_vals["substeps"] < 0:
-        ctx.fail(f"{pt_path}.substeps", "substeps must be 0 (the timing's) or at least 1")
+    if not 0 <= pt_vals["substeps"] <= limits.MAX_SUBSTEPS:
+        ctx.fail(
+            f"{pt_path}.substeps",
+            f"substeps must be 0 (the timing's) or at least 1 and at most {limits.MAX_SUBSTEPS:,}",
+        )
     for key in ("alpha", "t_p", "h", "mu_max"):
         ctx.positive(pt_vals[key], f"{pt_path}.{key}", key)
     if pt_vals["beta"] < 0:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import errno
 import io
+import math
 import os
 from pathlib import Path
 
@@ -351,3 +352,23 @@ def test_default_log_stays_in_runs(tmp_path, capsys, monkeypatch):
     assert _main(["run", str(path), "-q"]) == 0
     assert (tmp_path / "runs" / "mine.mcap").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mine.toml", "runs"]
+
+
+def test_export_to_an_unwritable_path_is_one_line(tmp_path, capsys):
+    out = tmp_path / "nope" / "x.blf"
+    assert _main(["export", str(tmp_path / "any.mcap"), str(out)]) == 2
+    _one_error_line(capsys, f"OUT {out}: directory {out.parent} does not exist")
+
+
+def test_prescribed_time_substeps_bounded():
+    text = CASE1 + "\n[estimator.prescribed_time]\nsubsteps = 100000000\n"
+    with pytest.raises(ScenarioError, match="estimator.prescribed_time.substeps: .*at most 10,000"):
+        loads_scenario(text)
+
+
+def test_a_load_profile_built_in_code_must_be_finite():
+    from bus_sim.loads import LoadSet
+    from hil_scenarios.model import LoadProfile
+
+    with pytest.raises(ValueError, match="load of node 1: sine profile holds nan"):
+        LoadSet([LoadProfile("constant", value=0.1), LoadProfile("sine", omega=math.nan)])

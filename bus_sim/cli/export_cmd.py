@@ -169,6 +169,9 @@ def _chain(first, rest):
 
 
 def run(args: argparse.Namespace) -> int:
+    from bus_sim.outpath import check_output_path
+
+    check_output_path(args.out, "OUT")  # before the log is read
     filters = rp.parse_id_filters(args.id_filter)
     suffix = os.path.splitext(args.out)[1].lower()
     if args.decoded:
