@@ -229,7 +229,10 @@ class PrescribedTimeEstimator(ConsensusEstimator):
         """Time-varying gain mu(t), dimensionless, in [1, mu_max]."""
         if t >= self.t_p:
             return self.mu_max
-        return min((self.t_p / (self.t_p - t)) ** self.h, self.mu_max)
+        try:
+            return min((self.t_p / (self.t_p - t)) ** self.h, self.mu_max)
+        except OverflowError:  # just before t_p with a large h: the cap applies
+            return self.mu_max
 
     def time_factor(self, t: float) -> float:
         return self.gain(t)

@@ -28,6 +28,21 @@ NODE_TICKS_PER_S = 1_300.0
 WARN_WALL_S = 3600.0
 
 
+#: Gains (k, k_r, lambda, the comparators' k and alpha, beta), 1/h, and mu_max at most: far
+#: beyond any stable sub-step (the loader warns from the stability estimate on), and small
+#: enough that the stability estimate and every product of the kernel stay finite floats.
+MAX_GAIN = 1e12
+#: The prescribed-time exponent h at most (mu(t) = (t_p / (t_p - t))^h is capped at mu_max).
+MAX_EXPONENT = 1e3
+
+
+def funnel_max() -> float:
+    """Widest funnel (rho0, rho_inf) that means anything: the span of the DBC's Est signals
+    (a disagreement between two sent estimates is never larger)."""
+    sig = signal("Est", "SocEstimate")
+    return sig.maximum - sig.minimum
+
+
 def signal(kind: str, name: str) -> Signal:
     """The DBC signal ``name`` of message ``kind`` (as :mod:`dbc.layout` defines it)."""
     for msg in MESSAGES:

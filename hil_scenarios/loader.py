@@ -833,6 +833,15 @@ def _auto_rho0(dis: float, rho_inf: float) -> float:
     return 2.0 * dis + rho_inf if dis > 0 else 2.0 * rho_inf
 
 
+_WHY_RHO = " (the span of the DBC's Est signals: a wider funnel bounds nothing)"
+_WHY_MAX = {
+    "k": " (1/h)",
+    "k_r": " (1/h)",
+    "lambda": " (1/h)",
+    "rho_inf": _WHY_RHO,
+}
+
+
 def _gains(
     ctx: _Ctx,
     est: dict[str, Any],
@@ -858,6 +867,9 @@ def _gains(
         raw, field = resolve(key)
         vals[key] = ctx.positive(ctx.number(raw, field), field, key)
         fields[key] = field
+        top = limits.funnel_max() if key == "rho_inf" else limits.MAX_GAIN
+        if vals[key] > top:
+            ctx.fail(field, f"{key} = {_fmt(vals[key])} is above {_fmt(top)}{_WHY_MAX[key]}")
     if vals["rho_inf"] < MIN_RHO_INF:
         ctx.fail(
             fields["rho_inf"],
@@ -880,6 +892,8 @@ def _gains(
         if isinstance(raw, bool) or not isinstance(raw, (int, float)):
             ctx.fail(field, f"expected a number or 'auto', got {_describe(raw)}")
         rho0 = ctx.positive(ctx.number(raw, field), field, "rho0")
+        if rho0 > limits.funnel_max():
+            ctx.fail(field, f"rho0 = {_fmt(rho0)} is above {_fmt(limits.funnel_max())}{_WHY_RHO}")
         if not rho0 > dis:
             at = f", on edge {edge[0]}-{edge[1]}" if edge else ""
             ctx.fail(
@@ -926,6 +940,8 @@ def _estimator(
     lin = ctx.table(est.get("linear", {}), f"{p}.linear")
     ctx.check_keys(lin, f"{p}.linear", ("k",))
     linear_k = ctx.positive(ctx.num(lin, "k", f"{p}.linear", 1.0), f"{p}.linear.k", "k")
+    if linear_k > limits.MAX_GAIN:
+        ctx.fail(f"{p}.linear.k", f"k = {_fmt(linear_k)} is above {_fmt(limits.MAX_GAIN)} (1/h)")
 
     pt_path = f"{p}.prescribed_time"
     pt_tbl = ctx.table(est.get("prescribed_time", {}), pt_path)
@@ -942,6 +958,10 @@ def _estimator(
         ctx.positive(pt_vals[key], f"{pt_path}.{key}", key)
     if pt_vals["beta"] < 0:
         ctx.fail(f"{pt_path}.beta", f"beta = {_fmt(pt_vals['beta'])} must not be negative")
+    for key in ("alpha", "beta", "mu_max", "h"):
+        top = limits.MAX_EXPONENT if key == "h" else limits.MAX_GAIN
+        if pt_vals[key] > top:
+            ctx.fail(f"{pt_path}.{key}", f"{key} = {_fmt(pt_vals[key])} is above {_fmt(top)}")
     if pt_vals["mu_max"] < 1:
         ctx.fail(
             f"{pt_path}.mu_max",

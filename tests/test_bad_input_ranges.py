@@ -101,6 +101,11 @@ BAD_SCENARIOS = [
      "nodes[0].load.omega", "rad"),
     ("rating-above-dbc", _with("soc0 = 0.8\n", "soc0 = 0.8\nrating = 50.0\n"), "nodes[0].rating",
      "Cmd.PowerSetpoint"),
+    ("k_r-huge", _with("k_r = 5.0", "k_r = 1e300"), "estimator.k_r", "above 1e+12"),
+    ("rho_inf-huge", _with("rho_inf = 0.005", "rho_inf = 1e300"), "estimator.rho_inf",
+     "span of the DBC's Est signals"),
+    ("pt-h-huge", CASE1 + "\n[estimator.prescribed_time]\nh = 1e9\n",
+     "estimator.prescribed_time.h", "above 1000"),
     ("name-escapes", _with('name = "case1"', 'name = "../../x"'), "name", "plain file name"),
     ("name-absolute", _with('name = "case1"', 'name = "/tmp/x"'), "name", "plain file name"),
     ("name-hidden", _with('name = "case1"', 'name = ".."'), "name", "plain file name"),
@@ -372,3 +377,11 @@ def test_a_load_profile_built_in_code_must_be_finite():
 
     with pytest.raises(ValueError, match="load of node 1: sine profile holds nan"):
         LoadSet([LoadProfile("constant", value=0.1), LoadProfile("sine", omega=math.nan)])
+
+
+def test_prescribed_time_gain_near_t_p_is_capped_not_an_overflow():
+    from bms_node.estimators import PrescribedTimeEstimator
+
+    est = PrescribedTimeEstimator(alpha=1.0, beta=0.0, t_p=1.0, h=1000.0, mu_max=50.0)
+    assert est.gain(1.0 - 1e-12) == 50.0  # (1e12)^1000 is not a float
+    assert est.gain(0.0) == 1.0
