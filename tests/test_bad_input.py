@@ -15,9 +15,10 @@ from hil_scenarios import shipped
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
-def _one_error_line(capsys, *needles: str) -> str:
+def _one_error_line(capsys, *needles: str, warnings: bool = False) -> str:
+    """The one error line on stderr (``warnings``: besides any warning lines), with ``needles``."""
     err = capsys.readouterr().err
-    lines = err.strip().splitlines()
+    lines = [line for line in err.strip().splitlines() if not (warnings and "warning:" in line)]
     assert "Traceback" not in err
     assert len(lines) == 1, err
     assert "error: " in lines[0]

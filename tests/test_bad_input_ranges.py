@@ -12,6 +12,7 @@ import os
 from pathlib import Path
 
 import pytest
+from test_bad_input import _one_error_line as one_error_line
 
 from bms_node.errors import ResourceError, ScenarioError
 from bus_sim.cli import main
@@ -23,14 +24,7 @@ CASE1 = shipped("case1").read_text()
 
 
 def _one_error_line(capsys, *needles: str) -> str:
-    err = capsys.readouterr().err
-    lines = [line for line in err.strip().splitlines() if "warning:" not in line]
-    assert "Traceback" not in err
-    assert len(lines) == 1, err
-    assert "error: " in lines[0]
-    for needle in needles:
-        assert needle in lines[0], lines[0]
-    return lines[0]
+    return one_error_line(capsys, *needles, warnings=True)
 
 
 def _main(argv: list[str]) -> int:
