@@ -16,7 +16,7 @@ import sys
 from bms_node.codec import NODE_ID_MAX, NODE_ID_MIN
 from bms_node.errors import DbcError
 from bus_sim import busload
-from bus_sim.cli.argtypes import CYCLE_MS, bounded_int
+from bus_sim.cli.argtypes import finite_float
 
 
 def add_subparser(subparsers) -> None:
@@ -26,18 +26,16 @@ def add_subparser(subparsers) -> None:
         description=__doc__.split("\n\n")[1] if __doc__ else None,
     )
     p.add_argument("scenario", nargs="?", metavar="SCENARIO", help="scenario file (TOML)")
-    p.add_argument(
-        "--bitrate", type=bounded_int(1, 10_000_000), metavar="N", help="only this bitrate, bit/s"
-    )
+    p.add_argument("--bitrate", type=int, metavar="N", help="only this bitrate, bit/s")
     p.add_argument(
         "--nodes",
-        type=bounded_int(NODE_ID_MIN, NODE_ID_MAX),
+        type=int,
         metavar="N",
         help="bus load of nodes 1..N (without a scenario)",
     )
     p.add_argument(
         "--tick-ms",
-        type=CYCLE_MS,
+        type=finite_float(),  # range checked in run()
         metavar="MS",
         help="wall-clock milliseconds per tick on the bus (default: the DBC cycle time)",
     )
