@@ -45,10 +45,11 @@ def test_options_from_the_dbc_and_the_scenario():
 
 
 def test_run_cli_refuses_a_bad_time_scale(tmp_path, capsys):
-    code = main(["run", str(shipped("case1")), "--realtime", "--time-scale", "0", "-q",
-                 "-o", str(tmp_path / "x.mcap")])  # fmt: skip
-    assert code == 2
-    assert "--time-scale 0: must be positive" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:  # an argparse error (bus_sim/cli/argtypes.py)
+        main(["run", str(shipped("case1")), "--realtime", "--time-scale", "0", "-q",
+              "-o", str(tmp_path / "x.mcap")])  # fmt: skip
+    assert exc.value.code == 2
+    assert "argument --time-scale: 0 is outside (0, 1e+06]" in capsys.readouterr().err
 
 
 def _stall_windows(path, resettle_h):
