@@ -276,8 +276,8 @@ def test_every_fault_kind_at_once_is_deterministic(tmp_path):
     ("row", "field", "words"),
     [
         ('kind = "delay"\nticks = 15', "faults[0].ticks", "outside [0, 14]"),
-        ('kind = "corrupt"\nrate = 2.0', "faults[0].rate", "outside [0.0, 1.0]"),
-        ('kind = "corrupt"\nrat = 0.1', "faults[0].rat", "takes no parameter 'rat'"),
+        ('kind = "corrupt"\nrate = 2.0', "faults[0].rate", "outside [0, 1]"),
+        ('kind = "corrupt"\nrat = 0.1', "faults[0].rat", "did you mean 'rate'?"),
         ('kind = "spoof"\nnode = 2', "faults[0].as_node", "missing required key"),
         ('kind = "spoof"\nnode = 2\nas_node = 2', "faults[0].as_node", "another node"),
         ('kind = "bad_crc"\nmessages = ["Sync"]', "faults[0].messages", "expected a list"),
@@ -285,8 +285,7 @@ def test_every_fault_kind_at_once_is_deterministic(tmp_path):
     ],
 )
 def test_bad_fault_parameters_name_the_field(tmp_path, row, field, words):
-    scenario = load_scenario(_case1(tmp_path, f"[[faults]]\n{row}\nt_start_h = 1.0\n"))
-    with pytest.raises(ScenarioError) as info:
-        run_in_loop(scenario, None)
+    with pytest.raises(ScenarioError) as info:  # when the scenario is loaded, not at tick 0
+        load_scenario(_case1(tmp_path, f"[[faults]]\n{row}\nt_start_h = 1.0\n"))
     msg = str(info.value)
     assert field in msg and words in msg and "\n" not in msg
