@@ -66,3 +66,7 @@ class RunError(BessHilError, RuntimeError):
 
 class KeyFileError(BessHilError, OSError):
     """A SecOC key file is missing, readable by group/other, or holds a malformed key."""
+
+
+class ResourceError(BessHilError, MemoryError):
+    """A job needs more than the machine has (memory for a horizon, ...): refused up front."""

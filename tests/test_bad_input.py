@@ -15,9 +15,10 @@ from hil_scenarios import shipped
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
-def _one_error_line(capsys, *needles: str) -> str:
+def _one_error_line(capsys, *needles: str, warnings: bool = False) -> str:
+    """The one error line on stderr (``warnings``: besides any warning lines), with ``needles``."""
     err = capsys.readouterr().err
-    lines = err.strip().splitlines()
+    lines = [line for line in err.strip().splitlines() if not (warnings and "warning:" in line)]
     assert "Traceback" not in err
     assert len(lines) == 1, err
     assert "error: " in lines[0]
@@ -71,7 +72,7 @@ def test_bad_log_file(bad_logs, tmp_path, capsys, command, name):
     [
         (["run", "SCEN", "--timeout", "abc"], "invalid float value: 'abc'"),
         (["run", "SCEN", "--estimator", "kalman"], "invalid choice: 'kalman'"),
-        (["run", "SCEN", "--timeout", "-1"], "--timeout -1"),
+        (["run", "SCEN", "--timeout", "-1"], "--timeout: -1 is outside"),
         (["replay", "LOG", "--speed", "-3"], "--speed"),
         (["frobnicate"], "invalid choice: 'frobnicate'"),
     ],
