@@ -53,3 +53,60 @@ class Progress:
         if self.enabled and self.tty:
             self.stream.write("\n")
             self.stream.flush()
+
+
+class CountProgress:
+    """Progress of a campaign on stderr: points done of the total, failures, elapsed, ETA.
+
+    The ETA is the mean wall time per point done in this session times the points left (on a
+    pool the points finish in parallel, so it is the pool's rate). Like :class:`Progress`: a
+    self-overwriting line on a terminal, else one line per 10 % step.
+    """
+
+    def __init__(
+        self, total: int, label: str = "", stream: TextIO | None = None, enabled: bool = True
+    ) -> None:
+        self.total = total
+        self.label = label
+        self.stream = stream or sys.stderr
+        self.enabled = enabled and total > 0
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.started = time.perf_counter()
+        self._last_draw = 0.0
+        self._last_decile = -1
+        self._last_done = -1
+
+    def update(self, done: int, failed: int = 0, force: bool = False) -> None:
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        frac = min(done / self.total, 1.0)
+        decile = int(frac * 10)
+        if not force and (
+            now - self._last_draw < 0.25 if self.tty else decile == self._last_decile
+        ):
+            return
+        self._last_draw, self._last_decile, self._last_done = now, decile, done
+        elapsed = now - self.started
+        eta = f"ETA {_clock(elapsed / done * (self.total - done))}" if done else "ETA --:--"
+        bad = f", {failed} failed" if failed else ""
+        text = (
+            f"{self.label} [{'#' * int(frac * 30):<30}] {done}/{self.total} points{bad}  "
+            f"{_clock(elapsed)} elapsed  {eta}"
+        )
+        self.stream.write(("\r" + text) if self.tty else text + "\n")
+        self.stream.flush()
+
+    def close(self, done: int, failed: int = 0) -> None:
+        if self.tty or done != self._last_done:
+            self.update(done, failed, force=True)
+        if self.enabled and self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _clock(seconds: float) -> str:
+    """``m:ss`` or ``h:mm:ss``."""
+    s = int(round(seconds))
+    h, rest = divmod(s, 3600)
+    return f"{h}:{rest // 60:02d}:{rest % 60:02d}" if h else f"{rest // 60}:{rest % 60:02d}"

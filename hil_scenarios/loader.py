@@ -37,7 +37,14 @@ from hil_scenarios.model import (
     Timing,
 )
 
-__all__ = ["load_scenario", "loads_scenario", "DEFAULT_GAINS", "FAULT_KINDS", "BITRATES"]
+__all__ = [
+    "load_scenario",
+    "loads_scenario",
+    "explicit_step_limits",
+    "DEFAULT_GAINS",
+    "FAULT_KINDS",
+    "BITRATES",
+]
 
 BITRATES = (125_000, 250_000, 500_000, 1_000_000)
 UNITS = ("proportional", "kwh")
@@ -858,6 +865,26 @@ def _estimator(
     )
 
 
+def explicit_step_limits(
+    est: EstimatorSpec, ids: list[int], edges: list[tuple[int, int]]
+) -> list[tuple[str, str, float]]:
+    """(estimator kind, channel, limit h): the explicit-integration stability estimate.
+
+    Near consensus the Jacobian is about -(k / rho_inf^2) L - k_r I (PPC) or -k L - k_r I
+    (linear), so an explicit step is stable only for dt < 2 / (k lambda_max(L) / rho_inf^2 + k_r)
+    (docs/DESIGN.md section 1). One entry per channel and estimator kind the scenario runs.
+    """
+    kinds = (est.kind, *est.compare)
+    lmax = g.lambda_max(ids, edges)
+    out = []
+    for channel, gs in (("power", est.power), ("soc", est.soc)):
+        if "ppc" in kinds:
+            out.append(("ppc", channel, 2.0 / (gs.k * lmax / gs.rho_inf**2 + gs.k_r)))
+        if "linear" in kinds:
+            out.append(("linear", channel, 2.0 / (est.linear_k * lmax + gs.k_r)))
+    return out
+
+
 def _stability_warnings(
     ctx: _Ctx,
     est: EstimatorSpec,
@@ -866,22 +893,14 @@ def _stability_warnings(
     edges: list[tuple[int, int]],
 ) -> None:
     """Warn when the estimator sub-step exceeds the explicit-integration estimate of docs/DESIGN.md section 1."""
-    kinds = (est.kind, *est.compare)
-    lmax = g.lambda_max(ids, edges)
     dt_h = timing.period_h / timing.substeps
-    for channel, gs in (("power", est.power), ("soc", est.soc)):
-        limits = []
-        if "ppc" in kinds:
-            limits.append(("ppc", 2.0 / (gs.k * lmax / gs.rho_inf**2 + gs.k_r)))
-        if "linear" in kinds:
-            limits.append(("linear", 2.0 / (est.linear_k * lmax + gs.k_r)))
-        for kind, limit in limits:
-            if dt_h >= limit:
-                ctx.warnings.append(
-                    f"timing: the {kind} estimator sub-step period_s / substeps = "
-                    f"{dt_h * 3600:.3g} s exceeds the stability estimate {limit * 3600:.3g} s "
-                    f"of the {channel} channel; expect funnel violations"
-                )
+    for kind, channel, limit in explicit_step_limits(est, ids, edges):
+        if dt_h >= limit:
+            ctx.warnings.append(
+                f"timing: the {kind} estimator sub-step period_s / substeps = "
+                f"{dt_h * 3600:.3g} s exceeds the stability estimate {limit * 3600:.3g} s "
+                f"of the {channel} channel; expect funnel violations"
+            )
 
 
 # ---- faults --------------------------------------------------------------------------------

@@ -107,7 +107,8 @@ def test_layers_import_downwards_only():
     graph = import_graph()
     rules = {
         "bus_sim.core": ("bus_sim.runners", "bus_sim.cli"),
-        "bus_sim.runners": ("bus_sim.cli",),
+        "bus_sim.runners": ("bus_sim.cli", "bus_sim.campaign"),
+        "bus_sim.campaign": ("bus_sim.cli",),
         "bms_node": ("bus_sim.runners", "bus_sim.cli"),
     }
     wrong = [

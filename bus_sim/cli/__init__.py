@@ -30,6 +30,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "rerun",
     "report",
     "export",
+    "sweep",
 )
 
 

@@ -1,0 +1,379 @@
+"""Load and validate a campaign file (TOML): :func:`load_spec`.
+
+The format is in docs/campaigns.md. Every problem raises
+:class:`bms_node.errors.ScenarioError` naming the campaign file, the field and the reason on
+one line, as the scenario loader does (``loss.toml: grid."faults.loss.rate"[2]: expected a
+number, got string 'x'``). Each point's scenario is then validated by the scenario loader
+itself (:func:`bus_sim.campaign.points.build_points`).
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import math
+import sys
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, NoReturn
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - python 3.10
+    import tomli as tomllib
+
+from bms_node.errors import ScenarioError
+from bus_sim.campaign.columns import DEFAULT_METRICS, METRICS
+from bus_sim.faults import FAULT_PARAMS
+
+MODES = ("reference", "bus")
+TOP_KEYS = (
+    "name",
+    "description",
+    "scenario",
+    "mode",
+    "seed",
+    "replicates",
+    "metrics",
+    "set",
+    "faults",
+    "grid",
+    "sample",
+)
+#: Roots of a scenario field path a campaign may set or vary.
+SCENARIO_ROOTS = ("a1", "a2", "timing", "estimator", "graph", "nodes", "defaults")
+#: Keys of a fault row besides its kind's parameters.
+FAULT_ROW_KEYS = ("node", "t_h", "t_start_h", "t_end_h")
+#: Parameters of the fault kinds bus_sim/faults.py's table does not list.
+EXTRA_FAULT_PARAMS = {"node_loss": (), "frame_loss": ("rate", "seed")}
+#: Timing fields only the bus has (the reference runner has no wire).
+BUS_ONLY_TIMING = ("bitrate", "cycle_ms", "plant_channel")
+#: Fault kinds the reference runner models (bus_sim/reference.py).
+REFERENCE_FAULTS = ("node_loss",)
+DISTRIBUTIONS = {"uniform": 2, "log_uniform": 2, "integers": 2, "choice": None}
+RANGES = ("linspace", "geomspace")
+
+
+def fault_params(kind: str) -> tuple[str, ...]:
+    """The parameters a fault kind takes (bus_sim/faults.py)."""
+    return EXTRA_FAULT_PARAMS.get(kind, FAULT_PARAMS.get(kind, ()))
+
+
+@dataclass(frozen=True)
+class Sampled:
+    """A field drawn at random: ``dist`` of ``args`` (see DISTRIBUTIONS)."""
+
+    path: str
+    dist: str
+    args: tuple
+
+
+@dataclass(frozen=True)
+class CampaignSpec:
+    name: str
+    description: str
+    source: str  # the campaign file, for messages
+    text: str
+    scenario_path: Path
+    base_text: str  # the base scenario's text
+    base_files: tuple[tuple[str, str], ...]  # files it reads (load CSVs), embedded in tasks
+    mode: str
+    seed: int
+    replicates: int
+    metrics: tuple[str, ...]
+    fixed: dict[str, Any]  # [set]: path -> value, every point
+    faults: dict[str, dict[str, Any]]  # [faults.NAME]: rows added to every point
+    grid: tuple[tuple[str, tuple], ...]  # (path, values) in file order
+    samples: int  # [sample] count
+    sampled: tuple[Sampled, ...]
+    digest: str  # of the campaign text and the base scenario's texts
+
+    @property
+    def params(self) -> list[str]:
+        """The varied field paths, grid first, in file order: the table's parameter columns."""
+        return [p for p, _ in self.grid] + [s.path for s in self.sampled]
+
+    @property
+    def n_points(self) -> int:
+        n = math.prod(len(v) for _, v in self.grid) if self.grid else 1
+        return n * (self.samples if self.sampled else 1) * self.replicates
+
+
+def _describe(value: Any) -> str:
+    if isinstance(value, bool):
+        return f"boolean {str(value).lower()}"
+    if isinstance(value, (int, float)):
+        return f"{type(value).__name__} {value!r}"
+    if isinstance(value, str):
+        return f"string {value!r}"
+    return "a table" if isinstance(value, dict) else "an array"
+
+
+class _Check:
+    def __init__(self, file: str) -> None:
+        self.file = file
+
+    def fail(self, field: str, reason: str) -> NoReturn:
+        raise ScenarioError(self.file, field or "(top level)", " ".join(str(reason).split()))
+
+    def keys(self, table: dict, path: str, allowed: Iterable[str]) -> None:
+        allowed = tuple(allowed)
+        for key in table:
+            if key not in allowed:
+                close = difflib.get_close_matches(key, allowed, n=1, cutoff=0.6)
+                hint = (
+                    f"; did you mean {close[0]!r}?"
+                    if close
+                    else f"; expected one of: {', '.join(sorted(allowed))}"
+                )
+                self.fail(f"{path}.{key}" if path else key, f"unknown key {key!r}{hint}")
+
+    def number(self, value: Any, field: str) -> float:
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or not math.isfinite(value)
+        ):
+            self.fail(field, f"expected a finite number, got {_describe(value)}")
+        return value
+
+    def integer(self, value: Any, field: str, lo: int = 0) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            self.fail(field, f"expected an integer, got {_describe(value)}")
+        if value < lo:
+            self.fail(field, f"{value} must be at least {lo}")
+        return value
+
+    def table(self, value: Any, field: str) -> dict:
+        if not isinstance(value, dict):
+            self.fail(field, f"expected a table, got {_describe(value)}")
+        return value
+
+
+def _quoted(path: str) -> str:
+    return f'"{path}"' if "." in path or "[" in path else path
+
+
+def check_path(chk: _Check, path: str, field: str, faults: dict[str, dict], mode: str) -> None:
+    """A field path a campaign may set: ``faults.NAME.KEY`` or a scenario field, not ignored by ``mode``."""
+    parts = path.split(".")
+    if parts[0] == "faults":
+        if len(parts) != 3:
+            chk.fail(field, f"{path!r}: a fault field is faults.NAME.KEY (NAME from [faults])")
+        name, key = parts[1], parts[2]
+        if name not in faults:
+            known = ", ".join(sorted(faults)) or "none"
+            chk.fail(field, f"{path!r}: no fault {name!r} in [faults] (defined: {known})")
+        kind = faults[name].get("kind")
+        allowed = (*FAULT_ROW_KEYS, *fault_params(str(kind)))
+        if key not in allowed:
+            chk.fail(
+                field, f"{path!r}: a {kind} fault takes no {key!r} (it takes: {', '.join(allowed)})"
+            )
+        return
+    root = parts[0].split("[")[0]
+    if root not in SCENARIO_ROOTS:
+        close = difflib.get_close_matches(root, SCENARIO_ROOTS, n=1, cutoff=0.6)
+        hint = (
+            f"; did you mean {close[0]!r}?"
+            if close
+            else f" (fields under: {', '.join(SCENARIO_ROOTS)}, faults)"
+        )
+        chk.fail(field, f"{path!r}: not a field a campaign varies{hint}")
+    if "compare" in parts[1:2] and root == "estimator":
+        chk.fail(field, f"{path!r}: a campaign point runs the scenario's own estimator only; "
+                 "its comparators would be ignored")  # fmt: skip
+    if mode == "reference" and root == "timing" and len(parts) == 2 and parts[1] in BUS_ONLY_TIMING:
+        chk.fail(
+            field, f'{path!r}: the reference runner has no wire and ignores it; use mode = "bus"'
+        )
+
+
+def _values(chk: _Check, raw: Any, field: str) -> tuple:
+    if isinstance(raw, list):
+        if not raw:
+            chk.fail(field, "needs at least one value")
+        return tuple(raw)
+    if isinstance(raw, dict):
+        chk.keys(raw, field, RANGES)
+        if len(raw) != 1:
+            chk.fail(field, f"give one of {', '.join(RANGES)} = [first, last, count]")
+        ((kind, args),) = raw.items()
+        f = f"{field}.{kind}"
+        if not isinstance(args, list) or len(args) != 3:
+            chk.fail(f, "expected [first, last, count]")
+        a, b = chk.number(args[0], f), chk.number(args[1], f)
+        n = chk.integer(args[2], f, lo=1)
+        if kind == "geomspace" and not (a > 0 and b > 0):
+            chk.fail(f, "geomspace needs positive first and last values")
+        if n == 1:
+            return (float(a),)
+        if kind == "linspace":
+            return tuple(float(a + (b - a) * i / (n - 1)) for i in range(n))
+        return tuple(float(a * (b / a) ** (i / (n - 1))) for i in range(n))
+    chk.fail(
+        field,
+        f"expected an array of values or a table {{linspace|geomspace = [first, last, count]}}, got {_describe(raw)}",
+    )
+
+
+def _sampled(chk: _Check, path: str, raw: Any, field: str) -> Sampled:
+    raw = chk.table(raw, field)
+    chk.keys(raw, field, DISTRIBUTIONS)
+    if len(raw) != 1:
+        chk.fail(field, f"give one of {', '.join(DISTRIBUTIONS)}")
+    ((dist, args),) = raw.items()
+    f = f"{field}.{dist}"
+    if not isinstance(args, list) or not args:
+        chk.fail(f, "expected an array")
+    if dist == "choice":
+        return Sampled(path, dist, tuple(args))
+    if len(args) != 2:
+        chk.fail(f, "expected [low, high]")
+    if dist == "integers":
+        lo, hi = chk.integer(args[0], f, lo=-(2**62)), chk.integer(args[1], f, lo=-(2**62))
+    else:
+        lo, hi = chk.number(args[0], f), chk.number(args[1], f)
+    if not lo <= hi:
+        chk.fail(f, f"low {lo} is above high {hi}")
+    if dist == "log_uniform" and not lo > 0:
+        chk.fail(f, "log_uniform needs a positive low")
+    return Sampled(path, dist, (lo, hi))
+
+
+def load_spec(path: str | Path) -> CampaignSpec:
+    """Read and validate a campaign file. Raises :class:`ScenarioError` (one line)."""
+    from hil_scenarios.loader import load_scenario
+
+    p = Path(path)
+    file = str(path)
+    chk = _Check(file)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        chk.fail("file", "no such file")
+    except (OSError, UnicodeDecodeError) as exc:
+        chk.fail("file", f"cannot read: {exc}")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        chk.fail("toml", f"TOML syntax error: {exc}")
+    chk.keys(data, "", TOP_KEYS)
+    if "scenario" not in data:
+        chk.fail("scenario", "missing required key: the base scenario file")
+    if not isinstance(data["scenario"], str):
+        chk.fail("scenario", f"expected a file name, got {_describe(data['scenario'])}")
+    scen_path = Path(data["scenario"])
+    if not scen_path.is_absolute():
+        scen_path = p.parent / scen_path
+    if not scen_path.is_file():
+        chk.fail("scenario", f"{data['scenario']!r}: no such file (looked for {scen_path})")
+    base = load_scenario(scen_path)  # its own one-line errors name the scenario file
+    mode = data.get("mode", "reference")
+    if mode not in MODES:
+        chk.fail("mode", f"{mode!r} is not one of {', '.join(repr(m) for m in MODES)}")
+    if mode == "reference":
+        for i, f in enumerate(base.faults):
+            if f.kind not in REFERENCE_FAULTS:
+                chk.fail("mode", f"the base scenario's faults[{i}] ({f.kind}) is not modelled by "
+                         "the reference runner (node_loss only); use mode = \"bus\"")  # fmt: skip
+    name = data.get("name", p.stem)
+    if not isinstance(name, str) or not name:
+        chk.fail("name", f"expected a non-empty string, got {_describe(name)}")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        chk.fail("description", f"expected a string, got {_describe(description)}")
+    seed = chk.integer(data.get("seed", 0), "seed")
+    replicates = chk.integer(data.get("replicates", 1), "replicates", lo=1)
+
+    metrics_raw = data.get("metrics", list(DEFAULT_METRICS))
+    if not isinstance(metrics_raw, list) or not metrics_raw:
+        chk.fail("metrics", "expected a non-empty array of metric names")
+    metrics: list[str] = []
+    for i, m in enumerate(metrics_raw):
+        f = f"metrics[{i}]"
+        if not isinstance(m, str) or m not in METRICS:
+            close = difflib.get_close_matches(str(m), METRICS, n=1, cutoff=0.6)
+            hint = (
+                f"; did you mean {close[0]!r}?"
+                if close
+                else f"; expected one of: {', '.join(METRICS)}"
+            )
+            chk.fail(f, f"unknown metric {m!r}{hint}")
+        if mode not in METRICS[m][1]:
+            chk.fail(f, f"{m!r} is a bus figure; mode {mode!r} has none")
+        if m in metrics:
+            chk.fail(f, f"{m!r} is listed twice")
+        metrics.append(m)
+
+    faults: dict[str, dict[str, Any]] = {}
+    for fname, row in chk.table(data.get("faults", {}), "faults").items():
+        f = f"faults.{fname}"
+        row = chk.table(row, f)
+        kind = row.get("kind")
+        if kind is None:
+            chk.fail(f"{f}.kind", "missing required key")
+        from hil_scenarios.loader import FAULT_KINDS
+
+        if kind not in FAULT_KINDS:
+            close = difflib.get_close_matches(str(kind), FAULT_KINDS, n=1, cutoff=0.6)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            chk.fail(f"{f}.kind", f"unknown fault kind {kind!r}{hint}")
+        if mode == "reference" and kind not in REFERENCE_FAULTS:
+            chk.fail(f"{f}.kind", f"{kind!r} is not modelled by the reference runner "
+                     "(node_loss only) and would be ignored; use mode = \"bus\"")  # fmt: skip
+        chk.keys(row, f, ("kind", *FAULT_ROW_KEYS, *fault_params(kind)))
+        faults[fname] = dict(row)
+
+    fixed: dict[str, Any] = {}
+    for key, value in chk.table(data.get("set", {}), "set").items():
+        check_path(chk, key, f"set.{_quoted(key)}", faults, mode)
+        fixed[key] = value
+    grid: list[tuple[str, tuple]] = []
+    for key, raw in chk.table(data.get("grid", {}), "grid").items():
+        field = f"grid.{_quoted(key)}"
+        check_path(chk, key, field, faults, mode)
+        if key in fixed:
+            chk.fail(field, f"{key!r} is also in [set]")
+        grid.append((key, _values(chk, raw, field)))
+    sample_tbl = chk.table(data.get("sample", {}), "sample")
+    samples = 0
+    sampled: list[Sampled] = []
+    for key, raw in sample_tbl.items():
+        if key == "count":
+            samples = chk.integer(raw, "sample.count", lo=1)
+            continue
+        field = f"sample.{_quoted(key)}"
+        check_path(chk, key, field, faults, mode)
+        if key in fixed or key in dict(grid):
+            chk.fail(field, f"{key!r} is also in [{'set' if key in fixed else 'grid'}]")
+        sampled.append(_sampled(chk, key, raw, field))
+    if sampled and not samples:
+        chk.fail("sample.count", "missing required key: how many random samples to draw")
+    if samples and not sampled:
+        chk.fail("sample", "count is given but no field to sample")
+
+    digest = hashlib.blake2b(digest_size=8)
+    for part in (text, base.text, *(t for _, t in base.files)):
+        digest.update(part.encode())
+        digest.update(b"\0")
+    return CampaignSpec(
+        name=name,
+        description=description,
+        source=file,
+        text=text,
+        scenario_path=scen_path,
+        base_text=base.text,
+        base_files=base.files,
+        mode=mode,
+        seed=seed,
+        replicates=replicates,
+        metrics=tuple(metrics),
+        fixed=fixed,
+        faults=faults,
+        grid=tuple(grid),
+        samples=samples,
+        sampled=tuple(sampled),
+        digest=digest.hexdigest(),
+    )

@@ -1,0 +1,128 @@
+"""Run one campaign point (in whichever process or Dask worker gets it): :func:`run_point`.
+
+Mode ``reference``: the reference runner's fixed-step mode (bus_sim/reference.py, the bus's
+information pattern, no CAN). Mode ``bus``: :func:`bus_sim.runners.run` on the simulated CAN
+bus in lockstep, logged to a temporary MCAP file; the metrics come from the log, as for
+``bess-hil run``. A point whose run fails gives a row with ``verdict = "error: ..."`` and no
+metrics rather than stopping the campaign. Deterministic: the same task gives the same row
+(but ``wall_s`` and ``worker``) in any process on any machine.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import socket
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from bus_sim.campaign.points import Task
+
+SHORT = {
+    "funnel held": "funnel",
+    "power estimate error": "power error",
+    "SoC estimate error": "SoC error",
+    "a2 reached within 1 min": "a2 spread",
+    "supply-demand mismatch": "mismatch",
+}
+
+
+def versions() -> str:
+    """bess-hil and its numerical packages, as one JSON text (the table's ``versions``)."""
+    from bus_sim.runlog import versions as run_versions
+
+    return json.dumps(run_versions(), sort_keys=True, separators=(",", ":"))
+
+
+def verdict(metrics) -> str:
+    """``within bounds``, or ``outside: funnel, SoC error``; n/a checks in parentheses."""
+    failed = [SHORT.get(n, n) for n, ok in metrics.within_bounds.items() if not ok]
+    text = "outside: " + ", ".join(failed) if failed else "within bounds"
+    if metrics.not_applicable:
+        text += " (n/a: " + ", ".join(SHORT.get(n, n) for n in metrics.not_applicable) + ")"
+    return text
+
+
+def stability_period_s(scenario) -> float:
+    """Longest period (s) whose sub-step is within the loader's explicit-integration estimate."""
+    from hil_scenarios.loader import explicit_step_limits
+
+    est = scenario.estimator
+    limits = [
+        lim
+        for kind, _, lim in explicit_step_limits(est, scenario.node_ids, list(scenario.edges))
+        if kind == est.kind
+    ]
+    return min(limits) * 3600.0 * scenario.timing.substeps if limits else math.nan
+
+
+def _figures(m, scenario) -> dict[str, Any]:
+    finite = [x for x in m.reach_times_h if math.isfinite(x)]
+    return {
+        "max_xi": max(m.max_xi_power, m.max_xi_soc),
+        "max_xi_power": m.max_xi_power,
+        "max_xi_soc": m.max_xi_soc,
+        "funnel_held": bool(m.funnel_held),
+        "escapes": int(m.violations),
+        "err_power": m.err_power,
+        "err_soc": m.err_soc,
+        "bound_power": m.bound_power,
+        "bound_soc": m.bound_soc,
+        "a2_first_h": min(finite) if finite else math.nan,
+        "a2_spread_min": m.reach_spread_min if m.reached == len(m.reach_times_h) else math.nan,
+        "mismatch": m.mismatch,
+        "bound_mismatch": m.bound_mismatch,
+        "chatter_max": m.chatter_max,
+        "stability_period_s": stability_period_s(scenario),
+    }
+
+
+def _reference(scenario) -> tuple[Any, dict[str, Any]]:
+    from bus_sim.metrics import compute
+    from bus_sim.reference import simulate
+
+    return compute(simulate(scenario, "fixed"), scenario), {}
+
+
+def _bus(scenario) -> tuple[Any, dict[str, Any]]:
+    from bus_sim.core.liveness import logged_losses, with_detected_losses
+    from bus_sim.log_trace import load_run
+    from bus_sim.metrics import compute
+    from bus_sim.runners import run
+
+    with tempfile.TemporaryDirectory(prefix="bess-hil-point-") as tmp:
+        log = str(Path(tmp) / "point.mcap")
+        result = run(scenario, log, interface="simbus", progress=False).result
+        logged = load_run(log)
+        metrics = compute(logged.trace, with_detected_losses(logged.scenario, logged_losses(log)))
+    extra = {
+        "meas_lost": int(result.meas_lost),
+        "rx_lost": int(sum(result.node_lost.values())),
+        "delay_held": int(sum(getattr(f, "held", 0) for f in result.node_faults.values())),
+        "late_setpoints": int(result.timeouts),
+        "frames": int(result.frames),
+    }
+    return metrics, extra
+
+
+def run_point(task: Task) -> dict[str, Any]:
+    """The table row of ``task``: its metrics (those the campaign keeps), verdict, wall time."""
+    from hil_scenarios.loader import loads_scenario
+
+    started = time.perf_counter()
+    row: dict[str, Any] = dict.fromkeys(task.metrics)  # None: not computed (a failed run)
+    try:
+        scenario = loads_scenario(task.text, task.source, files=dict(task.files))
+        metrics, extra = (_reference if task.mode == "reference" else _bus)(scenario)
+        figures = {**_figures(metrics, scenario), **extra}
+        row.update({name: figures[name] for name in task.metrics})
+        row["verdict"] = verdict(metrics)
+    except Exception as exc:  # noqa: BLE001 - a failed point is a row, the campaign goes on
+        row["verdict"] = f"error: {type(exc).__name__}: {' '.join(str(exc).split())}"
+    row["wall_s"] = time.perf_counter() - started
+    row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
+    row["versions"] = versions()
+    return row
