@@ -250,3 +250,29 @@ def test_shipped_campaigns_load():
     root = SCENARIO_DIR / "campaigns"
     sizes = {p.stem: len(build_points(load_spec(p))) for p in sorted(root.glob("*.toml"))}
     assert sizes == {"case1_loss_delay": 25, "case1_stability": 104}
+
+
+def test_report_draws_the_maps_of_a_campaign_table(tmp_path):
+    spec = _write(tmp_path, REF_SPEC)
+    table = tmp_path / "t.csv"
+    assert main(["sweep", str(spec), "-o", str(table), "-q", "--workers", "1"]) == 0
+    rows = {(r["estimator.k"], r["timing.period_s"]): r for r in _cells(table)}
+    out = tmp_path / "maps"
+    assert main(["report", str(table), "-o", str(out), "--format", "png,svg"]) == 0
+    for name in ("c_max_xi.png", "c_max_xi.svg"):
+        assert (out / name).stat().st_size > 1000
+    index = (out / "index.md").read_text()
+    assert "![c_max_xi](c_max_xi.png)" in index
+    # the limits table: per k, the largest period the funnel held at, the first escape and the
+    # loader's estimate, as the rows of the table give them
+    for k in ("0.001", "0.03"):
+        periods = ("2", "10", "40")
+        ok = [rows[(k, p)]["funnel_held"] == "True" for p in periods]
+        first_bad = ok.index(False) if False in ok else len(ok)
+        est = float(rows[(k, "2")]["stability_period_s"])
+        line = next(s for s in index.splitlines() if s.startswith(f"| {k} |"))
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        assert cells[1] == (periods[first_bad - 1] if first_bad else "none")
+        assert cells[2] == (periods[first_bad] if first_bad < len(ok) else "-")
+        assert cells[4] == f"{est:.3g}"
+    assert rows[("0.03", "40")]["funnel_held"] == "False"

@@ -6,7 +6,9 @@ INPUT is either
   show the bus run; when the scenario has ``compare`` estimators, the bus ran only one of them,
   so the others are run here on the reference runner and labelled "(reference)"; or
 - a scenario file (``.toml``): every trace (the estimator and its comparators) comes from the
-  reference runner in ``--mode``.
+  reference runner in ``--mode``; or
+- a campaign table of ``bess-hil sweep`` (``.csv``, ``.parquet``): heat maps and a summary
+  (:mod:`bus_sim.campaign.maps`).
 
 The summary (``DIR/index.md`` and ``DIR/index.html``) embeds every figure and holds the metrics
 table; its path is printed. A log cut short (a killed run) still gives a report of the part
@@ -26,6 +28,8 @@ from bms_node.errors import BessHilError, LogFileError
 
 #: File suffixes read as scenario files; anything else is read as a log.
 SCENARIO_SUFFIXES = (".toml",)
+#: File suffixes read as campaign tables of ``bess-hil sweep`` (heat maps, bus_sim/campaign/maps.py).
+CAMPAIGN_SUFFIXES = (".csv", ".parquet")
 #: Figure formats (as bus_sim.report.FORMATS, without importing matplotlib for --help).
 FIGURE_FORMATS = ("png", "svg", "pdf")
 
@@ -40,7 +44,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "table. INPUT is an MCAP log of 'bess-hil run' or a scenario file (.toml), which is "
         "then run on the reference runner.",
     )
-    parser.add_argument("input", metavar="INPUT", help="MCAP log of a run, or a scenario (.toml)")
+    parser.add_argument(
+        "input",
+        metavar="INPUT",
+        help="MCAP log of a run, a scenario (.toml) or a campaign table (.csv, .parquet)",
+    )
     parser.add_argument("-o", "--output", required=True, metavar="DIR", help="output directory")
     parser.add_argument(
         "--mode",
@@ -182,6 +190,12 @@ def run(args: argparse.Namespace) -> int:
 
     started = time.perf_counter()
     source = args.input
+    if Path(source).suffix.lower() in CAMPAIGN_SUFFIXES:
+        from bus_sim.campaign.maps import write_maps
+
+        index = write_maps(source, args.output, formats=formats, title=args.title)
+        print(f"campaign maps in {time.perf_counter() - started:.1f} s: {index}")
+        return 0
     if Path(source).suffix.lower() in SCENARIO_SUFFIXES:
         scenario, traces, notes = _from_scenario(source, args.mode)
     else:
