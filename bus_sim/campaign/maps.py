@@ -147,10 +147,11 @@ def _draw(cells: _Cells, metric: str, rows: list[dict], out_dir: Path, name: str
         ax.set_xlabel(cells.x)
         if cells.y:
             ax.set_ylabel(cells.y)
-        ax.set_title(cells.panel_title(panel), fontsize=8)
+        ax.set_title(cells.panel_title(panel), fontsize=8, pad=22 if handles else 6)
         if handles:
-            leg = ax.legend(handles=handles, fontsize=6, loc="upper left", framealpha=0.6)
-            leg.get_frame().set_facecolor("0.5")
+            leg = ax.legend(handles=handles, fontsize=7, loc="lower center", ncol=2,
+                            bbox_to_anchor=(0.5, 1.06), framealpha=1.0)  # fmt: skip
+            leg.get_frame().set_facecolor("0.6")
     if mesh is not None and norm is not None:
         fig.colorbar(mesh, ax=axes[0].tolist(), label=label, shrink=0.9)
     paths = []

@@ -110,6 +110,12 @@ def _describe(value: Any) -> str:
     return "a table" if isinstance(value, dict) else "an array"
 
 
+def _hint(value: str, known: Iterable[str], otherwise: str) -> str:
+    """``; did you mean 'x'?`` for a close match, else ``otherwise``."""
+    close = difflib.get_close_matches(value, list(known), n=1, cutoff=0.6)
+    return f"; did you mean {close[0]!r}?" if close else otherwise
+
+
 class _Check:
     def __init__(self, file: str) -> None:
         self.file = file
@@ -121,12 +127,7 @@ class _Check:
         allowed = tuple(allowed)
         for key in table:
             if key not in allowed:
-                close = difflib.get_close_matches(key, allowed, n=1, cutoff=0.6)
-                hint = (
-                    f"; did you mean {close[0]!r}?"
-                    if close
-                    else f"; expected one of: {', '.join(sorted(allowed))}"
-                )
+                hint = _hint(key, allowed, f"; expected one of: {', '.join(sorted(allowed))}")
                 self.fail(f"{path}.{key}" if path else key, f"unknown key {key!r}{hint}")
 
     def number(self, value: Any, field: str) -> float:
@@ -174,12 +175,7 @@ def check_path(chk: _Check, path: str, field: str, faults: dict[str, dict], mode
         return
     root = parts[0].split("[")[0]
     if root not in SCENARIO_ROOTS:
-        close = difflib.get_close_matches(root, SCENARIO_ROOTS, n=1, cutoff=0.6)
-        hint = (
-            f"; did you mean {close[0]!r}?"
-            if close
-            else f" (fields under: {', '.join(SCENARIO_ROOTS)}, faults)"
-        )
+        hint = _hint(root, SCENARIO_ROOTS, f" (fields under: {', '.join(SCENARIO_ROOTS)}, faults)")
         chk.fail(field, f"{path!r}: not a field a campaign varies{hint}")
     if "compare" in parts[1:2] and root == "estimator":
         chk.fail(field, f"{path!r}: a campaign point runs the scenario's own estimator only; "
@@ -244,7 +240,7 @@ def _sampled(chk: _Check, path: str, raw: Any, field: str) -> Sampled:
 
 def load_spec(path: str | Path) -> CampaignSpec:
     """Read and validate a campaign file. Raises :class:`ScenarioError` (one line)."""
-    from hil_scenarios.loader import load_scenario
+    from hil_scenarios.loader import FAULT_KINDS, load_scenario
 
     p = Path(path)
     file = str(path)
@@ -294,12 +290,7 @@ def load_spec(path: str | Path) -> CampaignSpec:
     for i, m in enumerate(metrics_raw):
         f = f"metrics[{i}]"
         if not isinstance(m, str) or m not in METRICS:
-            close = difflib.get_close_matches(str(m), METRICS, n=1, cutoff=0.6)
-            hint = (
-                f"; did you mean {close[0]!r}?"
-                if close
-                else f"; expected one of: {', '.join(METRICS)}"
-            )
+            hint = _hint(str(m), METRICS, f"; expected one of: {', '.join(METRICS)}")
             chk.fail(f, f"unknown metric {m!r}{hint}")
         if mode not in METRICS[m][1]:
             chk.fail(f, f"{m!r} is a bus figure; mode {mode!r} has none")
@@ -314,12 +305,8 @@ def load_spec(path: str | Path) -> CampaignSpec:
         kind = row.get("kind")
         if kind is None:
             chk.fail(f"{f}.kind", "missing required key")
-        from hil_scenarios.loader import FAULT_KINDS
-
         if kind not in FAULT_KINDS:
-            close = difflib.get_close_matches(str(kind), FAULT_KINDS, n=1, cutoff=0.6)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
-            chk.fail(f"{f}.kind", f"unknown fault kind {kind!r}{hint}")
+            chk.fail(f"{f}.kind", f"unknown fault kind {kind!r}{_hint(str(kind), FAULT_KINDS, '')}")
         if mode == "reference" and kind not in REFERENCE_FAULTS:
             chk.fail(f"{f}.kind", f"{kind!r} is not modelled by the reference runner "
                      "(node_loss only) and would be ignored; use mode = \"bus\"")  # fmt: skip
