@@ -198,6 +198,52 @@ def _limits(cells: _Cells, rows: list[dict]) -> list[str]:
     return lines
 
 
+#: Beyond this many distinct values on an axis (random samples) a map is a scatter plot.
+MAX_CELLS = 24
+
+
+def _scatter(cells: _Cells, metric: str, rows: list[dict], out_dir: Path, name: str, formats):
+    """Sampled fields: one marker per point, coloured by ``metric``, ringed red over its bound."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+
+    label, bound_col, bound_name = MAPPED[metric]
+    n = len(cells.panel_values)
+    fig, axes = plt.subplots(1, n, figsize=(4.5 * n + 1.0, 4.0), squeeze=False,
+                             constrained_layout=True)  # fmt: skip
+    vals = [_num(r.get(metric)) for r in rows]
+    pos = [v for v in vals if math.isfinite(v) and v > 0]
+    norm = LogNorm(vmin=min(pos), vmax=max(pos)) if pos else None
+    sc = None
+    for ax, panel in zip(axes[0], cells.panel_values):
+        mine = [r for r in rows if tuple(r.get(p) for p in cells.panels) == panel]
+        xs = [_num(r.get(cells.x)) for r in mine]
+        ys = [_num(r.get(cells.y)) if cells.y else 0.0 for r in mine]
+        cs = [_num(r.get(metric)) for r in mine]
+        over = [
+            c >= (1.0 if bound_col is None else _num(r.get(bound_col))) for c, r in zip(cs, mine)
+        ]
+        sc = ax.scatter(xs, ys, c=cs, norm=norm, cmap="viridis", s=28,
+                        edgecolors=["red" if o else "none" for o in over], linewidths=1.2)  # fmt: skip
+        ax.set_xlabel(cells.x)
+        if cells.y:
+            ax.set_ylabel(cells.y)
+        ax.set_title((cells.panel_title(panel) + "; " if panel else "") + f"red ring: over {bound_name}",
+                     fontsize=8)  # fmt: skip
+    if sc is not None and norm is not None:
+        fig.colorbar(sc, ax=axes[0].tolist(), label=label, shrink=0.9)
+    paths = []
+    for fmt in formats:
+        path = out_dir / f"{name}_{metric}.{fmt}"
+        fig.savefig(path, dpi=130)
+        paths.append(path)
+    plt.close(fig)
+    return paths
+
+
 def write_maps(
     table: str | Path, out_dir: str | Path, *, formats=("png",), title: str | None = None
 ) -> Path:
@@ -218,9 +264,10 @@ def write_maps(
     out.mkdir(parents=True, exist_ok=True)
     name = str(rows[0].get("campaign") or Path(table).stem)
     figures = []
+    sampled = max(len(cells.xs), len(cells.ys)) > MAX_CELLS
     for metric in MAPPED:
         if metric in metrics:
-            figures += _draw(cells, metric, rows, out, name, formats)
+            figures += (_scatter if sampled else _draw)(cells, metric, rows, out, name, formats)
     verdicts = Counter(
         "error" if str(r["verdict"]).startswith("error")
         else "outside bounds" if str(r["verdict"]).startswith("outside")
@@ -245,7 +292,7 @@ def write_maps(
         "",
         "## Limits",
         "",
-        *_limits(cells, rows),
+        *(["(sampled fields: see the maps)"] if sampled else _limits(cells, rows)),
         "",
         "## Maps",
         "",
