@@ -147,10 +147,12 @@ def _draw(cells: _Cells, metric: str, rows: list[dict], out_dir: Path, name: str
         ax.set_xlabel(cells.x)
         if cells.y:
             ax.set_ylabel(cells.y)
-        ax.set_title(cells.panel_title(panel), fontsize=8, pad=22 if handles else 6)
+        if not handles:
+            ax.set_title(cells.panel_title(panel), fontsize=8)
         if handles:
             leg = ax.legend(handles=handles, fontsize=7, loc="lower center", ncol=2,
-                            bbox_to_anchor=(0.5, 1.06), framealpha=1.0)  # fmt: skip
+                            bbox_to_anchor=(0.5, 1.0), framealpha=1.0,
+                            title=cells.panel_title(panel) or None, title_fontsize=8)  # fmt: skip
             leg.get_frame().set_facecolor("0.6")
     if mesh is not None and norm is not None:
         fig.colorbar(mesh, ax=axes[0].tolist(), label=label, shrink=0.9)
