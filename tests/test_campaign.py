@@ -276,3 +276,20 @@ def test_report_draws_the_maps_of_a_campaign_table(tmp_path):
         assert cells[2] == (periods[first_bad] if first_bad < len(ok) else "-")
         assert cells[4] == f"{est:.3g}"
     assert rows[("0.03", "40")]["funnel_held"] == "False"
+
+
+def test_sampled_fields_are_mapped_as_scatter_plots(tmp_path):
+    text = REF_SPEC.replace(
+        '[grid]\n"estimator.k" = [1e-3, 3e-2]\n"timing.period_s" = [2, 10, 40]\n',
+        '[sample]\ncount = 30\n"estimator.k" = { log_uniform = [1e-3, 3e-2] }\n'
+        '"timing.period_s" = { choice = [2, 10, 40] }\n',
+    ).replace('"timing.duration_h" = 1.0', '"timing.duration_h" = 0.2')
+    spec = _write(tmp_path, text)
+    table = tmp_path / "t.csv"
+    assert main(["sweep", str(spec), "-o", str(table), "-q", "--workers", "1"]) == 0
+    rows = _cells(table)
+    assert len(rows) == 30 and len({r["estimator.k"] for r in rows}) == 30
+    out = tmp_path / "maps"
+    assert main(["report", str(table), "-o", str(out)]) == 0
+    assert "(sampled fields: see the maps)" in (out / "index.md").read_text()
+    assert (out / "c_max_xi.png").stat().st_size > 1000
