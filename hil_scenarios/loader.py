@@ -178,6 +178,7 @@ class _Ctx:
         self.embedded = embedded  # texts of the files the scenario uses (from a log), or None
         self.files: dict[str, str] = {}  # the files read: name as written -> text
         self.duration_h = 0.0  # the run's horizon, once timing is read
+        self.bus = True  # the scenario runs on a CAN bus: its values must fit the DBC
 
     def fail(self, field: str, reason: str) -> NoReturn:
         reason = " ".join(str(reason).split())  # one line, always
@@ -304,8 +305,12 @@ def loads_scenario(
     base_dir: str | Path | None = None,
     name: str | None = None,
     files: Mapping[str, str] | None = None,
+    bus: bool = True,
 ) -> Scenario:
     """Parse and validate scenario ``text``; ``source`` names it in messages.
+
+    ``bus=False`` loads it for the reference runner only (no CAN): the period is then not bound
+    to what the DBC's ``Sync.PeriodMs`` carries (the sampled-data stability map sweeps beyond).
 
     ``base_dir`` resolves relative CSV paths (default: the directory of ``source`` if it is a
     path, else the working directory); ``name`` is the default scenario name (default: the stem
@@ -318,6 +323,7 @@ def loads_scenario(
     if name is None:
         name = Path(source).stem if is_path else "scenario"
     ctx = _Ctx(source, Path(base_dir), files)
+    ctx.bus = bus
     data = _parse_toml(ctx, text)
     return _build(ctx, data, text, name)
 
@@ -430,14 +436,14 @@ def _timing(ctx: _Ctx, t: dict[str, Any]) -> Timing:
     if not period_s > 0:
         ctx.fail("timing.period_s", f"period_s = {_fmt(period_s)} must be positive")
     lo_s, hi_s = limits.period_range_s()
-    if not lo_s <= period_s <= hi_s:
+    if ctx.bus and not lo_s <= period_s <= hi_s:
         ctx.fail(
             "timing.period_s",
             f"period_s = {_fmt(period_s)} s is outside the {_fmt(lo_s)} .. {_fmt(hi_s)} s "
             "the DBC's Sync.PeriodMs carries",
         )
     units = limits.period_units(period_s)
-    if abs(units - round(units)) > 1e-9 * units:
+    if ctx.bus and abs(units - round(units)) > 1e-9 * units:
         ctx.warnings.append(
             f"timing: period_s = {_fmt(period_s)} s is not a whole number of the DBC's "
             f"Sync.PeriodMs units; the nodes integrate over {_fmt(round(units) / 1e3)} s"

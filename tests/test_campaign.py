@@ -223,7 +223,7 @@ def test_a_field_the_mode_ignores_is_an_error(tmp_path, capsys, change, expected
         (REF_SPEC.replace('"timing.period_s"', '"timing.periodd_s"'),
          "timing.periodd_s: unknown key 'periodd_s'; did you mean 'period_s'?"),
         (BUS_SPEC.replace('"faults.loss.rate" = [0.0, 0.3]', '"faults.loss.rate" = [0.0, 1.5]'),
-         "faults.loss.rate: 1.5 is outside [0, 1)"),
+         "faults.loss.rate: 1.5 is outside [0, 1]"),
         (BUS_SPEC.replace('"faults.loss.rate"', '"faults.loss.rat"'),
          "'faults.loss.rat': a frame_loss fault takes no 'rat'"),
         (REF_SPEC.replace('"stability_period_s"', '"meas_lost"'),

@@ -170,8 +170,10 @@ def build_points(spec: CampaignSpec) -> list[Task]:
         text = dumps(doc)
         source = f"<{spec.name} point {index}>"
         try:
-            scenario = loads_scenario(text, source, base_dir=spec.scenario_path.parent, files=files)
-            _check_loss_rates(scenario)
+            scenario = loads_scenario(
+                text, source, base_dir=spec.scenario_path.parent, files=files,
+                bus=spec.mode != "reference",
+            )  # fmt: skip
             fault_specs(scenario)
             loss_specs(scenario)
         except ScenarioError as exc:
@@ -198,16 +200,6 @@ def build_points(spec: CampaignSpec) -> list[Task]:
             )  # fmt: skip
         )
     return tasks
-
-
-def _check_loss_rates(scenario) -> None:
-    """A frame_loss rate in [0, 1), named by its field (bus_sim/faults.py checks it unnamed)."""
-    for i, f in enumerate(scenario.faults):
-        rate = f.params.get("rate", 0.0)
-        if f.kind == "frame_loss" and (
-            isinstance(rate, bool) or not isinstance(rate, (int, float)) or not 0.0 <= rate < 1.0
-        ):
-            raise ScenarioError(scenario.source, f"faults[{i}].rate", f"{rate!r} is outside [0, 1)")
 
 
 def _spec_field(field: str, n_base: int, names: list[str]) -> str:

@@ -115,7 +115,9 @@ def run_point(task: Task) -> dict[str, Any]:
     started = time.perf_counter()
     row: dict[str, Any] = dict.fromkeys(task.metrics)  # None: not computed (a failed run)
     try:
-        scenario = loads_scenario(task.text, task.source, files=dict(task.files))
+        scenario = loads_scenario(
+            task.text, task.source, files=dict(task.files), bus=task.mode != "reference"
+        )
         metrics, extra = (_reference if task.mode == "reference" else _bus)(scenario)
         figures = {**_figures(metrics, scenario), **extra}
         row.update({name: figures[name] for name in task.metrics})
