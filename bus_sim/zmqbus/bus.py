@@ -1,0 +1,236 @@
+"""``ZmqBus``: a python-can bus on a ZeroMQ proxy (see :mod:`bus_sim.zmqbus`)."""
+
+from __future__ import annotations
+
+import collections
+import os
+import threading
+import time
+from typing import Any
+
+import can
+import zmq
+
+from . import wire
+from .endpoints import ChannelError, endpoints
+from .sequence import GapCounter
+from .subscriptions import ALL, topics
+
+#: Default high-water mark of every socket, frames: 1 s of a saturated 1 Mbit/s CAN bus is
+#: about 20,000 frames; this holds 50 s of it per pipe before ZeroMQ would drop.
+DEFAULT_HWM = 1_000_000
+#: Seconds the constructor waits for its subscriptions to reach the proxy.
+DEFAULT_READY_TIMEOUT_S = 10.0
+#: Interval between two probes while waiting, s.
+PROBE_INTERVAL_S = 0.02
+
+
+def _flag(value: Any) -> bool:
+    if isinstance(value, str):
+        return value.strip().lower() in ("1", "true", "yes", "on")
+    return bool(value)
+
+
+class ZmqBus(can.BusABC):
+    """A CAN bus whose frames go through a ZeroMQ XPUB/XSUB proxy (:class:`Broker`).
+
+    ``channel``: see :mod:`bus_sim.zmqbus.endpoints` (``ipc://PATH``, ``tcp://HOST:PORT``,
+    ``PUB,SUB`` or a name). ``can_filters`` become ZeroMQ subscriptions
+    (:mod:`bus_sim.zmqbus.subscriptions`). ``receive_own_messages``: a bus gets its own
+    frames back (``is_rx=False``) only when True. ``hwm``: the high-water mark of both
+    sockets, frames. ``ready_timeout``: seconds to wait in the constructor (and in
+    :meth:`set_filters`) until the subscriptions reached the proxy; no proxy within it is a
+    :class:`can.CanInitializationError`; 0 does not wait.
+
+    Counters: :attr:`frames_sent`, :attr:`frames_received` (frames that reached this bus,
+    own frames excluded), :attr:`frames_lost` (sequence gaps), :attr:`frames_reordered`;
+    :meth:`stats` gives them as a dict. Options passed by python-can's tools that do not
+    apply to a proxy (``bitrate``, ``fd``, ``data_bitrate``, ...) are accepted and ignored.
+    """
+
+    def __init__(
+        self,
+        channel: str,
+        can_filters: can.typechecking.CanFilters | None = None,
+        receive_own_messages: bool = False,
+        hwm: int | str = DEFAULT_HWM,
+        ready_timeout: float | str = DEFAULT_READY_TIMEOUT_S,
+        fd: bool = False,
+        **kwargs: Any,
+    ) -> None:
+        try:
+            self.endpoints = endpoints(channel)
+        except ChannelError as exc:
+            raise can.CanInitializationError(str(exc)) from exc
+        self.channel = str(channel)
+        self.channel_info = f"ZeroMQ proxy {self.endpoints.pub} / {self.endpoints.sub}"
+        self.receive_own_messages = _flag(receive_own_messages)
+        self.hwm = int(hwm)
+        self.ready_timeout = float(ready_timeout)
+        self._can_protocol = can.CanProtocol.CAN_FD if _flag(fd) else can.CanProtocol.CAN_20
+        self.sender = os.urandom(8)
+        self._probe_prefix = wire.PROBE_TOPIC + self.sender
+        self._seq: dict[int, int] = {}  # topic -> next sequence number of our frames
+        self._gaps = GapCounter()
+        self._pending: collections.deque[can.Message] = collections.deque()
+        self._send_lock = threading.Lock()
+        self._recv_lock = threading.RLock()
+        self._subscribed: set[bytes] = set()
+        self._ready = False
+        self._exact = False  # True when the subscriptions are the filters exactly
+        self.frames_sent = 0
+        self._ctx = zmq.Context()
+        try:
+            self._pub = self._ctx.socket(zmq.PUB)
+            self._pub.sndhwm = self.hwm
+            self._pub.linger = 1000
+            self._sub = self._ctx.socket(zmq.SUB)
+            self._sub.rcvhwm = self.hwm
+            self._sub.linger = 0
+            self._pub.connect(self.endpoints.pub)
+            self._sub.connect(self.endpoints.sub)
+            self._sub.subscribe(self._probe_prefix)
+        except zmq.ZMQError as exc:
+            self._ctx.destroy(linger=0)
+            raise can.CanInitializationError(
+                f"zmq channel {channel!r}: {exc} ({self.channel_info})"
+            ) from exc
+        super().__init__(channel=channel, can_filters=can_filters, **kwargs)
+        if self.ready_timeout > 0 and not self._ready:
+            try:
+                self.wait_ready(self.ready_timeout)
+            except can.CanOperationError as exc:
+                self._ctx.destroy(linger=0)
+                raise can.CanInitializationError(str(exc)) from exc
+
+    # ------------------------------------------------------------------ counters
+    @property
+    def frames_received(self) -> int:
+        return self._gaps.received
+
+    @property
+    def frames_lost(self) -> int:
+        return self._gaps.lost
+
+    @property
+    def frames_reordered(self) -> int:
+        return self._gaps.reordered
+
+    def stats(self) -> dict[str, int]:
+        """The bus's counters (frames sent, received, lost, reordered)."""
+        return {
+            "sent": self.frames_sent,
+            "received": self.frames_received,
+            "lost": self.frames_lost,
+            "reordered": self.frames_reordered,
+        }
+
+    # ------------------------------------------------------------------ subscriptions
+    def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
+        wanted = topics(filters)
+        with self._recv_lock:
+            for t in self._subscribed - wanted:
+                self._sub.unsubscribe(t)
+            for t in wanted - self._subscribed:
+                self._sub.subscribe(t)
+            changed = wanted != self._subscribed
+            self._subscribed = wanted
+            self._exact = ALL not in wanted
+            if changed:
+                self._gaps.restart()
+                self._ready = False
+        if changed and getattr(self, "_is_shutdown", True) is False and self.ready_timeout > 0:
+            self.wait_ready(self.ready_timeout)
+
+    def wait_ready(self, timeout: float = DEFAULT_READY_TIMEOUT_S) -> None:
+        """Block until a probe sent by this bus came back through the proxy: its
+        subscriptions (made before the probe) have then reached the proxy, so frames sent to
+        it from now on are delivered (ZeroMQ subscribes asynchronously). Frames received
+        meanwhile are kept for :meth:`recv`. :class:`can.CanOperationError` after ``timeout``."""
+        deadline = time.monotonic() + timeout
+        body = wire.probe(self.sender)
+        with self._recv_lock:
+            while not self._ready:
+                now = time.monotonic()
+                if now >= deadline:
+                    raise can.CanOperationError(
+                        f"zmq channel {self.channel!r}: no proxy answered within {timeout:g} s "
+                        f"({self.channel_info}); start one with: bess-hil broker {self.channel}"
+                    )
+                with self._send_lock:
+                    self._pub.send(body)
+                end = min(deadline, now + PROBE_INTERVAL_S)
+                while not self._ready:
+                    left = end - time.monotonic()
+                    if left <= 0 or not self._sub.poll(left * 1e3):
+                        break
+                    msg = self._take(self._sub.recv())
+                    if msg is not None:
+                        self._pending.append(msg)
+
+    # ------------------------------------------------------------------ frames
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        t = wire.topic_int(msg.arbitration_id, msg.is_extended_id)
+        ts = msg.timestamp or time.time()
+        channel = b"" if msg.channel is None else str(msg.channel).encode("utf-8")[:255]
+        with self._send_lock:
+            seq = self._seq.get(t, 0)
+            self._seq[t] = (seq + 1) & 0xFFFF_FFFF
+            body = wire.encode(msg, self.sender, seq, ts, channel)
+            try:
+                self._pub.send(body)
+            except zmq.ZMQError as exc:
+                raise can.CanOperationError(f"zmq send: {exc}") from exc
+            self.frames_sent += 1
+
+    def _take(self, body: bytes) -> can.Message | None:
+        """One received ZeroMQ message: the frame to deliver, or None (probe, own frame)."""
+        if body[:4] == wire.PROBE_TOPIC:
+            if body[:12] == self._probe_prefix:
+                self._ready = True
+            return None
+        own = body[4:12] == self.sender
+        if own and not self.receive_own_messages:
+            return None
+        msg, seq = wire.decode(body, is_rx=not own)
+        if not own:
+            self._gaps.see(body[: wire.KEY_LEN], seq)
+        if msg.channel is None:
+            msg.channel = self.channel
+        return msg
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if self._pending:
+            return self._pending.popleft(), False
+        deadline = None if timeout is None else time.monotonic() + timeout
+        sub = self._sub
+        while True:
+            with self._recv_lock:
+                if self._pending:
+                    return self._pending.popleft(), False
+                try:
+                    body = sub.recv(zmq.NOBLOCK)
+                except zmq.Again:
+                    left = 0.1 if deadline is None else deadline - time.monotonic()
+                    if left <= 0:
+                        return None, False
+                    if not sub.poll(min(left, 0.1) * 1e3):
+                        if deadline is not None and time.monotonic() >= deadline:
+                            return None, False
+                        continue
+                    body = sub.recv(zmq.NOBLOCK)
+                msg = self._take(body)
+            if msg is not None:
+                return msg, self._exact
+
+    def shutdown(self) -> None:
+        if self._is_shutdown:
+            return
+        super().shutdown()
+        self._pub.close(linger=1000)
+        self._sub.close(linger=0)
+        self._ctx.term()
+
+    @staticmethod
+    def _detect_available_configs() -> list[can.typechecking.AutoDetectedConfig]:
+        return []
