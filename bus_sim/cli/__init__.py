@@ -26,6 +26,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "dbc",
     "node",
     "sim",
+    "broker",
     "replay",
     "rerun",
     "report",

@@ -50,7 +50,13 @@ def run(args: argparse.Namespace) -> int:
         )
     node = BmsNode(NodeConfig.from_scenario(scenario, args.node_id, args.estimator))
     layer = NodeFaultLayer(scenario, args.node_id)  # checks the fault parameters first
-    bus = FaultBus(open_bus_from_args(args), layer)
+    raw = open_bus_from_args(args)
+    if hasattr(raw, "frames_lost") and not getattr(args, "can_filters", None):
+        # zmq: subscribe to the node's frames (and NMT, id 0), so only they reach this process
+        from bus_sim.zmqbus.subscriptions import NMT_ID, exact_filters
+
+        raw.set_filters(exact_filters(node.frame_ids | {NMT_ID}))
+    bus = FaultBus(raw, layer)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -89,6 +95,10 @@ def run(args: argparse.Namespace) -> int:
         f"{node.neighbour_drops} neighbour drops, {node.neighbour_rejoins} rejoins",
         file=sys.stderr,
     )
+    if hasattr(raw, "frames_lost"):
+        from bus_sim.runners.processes import bus_counts
+
+        print(f"node {args.node_id}: zmq bus: {bus_counts(raw)}", file=sys.stderr)
     if layer:
         print(f"node {args.node_id}: faults {fault_counts(layer)}", file=sys.stderr)
     if args.realtime:

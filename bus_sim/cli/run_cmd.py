@@ -32,7 +32,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     add_bus_arguments(
         parser,
-        default_interface="simbus (lockstep; virtual with --realtime, remote with --processes)",
+        default_interface="simbus (lockstep; virtual with --realtime, zmq with --processes)",
         channel_help="channel (default on simbus and virtual: a bus private to the run, "
         "logged as bess0)",
     )
@@ -41,8 +41,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     multi.add_argument(
         "--processes",
         action="store_true",
-        help="one bess-hil node process per node (default bus: python-can-remote on 127.0.0.1, "
-        "started by us unless -c gives a server URL)",
+        help="one bess-hil node process per node (default bus: zmq, a ZeroMQ proxy of ours on "
+        "ipc:// unless -c names a running one; -i remote: python-can-remote on 127.0.0.1)",
+    )
+    multi.add_argument(
+        "--broker",
+        action="store_true",
+        help="-i zmq -c CHANNEL: start the ZeroMQ proxy on CHANNEL in this process",
     )
     multi.add_argument("--remote-port", type=int, help="port of the python-can-remote server")
     multi.add_argument(
@@ -101,6 +106,7 @@ def run(args: argparse.Namespace) -> int:
         reply_timeout_s=args.timeout,
         progress=None if args.quiet else Progress(scenario.timing.duration_h, scenario.name),
         remote_port=args.remote_port,
+        start_broker=getattr(args, "broker", False),
         bus_kwargs=bus_kwargs(args),
         notify=lambda line: print(line, file=sys.stderr),
     )
@@ -149,7 +155,9 @@ def print_summary(run, scenario, out: Path, args: argparse.Namespace) -> int:
     if run.processes or run.realtime is not None:
         mode = "real time" if run.realtime is not None else "lockstep"
         where = f"{run.interface} {run.channel}" + (
-            " (server started by us)" if run.server_url else ""
+            (" (broker started by us)" if run.interface == "zmq" else " (server started by us)")
+            if run.server_url
+            else ""
         )
         what = "processes" if run.processes else "threads"
         print(f"{scenario.name}: {scenario.n} node {what}, {mode}, on {where}: {speed}")

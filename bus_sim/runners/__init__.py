@@ -31,6 +31,7 @@ def run(
     remote_port: int | None = None,
     bus_kwargs: dict | None = None,
     notify=None,
+    start_broker: bool | None = None,
 ) -> RunResult:
     """Run ``scenario``: nodes in ``processes`` or threads, ``realtime``
     (a :class:`bus_sim.core.realtime.RealtimeOptions`) or lockstep (None).
@@ -43,7 +44,7 @@ def run(
         if processes:
             raise BessHilError(
                 "-i simbus with --processes: the simulated bus is in-process; "
-                "use -i remote (the default with --processes) or drop --processes"
+                "use -i zmq (the default with --processes) or drop --processes"
             )
         if bus_kwargs:
             raise BessHilError(
@@ -63,7 +64,7 @@ def run(
     )
     if processes:
         if interface == "virtual":
-            interface = "remote"  # the default bus, across processes
+            interface = "zmq"  # the default bus across processes: a ZeroMQ proxy of ours
         return run_processes(
             scenario,
             log_path,
@@ -71,6 +72,7 @@ def run(
             channel=channel,
             bus_kwargs=bus_kwargs,
             remote_port=remote_port,
+            start_broker=start_broker,
             estimator=estimator,
             reply_timeout_s=reply_timeout_s,
             progress=progress,

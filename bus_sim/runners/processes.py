@@ -2,7 +2,11 @@
 
 :func:`run_processes`
 
-1. when the interface is ``remote`` and no server URL is given (``-c``), starts a
+1. when the interface is ``zmq`` (the default) and no channel is given (``-c``), starts a
+   ZeroMQ proxy (:class:`bus_sim.zmqbus.Broker`, a thread of this process) on an ``ipc://``
+   endpoint in a private temporary directory (with ``start_broker=True`` on the given
+   channel, e.g. ``tcp://127.0.0.1:PORT``; otherwise a given channel's broker must be
+   running); when the interface is ``remote`` and no server URL is given, starts a
    python-can-remote server (``python -m can_remote``, a python-can virtual bus behind a
    websocket) bound to 127.0.0.1 on ``remote_port`` (default: a free port), and stops it at the
    end; any other interface (e.g. ``socketcan`` on ``vcan0``) is used as given;
@@ -203,12 +207,38 @@ def wait_for_boot(bus, nodes: list[NodeProcess], timeout_s: float, report) -> No
     wait_for_boot_ups(bus, [n.node_id for n in nodes], timeout_s, gone)
 
 
+def zmq_broker(channel: str | None, start: bool | None, stack: ExitStack) -> tuple[str, bool]:
+    """The channel of the run's ZeroMQ proxy and whether we started it: in a private
+    temporary directory (no ``channel``), on ``channel`` (``start``), or one running already."""
+    from bus_sim.zmqbus import Broker, BrokerError, ChannelError, private_channel
+
+    if channel and not start:
+        return channel, False
+    if not channel:
+        tmp = stack.enter_context(tempfile.TemporaryDirectory(prefix="bess-hil-zmq-"))
+        channel = private_channel(tmp)
+    try:
+        broker = stack.enter_context(Broker(channel))
+    except (ChannelError, BrokerError) as exc:
+        raise BusError(f"-i zmq: {exc}") from exc
+    return broker.channel, True
+
+
+def bus_counts(bus) -> str:
+    """A zmq bus's counters in one line."""
+    return (
+        f"{bus.frames_sent} frames sent, {bus.frames_received} received, "
+        f"{bus.frames_lost} lost (sequence gaps)"
+    )
+
+
 def run_processes(
     scenario,
     log_path: str,
     *,
-    interface: str = "remote",
+    interface: str = "zmq",
     channel: str | None = None,
+    start_broker: bool | None = None,
     bus_kwargs: dict[str, Any] | None = None,
     remote_port: int | None = None,
     estimator: str | None = None,
@@ -240,6 +270,9 @@ def run_processes(
     kind = estimator or scenario.estimator.kind
     with ExitStack() as stack:
         server_url = None
+        if interface == "zmq":
+            channel, started = zmq_broker(channel, start_broker, stack)
+            server_url = channel if started else None
         if interface == "remote" and not channel:
             server = stack.enter_context(RemoteServer(remote_port))
             channel = server_url = server.url
@@ -304,6 +337,8 @@ def run_processes(
             clock = RealtimeClock(realtime, on_tick=tick_hook, on_lost=on_lost, progress=bar)
         result = clock.run(engine)
         result.log_path = log_path
+        if hasattr(bus, "frames_lost"):  # zmq: the sequence gaps seen by the simulator's bus
+            say(f"bess-hil: simulator bus: {bus_counts(bus)}")
         log.close()
         stop_nodes(nodes)
         if realtime is not None:

@@ -20,6 +20,8 @@ MAX_TOPICS_PER_FILTER = 256
 #: python-can's flag of an inverted filter.
 CAN_INV_FILTER = 0x2000_0000
 ALL = b""
+#: CANopen NMT node control (COB-ID 0x000): every node process takes it.
+NMT_ID = 0x000
 
 
 def _ids(can_id: int, mask: int, width: int) -> list[int] | None:
@@ -54,3 +56,8 @@ def topics(can_filters: Iterable[dict] | None) -> set[bytes]:
                 return {ALL}
             out.update(topic(i, ext) for i in ids)
     return out
+
+
+def exact_filters(ids: Iterable[int]) -> list[dict]:
+    """python-can filters passing exactly these standard (11-bit) identifiers."""
+    return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(set(ids))]
