@@ -1,0 +1,284 @@
+"""The zmq interface (bus_sim/zmqbus/): every python-can field survives the proxy, filters are
+ZeroMQ subscriptions, own frames stay home, sequence gaps are counted, the probe makes the
+first frames of a bus arrive, and `bess-hil broker` runs the proxy on its own."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import can
+import pytest
+import zmq
+
+from bus_sim.cli import main
+from bus_sim.zmqbus import Broker, ChannelError, ZmqBus, endpoints, topics
+from bus_sim.zmqbus import wire
+from bus_sim.zmqbus.sequence import GapCounter
+
+
+@pytest.fixture
+def channel(tmp_path):
+    ch = f"ipc://{tmp_path}/bus"
+    with Broker(ch):
+        yield ch
+
+
+def _bus(channel, **kw) -> ZmqBus:
+    bus = can.Bus(interface="zmq", channel=channel, **kw)
+    assert isinstance(bus, ZmqBus)
+    return bus
+
+
+def _drain(bus, timeout=0.3) -> list[can.Message]:
+    out = []
+    while (msg := bus.recv(timeout)) is not None:
+        out.append(msg)
+    return out
+
+
+FIELDS = (
+    "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "is_fd",
+    "bitrate_switch", "error_state_indicator", "dlc", "data", "timestamp", "channel",
+)  # fmt: skip
+
+
+def test_every_field_survives_the_round_trip(channel):
+    sent = [
+        can.Message(arbitration_id=0x123, data=b"\x01\x02\x03", is_extended_id=False,
+                    timestamp=1700000000.125, channel="bess0"),
+        can.Message(arbitration_id=0x1ABCDEF0, data=bytes(range(8)), is_extended_id=True,
+                    timestamp=12.5),
+        can.Message(arbitration_id=0x7FF, is_remote_frame=True, dlc=6, is_extended_id=False,
+                    timestamp=1.0, channel="x"),
+        can.Message(arbitration_id=0x0, is_error_frame=True, data=b"\x04\x00\x00\x00\x00\x00\x00\x00",
+                    timestamp=2.0, channel="err"),
+        can.Message(arbitration_id=0x18FF00F1, is_fd=True, bitrate_switch=True,
+                    error_state_indicator=True, data=bytes(range(64)), timestamp=3.25,
+                    channel="fd"),
+        can.Message(arbitration_id=0x10, is_fd=True, data=bytes(12), dlc=12, is_extended_id=False,
+                    timestamp=4.0, channel="fd"),
+    ]  # fmt: skip
+    a, b = _bus(channel), _bus(channel)
+    try:
+        for m in sent:
+            a.send(m)
+        got = _drain(b)
+    finally:
+        a.shutdown()
+        b.shutdown()
+    assert len(got) == len(sent)
+    for s, g in zip(sent, got):
+        for name in FIELDS:
+            want = getattr(s, name) if name != "channel" or s.channel else channel
+            assert getattr(g, name) == want, (name, s, g)
+        assert g.is_rx
+        assert g.equals(s, timestamp_delta=0.0) or s.channel is None
+
+
+def test_timestamp_of_a_message_without_one_is_the_send_time(channel):
+    a, b = _bus(channel), _bus(channel)
+    try:
+        before = time.time()
+        a.send(can.Message(arbitration_id=0x55, data=b"\x00", is_extended_id=False))
+        got = b.recv(2.0)
+    finally:
+        a.shutdown()
+        b.shutdown()
+    assert got is not None and before <= got.timestamp <= time.time()
+    assert got.channel == channel
+
+
+def test_filters_are_subscriptions_and_a_bus_gets_only_what_it_subscribed(channel):
+    exact = [{"can_id": 0x181, "can_mask": 0x7FF, "extended": False}]
+    assert topics(exact) == {wire.topic(0x181, False)}
+    assert len(topics([{"can_id": 0x180, "can_mask": 0x7F0, "extended": False}])) == 16
+    # no "extended" key: 0x7FF leaves 18 extended bits free -> everything, python-can filters
+    assert topics([{"can_id": 0x181, "can_mask": 0x7FF}]) == {b""}
+    assert topics([{"can_id": 0x181 | 0x20000000, "can_mask": 0x7FF}]) == {b""}  # inverted
+    assert topics(None) == {b""}
+    tx = _bus(channel)
+    only = _bus(channel, can_filters=exact)
+    masked = _bus(channel, can_filters=[{"can_id": 0x180, "can_mask": 0x7F0, "extended": False}])
+    wide = _bus(channel, can_filters=[{"can_id": 0x181, "can_mask": 0x7FF}])
+    try:
+        ids = [(0x181, False), (0x182, False), (0x191, False), (0x181, True), (0x40181, True)]
+        for i, ext in ids:
+            tx.send(can.Message(arbitration_id=i, is_extended_id=ext, data=b"\x01"))
+        got = {name: [(m.arbitration_id, m.is_extended_id) for m in _drain(bus)]
+               for name, bus in (("only", only), ("masked", masked), ("wide", wide))}  # fmt: skip
+        # filtered in ZeroMQ: the exact bus never even received the others
+        assert only.frames_received == 1
+    finally:
+        for bus in (tx, only, masked, wide):
+            bus.shutdown()
+    assert got["only"] == [(0x181, False)]
+    assert got["masked"] == [(0x181, False), (0x182, False)]
+    assert got["wide"] == [(0x181, False), (0x181, True), (0x40181, True)]
+
+
+def test_set_filters_changes_the_subscriptions(channel):
+    tx, rx = _bus(channel), _bus(channel, can_filters=[{"can_id": 1, "can_mask": 0x7FF, "extended": False}])
+    try:
+        rx.set_filters([{"can_id": 2, "can_mask": 0x7FF, "extended": False}])
+        for i in (1, 2):
+            tx.send(can.Message(arbitration_id=i, is_extended_id=False))
+        got = [m.arbitration_id for m in _drain(rx)]
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+    assert got == [2]
+
+
+def test_own_frames_only_when_asked(channel):
+    plain, own, other = _bus(channel), _bus(channel, receive_own_messages=True), _bus(channel)
+    try:
+        plain.send(can.Message(arbitration_id=0x10, is_extended_id=False))
+        own.send(can.Message(arbitration_id=0x11, is_extended_id=False))
+        got_plain, got_own, got_other = _drain(plain), _drain(own), _drain(other)
+    finally:
+        for bus in (plain, own, other):
+            bus.shutdown()
+    assert [m.arbitration_id for m in got_plain] == [0x11]
+    assert [(m.arbitration_id, m.is_rx) for m in got_own] == [(0x10, True), (0x11, False)]
+    assert [m.arbitration_id for m in got_other] == [0x10, 0x11]
+
+
+def test_sequence_gaps_are_counted(channel):
+    rx = _bus(channel)
+    ctx = zmq.Context()
+    pub = ctx.socket(zmq.PUB)
+    try:
+        pub.connect(endpoints(channel).pub)
+        sender = b"rawsend1"
+        probe_sub = ctx.socket(zmq.SUB)  # wait until the raw socket reaches the proxy
+        probe_sub.connect(endpoints(channel).sub)
+        probe_sub.subscribe(wire.PROBE_TOPIC + sender)
+        while not probe_sub.poll(20):
+            pub.send(wire.probe(sender))
+        probe_sub.close(0)
+        msg = can.Message(arbitration_id=0x181, data=b"\x01", is_extended_id=False)
+        other = can.Message(arbitration_id=0x182, data=b"\x02", is_extended_id=False)
+        for seq in (0, 1, 4, 5, 9):  # 2, 3 and 6..8 lost: 5 frames
+            pub.send(wire.encode(msg, sender, seq, 1.0, b""))
+        for seq in (0, 1, 2):  # another identifier: its own sequence, no gap
+            pub.send(wire.encode(other, sender, seq, 1.0, b""))
+        got = _drain(rx)
+    finally:
+        pub.close(0)
+        ctx.term()
+        rx.shutdown()
+    assert len(got) == 8
+    assert rx.frames_lost == 5 and rx.frames_received == 8 and rx.frames_reordered == 0
+    assert rx.stats() == {"sent": 0, "received": 8, "lost": 5, "reordered": 0}
+
+
+def test_gap_counter_wraps_and_counts_steps_back():
+    g = GapCounter()
+    k = b"k" * 12
+    for seq in (2**32 - 2, 2**32 - 1, 0, 2):
+        g.see(k, seq)
+    assert (g.lost, g.reordered) == (1, 0)
+    g.see(k, 1)
+    assert g.reordered == 1
+
+
+def test_the_first_frames_of_a_new_bus_arrive(channel):
+    """ZeroMQ subscribes asynchronously; the probe at open makes a new bus's frames go out
+    only once its peers' subscriptions are in place: none of the first 2000 is lost."""
+    rx = _bus(channel, can_filters=[{"can_id": 0x200, "can_mask": 0x7FF, "extended": False}])
+    tx = _bus(channel)
+    try:
+        for k in range(2000):
+            tx.send(can.Message(arbitration_id=0x200, data=k.to_bytes(2, "big"), is_extended_id=False))
+        got = _drain(rx, 1.0)
+        sent = tx.frames_sent
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+    assert sent == 2000
+    assert [int.from_bytes(m.data, "big") for m in got] == list(range(2000))
+    assert rx.frames_lost == 0
+
+
+def test_no_broker_is_one_clear_error(tmp_path):
+    with pytest.raises(can.CanInitializationError, match="no proxy answered within 0.3 s.*bess-hil broker"):
+        can.Bus(interface="zmq", channel=f"ipc://{tmp_path}/none", ready_timeout=0.3)
+
+
+def test_one_channel_names_both_endpoints():
+    tcp = endpoints("tcp://127.0.0.1:5555")
+    assert (tcp.pub, tcp.sub) == ("tcp://127.0.0.1:5555", "tcp://127.0.0.1:5556")
+    ipc = endpoints("ipc:///run/b/bus")
+    assert (ipc.pub, ipc.sub) == ("ipc:///run/b/bus.pub", "ipc:///run/b/bus.sub")
+    both = endpoints("tcp://a:1,ipc:///x")
+    assert (both.pub, both.sub) == ("tcp://a:1", "ipc:///x")
+    assert endpoints("bess0").pub.endswith("/bess-hil-zmq/bess0.pub")
+    for bad, why in (("tcp://h", "HOST:PORT"), ("tcp://h:65535", "1..65534"), ("udp://h:1", "not supported"),
+                     ("", "give ipc://"), ("a,b", "PUB_ENDPOINT"), ("ipc://" + "x" * 120, "longer")):  # fmt: skip
+        with pytest.raises(ChannelError, match=why):
+            endpoints(bad)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_broker_command_over_tcp_loopback():
+    port = _free_port()
+    ch = f"tcp://127.0.0.1:{port}"
+    proc = subprocess.Popen([sys.executable, "-m", "bus_sim", "broker", ch],
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        a = _bus(ch, ready_timeout=20)
+        b = _bus(ch, ready_timeout=20)
+        a.send(can.Message(arbitration_id=0x42, data=b"hi", is_extended_id=False))
+        got = b.recv(2.0)
+        a.shutdown()
+        b.shutdown()
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert got is not None and bytes(got.data) == b"hi"
+    assert proc.returncode == 0, err
+    assert f"publish at {ch}, subscribe at tcp://127.0.0.1:{port + 1}" in err
+
+
+def test_broker_command_bad_channel_and_address_in_use(tmp_path, capsys):
+    assert main(["broker", "udp://x:1"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("bess-hil: error: channel 'udp://x:1': transport udp:// not supported")
+    assert len(err.strip().splitlines()) == 1
+    ch = f"ipc://{tmp_path}/b"
+    with Broker(ch):
+        port = _free_port()
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", port))
+            s.listen()
+            assert main(["broker", f"tcp://127.0.0.1:{port}"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot bind" in err and len(err.strip().splitlines()) == 1
+
+
+def test_broker_statistics_and_ipc_files_removed(tmp_path):
+    ch = f"ipc://{tmp_path}/s"
+    with Broker(ch) as broker:
+        a, b = _bus(ch), _bus(ch)
+        for _ in range(10):
+            a.send(can.Message(arbitration_id=1, is_extended_id=False))
+        assert len(_drain(b)) == 10
+        stats = broker.statistics()
+        a.shutdown()
+        b.shutdown()
+        assert os.path.exists(f"{tmp_path}/s.pub")
+    assert stats["frontend_msgs_in"] >= 10 and stats["backend_msgs_out"] >= 10
+    assert not os.path.exists(f"{tmp_path}/s.pub") and not os.path.exists(f"{tmp_path}/s.sub")
