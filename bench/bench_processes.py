@@ -90,7 +90,9 @@ def stretched(
     if count != 1:
         raise SystemExit(f"{scenario_path}: no single duration_h line to stretch")
     if bitrate is not None:
-        new, count = re.subn(r"(?m)^(bitrate\s*=\s*)[0-9_]+", lambda m: f"{m.group(1)}{bitrate}", new)
+        new, count = re.subn(
+            r"(?m)^(bitrate\s*=\s*)[0-9_]+", lambda m: f"{m.group(1)}{bitrate}", new
+        )
         if count != 1:
             raise SystemExit(f"{scenario_path}: no single bitrate line to set")
     path = Path(out_dir) / scenario_path.name
@@ -168,7 +170,11 @@ def realtime_run(args, interface: str) -> dict:
         f"frames carried: {result.frames} in {wall:.1f} s = {result.frames / wall:,.0f} frames/s "
         f"(offered: {offered:,.0f} frames/s = Meas + Sync + Est + Cmd + (Diag + Heartbeat)/10 per tick)"
     )
-    seq = f"{seq_lost} lost (sequence gaps at every bus)" if interface == "zmq" else "no sequence numbers"
+    seq = (
+        f"{seq_lost} lost (sequence gaps at every bus)"
+        if interface == "zmq"
+        else "no sequence numbers"
+    )
     print(
         f"dropped frames: {seq}; {sim_drops} at the simulator, {node_drops} at the nodes (E2E); "
         f"Cmd late {late}, missed {missed} of {sum(r.on_time for r in report.nodes.values()) + late + missed}"

@@ -106,8 +106,7 @@ def sender(channel: str, frames: int, mode: str) -> None:
     import can
     import zmq
 
-    from bus_sim.zmqbus import endpoints
-    from bus_sim.zmqbus import wire
+    from bus_sim.zmqbus import endpoints, wire
 
     msg = can.Message(arbitration_id=0x181, data=bytes(range(8)), is_extended_id=False)
     if mode == "bus":

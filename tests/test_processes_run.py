@@ -89,7 +89,19 @@ def test_sigkilled_node_is_dropped_and_the_others_reconverge(tmp_path):
 
 def test_run_cli_processes_case1_lockstep(tmp_path, capsys):
     log = tmp_path / "p.mcap"
-    code = main(["run", str(shipped("case1")), "--processes", "-i", "remote", "-o", str(log), "--check", "-q"])
+    code = main(
+        [
+            "run",
+            str(shipped("case1")),
+            "--processes",
+            "-i",
+            "remote",
+            "-o",
+            str(log),
+            "--check",
+            "-q",
+        ]
+    )
     out = capsys.readouterr().out
     assert code == 0, out
     assert "4 node processes, lockstep, on remote ws://127.0.0.1:" in out

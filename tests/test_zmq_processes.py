@@ -43,7 +43,9 @@ def _no_gaps(run) -> None:
     for node in run.nodes:
         err = node.stderr_text()
         assert node.proc.returncode == 0, err
-        assert re.search(rf"node {node.node_id}: zmq bus: \d+ frames sent, [1-9]\d* received, 0 lost", err), err
+        assert re.search(
+            rf"node {node.node_id}: zmq bus: \d+ frames sent, [1-9]\d* received, 0 lost", err
+        ), err
 
 
 def test_processes_over_zmq_equal_the_in_process_run_tick_by_tick(over_ipc, inprocess):
@@ -79,7 +81,9 @@ def test_run_cli_processes_default_is_zmq(tmp_path, capsys):
     code = main(["run", str(tmp_path / "short.toml"), "--processes", "-o", str(log), "-q"])
     out, err = capsys.readouterr()
     assert code == 0, out + err
-    assert re.search(r"4 node processes, lockstep, on zmq ipc://\S+/bus \(broker started by us\)", out), out
+    assert re.search(
+        r"4 node processes, lockstep, on zmq ipc://\S+/bus \(broker started by us\)", out
+    ), out
     assert re.search(r"simulator bus: \d+ frames sent, \d+ received, 0 lost", err), err
 
 
@@ -88,4 +92,6 @@ def test_run_cli_zmq_channel_without_a_broker_is_one_line(tmp_path, capsys):
                  "--bus-kwargs", "ready_timeout=0.5", "-o", str(tmp_path / "x.mcap"), "-q"])  # fmt: skip
     err = capsys.readouterr().err.strip().splitlines()
     assert code != 0
-    assert err[-1].startswith("bess-hil: error: cannot open zmq bus") and "bess-hil broker" in err[-1]
+    assert (
+        err[-1].startswith("bess-hil: error: cannot open zmq bus") and "bess-hil broker" in err[-1]
+    )

@@ -16,8 +16,7 @@ import pytest
 import zmq
 
 from bus_sim.cli import main
-from bus_sim.zmqbus import Broker, ChannelError, ZmqBus, endpoints, topics
-from bus_sim.zmqbus import wire
+from bus_sim.zmqbus import Broker, ChannelError, ZmqBus, endpoints, topics, wire
 from bus_sim.zmqbus.sequence import GapCounter
 
 
@@ -122,7 +121,10 @@ def test_filters_are_subscriptions_and_a_bus_gets_only_what_it_subscribed(channe
 
 
 def test_set_filters_changes_the_subscriptions(channel):
-    tx, rx = _bus(channel), _bus(channel, can_filters=[{"can_id": 1, "can_mask": 0x7FF, "extended": False}])
+    tx, rx = (
+        _bus(channel),
+        _bus(channel, can_filters=[{"can_id": 1, "can_mask": 0x7FF, "extended": False}]),
+    )
     try:
         rx.set_filters([{"can_id": 2, "can_mask": 0x7FF, "extended": False}])
         for i in (1, 2):
@@ -194,7 +196,9 @@ def test_the_first_frames_of_a_new_bus_arrive(channel):
     tx = _bus(channel)
     try:
         for k in range(2000):
-            tx.send(can.Message(arbitration_id=0x200, data=k.to_bytes(2, "big"), is_extended_id=False))
+            tx.send(
+                can.Message(arbitration_id=0x200, data=k.to_bytes(2, "big"), is_extended_id=False)
+            )
         got = _drain(rx, 1.0)
         sent = tx.frames_sent
     finally:
@@ -206,7 +210,9 @@ def test_the_first_frames_of_a_new_bus_arrive(channel):
 
 
 def test_no_broker_is_one_clear_error(tmp_path):
-    with pytest.raises(can.CanInitializationError, match="no proxy answered within 0.3 s.*bess-hil broker"):
+    with pytest.raises(
+        can.CanInitializationError, match="no proxy answered within 0.3 s.*bess-hil broker"
+    ):
         can.Bus(interface="zmq", channel=f"ipc://{tmp_path}/none", ready_timeout=0.3)
 
 
