@@ -246,7 +246,7 @@ def fleet_run(hours: float) -> dict:
         )  # fmt: skip
         total_s = time.monotonic() - t0
     r = run.result
-    lost = [m for m in run.messages if "lost" in m and "sequence" not in m]
+    lost = [m for m in run.messages if ("lost" in m or "exited" in m) and "sequence" not in m]
     seq = [m for m in run.messages if "simulator bus" in m]
     print(
         f"wall: {total_s:.1f} s in all (start-up of {scenario.n} processes included), "

@@ -273,6 +273,9 @@ def run_processes(
         if interface == "zmq":
             channel, started = zmq_broker(channel, start_broker, stack)
             server_url = channel if started else None
+            # a loaded machine may take long to start many node processes: they wait as long
+            # for the proxy as we wait for their boot-up
+            bus_kwargs.setdefault("ready_timeout", startup_timeout_s)
         if interface == "remote" and not channel:
             server = stack.enter_context(RemoteServer(remote_port))
             channel = server_url = server.url
