@@ -100,24 +100,29 @@ def test_filters_are_subscriptions_and_a_bus_gets_only_what_it_subscribed(channe
     assert topics([{"can_id": 0x181, "can_mask": 0x7FF}]) == {b""}
     assert topics([{"can_id": 0x181 | 0x20000000, "can_mask": 0x7FF}]) == {b""}  # inverted
     assert topics(None) == {b""}
+    # no "extended" key, bits above 11 wanted: no standard id matches, one extended does
+    ext_only = [{"can_id": 0x18FF0123, "can_mask": 0x1FFFFFFF}]
+    assert topics(ext_only) == {wire.topic(0x18FF0123, True)}
     tx = _bus(channel)
     only = _bus(channel, can_filters=exact)
     masked = _bus(channel, can_filters=[{"can_id": 0x180, "can_mask": 0x7F0, "extended": False}])
     wide = _bus(channel, can_filters=[{"can_id": 0x181, "can_mask": 0x7FF}])
+    ext29 = _bus(channel, can_filters=[{"can_id": 0x40181, "can_mask": 0x1FFFFFFF}])
     try:
         ids = [(0x181, False), (0x182, False), (0x191, False), (0x181, True), (0x40181, True)]
         for i, ext in ids:
             tx.send(can.Message(arbitration_id=i, is_extended_id=ext, data=b"\x01"))
         got = {name: [(m.arbitration_id, m.is_extended_id) for m in _drain(bus)]
-               for name, bus in (("only", only), ("masked", masked), ("wide", wide))}  # fmt: skip
+               for name, bus in (("only", only), ("masked", masked), ("wide", wide), ("ext", ext29))}  # fmt: skip
         # filtered in ZeroMQ: the exact bus never even received the others
         assert only.frames_received == 1
     finally:
-        for bus in (tx, only, masked, wide):
+        for bus in (tx, only, masked, wide, ext29):
             bus.shutdown()
     assert got["only"] == [(0x181, False)]
     assert got["masked"] == [(0x181, False), (0x182, False)]
     assert got["wide"] == [(0x181, False), (0x181, True), (0x40181, True)]
+    assert got["ext"] == [(0x40181, True)]  # not the standard 0x181
 
 
 def test_set_filters_changes_the_subscriptions(channel):
@@ -146,8 +151,9 @@ def test_own_frames_only_when_asked(channel):
         for bus in (plain, own, other):
             bus.shutdown()
     assert [m.arbitration_id for m in got_plain] == [0x11]
-    assert [(m.arbitration_id, m.is_rx) for m in got_own] == [(0x10, True), (0x11, False)]
-    assert [m.arbitration_id for m in got_other] == [0x10, 0x11]
+    # two senders: the proxy fair-queues them, so only each sender's own order is kept
+    assert sorted((m.arbitration_id, m.is_rx) for m in got_own) == [(0x10, True), (0x11, False)]
+    assert sorted(m.arbitration_id for m in got_other) == [0x10, 0x11]
 
 
 def test_sequence_gaps_are_counted(channel):
@@ -169,6 +175,8 @@ def test_sequence_gaps_are_counted(channel):
             pub.send(wire.encode(msg, sender, seq, 1.0, b""))
         for seq in (0, 1, 2):  # another identifier: its own sequence, no gap
             pub.send(wire.encode(other, sender, seq, 1.0, b""))
+        pub.send(b"\x00\x00\x01\x81 too short")  # not frames: skipped and counted
+        pub.send(wire.encode(other, sender, 3, 1.0, b"") + bytes(70))
         got = _drain(rx)
     finally:
         pub.close(0)
@@ -176,7 +184,7 @@ def test_sequence_gaps_are_counted(channel):
         rx.shutdown()
     assert len(got) == 8
     assert rx.frames_lost == 5 and rx.frames_received == 8 and rx.frames_reordered == 0
-    assert rx.stats() == {"sent": 0, "received": 8, "lost": 5, "reordered": 0}
+    assert rx.stats() == {"sent": 0, "received": 8, "lost": 5, "reordered": 0, "malformed": 2}
 
 
 def test_gap_counter_wraps_and_counts_steps_back():

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import collections
 import os
+import struct
 import threading
 import time
 from typing import Any
@@ -43,7 +44,8 @@ class ZmqBus(can.BusABC):
     :class:`can.CanInitializationError`; 0 does not wait.
 
     Counters: :attr:`frames_sent`, :attr:`frames_received` (frames that reached this bus,
-    own frames excluded), :attr:`frames_lost` (sequence gaps), :attr:`frames_reordered`;
+    own frames excluded), :attr:`frames_lost` (sequence gaps), :attr:`frames_reordered`,
+    :attr:`frames_malformed` (ZeroMQ messages that are no frame of :mod:`.wire`, skipped);
     :meth:`stats` gives them as a dict. Options passed by python-can's tools that do not
     apply to a proxy (``bitrate``, ``fd``, ``data_bitrate``, ...) are accepted and ignored.
     """
@@ -79,6 +81,7 @@ class ZmqBus(can.BusABC):
         self._ready = False
         self._exact = False  # True when the subscriptions are the filters exactly
         self.frames_sent = 0
+        self.frames_malformed = 0
         self._ctx = zmq.Context()
         try:
             self._pub = self._ctx.socket(zmq.PUB)
@@ -123,6 +126,7 @@ class ZmqBus(can.BusABC):
             "received": self.frames_received,
             "lost": self.frames_lost,
             "reordered": self.frames_reordered,
+            "malformed": self.frames_malformed,
         }
 
     # ------------------------------------------------------------------ subscriptions
@@ -192,7 +196,11 @@ class ZmqBus(can.BusABC):
         own = body[4:12] == self.sender
         if own and not self.receive_own_messages:
             return None
-        msg, seq = wire.decode(body, is_rx=not own)
+        try:
+            msg, seq = wire.decode(body, is_rx=not own)
+        except (struct.error, ValueError):
+            self.frames_malformed += 1  # not a frame of this format: skipped, counted
+            return None
         if not own:
             self._gaps.see(body[: wire.KEY_LEN], seq)
         if msg.channel is None:

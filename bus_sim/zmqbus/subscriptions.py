@@ -26,6 +26,8 @@ NMT_ID = 0x000
 
 def _ids(can_id: int, mask: int, width: int) -> list[int] | None:
     full = (1 << width) - 1
+    if can_id & mask & ~full:
+        return []  # the filter wants bits above the width set: no identifier of it matches
     free = [b for b in range(width) if not (mask >> b) & 1]
     if (1 << len(free)) > MAX_TOPICS_PER_FILTER:
         return None

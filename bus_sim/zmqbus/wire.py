@@ -82,10 +82,12 @@ def probe(sender: bytes) -> bytes:
 
 
 def decode(body: bytes, is_rx: bool = True) -> tuple[can.Message, int]:
-    """The message and its sequence number; ``channel`` is None when the sender gave none."""
+    """The message and its sequence number; ``channel`` is None when the sender gave none.
+    ``struct.error`` for a body shorter than the header, ``ValueError`` for a DLC or data
+    python-can refuses."""
     t, _sender, seq, ts, flags, dlc, n = HEADER.unpack_from(body)
     start = HEADER.size
-    channel = body[start : start + n].decode("utf-8") if n else None
+    channel = body[start : start + n].decode("utf-8", errors="replace") if n else None
     msg = can.Message(
         timestamp=ts,
         arbitration_id=t & 0x1FFF_FFFF,
@@ -99,6 +101,6 @@ def decode(body: bytes, is_rx: bool = True) -> tuple[can.Message, int]:
         data=body[start + n :],
         channel=channel,
         is_rx=is_rx,
-        check=False,
+        check=len(body) - start - n > 64,
     )
     return msg, seq
