@@ -96,9 +96,7 @@ def run(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     if hasattr(raw, "frames_lost"):
-        from bus_sim.runners.processes import bus_counts
-
-        print(f"node {args.node_id}: zmq bus: {bus_counts(raw)}", file=sys.stderr)
+        print(f"node {args.node_id}: zmq bus: {raw.summary()}", file=sys.stderr)
     if layer:
         print(f"node {args.node_id}: faults {fault_counts(layer)}", file=sys.stderr)
     if args.realtime:

@@ -85,5 +85,7 @@ def run(args: argparse.Namespace) -> int:
     print(metrics_table(compute(logged.trace, logged.scenario), logged.trace))
     if result.timeouts:
         print(f"lockstep timeouts: {result.timeouts}", file=sys.stderr)
+    if hasattr(bus, "frames_lost"):  # zmq: the sequence gaps this bus saw
+        print(f"zmq bus: {bus.summary()}", file=sys.stderr)
     print(f"log: {out}")
     return 130 if result.interrupted else 0

@@ -224,14 +224,6 @@ def zmq_broker(channel: str | None, start: bool | None, stack: ExitStack) -> tup
     return broker.channel, True
 
 
-def bus_counts(bus) -> str:
-    """A zmq bus's counters in one line."""
-    return (
-        f"{bus.frames_sent} frames sent, {bus.frames_received} received, "
-        f"{bus.frames_lost} lost (sequence gaps)"
-    )
-
-
 def run_processes(
     scenario,
     log_path: str,
@@ -341,7 +333,7 @@ def run_processes(
         result = clock.run(engine)
         result.log_path = log_path
         if hasattr(bus, "frames_lost"):  # zmq: the sequence gaps seen by the simulator's bus
-            say(f"bess-hil: simulator bus: {bus_counts(bus)}")
+            say(f"bess-hil: simulator bus: {bus.summary()}")
         log.close()
         stop_nodes(nodes)
         if realtime is not None:

@@ -129,6 +129,14 @@ class ZmqBus(can.BusABC):
             "malformed": self.frames_malformed,
         }
 
+    def summary(self) -> str:
+        """The counters in one line (printed by node processes and runners)."""
+        line = (
+            f"{self.frames_sent} frames sent, {self.frames_received} received, "
+            f"{self.frames_lost} lost (sequence gaps)"
+        )
+        return line + (f", {self.frames_malformed} malformed" if self.frames_malformed else "")
+
     # ------------------------------------------------------------------ subscriptions
     def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
         wanted = topics(filters)
