@@ -10,8 +10,9 @@ ipc:// endpoint), ``remote`` (the python-can-remote server, a virtual bus behind
 Prints per bus: frames/s carried, dropped frames (zmq: sequence gaps at every bus; E2E drops at
 the simulator and the nodes, Cmd frames late or missed; target 0), period jitter p50/p99/max per
 node timer and of the simulator (target p99 under 2 ms), and CPU use per process (from
-/proc/<pid>/stat between the first and the last tick; the proxy thread from
-/proc/self/task/<tid>/stat, the simulator from resource.getrusage less the proxy thread).
+/proc/<pid>/stat between the first and the last tick; the proxy's threads (its own and its
+ZeroMQ I/O threads) from /proc/self/task/<tid>/stat, the simulator from resource.getrusage less
+the proxy's threads).
 
 ``--fleet127``: instead, 127 node processes in lockstep over ipc:// running
 hil_scenarios/fleet127.toml for ``--fleet-hours`` simulated (default 1 h): wall time, ticks/s,
@@ -116,7 +117,7 @@ def realtime_run(args, interface: str) -> dict:
             channel, what = broker.channel, "the ZeroMQ proxy (a thread of the simulator)"
 
             def server_cpu():
-                return thread_cpu_s(broker.native_id)
+                return sum(thread_cpu_s(t) for t in broker.thread_ids)
         else:
             server = stack.enter_context(RemoteServer())
             channel, what = server.url, "python-can-remote on 127.0.0.1 (its own process)"

@@ -13,8 +13,8 @@ Every receiver subscribes to everything, gets all ``--frames`` frames (8-byte cl
 and reports its first and last arrival, frames lost (sequence gaps; raw mode: counted the same
 way from the wire header) and CPU seconds. Printed per run: sender rate, delivered frames/s
 per receiver and aggregate (R x frames / span from the first send to the last arrival), lost
-frames (target 0), CPU of the sender, of the receivers and of the proxy thread
-(/proc/self/task/<tid>/stat): where the time goes.
+frames (target 0), CPU of the sender, of the receivers and of the proxy (its thread and its
+ZeroMQ I/O threads, /proc/self/task/<tid>/stat): where the time goes.
 
     python bench/bench_zmq_transport.py [--frames 200000] [--fanout 12] [--mode both] [--tcp]
 """
@@ -48,6 +48,34 @@ def cpu_s() -> float:
 
 
 # ---------------------------------------------------------------------- child roles
+def raw_ready(ctx, channel: str, pub=None, sub=None) -> None:
+    """The bus's probe on bare sockets: a probe of our own came back through the proxy, so
+    our subscriptions reached it and our publisher has the subscriptions made before."""
+    import zmq
+
+    from bus_sim.zmqbus import endpoints
+    from bus_sim.zmqbus.wire import PROBE_TOPIC, probe
+
+    ep = endpoints(channel)
+    own_pub, own_sub = pub is None, sub is None
+    if own_pub:
+        pub = ctx.socket(zmq.PUB)
+        pub.connect(ep.pub)
+    if own_sub:
+        sub = ctx.socket(zmq.SUB)
+        sub.connect(ep.sub)
+    me = os.urandom(8)
+    sub.subscribe(PROBE_TOPIC + me)
+    while True:
+        pub.send(probe(me))
+        if sub.poll(20) and sub.recv()[:12] == PROBE_TOPIC + me:
+            break
+    sub.unsubscribe(PROBE_TOPIC + me)
+    for sock, own in ((pub, own_pub), (sub, own_sub)):
+        if own:
+            sock.close(0)
+
+
 def receiver(channel: str, frames: int, mode: str) -> None:
     import can
     import zmq
@@ -78,7 +106,7 @@ def receiver(channel: str, frames: int, mode: str) -> None:
         sub.rcvhwm = 1_000_000
         sub.connect(endpoints(channel).sub)
         sub.subscribe(b"")
-        time.sleep(0.5)  # raw sockets: no probe, give the subscription time to reach the proxy
+        raw_ready(ctx, channel, sub=sub)
         print("ready", flush=True)
         gaps = GapCounter()
         first = None
@@ -111,6 +139,7 @@ def sender(channel: str, frames: int, mode: str) -> None:
     msg = can.Message(arbitration_id=0x181, data=bytes(range(8)), is_extended_id=False)
     if mode == "bus":
         bus = can.Bus(interface="zmq", channel=channel)
+        print("ready", flush=True)
         sys.stdin.readline()  # go
         c0, t0 = cpu_s(), time.time()
         for _ in range(frames):
@@ -122,7 +151,8 @@ def sender(channel: str, frames: int, mode: str) -> None:
         pub = ctx.socket(zmq.PUB)
         pub.sndhwm = 1_000_000
         pub.connect(endpoints(channel).pub)
-        time.sleep(0.5)
+        raw_ready(ctx, channel, pub=pub)
+        print("ready", flush=True)
         sys.stdin.readline()
         sender_id = os.urandom(8)
         c0, t0 = cpu_s(), time.time()
@@ -150,13 +180,13 @@ def one_run(channel: str, n_rx: int, frames: int, mode: str) -> dict:
         tx = subprocess.Popen([*me, "--role", "sender", "--channel", channel, "--frames",
                                str(frames), "--mode", mode],
                               stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)  # fmt: skip
-        time.sleep(1.0 if mode == "raw" else 0.3)  # the sender's bus is open (probe) or waited
-        p0 = thread_cpu_s(broker.native_id)
+        assert tx.stdout.readline().strip() == "ready"
+        p0 = sum(thread_cpu_s(t) for t in broker.thread_ids)
         tx.stdin.write("go\n")
         tx.stdin.flush()
         sent = json.loads(tx.stdout.readline())
         recvd = [json.loads(p.stdout.readline()) for p in rxs]
-        proxy_cpu = thread_cpu_s(broker.native_id) - p0
+        proxy_cpu = sum(thread_cpu_s(t) for t in broker.thread_ids) - p0
         stats = broker.statistics()
         for p in [tx, *rxs]:
             p.wait(30)

@@ -38,6 +38,14 @@ STAT_KEYS = (
 )
 
 
+def _task_ids() -> set[int]:
+    """The thread ids of this process (empty where /proc is not there)."""
+    try:
+        return {int(t) for t in os.listdir("/proc/self/task")}
+    except OSError:
+        return set()
+
+
 class BrokerError(RuntimeError):
     """The proxy could not bind its endpoints (the message names them)."""
 
@@ -46,13 +54,15 @@ class Broker:
     """ZeroMQ's XPUB/XSUB proxy on ``channel``'s two endpoints, in a thread; a context manager.
 
     ``hwm``: high-water mark of both proxy sockets, frames (per connected bus).
-    :attr:`native_id`: the proxy thread's id (its CPU time: /proc/self/task/<id>/stat).
+    :attr:`native_id`: the proxy thread's id; :attr:`thread_ids`: it and the ZeroMQ I/O
+    threads of the proxy's context (their CPU time: /proc/self/task/<id>/stat).
     """
 
     def __init__(self, channel: str, hwm: int = DEFAULT_HWM) -> None:
         self.channel = channel
         self.endpoints = endpoints(channel)
         self.hwm = hwm
+        before = _task_ids()
         self._ctx = zmq.Context()
         self._control_addr = f"inproc://broker-control-{uuid.uuid4().hex}"
         for path in self.endpoints.ipc_paths():
@@ -101,6 +111,9 @@ class Broker:
         self._thread = threading.Thread(target=serve, name=f"zmq-broker {channel}", daemon=True)
         self._thread.start()
         started.wait()
+        #: the threads of this proxy (Linux): its own and its ZeroMQ context's I/O threads,
+        #: which move the bytes (their CPU is the proxy's: /proc/self/task/<id>/stat)
+        self.thread_ids = sorted(_task_ids() - before) or [self.native_id]
         self.closed = False
 
     def statistics(self) -> dict[str, int]:
