@@ -43,6 +43,7 @@ def run(
     bus_kwargs: dict | None = None,
     notify=None,
     key_file: str | None = None,
+    start_broker: bool | None = None,
 ) -> RunResult:
     """Run ``scenario``: nodes in ``processes`` or threads, ``realtime``
     (a :class:`bus_sim.core.realtime.RealtimeOptions`) or lockstep (None).
@@ -55,7 +56,7 @@ def run(
         if processes:
             raise BessHilError(
                 "-i simbus with --processes: the simulated bus is in-process; "
-                "use -i remote (the default with --processes) or drop --processes"
+                "use -i zmq (the default with --processes) or drop --processes"
             )
         if bus_kwargs:
             raise BessHilError(
@@ -76,7 +77,7 @@ def run(
     )
     if processes:
         if interface == "virtual":
-            interface = "remote"  # the default bus, across processes
+            interface = "zmq"  # the default bus across processes: a ZeroMQ proxy of ours
         return run_processes(
             scenario,
             log_path,
@@ -84,6 +85,7 @@ def run(
             channel=channel,
             bus_kwargs=bus_kwargs,
             remote_port=remote_port,
+            start_broker=start_broker,
             estimator=estimator,
             reply_timeout_s=reply_timeout_s,
             progress=progress,
