@@ -28,9 +28,14 @@ checker; a bad frame is dropped and counted by reason (:attr:`BmsNode.drops`). E
 leave the node as NaN or inf: a non-finite result (which the bounded coupling should make
 impossible) is counted as a funnel violation and replaced by the last finite value.
 
-NMT: a CANopen "reset node" command (id 0x000, data ``[0x81, node id]``, node id 0 for every
-node) resets the node to its boot state (:meth:`BmsNode.reset`); the ``reboot`` fault is
-delivered this way by the node's bus layer.
+NMT (CiA 301, :mod:`bms_node.nmt`): the node obeys the NMT commands on id 0x000 (start, stop,
+enter pre-operational, reset node, reset communication; data ``[command, node id or 0]``).
+Only an operational node steps and sends Est, Diag and Cmd; a stopped or pre-operational one
+answers a Sync of a heartbeat tick with its heartbeat only (its NMT state). A reset clears the
+node (:meth:`BmsNode.reset`) and, for a node that announces itself (:attr:`BmsNode.announce`, a
+``bess-hil node`` process), queues its boot-up heartbeat; the ``reboot`` fault is delivered as a
+reset node command by the node's bus layer. A neighbour's boot-up heartbeat is counted
+(:attr:`BmsNode.neighbour_boot_ups`).
 """
 
 from __future__ import annotations
@@ -48,15 +53,13 @@ from bms_node.codec import Codec, DropReason, get_codec
 from bms_node.config import make_pair
 from bms_node.errors import DecodeError
 from bms_node.kernel import step_times
+from bms_node.nmt import NMT_ID, Nmt, NmtState, parse_command
 
 #: Signal ranges the node saturates to before encoding (the codec refuses out-of-range values).
 ESTIMATE_LIMIT = 5.0
 MAX_XI_LIMIT = 4.094
-NMT_OPERATIONAL = 5
-NMT_BOOT_UP = 0
-#: CANopen NMT command frame (id 0x000: [command specifier, node id or 0 for all]).
-NMT_ID = 0x000
-NMT_RESET_NODE = 0x81
+NMT_OPERATIONAL = int(NmtState.OPERATIONAL)
+NMT_BOOT_UP = int(NmtState.BOOT_UP)
 #: Drop reason of a frame whose needed signal is "not available" (all-ones raw value).
 SNA_VALUE = "sna_value"
 
@@ -134,6 +137,7 @@ class BmsNode:
         }
         for j in cfg.neighbours:
             self._ids[self.codec.frame_id("Est", j)] = j
+        self._init_nmt()
         # ascending id: the kernel's summation order
         self.neighbours: dict[int, _Neighbour] = {j: _Neighbour() for j in sorted(cfg.neighbours)}
         self.reopen = getattr(cfg.estimator, "on_escape", "reopen") == "reopen"
@@ -182,14 +186,16 @@ class BmsNode:
         return frozenset(self._ids)
 
     def wants(self, frame_id: int) -> bool:
-        """True for the frames this node listens to (cheap pre-filter before decoding)."""
-        return frame_id in self._ids
+        """True for the frames this node listens to (cheap pre-filter before decoding), and
+        its neighbours' heartbeats (their boot-ups are counted)."""
+        return frame_id in self._ids or frame_id in self._beat_ids
 
     # ----------------------------------------------------------------------------- frames
     def on_frame(self, msg: can.Message) -> list[can.Message]:
         """Handle one received frame; returns the frames to send (empty unless it was Sync)."""
         sync = self.take(msg)
-        return [] if sync is None else self._on_sync(*sync)
+        out = [] if sync is None else self._on_sync(*sync)
+        return self._nmt_frames(out) if self._nmt_out else out
 
     def take(self, msg: can.Message) -> tuple[int, float] | None:
         """Check and take in one received frame; an accepted Sync is returned as
@@ -197,9 +203,14 @@ class BmsNode:
         at once, :class:`bms_node.group.NodeGroup` for all its nodes together)."""
         who = self._ids.get(msg.arbitration_id)
         if who is None or msg.is_error_frame or msg.is_remote_frame:
+            if who is None and msg.arbitration_id in self._beat_ids:
+                self._on_neighbour_beat(msg)
             return None
         if who == "nmt":
-            self._on_nmt(msg)  # a reset node command resets the node; nothing to step
+            self._on_nmt(msg)  # an NMT command: state change or reset; nothing to step
+            return None
+        if not self.nmt.operational:
+            self._not_operational(who, msg)
             return None
         try:
             decoded = self.checker.check(msg)
@@ -230,12 +241,68 @@ class BmsNode:
         nb.tick = self.last_tick
         return None
 
-    def _on_nmt(self, msg: can.Message) -> list[can.Message]:
-        """CANopen NMT command: "reset node" addressed to this node (or to all) resets it."""
-        data = bytes(msg.data)
-        if len(data) == 2 and data[0] == NMT_RESET_NODE and data[1] in (0, self.node_id):
+    # ----------------------------------------------------------------------------- NMT
+    def _init_nmt(self) -> None:
+        """NMT state (self-starting by default), the boot-up announcement (off: a node in
+        the simulator's process is started by it), the neighbours' heartbeat ids."""
+        self.nmt = Nmt(auto_start=True)
+        self.announce = False
+        self.neighbour_boot_ups = 0
+        self._nmt_out: list[can.Message] = []  # NMT frames to send with the next answer
+        self._idle_tick: int | None = None  # last tick answered with a heartbeat only
+        self._beat_ids = {self.codec.frame_id("Heartbeat", j): j for j in self.config.neighbours}
+
+    def _on_nmt(self, msg: can.Message) -> None:
+        """CANopen NMT command addressed to this node (or to all): see :mod:`bms_node.nmt`."""
+        cmd = parse_command(bytes(msg.data), self.node_id)
+        if cmd is None:
+            return
+        before = self.nmt.state
+        if self.nmt.command(cmd):
             self.reset()
-        return []
+            self.nmt.boot()
+            self._idle_tick = None
+            if self.announce:
+                self._nmt_out.append(self.boot_frame())
+        elif self.nmt.state != before and not self.nmt.operational:
+            self._nmt_out.append(self.heartbeat())  # the master sees the new state at once
+
+    def _not_operational(self, who: object, msg: can.Message) -> None:
+        """Stopped or pre-operational: only a Sync of a heartbeat tick is answered (with the
+        heartbeat); Meas and Est frames are not taken in."""
+        if who != "sync":
+            return
+        try:
+            tick = int(self.checker.check(msg).signals["Tick"])
+        except DecodeError:
+            return  # counted by the checker
+        self._idle_heartbeat(tick)
+
+    def _idle_heartbeat(self, tick: int) -> None:
+        if tick % self.config.heartbeat_ticks == 0 and tick != self._idle_tick:
+            self._idle_tick = tick
+            self._nmt_out.append(self.heartbeat())
+
+    def _nmt_frames(self, out: list[can.Message]) -> list[can.Message]:
+        frames, self._nmt_out = self._nmt_out, []
+        return frames + out
+
+    def stop_self(self) -> list[can.Message]:
+        """The node stops by itself (no Sync for its configured time, or its clock jumped: it
+        was paused); returns its heartbeat (state stopped) when the state changed. The Sync
+        sequence is forgotten: the next Sync it hears starts it anew."""
+        if not self.nmt.stop_self():
+            return []
+        self.checker.reset("Sync")
+        return [self.heartbeat()]
+
+    def heartbeat(self) -> can.Message:
+        """The CiA 301 heartbeat with the node's NMT state."""
+        return self.codec.encode("Heartbeat", self.node_id, {"NodeState": int(self.nmt.state)})
+
+    def _on_neighbour_beat(self, msg: can.Message) -> None:
+        if len(msg.data) == 1 and msg.data[0] == NMT_BOOT_UP:
+            self.neighbour_boot_ups += 1
 
     def step(
         self, tick: int, period_ms: float, heard: Iterable[int] = (), resume: bool = False
@@ -249,8 +316,12 @@ class BmsNode:
                 with one period's step from where it was, instead of integrating the whole gap
                 with its neighbours' values held that long
         """
+        if not self.nmt.operational:
+            self._idle_heartbeat(tick)
+            return self._nmt_frames([])
         self.prepare_step(tick, heard, resume)
-        return self._on_sync(tick, period_ms)
+        out = self._on_sync(tick, period_ms)
+        return self._nmt_frames(out) if self._nmt_out else out
 
     def prepare_step(self, tick: int, heard: Iterable[int] = (), resume: bool = False) -> None:
         """The part of :meth:`step` before the Sync handling (see there)."""

@@ -42,19 +42,13 @@ import can
 
 from bms_node.codec import get_codec
 from bms_node.errors import DecodeError
+from bms_node.nmt import NmtCommand, nmt_frame
 from bus_sim.faults import MeasLoss, NodeFaults, RxLoss, SimFaults
 from bus_sim.reference import loss_times
 
-#: CANopen NMT: the command frame's id and the "reset node" command specifier.
-NMT_ID = 0x000
-NMT_RESET_NODE = 0x81
-
-
 def nmt_reset(node_id: int) -> can.Message:
     """The CANopen NMT "reset node" command for ``node_id`` (0: every node)."""
-    return can.Message(
-        arbitration_id=NMT_ID, data=bytes([NMT_RESET_NODE, node_id]), is_extended_id=False
-    )
+    return nmt_frame(NmtCommand.RESET_NODE, node_id)
 
 
 class FaultLayer:
