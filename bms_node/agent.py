@@ -5,6 +5,11 @@ started and stopped by whoever runs it (the in-process runner, or ``bess-hil nod
 :meth:`NodeAgent.stop` joins the thread, so a stopped agent leaves no thread behind. The bus is
 closed by its owner.
 
+NMT (:mod:`bms_node.nmt`): the frames the node queues on an NMT command (its boot-up after a
+reset, its heartbeat on a state change) go out with its answers. With a ``sync_timeout_s`` the
+agent stops the node by itself when no Sync came for that long, and after a pause of the process
+longer than that discards what queued meanwhile (:mod:`bms_node.sync_watch`).
+
 Faults are not the agent's business: they sit in the bus it is given
 (:class:`bus_sim.core.faultbus.FaultBus`), so the agent is the same in every mode.
 """
@@ -12,10 +17,12 @@ Faults are not the agent's business: they sit in the bus it is given
 from __future__ import annotations
 
 import threading
+import time
 
 import can
 
 from bms_node.node import BmsNode
+from bms_node.sync_watch import JUMP, SyncWatch, on_watch
 
 
 class AgentThread:
@@ -59,10 +66,12 @@ class NodeAgent(AgentThread):
         node: BmsNode,
         bus: can.BusABC,
         poll_s: float = 0.05,
+        sync_timeout_s: float | None = None,
     ) -> None:
         self.node = node
         self.bus = bus
         self.poll_s = poll_s
+        self.watch = SyncWatch(sync_timeout_s)
         self.sent = 0
         self.received = 0
         self.error: BaseException | None = None
@@ -70,15 +79,26 @@ class NodeAgent(AgentThread):
         self._thread: threading.Thread | None = None
 
     def _run(self) -> None:
-        node, bus, wants = self.node, self.bus, self.node.wants
+        node, bus, wants, watch = self.node, self.bus, self.node.wants, self.watch
+        sync_id = node.codec.frame_id("Sync")
         try:
             while not self._stop.is_set():
                 msg = bus.recv(self.poll_s)
+                now = time.monotonic()
+                event = watch.check(now)
+                if event is not None:
+                    for out in on_watch(event, watch, node, bus):
+                        bus.send(out)
+                        self.sent += 1
+                    if event == JUMP:
+                        continue  # ``msg`` queued while the process slept: stale
                 if msg is None:
                     continue
                 self.received += 1
                 if not wants(msg.arbitration_id):
                     continue
+                if msg.arbitration_id == sync_id:
+                    watch.synced(now)
                 for out in node.on_frame(msg):
                     bus.send(out)
                     self.sent += 1

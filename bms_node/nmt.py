@@ -21,8 +21,11 @@ NMT commands (id 0x000, data ``[command specifier, node id or 0 for every node]`
 
 After a reset a node passes through boot-up (it announces itself with a boot-up heartbeat when
 it is a process of its own, ``bess-hil node``) into pre-operational; a *self-starting* node
-(``auto_start``, the nodes a run starts in its own process) goes on to operational at once, the
-others wait for the NMT master's "start". The node also stops by itself (:meth:`Nmt.stop_self`)
+(``auto_start``, every bess-hil node) goes on to operational at once, the others wait for the
+NMT master's "start". A ``bess-hil node`` process holds its first boot in pre-operational
+(:meth:`Nmt.hold_for_start`) until the simulator's "start" (sent once every node announced
+itself); after a later reset (the ``reboot`` fault, or the simulator's reset of a stopped node)
+it starts by itself, so a reboot costs no more ticks than in the simulator's own process. The node also stops by itself (:meth:`Nmt.stop_self`)
 when it hears no Sync for its configured time or its clock jumped (it was paused).
 
 An NMT command is an unauthenticated frame on id 0x000: any sender on the bus can stop or reset
@@ -96,6 +99,10 @@ class Nmt:
     def boot(self) -> None:
         """The end of a reset: boot-up, then pre-operational (operational if self-starting)."""
         self.state = NmtState.OPERATIONAL if self.auto_start else NmtState.PRE_OPERATIONAL
+
+    def hold_for_start(self) -> None:
+        """Wait in pre-operational for the master's "start" (the first boot of a process)."""
+        self.state = NmtState.PRE_OPERATIONAL
 
     @property
     def operational(self) -> bool:

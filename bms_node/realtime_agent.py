@@ -12,6 +12,11 @@ tick advanced, steps the node (estimators over the elapsed ticks with its latest
 neighbours' latest Est) and sends what the node answers (Est, Diag and Heartbeat every 10 ticks, Cmd).
 Between firings it receives: Meas and Est frames go to the node, Sync frames set the clock.
 
+NMT as in :class:`bms_node.agent.NodeAgent`: the node's NMT frames go out as it queues them; with
+a ``sync_timeout_s`` the node stops by itself on Sync silence, and after a pause (the loop's
+clock jumped by more than that) the queue is discarded first (stale Syncs and all) and the node
+waits, stopped, for the simulator's reset (:mod:`bms_node.sync_watch`).
+
 Timing figures (:class:`TimerStats`): the firing intervals (period jitter = |interval - cycle|),
 steps, and ticks skipped (the timer came more than one tick late: the node resumes with a
 one-period step from where it was, its frames of the skipped ticks are missing).
@@ -29,6 +34,7 @@ import can
 from bms_node.agent import AgentThread
 from bms_node.errors import DecodeError
 from bms_node.node import BmsNode
+from bms_node.sync_watch import JUMP, SyncWatch, on_watch
 
 
 def percentiles_ms(values_s: list[float]) -> dict[str, float]:
@@ -86,6 +92,7 @@ class RealtimeAgent(AgentThread):
         cycle_s: float,
         time_scale: float,
         phase: float | None = None,
+        sync_timeout_s: float | None = None,
     ) -> None:
         if cycle_s <= 0 or time_scale <= 0:
             raise ValueError("cycle_s and time_scale must be positive")
@@ -95,6 +102,7 @@ class RealtimeAgent(AgentThread):
         self.time_scale = time_scale
         self.phase = spread_phase(node.node_id) if phase is None else phase
         self.stats = TimerStats(cycle_s)
+        self.watch = SyncWatch(sync_timeout_s)
         self.sent = 0
         self.received = 0
         self.error: BaseException | None = None
@@ -138,7 +146,10 @@ class RealtimeAgent(AgentThread):
         self._heard.clear()
         if out:
             self.stats.steps += 1
-        for frame in out:
+        self._send(out)
+
+    def _send(self, frames: list[can.Message]) -> None:
+        for frame in frames:
             self.bus.send(frame)
             self.sent += 1
 
@@ -147,9 +158,11 @@ class RealtimeAgent(AgentThread):
         node = self.node
         self.received += 1
         if msg.arbitration_id == self._sync_id:
-            self._on_sync(msg, time.monotonic())
+            now = time.monotonic()
+            self.watch.synced(now)
+            self._on_sync(msg, now)
         elif node.wants(msg.arbitration_id):
-            node.on_frame(msg)
+            self._send(node.on_frame(msg))  # NMT frames (boot-up, heartbeat) when any
             j = self._est_ids.get(msg.arbitration_id)
             if j is not None and node.neighbours[j].tick is not None:
                 self._heard.add(j)  # accepted (a dropped frame leaves tick alone)
@@ -162,6 +175,11 @@ class RealtimeAgent(AgentThread):
         try:
             while not self._stop.is_set():
                 now = time.monotonic()
+                event = self.watch.check(now)
+                if event is not None:
+                    self._send(on_watch(event, self.watch, self.node, bus))
+                    if event == JUMP:
+                        slot = None  # the timer restarts from the Sync schedule
                 next_fire = None
                 if self.epoch is not None:
                     if slot is None:  # first firing: the next slot of the Sync schedule

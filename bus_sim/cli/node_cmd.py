@@ -1,8 +1,13 @@
 """``bess-hil node --node-id N SCENARIO``: one BESS management node as its own process.
 
 The node takes only its own part of the scenario (its id, its neighbours, its gains and
-limits), announces itself with a boot-up heartbeat, and answers every Sync until SIGINT or
-SIGTERM, then closes its bus and exits 0. The scenario's faults at this node (node_loss,
+limits), announces itself with a boot-up heartbeat (CANopen NMT, :mod:`bms_node.nmt`) until the
+simulator starts it (NMT "start"), and answers every Sync until SIGINT or SIGTERM, then closes
+its bus and exits 0. It obeys the simulator's NMT commands (a stopped node sends its heartbeat
+only; after a reset it announces its boot-up again), stops by itself after ``--sync-timeout``
+seconds without Sync or a pause of its process longer than that (it then discards what queued
+meanwhile), and with ``--die-with-parent`` ends when the process that started it dies
+(:mod:`bus_sim.runners.lifetime`). The scenario's faults at this node (node_loss,
 frame_loss, reboot, delay, stuck_estimate, frozen_counter, bad_crc, corrupt, wrong_dlc) apply in
 its bus layer (:class:`bus_sim.core.faultbus.NodeFaultLayer`), as in an in-process run.
 """
@@ -10,12 +15,23 @@ its bus layer (:class:`bus_sim.core.faultbus.NodeFaultLayer`), as in an in-proce
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import threading
 
 from bms_node.errors import BessHilError
 from bus_sim.cli.busopts import add_bus_arguments, open_bus_from_args
+
+#: Seconds without Sync (or of a pause) after which a node stops by itself.
+DEFAULT_SYNC_TIMEOUT_S = 10.0
+
+
+def check_sync_timeout(value: float | None) -> float | None:
+    """``--sync-timeout``: a positive, finite number of seconds (one line otherwise)."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise BessHilError(f"--sync-timeout {value:g}: must be a positive number of seconds")
+    return value
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -32,6 +48,19 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--time-scale", type=float, help="real time: simulated s per wall s")
     parser.add_argument("--cycle-ms", type=float, help="real time: timer cycle (default: DBC)")
+    parser.add_argument(
+        "--sync-timeout",
+        type=float,
+        default=DEFAULT_SYNC_TIMEOUT_S,
+        metavar="S",
+        help="stop (NMT stopped) after S seconds without Sync or a pause longer than S "
+        f"(default {DEFAULT_SYNC_TIMEOUT_S:g})",
+    )
+    parser.add_argument(
+        "--die-with-parent",
+        action="store_true",
+        help="end when the process that started this one dies (bess-hil run --processes)",
+    )
     add_bus_arguments(parser)
     parser.set_defaults(func=run)
 
@@ -48,7 +77,15 @@ def run(args: argparse.Namespace) -> int:
             f"--node-id {args.node_id}: not a node of {scenario.source} "
             f"(nodes {', '.join(map(str, scenario.node_ids))})"
         )
+    sync_timeout = check_sync_timeout(args.sync_timeout)
+    parent = None
+    if args.die_with_parent:
+        from bus_sim.runners.lifetime import ParentWatch
+
+        parent = ParentWatch()
     node = BmsNode(NodeConfig.from_scenario(scenario, args.node_id, args.estimator))
+    node.nmt.hold_for_start()  # a process of its own waits for the simulator's "start"
+    node.announce = True
     layer = NodeFaultLayer(scenario, args.node_id)  # checks the fault parameters first
     bus = FaultBus(open_bus_from_args(args), layer)
     stop = threading.Event()
@@ -63,18 +100,19 @@ def run(args: argparse.Namespace) -> int:
         except BessHilError:
             bus.shutdown()
             raise
-        agent = RealtimeAgent(node, bus, opts.cycle_s, opts.time_scale)
+        agent = RealtimeAgent(node, bus, opts.cycle_s, opts.time_scale, sync_timeout_s=sync_timeout)
     else:
-        agent = NodeAgent(node, bus)
+        agent = NodeAgent(node, bus, sync_timeout_s=sync_timeout)
+    gone = parent.parent_gone if parent is not None else (lambda: False)
     try:
         agent.start()
-        # announce until the plant's first Meas frame arrives (the simulator may connect later);
-        # a late boot-up is ignored by the simulator
-        while node.soc is None and not stop.is_set() and agent.running:
+        # announce until the simulator starts the node (it may connect later); a late
+        # boot-up is ignored by the simulator
+        while not node.nmt.operational and not stop.is_set() and agent.running and not gone():
             bus.send(node.boot_frame())
             stop.wait(0.5)
         while not stop.wait(0.2):
-            if not agent.running:
+            if not agent.running or gone():
                 break
     finally:
         agent.stop()
@@ -89,6 +127,7 @@ def run(args: argparse.Namespace) -> int:
         f"{node.neighbour_drops} neighbour drops, {node.neighbour_rejoins} rejoins",
         file=sys.stderr,
     )
+    print(f"node {args.node_id}: nmt {nmt_counts(node, agent.watch)}", file=sys.stderr)
     if layer:
         print(f"node {args.node_id}: faults {fault_counts(layer)}", file=sys.stderr)
     if args.realtime:
@@ -99,6 +138,18 @@ def run(args: argparse.Namespace) -> int:
         stats = dict(agent.stats.as_dict(), max_xi=node.max_xi, node=args.node_id)
         print(STATS_PREFIX + json.dumps(stats), file=sys.stderr)
     return 0
+
+
+def nmt_counts(node, watch) -> str:
+    """The node's NMT life as ``key=value`` pairs: its state, the commands it obeyed, its own
+    stops, the frames it discarded after a pause, its neighbours' boot-ups."""
+    nmt = node.nmt
+    parts = [f"state={nmt.state.name.lower()}"]
+    parts += [f"{name}={n}" for name, n in sorted(nmt.commands.items())]
+    parts += [f"self_stops={nmt.self_stops}", f"jumps={watch.jumps}",
+              f"silences={watch.silences}", f"discarded={watch.discarded}",
+              f"neighbour_boot_ups={node.neighbour_boot_ups}"]  # fmt: skip
+    return " ".join(parts)
 
 
 def fault_counts(layer) -> str:

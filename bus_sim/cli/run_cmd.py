@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import signal
 import sys
 import threading
@@ -82,29 +83,42 @@ def run(args: argparse.Namespace) -> int:
     interface = args.interface
     if interface is None:  # the simulated bus in lockstep; python-can's virtual bus otherwise
         interface = "virtual" if processes or realtime is not None else "simbus"
-    if (
-        processes or realtime is not None
-    ) and threading.current_thread() is threading.main_thread():
-
-        def terminate(*_):
-            raise KeyboardInterrupt  # SIGTERM ends the run like Ctrl-C: log finished, children stopped
-
-        signal.signal(signal.SIGTERM, terminate)
-    run = run_scenario(
-        scenario,
-        str(out),
-        processes=processes,
-        realtime=realtime,
-        interface=interface,
-        channel=args.channel,
-        estimator=args.estimator,
-        reply_timeout_s=args.timeout,
-        progress=None if args.quiet else Progress(scenario.timing.duration_h, scenario.name),
-        remote_port=args.remote_port,
-        bus_kwargs=bus_kwargs(args),
-        notify=lambda line: print(line, file=sys.stderr),
-    )
+    with sigterm_as_interrupt():
+        run = run_scenario(
+            scenario,
+            str(out),
+            processes=processes,
+            realtime=realtime,
+            interface=interface,
+            channel=args.channel,
+            estimator=args.estimator,
+            reply_timeout_s=args.timeout,
+            progress=None if args.quiet else Progress(scenario.timing.duration_h, scenario.name),
+            remote_port=args.remote_port,
+            bus_kwargs=bus_kwargs(args),
+            notify=lambda line: print(line, file=sys.stderr),
+        )
     return print_summary(run, scenario, out, args)
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt():
+    """SIGTERM ends every run like Ctrl-C (in-process, node processes, real time): the clock's
+    KeyboardInterrupt path finishes the log (footer and summary), the children are stopped and
+    the run exits 130. The previous handler is restored after the run; only the main thread
+    can install one (a run called from another thread keeps the default)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def terminate(*_):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, terminate)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def print_summary(run, scenario, out: Path, args: argparse.Namespace) -> int:

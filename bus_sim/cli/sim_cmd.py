@@ -48,6 +48,9 @@ def run(args: argparse.Namespace) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     config = bus_config(args)
     channel = str(config.get("channel", "can0"))
+    from bus_sim.runners.echoing import refuse_echoing
+
+    refuse_echoing(config.get("interface"), "bess-hil sim")
     bus = open_bus_from_args(args)
 
     def interrupt(*_):

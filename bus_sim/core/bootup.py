@@ -1,7 +1,9 @@
 """Boot-up detection: the one place that knows what a node's boot-up announcement looks like.
 
-A node process announces itself (CANopen NMT boot-up) until the plant's first Meas frame; the
-simulator waits for these announcements before the first tick and never logs or counts them.
+A node process announces itself (CANopen NMT boot-up) until the simulator starts it; the
+simulator waits for these announcements before the first tick, then sends NMT "start remote
+node" to every node (``[0x01, 0]`` on id 0x000), and never logs or counts them. A boot-up during
+the run is a rejoin, handled by the NMT master (bus_sim/core/nmt_master.py).
 Every simulator path asks :func:`is_boot_up`, so a change of the announcement's format (e.g.
 the CiA 301 one-byte heartbeat) touches this module only.
 """
@@ -15,6 +17,7 @@ import can
 
 from bms_node.codec import Codec, get_codec
 from bms_node.errors import DecodeError, RunError
+from bms_node.nmt import NmtCommand, nmt_frame
 
 #: NodeState of a boot-up Heartbeat (CANopen: boot-up).
 BOOT_UP_STATE = 0
@@ -43,7 +46,8 @@ def wait_for_boot_ups(
     timeout_s: float,
     gone: Callable[[], list[int]] | None = None,
 ) -> None:
-    """Receive until every node has announced its boot-up (bounded by ``timeout_s``).
+    """Receive until every node has announced its boot-up (bounded by ``timeout_s``), then
+    start them all (NMT "start remote node", node id 0).
 
     ``gone``: called while waiting; returns the ids of nodes that will never boot (e.g. their
     process exited), which are no longer waited for.
@@ -68,3 +72,4 @@ def wait_for_boot_ups(
         nid = boot_up_node(codec, msg)
         if nid is not None:
             pending.discard(nid)
+    bus.send(nmt_frame(NmtCommand.START, 0))

@@ -36,6 +36,7 @@ from bms_node.errors import DecodeError
 from bus_sim.core.bootup import is_boot_up
 from bus_sim.core.faultbus import FaultBus, SimFaultLayer
 from bus_sim.core.liveness import HEARTBEAT_LOSS, LostNode
+from bus_sim.core.nmt_master import NmtMaster
 from bus_sim.core.result import BusRunResult
 from bus_sim.loads import LoadSet
 from bus_sim.plant import PlantParams, step_held
@@ -114,6 +115,10 @@ class TickEngine:
             if f.kind != "node_loss"
         ]  # fmt: skip
         self._started = time.perf_counter()
+        # NMT master: lost nodes stopped, stopped ones reset and started again (nmt_master.py)
+        self.tick_now = 0
+        self.tick_t_s = 0.0
+        self.nmt = NmtMaster(self)
 
     # ------------------------------------------------------------------ tick phases
     def start(self) -> None:
@@ -125,6 +130,7 @@ class TickEngine:
 
     def begin(self, tick: int, t_h: float) -> np.ndarray:
         """Events of the tick's start (node losses, fault windows); returns the live mask."""
+        self.tick_now, self.tick_t_s = tick, t_h * 3600.0
         alive = self.alive(tick)
         for nid in self.ids:
             if not alive[self.pos[nid]] and nid not in self._loss_logged:
@@ -154,9 +160,10 @@ class TickEngine:
         return bus.take_transmitted()
 
     def recv(self, timeout: float) -> can.Message | None:
-        """The next frame from the bus that is part of the run (boot-ups are not)."""
+        """The next frame from the bus that is part of the run (boot-ups are not; a node's NMT
+        news go to the NMT master, bus_sim/core/nmt_master.py)."""
         msg = self.bus.recv(timeout)
-        if msg is not None and is_boot_up(self.codec, msg):
+        if msg is not None and (self.nmt.take(msg) or is_boot_up(self.codec, msg)):
             return None
         return msg
 
@@ -203,7 +210,9 @@ class TickEngine:
         self.soc = step_held(self.soc, power, dt_h, self.params)
 
     def heartbeat_loss(self, lost: LostNode, silence_ticks: int) -> None:
-        """Log a detected loss (the one writer of the ``heartbeat_loss`` event)."""
+        """Log a detected loss (the one writer of the ``heartbeat_loss`` event) and send the
+        node NMT stop."""
+        self.nmt.stop(lost.node, lost.tick)
         if self.log is not None:
             t_silent = 0 if lost.last_heard is None else lost.last_heard + 1
             self.log.event(
@@ -214,6 +223,10 @@ class TickEngine:
                 silence_ticks=silence_ticks,
                 t_silent_h=t_silent * self.dt_h,
             )
+
+    def rejoined(self, node: int) -> None:
+        """A lost node booted up again (the NMT master): a later loss is logged again."""
+        self._loss_logged.discard(node)
 
     def event(self, t_h: float, kind: str, node: int | None = None, **detail) -> None:
         if self.log is not None:

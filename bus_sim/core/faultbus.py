@@ -46,6 +46,7 @@ from bms_node.nmt import NmtCommand, nmt_frame
 from bus_sim.faults import MeasLoss, NodeFaults, RxLoss, SimFaults
 from bus_sim.reference import loss_times
 
+
 def nmt_reset(node_id: int) -> can.Message:
     """The CANopen NMT "reset node" command for ``node_id`` (0: every node)."""
     return nmt_frame(NmtCommand.RESET_NODE, node_id)

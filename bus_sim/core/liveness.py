@@ -9,6 +9,11 @@ silence in ticks). What the loss does to the plant is the clock's business: lock
 as a ``node_loss`` from the next tick on (no Meas, no power, no longer waited for), real time
 only reports it (a stalled node is silent too; the converter holds its last set-point).
 
+The loss is also sent on the bus: the engine's NMT master (:mod:`bus_sim.core.nmt_master`) sends
+the node NMT "stop", resets it when it is heard again (stopped heartbeat) and, on its boot-up,
+starts it and hands it back to the monitor (:meth:`SilenceMonitor.rejoin`): a paused node never
+feeds its neighbours after it was dropped, and rejoins through boot-up.
+
 Metrics over the remaining nodes use :func:`with_detected_losses`: the detected losses become
 ``node_loss`` faults of the scenario, so the settled window excludes the re-convergence.
 """
@@ -39,10 +44,16 @@ class SilenceMonitor:
         self.last_heard: dict[int, int | None] = {nid: None for nid in node_ids}
         self._start = start_tick - 1  # silence is counted from the first tick
         self.declared: set[int] = set()
+        self.now = start_tick  # the latest tick asked about (the monitor's clock)
 
     def heard(self, node: int, tick: int) -> None:
         if node in self.last_heard:
             self.last_heard[node] = tick
+
+    def rejoin(self, node: int) -> None:
+        """A lost node is back (its boot-up): watched again from the monitor's latest tick."""
+        self.declared.discard(node)
+        self.heard(node, self.now)
 
     def silent_for(self, node: int, tick: int) -> int:
         last = self.last_heard[node]
@@ -50,6 +61,7 @@ class SilenceMonitor:
 
     def lost(self, tick: int, watched) -> list[int]:
         """Nodes of ``watched`` not yet declared whose silence reached the limit at ``tick``."""
+        self.now = max(self.now, tick)
         out = [
             nid
             for nid in watched

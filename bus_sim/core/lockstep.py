@@ -61,6 +61,7 @@ class LockstepClock:
         sc = engine.scenario
         if self.detect:
             self.monitor = SilenceMonitor(engine.ids, sc.timing.silence_ticks)
+            engine.nmt.monitor = self.monitor  # a rejoin (boot-up) is watched again
         frame_s = frame_bits(8) * (1.0 / sc.timing.bitrate)
         result = engine.result
         engine.start()

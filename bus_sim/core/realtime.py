@@ -197,6 +197,7 @@ class RealtimeClock:
             tick_wall, self.options.time_scale, {nid: NodeRealtime(nid) for nid in ids}
         )
         self.monitor = SilenceMonitor(ids, sc.timing.silence_ticks)
+        engine.nmt.monitor = self.monitor  # a rejoin (boot-up) is watched again
         self._window = 0  # windows listened through on time (the monitor's clock)
         self._heard_tick: dict[int, int | None] = {nid: None for nid in ids}
         self._pending: dict[int, int] = {}  # node -> counter of a Cmd not in its window

@@ -10,6 +10,7 @@ the process runner hands its messages about its children to ``notify``.
 from __future__ import annotations
 
 from bms_node.errors import BessHilError
+from bus_sim.runners.echoing import refuse_echoing
 from bus_sim.runners.inprocess import run_in_loop, run_inprocess, run_realtime_inprocess
 from bus_sim.runners.processes import run_processes
 from bus_sim.runners.result import RunResult
@@ -39,6 +40,7 @@ def run(
     lockstep only; the other compositions refuse it in one line, and refuse the
     ``wire_error`` fault, which needs it.
     """
+    refuse_echoing(interface, "--processes" if processes else "bess-hil run")
     if interface == "simbus":
         if processes:
             raise BessHilError(

@@ -17,6 +17,11 @@
 5. always, also on an error or Ctrl-C: SIGTERM to every node process still running (SIGKILL
    after a grace period), the server stopped, the log finished.
 
+No child outlives this process, however it ends (SIGKILL included): every child is started
+with the Linux parent-death signal (:mod:`bus_sim.runners.lifetime`; SIGTERM for the nodes,
+SIGKILL for the server), and the nodes also watch their parent id and stop transmitting on
+Sync silence (the portable fallback).
+
 Messages about node processes (an early exit, a detected loss) are lines handed to
 ``notify`` as they happen and kept in :attr:`RunResult.messages`; the runner prints nothing
 (the command line prints them on stderr).
@@ -44,6 +49,7 @@ from bus_sim.core.lockstep import LockstepClock
 from bus_sim.core.realtime import RealtimeClock, parse_node_stats
 from bus_sim.runlog import RunLog
 from bus_sim.runners.buses import bus_cli_args, open_bus, progress_bar, run_info
+from bus_sim.runners.lifetime import pdeathsig_preexec
 from bus_sim.runners.result import RunResult
 
 BESS_HIL = [sys.executable, "-m", "bus_sim"]
@@ -88,7 +94,11 @@ class RemoteServer:
         if bitrate:
             cmd += ["-b", str(bitrate)]
         self.proc = subprocess.Popen(
-            cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+            cmd,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+            preexec_fn=pdeathsig_preexec(signal.SIGKILL),  # dies with us
         )
         try:
             wait_port(self.port, proc=self.proc)
@@ -162,12 +172,19 @@ def start_nodes(
     stack.callback(stop_nodes, nodes)
     for nid in node_ids:
         cmd = [*BESS_HIL, "node", "--node-id", str(nid), scenario_path, *bus_args]
+        cmd.append("--die-with-parent")
         if estimator:
             cmd += ["--estimator", estimator]
         cmd += list(extra_args or [])
         err_path = os.path.join(tmpdir, f"node{nid}.err")
         with open(err_path, "wb") as err:
-            proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, env=env)
+            proc = subprocess.Popen(
+                cmd,
+                stdout=subprocess.DEVNULL,
+                stderr=err,
+                env=env,
+                preexec_fn=pdeathsig_preexec(signal.SIGTERM),  # ends with us, cleanly
+            )
         nodes.append(NodeProcess(nid, proc, err_path))
     return nodes
 

@@ -1,0 +1,113 @@
+"""The simulator as CANopen NMT master: lost nodes are stopped, heard ones reset and restarted.
+
+The tick engine (:class:`bus_sim.core.engine.TickEngine`) owns one :class:`NmtMaster`:
+
+* a node declared lost (:mod:`bus_sim.core.liveness`) is sent NMT "stop remote node"
+  (``[0x02, id]`` on id 0x000): it sends nothing but its heartbeat from then on;
+* a heartbeat with state *stopped* (a node stopped by us, or by itself after a Sync silence
+  or a pause) is answered with "reset node" (``[0x81, id]``), at most once per
+  :data:`RESET_RETRY_TICKS` ticks while the node has not booted;
+* the boot-up of a node we stopped or reset is its rejoin: "start remote node" (``[0x01, id]``),
+  a ``boot_up`` and a ``node_rejoin`` event, and the clock takes it back as a live node from
+  the next tick (the silence monitor forgets the loss);
+* a heartbeat with state *pre-operational* is answered with "start".
+
+The NMT frames the simulator sends and the stopped / pre-operational heartbeats it hears are
+logged as frames (``/can``, at the tick's start time) and counted (:attr:`NmtMaster.sent`);
+every command is also an ``nmt`` event. A boot-up is not logged as a frame (as before the run,
+bus_sim/core/bootup.py), only as its event. None of this happens unless a node is lost, so a
+run where no node is ever lost logs exactly what it logged before.
+
+An NMT command is an unauthenticated frame: anyone on the bus can send one (README: NMT).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+
+import can
+
+from bms_node.codec import get_codec
+from bms_node.nmt import NmtCommand, NmtState, nmt_frame
+
+#: Ticks before a reset is sent again to a stopped node that did not boot up.
+RESET_RETRY_TICKS = 10
+
+
+class NmtMaster:
+    """NMT master of ``engine`` (see the module docstring)."""
+
+    def __init__(self, engine) -> None:
+        self.engine = engine
+        codec = get_codec()
+        self._beat = {codec.frame_id("Heartbeat", nid): nid for nid in engine.ids}
+        self.monitor = None  # the clock's SilenceMonitor, when it detects losses
+        self.stopped: set[int] = set()  # sent "stop", not yet booted again
+        self.resetting: dict[int, int] = {}  # node -> tick its last reset was sent
+        self.sent: Counter[str] = Counter()
+        self.boot_ups: list[tuple[int, int]] = []  # (node, tick) of every rejoin boot-up
+
+    # ------------------------------------------------------------------ commands
+    def send(self, cmd: NmtCommand, node: int, tick: int, reason: str) -> None:
+        """Put ``cmd`` for ``node`` on the bus (past the fault layer), log and count it."""
+        engine = self.engine
+        msg = nmt_frame(cmd, node)
+        engine.bus.bus.send(msg)
+        self.sent[cmd.name.lower()] += 1
+        if engine.log is not None:
+            msg.timestamp = engine.tick_t_s
+            msg.channel = engine.channel
+            msg.is_rx = False
+            engine.log.frame(msg, None, tick)
+            engine.log.event(
+                tick * engine.dt_h, "nmt", node, command=cmd.name.lower(), reason=reason
+            )
+
+    def stop(self, node: int, tick: int) -> None:
+        """The node was declared lost at ``tick``: NMT stop."""
+        if node in self.engine.scripted_loss:
+            return  # a scripted loss is a node without power: nobody to stop
+        self.stopped.add(node)
+        self.send(NmtCommand.STOP, node, tick, "lost")
+
+    # ------------------------------------------------------------------ heard frames
+    def take(self, msg: can.Message) -> bool:
+        """Handle a received frame if it is a node's NMT news (boot-up, stopped or
+        pre-operational heartbeat); True when it was (the clock does not see it)."""
+        node = self._beat.get(msg.arbitration_id)
+        if node is None or len(msg.data) != 1 or msg.is_error_frame or msg.is_remote_frame:
+            return False
+        state = msg.data[0]
+        if state == NmtState.OPERATIONAL:
+            return False
+        engine = self.engine
+        tick = engine.tick_now
+        if state == NmtState.BOOT_UP:
+            if node in self.stopped or node in self.resetting:
+                self._rejoin(node, tick)
+            return True  # a late announcement from before the run: not part of it
+        engine.account(msg, tick, engine.tick_t_s, True)
+        if state == NmtState.STOPPED:
+            last = self.resetting.get(node)
+            if last is None or tick - last >= RESET_RETRY_TICKS:
+                self.resetting[node] = tick
+                self.send(NmtCommand.RESET_NODE, node, tick, "heard stopped")
+        elif state == NmtState.PRE_OPERATIONAL:
+            self.send(NmtCommand.START, node, tick, "heard pre-operational")
+        return True
+
+    def _rejoin(self, node: int, tick: int) -> None:
+        engine = self.engine
+        self.stopped.discard(node)
+        self.resetting.pop(node, None)
+        self.boot_ups.append((node, tick))
+        engine.event(tick * engine.dt_h, "boot_up", node)
+        self.send(NmtCommand.START, node, tick, "boot-up")
+        # a live node from the next tick on: Meas again, waited for, watched for silence
+        if node not in engine.scripted_loss:
+            engine.dead_from[node] = math.inf
+            engine.rejoined(node)
+        if self.monitor is not None:
+            self.monitor.rejoin(node)
+        engine.event(tick * engine.dt_h, "node_rejoin", node, via="boot_up")
