@@ -55,6 +55,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     multi.add_argument(
         "--cycle-ms", type=float, help="real time: wall cycle, ms (default: the DBC's 100 ms)"
     )
+    multi.add_argument(
+        "--sync-timeout",
+        type=float,
+        metavar="S",
+        help="node processes: a node stops (NMT stopped) after S s without Sync or a pause "
+        "longer than S (default: half the simulator's lost-node time, at least 1 s)",
+    )
     parser.add_argument(
         "--per-node",
         action="store_true",
@@ -79,6 +86,9 @@ def run(args: argparse.Namespace) -> int:
     if args.timeout <= 0:
         raise BessHilError(f"--timeout {args.timeout}: must be positive")
     processes = getattr(args, "processes", False)
+    from bus_sim.cli.node_cmd import check_sync_timeout
+
+    sync_timeout = check_sync_timeout(getattr(args, "sync_timeout", None))
     realtime = RealtimeOptions.from_args(args, scenario) if args.realtime else None
     interface = args.interface
     if interface is None:  # the simulated bus in lockstep; python-can's virtual bus otherwise
@@ -97,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
             remote_port=args.remote_port,
             bus_kwargs=bus_kwargs(args),
             notify=lambda line: print(line, file=sys.stderr),
+            sync_timeout_s=sync_timeout,
         )
     return print_summary(run, scenario, out, args)
 

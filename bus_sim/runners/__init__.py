@@ -32,9 +32,11 @@ def run(
     remote_port: int | None = None,
     bus_kwargs: dict | None = None,
     notify=None,
+    sync_timeout_s: float | None = None,
 ) -> RunResult:
     """Run ``scenario``: nodes in ``processes`` or threads, ``realtime``
-    (a :class:`bus_sim.core.realtime.RealtimeOptions`) or lockstep (None).
+    (a :class:`bus_sim.core.realtime.RealtimeOptions`) or lockstep (None). ``sync_timeout_s``:
+    the node processes' Sync-silence time (:func:`bus_sim.runners.processes.run_processes`).
 
     ``interface="simbus"``: the simulated CAN bus (:mod:`bus_sim.runners.wire`), in-process
     lockstep only; the other compositions refuse it in one line, and refuse the
@@ -78,6 +80,7 @@ def run(
             progress=progress,
             realtime=realtime,
             notify=notify,
+            sync_timeout_s=sync_timeout_s,
         )
     return run_inprocess(
         scenario,

@@ -220,6 +220,15 @@ def wait_for_boot(bus, nodes: list[NodeProcess], timeout_s: float, report) -> No
     wait_for_boot_ups(bus, [n.node_id for n in nodes], timeout_s, gone)
 
 
+def default_sync_timeout(scenario, reply_timeout_s: float, realtime=None) -> float:
+    """The nodes' Sync-silence time (s): half the time the simulator takes to declare a node
+    lost (``silence_ticks`` reply timeouts in lockstep, periods in real time), at least 1 s.
+    A node paused for longer resumes stopped (its stale queue discarded) before it could feed
+    its neighbours; a node paused for less is not yet dropped."""
+    per_tick = reply_timeout_s if realtime is None else realtime.tick_wall_s(scenario)
+    return max(1.0, 0.5 * scenario.timing.silence_ticks * per_tick)
+
+
 def run_processes(
     scenario,
     log_path: str,
@@ -236,12 +245,14 @@ def run_processes(
     realtime=None,
     stream=None,
     notify=None,
+    sync_timeout_s: float | None = None,
 ) -> RunResult:
     """Run ``scenario`` with one process per node; see the module docstring.
 
     ``on_tick(tick, nodes)`` is called every tick (tests kill a process there); ``realtime``
     is a :class:`bus_sim.core.realtime.RealtimeOptions` for the real-time mode (default:
-    lockstep). Messages about node processes go to ``notify(line)`` as they happen (or, given
+    lockstep). ``sync_timeout_s``: the nodes' ``--sync-timeout`` (default
+    :func:`default_sync_timeout`). Messages about node processes go to ``notify(line)`` as they happen (or, given
     a ``stream``, are written to it) and into the result's ``messages``.
     """
     messages: list[str] = []
@@ -269,6 +280,9 @@ def run_processes(
             raise BusError(f"--processes with interface {interface}: give the channel with -c")
         bus_args = bus_cli_args(interface, channel, bus_kwargs)
         extra = realtime.node_args() if realtime is not None else []
+        if sync_timeout_s is None:
+            sync_timeout_s = default_sync_timeout(scenario, reply_timeout_s, realtime)
+        extra += ["--sync-timeout", repr(sync_timeout_s)]
         nodes = start_nodes(str(scenario.source), scenario.node_ids, bus_args, stack, kind, extra)
         by_id = {n.node_id: n for n in nodes}
         early: dict[int, int] = {}
