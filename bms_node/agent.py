@@ -22,7 +22,7 @@ import time
 import can
 
 from bms_node.node import BmsNode
-from bms_node.sync_watch import JUMP, SyncWatch, on_watch
+from bms_node.sync_watch import JUMP, SyncWatch, on_watch, send_watched
 
 
 class AgentThread:
@@ -99,8 +99,8 @@ class NodeAgent(AgentThread):
                     continue
                 if msg.arbitration_id == sync_id:
                     watch.synced(now)
-                for out in node.on_frame(msg):
-                    bus.send(out)
-                    self.sent += 1
+                out = node.on_frame(msg)
+                if out:
+                    self.sent += send_watched(bus, out, watch, node)
         except BaseException as exc:  # reported by the runner, never swallowed
             self.error = exc

@@ -301,7 +301,9 @@ class BmsNode:
         return self.codec.encode("Heartbeat", self.node_id, {"NodeState": int(self.nmt.state)})
 
     def _on_neighbour_beat(self, msg: can.Message) -> None:
-        if len(msg.data) == 1 and msg.data[0] == NMT_BOOT_UP:
+        """A neighbour's boot-up heard while operational (its rejoin; the announcements
+        before the run's start are not counted)."""
+        if self.nmt.operational and len(msg.data) == 1 and msg.data[0] == NMT_BOOT_UP:
             self.neighbour_boot_ups += 1
 
     def step(

@@ -34,7 +34,7 @@ import can
 from bms_node.agent import AgentThread
 from bms_node.errors import DecodeError
 from bms_node.node import BmsNode
-from bms_node.sync_watch import JUMP, SyncWatch, on_watch
+from bms_node.sync_watch import JUMP, SyncWatch, on_watch, send_watched
 
 
 def percentiles_ms(values_s: list[float]) -> dict[str, float]:
@@ -149,9 +149,8 @@ class RealtimeAgent(AgentThread):
         self._send(out)
 
     def _send(self, frames: list[can.Message]) -> None:
-        for frame in frames:
-            self.bus.send(frame)
-            self.sent += 1
+        if frames:
+            self.sent += send_watched(self.bus, frames, self.watch, self.node)
 
     def _take(self, msg: can.Message) -> None:
         """One received frame: Sync sets the clock, Meas and neighbours' Est go to the node."""
@@ -177,7 +176,9 @@ class RealtimeAgent(AgentThread):
                 now = time.monotonic()
                 event = self.watch.check(now)
                 if event is not None:
-                    self._send(on_watch(event, self.watch, self.node, bus))
+                    for frame in on_watch(event, self.watch, self.node, bus):
+                        bus.send(frame)
+                        self.sent += 1
                     if event == JUMP:
                         slot = None  # the timer restarts from the Sync schedule
                 next_fire = None

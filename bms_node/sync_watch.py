@@ -9,6 +9,9 @@
 * ``"silence"``: no Sync for longer than ``timeout_s`` since the last one the node heard (the
   simulator is gone or cut off): the node stops by itself; counted once per silence.
 
+The agents check before every frame they send, too (:func:`send_watched`): a process stopped
+in the middle of its answers does not send the rest of them, stale, when it resumes.
+
 Both are the portable fallback of "no process outlives its run": a node whose simulator died
 sends nothing but its heartbeat.
 """
@@ -16,6 +19,7 @@ sends nothing but its heartbeat.
 from __future__ import annotations
 
 import math
+import time
 
 import can
 
@@ -34,7 +38,8 @@ class SyncWatch:
         self.last_pass: float | None = None
         self.jumps = 0
         self.silences = 0
-        self.discarded = 0  # frames discarded after jumps
+        self.discarded = 0  # received frames discarded after jumps
+        self.dropped = 0  # answers not sent: the watch fired before them
 
     def synced(self, now: float) -> None:
         """A Sync arrived at ``now`` (monotonic s)."""
@@ -74,3 +79,21 @@ def on_watch(event: str | None, watch: SyncWatch, node, bus: can.BusABC) -> list
     if event == JUMP:
         watch.discarded += discard_queued(bus)
     return node.stop_self()
+
+
+def send_watched(bus: can.BusABC, frames: list[can.Message], watch: SyncWatch, node) -> int:
+    """Send ``frames``, checking the watch before each: once it fires, the rest (computed
+    before the pause or the silence) are dropped and the node's stopped heartbeat goes out
+    instead. Returns the number of frames sent."""
+    sent = 0
+    for i, frame in enumerate(frames):
+        event = watch.check(time.monotonic())
+        if event is not None:
+            for beat in on_watch(event, watch, node, bus):
+                bus.send(beat)
+                sent += 1
+            watch.dropped += len(frames) - i
+            break
+        bus.send(frame)
+        sent += 1
+    return sent

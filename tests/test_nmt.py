@@ -223,8 +223,8 @@ def test_nmt_master_stops_a_lost_node_resets_it_when_heard_and_restarts_it(tmp_p
         (r["kind"], r["node"]) for _, _, r in iter_json(str(tmp_path / "m.mcap"), "/sim/events")
     ]
     assert events == [
-        ("nmt", 3),
         ("heartbeat_loss", 3),
+        ("nmt", 3),
         ("node_loss", 3),  # tick 50: not alive since tick 41
         ("nmt", 3),
         ("boot_up", 3),

@@ -148,6 +148,7 @@ def nmt_counts(node, watch) -> str:
     parts += [f"{name}={n}" for name, n in sorted(nmt.commands.items())]
     parts += [f"self_stops={nmt.self_stops}", f"jumps={watch.jumps}",
               f"silences={watch.silences}", f"discarded={watch.discarded}",
+              f"answers_dropped={watch.dropped}",
               f"neighbour_boot_ups={node.neighbour_boot_ups}"]  # fmt: skip
     return " ".join(parts)
 

@@ -141,7 +141,7 @@ def print_summary(run, scenario, out: Path, args: argparse.Namespace) -> int:
         realtime_lines,
         wire_lines,
     )
-    from bus_sim.core.liveness import logged_losses, with_detected_losses
+    from bus_sim.core.liveness import logged_boot_ups, logged_losses, with_detected_losses
     from bus_sim.log_trace import load_run
     from bus_sim.metrics import compute
     from bus_sim.runners.processes import exit_description
@@ -205,6 +205,8 @@ def print_summary(run, scenario, out: Path, args: argparse.Namespace) -> int:
             f"{rec['detail'].get('silence_ticks')} periods; last heard at tick "
             f"{rec['detail'].get('last_heard_tick')})"
         )
+    for rec in logged_boot_ups(str(out)):
+        print(f"node {rec['node']} rejoined at t = {rec['t_h']:.4f} h (NMT reset and boot-up)")
     for node in run.nodes:
         if node.node_id in run.early_exits:
             print(

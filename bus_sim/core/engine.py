@@ -212,7 +212,6 @@ class TickEngine:
     def heartbeat_loss(self, lost: LostNode, silence_ticks: int) -> None:
         """Log a detected loss (the one writer of the ``heartbeat_loss`` event) and send the
         node NMT stop."""
-        self.nmt.stop(lost.node, lost.tick)
         if self.log is not None:
             t_silent = 0 if lost.last_heard is None else lost.last_heard + 1
             self.log.event(
@@ -223,6 +222,7 @@ class TickEngine:
                 silence_ticks=silence_ticks,
                 t_silent_h=t_silent * self.dt_h,
             )
+        self.nmt.stop(lost.node, lost.tick)
 
     def rejoined(self, node: int) -> None:
         """A lost node booted up again (the NMT master): a later loss is logged again."""

@@ -80,6 +80,13 @@ def logged_losses(path: str) -> list[dict]:
     ]
 
 
+def logged_boot_ups(path: str) -> list[dict]:
+    """The ``boot_up`` events of a run log: rejoins of lost nodes (bus_sim/core/nmt_master.py)."""
+    return [
+        record for _, _, record in iter_json(path, EVENTS_TOPIC) if record.get("kind") == "boot_up"
+    ]
+
+
 def with_detected_losses(scenario, losses) -> object:
     """``scenario`` with each detected loss (``heartbeat_loss`` records) as a node_loss fault.
 
