@@ -116,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
                 break
     finally:
         agent.stop()
-        bus.shutdown()
+        close_bus(bus, args.node_id)
     if agent.error is not None:
         print(f"bess-hil: node {args.node_id}: {agent.error}", file=sys.stderr)
         return 1
@@ -138,6 +138,17 @@ def run(args: argparse.Namespace) -> int:
         stats = dict(agent.stats.as_dict(), max_xi=node.max_xi, node=args.node_id)
         print(STATS_PREFIX + json.dumps(stats), file=sys.stderr)
     return 0
+
+
+def close_bus(bus, node_id: int) -> None:
+    """Shut the bus down; a bus whose server is already gone (the run ended first) is reported
+    in one line, not a traceback."""
+    import can
+
+    try:
+        bus.shutdown()
+    except (OSError, can.CanError) as exc:
+        print(f"bess-hil: node {node_id}: bus closed with an error: {exc}", file=sys.stderr)
 
 
 def nmt_counts(node, watch) -> str:

@@ -18,9 +18,10 @@
    after a grace period), the server stopped, the log finished.
 
 No child outlives this process, however it ends (SIGKILL included): every child is started
-with the Linux parent-death signal (:mod:`bus_sim.runners.lifetime`; SIGTERM for the nodes,
-SIGKILL for the server), and the nodes also watch their parent id and stop transmitting on
-Sync silence (the portable fallback).
+with the Linux parent-death signal SIGKILL (:mod:`bus_sim.runners.lifetime`: a node whose bus
+server died with the run may take seconds to end cleanly, and nobody is left to read its
+report), and the nodes also watch their parent id and stop transmitting on Sync silence (the
+portable fallback).
 
 Messages about node processes (an early exit, a detected loss) are lines handed to
 ``notify`` as they happen and kept in :attr:`RunResult.messages`; the runner prints nothing
@@ -183,7 +184,7 @@ def start_nodes(
                 stdout=subprocess.DEVNULL,
                 stderr=err,
                 env=env,
-                preexec_fn=pdeathsig_preexec(signal.SIGTERM),  # ends with us, cleanly
+                preexec_fn=pdeathsig_preexec(signal.SIGKILL),  # ends with us, at once
             )
         nodes.append(NodeProcess(nid, proc, err_path))
     return nodes
