@@ -194,6 +194,7 @@ def test_nmt_master_stops_a_lost_node_resets_it_when_heard_and_restarts_it(tmp_p
     engine = TickEngine(SCENARIO, bus, log=log)
     monitor = SilenceMonitor(engine.ids, 3)
     engine.nmt.monitor = monitor
+    engine.nmt.stop_lost = True
     try:
         engine.begin(40, 40 * engine.dt_h)
         monitor.lost(40, [3])  # declared

@@ -60,7 +60,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         type=float,
         metavar="S",
         help="node processes: a node stops (NMT stopped) after S s without Sync or a pause "
-        "longer than S (default: half the simulator's lost-node time, at least 1 s)",
+        "longer than S (default: 0.8 x the simulator's lost-node time, at least 1 s)",
     )
     parser.add_argument(
         "--per-node",

@@ -3,7 +3,9 @@
 The tick engine (:class:`bus_sim.core.engine.TickEngine`) owns one :class:`NmtMaster`:
 
 * a node declared lost (:mod:`bus_sim.core.liveness`) is sent NMT "stop remote node"
-  (``[0x02, id]`` on id 0x000): it sends nothing but its heartbeat from then on;
+  (``[0x02, id]`` on id 0x000) when :attr:`NmtMaster.stop_lost` (node processes,
+  bus_sim/runners/processes.py; in the simulator's own process a loss is a stalled thread,
+  only reported): it sends nothing but its heartbeat from then on;
 * a heartbeat with state *stopped* (a node stopped by us, or by itself after a Sync silence
   or a pause) is answered with "reset node" (``[0x81, id]``), at most once per
   :data:`RESET_RETRY_TICKS` ticks while the node has not booted;
@@ -43,6 +45,9 @@ class NmtMaster:
         codec = get_codec()
         self._beat = {codec.frame_id("Heartbeat", nid): nid for nid in engine.ids}
         self.monitor = None  # the clock's SilenceMonitor, when it detects losses
+        # stop lost nodes (node processes, which a pause can turn into ghosts); in the
+        # simulator's own process a loss is a stalled thread and is only reported
+        self.stop_lost = False
         self.stopped: set[int] = set()  # sent "stop", not yet booted again
         self.resetting: dict[int, int] = {}  # node -> tick its last reset was sent
         self.sent: Counter[str] = Counter()
@@ -66,7 +71,7 @@ class NmtMaster:
 
     def stop(self, node: int, tick: int) -> None:
         """The node was declared lost at ``tick``: NMT stop."""
-        if node in self.engine.scripted_loss:
+        if node in self.engine.scripted_loss or not self.stop_lost:
             return  # a scripted loss is a node without power: nobody to stop
         self.stopped.add(node)
         self.send(NmtCommand.STOP, node, tick, "lost")

@@ -222,12 +222,12 @@ def wait_for_boot(bus, nodes: list[NodeProcess], timeout_s: float, report) -> No
 
 
 def default_sync_timeout(scenario, reply_timeout_s: float, realtime=None) -> float:
-    """The nodes' Sync-silence time (s): half the time the simulator takes to declare a node
+    """The nodes' Sync-silence time (s): 0.8 x the time the simulator takes to declare a node
     lost (``silence_ticks`` reply timeouts in lockstep, periods in real time), at least 1 s.
     A node paused for longer resumes stopped (its stale queue discarded) before it could feed
     its neighbours; a node paused for less is not yet dropped."""
     per_tick = reply_timeout_s if realtime is None else realtime.tick_wall_s(scenario)
-    return max(1.0, 0.5 * scenario.timing.silence_ticks * per_tick)
+    return max(1.0, 0.8 * scenario.timing.silence_ticks * per_tick)
 
 
 def run_processes(
@@ -328,6 +328,7 @@ def run_processes(
 
         bar = progress_bar(progress, scenario)
         engine = TickEngine(scenario, bus, log=log, channel=channel)
+        engine.nmt.stop_lost = True  # a lost node process is sent NMT stop (no ghosts)
         if realtime is None:
             clock = LockstepClock(
                 reply_timeout_s, detect=True, on_tick=tick_hook, on_lost=on_lost, progress=bar
