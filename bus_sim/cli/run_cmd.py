@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import signal
 import sys
 import threading
@@ -67,6 +68,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     multi.add_argument(
         "--cycle-ms", type=CYCLE_MS, help="real time: wall cycle, ms (default: the DBC's 100 ms)"
     )
+    multi.add_argument(
+        "--sync-timeout",
+        type=float,
+        metavar="S",
+        help="node processes: a node stops (NMT stopped) after S s without Sync or a pause "
+        "longer than S (default: 0.8 x the simulator's lost-node time, at least 1 s)",
+    )
     parser.add_argument(
         "--per-node",
         action="store_true",
@@ -90,34 +98,31 @@ def run(args: argparse.Namespace) -> int:
             if value is not None:
                 raise BessHilError(f"{option} {value:g}: only a --realtime run has a wall clock")
     processes = getattr(args, "processes", False)
+    from bus_sim.cli.node_cmd import check_sync_timeout
+
+    sync_timeout = check_sync_timeout(getattr(args, "sync_timeout", None))
     realtime = RealtimeOptions.from_args(args, scenario) if args.realtime else None
     interface = args.interface
     if interface is None:  # the simulated bus in lockstep; python-can's virtual bus otherwise
         interface = "virtual" if processes or realtime is not None else "simbus"
-    if (
-        processes or realtime is not None
-    ) and threading.current_thread() is threading.main_thread():
-
-        def terminate(*_):
-            raise KeyboardInterrupt  # SIGTERM ends the run like Ctrl-C: log finished, children stopped
-
-        signal.signal(signal.SIGTERM, terminate)
-    run = run_scenario(
-        scenario,
-        str(out),
-        processes=processes,
-        realtime=realtime,
-        interface=interface,
-        channel=args.channel,
-        estimator=args.estimator,
-        reply_timeout_s=args.timeout,
-        progress=None if args.quiet else Progress(scenario.timing.duration_h, scenario.name),
-        remote_port=args.remote_port,
-        start_broker=getattr(args, "broker", False),
-        bus_kwargs=bus_kwargs(args),
-        notify=lambda line: print(line, file=sys.stderr),
-        key_file=getattr(args, "key_file", None),
-    )
+    with sigterm_as_interrupt():
+        run = run_scenario(
+            scenario,
+            str(out),
+            processes=processes,
+            realtime=realtime,
+            interface=interface,
+            channel=args.channel,
+            estimator=args.estimator,
+            reply_timeout_s=args.timeout,
+            progress=None if args.quiet else Progress(scenario.timing.duration_h, scenario.name),
+            remote_port=args.remote_port,
+            start_broker=getattr(args, "broker", False),
+            bus_kwargs=bus_kwargs(args),
+            notify=lambda line: print(line, file=sys.stderr),
+            key_file=getattr(args, "key_file", None),
+            sync_timeout_s=sync_timeout,
+        )
     return print_summary(run, scenario, out, args)
 
 
@@ -138,6 +143,26 @@ def output_path(option: str | None, name: str) -> Path:
     return out
 
 
+@contextlib.contextmanager
+def sigterm_as_interrupt():
+    """SIGTERM ends every run like Ctrl-C (in-process, node processes, real time): the clock's
+    KeyboardInterrupt path finishes the log (footer and summary), the children are stopped and
+    the run exits 130. The previous handler is restored after the run; only the main thread
+    can install one (a run called from another thread keeps the default)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def terminate(*_):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, terminate)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def print_summary(run, scenario, out: Path, args: argparse.Namespace) -> int:
     """Print the run's summary (metrics from the log); returns the exit code."""
     from bus_sim.cli.summary import (
@@ -147,7 +172,7 @@ def print_summary(run, scenario, out: Path, args: argparse.Namespace) -> int:
         realtime_lines,
         wire_lines,
     )
-    from bus_sim.core.liveness import logged_losses, with_detected_losses
+    from bus_sim.core.liveness import logged_boot_ups, logged_losses, with_detected_losses
     from bus_sim.log_trace import load_run
     from bus_sim.metrics import compute
     from bus_sim.runners.processes import exit_description
@@ -217,6 +242,8 @@ def print_summary(run, scenario, out: Path, args: argparse.Namespace) -> int:
             f"{rec['detail'].get('silence_ticks')} periods; last heard at tick "
             f"{rec['detail'].get('last_heard_tick')})"
         )
+    for rec in logged_boot_ups(str(out)):
+        print(f"node {rec['node']} rejoined at t = {rec['t_h']:.4f} h (NMT reset and boot-up)")
     for node in run.nodes:
         if node.node_id in run.early_exits:
             print(

@@ -10,6 +10,7 @@ the process runner hands its messages about its children to ``notify``.
 from __future__ import annotations
 
 from bms_node.errors import BessHilError
+from bus_sim.runners.echoing import refuse_echoing
 from bus_sim.runners.inprocess import run_in_loop, run_inprocess, run_realtime_inprocess
 from bus_sim.runners.processes import run_processes
 from bus_sim.runners.result import RunResult
@@ -44,14 +45,17 @@ def run(
     notify=None,
     key_file: str | None = None,
     start_broker: bool | None = None,
+    sync_timeout_s: float | None = None,
 ) -> RunResult:
     """Run ``scenario``: nodes in ``processes`` or threads, ``realtime``
-    (a :class:`bus_sim.core.realtime.RealtimeOptions`) or lockstep (None).
+    (a :class:`bus_sim.core.realtime.RealtimeOptions`) or lockstep (None). ``sync_timeout_s``:
+    the node processes' Sync-silence time (:func:`bus_sim.runners.processes.run_processes`).
 
     ``interface="simbus"``: the simulated CAN bus (:mod:`bus_sim.runners.wire`), in-process
     lockstep only; the other compositions refuse it in one line, and refuse the
     ``wire_error`` fault, which needs it.
     """
+    refuse_echoing(interface, "--processes" if processes else "bess-hil run")
     if interface == "simbus":
         if processes:
             raise BessHilError(
@@ -91,6 +95,7 @@ def run(
             progress=progress,
             realtime=realtime,
             notify=notify,
+            sync_timeout_s=sync_timeout_s,
         )
     return run_inprocess(
         scenario,

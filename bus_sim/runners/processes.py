@@ -21,6 +21,12 @@
 5. always, also on an error or Ctrl-C: SIGTERM to every node process still running (SIGKILL
    after a grace period), the server stopped, the log finished.
 
+No child outlives this process, however it ends (SIGKILL included): every child is started
+with the Linux parent-death signal SIGKILL (:mod:`bus_sim.runners.lifetime`: a node whose bus
+server died with the run may take seconds to end cleanly, and nobody is left to read its
+report), and the nodes also watch their parent id and stop transmitting on Sync silence (the
+portable fallback).
+
 Messages about node processes (an early exit, a detected loss) are lines handed to
 ``notify`` as they happen and kept in :attr:`RunResult.messages`; the runner prints nothing
 (the command line prints them on stderr).
@@ -48,6 +54,7 @@ from bus_sim.core.lockstep import LockstepClock
 from bus_sim.core.realtime import RealtimeClock, parse_node_stats
 from bus_sim.runlog import RunLog
 from bus_sim.runners.buses import bus_cli_args, open_bus, progress_bar, run_info
+from bus_sim.runners.lifetime import pdeathsig_preexec
 from bus_sim.runners.result import RunResult
 
 BESS_HIL = [sys.executable, "-m", "bus_sim"]
@@ -92,7 +99,11 @@ class RemoteServer:
         if bitrate:
             cmd += ["-b", str(bitrate)]
         self.proc = subprocess.Popen(
-            cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+            cmd,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+            preexec_fn=pdeathsig_preexec(signal.SIGKILL),  # dies with us
         )
         try:
             wait_port(self.port, proc=self.proc)
@@ -166,12 +177,19 @@ def start_nodes(
     stack.callback(stop_nodes, nodes)
     for nid in node_ids:
         cmd = [*BESS_HIL, "node", "--node-id", str(nid), scenario_path, *bus_args]
+        cmd.append("--die-with-parent")
         if estimator:
             cmd += ["--estimator", estimator]
         cmd += list(extra_args or [])
         err_path = os.path.join(tmpdir, f"node{nid}.err")
         with open(err_path, "wb") as err:
-            proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, env=env)
+            proc = subprocess.Popen(
+                cmd,
+                stdout=subprocess.DEVNULL,
+                stderr=err,
+                env=env,
+                preexec_fn=pdeathsig_preexec(signal.SIGKILL),  # ends with us, at once
+            )
         nodes.append(NodeProcess(nid, proc, err_path))
     return nodes
 
@@ -224,6 +242,15 @@ def zmq_broker(channel: str | None, start: bool | None, stack: ExitStack) -> tup
     return broker.channel, True
 
 
+def default_sync_timeout(scenario, reply_timeout_s: float, realtime=None) -> float:
+    """The nodes' Sync-silence time (s): 0.8 x the time the simulator takes to declare a node
+    lost (``silence_ticks`` reply timeouts in lockstep, periods in real time), at least 1 s.
+    A node paused for longer resumes stopped (its stale queue discarded) before it could feed
+    its neighbours; a node paused for less is not yet dropped."""
+    per_tick = reply_timeout_s if realtime is None else realtime.tick_wall_s(scenario)
+    return max(1.0, 0.8 * scenario.timing.silence_ticks * per_tick)
+
+
 def run_processes(
     scenario,
     log_path: str,
@@ -241,12 +268,14 @@ def run_processes(
     realtime=None,
     stream=None,
     notify=None,
+    sync_timeout_s: float | None = None,
 ) -> RunResult:
     """Run ``scenario`` with one process per node; see the module docstring.
 
     ``on_tick(tick, nodes)`` is called every tick (tests kill a process there); ``realtime``
     is a :class:`bus_sim.core.realtime.RealtimeOptions` for the real-time mode (default:
-    lockstep). Messages about node processes go to ``notify(line)`` as they happen (or, given
+    lockstep). ``sync_timeout_s``: the nodes' ``--sync-timeout`` (default
+    :func:`default_sync_timeout`). Messages about node processes go to ``notify(line)`` as they happen (or, given
     a ``stream``, are written to it) and into the result's ``messages``.
     """
     messages: list[str] = []
@@ -280,6 +309,9 @@ def run_processes(
             raise BusError(f"--processes with interface {interface}: give the channel with -c")
         bus_args = bus_cli_args(interface, channel, bus_kwargs)
         extra = realtime.node_args() if realtime is not None else []
+        if sync_timeout_s is None:
+            sync_timeout_s = default_sync_timeout(scenario, reply_timeout_s, realtime)
+        extra += ["--sync-timeout", repr(sync_timeout_s)]
         nodes = start_nodes(str(scenario.source), scenario.node_ids, bus_args, stack, kind, extra)
         by_id = {n.node_id: n for n in nodes}
         early: dict[int, int] = {}
@@ -324,6 +356,7 @@ def run_processes(
 
         bar = progress_bar(progress, scenario)
         engine = TickEngine(scenario, bus, log=log, channel=channel)
+        engine.nmt.stop_lost = True  # a lost node process is sent NMT stop (no ghosts)
         if realtime is None:
             clock = LockstepClock(
                 reply_timeout_s, detect=True, on_tick=tick_hook, on_lost=on_lost, progress=bar
