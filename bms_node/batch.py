@@ -52,6 +52,7 @@ class SyncBatch:
         self._owner: list[int] = []
         self._edges: list[tuple[int, Any]] = []  # (neighbour id, its state) per edge
         self._widen: tuple[list[float], ...] = ([], [], [], [])  # extra_p, t_p, extra_e, t_e
+        self._own = ([], [])  # event-triggered Est: each node's own last-sent values
 
     def add(self, node: BmsNode, step: SyncStep) -> None:
         idx = len(self.items)
@@ -62,6 +63,8 @@ class SyncBatch:
         self._z[1].append(node.z_soc)
         self._x[0].append(node.x_prev_power)
         self._x[1].append(node.x_prev_soc)
+        self._own[0].append(node.sent[0])
+        self._own[1].append(node.sent[1])
         active = step.active
         self._edges.extend(active)
         self._owner.extend([idx] * len(active))
@@ -95,6 +98,7 @@ class SyncBatch:
             np.array(self._nbr, dtype=float).reshape(2, -1),
             owner,
             widening,
+            np.array(self._own, dtype=float) if node0.event else None,
         )
         z = res.z.tolist()
         bad = res.nonfinite.tolist()

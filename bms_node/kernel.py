@@ -85,6 +85,7 @@ def integrate(
     neighbour: np.ndarray,
     owner: np.ndarray,
     widening: tuple[np.ndarray, np.ndarray] | None = None,
+    own: np.ndarray | None = None,
 ) -> KernelResult:
     """Advance the z of ``n`` nodes over their steps, ``c`` estimator channels at once.
 
@@ -97,6 +98,10 @@ def integrate(
                 order listed (ascending neighbour id by convention)
     widening    re-opened funnels ``(extra, t_open)``, each (c, m), updated in place; ``None``:
                 saturate only (``on_escape = "saturate"``, or an estimator without a funnel)
+    own         (c, n) event-triggered Est (:mod:`bms_node.trigger`): each node's own
+                last-sent estimate; its side of every edge is then
+                ``own + ((z + x) - (z0 + x))``, exactly ``own`` at t0, so both ends of an edge
+                start the step from the same two numbers. ``None`` (periodic): ``z + x``
     """
     z = np.asarray(z, dtype=float)
     c, n = z.shape
@@ -118,6 +123,7 @@ def integrate(
                 neighbour[ch : ch + 1],
                 owner,
                 None if widening is None else (widening[0][ch : ch + 1], widening[1][ch : ch + 1]),
+                None if own is None else np.asarray(own, dtype=float).reshape(c, n)[ch : ch + 1],
             )
             for ch in range(c)
         ]
@@ -128,7 +134,9 @@ def integrate(
             np.concatenate([p.nonfinite for p in parts]),
             None if any(r is None for r in reopened) else np.concatenate(reopened),
         )
-    return _integrate(estimators, substeps[0], t0, dt, z, x_held, neighbour, owner, widening)
+    if own is not None:
+        own = np.asarray(own, dtype=float).reshape(c, n)
+    return _integrate(estimators, substeps[0], t0, dt, z, x_held, neighbour, owner, widening, own)
 
 
 def _time_groups(t0: np.ndarray, dt: np.ndarray) -> tuple[list[tuple[float, float]], np.ndarray]:
@@ -194,7 +202,7 @@ def _frozen(arrays: tuple) -> tuple:
     return arrays
 
 
-def _integrate(estimators, substeps, t0, dt, z, x_held, neighbour, owner, widening):
+def _integrate(estimators, substeps, t0, dt, z, x_held, neighbour, owner, widening, own=None):
     c, n = z.shape
     m = owner.shape[0]
     est0 = estimators[0]
@@ -216,6 +224,14 @@ def _integrate(estimators, substeps, t0, dt, z, x_held, neighbour, owner, wideni
     nbr = neighbour.ravel()
     zz = z.ravel().copy()
     xx = x_held.ravel()
+    if own is None:
+        own_side = None
+    else:  # event-triggered: the own side starts from the last-sent value (exactly)
+        sent, base = own.ravel(), zz + xx
+
+        def own_side(zz: np.ndarray) -> np.ndarray:
+            return sent + ((zz + xx) - base)
+
     rho = factor  # the coupling's rho: the funnel, widened where re-opened
     escaped = None
     if funnel and widening is not None:
@@ -225,7 +241,7 @@ def _integrate(estimators, substeps, t0, dt, z, x_held, neighbour, owner, wideni
         t_edge[...] = times[:, edge_group][:, None, :]
         t_edge = t_edge.reshape(substeps, c * m)
         # re-open the edges that are at or beyond their (widened) funnel at t0
-        gap = np.abs((zz + xx)[lane_owner] - nbr)
+        gap = np.abs((zz + xx if own_side is None else own_side(zz))[lane_owner] - nbr)
         escaped = gap >= factor[0] + extra * np.exp(-lam * (t_edge[0] - t_open))
         if escaped.any():
             extra[escaped] = gap[escaped] / XI_REOPEN - factor[0][escaped]
@@ -238,7 +254,8 @@ def _integrate(estimators, substeps, t0, dt, z, x_held, neighbour, owner, wideni
     size = c * n
     diffs = np.empty((substeps, c * m))  # the edge differences at the sub-step points
     for s in range(substeps):
-        diff = np.subtract((zz + xx)[lane_owner], nbr, out=diffs[s])
+        side = zz + xx if own_side is None else own_side(zz)
+        diff = np.subtract(side[lane_owner], nbr, out=diffs[s])
         total = np.bincount(lane_owner, weights=flow(diff, *coefficients[s]), minlength=size)
         zz = zz + lane_h * (neg_k_r * zz - total)
     worst = (np.abs(diffs) / factor).max(axis=0) if funnel and m else np.zeros(c * m)

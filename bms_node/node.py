@@ -47,7 +47,8 @@ from bms_node.batch import SyncBatch, SyncStep
 from bms_node.codec import Codec, DropReason, get_codec
 from bms_node.config import make_pair
 from bms_node.errors import DecodeError
-from bms_node.kernel import step_times
+from bms_node.kernel import MS_PER_HOUR, step_times
+from bms_node.trigger import PERIODIC, as_sent, liveness_ticks, should_send
 
 #: Signal ranges the node saturates to before encoding (the codec refuses out-of-range values).
 ESTIMATE_LIMIT = 5.0
@@ -78,6 +79,7 @@ class NodeConfig:
     substeps: int
     silence_ticks: int = 3
     heartbeat_ticks: int = 10
+    communication: object = PERIODIC  # bms_node.trigger.Communication: periodic or event Est
 
     @classmethod
     def from_scenario(cls, scenario, node_id: int, kind: str | None = None) -> NodeConfig:
@@ -92,6 +94,7 @@ class NodeConfig:
             rating=spec.rating,
             substeps=scenario.timing.substeps,
             silence_ticks=scenario.timing.silence_ticks,
+            communication=getattr(scenario, "communication", PERIODIC),
         )
 
 
@@ -102,6 +105,7 @@ class _Neighbour:
     tick: int | None = None  # tick during which its last Est frame arrived
     live: bool = False
     ever_live: bool = False
+    valued: bool = False  # an Est of it was taken in (event mode: a Heartbeat alone is not)
     # re-opened funnel of the edge to this neighbour, per channel: (extra, t_open)
     widen_power: tuple[float, float] = (0.0, 0.0)
     widen_soc: tuple[float, float] = (0.0, 0.0)
@@ -134,6 +138,14 @@ class BmsNode:
         }
         for j in cfg.neighbours:
             self._ids[self.codec.frame_id("Est", j)] = j
+        # event-triggered Est (bms_node.trigger): neighbours' Heartbeats say they are alive
+        self.comm = cfg.communication
+        self.event = self.comm.event
+        self._heartbeat_of = {}
+        if self.event:
+            self._heartbeat_of = {self.codec.frame_id("Heartbeat", j): j for j in cfg.neighbours}
+            self._ids.update(dict.fromkeys(self._heartbeat_of, "heartbeat"))
+        self.silence_limit = liveness_ticks(self.comm, cfg.silence_ticks, cfg.heartbeat_ticks)
         # ascending id: the kernel's summation order
         self.neighbours: dict[int, _Neighbour] = {j: _Neighbour() for j in sorted(cfg.neighbours)}
         self.reopen = getattr(cfg.estimator, "on_escape", "reopen") == "reopen"
@@ -144,6 +156,7 @@ class BmsNode:
             self.sub_power,
             self.sub_soc,
             self.reopen,
+            self.event,
         )
         self.reset()
 
@@ -168,9 +181,18 @@ class BmsNode:
         self.neighbour_rejoins = 0
         self.checker.reset()
         self._early: dict[int, tuple[float, float]] = {}  # neighbour Est ahead of our Sync
+        self.reset_trigger()
         for nb in self.neighbours.values():
-            nb.tick, nb.live, nb.ever_live = None, False, False
+            nb.tick, nb.live, nb.ever_live, nb.valued = None, False, False, False
             nb.widen_power = nb.widen_soc = (0.0, 0.0)
+
+    def reset_trigger(self) -> None:
+        """Event mode: nothing sent yet (the first Sync answered sends an Est)."""
+        self.sent = (0.0, 0.0)  # own last-sent (Phat, Ehat), as the neighbours decode them
+        self.sent_tick: int | None = None
+        self.est_frames = 0  # Est frames sent: the alive counter of event mode
+        self.est_sent_now = False  # the last tick's answer had an Est
+        self.step_xi = (0.0, 0.0)  # largest coupled |xi| per channel of the last step
 
     @property
     def drops(self) -> Counter[str]:
@@ -201,6 +223,9 @@ class BmsNode:
         if who == "nmt":
             self._on_nmt(msg)  # a reset node command resets the node; nothing to step
             return None
+        if who == "heartbeat":
+            self._on_heartbeat(msg)
+            return None
         try:
             decoded = self.checker.check(msg)
         except DecodeError:
@@ -219,7 +244,11 @@ class BmsNode:
             self.checker.drops[SNA_VALUE] += 1
             return None
         power, soc = float(sig["PowerEstimate"]), float(sig["SocEstimate"])
-        if self.last_tick is None or decoded.counter == (self.last_tick + 1) & 0xF:
+        nb.valued = True
+        # (event mode: the counter counts frames, not ticks; its runs keep no Est early)
+        if self.last_tick is None or (
+            not self.event and decoded.counter == (self.last_tick + 1) & 0xF
+        ):
             # Sent after a Sync this node has not handled yet (a bus that delivers the Sync to
             # the receivers one after another lets a fast neighbour's answer overtake it), or
             # heard before the node's first Sync: taken in after that Sync, so the node's
@@ -229,6 +258,16 @@ class BmsNode:
         nb.power, nb.soc = power, soc
         nb.tick = self.last_tick
         return None
+
+    def _on_heartbeat(self, msg: can.Message) -> None:
+        """Event mode: a neighbour's Heartbeat says it is alive (its last Est is still held)."""
+        try:
+            self.checker.check(msg)
+        except DecodeError:
+            return  # counted by the checker
+        nb = self.neighbours[self._heartbeat_of[msg.arbitration_id]]
+        if nb.valued and self.last_tick is not None:
+            nb.tick = self.last_tick
 
     def _on_nmt(self, msg: can.Message) -> list[can.Message]:
         """CANopen NMT command: "reset node" addressed to this node (or to all) resets it."""
@@ -262,7 +301,7 @@ class BmsNode:
     def _active_neighbours(self, tick: int) -> list[tuple[int, _Neighbour]]:
         active = []
         for j, nb in self.neighbours.items():
-            fresh = nb.tick is not None and (tick - 1) - nb.tick < self.config.silence_ticks
+            fresh = nb.tick is not None and (tick - 1) - nb.tick < self.silence_limit
             if fresh and not nb.live:
                 if nb.ever_live:
                     self.neighbour_rejoins += 1
@@ -300,6 +339,8 @@ class BmsNode:
             return None  # nothing measured yet: stay silent until the plant has spoken
         active = self._active_neighbours(tick)
         step = SyncStep(tick, active)
+        self._period_ms = period_ms
+        self.step_xi = (0.0, 0.0)
         if self.last_tick is not None and tick > self.last_tick:
             step.integrate = True
             step.t0, step.dt = step_times(self.last_tick, tick, period_ms)
@@ -318,6 +359,7 @@ class BmsNode:
         the funnel as (channel, neighbour id, |xi|) in channel then neighbour order, and per
         channel whether the integration was not finite (z kept)."""
         tick = step.tick
+        self.step_xi = max_xi
         for channel, value in zip(("power", "soc"), max_xi):
             if value > self.max_xi_since_heartbeat[channel]:
                 self.max_xi_since_heartbeat[channel] = value
@@ -347,6 +389,19 @@ class BmsNode:
         self._early.clear()
         return out
 
+    def _trigger(self, tick: int) -> bool:
+        """Event mode: does the node send its Est now (:func:`bms_node.trigger.should_send`)?
+        If so its own last-sent values become those its neighbours will decode."""
+        t = tick * (self._period_ms / MS_PER_HOUR)
+        moved = (abs(self.phat - self.sent[0]), abs(self.ehat - self.sent[1]))
+        rho = (self.est_power.funnel(t), self.est_soc.funnel(t))
+        if not should_send(self.comm, tick, self.sent_tick, moved, rho, self.step_xi):
+            return False
+        self.sent = as_sent(self.codec, self.node_id, self.phat, self.ehat, ESTIMATE_LIMIT)
+        self.sent_tick = tick
+        self.est_frames += 1
+        return True
+
     def boot_frame(self) -> can.Message:
         """CANopen boot-up message (CiA 301): the Heartbeat with NMT state BootUp (0).
 
@@ -357,17 +412,23 @@ class BmsNode:
     def _frames(self, tick: int, n_active: int) -> list[can.Message]:
         codec, nid = self.codec, self.node_id
         lim = ESTIMATE_LIMIT
-        out = [
-            codec.encode(
-                "Est",
-                nid,
-                {
-                    "PowerEstimate": min(max(self.phat, -lim), lim),
-                    "SocEstimate": min(max(self.ehat, -lim), lim),
-                },
-                counter=tick,
+        out = []
+        counter = tick
+        if self.event:
+            self.est_sent_now = self._trigger(tick)
+            counter = self.est_frames - 1  # event mode: the alive counter counts Est frames
+        if not self.event or self.est_sent_now:
+            out.append(
+                codec.encode(
+                    "Est",
+                    nid,
+                    {
+                        "PowerEstimate": min(max(self.phat, -lim), lim),
+                        "SocEstimate": min(max(self.ehat, -lim), lim),
+                    },
+                    counter=counter,
+                )
             )
-        ]
         if tick % self.config.heartbeat_ticks == 0:
             peak = self.max_xi_since_heartbeat
             out.append(

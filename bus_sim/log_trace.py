@@ -8,6 +8,10 @@ The scenario is rebuilt from the texts the log embeds (the scenario and the file
 :mod:`bus_sim.logformat`), so a log is self-contained: it reads the same from any directory and
 on another machine.
 
+Event-triggered Est (``[communication] est = "event"``): Phat_i and Ehat_i come from the
+nodes' own state logged on ``/node/state`` at every tick (:mod:`bus_sim.log_state`), not from
+the sparse Est frames; the frames sent per node and tick are in :attr:`Trace.est_sent`.
+
 Funnel figures per edge: |xhat_i(t_k) - xhat_j(t_k)| / rho(t_k) from the two nodes' Est frames
 of the tick (not sampled in a tick where either node sent no valid Est: a value held from an
 earlier frame is not its estimate; an Est repeating the last alive counter is not valid),
@@ -27,6 +31,7 @@ from bms_node.codec import get_codec
 from bms_node.config import make_pair
 from bms_node.errors import DecodeError, LogFileError
 from bus_sim.logformat import scenario_from_log
+from bus_sim.log_state import read_node_state
 from bus_sim.mcap_can import McapReader
 from bus_sim.trace import Trace, Violation
 
@@ -168,6 +173,10 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
         for name in ("power", "maxxi_p", "maxxi_e"):
             arrays[name][r] = row[name][0]  # absent or SNA: 0
         alive[r], fresh[r], diag[r] = row["alive"], row["fresh"], row["diag"]
+    est_sent = None
+    if getattr(scenario, "communication", None) is not None and scenario.communication.event:
+        # event-triggered Est: every node's estimate at every tick, as the node logged it
+        est_sent = read_node_state(path, ticks, pos, arrays, fresh)
     period_h = scenario.timing.period_h
     t = np.array(ticks, dtype=float) * period_h
     est_p, est_e = make_pair(scenario.estimator, kind)
@@ -218,6 +227,7 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
         xi_soc=xi_e,
         violations=violations,
         mode="bus",
+        est_sent=est_sent,
     )
     return LoggedRun(
         scenario=scenario,

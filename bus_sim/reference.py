@@ -39,7 +39,9 @@ from bms_node.estimators import ConsensusEstimator
 from bms_node.graph import directed_edge_arrays
 from bms_node.kernel import integrate, step_times
 from bus_sim.loads import LoadSet
+from bms_node.trigger import PERIODIC
 from bus_sim.plant import PlantParams, step_held
+from bus_sim.reference_event import EventComm
 from bus_sim.trace import Trace, Violation
 from hil_scenarios.model import Scenario
 
@@ -158,6 +160,11 @@ def _simulate_fixed(
     sent_p = np.zeros(n)  # last estimate each node sent
     sent_e = np.zeros(n)
     last_sent = np.full(n, -(10**9))  # tick of each node's last estimate frame
+    comm = getattr(scenario, "communication", PERIODIC)
+    event = EventComm(comm, topo.ids, timing.silence_ticks) if comm.event else None
+    node_xi = None
+    pos = {nid: i for i, nid in enumerate(topo.ids)}
+    ends = tuple(np.array([pos[e[side]] for e in topo.edges], dtype=int) for side in (0, 1))
 
     for k in range(K):
         t = k * dt
@@ -165,7 +172,11 @@ def _simulate_fixed(
         load = loads(t)
         if k > 0:
             t0, step = step_times(k - 1, k, period_ms)
-            edge_on = alive[topo.src] & ((k - 1) - last_sent[topo.dst] < timing.silence_ticks)
+            if event is None:
+                edge_on = alive[topo.src] & ((k - 1) - last_sent[topo.dst] < timing.silence_ticks)
+            else:
+                edge_on = event.edge_on(k, topo.src, topo.dst, alive)
+                sent_p, sent_e = event.sent
             src, dst, und = topo.src[edge_on], topo.dst[edge_on], topo.undirected[edge_on]
             sub_widen = (widen[0][:, edge_on], widen[1][:, edge_on]) if reopen else None
             res = integrate(
@@ -178,17 +189,31 @@ def _simulate_fixed(
                 np.stack([sent_p[dst], sent_e[dst]]),
                 src,
                 sub_widen,
+                None if event is None else event.sent,
             )
             if sub_widen is not None:
                 widen[0][:, edge_on], widen[1][:, edge_on] = sub_widen
+            if event is not None:  # per node and channel, the largest coupled |xi| of the step
+                node_xi = np.zeros((2, n))
+                for ch in range(2):
+                    np.maximum.at(node_xi[ch], src, res.worst[ch])
             z_p = np.where(alive, res.z[0], z_p)
             z_e = np.where(alive, res.z[1], z_e)
             xi_p_out[k] = _edge_max(res.worst[0], und, m)
             xi_e_out[k] = _edge_max(res.worst[1], und, m)
-            violations += _violations(t, "power", xi_p_out[k], topo.edges)
-            violations += _violations(t, "soc", xi_e_out[k], topo.edges)
+            if event is None:
+                violations += _violations(t, "power", xi_p_out[k], topo.edges)
+                violations += _violations(t, "soc", xi_e_out[k], topo.edges)
         phat = z_p + load
         ehat = z_e + soc
+        if event is not None:
+            _true_xi(
+                k, ends, alive, phat, ehat, est_p.funnel(t), est_e.funnel(t), xi_p_out, xi_e_out
+            )
+            event.after_tick(k, phat, ehat, alive, (est_p.funnel(t), est_e.funnel(t)), node_xi)
+        if event is not None:  # escapes of the coupled and of the true differences
+            violations += _violations(t, "power", xi_p_out[k], topo.edges)
+            violations += _violations(t, "soc", xi_e_out[k], topo.edges)
         power = np.where(alive, allocate(phat, ehat, soc, scenario.a1, scenario.a2, rating), 0.0)
         out["soc"][k], out["power"][k], out["load"][k] = soc, power, load
         out["phat"][k], out["ehat"][k] = phat, ehat
@@ -201,7 +226,7 @@ def _simulate_fixed(
         soc = step_held(soc, power, dt, params)
 
     t_grid = np.arange(K) * dt
-    return Trace(
+    trace = Trace(
         kind=kind,
         node_ids=topo.ids,
         edges=topo.edges,
@@ -215,6 +240,18 @@ def _simulate_fixed(
         mode="fixed",
         **out,
     )
+    if event is not None:
+        trace.est_sent = np.array(event.sent_log)
+    return trace
+
+
+def _true_xi(k, ends, alive, phat, ehat, rho_p, rho_e, xi_p, xi_e) -> None:
+    """Event mode: raise tick ``k``'s |xi| per edge to that of the estimates themselves,
+    |xhat_i - xhat_j| / rho(t_k) (the coupled, held differences may be smaller)."""
+    ia, ib = ends
+    on = alive[ia] & alive[ib]
+    xi_p[k] = np.maximum(xi_p[k], np.where(on, np.abs(phat[ia] - phat[ib]) / rho_p, 0.0))
+    xi_e[k] = np.maximum(xi_e[k], np.where(on, np.abs(ehat[ia] - ehat[ib]) / rho_e, 0.0))
 
 
 def _simulate_continuous(

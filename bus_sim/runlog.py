@@ -17,6 +17,11 @@ Topics (JSON message encoding, JSON schemas; see README "MCAP log"):
                              "collisions"}`` (load: wire busy time / slot, at most 1;
                              offered: wire time of the frames offered for the tick / slot,
                              above 1 when they cannot fit; the last three running totals).
+``/node/state``              event-triggered Est only: every node's internal estimates per
+                             tick, schema ``bess_hil.NodeState``: ``{"tick", "t_h",
+                             "node_ids", "phat", "ehat", "est_sent", "xi_power", "xi_soc"}``
+                             (null for a node that did not answer the tick's Sync; est_sent:
+                             the node sent its Est; xi: its largest coupled |xi| of the step).
 
 Metadata records, written first so that even a killed run's log names its scenario:
 ``scenario`` (name, source, text), ``versions`` (bess-hil, python-can, cantools, numpy, scipy,
@@ -43,6 +48,7 @@ from bus_sim.mcaplog.writer import DEFAULT_CHUNK_SECONDS
 TRUTH_TOPIC = "/sim/truth"
 EVENTS_TOPIC = "/sim/events"
 BUS_TOPIC = "/sim/bus"
+STATE_TOPIC = "/node/state"
 SIGNALS_PREFIX = "/signals/"
 
 _NUMBER_OR_NULL = {"type": ["number", "null"]}
@@ -88,6 +94,23 @@ BUS_SCHEMA = {
         "error_frames": {"type": "integer", "description": "running total"},
         "retransmissions": {"type": "integer", "description": "running total"},
         "collisions": {"type": "integer", "description": "running total"},
+    },
+}
+
+
+_NUMBERS = {"type": "array", "items": _NUMBER_OR_NULL}
+STATE_SCHEMA = {
+    "title": "bess_hil.NodeState",
+    "type": "object",
+    "properties": {
+        "tick": {"type": "integer"},
+        "t_h": {"type": "number"},
+        "node_ids": {"type": "array", "items": {"type": "integer"}},
+        "phat": {**_NUMBERS, "description": "the node's Phat_i at the tick, 1/h"},
+        "ehat": {**_NUMBERS, "description": "the node's Ehat_i at the tick, SoC fraction"},
+        "est_sent": {"type": "array", "items": {"type": ["boolean", "null"]}},
+        "xi_power": {**_NUMBERS, "description": "largest coupled |xi| of the step"},
+        "xi_soc": _NUMBERS,
     },
 }
 
@@ -149,6 +172,7 @@ class RunLog:
         self._events = self.log.add_channel(EVENTS_TOPIC, "bess_hil.SimEvent", EVENT_SCHEMA)
         self._signal_channels: dict[tuple[str, int | None], int] = {}
         self._bus: int | None = None
+        self._state: int | None = None
         self.frames = 0
 
     def __enter__(self) -> RunLog:
@@ -204,6 +228,12 @@ class RunLog:
         if self._bus is None:
             self._bus = self.log.add_channel(BUS_TOPIC, "bess_hil.SimBus", BUS_SCHEMA)
         self.log.write_json(self._bus, {"tick": tick, "t_h": t_h, **record}, round(t_h * 3.6e12))
+
+    def node_state(self, tick: int, t_h: float, record: dict[str, Any]) -> None:
+        """Every node's internal state at a tick on ``/node/state`` (see the module docstring)."""
+        if self._state is None:
+            self._state = self.log.add_channel(STATE_TOPIC, "bess_hil.NodeState", STATE_SCHEMA)
+        self.log.write_json(self._state, {"tick": tick, "t_h": t_h, **record}, round(t_h * 3.6e12))
 
     def close(self) -> None:
         self.log.close()

@@ -39,6 +39,8 @@ class Trace:
     xi_soc: np.ndarray  # (K, m)
     violations: list[Violation] = field(default_factory=list)
     mode: str = "fixed"  # "fixed" (sample-and-hold), "continuous" or "bus"
+    #: event-triggered Est: (K, n) bool, the node sent its Est at the tick (None: periodic)
+    est_sent: np.ndarray | None = None
 
     @property
     def n(self) -> int:

@@ -25,6 +25,7 @@ else:  # pragma: no cover - python 3.10
 
 from bms_node import graph as g
 from bms_node.errors import ScenarioError
+from hil_scenarios.communication import communication
 from hil_scenarios.model import (
     MIN_RHO_INF,
     EstimatorSpec,
@@ -83,6 +84,7 @@ TOP_KEYS = (
     "defaults",
     "nodes",
     "faults",
+    "communication",
 )
 TIMING_KEYS = ("duration_h", "period_s", "substeps", "bitrate", "silence_ticks", "cycle_ms",
                "plant_channel")  # fmt: skip
@@ -358,6 +360,7 @@ def _build(ctx: _Ctx, data: dict[str, Any], text: str, default_name: str) -> Sce
     estimator = _estimator(ctx, ctx.table(data.get("estimator", {}), "estimator"), nodes, edges)
     faults = _faults(ctx, data, ids, timing)
     _stability_warnings(ctx, estimator, timing, ids, edges)
+    comm = communication(ctx, data, estimator, timing)
     ticks = timing.duration_h / timing.period_h
     if abs(ticks - round(ticks)) > 1e-6 * max(1.0, ticks):
         ctx.warnings.append(
@@ -378,6 +381,7 @@ def _build(ctx: _Ctx, data: dict[str, Any], text: str, default_name: str) -> Sce
         faults=tuple(faults),
         files=tuple(ctx.files.items()),
         warnings=tuple(ctx.warnings),
+        communication=comm,
     )
 
 

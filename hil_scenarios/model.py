@@ -11,6 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+from bms_node.trigger import PERIODIC, Communication
+
 EstimatorKind = Literal["ppc", "linear", "prescribed_time"]
 LoadKind = Literal["constant", "sine", "steps", "piecewise_linear", "csv"]
 
@@ -155,6 +157,8 @@ class Scenario:
     # the files the scenario read besides itself (load CSVs): (name as written in it, text),
     # embedded in run logs so that a log rebuilds its scenario anywhere
     files: tuple[tuple[str, str], ...] = ()
+    #: how Est is sent: periodic (every tick) or event-triggered ([communication] table)
+    communication: Communication = PERIODIC
 
     @property
     def node_ids(self) -> list[int]:

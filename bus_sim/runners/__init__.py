@@ -58,6 +58,11 @@ def run(
         return run_simbus(scenario, log_path, estimator=estimator, progress=progress,
                           channel=channel)  # fmt: skip
     mode = "node processes" if processes else "in-process"
+    if getattr(scenario, "communication", None) is not None and scenario.communication.event:
+        raise BessHilError(
+            f"[communication] est = 'event' runs on the simulated bus in lockstep only "
+            f"(-i simbus, the default of bess-hil run), not {mode} on {interface}"
+        )
     refuse_wire_faults(
         scenario, f"{mode} {'real time' if realtime is not None else 'lockstep'} on {interface}"
     )

@@ -33,6 +33,7 @@ from bus_sim.core.realtime import dbc_cycle_ms
 from bus_sim.core.wireclock import WireLockstepClock
 from bus_sim.runlog import RunLog
 from bus_sim.runners.buses import progress_bar, run_info
+from bus_sim.runners.node_state import log_node_state
 from bus_sim.runners.result import RunResult
 from bus_sim.runners.wire_faults import apply as apply_wire_faults
 from bus_sim.simbus import Medium, SimBus
@@ -308,6 +309,8 @@ def run_simbus(
             )
             stack.callback(log.close)
         engine = TickEngine(scenario, engine_bus, log=log, channel=name, inject=inject)
+        if log is not None and scenario.communication.event:
+            log_node_state(engine, group, log)  # metrics from every node's estimate per tick
         sim_layer = engine.layer
         release = nodes.release
 

@@ -1,0 +1,37 @@
+"""Read ``/node/state`` (event-triggered Est, :mod:`bus_sim.runners.node_state`) into a trace.
+
+The nodes' internal estimates of every tick replace the values held from their last Est frame,
+so the metrics (steady-state errors, |xi| per edge) are those of every node at every tick.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bms_node.errors import LogFileError
+from bus_sim.mcaplog import iter_json
+from bus_sim.runlog import STATE_TOPIC
+
+
+def read_node_state(path: str, ticks: list[int], pos: dict[int, int], arrays: dict,
+                    fresh: np.ndarray) -> np.ndarray:  # fmt: skip
+    """Fill ``arrays["phat"]``, ``arrays["ehat"]`` and ``fresh`` (K, n) in place from the
+    log's ``/node/state``; return est_sent (K, n) bool. A log without it is refused."""
+    row_of = {k: r for r, k in enumerate(ticks)}
+    est_sent = np.zeros(fresh.shape, dtype=bool)
+    seen = 0
+    for _topic, _t, rec in iter_json(path, STATE_TOPIC):
+        r = row_of.get(int(rec["tick"]))
+        if r is None:
+            continue
+        seen += 1
+        for nid, p, e, sent in zip(rec["node_ids"], rec["phat"], rec["ehat"], rec["est_sent"]):
+            i = pos.get(nid)
+            if i is None or p is None or e is None:
+                continue
+            arrays["phat"][r, i], arrays["ehat"][r, i] = p, e
+            fresh[r, i] = True
+            est_sent[r, i] = bool(sent)
+    if not seen:
+        raise LogFileError(f"{path}: an event-triggered run's log without {STATE_TOPIC}")
+    return est_sent
