@@ -32,7 +32,7 @@ from typing import Literal
 EST_MODES = ("periodic", "event")
 #: Defaults of the [communication] table (checked on Case 1, docs/event_triggered.md).
 DEFAULT_SIGMA = 0.24
-DEFAULT_MAX_SILENCE = 30
+DEFAULT_MAX_SILENCE = 60
 #: A node's Heartbeat (and Diag) period, ticks (CiA 301 heartbeat; the node's default).
 HEARTBEAT_TICKS = 10
 
