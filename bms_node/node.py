@@ -48,7 +48,7 @@ from bms_node.codec import Codec, DropReason, get_codec
 from bms_node.config import make_pair
 from bms_node.errors import DecodeError
 from bms_node.kernel import MS_PER_HOUR, step_times
-from bms_node.trigger import PERIODIC, as_sent, liveness_ticks, should_send
+from bms_node.trigger import PERIODIC, as_sent, heartbeat_due, liveness_ticks, should_send
 
 #: Signal ranges the node saturates to before encoding (the codec refuses out-of-range values).
 ESTIMATE_LIMIT = 5.0
@@ -429,7 +429,7 @@ class BmsNode:
                     counter=counter,
                 )
             )
-        if tick % self.config.heartbeat_ticks == 0:
+        if heartbeat_due(self.comm, tick, nid, self.config.heartbeat_ticks):
             peak = self.max_xi_since_heartbeat
             out.append(
                 codec.encode(

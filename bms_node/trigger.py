@@ -84,6 +84,15 @@ def liveness_ticks(comm: Communication, silence_ticks: int, heartbeat_ticks: int
     return min(comm.max_silence, heartbeat_ticks) - 1 + silence_ticks
 
 
+def heartbeat_due(comm: Communication, tick: int, node_id: int, heartbeat_ticks: int) -> bool:
+    """Does the node send its Diag and Heartbeat at ``tick``? Periodic: every node at the
+    multiples of ``heartbeat_ticks``; event mode: staggered by node id (``(tick + id) %
+    heartbeat_ticks == 0``), as free-running CANopen heartbeat timers are, so that a tick does
+    not carry every node's Diag and Heartbeat at once."""
+    offset = node_id if comm.event else 0
+    return (tick + offset) % heartbeat_ticks == 0
+
+
 def should_send(
     comm: Communication,
     tick: int,
@@ -128,6 +137,7 @@ __all__ = [
     "HEARTBEAT_TICKS",
     "PERIODIC",
     "as_sent",
+    "heartbeat_due",
     "liveness_ticks",
     "problems",
     "should_send",

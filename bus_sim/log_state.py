@@ -10,7 +10,7 @@ import numpy as np
 
 from bms_node.errors import LogFileError
 from bus_sim.mcaplog import iter_json
-from bus_sim.runlog import STATE_TOPIC
+from bus_sim.runlog import BUS_TOPIC, STATE_TOPIC
 
 
 def read_node_state(path: str, ticks: list[int], pos: dict[int, int], arrays: dict,
@@ -35,3 +35,19 @@ def read_node_state(path: str, ticks: list[int], pos: dict[int, int], arrays: di
     if not seen:
         raise LogFileError(f"{path}: an event-triggered run's log without {STATE_TOPIC}")
     return est_sent
+
+
+def read_bus_offered(path: str, ticks, channel: str | None = None) -> np.ndarray | None:
+    """The offered load per tick of ``channel`` (default: the first logged) from ``/sim/bus``,
+    aligned with ``ticks`` (0 where absent); ``None`` for a log without ``/sim/bus``."""
+    row_of = {int(k): r for r, k in enumerate(ticks)}
+    out = np.zeros(len(row_of))
+    seen = False
+    for _topic, _t, rec in iter_json(path, BUS_TOPIC):
+        if channel is None:
+            channel = rec.get("channel")
+        r = row_of.get(int(rec["tick"]))
+        if r is not None and rec.get("channel") == channel:
+            out[r] = float(rec.get("offered", rec.get("load", 0.0)))
+            seen = True
+    return out if seen else None

@@ -30,8 +30,8 @@ import numpy as np
 from bms_node.codec import get_codec
 from bms_node.config import make_pair
 from bms_node.errors import DecodeError, LogFileError
-from bus_sim.logformat import scenario_from_log
 from bus_sim.log_state import read_node_state
+from bus_sim.logformat import scenario_from_log
 from bus_sim.mcap_can import McapReader
 from bus_sim.trace import Trace, Violation
 

@@ -38,8 +38,8 @@ from bms_node.config import make_pair
 from bms_node.estimators import ConsensusEstimator
 from bms_node.graph import directed_edge_arrays
 from bms_node.kernel import integrate, step_times
-from bus_sim.loads import LoadSet
 from bms_node.trigger import PERIODIC
+from bus_sim.loads import LoadSet
 from bus_sim.plant import PlantParams, step_held
 from bus_sim.reference_event import EventComm
 from bus_sim.trace import Trace, Violation

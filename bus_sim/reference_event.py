@@ -14,7 +14,14 @@ import numpy as np
 
 from bms_node.codec import get_codec
 from bms_node.node import ESTIMATE_LIMIT
-from bms_node.trigger import HEARTBEAT_TICKS, Communication, as_sent, liveness_ticks, should_send
+from bms_node.trigger import (
+    HEARTBEAT_TICKS,
+    Communication,
+    as_sent,
+    heartbeat_due,
+    liveness_ticks,
+    should_send,
+)
 
 
 class EventComm:
@@ -50,6 +57,6 @@ class EventComm:
                 self.sent_tick[i] = k
                 self.ever[i] = sent_now[i] = True
                 self.est_sent[i] += 1
-            if sent_now[i] or k % HEARTBEAT_TICKS == 0:
+            if sent_now[i] or heartbeat_due(self.comm, k, nid, HEARTBEAT_TICKS):
                 self.heard[i] = k
         self.sent_log.append(sent_now)

@@ -634,13 +634,15 @@ def write_report(
     main = traces[main_label]
     metrics = {label: compute(tr, scenario) for label, tr in traces.items()}
 
+    from bus_sim.report_event import event_figures  # it uses this module's backend
+
     run_words = describe_run(main)
     figures: list[tuple[list[str], str]] = []  # (file names, shown one first; caption)
     shown = next((f for f in ("png", "svg") if f in formats), formats[0])
     order = [shown] + [f for f in formats if f != shown]
 
     def emit(key: str, fig: Figure, caption: str) -> None:
-        names = [Path(FIGURES[key]).with_suffix(f".{f}").name for f in order]
+        names = [Path(FIGURES.get(key, f"{key}.png")).with_suffix(f".{f}").name for f in order]
         for name in names:
             _save(fig, out / name)
         figures.append((names, caption))
@@ -669,6 +671,8 @@ def write_report(
             "Comparison: " + ", ".join(labels) + " side by side, with magnified windows.",
         )
 
+    for key, fig, caption in event_figures(traces):  # event-triggered Est: frames, load, funnel
+        emit(key, fig, caption)
     table = format_table([_relabel(metrics[label], label) for label in labels])
     heading = title or f"bess-hil report: {scenario.name}"
     runs = [

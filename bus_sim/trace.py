@@ -41,6 +41,8 @@ class Trace:
     mode: str = "fixed"  # "fixed" (sample-and-hold), "continuous" or "bus"
     #: event-triggered Est: (K, n) bool, the node sent its Est at the tick (None: periodic)
     est_sent: np.ndarray | None = None
+    #: simulated bus: offered load of the inter-node channel per tick (wire time / slot)
+    bus_offered: np.ndarray | None = None
 
     @property
     def n(self) -> int:

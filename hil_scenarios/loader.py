@@ -87,7 +87,7 @@ TOP_KEYS = (
     "communication",
 )
 TIMING_KEYS = ("duration_h", "period_s", "substeps", "bitrate", "silence_ticks", "cycle_ms",
-               "plant_channel")  # fmt: skip
+               "plant_channel", "plant_bitrate")  # fmt: skip
 GAIN_KEYS = ("k", "k_r", "rho0", "rho_inf", "lambda")
 ESTIMATOR_KEYS = (
     "kind",
@@ -422,7 +422,17 @@ def _timing(ctx: _Ctx, t: dict[str, Any]) -> Timing:
     plant = t.get("plant_channel", False)
     if not isinstance(plant, bool):
         ctx.fail("timing.plant_channel", f"expected true or false, got {_describe(plant)}")
+    plant_bitrate = None
+    if "plant_bitrate" in t:
+        plant_bitrate = ctx.int_(t, "plant_bitrate", p)
+        if plant_bitrate not in BITRATES or not plant:
+            ctx.fail(
+                "timing.plant_bitrate",
+                f"plant_bitrate {plant_bitrate} needs plant_channel = true and one of "
+                f"{', '.join(str(b) for b in BITRATES)} bit/s",
+            )
     return Timing(
+        plant_bitrate=plant_bitrate,
         duration_h=duration_h,
         period_s=period_s,
         substeps=substeps,

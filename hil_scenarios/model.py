@@ -114,6 +114,8 @@ class Timing:
     cycle_ms: float | None = None
     # simulated bus: Meas and Cmd on a channel of their own (bess1), the rest on bess0
     plant_channel: bool = False
+    # bitrate of the plant channel, bit/s (None: ``bitrate``)
+    plant_bitrate: int | None = None
 
     @property
     def period_h(self) -> float:

@@ -78,6 +78,12 @@ def _from_scenario(path: str, mode: str) -> tuple[object, dict, list[str]]:
         print(f"bess-hil: warning: {scenario.source}: {warning}", file=sys.stderr)
     traces = _reference(scenario, mode)
     notes = [f"all runs from the reference runner ({mode} mode), no CAN"]
+    if scenario.communication.event:  # event-triggered Est: the periodic run beside it
+        from hil_scenarios.variants import periodic_twin
+
+        main = next(iter(traces))
+        periodic = _reference(periodic_twin(scenario), mode)
+        traces = {f"{main}, event": traces.pop(main), f"{main}, periodic": periodic[main], **traces}
     return scenario, traces, notes
 
 
@@ -147,6 +153,9 @@ def _from_log(path: str, mode: str) -> tuple[object, dict, list[str]]:
         notes.append(
             "frames dropped on receipt: " + ", ".join(f"{k} {v}" for k, v in sorted(drops.items()))
         )
+    if trace.est_sent is not None:  # event-triggered Est: the periodic run beside it
+        traces, more = event_with_periodic(path, scenario, traces, label)
+        notes += more
     compare = [k for k in scenario.estimator.compare if k != trace.kind]
     for kind in dict.fromkeys(compare):
         ref = _reference(scenario, mode, kind)
@@ -159,6 +168,39 @@ def _from_log(path: str, mode: str) -> tuple[object, dict, list[str]]:
             f"runner ({mode} mode, labelled 'reference')"
         )
     return scenario, traces, notes
+
+
+def event_with_periodic(path: str, scenario, traces: dict, label: str) -> tuple[dict, list[str]]:
+    """An event-triggered log's trace with its bus load, and the same scenario with periodic
+    Est run here on the simulated bus (in a temporary log) beside it."""
+    import dataclasses
+    import tempfile
+
+    import numpy as np
+
+    from bus_sim.log_state import read_bus_offered
+    from bus_sim.log_trace import load_run
+    from bus_sim.runners import run_simbus
+    from hil_scenarios.variants import periodic_twin
+
+    event = traces[label]
+    out = {f"{label}, event": dataclasses.replace(
+        event, bus_offered=read_bus_offered(path, np.rint(event.t / scenario.timing.period_h)))}  # fmt: skip
+    periodic = periodic_twin(scenario)
+    with tempfile.TemporaryDirectory() as tmp:
+        log = str(Path(tmp) / "periodic.mcap")
+        run_simbus(periodic, log)
+        per = load_run(log).trace
+        ticks = np.rint(per.t / scenario.timing.period_h)
+        out[f"{label}, periodic"] = dataclasses.replace(
+            per, bus_offered=read_bus_offered(log, ticks)
+        )
+    for name, tr in traces.items():
+        if name != label:
+            out[name] = tr
+    return out, [
+        f"{label}, periodic: the same scenario with periodic Est, run on the simulated bus for this report"
+    ]
 
 
 def parse_formats(text: str) -> list[str]:

@@ -278,7 +278,8 @@ def run_simbus(
         medium = Medium(name, bitrate=bitrate, clock="lockstep")
         plant = None
         if scenario.timing.plant_channel:
-            plant = Medium(PLANT_CHANNEL, bitrate=bitrate, clock="lockstep")
+            plant_rate = scenario.timing.plant_bitrate or bitrate
+            plant = Medium(PLANT_CHANNEL, bitrate=plant_rate, clock="lockstep")
         group = NodeGroup.from_scenario(scenario, kind)
         layers = {nid: node_layer(scenario, nid) for nid in scenario.node_ids}
         nodes = WireNodes(group, layers, medium, plant)
