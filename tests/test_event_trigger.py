@@ -189,3 +189,40 @@ def test_periodic_scenario_is_unchanged():
     sc = load_scenario(shipped("case1"))
     assert not sc.communication.event
     assert dataclasses.replace(sc.communication) == Communication()
+
+
+@pytest.fixture(scope="module")
+def short_event_log(tmp_path_factory):
+    sc = _event_case(hours=1.0)
+    path = tmp_path_factory.mktemp("short") / "case1_event_1h.mcap"
+    run_simbus(sc, str(path))
+    return path
+
+
+def test_rerun_of_an_event_log_is_exact(short_event_log):
+    from bus_sim.rerun import rerun_log
+
+    result = rerun_log(str(short_event_log))
+    assert result.identical, result.summary()
+    assert result.compared["Est"] > 0 and result.compared["Heartbeat"] > 0
+
+
+def test_report_of_an_event_log_has_its_figures_beside_periodic(short_event_log, tmp_path):
+    from bus_sim.cli import main
+
+    out = tmp_path / "report"
+    assert main(["report", str(short_event_log), "-o", str(out)]) == 0
+    for name in ("frames.png", "bus_load.png", "funnel.png", "comparison.png"):
+        assert (out / name).stat().st_size > 0, name
+    index = (out / "index.md").read_text()
+    assert "ppc (bus), event" in index and "ppc (bus), periodic" in index
+
+
+def test_plant_bitrate_needs_the_plant_channel():
+    text = (
+        shipped("case1")
+        .read_text()
+        .replace("silence_ticks = 3", "silence_ticks = 3\nplant_bitrate = 1000000")
+    )
+    with pytest.raises(ScenarioError, match="timing.plant_bitrate"):
+        loads_scenario(text, source="bad.toml")
