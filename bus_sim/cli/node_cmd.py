@@ -43,6 +43,8 @@ def run(args: argparse.Namespace) -> int:
     from hil_scenarios.loader import load_scenario
 
     scenario = load_scenario(args.scenario)
+    if scenario.communication.event:
+        raise BessHilError(f"{scenario.source}: event-triggered Est runs on the simulated bus in lockstep only (bess-hil run -i simbus), not in a node process")  # fmt: skip
     if args.node_id not in scenario.node_ids:
         raise BessHilError(
             f"--node-id {args.node_id}: not a node of {scenario.source} "
