@@ -226,3 +226,32 @@ def test_plant_bitrate_needs_the_plant_channel():
     )
     with pytest.raises(ScenarioError, match="timing.plant_bitrate"):
         loads_scenario(text, source="bad.toml")
+
+
+def test_symmetric_coupling_cancels_in_pairs_and_periodic_path_is_untouched():
+    from bms_node.estimators import PPCEstimator
+    from bms_node.kernel import integrate
+
+    est = PPCEstimator(k=3e-3, k_r=5.0, rho0=0.1, rho_inf=0.005, lam=2.0)
+    rng = np.random.default_rng(15)
+    n = 6
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, n) if rng.random() < 0.6]
+    owner = np.array([a for a, b in pairs] + [b for a, b in pairs])
+    other = np.array([b for a, b in pairs] + [a for a, b in pairs])
+    order = np.lexsort((other, owner))
+    owner, other = owner[order], other[order]
+    z = rng.normal(0, 0.01, (1, n))
+    x = rng.normal(0.5, 0.02, (1, n))
+    sent = z + x + rng.normal(0, 0.002, (1, n))  # held values, off the current ones
+    t0, dt = np.full(n, 0.5), np.full(n, 10 / 3600)
+    args = ([est], [1], t0, dt, z, x, sent[:, other], owner)
+    res = integrate(*args, own=sent)
+    # one sub-step: the coupling uses s_i - s_j on both ends, so it sums to zero
+    mean_new = res.z.mean()
+    assert mean_new == pytest.approx(z.mean() * (1 - 5.0 * dt[0]), abs=1e-15)
+    # the periodic path (own=None) is the old z + x form, not the held one
+    periodic = integrate(*args)
+    assert not np.array_equal(periodic.z, res.z)
+    # own equal to z + x is the periodic scheme (up to rounding)
+    same = integrate(*args, own=z + x)
+    np.testing.assert_allclose(same.z, periodic.z, rtol=0, atol=1e-15)
