@@ -1,6 +1,6 @@
 """Periodic against event-triggered Est on the simulated bus: Case 1, Case 4, fleet127.
 
-    python bench/bench_event.py [case ...]      (default: case1 case4 fleet127)
+    python bench/bench_event.py [case[:periodic|:event] ...]   (default: case1 case4 fleet127)
 
 Per case both runs (``[communication] est = "periodic"`` and ``"event"``, the shipped
 ``*_event.toml`` or Case 4 with the Case 1 trigger), each ``run_simbus`` with its MCAP log, the
@@ -81,12 +81,15 @@ def main(argv: list[str]) -> int:
           "| late Cmd | paper bounds |")  # fmt: skip
     print("|---|---|---:|---|---|---|---:|---|---:|---:|---|")
     with tempfile.TemporaryDirectory() as tmp:
-        for case in cases:
-            results = [measure(case, mode, text, Path(tmp)) for mode, text in texts(case).items()]
+        for case in cases:  # "case" (both runs) or "case:periodic" / "case:event" (one)
+            case, _, only = case.partition(":")
+            runs = [(m, t) for m, t in texts(case).items() if only in ("", m)]
+            results = [measure(case, mode, text, Path(tmp)) for mode, text in runs]
             for r in results:
                 print(row(r), flush=True)
-            ratio = results[0]["est"] / max(results[1]["est"], 1)
-            print(f"|  | ratio | {ratio:.2f}x fewer |  |  |  |  |  |  |  |  |", flush=True)
+            if len(results) == 2:
+                ratio = results[0]["est"] / max(results[1]["est"], 1)
+                print(f"|  | ratio | {ratio:.2f}x fewer |  |  |  |  |  |  |  |  |", flush=True)
     return 0
 
 

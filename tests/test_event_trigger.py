@@ -255,3 +255,17 @@ def test_symmetric_coupling_cancels_in_pairs_and_periodic_path_is_untouched():
     # own equal to z + x is the periodic scheme (up to rounding)
     same = integrate(*args, own=z + x)
     np.testing.assert_allclose(same.z, periodic.z, rtol=0, atol=1e-15)
+
+
+def test_an_unsent_est_survives_congestion_until_a_newer_one():
+    # fleet127_event's first tick offers every node's first Est at once: more than a 100 ms
+    # slot at 125 kbit/s; under congestion a node's next answer (Cmd only) must not replace it
+    text = re.sub(
+        r"duration_h = [0-9.]+", "duration_h = 0.05", shipped("fleet127_event").read_text()
+    )
+    sc = loads_scenario(text, source="fleet127_event.toml")
+    with pytest.warns(Warning, match="overloaded"):
+        run = run_simbus(sc, None)
+    assert run.bus[0].offered_worst > 1.0  # the congestion is real
+    assert run.result.frame_counts["Est"] >= sc.n  # every node's first Est got through
+    assert run.result.timeouts == 0  # the plant channel is not congested

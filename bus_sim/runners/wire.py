@@ -195,9 +195,18 @@ class WireNodes:
         plant, cmd_ids = bool(self.plant_buses), self._cmd_ids
         for nid, frames in answers.items():
             layer, bus = self.layers[nid], self.buses[nid]
+            keep: list[can.Message] = []
+            if self.congested and frames and self.group.nodes[nid].event:
+                # event-triggered Est: one transmit buffer per message, so an unsent Est or
+                # Heartbeat stays until the node has a newer one (its neighbours must get
+                # every Est the node couples on, and the Heartbeat keeps it alive)
+                new_ids = {f.arbitration_id for f in frames}
+                keep = [m for m in self.media[0].pending_of(bus) if m.arbitration_id not in new_ids]
             if self.congested and frames:
                 before = sum(m.queued for m in self.media)
                 bus.flush_tx_buffer()
+                for msg in keep:
+                    bus.send(msg)
                 if plant:
                     self.plant_buses[nid].flush_tx_buffer()
                 self.overwritten += before - sum(m.queued for m in self.media)

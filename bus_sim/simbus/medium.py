@@ -242,6 +242,11 @@ class Medium:
             self._rec_nonzero.discard(bus._ctrl)
             self._invalidate_routes()
 
+    def pending_of(self, bus: SimBus) -> list[Message]:
+        """The frames of ``bus`` not yet on the wire (waiting for arbitration or FIFO-held)."""
+        with self._lock:
+            return [e[2].msg for e in self._heap if e[2].bus is bus] + [f.msg for f in bus._txq]
+
     def flush(self, bus: SimBus) -> None:
         """Discard the bus's frames not yet on the wire."""
         with self._lock:
