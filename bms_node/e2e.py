@@ -7,6 +7,13 @@ Every node frame (Est, Meas, Cmd, Heartbeat) carries
   followed by payload bytes 1..7 (every byte except the CRC byte itself);
 - ``AliveCounter`` in the low nibble of byte 1: 0..15, +1 per sent frame, wrapping.
 
+The alive counter counts frames sent, not ticks. A periodic Est or Cmd (one per tick) carries
+the tick mod 16, which is that count; an event-triggered Est (:mod:`bms_node.trigger`) carries
+the number of Est frames its node sent, so silent ticks do not advance it. A receiver
+(:class:`bms_node.codec.FrameChecker`) drops a repeated counter, accepts steps of 1..3 (up to two
+lost frames) and drops a larger step as stale, resynchronising on it; freshness in time is the
+Heartbeat's (docs/event_triggered.md section 4).
+
 The data ID is the frame's actual identifier (function code + node-ID) as two bytes,
 little-endian. It is not transmitted; a receiver that files a frame under the wrong
 identifier (a mis-routed, spoofed or corrupted id) therefore sees a CRC mismatch.

@@ -28,6 +28,13 @@ checker; a bad frame is dropped and counted by reason (:attr:`BmsNode.drops`). E
 leave the node as NaN or inf: a non-finite result (which the bounded coupling should make
 impossible) is counted as a funnel violation and replaced by the last finite value.
 
+Event-triggered Est (``[communication] est = "event"``, :mod:`bms_node.trigger`,
+docs/event_triggered.md): the Est goes out only when the trigger fires, its alive counter
+counts Est frames, the node couples on its own last-sent values (:attr:`BmsNode.sent`) against
+its neighbours' held ones, listens to its neighbours' Heartbeats (a neighbour is live while
+heard within :func:`bms_node.trigger.liveness_ticks`) and sends Diag and Heartbeat staggered by
+node id. A periodic node is unchanged, byte for byte.
+
 NMT: a CANopen "reset node" command (id 0x000, data ``[0x81, node id]``, node id 0 for every
 node) resets the node to its boot state (:meth:`BmsNode.reset`); the ``reboot`` fault is
 delivered this way by the node's bus layer.

@@ -21,6 +21,11 @@ and allocation (:mod:`bms_node.allocation`):
     A neighbour silent for ``timing.silence_ticks`` ticks is dropped from the sum (as the node on
     the bus does); until then its last value is held.
 
+    With ``[communication] est = "event"`` the nodes send their estimates through the
+    trigger of :mod:`bms_node.trigger` (:mod:`bus_sim.reference_event`): neighbours hold the
+    last value sent, each node's own side of the coupling is its own last-sent value, and
+    |xi| per edge is the larger of the coupled and the estimates' own differences.
+
 Faults used here: ``node_loss`` (the node stops communicating and supplying power at t_start_h,
 and its load leaves the network: the averages are over the remaining nodes).
 """
