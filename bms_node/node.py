@@ -36,6 +36,13 @@ node (:meth:`BmsNode.reset`) and, for a node that announces itself (:attr:`BmsNo
 ``bess-hil node`` process), queues its boot-up heartbeat; the ``reboot`` fault is delivered as a
 reset node command by the node's bus layer. A neighbour's boot-up heartbeat is counted
 (:attr:`BmsNode.neighbour_boot_ups`).
+
+Event-triggered Est (``[communication] est = "event"``, :mod:`bms_node.trigger`,
+docs/event_triggered.md): the Est goes out only when the trigger fires, its alive counter
+counts Est frames, the node couples on its own last-sent values (:attr:`BmsNode.sent`) against
+its neighbours' held ones, listens to its neighbours' Heartbeats (a neighbour is live while
+heard within :func:`bms_node.trigger.liveness_ticks`) and sends Diag and Heartbeat staggered by
+node id. A periodic node is unchanged, byte for byte.
 """
 
 from __future__ import annotations
@@ -52,8 +59,9 @@ from bms_node.batch import SyncBatch, SyncStep
 from bms_node.codec import Codec, DropReason, get_codec
 from bms_node.config import make_pair
 from bms_node.errors import DecodeError
-from bms_node.kernel import step_times
+from bms_node.kernel import MS_PER_HOUR, step_times
 from bms_node.nmt import NMT_ID, Nmt, NmtState, parse_command
+from bms_node.trigger import PERIODIC, as_sent, heartbeat_due, liveness_ticks, should_send
 
 #: Signal ranges the node saturates to before encoding (the codec refuses out-of-range values).
 ESTIMATE_LIMIT = 5.0
@@ -82,6 +90,7 @@ class NodeConfig:
     silence_ticks: int = 3
     heartbeat_ticks: int = 10
     trim_f: int = 0  # W-MSR-style resilient rule: neighbour values trimmed per side (wmsr.py)
+    communication: object = PERIODIC  # bms_node.trigger.Communication: periodic or event Est
 
     @classmethod
     def from_scenario(cls, scenario, node_id: int, kind: str | None = None) -> NodeConfig:
@@ -97,6 +106,7 @@ class NodeConfig:
             substeps=scenario.timing.substeps,
             silence_ticks=scenario.timing.silence_ticks,
             trim_f=scenario.security.resilient_f,
+            communication=getattr(scenario, "communication", PERIODIC),
         )
 
 
@@ -107,6 +117,7 @@ class _Neighbour:
     tick: int | None = None  # tick during which its last Est frame arrived
     live: bool = False
     ever_live: bool = False
+    valued: bool = False  # an Est of it was taken in (event mode: a Heartbeat alone is not)
     # re-opened funnel of the edge to this neighbour, per channel: (extra, t_open)
     widen_power: tuple[float, float] = (0.0, 0.0)
     widen_soc: tuple[float, float] = (0.0, 0.0)
@@ -140,6 +151,14 @@ class BmsNode:
         for j in cfg.neighbours:
             self._ids[self.codec.frame_id("Est", j)] = j
         self._init_nmt()
+        # event-triggered Est (bms_node.trigger): neighbours' Heartbeats say they are alive
+        self.comm = cfg.communication
+        self.event = self.comm.event
+        self._heartbeat_of = {}
+        if self.event:
+            self._heartbeat_of = {self.codec.frame_id("Heartbeat", j): j for j in cfg.neighbours}
+            self._ids.update(dict.fromkeys(self._heartbeat_of, "heartbeat"))
+        self.silence_limit = liveness_ticks(self.comm, cfg.silence_ticks, cfg.heartbeat_ticks)
         # ascending id: the kernel's summation order
         self.neighbours: dict[int, _Neighbour] = {j: _Neighbour() for j in sorted(cfg.neighbours)}
         self.reopen = getattr(cfg.estimator, "on_escape", "reopen") == "reopen"
@@ -150,6 +169,7 @@ class BmsNode:
             self.sub_power,
             self.sub_soc,
             self.reopen,
+            self.event,
         )
         self.reset()
 
@@ -174,9 +194,18 @@ class BmsNode:
         self.neighbour_rejoins = 0
         self.checker.reset()
         self._early: dict[int, tuple[float, float]] = {}  # neighbour Est ahead of our Sync
+        self.reset_trigger()
         for nb in self.neighbours.values():
-            nb.tick, nb.live, nb.ever_live = None, False, False
+            nb.tick, nb.live, nb.ever_live, nb.valued = None, False, False, False
             nb.widen_power = nb.widen_soc = (0.0, 0.0)
+
+    def reset_trigger(self) -> None:
+        """Event mode: nothing sent yet (the first Sync answered sends an Est)."""
+        self.sent = (0.0, 0.0)  # own last-sent (Phat, Ehat), as the neighbours decode them
+        self.sent_tick: int | None = None
+        self.est_frames = 0  # Est frames sent: the alive counter of event mode
+        self.est_sent_now = False  # the last tick's answer had an Est
+        self.step_xi = (0.0, 0.0)  # largest coupled |xi| per channel of the last step
 
     @property
     def drops(self) -> Counter[str]:
@@ -214,6 +243,9 @@ class BmsNode:
         if not self.nmt.operational:
             self._not_operational(who, msg)
             return None
+        if who == "heartbeat":
+            self._on_heartbeat(msg)
+            return None
         try:
             decoded = self.checker.check(msg)
         except DecodeError:
@@ -232,7 +264,11 @@ class BmsNode:
             self.checker.drops[SNA_VALUE] += 1
             return None
         power, soc = float(sig["PowerEstimate"]), float(sig["SocEstimate"])
-        if self.last_tick is None or decoded.counter == (self.last_tick + 1) & 0xF:
+        nb.valued = True
+        # (event mode: the counter counts frames, not ticks; its runs keep no Est early)
+        if self.last_tick is None or (
+            not self.event and decoded.counter == (self.last_tick + 1) & 0xF
+        ):
             # Sent after a Sync this node has not handled yet (a bus that delivers the Sync to
             # the receivers one after another lets a fast neighbour's answer overtake it), or
             # heard before the node's first Sync: taken in after that Sync, so the node's
@@ -242,6 +278,17 @@ class BmsNode:
         nb.power, nb.soc = power, soc
         nb.tick = self.last_tick
         return None
+
+    def _on_heartbeat(self, msg: can.Message) -> None:
+        """Event mode: a neighbour's Heartbeat says it is alive (its last Est is still held)."""
+        try:
+            self.checker.check(msg)
+        except DecodeError:
+            return  # counted by the checker
+        self._on_neighbour_beat(msg)
+        nb = self.neighbours[self._heartbeat_of[msg.arbitration_id]]
+        if nb.valued and self.last_tick is not None:
+            nb.tick = self.last_tick
 
     # ----------------------------------------------------------------------------- NMT
     def _init_nmt(self) -> None:
@@ -337,7 +384,7 @@ class BmsNode:
     def _active_neighbours(self, tick: int) -> list[tuple[int, _Neighbour]]:
         active = []
         for j, nb in self.neighbours.items():
-            fresh = nb.tick is not None and (tick - 1) - nb.tick < self.config.silence_ticks
+            fresh = nb.tick is not None and (tick - 1) - nb.tick < self.silence_limit
             if fresh and not nb.live:
                 if nb.ever_live:
                     self.neighbour_rejoins += 1
@@ -375,6 +422,8 @@ class BmsNode:
             return None  # nothing measured yet: stay silent until the plant has spoken
         active = self._active_neighbours(tick)
         step = SyncStep(tick, active)
+        self._period_ms = period_ms
+        self.step_xi = (0.0, 0.0)
         if self.last_tick is not None and tick > self.last_tick:
             step.integrate = True
             step.t0, step.dt = step_times(self.last_tick, tick, period_ms)
@@ -393,6 +442,7 @@ class BmsNode:
         the funnel as (channel, neighbour id, |xi|) in channel then neighbour order, and per
         channel whether the integration was not finite (z kept)."""
         tick = step.tick
+        self.step_xi = max_xi
         for channel, value in zip(("power", "soc"), max_xi):
             if value > self.max_xi_since_heartbeat[channel]:
                 self.max_xi_since_heartbeat[channel] = value
@@ -422,6 +472,19 @@ class BmsNode:
         self._early.clear()
         return out
 
+    def _trigger(self, tick: int) -> bool:
+        """Event mode: does the node send its Est now (:func:`bms_node.trigger.should_send`)?
+        If so its own last-sent values become those its neighbours will decode."""
+        t = tick * (self._period_ms / MS_PER_HOUR)
+        moved = (abs(self.phat - self.sent[0]), abs(self.ehat - self.sent[1]))
+        rho = (self.est_power.funnel(t), self.est_soc.funnel(t))
+        if not should_send(self.comm, tick, self.sent_tick, moved, rho, self.step_xi):
+            return False
+        self.sent = as_sent(self.codec, self.node_id, self.phat, self.ehat, ESTIMATE_LIMIT)
+        self.sent_tick = tick
+        self.est_frames += 1
+        return True
+
     def boot_frame(self) -> can.Message:
         """CANopen boot-up message (CiA 301): the Heartbeat with NMT state BootUp (0).
 
@@ -432,18 +495,24 @@ class BmsNode:
     def _frames(self, tick: int, n_active: int) -> list[can.Message]:
         codec, nid = self.codec, self.node_id
         lim = ESTIMATE_LIMIT
-        out = [
-            codec.encode(
-                "Est",
-                nid,
-                {
-                    "PowerEstimate": min(max(self.phat, -lim), lim),
-                    "SocEstimate": min(max(self.ehat, -lim), lim),
-                },
-                counter=tick,
+        out = []
+        counter = tick
+        if self.event:
+            self.est_sent_now = self._trigger(tick)
+            counter = self.est_frames - 1  # event mode: the alive counter counts Est frames
+        if not self.event or self.est_sent_now:
+            out.append(
+                codec.encode(
+                    "Est",
+                    nid,
+                    {
+                        "PowerEstimate": min(max(self.phat, -lim), lim),
+                        "SocEstimate": min(max(self.ehat, -lim), lim),
+                    },
+                    counter=counter,
+                )
             )
-        ]
-        if tick % self.config.heartbeat_ticks == 0:
+        if heartbeat_due(self.comm, tick, nid, self.config.heartbeat_ticks):
             peak = self.max_xi_since_heartbeat
             out.append(
                 codec.encode(

@@ -26,6 +26,7 @@ else:  # pragma: no cover - python 3.10
 from bms_node import graph as g
 from bms_node.errors import ScenarioError
 from hil_scenarios import limits
+from hil_scenarios.communication import communication
 from hil_scenarios.model import (
     MIN_RHO_INF,
     EstimatorSpec,
@@ -94,9 +95,10 @@ TOP_KEYS = (
     "nodes",
     "faults",
     "security",
+    "communication",
 )
 TIMING_KEYS = ("duration_h", "period_s", "substeps", "bitrate", "silence_ticks", "cycle_ms",
-               "plant_channel")  # fmt: skip
+               "plant_channel", "plant_bitrate")  # fmt: skip
 GAIN_KEYS = ("k", "k_r", "rho0", "rho_inf", "lambda")
 ESTIMATOR_KEYS = (
     "kind",
@@ -378,6 +380,7 @@ def _build(ctx: _Ctx, data: dict[str, Any], text: str, default_name: str) -> Sce
     security = parse_security(ctx, ctx.table(data.get("security", {}), "security"))
     check_resilience(ctx, security, ids, edges)
     _stability_warnings(ctx, estimator, timing, ids, edges)
+    comm = communication(ctx, data, estimator, timing)
     ticks = timing.duration_h / timing.period_h
     if abs(ticks - round(ticks)) > 1e-6 * max(1.0, ticks):
         ctx.warnings.append(
@@ -402,6 +405,7 @@ def _build(ctx: _Ctx, data: dict[str, Any], text: str, default_name: str) -> Sce
         files=tuple(ctx.files.items()),
         warnings=tuple(ctx.warnings),
         security=security,
+        communication=comm,
     )
     _check_fault_params(scenario)
     return scenario
@@ -492,7 +496,17 @@ def _timing(ctx: _Ctx, t: dict[str, Any]) -> Timing:
     plant = t.get("plant_channel", False)
     if not isinstance(plant, bool):
         ctx.fail("timing.plant_channel", f"expected true or false, got {_describe(plant)}")
+    plant_bitrate = None
+    if "plant_bitrate" in t:
+        plant_bitrate = ctx.int_(t, "plant_bitrate", p)
+        if plant_bitrate not in BITRATES or not plant:
+            ctx.fail(
+                "timing.plant_bitrate",
+                f"plant_bitrate {plant_bitrate} needs plant_channel = true and one of "
+                f"{', '.join(str(b) for b in BITRATES)} bit/s",
+            )
     return Timing(
+        plant_bitrate=plant_bitrate,
         duration_h=duration_h,
         period_s=period_s,
         substeps=substeps,

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+from bms_node.trigger import PERIODIC, Communication
 from hil_scenarios.security import SecuritySpec
 
 EstimatorKind = Literal["ppc", "linear", "prescribed_time"]
@@ -114,6 +115,8 @@ class Timing:
     cycle_ms: float | None = None
     # simulated bus: Meas and Cmd on a channel of their own (bess1), the rest on bess0
     plant_channel: bool = False
+    # bitrate of the plant channel, bit/s (None: ``bitrate``)
+    plant_bitrate: int | None = None
 
     @property
     def period_h(self) -> float:
@@ -158,6 +161,8 @@ class Scenario:
     # embedded in run logs so that a log rebuilds its scenario anywhere
     files: tuple[tuple[str, str], ...] = ()
     security: SecuritySpec = SecuritySpec()  # [security]: SecOC profile (off by default)
+    #: how Est is sent: periodic (every tick) or event-triggered ([communication] table)
+    communication: Communication = PERIODIC
 
     @property
     def node_ids(self) -> list[int]:

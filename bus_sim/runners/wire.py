@@ -34,6 +34,7 @@ from bus_sim.core.secured import SecurityContext
 from bus_sim.core.wireclock import WireLockstepClock
 from bus_sim.runlog import RunLog
 from bus_sim.runners.buses import progress_bar, run_info
+from bus_sim.runners.node_state import log_node_state
 from bus_sim.runners.result import RunResult
 from bus_sim.runners.wire_faults import apply as apply_wire_faults
 from bus_sim.simbus import Medium, SimBus
@@ -195,9 +196,18 @@ class WireNodes:
         plant, cmd_ids = bool(self.plant_buses), self._cmd_ids
         for nid, frames in answers.items():
             layer, bus = self.layers[nid], self.buses[nid]
+            keep: list[can.Message] = []
+            if self.congested and frames and self.group.nodes[nid].event:
+                # event-triggered Est: one transmit buffer per message, so an unsent Est or
+                # Heartbeat stays until the node has a newer one (its neighbours must get
+                # every Est the node couples on, and the Heartbeat keeps it alive)
+                new_ids = {f.arbitration_id for f in frames}
+                keep = [m for m in self.media[0].pending_of(bus) if m.arbitration_id not in new_ids]
             if self.congested and frames:
                 before = sum(m.queued for m in self.media)
                 bus.flush_tx_buffer()
+                for msg in keep:
+                    bus.send(msg)
                 if plant:
                     self.plant_buses[nid].flush_tx_buffer()
                 self.overwritten += before - sum(m.queued for m in self.media)
@@ -279,7 +289,8 @@ def run_simbus(
         medium = Medium(name, bitrate=bitrate, clock="lockstep")
         plant = None
         if scenario.timing.plant_channel:
-            plant = Medium(PLANT_CHANNEL, bitrate=bitrate, clock="lockstep")
+            plant_rate = scenario.timing.plant_bitrate or bitrate
+            plant = Medium(PLANT_CHANNEL, bitrate=plant_rate, clock="lockstep")
         group = NodeGroup.from_scenario(scenario, kind)
         layers = {nid: node_layer(scenario, nid) for nid in scenario.node_ids}
         security = SecurityContext.for_run(scenario, key_file)
@@ -317,6 +328,8 @@ def run_simbus(
         engine = TickEngine(
             scenario, engine_bus, log=log, channel=name, inject=inject, security=security
         )
+        if log is not None and scenario.communication.event:
+            log_node_state(engine, group, log)  # metrics from every node's estimate per tick
         sim_layer = engine.layer
         release = nodes.release
 
