@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,6 +64,10 @@ class ConsensusEstimator(ABC):
         A plain float (``math`` functions): evaluated once per time point, never per edge.
         """
         return 1.0
+
+    def time_factors(self, times: Sequence[float]) -> list[float]:
+        """:meth:`time_factor` at each of ``times`` (h): the kernel's sub-step table."""
+        return list(map(self.time_factor, times))
 
     @abstractmethod
     def edge_params(self) -> dict[str, float]:
@@ -159,6 +164,12 @@ class PPCEstimator(ConsensusEstimator):
 
     def time_factor(self, t: float) -> float:
         return self.funnel(t)
+
+    def time_factors(self, times: Sequence[float]) -> list[float]:
+        # funnel(t) written out once for the whole list (the same operations, in the same order)
+        span, neg_lam, start, rho_inf = self.rho0 - self.rho_inf, -self.lam, self.t0, self.rho_inf
+        exp = math.exp
+        return [span * exp(neg_lam * max(t - start, 0.0)) + rho_inf for t in times]
 
     def edge_params(self) -> dict[str, float]:
         return {"k": self.k}

@@ -133,10 +133,12 @@ def integrate(
 
 def _time_groups(t0: np.ndarray, dt: np.ndarray) -> tuple[list[tuple[float, float]], np.ndarray]:
     """The distinct (t0, dt) pairs and, per node, the index of its pair."""
-    if t0.size and (t0 == t0[0]).all() and (dt == dt[0]).all():
-        return [(float(t0[0]), float(dt[0]))], np.zeros(t0.size, dtype=np.intp)
+    starts, lengths = t0.tolist(), dt.tolist()
+    n = len(starts)
+    if n and starts.count(starts[0]) == n and lengths.count(lengths[0]) == n:
+        return [(starts[0], lengths[0])], np.zeros(n, dtype=np.intp)
     index: dict[tuple[float, float], int] = {}
-    of_node = [index.setdefault(key, len(index)) for key in zip(t0.tolist(), dt.tolist())]
+    of_node = [index.setdefault(key, len(index)) for key in zip(starts, lengths)]
     return list(index), np.asarray(of_node, dtype=np.intp)
 
 
@@ -178,11 +180,26 @@ def _table(estimators, keys, substeps: int, groups: list[tuple[float, float]]) -
         for _ in range(substeps):  # accumulated in plain floats, as t += h
             times.append(t_now)
             t_now = [t + h for t, h in zip(t_now, steps)]
-        factors = [[e.time_factor(t) for e in estimators for t in row] for row in times]
+        flat = [t for row in times for t in row]
+        # per channel its factor at every sub-step time (substeps x groups), then laid out
+        # (substeps, c * groups), channel-major
+        columns = np.array([e.time_factors(flat) for e in estimators], dtype=float)
+        factors = columns.reshape(len(estimators), substeps, len(groups)).transpose(1, 0, 2)
+        factors = np.ascontiguousarray(factors).reshape(substeps, -1)
         if len(_tables) >= _CACHE_SIZE:
             _tables.clear()
-        found = _tables[key] = _frozen((np.array(times), np.array(factors)))
+        found = _tables[key] = _frozen((np.array(times), factors))
     return found
+
+
+def _keys(estimators) -> tuple:
+    """A cache key of the estimators: their class and field values (what their repr shows)."""
+    try:
+        key = tuple((type(e), tuple(vars(e).items())) for e in estimators)
+        hash(key)
+    except TypeError:  # an estimator without a plain, hashable state
+        return tuple(repr(e) for e in estimators)
+    return key
 
 
 def _frozen(arrays: tuple) -> tuple:
@@ -198,34 +215,39 @@ def _integrate(estimators, substeps, t0, dt, z, x_held, neighbour, owner, wideni
     c, n = z.shape
     m = owner.shape[0]
     est0 = estimators[0]
-    keys = tuple(repr(e) for e in estimators)
+    keys = _keys(estimators)
     groups, node_group = _time_groups(t0, dt)
     n_groups = len(groups)
     times, table = _table(estimators, keys, substeps, groups)
     lane_owner, neg_k_r, params, lam = _plan(estimators, keys, n, owner)
     # lanes: channel-major (c * n); edges likewise (c * m)
-    lane_h = np.empty(c * n)
+    size = c * n
+    lane_h = np.empty(size)
     lane_h.reshape(c, n)[...] = dt / substeps
     # the time factor per sub-step and edge: (substeps, c * groups) -> (substeps, c * m)
-    edge_group = node_group[owner]
     if n_groups == 1:
         factor = np.repeat(table, m, axis=1)
     else:
+        edge_group = node_group[owner]
         factor = table[:, (edge_group[None, :] + n_groups * np.arange(c)[:, None]).ravel()]
     funnel = est0.has_funnel
     nbr = neighbour.ravel()
     zz = z.ravel().copy()
     xx = x_held.ravel()
+    xhat = np.add(zz, xx)
     rho = factor  # the coupling's rho: the funnel, widened where re-opened
     escaped = None
     if funnel and widening is not None:
         extra = np.ascontiguousarray(widening[0], dtype=float).ravel()
         t_open = np.ascontiguousarray(widening[1], dtype=float).ravel()
-        t_edge = np.empty((substeps, c, m))
-        t_edge[...] = times[:, edge_group][:, None, :]
-        t_edge = t_edge.reshape(substeps, c * m)
+        if n_groups == 1:
+            t_edge = np.repeat(times, c * m, axis=1)
+        else:
+            t_edge = np.empty((substeps, c, m))
+            t_edge[...] = times[:, node_group[owner]][:, None, :]
+            t_edge = t_edge.reshape(substeps, c * m)
         # re-open the edges that are at or beyond their (widened) funnel at t0
-        gap = np.abs((zz + xx)[lane_owner] - nbr)
+        gap = np.abs(xhat[lane_owner] - nbr)
         escaped = gap >= factor[0] + extra * np.exp(-lam * (t_edge[0] - t_open))
         if escaped.any():
             extra[escaped] = gap[escaped] / XI_REOPEN - factor[0][escaped]
@@ -235,12 +257,19 @@ def _integrate(estimators, substeps, t0, dt, z, x_held, neighbour, owner, wideni
         widening[1][...] = t_open.reshape(c, m)
     coefficients = list(zip(*est0.prepare(rho, **params)))  # per sub-step
     flow = est0.flow
-    size = c * n
+    bincount = np.bincount
+    add, subtract, multiply = np.add, np.subtract, np.multiply
     diffs = np.empty((substeps, c * m))  # the edge differences at the sub-step points
+    step = np.empty(size)
     for s in range(substeps):
-        diff = np.subtract((zz + xx)[lane_owner], nbr, out=diffs[s])
-        total = np.bincount(lane_owner, weights=flow(diff, *coefficients[s]), minlength=size)
-        zz = zz + lane_h * (neg_k_r * zz - total)
+        # xhat = z + x; diff = xhat_i - xhat_j; z <- z + h * (-k_r z - sum_j c)
+        diff = subtract(xhat[lane_owner], nbr, out=diffs[s])
+        total = bincount(lane_owner, weights=flow(diff, *coefficients[s]), minlength=size)
+        multiply(neg_k_r, zz, out=step)
+        subtract(step, total, out=step)
+        multiply(lane_h, step, out=step)
+        add(zz, step, out=zz)
+        add(zz, xx, out=xhat)
     worst = (np.abs(diffs) / factor).max(axis=0) if funnel and m else np.zeros(c * m)
     new = zz.reshape(c, n)
     finite = np.isfinite(new)

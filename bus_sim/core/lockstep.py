@@ -26,11 +26,12 @@ detected loss.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import can
 
 from bus_sim.busload import frame_bits
+from bus_sim.core.drive import drive, end_tick
 from bus_sim.core.engine import TickEngine
 from bus_sim.core.liveness import LostNode, SilenceMonitor
 from bus_sim.core.result import BusRunResult
@@ -61,37 +62,28 @@ class LockstepClock:
         sc = engine.scenario
         if self.detect:
             self.monitor = SilenceMonitor(engine.ids, sc.timing.silence_ticks)
+        return drive(engine, self.progress, self._ticks(engine))
+
+    def _ticks(self, engine: TickEngine) -> Iterator[float]:
+        sc = engine.scenario
         frame_s = frame_bits(8) * (1.0 / sc.timing.bitrate)
-        result = engine.result
-        engine.start()
-        try:
-            for k in range(sc.timing.n_ticks + 1):
-                t_h = k * engine.dt_h
-                alive = engine.begin(k, t_h)
-                load = engine.loads(t_h)
-                own = engine.send_tick(k, load, alive)
-                pending = {nid for nid in engine.ids if alive[engine.pos[nid]]}
-                replies = self._collect(engine, k, pending)
-                # canonical order: own frames as sent, then the replies by arbitration id
-                # (stable: each node's own order kept)
-                replies.sort(key=lambda m: m.arbitration_id)
-                t_s = t_h * 3600.0
-                for idx, msg in enumerate(own + replies):
-                    decoded = engine.account(msg, k, t_s + idx * frame_s, idx >= len(own))
-                    engine.command(decoded)
-                engine.hold_lost(alive)
-                engine.truth(k, t_h, load, alive)
-                engine.advance(engine.dt_h)
-                result.ticks = k + 1
-                if self.progress is not None:
-                    self.progress.update(t_h, result.frames)
-        except KeyboardInterrupt:
-            result.interrupted = True
-        finally:
-            engine.finish()
-        if self.progress is not None:
-            self.progress.close(max(result.ticks - 1, 0) * engine.dt_h, result.frames)
-        return result
+        for k in range(sc.timing.n_ticks + 1):
+            t_h = k * engine.dt_h
+            alive = engine.begin(k, t_h)
+            load = engine.loads(t_h)
+            own = engine.send_tick(k, load, alive)
+            pending = {nid for nid in engine.ids if alive[engine.pos[nid]]}
+            replies = self._collect(engine, k, pending)
+            # canonical order: own frames as sent, then the replies by arbitration id
+            # (stable: each node's own order kept)
+            replies.sort(key=lambda m: m.arbitration_id)
+            t_s = t_h * 3600.0
+            for idx, msg in enumerate(own + replies):
+                decoded = engine.account(msg, k, t_s + idx * frame_s, idx >= len(own))
+                engine.command(decoded)
+            engine.hold_lost(alive)
+            end_tick(engine, k, t_h, load, alive)
+            yield t_h
 
     def _collect(self, engine: TickEngine, tick: int, pending: set[int]) -> list[can.Message]:
         """Receive until every pending node's Cmd arrived (or the wall-time deadline)."""

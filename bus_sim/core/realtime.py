@@ -35,11 +35,12 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 from bms_node.errors import BessHilError
 from bms_node.realtime_agent import percentiles_ms
+from bus_sim.core.drive import drive
 from bus_sim.core.engine import TickEngine
 from bus_sim.core.liveness import LostNode, SilenceMonitor
 from bus_sim.core.result import BusRunResult
@@ -200,11 +201,15 @@ class RealtimeClock:
         self._window = 0  # windows listened through on time (the monitor's clock)
         self._heard_tick: dict[int, int | None] = {nid: None for nid in ids}
         self._pending: dict[int, int] = {}  # node -> counter of a Cmd not in its window
+        return drive(engine, self.progress, self._ticks(engine))
+
+    def _ticks(self, engine: TickEngine) -> Iterator[float]:
+        ids = engine.ids
+        tick_wall = self.tick_wall
         drain_max = 8 * len(ids) + 8  # frames taken in past a firing's due time
-        n_ticks = sc.timing.n_ticks
+        n_ticks = engine.scenario.timing.n_ticks
         result = engine.result
         scale = self.options.time_scale
-        engine.start()
         t0 = time.monotonic()
         last_t_s = 0.0  # log times stay monotonic
         last_fire: float | None = None
@@ -212,84 +217,75 @@ class RealtimeClock:
         got_cmd: dict[int, set] = {nid: set() for nid in ids}  # Cmd counters this window
         prev_late = False
         k = 0
-        try:
-            while k <= n_ticks + 1:
-                due = t0 + k * tick_wall
-                # ---------------------------------------------------- receive until due
-                overdue = 0
-                while True:
-                    now = time.monotonic()
-                    # past due: still take what is queued (a stalled simulator must not
-                    # take its nodes for silent), at most a tick's worth, then fire
+        while k <= n_ticks + 1:
+            due = t0 + k * tick_wall
+            # ---------------------------------------------------- receive until due
+            overdue = 0
+            while True:
+                now = time.monotonic()
+                # past due: still take what is queued (a stalled simulator must not
+                # take its nodes for silent), at most a tick's worth, then fire
+                if now >= due:
+                    overdue += 1
+                    if overdue > drain_max:
+                        break
+                msg = engine.recv(max(due - now, 0.0))
+                if msg is None:
                     if now >= due:
-                        overdue += 1
-                        if overdue > drain_max:
-                            break
-                    msg = engine.recv(max(due - now, 0.0))
-                    if msg is None:
-                        if now >= due:
-                            break
-                        continue
-                    arrived = time.monotonic()
-                    t_s = max((arrived - t0) * scale, last_t_s)
-                    last_t_s = t_s
-                    decoded = engine.account(msg, k - 1, t_s, True)
-                    nid = engine.node_of.get(msg.arbitration_id)
-                    if nid is not None:
-                        self.monitor.heard(nid, self._window)
-                        self._heard_tick[nid] = max(k - 1, 0)
-                        if nid in self.monitor.declared and decoded is not None:
-                            self._rejoin(nid, k)
-                    nid = engine.command(decoded)
-                    if nid is None:
-                        continue
-                    got_cmd[nid].add(decoded.counter)
-                    if nid in last_cmd_at:
-                        self.report.nodes[nid].arrivals.append(arrived - last_cmd_at[nid])
-                    last_cmd_at[nid] = arrived
-                if k == n_ticks + 1:
-                    self._account(k - 1, got_cmd, final=True)
-                    break
-                # ---------------------------------------------------- firing k
-                fire = time.monotonic()
-                late = fire - due > tick_wall / 2
-                if late:
-                    self.report.sim_late += 1
-                # silence is counted in windows the simulator listened through on time
-                # (a stalled simulator, or a stalled machine, does not make nodes lost)
-                if k > 0 and not late and not prev_late:
-                    self._window += 1
-                prev_late = late
-                if last_fire is not None:
-                    self.report.sim_intervals.append(fire - last_fire)
-                    # the plant advances over the measured wall interval
-                    engine.advance((fire - last_fire) * scale / 3600.0, engine.alive(k - 1))
-                last_fire = fire
-                if k > 0:
-                    self._account(k - 1, got_cmd)
-                    self._detect(k - 1)
-                t_s = max((fire - t0) * scale, last_t_s)
+                        break
+                    continue
+                arrived = time.monotonic()
+                t_s = max((arrived - t0) * scale, last_t_s)
                 last_t_s = t_s
-                t_h = k * engine.dt_h
-                alive = engine.begin(k, t_h)
-                engine.hold_lost(alive)
-                load = engine.loads((fire - t0) * scale / 3600.0)
-                for msg in engine.send_tick(k, load, alive):
-                    engine.account(msg, k, t_s, False)
-                engine.truth(k, t_h, load, alive)
-                result.ticks = k + 1
-                if self.on_tick is not None:
-                    self.on_tick(k)
-                if self.progress is not None:
-                    self.progress.update(t_h, result.frames)
-                k += 1
-        except KeyboardInterrupt:
-            result.interrupted = True
-        finally:
-            engine.finish()
-        if self.progress is not None:
-            self.progress.close(max(result.ticks - 1, 0) * engine.dt_h, result.frames)
-        return result
+                decoded = engine.account(msg, k - 1, t_s, True)
+                nid = engine.node_of.get(msg.arbitration_id)
+                if nid is not None:
+                    self.monitor.heard(nid, self._window)
+                    self._heard_tick[nid] = max(k - 1, 0)
+                    if nid in self.monitor.declared and decoded is not None:
+                        self._rejoin(nid, k)
+                nid = engine.command(decoded)
+                if nid is None:
+                    continue
+                got_cmd[nid].add(decoded.counter)
+                if nid in last_cmd_at:
+                    self.report.nodes[nid].arrivals.append(arrived - last_cmd_at[nid])
+                last_cmd_at[nid] = arrived
+            if k == n_ticks + 1:
+                self._account(k - 1, got_cmd, final=True)
+                break
+            # ---------------------------------------------------- firing k
+            fire = time.monotonic()
+            late = fire - due > tick_wall / 2
+            if late:
+                self.report.sim_late += 1
+            # silence is counted in windows the simulator listened through on time
+            # (a stalled simulator, or a stalled machine, does not make nodes lost)
+            if k > 0 and not late and not prev_late:
+                self._window += 1
+            prev_late = late
+            if last_fire is not None:
+                self.report.sim_intervals.append(fire - last_fire)
+                # the plant advances over the measured wall interval
+                engine.advance((fire - last_fire) * scale / 3600.0, engine.alive(k - 1))
+            last_fire = fire
+            if k > 0:
+                self._account(k - 1, got_cmd)
+                self._detect(k - 1)
+            t_s = max((fire - t0) * scale, last_t_s)
+            last_t_s = t_s
+            t_h = k * engine.dt_h
+            alive = engine.begin(k, t_h)
+            engine.hold_lost(alive)
+            load = engine.loads((fire - t0) * scale / 3600.0)
+            for msg in engine.send_tick(k, load, alive):
+                engine.account(msg, k, t_s, False)
+            engine.truth(k, t_h, load, alive)
+            result.ticks = k + 1
+            if self.on_tick is not None:
+                self.on_tick(k)
+            k += 1
+            yield t_h
 
     def _account(self, tick: int, got_cmd: dict[int, set], final: bool = False) -> None:
         """Classify each live node's Cmd of ``tick`` (counters seen in its window ``got_cmd``).

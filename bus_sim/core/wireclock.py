@@ -19,6 +19,9 @@ Everything is a function of the scenario: two runs give byte-identical logs.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
+from bus_sim.core.drive import drive, end_tick
 from bus_sim.core.engine import TickEngine
 from bus_sim.core.result import BusRunResult
 from bus_sim.progress import Progress
@@ -91,8 +94,10 @@ class WireLockstepClock:
         return [_merge(a_main, b_main), _merge(_merge(a_plant, b_plant), c_plant)]
 
     def run(self, engine: TickEngine) -> BusRunResult:
+        return drive(engine, self.progress, self._ticks(engine))
+
+    def _ticks(self, engine: TickEngine) -> Iterator[float]:
         sc = engine.scenario
-        result = engine.result
         cycle_s = self.cycle_s
         wire = self.wire
         cmd_ids = engine.cmd_ids
@@ -100,66 +105,50 @@ class WireLockstepClock:
         plant_ids = self.split.plant_ids if self.split is not None else set()
         nodes = self.nodes
         reports = self.reports
-        engine.start()
-        try:
-            for k in range(sc.timing.n_ticks + 1):
-                t_h = k * engine.dt_h
-                alive = engine.begin(k, t_h)
-                load = engine.loads(t_h)
-                if nodes is not None:
-                    nodes.new_tick()
-                own = engine.send_tick(k, load, alive)
-                slot_start = k * cycle_s
-                slots = self._slots(own, slot_start)
-                if reports is not None:
-                    offered = [0.0 for _ in self.media]
-                    for m in own:
-                        i = 1 if two and m.arbitration_id in plant_ids else 0
-                        offered[i] += self.media[i].wire_time(m)
-                    for i, report in enumerate(reports):
-                        if nodes is not None:
-                            offered[i] += nodes.offered[i]
-                            nodes.offered[i] = 0.0
-                        report.offered.append(offered[i] / cycle_s)
-                        if slots[i].backlog:
-                            report.overloaded_ticks += 1
-                if nodes is not None:
-                    nodes.congested = any(slot.backlog for slot in slots)
-                frames = sorted(wire, key=_wire_order) if two else list(wire)
-                wire.clear()
-                pending = {nid for nid in engine.ids if alive[engine.pos[nid]]}
-                counter = k & 0xF
-                t_s = t_h * 3600.0 - slot_start
-                for msg in frames:
-                    channel = msg.channel if two else None
-                    decoded = engine.account(msg, k, t_s + msg.timestamp, msg.is_rx, channel)
-                    nid = engine.command(decoded)
-                    if (
-                        nid is not None
-                        and decoded.counter == counter
-                        and msg.arbitration_id in cmd_ids
-                    ):
-                        pending.discard(nid)
-                self.late_cmds += len(pending)
-                engine.hold_lost(alive)
-                engine.truth(k, t_h, load, alive)
-                if engine.log is not None:
-                    for i, (medium, slot) in enumerate(zip(self.media, slots)):
-                        record = _slot_record(medium, slot)
-                        if reports is not None:
-                            record["offered"] = reports[i].offered[-1]
-                        engine.log.bus(k, t_h, record)
-                engine.advance(engine.dt_h)
-                result.ticks = k + 1
-                if self.progress is not None:
-                    self.progress.update(t_h, result.frames)
-        except KeyboardInterrupt:
-            result.interrupted = True
-        finally:
-            engine.finish()
-        if self.progress is not None:
-            self.progress.close(max(result.ticks - 1, 0) * engine.dt_h, result.frames)
-        return result
+        for k in range(sc.timing.n_ticks + 1):
+            t_h = k * engine.dt_h
+            alive = engine.begin(k, t_h)
+            load = engine.loads(t_h)
+            if nodes is not None:
+                nodes.new_tick()
+            own = engine.send_tick(k, load, alive)
+            slot_start = k * cycle_s
+            slots = self._slots(own, slot_start)
+            if reports is not None:
+                offered = [0.0 for _ in self.media]
+                for m in own:
+                    i = 1 if two and m.arbitration_id in plant_ids else 0
+                    offered[i] += self.media[i].wire_time(m)
+                for i, report in enumerate(reports):
+                    if nodes is not None:
+                        offered[i] += nodes.offered[i]
+                        nodes.offered[i] = 0.0
+                    report.offered.append(offered[i] / cycle_s)
+                    if slots[i].backlog:
+                        report.overloaded_ticks += 1
+            if nodes is not None:
+                nodes.congested = any(slot.backlog for slot in slots)
+            frames = sorted(wire, key=_wire_order) if two else list(wire)
+            wire.clear()
+            pending = {nid for nid in engine.ids if alive[engine.pos[nid]]}
+            counter = k & 0xF
+            t_s = t_h * 3600.0 - slot_start
+            for msg in frames:
+                channel = msg.channel if two else None
+                decoded = engine.account(msg, k, t_s + msg.timestamp, msg.is_rx, channel)
+                nid = engine.command(decoded)
+                if nid is not None and decoded.counter == counter and msg.arbitration_id in cmd_ids:
+                    pending.discard(nid)
+            self.late_cmds += len(pending)
+            engine.hold_lost(alive)
+            end_tick(engine, k, t_h, load, alive)  # the truth, then the slot records
+            if engine.log is not None:
+                for i, (medium, slot) in enumerate(zip(self.media, slots)):
+                    record = _slot_record(medium, slot)
+                    if reports is not None:
+                        record["offered"] = reports[i].offered[-1]
+                    engine.log.bus(k, t_h, record)
+            yield t_h
 
 
 def _merge(a: SlotStats, b: SlotStats) -> SlotStats:
