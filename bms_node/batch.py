@@ -50,6 +50,7 @@ class SyncBatch:
         self._x = ([], [])
         self._nbr = ([], [])
         self._owner: list[int] = []
+        self._starts: list[int] = []  # first edge of each node that has edges
         self._edges: list[tuple[int, Any]] = []  # (neighbour id, its state) per edge
         self._widen: tuple[list[float], ...] = ([], [], [], [])  # extra_p, t_p, extra_e, t_e
 
@@ -63,6 +64,8 @@ class SyncBatch:
         self._x[0].append(node.x_prev_power)
         self._x[1].append(node.x_prev_soc)
         active = step.active
+        if active:
+            self._starts.append(len(self._owner))  # where this node's edges begin
         self._edges.extend(active)
         self._owner.extend([idx] * len(active))
         self._nbr[0].extend([nb.power for _, nb in active])
@@ -102,9 +105,13 @@ class SyncBatch:
         node_max = [[0.0] * n, [0.0] * n]
         escapes: list[list[tuple[str, int, float]]] = [[] for _ in range(n)]
         if owner.size:
-            largest = np.zeros((2, n))
-            for ch in range(2):
-                np.maximum.at(largest[ch], owner, res.worst[ch])
+            starts = self._starts
+            if len(starts) == n:  # every node has edges: one reduction per node's run
+                largest = np.maximum(np.maximum.reduceat(res.worst, starts, axis=1), 0.0)
+            else:
+                largest = np.zeros((2, n))
+                for ch in range(2):
+                    np.maximum.at(largest[ch], owner, res.worst[ch])
             node_max = largest.tolist()
             # escapes in the order channel, then neighbour (ascending id)
             for ch, e in zip(*(a.tolist() for a in np.nonzero(res.escaped))):

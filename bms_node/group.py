@@ -87,7 +87,9 @@ class NodeGroup:
 
     def __init__(self, configs: Iterable[NodeConfig], codec: Codec | None = None) -> None:
         self.codec = codec or get_codec()
-        shared = SharedDecode(self.codec)
+        #: the group's decoder (each frame decoded once for all its receivers); a simulator
+        #: in the same process may check its frames through it too
+        self.decoder = shared = SharedDecode(self.codec)
         self.nodes: dict[int, BmsNode] = {}
         for cfg in configs:
             if cfg.node_id in self.nodes:
@@ -98,6 +100,7 @@ class NodeGroup:
             for fid in sorted(node.frame_ids):
                 routes.setdefault(fid, []).append(node)
         self._routes = {fid: tuple(nodes) for fid, nodes in routes.items()}
+        self._limit_arrays: dict[tuple[int, ...], tuple[np.ndarray, ...]] = {}
 
     @classmethod
     def from_scenario(
@@ -145,6 +148,12 @@ class NodeGroup:
                 syncs.append((node, got[0], got[1]))
         return self._step_all(syncs) if syncs else {}
 
+    def deliver_one(self, msg: can.Message, node_id: int) -> dict[int, list[can.Message]]:
+        """:meth:`deliver` with ``to={node_id}`` (a frame that reached one node's bus)."""
+        node = self.nodes[node_id]
+        got = node.take(msg)  # a frame the node does not listen to is not taken
+        return {} if got is None else self._step_all([(node, got[0], got[1])])
+
     # ------------------------------------------------------------------ stepping
     def step(
         self,
@@ -171,6 +180,19 @@ class NodeGroup:
         """Boot state of one node (a reboot), as :meth:`BmsNode.reset`."""
         self.nodes[node_id].reset()
 
+    def _limits(self, nodes: list[BmsNode]) -> tuple[np.ndarray, ...]:
+        """(a1, a2, rating) of ``nodes`` as arrays, kept per set of nodes (configs are fixed)."""
+        key = tuple(n.node_id for n in nodes)
+        found = self._limit_arrays.get(key)
+        if found is None:
+            if len(self._limit_arrays) >= 64:
+                self._limit_arrays.clear()
+            found = self._limit_arrays[key] = tuple(
+                np.array([getattr(n.config, name) for n in nodes])
+                for name in ("a1", "a2", "rating")
+            )
+        return found
+
     def _step_all(self, items: list[tuple[BmsNode, int, float]]) -> dict[int, list[can.Message]]:
         steps: list[tuple[BmsNode, SyncStep]] = []
         batches: dict[tuple, SyncBatch] = {}
@@ -195,9 +217,7 @@ class NodeGroup:
             np.array([n.phat for n in nodes]),
             np.array([n.ehat for n in nodes]),
             np.array([n.soc for n in nodes]),
-            np.array([n.config.a1 for n in nodes]),
-            np.array([n.config.a2 for n in nodes]),
-            np.array([n.config.rating for n in nodes]),
+            *self._limits(nodes),
         ).tolist()
         return {node.node_id: node.end_sync(step, p) for (node, step), p in zip(steps, power)}
 

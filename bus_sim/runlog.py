@@ -39,6 +39,7 @@ from bms_node.codec import SIGNALS, Decoded
 from bus_sim.logformat import embed_run_files
 from bus_sim.mcap_can import McapLog
 from bus_sim.mcaplog.writer import DEFAULT_CHUNK_SECONDS
+from bus_sim.signals_json import signals_json
 
 TRUTH_TOPIC = "/sim/truth"
 EVENTS_TOPIC = "/sim/events"
@@ -170,9 +171,8 @@ class RunLog:
                 signal_topic(*key), f"bess_hil.signals.{decoded.kind}", signal_schema(decoded.kind)
             )
             self._signal_channels[key] = channel
-        record = {"tick": tick, "counter": decoded.counter}
-        record.update(decoded.signals)
-        self.log.write_json(channel, record, round(msg.timestamp * 1e9))
+        payload = signals_json(tick, decoded.counter, decoded.signals)
+        self.log.write_json(channel, payload, round(msg.timestamp * 1e9))
 
     def truth(
         self,

@@ -123,10 +123,14 @@ class TickEngine:
     def alive(self, tick: int) -> np.ndarray:
         return np.array([tick < self.dead_from[nid] for nid in self.ids])
 
+    def live(self, alive: np.ndarray) -> set[int]:
+        """The ids of the nodes ``alive`` (a live mask) marks live."""
+        return {nid for nid, on in zip(self.ids, alive.tolist()) if on}
+
     def begin(self, tick: int, t_h: float) -> np.ndarray:
         """Events of the tick's start (node losses, fault windows); returns the live mask."""
         alive = self.alive(tick)
-        for nid in self.ids:
+        for nid in () if alive.all() else self.ids:
             if not alive[self.pos[nid]] and nid not in self._loss_logged:
                 self._loss_logged.add(nid)
                 if self.log is not None:

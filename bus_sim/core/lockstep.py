@@ -72,7 +72,7 @@ class LockstepClock:
             alive = engine.begin(k, t_h)
             load = engine.loads(t_h)
             own = engine.send_tick(k, load, alive)
-            pending = {nid for nid in engine.ids if alive[engine.pos[nid]]}
+            pending = engine.live(alive)
             replies = self._collect(engine, k, pending)
             # canonical order: own frames as sent, then the replies by arbitration id
             # (stable: each node's own order kept)

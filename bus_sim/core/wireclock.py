@@ -34,9 +34,10 @@ class WireLockstepClock:
     ``media``: the run's lockstep media (the first carries the Sync; a second one the plant
     I/O, Meas and Cmd); ``wire``: the list the simulator buses' listeners append delivered
     frames to, in wire order (taken and cleared every slot); ``cycle_s``: the slot length,
-    bus seconds; ``nodes``: the :class:`bus_sim.runners.wire.WireNodes` (their offered wire
-    time, congestion flag); ``reports``: a :class:`bus_sim.runners.wire.WireReport` per
-    medium (offered load per tick appended); ``split``: with a plant channel, the
+    bus seconds; ``nodes``: the :class:`bus_sim.runners.wire.WireNodes` (the offered wire
+    time of the tick, ``take_offered()``; the congestion flag); ``reports``: a
+    :class:`bus_sim.runners.wire.WireReport` per medium (offered load per tick appended; needs
+    ``nodes``); ``split``: with a plant channel, the
     simulator's :class:`bus_sim.runners.wire.PlantSplit`.
 
     With a plant channel a tick's slot has two phases: the plant wire carries the Meas
@@ -102,7 +103,6 @@ class WireLockstepClock:
         wire = self.wire
         cmd_ids = engine.cmd_ids
         two = len(self.media) > 1
-        plant_ids = self.split.plant_ids if self.split is not None else set()
         nodes = self.nodes
         reports = self.reports
         for k in range(sc.timing.n_ticks + 1):
@@ -115,14 +115,8 @@ class WireLockstepClock:
             slot_start = k * cycle_s
             slots = self._slots(own, slot_start)
             if reports is not None:
-                offered = [0.0 for _ in self.media]
-                for m in own:
-                    i = 1 if two and m.arbitration_id in plant_ids else 0
-                    offered[i] += self.media[i].wire_time(m)
+                offered = nodes.take_offered()
                 for i, report in enumerate(reports):
-                    if nodes is not None:
-                        offered[i] += nodes.offered[i]
-                        nodes.offered[i] = 0.0
                     report.offered.append(offered[i] / cycle_s)
                     if slots[i].backlog:
                         report.overloaded_ticks += 1
@@ -130,7 +124,7 @@ class WireLockstepClock:
                 nodes.congested = any(slot.backlog for slot in slots)
             frames = sorted(wire, key=_wire_order) if two else list(wire)
             wire.clear()
-            pending = {nid for nid in engine.ids if alive[engine.pos[nid]]}
+            pending = engine.live(alive)
             counter = k & 0xF
             t_s = t_h * 3600.0 - slot_start
             for msg in frames:

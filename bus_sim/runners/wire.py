@@ -142,10 +142,9 @@ class WireNodes:
     def _listener(self, nid: int):
         layer = self.layers[nid]
         after = self._after
-        deliver = self.group.deliver
+        deliver_one = self.group.deliver_one
         sync_id = self._sync_id
         syncs = self._syncs
-        to = {nid}
 
         passthrough = not layer  # no fault of this node: the layer would pass every frame
 
@@ -162,7 +161,7 @@ class WireNodes:
                         entry[1].add(nid)
                     after[nid] = []
                 else:
-                    answers = deliver(frame, to=to)
+                    answers = deliver_one(frame, nid)
                     if answers:
                         self._send(answers)
 
@@ -179,7 +178,7 @@ class WireNodes:
             self._send(self.group.deliver(msg, to=nodes))
         for nid, frames in after:
             for frame in frames:
-                self._send(self.group.deliver(frame, to={nid}))
+                self._send(self.group.deliver_one(frame, nid))
 
     def new_tick(self) -> None:
         """Before the simulator offers a tick's frames: under congestion its unsent frames
@@ -209,7 +208,17 @@ class WireNodes:
                         self.offered[1] += self.media[1].wire_time(out)
                     else:
                         bus.send(out)
-                        self.offered[0] += self.media[0].wire_time(out)
+                        self.offered[0] += self.media[0].last_offer_s
+
+    def take_offered(self) -> list[float]:
+        """Per medium, the wire time (s) offered since the last call: the simulator's frames,
+        then the nodes' (the clock's offered load of a tick); resets both."""
+        out = []
+        for i, bus in enumerate(self.sim_buses):
+            out.append(bus.offered_s + self.offered[i])
+            bus.offered_s = 0.0
+            self.offered[i] = 0.0
+        return out
 
     def shutdown(self) -> None:
         for bus in [*self.buses.values(), *self.plant_buses.values()]:
@@ -307,7 +316,9 @@ def run_simbus(
                 log_path, scenario, info, frames_per_message=FRAMES_PER_MESSAGE, signals=signals
             )
             stack.callback(log.close)
-        engine = TickEngine(scenario, engine_bus, log=log, channel=name, inject=inject)
+        engine = TickEngine(
+            scenario, engine_bus, log=log, codec=group.decoder, channel=name, inject=inject
+        )  # the group's decoder: a frame the nodes took is not decoded again
         sim_layer = engine.layer
         release = nodes.release
 

@@ -62,6 +62,8 @@ class SimBus(BusABC):
         self.receive_own_messages = bool(receive_own_messages)
         self.receive_error_frames = bool(receive_error_frames)
         self.tx_fifo = bool(tx_fifo)
+        #: Wire time (s) of the frames this bus offered (a driver may read and reset it).
+        self.offered_s = 0.0
         self._can_protocol = CanProtocol.CAN_FD if fd else CanProtocol.CAN_20
         self.channel = channel
         super().__init__(channel, can_filters=can_filters, **kwargs)

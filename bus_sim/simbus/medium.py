@@ -148,6 +148,9 @@ class Medium:
         self._carry_busy = 0.0
         #: Live statistics of this channel.
         self.stats = ChannelStats(channel, bitrate, data_bitrate)
+        #: Wire time (s) of the last frame offered, as :meth:`wire_time` gives it (for the
+        #: thread that offered it; each bus also adds it up in its ``offered_s``).
+        self.last_offer_s = 0.0
 
     # ------------------------------------------------------------------ properties
     @property
@@ -261,7 +264,10 @@ class Medium:
 
     # ------------------------------------------------------------------ offering
     def offer(self, bus: SimBus, msg: Message) -> None:
-        """Queue ``msg`` from ``bus`` for transmission (a snapshot; the caller keeps ``msg``)."""
+        """Queue ``msg`` from ``bus`` for transmission (a snapshot; the caller keeps ``msg``).
+
+        Its wire time counts in :attr:`last_offer_s` and the bus's ``offered_s`` even when
+        the bus is off (the frame was offered)."""
         snap = Message(
             arbitration_id=msg.arbitration_id,
             is_extended_id=msg.is_extended_id,
@@ -274,13 +280,17 @@ class Medium:
             error_state_indicator=msg.error_state_indicator,
         )
         with self._lock:
+            bits = self._bit_cache.bits(snap)
+            wire_s = bits[0] * self._tbit + bits[1] * self._tbit_data  # as wire_time()
+            self.last_offer_s = wire_s
+            bus.offered_s += wire_s
             ctrl = bus._ctrl
             if ctrl.bus_off:
                 ctrl.dropped += 1
                 self.stats.dropped += 1
                 return
             key = arbitration_key(snap.arbitration_id, snap.is_extended_id, snap.is_remote_frame)
-            f = _Frame(snap, bus, key, next(self._seq), self._bit_cache.bits(snap))
+            f = _Frame(snap, bus, key, next(self._seq), bits)
             if self._lockstep:
                 if self._running:
                     f.deadline = self._deadline
