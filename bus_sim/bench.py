@@ -11,8 +11,10 @@ wall time):
    summary, in a child process): wall time and peak memory, and its ratio to
    ``bess-hil simulate`` (the vectorised reference, no CAN) of the same scenario;
 3. Case 1 and Case 4 on the simulated bus and on python-can's virtual bus (one thread per
-   node), the ratio; and the virtual-bus run against bare python-can virtual transport of the
-   same frames (same counts per tick, no estimator, plant, codec or log);
+   node), the ratio (wall; the CPU-time ratio beside it: on a machine busy with other work a
+   run with more threads gets more of the cores, which moves the wall ratio); and the
+   virtual-bus run against bare python-can virtual transport of the same frames (same counts
+   per tick, no estimator, plant, codec or log);
 4. ``fleet127`` on one channel at 250 kbit/s, 500 kbit/s and 1 Mbit/s and at 500 kbit/s with
    the plant channel (100 ms cycle): offered load mean / worst per tick and channel (exact
    stuffing), late frames and late Est frames, set-points that missed their tick, the
@@ -192,14 +194,16 @@ def cases(hours: float | None) -> None:
             text = sc.text.replace("duration_h = 10.0", f"duration_h = {hours:g}")
             sc = loads_scenario(text, str(sc.source), base_dir=Path(sc.source).parent, name=name)
         with tempfile.TemporaryDirectory() as tmp:
-            sim, sim_wall, _ = _timed(run_simbus, sc, str(Path(tmp) / "s.mcap"))
-            virt, virt_wall, _ = _timed(run_in_loop, sc, str(Path(tmp) / "v.mcap"))
+            sim, sim_wall, sim_cpu = _timed(run_simbus, sc, str(Path(tmp) / "s.mcap"))
+            virt, virt_wall, virt_cpu = _timed(run_in_loop, sc, str(Path(tmp) / "v.mcap"))
         bare_wall, bare_frames = _bare(sc.n, virt.ticks)
         print(
             f"   {name}: {sc.n} nodes, {virt.ticks} ticks, {virt.frames} frames\n"
-            f"     simbus  : {sim_wall:7.2f} s wall, {sim.result.frames / sim_wall:9.0f} frames/s\n"
-            f"     virtual : {virt_wall:7.2f} s wall, {virt.frames / virt_wall:9.0f} frames/s; "
-            f"simbus {virt_wall / sim_wall:.1f}x faster (target >= 3x)\n"
+            f"     simbus  : {sim_wall:7.2f} s wall, {sim_cpu:7.2f} s CPU, "
+            f"{sim.result.frames / sim_wall:9.0f} frames/s\n"
+            f"     virtual : {virt_wall:7.2f} s wall, {virt_cpu:7.2f} s CPU, "
+            f"{virt.frames / virt_wall:9.0f} frames/s; simbus {virt_wall / sim_wall:.1f}x faster "
+            f"(target >= 3x; CPU {virt_cpu / sim_cpu:.1f}x)\n"
             f"     bare python-can virtual transport of the same frames: {bare_wall:.2f} s; "
             f"virtual run / bare {virt_wall / bare_wall:.2f}x, simbus run / bare "
             f"{sim_wall / bare_wall:.2f}x"
