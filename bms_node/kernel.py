@@ -234,7 +234,6 @@ def _integrate(estimators, substeps, t0, dt, z, x_held, neighbour, owner, wideni
     nbr = neighbour.ravel()
     zz = z.ravel().copy()
     xx = x_held.ravel()
-    xhat = np.add(zz, xx)
     rho = factor  # the coupling's rho: the funnel, widened where re-opened
     escaped = None
     if funnel and widening is not None:
@@ -247,7 +246,7 @@ def _integrate(estimators, substeps, t0, dt, z, x_held, neighbour, owner, wideni
             t_edge[...] = times[:, node_group[owner]][:, None, :]
             t_edge = t_edge.reshape(substeps, c * m)
         # re-open the edges that are at or beyond their (widened) funnel at t0
-        gap = np.abs(xhat[lane_owner] - nbr)
+        gap = np.abs((zz + xx)[lane_owner] - nbr)
         escaped = gap >= factor[0] + extra * np.exp(-lam * (t_edge[0] - t_open))
         if escaped.any():
             extra[escaped] = gap[escaped] / XI_REOPEN - factor[0][escaped]
@@ -257,19 +256,11 @@ def _integrate(estimators, substeps, t0, dt, z, x_held, neighbour, owner, wideni
         widening[1][...] = t_open.reshape(c, m)
     coefficients = list(zip(*est0.prepare(rho, **params)))  # per sub-step
     flow = est0.flow
-    bincount = np.bincount
-    add, subtract, multiply = np.add, np.subtract, np.multiply
     diffs = np.empty((substeps, c * m))  # the edge differences at the sub-step points
-    step = np.empty(size)
     for s in range(substeps):
-        # xhat = z + x; diff = xhat_i - xhat_j; z <- z + h * (-k_r z - sum_j c)
-        diff = subtract(xhat[lane_owner], nbr, out=diffs[s])
-        total = bincount(lane_owner, weights=flow(diff, *coefficients[s]), minlength=size)
-        multiply(neg_k_r, zz, out=step)
-        subtract(step, total, out=step)
-        multiply(lane_h, step, out=step)
-        add(zz, step, out=zz)
-        add(zz, xx, out=xhat)
+        diff = np.subtract((zz + xx)[lane_owner], nbr, out=diffs[s])
+        total = np.bincount(lane_owner, weights=flow(diff, *coefficients[s]), minlength=size)
+        zz = zz + lane_h * (neg_k_r * zz - total)
     worst = (np.abs(diffs) / factor).max(axis=0) if funnel and m else np.zeros(c * m)
     new = zz.reshape(c, n)
     finite = np.isfinite(new)
