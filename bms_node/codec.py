@@ -56,6 +56,7 @@ import can
 
 from bms_node import e2e
 from bms_node.errors import DbcError, DecodeError, EncodeError
+from bms_node.syncrule import SYNC_AHEAD, SYNC_BEHIND, SYNC_PERIOD, SYNC_REPEATED, SyncRule
 from dbc import layout
 
 #: Message kinds, in the order of their identifiers.
@@ -86,8 +87,13 @@ class DropReason(str, enum.Enum):
     BAD_CRC = "bad_crc"  # E2E CRC mismatch
     REPEATED_COUNTER = "repeated_counter"  # same alive counter as the last accepted frame
     STALE_COUNTER = "stale_counter"  # counter jumped by more than max_delta (mod 16)
-    BAD_SYNC = "bad_sync"  # Sync out of sequence: tick not ahead by 0..16, or period changed
     BAD_VALUE = "bad_value"  # a raw value outside its value table (a byte that is no NMT state)
+    # Sync frames the sequence rule drops (bms_node/syncrule.py)
+    SYNC_PERIOD = SYNC_PERIOD  # a period other than the scenario's
+    SYNC_REPEATED = SYNC_REPEATED  # the tick of the last accepted Sync again
+    SYNC_BEHIND = SYNC_BEHIND  # a tick behind the last accepted one
+    SYNC_AHEAD = SYNC_AHEAD  # a jump ahead not (yet) confirmed by the next Sync
+    UNKNOWN_NODE = "unknown_node"  # a valid frame of a node-ID that is not in the scenario
 
     def __str__(self) -> str:
         return self.value
@@ -440,9 +446,10 @@ class Codec:
         return Decoded(kind, node, values, counter, fid)
 
     # ------------------------------------------------------------------ receiver
-    def checker(self, max_delta: int = 3) -> FrameChecker:
-        """A stateful receiver that also checks the alive counter per (kind, node)."""
-        return FrameChecker(self, max_delta)
+    def checker(self, max_delta: int = 3, period_ms: float | None = None) -> FrameChecker:
+        """A stateful receiver that also checks the alive counter per (kind, node) and the
+        Sync sequence (``period_ms``: the scenario's Sync period, if known)."""
+        return FrameChecker(self, max_delta, period_ms)
 
     # ------------------------------------------------------------------ info
     def signal(self, kind: str, name: str) -> SignalSpec:
@@ -462,13 +469,14 @@ class FrameChecker:
     the sender is accepted again from its next frame on (in the manner of the AUTOSAR E2E
     resynchronisation; a rebooted node costs one dropped frame). The first frame of a
     sender is always accepted. Sync frames carry no counter or CRC; they are checked for id and
-    length and for sequence: after the first accepted Sync, one whose tick is not 0..16 ahead
-    of the last accepted one (mod 2**32) or whose period differs is dropped as ``bad_sync``
-    (without this, any 8-byte frame on id 0x080 would move a node's clock). Every drop is
-    counted by reason in :attr:`drops`.
+    length and by the Sync acceptance rule (:class:`bms_node.syncrule.SyncRule`: the period
+    ``period_ms`` when given, else the first Sync's; the tick one ahead of the last accepted
+    one; a repeated or older tick is dropped, a jump is adopted only when the next Sync
+    confirms it). Without this, any 8-byte frame on id 0x080 would move a node's clock. Every
+    drop is counted by reason in :attr:`drops`.
     """
 
-    def __init__(self, codec: Codec, max_delta: int = 3) -> None:
+    def __init__(self, codec: Codec, max_delta: int = 3, period_ms: float | None = None) -> None:
         if not 1 <= max_delta <= 15:
             raise ValueError(f"max_delta must be in 1..15, not {max_delta}")
         self.codec = codec
@@ -476,15 +484,15 @@ class FrameChecker:
         self.drops: Counter[str] = Counter()
         self.accepted = 0
         self._last: dict[tuple[str, int], int] = {}
-        self._sync: tuple[int, int] | None = None  # (tick, period) of the last accepted Sync
+        self.sync_rule = SyncRule(period_ms)
 
     def reset(self, kind: str | None = None, node_id: int | None = None) -> None:
         """Forget the counters (all, or of one sender, e.g. after it left the bus)."""
         if kind is None:
             self._last.clear()
-            self._sync = None
+            self.sync_rule.reset()
         elif kind == "Sync":
-            self._sync = None
+            self.sync_rule.reset()
         else:
             self._last.pop((kind, node_id), None)
 
@@ -518,20 +526,24 @@ class FrameChecker:
                     )
             self._last[key] = d.counter
         elif d.kind == "Sync":
-            tick, period = int(d.signals["Tick"]), d.signals["PeriodMs"]
-            if self._sync is not None:
-                last_tick, last_period = self._sync
-                if (tick - last_tick) % 2**32 > 16 or period != last_period:
-                    self.drops[DropReason.BAD_SYNC.value] += 1
-                    raise DecodeError(
-                        d.frame_id,
-                        DropReason.BAD_SYNC.value,
-                        f"Sync tick {tick} period {period} after tick {last_tick} "
-                        f"period {last_period}",
-                    )
-            self._sync = (tick, period)
+            self._check_sync(d)
         self.accepted += 1
         return d
+
+    def _check_sync(self, d: Decoded) -> None:
+        """The Sync acceptance rule (bms_node/syncrule.py); raises on a drop (counted)."""
+        rule = self.sync_rule
+        last, period = rule.last, rule.period_ms
+        tick = int(d.signals["Tick"])
+        reason = rule.judge(tick, d.signals["PeriodMs"])
+        if reason is not None:
+            self.drops[reason] += 1
+            raise DecodeError(
+                d.frame_id,
+                reason,
+                f"Sync tick {tick} period {d.signals['PeriodMs']} after tick {last} "
+                f"period {period}",
+            )
 
     def receive(self, msg: can.Message) -> Decoded | None:
         """Like :meth:`check`, but a dropped frame returns ``None`` (it is still counted)."""

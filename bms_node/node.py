@@ -24,7 +24,9 @@ is taken in again (counted in :attr:`BmsNode.neighbour_rejoins`). This is the sa
 reference runner's fixed-step mode applies, so both see the same information pattern.
 
 Every frame addressed to the node (own Meas, neighbours' Est, Sync) goes through the E2E
-checker; a bad frame is dropped and counted by reason (:attr:`BmsNode.drops`). Estimates never
+checker; a bad frame is dropped and counted by reason (:attr:`BmsNode.drops`); Sync frames
+also through the Sync acceptance rule (:mod:`bms_node.syncrule`: a repeated Sync is never
+answered twice, a jump ahead is adopted only when the next Sync confirms it). Estimates never
 leave the node as NaN or inf: a non-finite result (which the bounded coupling should make
 impossible) is counted as a funnel violation and replaced by the last finite value.
 
@@ -48,6 +50,7 @@ from bms_node.codec import Codec, DropReason, get_codec
 from bms_node.config import make_pair
 from bms_node.errors import DecodeError
 from bms_node.kernel import step_times
+from bms_node.syncrule import SyncRule
 
 #: Signal ranges the node saturates to before encoding (the codec refuses out-of-range values).
 ESTIMATE_LIMIT = 5.0
@@ -78,6 +81,7 @@ class NodeConfig:
     substeps: int
     silence_ticks: int = 3
     heartbeat_ticks: int = 10
+    period_ms: float | None = None  # the scenario's Sync period (None: the first Sync's)
 
     @classmethod
     def from_scenario(cls, scenario, node_id: int, kind: str | None = None) -> NodeConfig:
@@ -92,6 +96,7 @@ class NodeConfig:
             rating=spec.rating,
             substeps=scenario.timing.substeps,
             silence_ticks=scenario.timing.silence_ticks,
+            period_ms=round(scenario.timing.period_s * 1000),
         )
 
 
@@ -126,6 +131,7 @@ class BmsNode:
         self.sub_power = self.est_power.substeps_for(cfg.substeps)
         self.sub_soc = self.est_soc.substeps_for(cfg.substeps)
         self.checker = self.codec.checker()
+        self._guard_syncs()
         self.node_id = cfg.node_id
         self._ids = {
             NMT_ID: "nmt",
@@ -171,6 +177,13 @@ class BmsNode:
         for nb in self.neighbours.values():
             nb.tick, nb.live, nb.ever_live = None, False, False
             nb.widen_power = nb.widen_soc = (0.0, 0.0)
+
+    def _guard_syncs(self) -> None:
+        """Sync frames are judged by the Sync acceptance rule with the scenario's period
+        (bms_node/syncrule.py): a repeated, older or unconfirmed jump-ahead Sync is dropped
+        and counted by reason, so the node never answers a Sync twice and no single forged
+        Sync moves its clock."""
+        self.checker.sync_rule = SyncRule(self.config.period_ms)
 
     @property
     def drops(self) -> Counter[str]:

@@ -38,3 +38,25 @@ def step_held(x: np.ndarray, u: np.ndarray, dt: float, params: PlantParams) -> n
     which is the plant cutting the current at the physical limit.
     """
     return np.clip(x + dt * update(0.0, x, u, params), params.soc_min, params.soc_max)
+
+
+def clamp_setpoints(u: np.ndarray, rating: np.ndarray) -> np.ndarray:
+    """The set-points a converter can follow: each clamped to +-its rating (1/h)."""
+    return np.clip(np.asarray(u, dtype=float), -rating, rating)
+
+
+def step_limited(
+    x: np.ndarray, u: np.ndarray, dt: float, params: PlantParams, a1: float, a2: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`step_held` with each converter's SoC limits: it stops discharging at ``a2`` and
+    charging at ``a1`` whatever its set-point (within the step too: a discharge that would
+    cross ``a2`` ends at ``a2``). Returns ``(x_new, cut_a2, cut_a1)``, the masks of the
+    BESSs whose step a limit changed."""
+    x = np.asarray(x, dtype=float)
+    u = np.asarray(u, dtype=float)
+    free = x + dt * update(0.0, x, u, params)
+    cut_a2 = (u > 0) & (free < a2)
+    cut_a1 = (u < 0) & (free > a1)
+    new = np.where(cut_a2, np.minimum(x, a2), free)  # at or below a2 already: no discharge
+    new = np.where(cut_a1, np.maximum(x, a1), new)
+    return np.clip(new, params.soc_min, params.soc_max), cut_a2, cut_a1

@@ -85,7 +85,7 @@ TOP_KEYS = (
     "faults",
 )
 TIMING_KEYS = ("duration_h", "period_s", "substeps", "bitrate", "silence_ticks", "cycle_ms",
-               "plant_channel")  # fmt: skip
+               "plant_channel", "watchdog_s")  # fmt: skip
 GAIN_KEYS = ("k", "k_r", "rho0", "rho_inf", "lambda")
 ESTIMATOR_KEYS = (
     "kind",
@@ -418,6 +418,15 @@ def _timing(ctx: _Ctx, t: dict[str, Any]) -> Timing:
     plant = t.get("plant_channel", False)
     if not isinstance(plant, bool):
         ctx.fail("timing.plant_channel", f"expected true or false, got {_describe(plant)}")
+    watchdog_s = None
+    if "watchdog_s" in t:
+        watchdog_s = ctx.num(t, "watchdog_s", p)
+        if not period_s <= watchdog_s <= duration_h * 3600.0:
+            ctx.fail(
+                "timing.watchdog_s",
+                f"watchdog_s = {_fmt(watchdog_s)} must be at least the period "
+                f"({_fmt(period_s)} s) and at most the run ({_fmt(duration_h * 3600.0)} s)",
+            )
     return Timing(
         duration_h=duration_h,
         period_s=period_s,
@@ -426,6 +435,7 @@ def _timing(ctx: _Ctx, t: dict[str, Any]) -> Timing:
         silence_ticks=silence,
         cycle_ms=cycle_ms,
         plant_channel=plant,
+        watchdog_s=watchdog_s,
     )
 
 

@@ -112,10 +112,18 @@ class Timing:
     cycle_ms: float | None = None
     # simulated bus: Meas and Cmd on a channel of their own (bess1), the rest on bess0
     plant_channel: bool = False
+    # converter watchdog, simulated s: Cmd frames silent this long ramp the set-point to zero
+    # (None: silence_ticks periods; bus_sim/core/plantguard.py)
+    watchdog_s: float | None = None
 
     @property
     def period_h(self) -> float:
         return self.period_s / 3600.0
+
+    @property
+    def cmd_watchdog_s(self) -> float:
+        """The converter watchdog in simulated seconds (default: silence_ticks periods)."""
+        return self.silence_ticks * self.period_s if self.watchdog_s is None else self.watchdog_s
 
     @property
     def n_ticks(self) -> int:

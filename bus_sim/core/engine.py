@@ -10,11 +10,15 @@ tick ``k`` (``t_k = k * period``, hours) the clock asks the engine to
    test's garbage, past the fault layer), then the simulator-side fault frames (babble, spoof:
    :class:`bus_sim.core.faultbus.SimFaultLayer`), then ``Meas(k)`` of every live node (unless
    frame_loss loses it in the layer) and ``Sync(k)``;
-3. :meth:`TickEngine.account` every frame: checked (E2E), counted by kind or drop reason, logged;
-   :meth:`TickEngine.command` takes a Cmd's set-point (held until the node's next one, as a
-   converter holds its reference);
+3. :meth:`TickEngine.account` every frame: checked (E2E), counted by kind or drop reason, logged
+   (a valid frame of a node-ID not in the scenario is dropped as ``unknown_node``; a frame on
+   the Sync id that is not the simulator's own Sync of the tick is a foreign Sync: counted,
+   logged as an event and never taken as a tick); :meth:`TickEngine.command` takes a Cmd's
+   set-point (clamped to the converter's rating and held until the node's next one, as a
+   converter holds its reference; :meth:`TickEngine.hold_lost` applies the converters'
+   watchdog: :mod:`bus_sim.core.plantguard`);
 4. :meth:`TickEngine.truth` and :meth:`TickEngine.advance`: log the ground truth, advance the plant
-   with the zero-order hold (:func:`bus_sim.plant.step_held`).
+   with the zero-order hold and the converters' SoC limits (:func:`bus_sim.plant.step_limited`).
 
 ``node_loss``: from the first tick at or after its time the node gets no Meas frames, supplies no
 power and its load leaves the network (its own bus, :class:`bus_sim.core.faultbus.NodeFaultLayer`,
@@ -31,16 +35,20 @@ from collections.abc import Callable
 import can
 import numpy as np
 
-from bms_node.codec import Codec, Decoded, get_codec
+from bms_node.codec import Codec, Decoded, DropReason, get_codec
 from bms_node.errors import DecodeError
 from bus_sim.core.bootup import is_boot_up
 from bus_sim.core.faultbus import FaultBus, SimFaultLayer
 from bus_sim.core.liveness import HEARTBEAT_LOSS, LostNode
+from bus_sim.core.plantguard import PlantGuard
 from bus_sim.core.result import BusRunResult
 from bus_sim.loads import LoadSet
-from bus_sim.plant import PlantParams, step_held
+from bus_sim.plant import PlantParams
 from bus_sim.reference import loss_times
 from bus_sim.runlog import RunLog
+
+#: Event kind of a frame on the Sync id the simulator did not send.
+FOREIGN_SYNC = "foreign_sync"
 
 
 def plant_frames(
@@ -113,6 +121,10 @@ class TickEngine:
             for f in scenario.faults
             if f.kind != "node_loss"
         ]  # fmt: skip
+        self.sync_id = self.codec.frame_id("Sync")
+        self._own_sync: bytes | None = None  # data of this tick's Sync, until it is accounted
+        self._t_h = 0.0  # time of the tick under way (events of the plant guard)
+        self.guard = PlantGuard(scenario, self._guard_event)
         self._started = time.perf_counter()
 
     # ------------------------------------------------------------------ tick phases
@@ -126,6 +138,7 @@ class TickEngine:
     def begin(self, tick: int, t_h: float) -> np.ndarray:
         """Events of the tick's start (node losses, fault windows); returns the live mask."""
         alive = self.alive(tick)
+        self._t_h = t_h
         for nid in self.ids:
             if not alive[self.pos[nid]] and nid not in self._loss_logged:
                 self._loss_logged.add(nid)
@@ -149,7 +162,9 @@ class TickEngine:
             for msg in extra:
                 bus.send_unfaulted(msg)
         bus.start_tick(tick)
-        for msg in plant_frames(self.codec, self.ids, self.soc, load, alive, tick, self.period_ms):
+        frames = plant_frames(self.codec, self.ids, self.soc, load, alive, tick, self.period_ms)
+        self._own_sync = bytes(frames[-1].data)
+        for msg in frames:
             bus.send(msg)
         return bus.take_transmitted()
 
@@ -169,11 +184,7 @@ class TickEngine:
         msg.channel = self.channel if channel is None else channel
         msg.is_rx = is_rx
         result = self.result
-        try:
-            decoded = self.checker.check(msg)
-        except DecodeError as exc:
-            result.drops[exc.kind] += 1
-            decoded = None
+        decoded = self._check(msg, tick, t_s)
         if decoded is not None:
             result.frame_counts[decoded.kind] += 1
         result.frames += 1
@@ -181,17 +192,59 @@ class TickEngine:
             self.log.frame(msg, decoded, tick)
         return decoded
 
+    def _check(self, msg: can.Message, tick: int, t_s: float) -> Decoded | None:
+        """One frame checked before use: E2E and counter (the checker), a node-ID of the
+        scenario, and on the Sync id the simulator's own Sync only; ``None``: dropped."""
+        result = self.result
+        if msg.arbitration_id == self.sync_id and not msg.is_extended_id:
+            if bytes(msg.data) == self._own_sync and not (
+                msg.is_error_frame or msg.is_remote_frame
+            ):
+                self._own_sync = None  # one per tick: a later copy is foreign
+            else:
+                self._foreign_sync(msg, tick, t_s)
+                return None
+        try:
+            decoded = self.checker.check(msg)
+        except DecodeError as exc:
+            result.drops[exc.kind] += 1
+            return None
+        if decoded.node_id is not None and decoded.node_id not in self.pos:
+            result.drops[DropReason.UNKNOWN_NODE.value] += 1
+            return None
+        return decoded
+
+    def _foreign_sync(self, msg: can.Message, tick: int, t_s: float) -> None:
+        """A frame on the Sync id the simulator did not send: counted and logged as an event
+        (the only Sync sender knows every other one is not its own)."""
+        self.result.foreign_syncs += 1
+        detail: dict = {"tick_now": tick, "data": bytes(msg.data).hex()}
+        try:
+            sig = self.codec.decode(msg).signals
+            detail.update(tick=int(sig["Tick"]), period_ms=sig["PeriodMs"])
+        except DecodeError as exc:
+            detail["reason"] = exc.kind
+        self.event(t_s / 3600.0, FOREIGN_SYNC, None, **detail)
+
     def command(self, decoded: Decoded | None) -> int | None:
-        """Take the set-point of a decoded Cmd frame; returns its node id (None: not a Cmd)."""
+        """Take the set-point of a decoded Cmd frame (clamped to the converter's rating);
+        returns its node id (None: not a Cmd of a node of the scenario)."""
         if decoded is None or decoded.kind != "Cmd":
             return None
+        i = self.pos.get(decoded.node_id)
+        if i is None:
+            return None
         if decoded.signals["PowerSetpoint"] is not None:
-            self.power[self.pos[decoded.node_id]] = float(decoded.signals["PowerSetpoint"])
+            self.power[i] = self.guard.setpoint(i, float(decoded.signals["PowerSetpoint"]))
         return decoded.node_id
 
     def hold_lost(self, alive: np.ndarray) -> None:
-        """A lost node supplies no power (until it gives a new set-point)."""
-        self.power = np.where(alive, self.power, 0.0)
+        """Once per tick: a lost node supplies no power (until it gives a new set-point); a
+        converter whose Cmd frames stopped for the watchdog time ramps to zero."""
+        self.power = self.guard.watchdog(np.where(alive, self.power, 0.0), alive)
+
+    def _guard_event(self, kind: str, node: int | None = None, **detail) -> None:
+        self.event(self._t_h, kind, node, **detail)
 
     def truth(self, tick: int, t_h: float, load: np.ndarray, alive: np.ndarray) -> None:
         if self.log is not None:
@@ -200,7 +253,7 @@ class TickEngine:
     def advance(self, dt_h: float, alive: np.ndarray | None = None) -> None:
         """The plant over ``dt_h`` hours with the held set-points (of the ``alive`` nodes)."""
         power = self.power if alive is None else np.where(alive, self.power, 0.0)
-        self.soc = step_held(self.soc, power, dt_h, self.params)
+        self.soc = self.guard.step(self.soc, power, dt_h, self.params)
 
     def heartbeat_loss(self, lost: LostNode, silence_ticks: int) -> None:
         """Log a detected loss (the one writer of the ``heartbeat_loss`` event)."""
@@ -225,5 +278,7 @@ class TickEngine:
         result.meas_lost = self.layer.meas_loss.lost
         result.fault_frames = self.layer.sim_faults.sent.copy()
         result.wall_s = time.perf_counter() - self._started
+        result.plant = self.guard.counts.copy()
+        result.plant_ticks = self.guard.ticks.copy()
         self.bus.shutdown()
         return result

@@ -186,7 +186,7 @@ class NodeFaultLayer(FaultLayer):
         self.dead_from = math.inf if math.isinf(lost_h) else math.ceil(lost_h / dt_h - 1e-9)
         self.dead = False
         self.sync_id = codec.frame_id("Sync")
-        self._sync_checker = codec.checker()
+        self._sync_checker = codec.checker(period_ms=round(scenario.timing.period_s * 1000))
         self.meas_id = codec.frame_id("Meas", node_id)
         self.listens = {self.sync_id, self.meas_id} | {
             codec.frame_id("Est", j) for j in scenario.neighbours(node_id)

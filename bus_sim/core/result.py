@@ -22,3 +22,6 @@ class BusRunResult:
     node_lost: dict = field(default_factory=dict)  # node id -> frames lost on receive
     node_faults: dict = field(default_factory=dict)  # node id -> its bus_sim.faults.NodeFaults
     fault_frames: Counter = field(default_factory=Counter)  # babble/spoof frames sent, by kind
+    foreign_syncs: int = 0  # frames on the Sync id the simulator did not send
+    plant: Counter = field(default_factory=Counter)  # converter limit / watchdog onsets, by kind
+    plant_ticks: Counter = field(default_factory=Counter)  # (BESS, tick) pairs they acted on

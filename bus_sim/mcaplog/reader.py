@@ -4,8 +4,14 @@ A finished file (footer and summary present) is read through its summary with
 :class:`mcap.reader.SeekingReader`: the chunk indexes say where each chunk is, chunks without a
 wanted channel (by their message indexes) are skipped, each chunk is read, decompressed and
 CRC-checked by the library. A file without a readable summary (a killed writer, a copy cut
-short) or a stream that cannot seek is read front to back with :class:`mcap.stream_reader.
-StreamReader` up to the last whole chunk (``truncated`` is set and ``problem`` says why).
+short) or a stream that cannot seek is read front to back by :func:`bus_sim.mcaplog.salvage.walk`
+up to the last whole chunk (``truncated`` is set and ``problem`` says why).
+
+Damage is salvaged, not rejected: a chunk that fails its CRC or does not decompress (or,
+reading front to back, bytes whose record framing is broken) is skipped with a warning on the
+``bus_sim.mcap_can`` logger naming what was lost (byte offset, messages and log-time range,
+:class:`bus_sim.mcaplog.salvage.Damage`, collected in :attr:`McapFile.damaged`) and the rest
+of the file is read.
 
 Messages come in log-time order (file order among equal times): chunks are taken by start
 time and their messages merged by log time; a chunk whose messages are in order and end
@@ -17,18 +23,21 @@ from __future__ import annotations
 import heapq
 import io
 import itertools
+import logging
 import os
-import struct
 from collections.abc import Callable, Iterator
 from typing import IO
 
 from mcap.data_stream import ReadDataStream
-from mcap.exceptions import EndOfFile
 from mcap.reader import SeekingReader
-from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.records import Attachment, Channel, Chunk, Message, MessageIndex, Metadata, Schema
+from mcap.stream_reader import breakup_chunk
 
 from bms_node.errors import LogFileError
+from bus_sim.mcaplog.salvage import Damage, walk
+
+LOG = logging.getLogger("bus_sim.mcap_can")
+_WARNED: set[tuple[str, int]] = set()  # (file, offset) already warned about in this process
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -66,6 +75,7 @@ class McapFile:
             self._own = False
         self.truncated = False
         self.problem: str | None = None
+        self.damaged: list[Damage] = []  # what was skipped (damaged chunks, resync gaps)
         self._metadata: dict[str, dict[str, str]] | None = None
         self._attachments: dict[str, Attachment] | None = None
         self._salvaged: list[tuple[int, int, Channel, Schema | None, Message]] | None = None
@@ -169,8 +179,8 @@ class McapFile:
                 f.seek(ci.chunk_start_offset + 9)
                 records = breakup_chunk(Chunk.read(ReadDataStream(f)), validate_crc=True)
             except _READ_ERRORS as exc:
-                self._mark_truncated(f"damaged chunk at byte {ci.chunk_start_offset}: {exc}")
-                break
+                self._damaged(self._index_damage(ci, exc))
+                continue
             items = []
             last = -1
             in_order = True
@@ -197,54 +207,80 @@ class McapFile:
     # -- cut files: one pass front to back --------------------------------------------------------
 
     def _salvage(self) -> None:
-        """Read every record up to the data end or the first damage (once)."""
+        """Read every intact record up to the data end (once); damage is skipped."""
         if self._salvaged is not None:
             return
         self._salvaged = []
         self._metadata = {}
         self._attachments = {}
+        try:
+            if self.stream.seekable():
+                self.stream.seek(0)
+                data = self.stream.read()
+            else:  # the magic was read already
+                data = MAGIC + self.stream.read()
+        except OSError as exc:
+            self._mark_truncated(f"cannot read: {exc}")
+            return
+        result = walk(data)
+        for damage in result.damage:
+            self._damaged(damage)
+        if not result.finished:
+            self._mark_truncated(result.cut or "file ends without footer")
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
         seq = 0
-        if self.stream.seekable():
-            self.stream.seek(8)
-        records = StreamReader(self.stream, skip_magic=True, emit_chunks=True).records
-        finished = False
-        while True:
-            try:
-                record = next(records)
-                inner = (
-                    breakup_chunk(record, validate_crc=True)
-                    if isinstance(record, Chunk)
-                    else [record]
-                )
-            except StopIteration:
-                break
-            except _READ_ERRORS as exc:
-                cut = isinstance(exc, (EndOfFile, struct.error))
-                self._mark_truncated("file ends inside a record" if cut else f"damaged: {exc}")
-                break
-            if isinstance(record, (DataEnd, Footer)):
-                finished = True
-                break
-            for rec in inner:
-                if type(rec) is Message:
-                    channel = channels.get(rec.channel_id)
-                    if channel is not None:
-                        schema = schemas.get(channel.schema_id)
-                        self._salvaged.append((rec.log_time, seq, channel, schema, rec))
-                        seq += 1
-                elif isinstance(rec, Channel):
-                    channels[rec.id] = rec
-                elif isinstance(rec, Schema):
-                    schemas[rec.id] = rec
-                elif isinstance(rec, Metadata):
-                    self._metadata[rec.name] = dict(rec.metadata)
-                elif isinstance(rec, Attachment):
-                    self._attachments[rec.name] = rec
-        if not finished:
-            self._mark_truncated("file ends without footer")
+        for rec in result.records:
+            if type(rec) is Message:
+                channel = channels.get(rec.channel_id)
+                if channel is not None:
+                    schema = schemas.get(channel.schema_id)
+                    self._salvaged.append((rec.log_time, seq, channel, schema, rec))
+                    seq += 1
+            elif isinstance(rec, Channel):
+                channels[rec.id] = rec
+            elif isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, Metadata):
+                self._metadata[rec.name] = dict(rec.metadata)
+            elif isinstance(rec, Attachment):
+                self._attachments[rec.name] = rec
         self._salvaged.sort(key=lambda e: (e[0], e[1]))
+
+    # -- damage ----------------------------------------------------------------------------------
+
+    def _damaged(self, damage: Damage) -> None:
+        """Note a skipped part (once per offset) and warn about it (once per process)."""
+        if any(d.offset == damage.offset for d in self.damaged):
+            return
+        self.damaged.append(damage)
+        key = (self.name, damage.offset)
+        if key not in _WARNED:
+            _WARNED.add(key)
+            LOG.warning(
+                "%s: damaged %s; the rest of the file is read", self.name, damage.describe()
+            )
+
+    def _index_damage(self, ci, exc: BaseException) -> Damage:
+        """What the damaged chunk of chunk index ``ci`` held (its message indexes count it)."""
+        reason = " ".join(str(exc).split())[:120] or type(exc).__name__
+        damage = Damage(
+            ci.chunk_start_offset,
+            ci.chunk_length,
+            "chunk",
+            start_ns=ci.message_start_time,
+            end_ns=ci.message_end_time,
+            reason=reason,
+        )
+        try:
+            total = 0
+            for offset in ci.message_index_offsets.values():
+                self.stream.seek(offset + 9)
+                total += len(MessageIndex.read(ReadDataStream(self.stream)).records)
+            damage.messages = total
+        except _READ_ERRORS:
+            pass  # the indexes are damaged too: the count stays unknown
+        return damage
 
     def _salvaged_messages(self, want: Want) -> Iterator[Item]:
         self._salvage()
