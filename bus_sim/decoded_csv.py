@@ -17,7 +17,8 @@ the others are empty. An empty signal of the row's own message is SNA (not avail
 Values are physical (DBC units: 1/h, fractions, ms), enums as their numbers.
 
 Frames that do not decode (unknown id, wrong length, bad CRC) and Sync frames out of sequence
-(the receivers' rule: another period, or a Tick not 0..16 ahead of the last) are not written;
+(the receivers' rule, bms_node/syncrule.py: another period, a repeated or older Tick, an
+unconfirmed jump ahead) are not written;
 they are counted by reason in :attr:`DecodedExport.skipped`.
 
 Long rather than wide (one row per tick): a tick's frames vary with faults (lost nodes, lost
@@ -34,13 +35,13 @@ from dataclasses import dataclass, field
 
 from bms_node.codec import KINDS, SIGNALS, get_codec
 from bms_node.errors import DecodeError, LogFileError
+from bms_node.syncrule import SyncRule
 from bus_sim import replay as rp
 
 SIGNAL_COLUMNS: tuple[str, ...] = tuple(name for kind in KINDS for name in SIGNALS[kind])
 COLUMNS: tuple[str, ...] = ("time_s", "tick", "message", "node", "counter", *SIGNAL_COLUMNS)
 
 #: a Sync whose Tick is this far ahead of the last one still opens a tick (as in the receivers)
-MAX_TICK_STEP = 16
 
 
 @dataclass
@@ -88,7 +89,7 @@ def export_decoded(
             return result
         t0 = first.timestamp
         tick: int | None = None
-        period = None
+        sync_rule = SyncRule()  # the receivers' Sync acceptance rule (bms_node/syncrule.py)
         pending: list[tuple[str, list]] = []  # (message, row) since the last Sync
 
         def flush(new_tick: int | None) -> None:
@@ -108,12 +109,10 @@ def export_decoded(
                 break
             if d.kind == "Sync":
                 new = int(d.signals["Tick"])
-                if (period is not None and d.signals["PeriodMs"] != period) or (
-                    tick is not None and not 0 <= new - tick <= MAX_TICK_STEP
-                ):
-                    result.skipped["bad_sync"] += 1
+                reason = sync_rule.judge(new, d.signals["PeriodMs"])
+                if reason is not None:
+                    result.skipped[reason] += 1
                     continue
-                period = d.signals["PeriodMs"]
                 flush(new)
                 tick = new
             keep = (start is None or rel >= start) and (

@@ -23,9 +23,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bms_node.codec import get_codec
+from bms_node.codec import DropReason, get_codec
 from bms_node.config import make_pair
 from bms_node.errors import DecodeError, LogFileError
+from bms_node.syncrule import SYNC_AHEAD, SyncRule
 from bus_sim.logformat import scenario_from_log
 from bus_sim.mcap_can import McapReader
 from bus_sim.trace import Trace, Violation
@@ -43,6 +44,8 @@ class LoggedRun:
     frames: list | None = None  # the raw frames, when asked for
     #: the last Diag of each node: {node: {"FunnelViolations": n, "DroppedFrames": n, ...}}
     diagnostics: dict = field(default_factory=dict)
+    #: damaged parts of the file that were skipped (bus_sim/mcaplog/salvage.py: Damage)
+    damaged: list = field(default_factory=list)
 
 
 _VALUES = ("soc", "load", "phat", "ehat", "power", "maxxi_p", "maxxi_e")
@@ -91,6 +94,8 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
     meas: dict = {}  # Meas values waiting for the Sync of their tick
     diagnostics: dict[int, dict] = {}
     period_ms = int(round(scenario.timing.period_s * 1000))
+    sync_rule = SyncRule(period_ms)
+    holes = 0  # damaged parts of the file skipped so far (bus_sim/mcaplog/salvage.py)
     for msg in frames:
         try:
             d = codec.decode(msg)
@@ -98,13 +103,17 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
             drops[exc.kind] += 1
             continue
         if d.kind == "Sync":
-            # the receivers' sequence rule (FrameChecker): an injected frame on the Sync id
-            # with a tick out of sequence or another period is not a tick
+            # the receivers' Sync acceptance rule (bms_node/syncrule.py): a frame on the
+            # Sync id that is repeated, behind, of another period or an unconfirmed jump is
+            # not a tick; after a skipped damaged part of the log the next Sync starts again
             new = int(d.signals["Tick"])
-            if d.signals["PeriodMs"] != period_ms or (
-                tick is not None and not 0 <= new - tick <= 16
-            ):
-                drops["bad_sync"] += 1
+            reason = sync_rule.judge(new, d.signals["PeriodMs"])
+            if reason == SYNC_AHEAD and len(getattr(reader, "damaged", ())) > holes:
+                holes = len(reader.damaged)  # the first Sync after a skipped part
+                sync_rule.reset()
+                reason = sync_rule.judge(new, d.signals["PeriodMs"])
+            if reason is not None:
+                drops[reason] += 1
                 continue
             counts[d.kind] += 1
             if tick is not None and new != tick and tick in rows:
@@ -113,9 +122,10 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
             rows.setdefault(tick, {}).update(meas)
             meas.clear()
             continue
-        counts[d.kind] += 1
-        if d.node_id not in pos:
+        if d.node_id is not None and d.node_id not in pos:
+            drops[DropReason.UNKNOWN_NODE.value] += 1  # as the simulator: not of this run
             continue
+        counts[d.kind] += 1
         s = d.signals
         i = pos[d.node_id]
         if d.kind == "Meas":
@@ -229,4 +239,5 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
         run_info=run_info,
         frames=frames if keep_frames else None,
         diagnostics=diagnostics,
+        damaged=list(getattr(reader, "damaged", ())),
     )

@@ -41,6 +41,7 @@ import can
 from bms_node.codec import get_codec
 from bms_node.errors import DecodeError
 from bms_node.node import BmsNode, NodeConfig
+from bms_node.syncrule import SyncRule
 from bus_sim.faults import NodeFaults, RxLoss
 from bus_sim.log_trace import load_run
 from bus_sim.progress import Progress
@@ -137,7 +138,7 @@ def _ticks(frames: list[can.Message], period_ms: int) -> list[_Tick]:
     sync_id = codec.frame_id("Sync")
     out: list[_Tick] = []
     cur: _Tick | None = None
-    last_tick: int | None = None
+    rule = SyncRule(period_ms)  # the receivers' Sync acceptance rule (bms_node/syncrule.py)
     for msg in frames:
         if msg.is_rx:
             if cur is None:
@@ -149,14 +150,14 @@ def _ticks(frames: list[can.Message], period_ms: int) -> list[_Tick]:
             cur = _Tick()
             out.append(cur)
         cur.own.append(msg)
-        if msg.arbitration_id == sync_id and cur.tick is None:
+        if msg.arbitration_id == sync_id:
             try:
                 sig = codec.decode(msg).signals
             except DecodeError:
                 continue
             new = int(sig["Tick"])
-            if sig["PeriodMs"] == period_ms and (last_tick is None or 0 <= new - last_tick <= 16):
-                cur.tick = last_tick = new
+            if rule.judge(new, sig["PeriodMs"]) is None and cur.tick is None:
+                cur.tick = new
     return out
 
 
@@ -202,8 +203,15 @@ def rerun_log(
     for nid in ids:
         for k in COMPARED_KINDS:
             sender[codec.frame_id(k, nid)] = (k, nid)
-    ticks = _ticks(run.frames or [], period_ms)
-    if run.truncated and ticks:
+    frames = run.frames or []
+    if run.damaged:  # compared up to the first damaged part the reader skipped
+        first = min(run.damaged, key=lambda d: d.start_ns if d.start_ns is not None else 0)
+        t_cut = (first.start_ns or 0) / 1e9
+        frames = [m for m in frames if m.timestamp < t_cut]
+        result.truncated = True
+        result.problem = f"damaged {first.describe()}"
+    ticks = _ticks(frames, period_ms)
+    if result.truncated and ticks:
         ticks = ticks[:-1]  # the last tick may have lost replies with the cut
     bar = Progress(sc.timing.duration_h, f"rerun {sc.name}") if progress else None
     try:

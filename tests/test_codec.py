@@ -328,8 +328,12 @@ def test_drop_reason_strings():
         "bad_crc",
         "repeated_counter",
         "stale_counter",
-        "bad_sync",
         "bad_value",
+        "sync_period",
+        "sync_repeated",
+        "sync_behind",
+        "sync_ahead",
+        "unknown_node",
     ]
 
 
@@ -393,17 +397,18 @@ def test_checker_counts_every_reason(codec):
     assert rx.receive(bad) is None
     assert rx.receive(_frame(0x181, bytes(est(1).data[:6]))) is None
     assert rx.receive(_frame(0x123, bytes(8))) is None
-    # Sync has no counter: the same tick twice is not a counter fault
+    # Sync has no counter: the same tick twice is a repeated Sync (bms_node/syncrule.py)
     sync = codec.encode("Sync", None, _typical("Sync"))
-    assert rx.receive(sync) is not None and rx.receive(sync) is not None
+    assert rx.receive(sync) is not None and rx.receive(sync) is None
     assert rx.drops == {
         "repeated_counter": 1,
         "stale_counter": 1,
         "bad_crc": 1,
         "wrong_length": 1,
         "unknown_id": 1,
+        "sync_repeated": 1,
     }
-    assert rx.accepted == 15  # 0, 1, 4, 9, 10..15, 0, node 2, Cmd, Sync x 2
+    assert rx.accepted == 14  # 0, 1, 4, 9, 10..15, 0, node 2, Cmd, Sync
 
 
 def test_checker_reset_and_bounds(codec):

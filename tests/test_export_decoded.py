@@ -72,7 +72,7 @@ def test_one_row_per_decoded_frame(tmp_path, log, capsys):
     assert main(["export", str(log), str(out), "--decoded"]) == 0
     err = capsys.readouterr().err
     assert "15 decoded frames" in err
-    assert "bad_crc 1" in err and "unknown_id 1" in err and "bad_sync 1" in err
+    assert "bad_crc 1" in err and "unknown_id 1" in err and "sync_ahead 1" in err
     rows = read_rows(out)
     assert [(r["message"], r["node"], r["tick"]) for r in rows[:8]] == [
         ("Meas", "1", "0"),

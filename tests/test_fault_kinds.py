@@ -30,8 +30,15 @@ def _case1(tmp_path: Path, faults: str, duration_h: float = 10.0, name: str = "f
     return path
 
 
+#: Events of the simulator's own checks (bus_sim/core/plantguard.py, engine.py), tested in
+#: tests/test_hostile_plant.py and tests/test_hostile_frames.py: not the fault windows.
+GUARD_EVENTS = ("plant_clamp", "watchdog", "foreign_sync")
+
+
 def _events(log: Path) -> list[dict]:
-    return [rec for _, _, rec in iter_json(str(log), "/sim/events")]
+    return [
+        rec for _, _, rec in iter_json(str(log), "/sim/events") if rec["kind"] not in GUARD_EVENTS
+    ]
 
 
 # ------------------------------------------------------------------------------------ reboot
@@ -128,7 +135,7 @@ CASES = {
     ),
     "spoof": ("as_node = 2\n", 4, "bad_crc"),
     "spoof_valid": ('as_node = 2\ncrc = "valid"\n', 4, "repeated_counter"),
-    "babble": ("count = 40\n", 4, "bad_sync"),
+    "babble": ("count = 40\n", 4, "sync_period"),
 }
 
 
@@ -165,7 +172,10 @@ def test_bad_frames_are_dropped_and_counted_by_reason(tmp_path, case):
         else:
             assert not drops, (nid, drops)
     # the simulator checks every frame too, and so does the log reader
-    assert result.drops[reason] == bad_all, result.drops
+    if kind == "babble":  # on the Sync id: Syncs the simulator did not send
+        assert result.foreign_syncs == bad_all and not result.drops, result.drops
+    else:
+        assert result.drops[reason] == bad_all, result.drops
     logged = load_run(str(log))
     # the log reader checks CRC, length and the Sync sequence of every frame, counters of Est
     assert logged.drops[reason] == (bad_est if reason == "repeated_counter" else bad_all)

@@ -83,7 +83,7 @@ def test_every_kind_applies_in_real_time(tmp_path):
     for kind in ("stuck_estimate", "frozen_counter", "bad_crc", "corrupt", "wrong_dlc"):
         assert applied[kind] > 0, (kind, applied)
     assert drops["repeated_counter"] > 0 and drops["bad_crc"] > 0, drops
-    assert drops["wrong_length"] > 0 and drops["bad_sync"] > 0, drops  # wrong_dlc, babble
+    assert drops["wrong_length"] > 0 and drops["sync_period"] > 0, drops  # wrong_dlc, babble
     assert sum(f.held for f in faults.values()) > 0  # delay
     assert sum(r.node_lost.values()) > 0 and r.meas_lost > 0  # frame_loss
     assert r.fault_frames["babble"] == 5 * BABBLE_TICKS and r.fault_frames["spoof"] > 0

@@ -99,7 +99,7 @@ def test_garbage_frames_are_dropped_and_case1_holds(tmp_path):
     decodable = []
     for m in garbage:
         if m.arbitration_id == sync_id:
-            continue  # any 8 bytes decode as Sync: the sequence rule drops them (bad_sync)
+            continue  # not the simulator's Sync: counted as foreign, never a tick
         try:
             decodable.append(codec.decode(m))
         except DecodeError:
@@ -116,13 +116,19 @@ def test_garbage_frames_are_dropped_and_case1_holds(tmp_path):
     assert len(decodable) <= 3 * expected + 3, (len(decodable), expected)
     # none of them is on an id a node of the scenario listens to
     assert not any(d.frame_id in ids for d in decodable for ids in wanted.values())
-    assert sum(result.drops.values()) == N_GARBAGE - len(decodable), result.drops
-    assert set(result.drops) <= {"unknown_id", "wrong_length", "bad_crc", "bad_sync", "bad_value"}
+    # a valid frame of a node-ID that is not in the scenario is dropped too (unknown_node)
+    known = [d for d in decodable if d.node_id in scenario.node_ids]
+    assert result.drops["unknown_node"] == len(decodable) - len(known)
+    assert result.foreign_syncs == sum(m.arbitration_id == sync_id for m in garbage) > 0
+    assert sum(result.drops.values()) + result.foreign_syncs == N_GARBAGE - len(known)
+    assert set(result.drops) <= {
+        "unknown_id", "wrong_length", "bad_crc", "bad_value", "unknown_node"
+    }  # fmt: skip
     # every garbage frame that reached a node's checker is dropped there, by reason
     for nid in scenario.node_ids:
         assert sum(result.node_drops[nid].values()) == reaching[nid], (nid, result.node_drops)
     logged = load_run(str(log), keep_frames=True)
-    assert sum(logged.drops.values()) == N_GARBAGE - len(decodable)
+    assert sum(logged.drops.values()) == N_GARBAGE - len(known)
     # lockstep determinism holds with the garbage: a second run logs the same frames
     again = tmp_path / "garbage2.mcap"
     run_in_loop(scenario, str(again), inject=lambda k: schedule.get(k, []))
@@ -135,22 +141,31 @@ def test_garbage_frames_are_dropped_and_case1_holds(tmp_path):
 
 
 def test_sync_sequence_rule():
+    """bms_node/syncrule.py: one step ahead is taken; a repeat, an older tick, another period
+    and a jump not confirmed by the next Sync are dropped by reason."""
     codec = get_codec()
-    rx = codec.checker()
+    rx = codec.checker(period_ms=10_000)
 
     def sync(tick, period=10_000):
         return codec.encode("Sync", None, {"Tick": tick, "PeriodMs": period})
 
     assert rx.receive(sync(100)) is not None  # the first Sync sets the reference
-    assert rx.receive(sync(100)) is not None  # repeated tick: not a fault
-    assert rx.receive(sync(116)) is not None  # up to 16 ticks ahead
-    assert rx.receive(sync(99)) is None  # backwards
-    assert rx.receive(sync(133)) is None  # 17 ahead
-    assert rx.receive(sync(117, period=5_000)) is None  # another period
-    assert rx.receive(sync(117)) is not None
-    assert rx.drops == {"bad_sync": 3}
+    assert rx.receive(sync(100)) is None  # repeated: never answered twice
+    assert rx.receive(sync(101)) is not None
+    assert rx.receive(sync(99)) is None  # behind
+    assert rx.receive(sync(117)) is None  # a jump on its own word: not adopted
+    assert rx.receive(sync(102)) is not None  # the real timeline goes on
+    assert rx.receive(sync(103, period=5_000)) is None  # another period
+    assert rx.receive(sync(120)) is None  # a jump ...
+    assert rx.receive(sync(121)) is not None  # ... confirmed by the next Sync
+    assert rx.receive(sync(122)) is not None
+    assert rx.drops == {"sync_repeated": 1, "sync_behind": 1, "sync_ahead": 2, "sync_period": 1}
     rx.reset()
     assert rx.receive(sync(5)) is not None  # a reset (reboot) takes any tick
+    assert rx.receive(sync(0xFFFFFFFF)) is None  # behind, modulo 2**32
+    wrap = codec.checker()
+    assert wrap.receive(sync(0xFFFFFFFF)) is not None
+    assert wrap.receive(sync(0)) is not None  # the tick wraps at 2**32
 
 
 def test_an_estimate_that_overtakes_the_sync_is_taken_after_it(tmp_path):

@@ -78,6 +78,11 @@ class McapReader(MessageReader):
         return self._mcap.problem
 
     @property
+    def damaged(self) -> list:
+        """The damaged parts skipped so far (:class:`bus_sim.mcaplog.salvage.Damage`)."""
+        return self._mcap.damaged
+
+    @property
     def metadata(self) -> dict[str, dict[str, str]]:
         return self._mcap.metadata
 
