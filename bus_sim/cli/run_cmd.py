@@ -111,6 +111,7 @@ def print_summary(run, scenario, out: Path, args: argparse.Namespace) -> int:
     """Print the run's summary (metrics from the log); returns the exit code."""
     from bus_sim.cli.summary import (
         drops_line,
+        guard_lines,
         load_line,
         metrics_table,
         realtime_lines,
@@ -167,6 +168,8 @@ def print_summary(run, scenario, out: Path, args: argparse.Namespace) -> int:
     dropped = drops_line(result.node_drops, per_node)
     if dropped:
         print(dropped)
+    for line in guard_lines(result):
+        print(line)
     if result.timeouts and run.bus:
         print(
             f"late set-points: {result.timeouts} (node, tick) Cmd frames not in their tick's "

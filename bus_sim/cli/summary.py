@@ -165,3 +165,22 @@ def wire_lines(report, scenario) -> str:
             "arrived late"
         )
     return "\n".join(lines)
+
+
+def guard_lines(result) -> list[str]:
+    """What the simulator's own checks caught (a :class:`bus_sim.core.result.BusRunResult`):
+    Sync frames it did not send, converter limits that acted and watchdog trips."""
+    lines = []
+    if result.foreign_syncs:
+        lines.append(
+            f"Sync frames not sent by the simulator: {result.foreign_syncs} (never taken as a "
+            "tick; each a foreign_sync event in the log)"
+        )
+    plant, ticks = result.plant, result.plant_ticks
+    if plant:
+        names = {"rating": "rating clamp", "a2": "a2 cut-off", "a1": "a1 cut-off"}
+        parts = [f"{names[k]} {plant[k]}x ({ticks[k]} BESS-ticks)" for k in names if plant.get(k)]
+        if plant.get("watchdog"):
+            parts.append(f"Cmd watchdog trips {plant['watchdog']} ({ticks['watchdog']} BESS-ticks)")
+        lines.append("converter limits: " + ", ".join(parts) + " (events in the log)")
+    return lines
