@@ -18,6 +18,7 @@ its edges and its sub-steps, so this is conservative).
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from dataclasses import dataclass, field
 
@@ -26,7 +27,7 @@ import numpy as np
 from bms_node.codec import DropReason, get_codec
 from bms_node.config import make_pair
 from bms_node.errors import DecodeError, LogFileError
-from bms_node.syncrule import SYNC_AHEAD, SyncRule
+from bms_node.syncrule import SyncRule
 from bus_sim.logformat import scenario_from_log
 from bus_sim.mcap_can import McapReader
 from bus_sim.trace import Trace, Violation
@@ -69,6 +70,32 @@ def _pack(row: dict, n: int) -> dict:
     return out
 
 
+class _Gaps:
+    """The damaged parts a log reader skipped (``damaged``: its growing list of
+    :class:`bus_sim.mcaplog.salvage.Damage`), in log time: :meth:`crossed` is true once for
+    the first frame after each."""
+
+    def __init__(self, damaged: list | None) -> None:
+        self.damaged = damaged
+        self.seen = 0
+        self.starts: list[float] = []
+
+    def crossed(self, t_s: float) -> bool:
+        damaged = self.damaged
+        if damaged is None:
+            return False
+        if len(damaged) > self.seen:  # found while reading: the frames after it come next
+            for d in damaged[self.seen :]:
+                self.starts.append(-math.inf if d.start_ns is None else d.start_ns / 1e9)
+            self.starts.sort(reverse=True)
+            self.seen = len(damaged)
+        if self.starts and t_s >= self.starts[-1]:
+            while self.starts and t_s >= self.starts[-1]:
+                self.starts.pop()
+            return True
+        return False
+
+
 def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
     """Read the MCAP log of ``bess-hil run`` at ``path``; see the module docstring."""
     codec = get_codec()
@@ -95,8 +122,16 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
     diagnostics: dict[int, dict] = {}
     period_ms = int(round(scenario.timing.period_s * 1000))
     sync_rule = SyncRule(period_ms)
-    holes = 0  # damaged parts of the file skipped so far (bus_sim/mcaplog/salvage.py)
+    gaps = _Gaps(getattr(reader, "damaged", None))
     for msg in frames:
+        if gaps.crossed(msg.timestamp):
+            # a damaged part of the file was skipped before this frame: the tick under way is
+            # complete as it is, and the next Sync starts the sequence again
+            if tick is not None and "alive" not in rows[tick]:
+                rows[tick] = _pack(rows[tick], n)
+            tick = None
+            meas.clear()
+            sync_rule.reset()
         try:
             d = codec.decode(msg)
         except DecodeError as exc:
@@ -108,10 +143,6 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
             # not a tick; after a skipped damaged part of the log the next Sync starts again
             new = int(d.signals["Tick"])
             reason = sync_rule.judge(new, d.signals["PeriodMs"])
-            if reason == SYNC_AHEAD and len(getattr(reader, "damaged", ())) > holes:
-                holes = len(reader.damaged)  # the first Sync after a skipped part
-                sync_rule.reset()
-                reason = sync_rule.judge(new, d.signals["PeriodMs"])
             if reason is not None:
                 drops[reason] += 1
                 continue

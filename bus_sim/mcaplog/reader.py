@@ -263,7 +263,7 @@ class McapFile:
 
     def _index_damage(self, ci, exc: BaseException) -> Damage:
         """What the damaged chunk of chunk index ``ci`` held (its message indexes count it)."""
-        reason = " ".join(str(exc).split())[:120] or type(exc).__name__
+        reason = " ".join(str(exc).split(",")[0].split())[:80] or type(exc).__name__
         damage = Damage(
             ci.chunk_start_offset,
             ci.chunk_length,

@@ -229,7 +229,7 @@ def walk(data: bytes, start: int = 8) -> Walk:
         try:
             out.records.extend(_read(opcode, data, pos, length))
         except Exception as exc:  # noqa: BLE001 - damaged content: skip the record
-            reason = " ".join(str(exc).split())[:120] or type(exc).__name__
+            reason = " ".join(str(exc).split(",")[0].split())[:80] or type(exc).__name__
             pos_after = pos + 9 + length
             if opcode == Opcode.CHUNK:
                 damage = _chunk_damage(data, pos, length, reason)
