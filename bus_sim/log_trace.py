@@ -26,7 +26,7 @@ import numpy as np
 
 from bms_node.codec import DropReason, get_codec
 from bms_node.config import make_pair
-from bms_node.errors import DecodeError, LogFileError
+from bms_node.errors import DecodeError, LogFileError, ScenarioError
 from bms_node.syncrule import SyncRule
 from bus_sim.logformat import scenario_from_log
 from bus_sim.mcap_can import McapReader
@@ -106,7 +106,10 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
         raise LogFileError(f"{path}: truncated ({reader.problem}) before its metadata records")
     if "scenario" not in meta:
         raise LogFileError(f"{path}: not a bess-hil run log (no 'scenario' metadata record)")
-    scenario = scenario_from_log(path, meta, reader.attachments)
+    try:
+        scenario = scenario_from_log(path, meta, reader.attachments)
+    except ScenarioError as exc:  # metadata carry no CRC: a damaged byte shows up here
+        raise LogFileError(f"{path}: the scenario embedded in the log is not valid: {exc}") from exc
     run_info = dict(meta.get("run", {}))
     kind = run_info.get("estimator", scenario.estimator.kind)
 
