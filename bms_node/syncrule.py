@@ -82,10 +82,3 @@ class SyncRule:
             return None
         self.candidate = tick
         return SYNC_AHEAD
-
-    def would_accept(self, tick: int, period_ms: float) -> bool:
-        """:meth:`judge` without changing the state."""
-        saved = (self.period_ms, self.last, self.candidate)
-        ok = self.judge(tick, period_ms) is None
-        self.period_ms, self.last, self.candidate = saved
-        return ok
