@@ -420,7 +420,7 @@ def test_slow_topic_reaches_the_disk_within_chunk_seconds(tmp_path):
     assert len(list(McapReader(path))) == 2
 
 
-def test_a_damaged_chunk_ends_the_readable_part_there(tmp_path):
+def test_a_damaged_chunk_is_skipped_and_the_rest_read(tmp_path):
     frames = numbered_frames(3000)
     path = tmp_path / "full.mcap"
     write_mcap(path, frames, chunk_size=16 * 1024)
@@ -432,10 +432,14 @@ def test_a_damaged_chunk_ends_the_readable_part_there(tmp_path):
     (tmp_path / "bad.mcap").write_bytes(bytes(data))
     reader = McapReader(tmp_path / "bad.mcap")
     back = list(reader)
-    assert reader.truncated is True and "damaged" in reader.problem
-    before = sum(1 for m in frames if m.timestamp * 1e9 < chunks[k].message_start_time)
-    assert len(back) == before > 0
-    assert all(a.equals(b, timestamp_delta=None) for a, b in zip(back, frames))
+    [damage] = reader.damaged  # skipped with a warning (bus_sim/mcaplog/salvage.py)
+    assert reader.truncated is False and damage.offset == chunks[k].chunk_start_offset
+    ci = chunks[k]
+    kept = [
+        m for m in frames if not ci.message_start_time <= m.timestamp * 1e9 <= ci.message_end_time
+    ]
+    assert len(back) == len(kept) == len(frames) - damage.messages
+    assert all(a.equals(b, timestamp_delta=None) for a, b in zip(back, kept))
 
 
 class _Pipe:
