@@ -24,7 +24,9 @@ is taken in again (counted in :attr:`BmsNode.neighbour_rejoins`). This is the sa
 reference runner's fixed-step mode applies, so both see the same information pattern.
 
 Every frame addressed to the node (own Meas, neighbours' Est, Sync) goes through the E2E
-checker; a bad frame is dropped and counted by reason (:attr:`BmsNode.drops`). Estimates never
+checker; a bad frame is dropped and counted by reason (:attr:`BmsNode.drops`); Sync frames
+also through the Sync acceptance rule (:mod:`bms_node.syncrule`: a repeated Sync is never
+answered twice, a jump ahead is adopted only when the next Sync confirms it). Estimates never
 leave the node as NaN or inf: a non-finite result (which the bounded coupling should make
 impossible) is counted as a funnel violation and replaced by the last finite value.
 
@@ -61,6 +63,7 @@ from bms_node.config import make_pair
 from bms_node.errors import DecodeError
 from bms_node.kernel import MS_PER_HOUR, step_times
 from bms_node.nmt import NMT_ID, Nmt, NmtState, parse_command
+from bms_node.syncrule import SyncRule
 from bms_node.trigger import PERIODIC, as_sent, heartbeat_due, liveness_ticks, should_send
 
 #: Signal ranges the node saturates to before encoding (the codec refuses out-of-range values).
@@ -91,6 +94,7 @@ class NodeConfig:
     heartbeat_ticks: int = 10
     trim_f: int = 0  # W-MSR-style resilient rule: neighbour values trimmed per side (wmsr.py)
     communication: object = PERIODIC  # bms_node.trigger.Communication: periodic or event Est
+    period_ms: float | None = None  # the scenario's Sync period (None: the first Sync's)
 
     @classmethod
     def from_scenario(cls, scenario, node_id: int, kind: str | None = None) -> NodeConfig:
@@ -107,6 +111,7 @@ class NodeConfig:
             silence_ticks=scenario.timing.silence_ticks,
             trim_f=scenario.security.resilient_f,
             communication=getattr(scenario, "communication", PERIODIC),
+            period_ms=round(scenario.timing.period_s * 1000),
         )
 
 
@@ -142,6 +147,7 @@ class BmsNode:
         self.sub_power = self.est_power.substeps_for(cfg.substeps)
         self.sub_soc = self.est_soc.substeps_for(cfg.substeps)
         self.checker = self.codec.checker()
+        self._guard_syncs()
         self.node_id = cfg.node_id
         self._ids = {
             NMT_ID: "nmt",
@@ -206,6 +212,13 @@ class BmsNode:
         self.est_frames = 0  # Est frames sent: the alive counter of event mode
         self.est_sent_now = False  # the last tick's answer had an Est
         self.step_xi = (0.0, 0.0)  # largest coupled |xi| per channel of the last step
+
+    def _guard_syncs(self) -> None:
+        """Sync frames are judged by the Sync acceptance rule with the scenario's period
+        (bms_node/syncrule.py): a repeated, older or unconfirmed jump-ahead Sync is dropped
+        and counted by reason, so the node never answers a Sync twice and no single forged
+        Sync moves its clock."""
+        self.checker.sync_rule = SyncRule(self.config.period_ms)
 
     @property
     def drops(self) -> Counter[str]:

@@ -22,14 +22,16 @@ its edges and its sub-steps, so this is conservative).
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from bms_node.codec import get_codec
+from bms_node.codec import DropReason, get_codec
 from bms_node.config import make_pair
-from bms_node.errors import DecodeError, LogFileError
+from bms_node.errors import DecodeError, LogFileError, ScenarioError
+from bms_node.syncrule import SyncRule
 from bus_sim.log_state import read_node_state
 from bus_sim.logformat import scenario_from_log
 from bus_sim.mcap_can import McapReader
@@ -48,6 +50,8 @@ class LoggedRun:
     frames: list | None = None  # the raw frames, when asked for
     #: the last Diag of each node: {node: {"FunnelViolations": n, "DroppedFrames": n, ...}}
     diagnostics: dict = field(default_factory=dict)
+    #: damaged parts of the file that were skipped (bus_sim/mcaplog/salvage.py: Damage)
+    damaged: list = field(default_factory=list)
 
 
 _VALUES = ("soc", "load", "phat", "ehat", "power", "maxxi_p", "maxxi_e")
@@ -71,6 +75,32 @@ def _pack(row: dict, n: int) -> dict:
     return out
 
 
+class _Gaps:
+    """The damaged parts a log reader skipped (``damaged``: its growing list of
+    :class:`bus_sim.mcaplog.salvage.Damage`), in log time: :meth:`crossed` is true once for
+    the first frame after each."""
+
+    def __init__(self, damaged: list | None) -> None:
+        self.damaged = damaged
+        self.seen = 0
+        self.starts: list[float] = []
+
+    def crossed(self, t_s: float) -> bool:
+        damaged = self.damaged
+        if damaged is None:
+            return False
+        if len(damaged) > self.seen:  # found while reading: the frames after it come next
+            for d in damaged[self.seen :]:
+                self.starts.append(-math.inf if d.start_ns is None else d.start_ns / 1e9)
+            self.starts.sort(reverse=True)
+            self.seen = len(damaged)
+        if self.starts and t_s >= self.starts[-1]:
+            while self.starts and t_s >= self.starts[-1]:
+                self.starts.pop()
+            return True
+        return False
+
+
 def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
     """Read the MCAP log of ``bess-hil run`` at ``path``; see the module docstring."""
     codec = get_codec()
@@ -81,7 +111,10 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
         raise LogFileError(f"{path}: truncated ({reader.problem}) before its metadata records")
     if "scenario" not in meta:
         raise LogFileError(f"{path}: not a bess-hil run log (no 'scenario' metadata record)")
-    scenario = scenario_from_log(path, meta, reader.attachments)
+    try:
+        scenario = scenario_from_log(path, meta, reader.attachments)
+    except ScenarioError as exc:  # metadata carry no CRC: a damaged byte shows up here
+        raise LogFileError(f"{path}: the scenario embedded in the log is not valid: {exc}") from exc
     run_info = dict(meta.get("run", {}))
     kind = run_info.get("estimator", scenario.estimator.kind)
 
@@ -96,20 +129,30 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
     meas: dict = {}  # Meas values waiting for the Sync of their tick
     diagnostics: dict[int, dict] = {}
     period_ms = int(round(scenario.timing.period_s * 1000))
+    sync_rule = SyncRule(period_ms)
+    gaps = _Gaps(getattr(reader, "damaged", None))
     for msg in frames:
+        if gaps.crossed(msg.timestamp):
+            # a damaged part of the file was skipped before this frame: the tick under way is
+            # complete as it is, and the next Sync starts the sequence again
+            if tick is not None and "alive" not in rows[tick]:
+                rows[tick] = _pack(rows[tick], n)
+            tick = None
+            meas.clear()
+            sync_rule.reset()
         try:
             d = codec.decode(msg)
         except DecodeError as exc:
             drops[exc.kind] += 1
             continue
         if d.kind == "Sync":
-            # the receivers' sequence rule (FrameChecker): an injected frame on the Sync id
-            # with a tick out of sequence or another period is not a tick
+            # the receivers' Sync acceptance rule (bms_node/syncrule.py): a frame on the
+            # Sync id that is repeated, behind, of another period or an unconfirmed jump is
+            # not a tick; after a skipped damaged part of the log the next Sync starts again
             new = int(d.signals["Tick"])
-            if d.signals["PeriodMs"] != period_ms or (
-                tick is not None and not 0 <= new - tick <= 16
-            ):
-                drops["bad_sync"] += 1
+            reason = sync_rule.judge(new, d.signals["PeriodMs"])
+            if reason is not None:
+                drops[reason] += 1
                 continue
             counts[d.kind] += 1
             if tick is not None and new != tick and tick in rows:
@@ -118,9 +161,10 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
             rows.setdefault(tick, {}).update(meas)
             meas.clear()
             continue
-        counts[d.kind] += 1
-        if d.node_id not in pos:
+        if d.node_id is not None and d.node_id not in pos:
+            drops[DropReason.UNKNOWN_NODE.value] += 1  # as the simulator: not of this run
             continue
+        counts[d.kind] += 1
         s = d.signals
         i = pos[d.node_id]
         if d.kind == "Meas":
@@ -239,4 +283,5 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
         run_info=run_info,
         frames=frames if keep_frames else None,
         diagnostics=diagnostics,
+        damaged=list(getattr(reader, "damaged", ())),
     )

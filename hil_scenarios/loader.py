@@ -98,7 +98,7 @@ TOP_KEYS = (
     "communication",
 )
 TIMING_KEYS = ("duration_h", "period_s", "substeps", "bitrate", "silence_ticks", "cycle_ms",
-               "plant_channel", "plant_bitrate")  # fmt: skip
+               "plant_channel", "plant_bitrate", "watchdog_s")  # fmt: skip
 GAIN_KEYS = ("k", "k_r", "rho0", "rho_inf", "lambda")
 ESTIMATOR_KEYS = (
     "kind",
@@ -505,6 +505,15 @@ def _timing(ctx: _Ctx, t: dict[str, Any]) -> Timing:
                 f"plant_bitrate {plant_bitrate} needs plant_channel = true and one of "
                 f"{', '.join(str(b) for b in BITRATES)} bit/s",
             )
+    watchdog_s = None
+    if "watchdog_s" in t:
+        watchdog_s = ctx.num(t, "watchdog_s", p)
+        if not period_s <= watchdog_s <= duration_h * 3600.0:
+            ctx.fail(
+                "timing.watchdog_s",
+                f"watchdog_s = {_fmt(watchdog_s)} must be at least the period "
+                f"({_fmt(period_s)} s) and at most the run ({_fmt(duration_h * 3600.0)} s)",
+            )
     return Timing(
         plant_bitrate=plant_bitrate,
         duration_h=duration_h,
@@ -514,6 +523,7 @@ def _timing(ctx: _Ctx, t: dict[str, Any]) -> Timing:
         silence_ticks=silence,
         cycle_ms=cycle_ms,
         plant_channel=plant,
+        watchdog_s=watchdog_s,
     )
 
 

@@ -117,10 +117,18 @@ class Timing:
     plant_channel: bool = False
     # bitrate of the plant channel, bit/s (None: ``bitrate``)
     plant_bitrate: int | None = None
+    # converter watchdog, simulated s: Cmd frames silent this long ramp the set-point to zero
+    # (None: silence_ticks periods; bus_sim/core/plantguard.py)
+    watchdog_s: float | None = None
 
     @property
     def period_h(self) -> float:
         return self.period_s / 3600.0
+
+    @property
+    def cmd_watchdog_s(self) -> float:
+        """The converter watchdog in simulated seconds (default: silence_ticks periods)."""
+        return self.silence_ticks * self.period_s if self.watchdog_s is None else self.watchdog_s
 
     @property
     def n_ticks(self) -> int:

@@ -167,6 +167,7 @@ def print_summary(run, scenario, out: Path, args: argparse.Namespace) -> int:
     """Print the run's summary (metrics from the log); returns the exit code."""
     from bus_sim.cli.summary import (
         drops_line,
+        guard_lines,
         load_line,
         metrics_table,
         realtime_lines,
@@ -228,6 +229,8 @@ def print_summary(run, scenario, out: Path, args: argparse.Namespace) -> int:
     from bus_sim.cli.security_summary import security_lines
 
     for line in security_lines(result.security):
+        print(line)
+    for line in guard_lines(result):
         print(line)
     if result.timeouts and run.bus:
         print(
