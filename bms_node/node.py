@@ -229,6 +229,12 @@ class BmsNode:
         """The frame ids this node listens to: Sync, its own Meas, its neighbours' Est."""
         return frozenset(self._ids)
 
+    @property
+    def listen_ids(self) -> frozenset[int]:
+        """Every frame id a node of its own (a ``bess-hil node`` process) subscribes to: its
+        :attr:`frame_ids` and its neighbours' heartbeats (their boot-ups are counted)."""
+        return self.frame_ids | frozenset(self._beat_ids)
+
     def wants(self, frame_id: int) -> bool:
         """True for the frames this node listens to (cheap pre-filter before decoding), and
         its neighbours' heartbeats (their boot-ups are counted)."""

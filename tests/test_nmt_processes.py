@@ -17,12 +17,14 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
 from bms_node.codec import get_codec
 from bus_sim.log_trace import load_run
 from bus_sim.mcap_can import iter_json
+from bus_sim.outpath import partial_path
 from bus_sim.runners import run_processes
 from bus_sim.runners.processes import free_port
 from hil_scenarios import shipped
@@ -66,13 +68,14 @@ def test_sigkill_of_the_run_leaves_no_process_of_it_alive(tmp_path):
     port = free_port()
     log = tmp_path / "orphans.mcap"
     run = subprocess.Popen(
-        [*BESS_HIL, "run", str(path), "--processes", "--remote-port", str(port), "-o", str(log),
-         "-q"],
+        [*BESS_HIL, "run", str(path), "--processes", "-i", "remote", "--remote-port", str(port),
+         "-o", str(log), "-q"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
     )  # fmt: skip
     try:
         deadline = time.monotonic() + 60
-        while not (log.exists() and log.stat().st_size > 0) and time.monotonic() < deadline:
+        partial = Path(partial_path(str(log)))  # the log's name until the run is finished
+        while not (partial.exists() and partial.stat().st_size > 0) and time.monotonic() < deadline:
             time.sleep(0.1)
         time.sleep(0.5)  # ticks are running
         nodes = [p for p in _pids_with(str(path), "node") if p != run.pid]
@@ -116,12 +119,22 @@ def test_a_paused_node_sends_nothing_after_its_nmt_stop_and_rejoins_through_boot
             os.kill(nodes[3].pid, signal.SIGCONT)
             marks["cont"] = (tick, now)
 
-    run = run_processes(scenario, str(log), reply_timeout_s=1.0, on_tick=pause_node3)
+    # python-can-remote: a SIGSTOPped node's frames wait at the server, so on SIGCONT they are all
+    # in its queue to discard at once; over zmq the proxy's I/O thread may hand the queued NMT
+    # stop over after the discard (the node is then stopped by it instead of by itself)
+    run = run_processes(
+        scenario, str(log), interface="remote", reply_timeout_s=1.0, on_tick=pause_node3
+    )
     assert "cont" in marks, "the run ended before the node was resumed"
     assert run.result.ticks == scenario.timing.n_ticks + 1 and not run.result.interrupted
     assert [lost.node for lost in run.lost] == [3], (run.lost, [n.stderr_text() for n in run.nodes])
     events = [(t, r) for _, t, r in iter_json(str(log), "/sim/events")]
-    kinds = [(r["kind"], r.get("detail", {}).get("command")) for _, r in events if r["node"] == 3]
+    guard = {"watchdog", "plant_clamp"}  # the converter's own reaction to the missing Cmd frames
+    kinds = [
+        (r["kind"], r.get("detail", {}).get("command"))
+        for _, r in events
+        if r["node"] == 3 and r["kind"] not in guard
+    ]
     assert kinds == [
         ("heartbeat_loss", None),
         ("nmt", "stop"),
@@ -130,7 +143,7 @@ def test_a_paused_node_sends_nothing_after_its_nmt_stop_and_rejoins_through_boot
         ("boot_up", None),
         ("nmt", "start"),
         ("node_rejoin", None),
-    ], kinds
+    ], "\n".join(f"{t // 10**9} {r['kind']} {r.get('detail')}" for t, r in events if r["node"] == 3)
     boot_t_ns = next(t for t, r in events if r["kind"] == "boot_up")
     codec = get_codec()
     frames = load_run(str(log), keep_frames=True).frames
@@ -189,7 +202,8 @@ def test_sigterm_of_an_in_process_run_gives_a_finished_log(tmp_path):
     )  # fmt: skip
     try:
         deadline = time.monotonic() + 60
-        while not (log.exists() and log.stat().st_size > 0) and time.monotonic() < deadline:
+        partial = Path(partial_path(str(log)))  # the log's name until the run is finished
+        while not (partial.exists() and partial.stat().st_size > 0) and time.monotonic() < deadline:
             time.sleep(0.05)
         time.sleep(1.0)
         assert proc.poll() is None, "the run ended before SIGTERM"

@@ -101,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
         # zmq: subscribe to the node's frames (and NMT, id 0), so only they reach this process
         from bus_sim.zmqbus.subscriptions import NMT_ID, exact_filters
 
-        raw.set_filters(exact_filters(node.frame_ids | {NMT_ID}))
+        raw.set_filters(exact_filters(node.listen_ids | {NMT_ID}))
     bus = FaultBus(raw, layer)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):

@@ -50,6 +50,9 @@ class NmtMaster:
         self.stop_lost = False
         self.stopped: set[int] = set()  # sent "stop", not yet booted again
         self.resetting: dict[int, int] = {}  # node -> tick its last reset was sent
+        # node -> tick of its last reset, kept after its rejoin: a stopped heartbeat it sent
+        # before the reset took effect (still queued) must not reset it a second time
+        self.last_reset: dict[int, int] = {}
         self.sent: Counter[str] = Counter()
         self.boot_ups: list[tuple[int, int]] = []  # (node, tick) of every rejoin boot-up
 
@@ -94,9 +97,9 @@ class NmtMaster:
             return True  # a late announcement from before the run: not part of it
         engine.account(msg, tick, engine.tick_t_s, True)
         if state == NmtState.STOPPED:
-            last = self.resetting.get(node)
+            last = self.last_reset.get(node)
             if last is None or tick - last >= RESET_RETRY_TICKS:
-                self.resetting[node] = tick
+                self.resetting[node] = self.last_reset[node] = tick
                 self.send(NmtCommand.RESET_NODE, node, tick, "heard stopped")
         elif state == NmtState.PRE_OPERATIONAL:
             self.send(NmtCommand.START, node, tick, "heard pre-operational")
