@@ -187,10 +187,14 @@ class RealtimeAgent(AgentThread):
                         slot = max(math.ceil((now - self.epoch) / cycle - self.phase), 0)
                     next_fire = self.epoch + (slot + self.phase) * cycle
                     if now >= next_fire:
-                        # take in what is queued first (after a stall: the latest Meas and
-                        # neighbour estimates), then step; a firing later than one cycle skips
-                        # to the current slot, a late one within the cycle still steps its
-                        # own slot's tick (no drift)
+                        # the timer fired at ``now`` (its jitter: the time taken in below is
+                        # work, not timer); take in what is queued first (after a stall: the
+                        # latest Meas and neighbour estimates), then step; a firing later than
+                        # one cycle skips to the current slot, a late one within the cycle
+                        # still steps its own slot's tick (no drift)
+                        if last_fire is not None:
+                            self.stats.intervals.append(now - last_fire)
+                        last_fire = now
                         for _ in range(10_000):
                             queued = bus.recv(0.0)
                             if queued is None:
@@ -199,9 +203,6 @@ class RealtimeAgent(AgentThread):
                         now = time.monotonic()
                         current = math.floor((now - self.epoch) / cycle - self.phase)
                         slot = max(slot, current)
-                        if last_fire is not None:
-                            self.stats.intervals.append(now - last_fire)
-                        last_fire = now
                         self._fire(slot)
                         slot += 1
                         continue

@@ -217,6 +217,18 @@ def test_the_first_frames_of_a_new_bus_arrive(channel):
     assert rx.frames_lost == 0
 
 
+def test_a_sub_millisecond_timeout_sleeps_instead_of_spinning(channel):
+    # ZeroMQ polls in whole milliseconds: a wait of less than one must not become a busy
+    # loop (a node timer waits that long before nearly every firing)
+    with _bus(channel) as bus:
+        wall0, cpu0 = time.monotonic(), time.thread_time()
+        for _ in range(200):
+            assert bus.recv(0.0008) is None
+        wall, cpu = time.monotonic() - wall0, time.thread_time() - cpu0
+    assert wall >= 200 * 0.0008
+    assert cpu < 0.5 * wall, (cpu, wall)
+
+
 def test_no_broker_is_one_clear_error(tmp_path):
     with pytest.raises(
         can.CanInitializationError, match="no proxy answered within 0.3 s.*bess-hil broker"

@@ -230,11 +230,19 @@ class ZmqBus(can.BusABC):
                     left = 0.1 if deadline is None else deadline - time.monotonic()
                     if left <= 0:
                         return None, False
-                    if not sub.poll(min(left, 0.1) * 1e3):
-                        if deadline is not None and time.monotonic() >= deadline:
+                    ms = int(min(left, 0.1) * 1e3)  # ZeroMQ polls in whole milliseconds
+                    if ms < 1:
+                        # less than a millisecond left: a poll would return at once (a busy
+                        # loop until the deadline); sleep it out, then look once more
+                        time.sleep(left)
+                        try:
+                            body = sub.recv(zmq.NOBLOCK)
+                        except zmq.Again:
                             return None, False
+                    elif not sub.poll(ms):
                         continue
-                    body = sub.recv(zmq.NOBLOCK)
+                    else:
+                        body = sub.recv(zmq.NOBLOCK)
                 msg = self._take(body)
             if msg is not None:
                 return msg, self._exact
