@@ -37,7 +37,6 @@ import os
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from bms_node.allocation import allocate
 from bms_node.config import make_pair
@@ -358,7 +357,7 @@ def _simulate_continuous(
         edge_on = alive[topo.src] & alive[topo.dst]
         idx = np.flatnonzero((t_grid >= a - 1e-12) & (t_grid < b - 1e-12))
         t_eval = np.append(np.clip(t_grid[idx], a, b), b)  # b last: the next segment's start
-        sol = solve_ivp(
+        sol = _solve_ivp()(
             rhs,
             (a, b),
             y,
@@ -412,3 +411,11 @@ def _simulate_continuous(
         violations=violations,
         mode="continuous",
     )
+
+
+def _solve_ivp():
+    """scipy's ``solve_ivp``, imported when the continuous mode runs (scipy costs a node
+    process, which imports this module for :func:`loss_times`, about 0.3 s and 40 MB)."""
+    from scipy.integrate import solve_ivp
+
+    return solve_ivp

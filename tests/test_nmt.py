@@ -310,3 +310,18 @@ def test_parent_watch_sees_the_parent_change(monkeypatch):
     assert not watch.parent_gone()
     monkeypatch.setattr(os, "getppid", lambda: 1)
     assert watch.parent_gone()
+
+
+def test_a_killed_runs_temporary_directory_goes_with_the_next_run(tmp_path):
+    from bus_sim.runners.lifetime import remove_stale_tmpdirs
+
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()  # a process that no longer runs (a run killed by SIGKILL)
+    stale = tmp_path / f"bess-hil-nodes-{gone.pid}-abc"
+    ours = tmp_path / f"bess-hil-nodes-{os.getpid()}-def"
+    other = tmp_path / "bess-hil-nodes-notapid"
+    for d in (stale, ours, other):
+        d.mkdir()
+        (d / "node1.err").write_text("x")
+    assert remove_stale_tmpdirs("bess-hil-nodes-", root=str(tmp_path)) == [str(stale)]
+    assert not stale.exists() and ours.exists() and other.exists()

@@ -21,8 +21,10 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import os
+import shutil
 import signal
 import sys
+import tempfile
 
 #: prctl option: signal on parent death (linux/prctl.h).
 PR_SET_PDEATHSIG = 1
@@ -77,3 +79,47 @@ class ParentWatch:
 
     def parent_gone(self) -> bool:
         return os.getppid() != self.parent
+
+
+def run_tmpdir(prefix: str) -> tempfile.TemporaryDirectory:
+    """A private temporary directory of this run, named ``<prefix><pid>-<random>``.
+
+    A run killed by SIGKILL cannot remove its directory (the node processes' stderr files,
+    the ipc:// socket files of its ZeroMQ proxy): the next run removes every
+    ``<prefix><pid>-*`` directory whose process is gone before it makes its own
+    (:func:`remove_stale_tmpdirs`). Use it as a context manager.
+    """
+    remove_stale_tmpdirs(prefix)
+    return tempfile.TemporaryDirectory(prefix=f"{prefix}{os.getpid()}-")
+
+
+def remove_stale_tmpdirs(prefix: str, root: str | None = None) -> list[str]:
+    """Remove the ``<prefix><pid>-*`` directories under ``root`` (default: the temporary
+    directory) of processes that no longer run; returns their paths."""
+    root = tempfile.gettempdir() if root is None else root
+    removed = []
+    try:
+        names = os.listdir(root)
+    except OSError:
+        return removed
+    for name in names:
+        if not name.startswith(prefix):
+            continue
+        pid_text, sep, _ = name[len(prefix) :].partition("-")
+        if not sep or not pid_text.isdigit() or _running(int(pid_text)):
+            continue
+        path = os.path.join(root, name)
+        if os.path.isdir(path) and not os.path.islink(path):
+            shutil.rmtree(path, ignore_errors=True)
+            removed.append(path)
+    return removed
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # another user's process
+    return True

@@ -39,7 +39,6 @@ import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import time
 import uuid
 from contextlib import ExitStack
@@ -54,7 +53,7 @@ from bus_sim.core.lockstep import LockstepClock
 from bus_sim.core.realtime import RealtimeClock, parse_node_stats
 from bus_sim.runlog import RunLog
 from bus_sim.runners.buses import bus_cli_args, open_bus, progress_bar, run_info
-from bus_sim.runners.lifetime import pdeathsig_preexec
+from bus_sim.runners.lifetime import pdeathsig_preexec, run_tmpdir
 from bus_sim.runners.result import RunResult
 
 BESS_HIL = [sys.executable, "-m", "bus_sim"]
@@ -172,7 +171,7 @@ def start_nodes(
     extra_args: list[str] | None = None,
 ) -> list[NodeProcess]:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    tmpdir = stack.enter_context(tempfile.TemporaryDirectory(prefix="bess-hil-nodes-"))
+    tmpdir = stack.enter_context(run_tmpdir("bess-hil-nodes-"))
     nodes: list[NodeProcess] = []
     stack.callback(stop_nodes, nodes)
     for nid in node_ids:
@@ -233,7 +232,7 @@ def zmq_broker(channel: str | None, start: bool | None, stack: ExitStack) -> tup
     if channel and not start:
         return channel, False
     if not channel:
-        tmp = stack.enter_context(tempfile.TemporaryDirectory(prefix="bess-hil-zmq-"))
+        tmp = stack.enter_context(run_tmpdir("bess-hil-zmq-"))
         channel = private_channel(tmp)
     try:
         broker = stack.enter_context(Broker(channel))
