@@ -5,6 +5,7 @@ from __future__ import annotations
 import threading
 
 import can
+from scenario_files import shortened
 
 from bus_sim.channels import DEFAULT_CHANNEL, run_channels
 from bus_sim.cli import main
@@ -15,12 +16,8 @@ from hil_scenarios.loader import load_scenario
 
 
 def short_case1(tmp_path, hours: float = 0.25):
-    """Case 1 cut to ``hours`` (a copy of the shipped file with another duration)."""
-    text = shipped("case1").read_text(encoding="utf-8")
-    assert "duration_h = 10.0" in text
-    path = tmp_path / "case1_short.toml"
-    path.write_text(text.replace("duration_h = 10.0", f"duration_h = {hours}"), encoding="utf-8")
-    return path
+    """Case 1 cut to ``hours``."""
+    return shortened("case1", tmp_path, hours, "case1_short")
 
 
 def test_two_default_runs_write_identical_bytes(tmp_path, capsys):

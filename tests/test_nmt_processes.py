@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import pytest
+from scenario_files import shortened
 
 from bms_node.codec import get_codec
 from bus_sim.log_trace import load_run
@@ -27,7 +28,6 @@ from bus_sim.mcap_can import iter_json
 from bus_sim.outpath import partial_path
 from bus_sim.runners import run_processes
 from bus_sim.runners.processes import free_port
-from hil_scenarios import shipped
 from hil_scenarios.loader import loads_scenario
 
 pytestmark = pytest.mark.wallclock
@@ -55,12 +55,8 @@ def _pids_with(*markers: str) -> list[int]:
 
 
 def _case1(tmp_path, duration_h: float, name: str):
-    text = re.sub(
-        r"duration_h = [0-9.]+", f"duration_h = {duration_h}", shipped("case1").read_text()
-    )
-    path = tmp_path / f"{name}.toml"
-    path.write_text(text)
-    return path, loads_scenario(text, source=str(path), name=name)
+    path = shortened("case1", tmp_path, duration_h, name)
+    return path, loads_scenario(path.read_text(), source=str(path), name=name)
 
 
 def test_sigkill_of_the_run_leaves_no_process_of_it_alive(tmp_path):

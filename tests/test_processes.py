@@ -17,11 +17,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scenario_files import shortened
 
 from bus_sim.log_trace import load_run
 from bus_sim.metrics import compute
 from bus_sim.runners import run_in_loop
-from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario
 
 # wall-clock timing (real time, node processes): run alone, not beside other tests
@@ -48,7 +48,9 @@ def _wait_port(port: int, timeout: float = 15.0) -> None:
 
 
 def test_case1_lockstep_in_separate_processes_equals_in_process(tmp_path: Path):
-    scenario_path = str(shipped("case1"))
+    # 3 h of Case 1 (1081 ticks; the funnel settles in the first hour); the whole 10 h over
+    # node processes and python-can-remote: test_processes_run.py, against the paper's bounds
+    scenario_path = str(shortened("case1", tmp_path, 3.0))
     port = _free_port()
     url = f"ws://127.0.0.1:{port}/"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -105,5 +107,5 @@ def test_case1_lockstep_in_separate_processes_equals_in_process(tmp_path: Path):
         assert np.array_equal(getattr(separate.trace, name), getattr(inproc.trace, name)), name
     m_sep = compute(separate.trace, separate.scenario)
     m_in = compute(inproc.trace, inproc.scenario)
-    assert m_sep == m_in
+    assert repr(m_sep) == repr(m_in)  # (nan where 3 h is too short for a metric)
     assert m_sep.funnel_held

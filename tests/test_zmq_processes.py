@@ -9,6 +9,7 @@ import socket
 
 import numpy as np
 import pytest
+from scenario_files import shortened
 
 from bus_sim.cli import main
 from bus_sim.log_trace import load_run
@@ -24,16 +25,22 @@ TRACES = ("phat", "ehat", "power", "soc")
 
 
 @pytest.fixture(scope="module")
-def inprocess(tmp_path_factory):
+def case1_3h(tmp_path_factory):
+    """Case 1 cut to 3 h (1081 ticks: the funnel settles in the first hour)."""
+    return load_scenario(shortened("case1", tmp_path_factory.mktemp("scenario"), 3.0))
+
+
+@pytest.fixture(scope="module")
+def inprocess(tmp_path_factory, case1_3h):
     log = tmp_path_factory.mktemp("inproc") / "inprocess.mcap"
-    run_in_loop(load_scenario(shipped("case1")), str(log))
+    run_in_loop(case1_3h, str(log))
     return load_run(str(log))
 
 
 @pytest.fixture(scope="module")
-def over_ipc(tmp_path_factory):
+def over_ipc(tmp_path_factory, case1_3h):
     log = tmp_path_factory.mktemp("ipc") / "ipc.mcap"
-    run = run_processes(load_scenario(shipped("case1")), str(log))
+    run = run_processes(case1_3h, str(log))
     return run, load_run(str(log))
 
 
@@ -56,15 +63,16 @@ def test_processes_over_zmq_equal_the_in_process_run_tick_by_tick(over_ipc, inpr
     for name in TRACES:
         assert np.array_equal(getattr(logged.trace, name), getattr(inprocess.trace, name)), name
     m = compute(logged.trace, logged.scenario)
-    assert m == compute(inprocess.trace, inprocess.scenario) and m.funnel_held
+    # repr: nan where 3 h is too short for a metric
+    assert repr(m) == repr(compute(inprocess.trace, inprocess.scenario)) and m.funnel_held
 
 
-def test_nodes_over_tcp_loopback_equal_nodes_over_ipc(tmp_path, over_ipc):
+def test_nodes_over_tcp_loopback_equal_nodes_over_ipc(tmp_path, over_ipc, case1_3h):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     log = tmp_path / "tcp.mcap"
-    run = run_processes(load_scenario(shipped("case1")), str(log), channel=f"tcp://127.0.0.1:{port}",
+    run = run_processes(case1_3h, str(log), channel=f"tcp://127.0.0.1:{port}",
                         start_broker=True)  # fmt: skip
     assert run.channel == f"tcp://127.0.0.1:{port}" and not run.lost
     _no_gaps(run)
@@ -75,10 +83,9 @@ def test_nodes_over_tcp_loopback_equal_nodes_over_ipc(tmp_path, over_ipc):
 
 
 def test_run_cli_processes_default_is_zmq(tmp_path, capsys):
-    text = shipped("case1").read_text().replace("duration_h = 10.0", "duration_h = 0.5")
-    (tmp_path / "short.toml").write_text(text)
+    path = shortened("case1", tmp_path, 0.5, "short")
     log = tmp_path / "z.mcap"
-    code = main(["run", str(tmp_path / "short.toml"), "--processes", "-o", str(log), "-q"])
+    code = main(["run", str(path), "--processes", "-o", str(log), "-q"])
     out, err = capsys.readouterr()
     assert code == 0, out + err
     assert re.search(
