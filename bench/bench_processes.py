@@ -56,6 +56,14 @@ def proc_cpu_s(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / CLK_TCK  # fields 14 and 15 of stat(5)
 
 
+def machine_ticks() -> tuple[int, int, int]:
+    """(busy, idle, steal) clock ticks of all CPUs since boot, from the first line of /proc/stat
+    (busy: user + nice + system + irq + softirq; idle: idle + iowait)."""
+    with open("/proc/stat", encoding="ascii") as fh:
+        f = [int(x) for x in fh.readline().split()[1:9]]
+    return f[0] + f[1] + f[2] + f[5] + f[6], f[3] + f[4], f[7]
+
+
 def self_cpu_s() -> float:
     ru = resource.getrusage(resource.RUSAGE_SELF)
     return ru.ru_utime + ru.ru_stime
@@ -131,7 +139,7 @@ def realtime_run(args, interface: str) -> dict:
                 cpu = {nid: proc_cpu_s(n.pid) for nid, n in nodes.items()}
                 cpu["proxy" if interface == "zmq" else "server"] = server_cpu()
                 cpu["simulator"] = self_cpu_s() - (cpu.get("proxy") or 0.0)
-                samples[tick] = {"wall": now, "cpu": cpu}
+                samples[tick] = {"wall": now, "cpu": cpu, "machine": machine_ticks()}
 
         print(
             f"\n== {interface}: {scenario.n} node processes + simulator over {what}, real time "
@@ -203,6 +211,20 @@ def realtime_run(args, interface: str) -> dict:
             "CPU per process over the run (% of one core): "
             + ", ".join(f"{k} {v:.1f}" for k, v in cpu_rows.items())
             + f"; total {total:.0f} % of {os.cpu_count() * 100} %",
+            flush=True,
+        )
+        busy, idle, steal = (y - x for x, y in zip(a["machine"], b["machine"]))
+        span_ticks = max(busy + idle + steal, 1)
+        node_cpu = [v for k, v in cpu_rows.items() if k.isdigit()]
+        per_tick_ms = (
+            sum(node_cpu) / len(node_cpu) / 100.0 * (args.cycle_ms) if node_cpu else math.nan
+        )
+        cpu_rows["machine_busy"] = 100.0 * busy / span_ticks
+        cpu_rows["machine_steal"] = 100.0 * steal / span_ticks
+        print(
+            f"machine (/proc/stat, all CPUs): busy {100.0 * busy / span_ticks:.0f} %, idle "
+            f"{100.0 * idle / span_ticks:.0f} %, stolen by the host {100.0 * steal / span_ticks:.0f} %; "
+            f"a node process costs {per_tick_ms:.2f} ms of CPU per tick",
             flush=True,
         )
     return {

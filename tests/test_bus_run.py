@@ -28,6 +28,7 @@ from bus_sim.log_trace import load_run
 from bus_sim.mcap_can import McapReader, iter_json
 from bus_sim.metrics import compute, format_table
 from bus_sim.reference import simulate
+from bus_sim.runners import run as run_scenario
 from bus_sim.runners import run_in_loop
 from dbc import dbc_path
 from hil_scenarios import shipped
@@ -118,9 +119,11 @@ def test_case3_through_the_bus(tmp_path):
 
 
 def test_case4_through_the_bus(tmp_path):
+    # on the simulated bus: python-can's virtual bus gives the same frames
+    # (tests/test_simbus_run.py::test_simbus_equals_virtual) at several times the cost
     sc = load_scenario(shipped("case4"))
     path = tmp_path / "case4.mcap"
-    run_in_loop(sc, str(path))
+    run_scenario(sc, str(path), interface="simbus")
     run = load_run(str(path))
     m = compute(run.trace, run.scenario)
     print(format_table([m]))
