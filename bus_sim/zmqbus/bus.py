@@ -93,6 +93,8 @@ class ZmqBus(can.BusABC):
             self._pub.connect(self.endpoints.pub)
             self._sub.connect(self.endpoints.sub)
             self._sub.subscribe(self._probe_prefix)
+            self._poller = zmq.Poller()
+            self._poller.register(self._sub, zmq.POLLIN)
         except zmq.ZMQError as exc:
             self._ctx.destroy(linger=0)
             raise can.CanInitializationError(
@@ -219,14 +221,12 @@ class ZmqBus(can.BusABC):
         if self._pending:
             return self._pending.popleft(), False
         deadline = None if timeout is None else time.monotonic() + timeout
-        sub = self._sub
         while True:
             with self._recv_lock:
                 if self._pending:
                     return self._pending.popleft(), False
-                try:
-                    body = sub.recv(zmq.NOBLOCK)
-                except zmq.Again:
+                body = self._next()
+                if body is None:
                     left = 0.1 if deadline is None else deadline - time.monotonic()
                     if left <= 0:
                         return None, False
@@ -235,17 +235,27 @@ class ZmqBus(can.BusABC):
                         # less than a millisecond left: a poll would return at once (a busy
                         # loop until the deadline); sleep it out, then look once more
                         time.sleep(left)
-                        try:
-                            body = sub.recv(zmq.NOBLOCK)
-                        except zmq.Again:
+                        body = self._next()
+                        if body is None:
                             return None, False
-                    elif not sub.poll(ms):
-                        continue
                     else:
-                        body = sub.recv(zmq.NOBLOCK)
+                        self._poller.poll(ms)
+                        continue
                 msg = self._take(body)
             if msg is not None:
                 return msg, self._exact
+
+    def _next(self) -> bytes | None:
+        """The next queued ZeroMQ message, or None at once. Asks the socket first instead of
+        catching ``zmq.Again``: pyzmq builds that exception (and imports inside it) on every
+        empty queue, which cost a node process more than the frames it receives."""
+        sub = self._sub
+        if not sub.get(zmq.EVENTS) & zmq.POLLIN:
+            return None
+        try:
+            return sub.recv(zmq.NOBLOCK)
+        except zmq.Again:  # pragma: no cover - readable a moment ago
+            return None
 
     def shutdown(self) -> None:
         if self._is_shutdown:
