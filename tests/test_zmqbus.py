@@ -308,3 +308,21 @@ def test_broker_statistics_and_ipc_files_removed(tmp_path):
         assert os.path.exists(f"{tmp_path}/s.pub")
     assert stats["frontend_msgs_in"] >= 10 and stats["backend_msgs_out"] >= 10
     assert not os.path.exists(f"{tmp_path}/s.pub") and not os.path.exists(f"{tmp_path}/s.sub")
+
+
+def test_an_in_process_run_on_zmq_starts_its_own_proxy_and_equals_the_virtual_bus(tmp_path):
+    import numpy as np
+    from scenario_files import shortened
+
+    from bus_sim.log_trace import load_run
+    from bus_sim.runners import run
+    from hil_scenarios.loader import load_scenario
+
+    scenario = load_scenario(shortened("case1", tmp_path, 0.25))
+    zmq_log, virtual_log = tmp_path / "zmq.mcap", tmp_path / "virtual.mcap"
+    result = run(scenario, str(zmq_log), interface="zmq")  # no channel: a private proxy
+    assert result.result.timeouts == 0
+    run(scenario, str(virtual_log), interface="virtual")
+    a, b = load_run(str(zmq_log)), load_run(str(virtual_log))
+    for name in ("phat", "ehat", "power", "soc"):
+        assert np.array_equal(getattr(a.trace, name), getattr(b.trace, name)), name

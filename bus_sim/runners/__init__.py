@@ -9,10 +9,12 @@ the process runner hands its messages about its children to ``notify``.
 
 from __future__ import annotations
 
+from contextlib import ExitStack
+
 from bms_node.errors import BessHilError
 from bus_sim.runners.echoing import refuse_echoing
 from bus_sim.runners.inprocess import run_in_loop, run_inprocess, run_realtime_inprocess
-from bus_sim.runners.processes import run_processes
+from bus_sim.runners.processes import run_processes, zmq_broker
 from bus_sim.runners.result import RunResult
 from bus_sim.runners.wire import run_simbus
 from bus_sim.runners.wire_faults import refuse as refuse_wire_faults
@@ -102,17 +104,21 @@ def run(
             notify=notify,
             sync_timeout_s=sync_timeout_s,
         )
-    return run_inprocess(
-        scenario,
-        log_path,
-        realtime=realtime,
-        interface=interface,
-        channel=channel,
-        estimator=estimator,
-        progress=progress,
-        bus_kwargs=bus_kwargs,
-        reply_timeout_s=reply_timeout_s,
-    )
+    with ExitStack() as stack:
+        if interface == "zmq" and (not channel or start_broker):
+            # as with --processes: a private proxy of ours, or one we start on the channel
+            channel, _ = zmq_broker(channel, start_broker, stack)
+        return run_inprocess(
+            scenario,
+            log_path,
+            realtime=realtime,
+            interface=interface,
+            channel=channel,
+            estimator=estimator,
+            progress=progress,
+            bus_kwargs=bus_kwargs,
+            reply_timeout_s=reply_timeout_s,
+        )
 
 
 __all__ = [

@@ -97,6 +97,7 @@ class ZmqBus(can.BusABC):
             self._poller.register(self._sub, zmq.POLLIN)
         except zmq.ZMQError as exc:
             self._ctx.destroy(linger=0)
+            self._is_shutdown = True  # nothing left to shut down
             raise can.CanInitializationError(
                 f"zmq channel {channel!r}: {exc} ({self.channel_info})"
             ) from exc
@@ -106,6 +107,7 @@ class ZmqBus(can.BusABC):
                 self.wait_ready(self.ready_timeout)
             except can.CanOperationError as exc:
                 self._ctx.destroy(linger=0)
+                self._is_shutdown = True  # nothing left to shut down
                 raise can.CanInitializationError(str(exc)) from exc
 
     # ------------------------------------------------------------------ counters
