@@ -93,6 +93,7 @@ class ZmqBus(can.BusABC):
             self._pub.connect(self.endpoints.pub)
             self._sub.connect(self.endpoints.sub)
             self._sub.subscribe(self._probe_prefix)
+            self._flowing = False  # the last look found a frame
             self._poller = zmq.Poller()
             self._poller.register(self._sub, zmq.POLLIN)
         except zmq.ZMQError as exc:
@@ -223,11 +224,13 @@ class ZmqBus(can.BusABC):
         if self._pending:
             return self._pending.popleft(), False
         deadline = None if timeout is None else time.monotonic() + timeout
+        readable = False  # the poller said a frame is queued
         while True:
             with self._recv_lock:
                 if self._pending:
                     return self._pending.popleft(), False
-                body = self._next()
+                body = self._next(readable)
+                readable = False
                 if body is None:
                     left = 0.1 if deadline is None else deadline - time.monotonic()
                     if left <= 0:
@@ -237,27 +240,31 @@ class ZmqBus(can.BusABC):
                         # less than a millisecond left: a poll would return at once (a busy
                         # loop until the deadline); sleep it out, then look once more
                         time.sleep(left)
-                        body = self._next()
+                        body = self._next(False)
                         if body is None:
                             return None, False
                     else:
-                        self._poller.poll(ms)
+                        readable = bool(self._poller.poll(ms))
                         continue
                 msg = self._take(body)
             if msg is not None:
                 return msg, self._exact
 
-    def _next(self) -> bytes | None:
-        """The next queued ZeroMQ message, or None at once. Asks the socket first instead of
-        catching ``zmq.Again``: pyzmq builds that exception (and imports inside it) on every
-        empty queue, which cost a node process more than the frames it receives."""
+    def _next(self, readable: bool) -> bytes | None:
+        """The next queued ZeroMQ message, or None at once. While frames keep coming it just
+        receives; once the queue ran empty it asks the socket first (``zmq.EVENTS``) instead
+        of catching ``zmq.Again`` on every look: pyzmq builds that exception, with an import
+        inside, which cost a waiting node process more than the frames it receives."""
         sub = self._sub
-        if not sub.get(zmq.EVENTS) & zmq.POLLIN:
+        if not (readable or self._flowing) and not sub.get(zmq.EVENTS) & zmq.POLLIN:
             return None
         try:
-            return sub.recv(zmq.NOBLOCK)
-        except zmq.Again:  # pragma: no cover - readable a moment ago
+            body = sub.recv(zmq.NOBLOCK)
+        except zmq.Again:
+            self._flowing = False
             return None
+        self._flowing = True
+        return body
 
     def shutdown(self) -> None:
         if self._is_shutdown:
