@@ -14,6 +14,7 @@ import sys
 import time
 
 import pytest
+from childproc import default_sigint
 
 from bus_sim.log_trace import load_run
 from hil_scenarios import shipped
@@ -28,6 +29,7 @@ def _start(log) -> subprocess.Popen:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=default_sigint,
     )
 
 

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import can
 import pytest
+from childproc import default_sigint
 from mcap.reader import SeekingReader
 from mcap.writer import CompressionType, IndexType, Writer
 from test_mcap_plugin import sample_frames
@@ -157,7 +158,7 @@ def test_python_can_logger_module(tmp_path):
         f"sys.argv = ['can.logger', '-i', 'virtual', '-c', 'vc0', '-f', {str(path)!r}]\n"
         "can.logger.main()\n"
     )
-    done = python("-c", script)
+    done = python("-c", script, preexec_fn=default_sigint)
     assert path.is_file(), done.stderr
     check(path, 20)
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import can
 import pytest
+from childproc import default_sigint
 
 from bms_node.errors import LogFileError
 from bus_sim.mcap_can import (
@@ -194,6 +195,7 @@ def test_can_logger_writes_a_finished_mcap_on_ctrl_c(tmp_path):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=default_sigint,
     )
     try:
         assert "Can Logger" in _read_until(proc, "Can Logger")
