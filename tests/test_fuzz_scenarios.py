@@ -37,6 +37,7 @@ from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from bms_node.errors import BessHilError, ScenarioError  # noqa: E402
+from bus_sim.campaign.tomlw import dumps  # noqa: E402
 from hil_scenarios import loader  # noqa: E402
 from hil_scenarios.loader import loads_scenario  # noqa: E402
 
@@ -114,33 +115,9 @@ values = st.recursive(
 )
 
 
-def toml_key(key: str) -> str:
-    return key if re.fullmatch(r"[A-Za-z0-9_-]+", key) else json.dumps(key)
-
-
-def toml_value(v: Any) -> str:
-    """TOML text of ``v`` (inline tables and arrays; TOML parses what this writes)."""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, list):
-        return "[" + ", ".join(toml_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{" + ", ".join(f"{toml_key(k)} = {toml_value(x)}" for k, x in v.items()) + "}"
-    raise TypeError(type(v))  # pragma: no cover
-
-
 def toml_document(tree: dict[str, Any]) -> str:
-    return "".join(f"{toml_key(k)} = {toml_value(v)}\n" for k, v in tree.items())
+    """TOML text of a (mutated) scenario tree: the campaign's writer, which TOML parses back."""
+    return dumps(tree)
 
 
 def test_the_toml_writer_round_trips():
