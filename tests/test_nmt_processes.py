@@ -17,15 +17,14 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
+from childproc import wait_for_partial_log
 from scenario_files import shortened
 
 from bms_node.codec import get_codec
 from bus_sim.log_trace import load_run
 from bus_sim.mcap_can import iter_json
-from bus_sim.outpath import partial_path
 from bus_sim.runners import run_processes
 from bus_sim.runners.processes import free_port
 from hil_scenarios.loader import loads_scenario
@@ -69,10 +68,7 @@ def test_sigkill_of_the_run_leaves_no_process_of_it_alive(tmp_path):
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
     )  # fmt: skip
     try:
-        deadline = time.monotonic() + 60
-        partial = Path(partial_path(str(log)))  # the log's name until the run is finished
-        while not (partial.exists() and partial.stat().st_size > 0) and time.monotonic() < deadline:
-            time.sleep(0.1)
+        wait_for_partial_log(log, poll_s=0.1)
         time.sleep(0.5)  # ticks are running
         nodes = [p for p in _pids_with(str(path), "node") if p != run.pid]
         server = _pids_with("can_remote", str(port))
@@ -197,10 +193,7 @@ def test_sigterm_of_an_in_process_run_gives_a_finished_log(tmp_path):
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
-        deadline = time.monotonic() + 60
-        partial = Path(partial_path(str(log)))  # the log's name until the run is finished
-        while not (partial.exists() and partial.stat().st_size > 0) and time.monotonic() < deadline:
-            time.sleep(0.05)
+        wait_for_partial_log(log, poll_s=0.05)
         time.sleep(1.0)
         assert proc.poll() is None, "the run ended before SIGTERM"
         proc.send_signal(signal.SIGTERM)

@@ -12,16 +12,15 @@ from __future__ import annotations
 
 import os
 import signal
-from pathlib import Path
 
 import pytest
+from childproc import wait_for_partial_log
 
 from bus_sim.cli import main
 from bus_sim.core.liveness import logged_losses, with_detected_losses
 from bus_sim.log_trace import load_run
 from bus_sim.mcap_can import iter_json
 from bus_sim.metrics import compute
-from bus_sim.outpath import partial_path
 from bus_sim.runners import run_processes
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario
@@ -148,10 +147,7 @@ def test_sigterm_ends_the_run_with_a_finished_log_and_no_child_left(tmp_path):
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
-        deadline = time.monotonic() + 60
-        partial = Path(partial_path(str(log)))  # the log's name until the run is finished
-        while not (partial.exists() and partial.stat().st_size > 0) and time.monotonic() < deadline:
-            time.sleep(0.1)
+        wait_for_partial_log(log, poll_s=0.1)
         time.sleep(1.0)  # some ticks into the run
         assert _processes_running(str(scenario)), "no node process found"
         proc.send_signal(signal.SIGTERM)
