@@ -25,7 +25,7 @@ receivers expect (the attacks of the table in docs/secoc.md, security off).
 
 from __future__ import annotations
 
-from bus_sim.faults import FaultSpec, _window
+from bus_sim.faults import FaultSpec, _window, fault_rows
 
 ATTACK_PARAMS: dict[str, tuple[str, ...]] = {
     "forge": ("messages", "power", "soc", "offset", "count", "seed"),
@@ -38,44 +38,12 @@ MAX_COUNT = 100
 
 def attack_specs(scenario) -> list[FaultSpec]:
     """The scenario's attack faults, parameters checked (:class:`ScenarioError` in one line)."""
-    from bms_node.errors import ScenarioError
-
     out = []
-    for i, f in enumerate(scenario.faults):
-        if f.kind not in ATTACK_PARAMS:
-            continue
-        where = f"faults[{i}]"
-
-        def fail(key: str, reason: str, where=where):
-            raise ScenarioError(scenario.source, f"{where}.{key}", reason)
-
-        allowed = ATTACK_PARAMS[f.kind]
-        for key in f.params:
-            if key not in allowed:
-                fail(key, f"{f.kind} takes no parameter {key!r} (it takes: {', '.join(allowed)})")
-        p = f.params
-
-        def number(key, default, lo, hi, integer=False, p=p, fail=fail):
-            v = p.get(key, default)
-            ok = isinstance(v, int) if integer else isinstance(v, (int, float))
-            if isinstance(v, bool) or not ok or not lo <= v <= hi:
-                fail(
-                    key,
-                    f"expected {'an integer' if integer else 'a number'} in [{lo}, {hi}], got {v!r}",
-                )
-            return v
-
+    for i, f, row in fault_rows(scenario, ATTACK_PARAMS):
+        fail, number, p = row.fail, row.number, row.params
         params: dict = {}
-        if "messages" in allowed:
-            msgs = p.get("messages", ["Est"])
-            msgs = [msgs] if isinstance(msgs, str) else msgs
-            if (
-                not isinstance(msgs, list)
-                or not msgs
-                or any(m not in ATTACK_MESSAGES for m in msgs)
-            ):
-                fail("messages", f"expected a list of {', '.join(ATTACK_MESSAGES)}, got {msgs!r}")
-            params["messages"] = tuple(msgs)
+        if "messages" in row.allowed:
+            params["messages"] = row.messages(ATTACK_MESSAGES)
         if f.kind == "forge":
             for key in ("power", "soc"):
                 if key in p:

@@ -209,50 +209,73 @@ def _window(f, period_h: float) -> tuple[int, float]:
     return k0, k1
 
 
+class FaultRow:
+    """The parameters of one ``[[faults]]`` row, checked against its kind's ``allowed`` keys
+    (an unknown key is an error with a suggestion); :meth:`number` and :meth:`messages` read
+    one value or raise :class:`bms_node.errors.ScenarioError` naming ``faults[i].<key>``."""
+
+    def __init__(self, scenario, index: int, fault, allowed: tuple[str, ...]) -> None:
+        self.source = scenario.source
+        self.where = f"faults[{index}]"
+        self.kind = fault.kind
+        self.allowed = allowed
+        self.params = dict(fault.params)
+        for key in self.params:
+            if key not in allowed:
+                close = difflib.get_close_matches(key, allowed, n=1, cutoff=0.6)
+                hint = f"did you mean {close[0]!r}?" if close else ""
+                takes = ", ".join(allowed) if allowed else "none"
+                self.fail(key, f"{fault.kind} takes no parameter {key!r}; {hint or f'it takes: {takes}'}")  # fmt: skip
+
+    def fail(self, key: str, reason: str):
+        from bms_node.errors import ScenarioError
+
+        raise ScenarioError(self.source, f"{self.where}.{key}", reason)
+
+    def number(self, key: str, default, lo, hi, integer: bool = False):
+        """The value of ``key`` (``default`` when absent), a number (an integer) in [lo, hi]."""
+        v = self.params.get(key, default)
+        ok = isinstance(v, int) if integer else isinstance(v, (int, float))
+        if isinstance(v, bool) or not ok:
+            self.fail(key, f"expected {'an integer' if integer else 'a number'}, got {v!r}")
+        if not lo <= v <= hi:
+            show = str if integer else "{:g}".format
+            self.fail(key, f"{show(v)} is outside [{show(lo)}, {show(hi)}]")
+        return v
+
+    def messages(self, choices: tuple[str, ...]) -> tuple[str, ...]:
+        """``messages``: a name or a non-empty list of ``choices`` (default ["Est"])."""
+        msgs = self.params.get("messages", ["Est"])
+        if isinstance(msgs, str):
+            msgs = [msgs]
+        if not isinstance(msgs, list) or not msgs or any(m not in choices for m in msgs):
+            self.fail("messages", f"expected a list of {', '.join(choices)}, got {msgs!r}")
+        return tuple(msgs)
+
+
+def fault_rows(scenario, table: dict[str, tuple[str, ...]]):
+    """``(index, fault, FaultRow)`` for every fault of the scenario whose kind is in ``table``
+    (kind -> its parameter names)."""
+    for i, f in enumerate(scenario.faults):
+        if f.kind in table:
+            yield i, f, FaultRow(scenario, i, f, table[f.kind])
+
+
 def fault_specs(scenario, kinds=None) -> list[FaultSpec]:
     """The scenario's faults of ``kinds`` (default all of FAULT_PARAMS), parameters checked.
 
     A bad parameter raises :class:`bms_node.errors.ScenarioError` naming
     ``faults[i].<param>``.
     """
-    from bms_node.errors import ScenarioError
-
+    table = (
+        FAULT_PARAMS if kinds is None else {k: FAULT_PARAMS[k] for k in FAULT_PARAMS if k in kinds}
+    )
     out = []
-    for i, f in enumerate(scenario.faults):
-        if f.kind not in FAULT_PARAMS or (kinds is not None and f.kind not in kinds):
-            continue
-        where = f"faults[{i}]"
-
-        def fail(key: str, reason: str, where=where):
-            raise ScenarioError(scenario.source, f"{where}.{key}", reason)
-
-        allowed = FAULT_PARAMS[f.kind]
-        for key in f.params:
-            if key not in allowed:
-                close = difflib.get_close_matches(key, allowed, n=1, cutoff=0.6)
-                hint = f"did you mean {close[0]!r}?" if close else ""
-                takes = ", ".join(allowed) if allowed else "none"
-                fail(key, f"{f.kind} takes no parameter {key!r}; {hint or f'it takes: {takes}'}")
-        p = dict(f.params)
-
-        def number(key, default, lo, hi, integer=False, p=p, fail=fail):
-            v = p.get(key, default)
-            ok = isinstance(v, int) if integer else isinstance(v, (int, float))
-            if isinstance(v, bool) or not ok:
-                fail(key, f"expected {'an integer' if integer else 'a number'}, got {v!r}")
-            if not lo <= v <= hi:
-                show = str if integer else "{:g}".format
-                fail(key, f"{show(v)} is outside [{show(lo)}, {show(hi)}]")
-            return v
-
+    for i, f, row in fault_rows(scenario, table):
+        fail, number, p, allowed = row.fail, row.number, row.params, row.allowed
         params: dict = {}
         if "messages" in allowed:
-            msgs = p.get("messages", ["Est"])
-            if isinstance(msgs, str):
-                msgs = [msgs]
-            if not isinstance(msgs, list) or not msgs or any(m not in MESSAGES for m in msgs):
-                fail("messages", f"expected a list of {', '.join(MESSAGES)}, got {msgs!r}")
-            params["messages"] = tuple(msgs)
+            params["messages"] = row.messages(MESSAGES)
         if f.kind == "frame_loss":
             if "rate" not in p:
                 fail("rate", "missing required key: the probability that a frame is lost")
