@@ -156,9 +156,16 @@ def _draw(cells: _Cells, metric: str, rows: list[dict], out_dir: Path, name: str
             leg.get_frame().set_facecolor("0.6")
     if mesh is not None and norm is not None:
         fig.colorbar(mesh, ax=axes[0].tolist(), label=label, shrink=0.9)
+    return _save(fig, out_dir, f"{name}_{metric}", formats)
+
+
+def _save(fig, out_dir: Path, stem: str, formats) -> list[Path]:
+    """Write ``fig`` as ``<stem>.<fmt>`` for every format, close it; the paths written."""
+    import matplotlib.pyplot as plt
+
     paths = []
     for fmt in formats:
-        path = out_dir / f"{name}_{metric}.{fmt}"
+        path = out_dir / f"{stem}.{fmt}"
         fig.savefig(path, dpi=130)
         paths.append(path)
     plt.close(fig)
@@ -237,13 +244,7 @@ def _scatter(cells: _Cells, metric: str, rows: list[dict], out_dir: Path, name: 
                      fontsize=8)  # fmt: skip
     if sc is not None and norm is not None:
         fig.colorbar(sc, ax=axes[0].tolist(), label=label, shrink=0.9)
-    paths = []
-    for fmt in formats:
-        path = out_dir / f"{name}_{metric}.{fmt}"
-        fig.savefig(path, dpi=130)
-        paths.append(path)
-    plt.close(fig)
-    return paths
+    return _save(fig, out_dir, f"{name}_{metric}", formats)
 
 
 def write_maps(
