@@ -18,8 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bus_sim.log_trace import load_run
-from bus_sim.metrics import compute
+from bus_sim.outcome import evaluate_log
 from bus_sim.runners import run_simbus
 from hil_scenarios import shipped
 from hil_scenarios.loader import loads_scenario
@@ -45,8 +44,8 @@ def measure(case: str, mode: str, text: str, out: Path) -> dict:
     t0 = time.perf_counter()
     run = run_simbus(sc, path)
     wall = time.perf_counter() - t0
-    logged = load_run(path)
-    m = compute(logged.trace, sc)
+    outcome = evaluate_log(path, run)
+    m = outcome.metrics
     report = run.bus[0]
     return {
         "case": case,
@@ -57,6 +56,7 @@ def measure(case: str, mode: str, text: str, out: Path) -> dict:
         "late": report.stats.late if hasattr(report.stats, "late") else 0,
         "late_cmds": run.result.timeouts,
         "m": m,
+        "verdict": outcome.verdict(),
         "wall": wall,
         "bitrate": sc.timing.bitrate,
     }
@@ -64,7 +64,7 @@ def measure(case: str, mode: str, text: str, out: Path) -> dict:
 
 def row(r: dict) -> str:
     m = r["m"]
-    verdict = "all within" if all(m.within_bounds.values()) else "NOT within"
+    verdict = r["verdict"]
     return (
         f"| {r['case']} | {r['mode']} | {r['est']:,} | {r['bitrate'] // 1000} kbit/s: "
         f"{100 * r['load_mean']:.1f} % / {100 * r['load_worst']:.1f} % | "

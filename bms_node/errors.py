@@ -59,9 +59,10 @@ class LogFileError(BessHilError, OSError):
 
 
 class RunError(BessHilError, RuntimeError):
-    """A run could not be completed (node process died, lockstep timeout, ...)."""
+    """A run could not be completed (node process died, lockstep timeout, ...): exit code 3,
+    as a run that ended before its last planned tick (README "Exit codes")."""
 
-    exit_code = 1
+    exit_code = 3
 
 
 class KeyFileError(BessHilError, OSError):

@@ -216,8 +216,7 @@ def fleet_text_plant(sc):
 
 
 def overload(hours: float) -> None:
-    from bus_sim.log_trace import load_run
-    from bus_sim.metrics import compute
+    from bus_sim.outcome import evaluate_log
 
     print(f"4. fleet127, 100 ms cycle, {hours:g} h")
     est = {get_codec().frame_id("Est", nid) for nid in range(1, 128)}
@@ -229,16 +228,14 @@ def overload(hours: float) -> None:
             warnings.simplefilter("ignore")
             log = str(Path(tmp) / "o.mcap")
             run, wall, _ = _timed(run_simbus, sc, log)
-            try:
-                logged = load_run(log)
-                m = compute(logged.trace, logged.scenario)
-                metrics = (
-                    f"max |xi| {m.max_xi_power:.3g}/{m.max_xi_soc:.3g}, |Phat-Pa| "
-                    f"{m.err_power:.3g}, |sum P - sum D| {m.mismatch:.3g}, within bounds: "
-                    f"{all(m.within_bounds.values())}"
-                )
-            except Exception as exc:  # noqa: BLE001 - the figure is the failure
-                metrics = f"none ({exc.__class__.__name__}: {str(exc).split(': ')[-1]})"
+            outcome = evaluate_log(log, run)
+            m = outcome.metrics
+            metrics = (
+                f"max |xi| {m.max_xi_power:.3g}/{m.max_xi_soc:.3g}, |Phat-Pa| "
+                f"{m.err_power:.3g}, |sum P - sum D| {m.mismatch:.3g}"
+                if m is not None
+                else "no metrics"
+            ) + f"; verdict: {outcome.verdict()}"
         where = " + plant channel" if plant else ""
         print(
             f"   {bitrate // 1000:4d} kbit/s{where}: Cmd {run.result.frame_counts['Cmd']}, "

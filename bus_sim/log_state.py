@@ -14,13 +14,16 @@ from bus_sim.runlog import BUS_TOPIC, STATE_TOPIC
 
 
 def read_node_state(path: str, ticks: list[int], pos: dict[int, int], arrays: dict,
-                    fresh: np.ndarray) -> np.ndarray:  # fmt: skip
+                    fresh: np.ndarray, records: list | None = None) -> np.ndarray:  # fmt: skip
     """Fill ``arrays["phat"]``, ``arrays["ehat"]`` and ``fresh`` (K, n) in place from the
-    log's ``/node/state``; return est_sent (K, n) bool. A log without it is refused."""
+    log's ``/node/state`` (``records``: its records, already read; else read from ``path``);
+    return est_sent (K, n) bool. A log without it is refused."""
     row_of = {k: r for r, k in enumerate(ticks)}
     est_sent = np.zeros(fresh.shape, dtype=bool)
     seen = 0
-    for _topic, _t, rec in iter_json(path, STATE_TOPIC):
+    if records is None:
+        records = [rec for _topic, _t, rec in iter_json(path, STATE_TOPIC)]
+    for rec in records:
         r = row_of.get(int(rec["tick"]))
         if r is None:
             continue

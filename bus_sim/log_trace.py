@@ -35,6 +35,7 @@ from bms_node.syncrule import SyncRule
 from bus_sim.log_state import read_node_state
 from bus_sim.logformat import scenario_from_log
 from bus_sim.mcap_can import McapReader
+from bus_sim.runlog import EVENTS_TOPIC, STATE_TOPIC
 from bus_sim.trace import Trace, Violation
 
 
@@ -52,6 +53,15 @@ class LoggedRun:
     diagnostics: dict = field(default_factory=dict)
     #: damaged parts of the file that were skipped (bus_sim/mcaplog/salvage.py: Damage)
     damaged: list = field(default_factory=list)
+    #: the ``/sim/events`` records (faults, losses, rejoins, ...), read in the same pass
+    events: list = field(default_factory=list)
+    #: frames the log's reader rejected, by the node their id names: {node: Counter(reason)}
+    node_drops: dict = field(default_factory=dict)
+    #: the last Sync tick in the log (None: no Sync); the run reached ``last_sync_tick + 1``
+    #: of its ``scenario.timing.n_ticks + 1`` planned ticks
+    last_sync_tick: int | None = None
+    #: whether the nodes' Diag MaxXi values entered the funnel figures (see :func:`load_run`)
+    diag_trusted: bool = True
 
 
 _VALUES = ("soc", "load", "phat", "ehat", "power", "maxxi_p", "maxxi_e")
@@ -101,10 +111,25 @@ class _Gaps:
         return False
 
 
-def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
-    """Read the MCAP log of ``bess-hil run`` at ``path``; see the module docstring."""
+def diag_is_forgeable(scenario) -> bool:
+    """True when anyone on the bus can send a Diag the receivers accept: a secured run whose
+    profile gives Diag no MAC (``classic``: docs/secoc.md). Security off is not a claim that
+    frames are genuine; the fd profile authenticates Diag."""
+    security = getattr(scenario, "security", None)
+    return bool(security is not None and security.on and security.profile == "classic")
+
+
+def load_run(path: str, keep_frames: bool = False, trust_diag: bool | None = None) -> LoggedRun:
+    """Read the MCAP log of ``bess-hil run`` at ``path``; see the module docstring.
+
+    ``trust_diag``: whether the nodes' Diag MaxXi values raise the funnel figures; ``None``
+    (default): unless :func:`diag_is_forgeable` (then the figures rest on the authenticated
+    Est frames only, and :attr:`LoggedRun.diag_trusted` is False).
+    """
     codec = get_codec()
-    reader = McapReader(path)
+    events: list = []
+    states: list = []
+    reader = McapReader(path, json_sink={EVENTS_TOPIC: events, STATE_TOPIC: states})
     meta = reader.metadata  # from the summary (or a pass over a cut file): frames stream
     frames = list(reader) if keep_frames or "scenario" not in meta else reader
     if "scenario" not in meta and reader.truncated:
@@ -117,6 +142,8 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
         raise LogFileError(f"{path}: the scenario embedded in the log is not valid: {exc}") from exc
     run_info = dict(meta.get("run", {}))
     kind = run_info.get("estimator", scenario.estimator.kind)
+    if trust_diag is None:
+        trust_diag = not diag_is_forgeable(scenario)
 
     ids = scenario.node_ids
     pos = {nid: i for i, nid in enumerate(ids)}
@@ -124,6 +151,8 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
     rows: dict[int, dict] = {}
     counts: Counter = Counter()
     drops: Counter = Counter()
+    node_drops: dict[int, Counter] = {}
+    last_sync: int | None = None
     tick = None
     est_counter: dict[int, int] = {}
     meas: dict = {}  # Meas values waiting for the Sync of their tick
@@ -144,6 +173,9 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
             d = codec.decode(msg)
         except DecodeError as exc:
             drops[exc.kind] += 1
+            named = codec.parse_id(msg.arbitration_id) if not msg.is_extended_id else None
+            if named is not None and named[1] is not None:
+                node_drops.setdefault(named[1], Counter())[exc.kind] += 1
             continue
         if d.kind == "Sync":
             # the receivers' Sync acceptance rule (bms_node/syncrule.py): a frame on the
@@ -155,6 +187,7 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
                 drops[reason] += 1
                 continue
             counts[d.kind] += 1
+            last_sync = new if last_sync is None else max(last_sync, new)
             if tick is not None and new != tick and tick in rows:
                 rows[tick] = _pack(rows[tick], n)  # complete: later frames go to the new tick
             tick = new
@@ -179,6 +212,7 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
                 # the receivers' E2E rule: a repeated alive counter is not a new estimate
                 # (a frozen counter, or a forged frame re-using the sender's counter)
                 drops["repeated_counter"] += 1
+                node_drops.setdefault(d.node_id, Counter())["repeated_counter"] += 1
                 continue
             est_counter[i] = d.counter
             row[("phat", i)], row[("ehat", i)] = s["PowerEstimate"], s["SocEstimate"]
@@ -186,7 +220,7 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
         elif d.kind == "Cmd":
             row[("power", i)] = s["PowerSetpoint"]
             row[("alive", i)] = True
-        elif d.kind == "Diag":
+        elif d.kind == "Diag" and trust_diag:
             diagnostics[d.node_id] = dict(s)
             # SNA (not available) counts as 0: the sampled values still cover the interval
             row[("diag", i)] = True
@@ -198,7 +232,16 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
         rows[tick] = _pack(rows[tick], n)
     ticks = sorted(k for k, row in rows.items() if row["alive"].any())
     if not ticks:
-        raise LogFileError(f"{path}: the log holds no complete tick")
+        raise NoCompleteTick(
+            f"{path}: the log holds no complete tick (no Cmd of a node of the run)",
+            scenario=scenario,
+            events=events,
+            node_drops=node_drops,
+            drops=drops,
+            frame_counts=counts,
+            last_sync_tick=last_sync,
+            truncated=reader.truncated,
+        )
     K = len(ticks)
     arrays = {
         name: np.zeros((K, n))
@@ -220,7 +263,7 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
     est_sent = None
     if getattr(scenario, "communication", None) is not None and scenario.communication.event:
         # event-triggered Est: every node's estimate at every tick, as the node logged it
-        est_sent = read_node_state(path, ticks, pos, arrays, fresh)
+        est_sent = read_node_state(path, ticks, pos, arrays, fresh, records=states)
     period_h = scenario.timing.period_h
     t = np.array(ticks, dtype=float) * period_h
     est_p, est_e = make_pair(scenario.estimator, kind)
@@ -284,4 +327,17 @@ def load_run(path: str, keep_frames: bool = False) -> LoggedRun:
         frames=frames if keep_frames else None,
         diagnostics=diagnostics,
         damaged=list(getattr(reader, "damaged", ())),
+        events=events,
+        node_drops=node_drops,
+        last_sync_tick=last_sync,
+        diag_trusted=trust_diag,
     )
+
+
+class NoCompleteTick(LogFileError):
+    """A log with no tick that any node answered (no Cmd of a node of the run): what the log
+    did hold (the scenario, events, drops, the last Sync tick) rides along for the summary."""
+
+    def __init__(self, message: str, **found) -> None:
+        super().__init__(message)
+        self.found = found

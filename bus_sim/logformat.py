@@ -27,7 +27,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from bms_node.errors import LogFileError
+from bms_node.errors import BessHilError, LogFileError
 
 #: The format of the run logs this bess-hil writes, and the newest it reads.
 LOG_FORMAT_VERSION = 2
@@ -121,7 +121,7 @@ def scenario_from_log(
     scen_meta = metadata["scenario"]
     source = scen_meta.get("source", path)
     if format_version(path, metadata) < 2:
-        return loads_scenario(scen_meta["text"], source=source)
+        return _cut_as_run(path, metadata, loads_scenario(scen_meta["text"], source=source))
     record = metadata[LOG_RECORD]
     try:
         names: dict[str, str] = json.loads(record.get("files", "{}"))
@@ -143,4 +143,18 @@ def scenario_from_log(
     if embedded is not None:
         text = bytes(embedded.data).decode("utf-8", errors="replace")
     name = Path(str(source)).stem or None
-    return loads_scenario(text, source=source, name=name, files=files)
+    scenario = loads_scenario(text, source=source, name=name, files=files)
+    return _cut_as_run(path, metadata, scenario)
+
+
+def _cut_as_run(path: str, metadata: Mapping[str, Mapping[str, str]], scenario: Any) -> Any:
+    """The scenario at the horizon the run used (``--duration-h``, in the ``run`` record)."""
+    from hil_scenarios.variants import cut_duration
+
+    cut = metadata.get("run", {}).get("duration_h")
+    if cut is None:
+        return scenario
+    try:
+        return cut_duration(scenario, float(cut), option="run.duration_h")
+    except (ValueError, BessHilError) as exc:
+        raise LogFileError(f"{path}: metadata run.duration_h = {cut!r}: {exc}") from exc

@@ -36,7 +36,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from bms_node.graph import diameter
+from bms_node.graph import diameter, is_connected, reachable
 from bus_sim.trace import Trace
 from hil_scenarios.model import Scenario
 
@@ -77,6 +77,10 @@ class Metrics:
     chatter_max: float
     has_funnel: bool = True  # False for the comparators (no rho(t), no xi)
     t_end_h: float = math.inf  # time of the run's last tick, h
+    #: the connected parts of the communication graph among the nodes live at the end (node
+    #: ids; one part when connected, none when no node is live): with more than one, the
+    #: consensus bounds do not apply to the whole and its figures read n/a (check per part)
+    components: list = None  # type: ignore[assignment]
 
     @property
     def reached(self) -> int:
@@ -107,13 +111,17 @@ class Metrics:
             a2 = bool(spread <= 1.0)
         else:  # some still above a2 at the end: a failure once the bound is passed already
             a2 = False if spread > 1.0 else None
-        return {
+        out: dict[str, bool | None] = {
             "funnel held": self.funnel_held,
             "power estimate error": bounded(self.err_power, self.bound_power),
             "SoC estimate error": bounded(self.err_soc, self.bound_soc),
             "a2 reached within 1 min": a2,
             "supply-demand mismatch": bounded(self.mismatch, self.bound_mismatch),
         }
+        parts = self.components
+        if parts is not None and len(parts) != 1:  # only said when it fails
+            out["a live node" if not parts else "live graph connected"] = False
+        return out
 
     @property
     def within_bounds(self) -> dict[str, bool]:
@@ -129,10 +137,48 @@ class Metrics:
         return asdict(self)
 
 
-def _live_graph_diameter(scenario: Scenario, live_ids: list[int]) -> int:
+def live_components(scenario: Scenario, live_ids: list[int]) -> list[list[int]]:
+    """The connected parts of the communication graph among ``live_ids`` (in their order)."""
     live = set(live_ids)
     edges = [(a, b) for a, b in scenario.edges if a in live and b in live]
+    left, parts = list(live_ids), []
+    while left:
+        part = reachable(live_ids, edges, left[0])
+        parts.append([i for i in live_ids if i in part])
+        left = [i for i in left if i not in part]
+    return parts
+
+
+def _live_graph_diameter(scenario: Scenario, live_ids: list[int]) -> float:
+    """Diam(G_live) in hops; nan when the live graph is split or empty (no bound applies)."""
+    live = set(live_ids)
+    edges = [(a, b) for a, b in scenario.edges if a in live and b in live]
+    if not live_ids or not is_connected(live_ids, edges):
+        return math.nan
     return diameter(live_ids, edges)
+
+
+def subtrace(trace: Trace, node_ids: list[int]) -> Trace:
+    """``trace`` restricted to ``node_ids`` (columns) and the edges between them."""
+    import dataclasses
+
+    cols = [trace.node_ids.index(i) for i in node_ids]
+    keep = set(node_ids)
+    ecols = [e for e, (a, b) in enumerate(trace.edges) if a in keep and b in keep]
+    edges = [trace.edges[e] for e in ecols]
+    pick = {"soc", "power", "load", "phat", "ehat", "alive"}
+    changes = {name: getattr(trace, name)[:, cols] for name in pick}
+    if trace.est_sent is not None:
+        changes["est_sent"] = trace.est_sent[:, cols]
+    return dataclasses.replace(
+        trace,
+        node_ids=list(node_ids),
+        edges=edges,
+        xi_power=trace.xi_power[:, ecols],
+        xi_soc=trace.xi_soc[:, ecols],
+        violations=[v for v in trace.violations if set(v.edge) <= keep],
+        **changes,
+    )
 
 
 def reach_times(t: np.ndarray, soc: np.ndarray, level: float) -> np.ndarray:
@@ -170,6 +216,7 @@ def compute(trace: Trace, scenario: Scenario) -> Metrics:
     t = trace.t
     alive_end = trace.alive[-1]
     live_ids = [i for i, a in zip(trace.node_ids, alive_end) if a]
+    components = live_components(scenario, live_ids)
     diam = _live_graph_diameter(scenario, live_ids)
     bound_p = diam * gains_p.rho_inf / 2.0
     bound_e = diam * gains_e.rho_inf / 2.0
@@ -189,12 +236,14 @@ def compute(trace: Trace, scenario: Scenario) -> Metrics:
     err_e_all = np.where(alive, np.abs(trace.ehat - e_avg[:, None]), 0.0).max(axis=1)
     err_p = float(err_p_all[settled].max()) if settled.any() else math.nan
     err_e = float(err_e_all[settled].max()) if settled.any() else math.nan
+    if math.isnan(diam):  # split or no live node: the whole has no consensus bound
+        err_p = err_e = math.nan
 
     live_cols = np.flatnonzero(alive_end)
     reach = reach_times(t, trace.soc[:, live_cols], scenario.a2 + REACH_TOLERANCE)
     spread = (
         float((np.nanmax(reach) - np.nanmin(reach)) * 60.0)
-        if np.isfinite(reach).all()
+        if reach.size and np.isfinite(reach).all()
         else math.inf
     )
     first_reach = float(np.nanmin(reach)) if np.isfinite(reach).any() else float(t[-1])
@@ -203,9 +252,11 @@ def compute(trace: Trace, scenario: Scenario) -> Metrics:
     supply = np.where(alive, trace.power, 0.0).sum(axis=1)
     demand = np.where(alive, trace.load, 0.0).sum(axis=1)
     mismatch = float(np.abs(supply - demand)[window].max()) if window.any() else math.nan
+    if math.isnan(diam):
+        mismatch = math.nan
     bound_mismatch = len(live_ids) * bound_p
 
-    if window.sum() >= 2:
+    if window.sum() >= 2 and live_cols.size:
         p = trace.power[window][:, live_cols]
         span = float(t[window][-1] - t[window][0])
         tv = np.abs(np.diff(p, axis=0)).sum(axis=0) / span
@@ -235,11 +286,13 @@ def compute(trace: Trace, scenario: Scenario) -> Metrics:
         chatter_max=chatter_max,
         has_funnel=bool(has_funnel),
         t_end_h=float(t[-1]),
+        components=components,
     )
 
 
-def format_table(metrics: list[Metrics]) -> str:
-    """The metrics of one or more runs as an aligned text table, one column per run."""
+def format_table(metrics: list[Metrics], verdicts: list[str] | None = None) -> str:
+    """The metrics of one or more runs as an aligned text table, one column per run;
+    ``verdicts``: the verdict line's cells (default: from each run's paper checks)."""
 
     def fmt(x: float, spec: str = ".3g") -> str:
         return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
@@ -269,14 +322,17 @@ def format_table(metrics: list[Metrics]) -> str:
         ),
         (
             "|Phat - Pa| (bound)",
-            [f"{fmt(m.err_power, '.2e')} ({m.bound_power:.2e})" for m in metrics],
+            [f"{fmt(m.err_power, '.2e')} ({fmt(m.bound_power, '.2e')})" for m in metrics],
         ),
-        ("|Ehat - Ea| (bound)", [f"{fmt(m.err_soc, '.2e')} ({m.bound_soc:.2e})" for m in metrics]),
+        (
+            "|Ehat - Ea| (bound)",
+            [f"{fmt(m.err_soc, '.2e')} ({fmt(m.bound_soc, '.2e')})" for m in metrics],
+        ),
         ("a2 reached at (h)", [_reach_cell(m) for m in metrics]),
         ("a2 spread (min)", [_spread_cell(m) for m in metrics]),
         (
             "|sum P - sum D| (bound)",
-            [f"{fmt(m.mismatch, '.2e')} ({m.bound_mismatch:.2e})" for m in metrics],
+            [f"{fmt(m.mismatch, '.2e')} ({fmt(m.bound_mismatch, '.2e')})" for m in metrics],
         ),
         (
             "chattering TV(P)/h mean/max",
@@ -291,16 +347,22 @@ def format_table(metrics: list[Metrics]) -> str:
             "  ".join([label.ljust(width0)] + [cell.ljust(w) for cell, w in zip(cells, widths)])
         )
     lines.insert(1, "-" * len(lines[0]))
-    verdicts = []
-    for m in metrics:
-        failed = [name for name, ok in m.within_bounds.items() if not ok]
-        verdict = "all within paper bounds" if not failed else "outside: " + ", ".join(failed)
-        if m.not_applicable:
-            short = ", ".join(SHORT_NAMES.get(name, name) for name in m.not_applicable)
-            verdict += f" (n/a for this run: {short})"
-        verdicts.append(verdict)
-    lines.append("  ".join(["verdict".ljust(width0)] + [v for v in verdicts]))
+    if verdicts is None:
+        verdicts = [paper_verdict(m) for m in metrics]
+    lines.append("  ".join(["verdict".ljust(width0)] + list(verdicts)))
     return "\n".join(lines)
+
+
+def paper_verdict(m: Metrics) -> str:
+    """The verdict of the paper's checks alone: ``all within paper bounds`` or ``outside: ...``
+    with the checks that do not apply in parentheses (a run's full verdict, which also judges
+    its coverage and completion, is :meth:`bus_sim.outcome.Outcome.verdict`)."""
+    failed = [name for name, ok in m.within_bounds.items() if not ok]
+    verdict = "all within paper bounds" if not failed else "outside: " + ", ".join(failed)
+    if m.not_applicable:
+        short = ", ".join(SHORT_NAMES.get(name, name) for name in m.not_applicable)
+        verdict += f" (n/a for this run: {short})"
+    return verdict
 
 
 def _reach_cell(m: Metrics) -> str:

@@ -50,8 +50,11 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
-from bus_sim.metrics import Metrics, compute, format_table  # noqa: E402
-from bus_sim.trace import Trace  # noqa: E402
+from bus_sim.metrics import Metrics, compute, format_table, paper_verdict  # noqa: E402
+from bus_sim.trace import (
+    Trace,  # noqa: E402
+    clip_trace,  # noqa: E402,F401 - re-exported
+)
 from hil_scenarios.model import Scenario  # noqa: E402
 
 DPI = 110
@@ -608,6 +611,7 @@ def write_report(
     title: str | None = None,
     notes: Sequence[str] = (),
     formats: Sequence[str] = ("png",),
+    judged: Mapping[str, tuple[Metrics, str]] | None = None,
 ) -> Path:
     """Write the figures and ``index.md`` / ``index.html`` to ``out_dir``; return index.md.
 
@@ -616,7 +620,9 @@ def write_report(
 
     ``traces`` maps a label (the estimator kind, or e.g. "ppc (bus)", "linear (reference)") to
     its trace; the first one is the main run (figures 1-4), all of them go into the metrics table
-    and, with more than one, into ``comparison.png``.
+    and, with more than one, into ``comparison.png``. ``judged``: label -> (metrics, verdict)
+    already taken for a trace (:mod:`bus_sim.outcome`: a run log's, so that the report shows
+    the figures and verdict ``run`` printed); the other traces are computed here.
     """
     if not traces:
         raise ValueError("write_report needs at least one trace")
@@ -632,7 +638,11 @@ def write_report(
     labels = list(traces)
     main_label = labels[0]
     main = traces[main_label]
-    metrics = {label: compute(tr, scenario) for label, tr in traces.items()}
+    judged = dict(judged or {})
+    metrics = {
+        label: judged[label][0] if label in judged else compute(tr, scenario)
+        for label, tr in traces.items()
+    }
 
     from bus_sim.report_event import event_figures  # it uses this module's backend
 
@@ -673,7 +683,15 @@ def write_report(
 
     for key, fig, caption in event_figures(traces):  # event-triggered Est: frames, load, funnel
         emit(key, fig, caption)
-    table = format_table([_relabel(metrics[label], label) for label in labels])
+    verdicts = None
+    if judged:
+        verdicts = []
+        for label in labels:
+            if label in judged:
+                verdicts.append(judged[label][1])
+            else:
+                verdicts.append(paper_verdict(metrics[label]))
+    table = format_table([_relabel(metrics[label], label) for label in labels], verdicts)
     heading = title or f"bess-hil report: {scenario.name}"
     runs = [
         f"{label}: estimator {tr.kind}, mode {tr.mode}, {tr.n} nodes, "
@@ -767,17 +785,3 @@ __all__ = [
     "figure_supply_demand",
     "write_report",
 ]
-
-
-def clip_trace(trace: Trace, t_end: float) -> Trace:
-    """``trace`` up to and including ``t_end`` (h), e.g. to match a truncated log's span."""
-    keep = trace.t <= t_end + 1e-9
-    arrays = {
-        name: getattr(trace, name)[keep]
-        for name in (
-            "t", "soc", "power", "load", "phat", "ehat", "alive",
-            "rho_power", "rho_soc", "xi_power", "xi_soc",
-        )
-    }  # fmt: skip
-    violations = [v for v in trace.violations if v.t <= t_end + 1e-9]
-    return dataclasses.replace(trace, violations=violations, **arrays)

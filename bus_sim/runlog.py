@@ -171,6 +171,8 @@ class RunLog:
                 {"name": scenario.name, "source": str(scenario.source), "text": scenario.text},
             )
             self.log.add_metadata("versions", versions())
+            if getattr(scenario, "cut_h", None) is not None:  # --duration-h
+                run_info = {**run_info, "duration_h": scenario.cut_h}
             self.log.add_metadata("run", {k: str(v) for k, v in run_info.items()})
             embed_run_files(self.log, scenario)
         except BaseException:

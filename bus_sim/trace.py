@@ -6,6 +6,7 @@ undirected edges. Units: t in hours, SoC as a fraction, powers and loads proport
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -86,3 +87,17 @@ class Trace:
         blocks += [self.xi_power, self.xi_soc]
         table = np.hstack(blocks)
         np.savetxt(path, table, delimiter=",", header=",".join(columns), comments="", fmt="%.9g")
+
+
+def clip_trace(trace: Trace, t_end: float) -> Trace:
+    """``trace`` up to and including ``t_end`` (h), e.g. to match a truncated log's span."""
+    keep = trace.t <= t_end + 1e-9
+    arrays = {
+        name: getattr(trace, name)[keep]
+        for name in (
+            "t", "soc", "power", "load", "phat", "ehat", "alive",
+            "rho_power", "rho_soc", "xi_power", "xi_soc",
+        )
+    }  # fmt: skip
+    violations = [v for v in trace.violations if v.t <= t_end + 1e-9]
+    return dataclasses.replace(trace, violations=violations, **arrays)

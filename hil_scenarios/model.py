@@ -171,6 +171,9 @@ class Scenario:
     security: SecuritySpec = SecuritySpec()  # [security]: SecOC profile (off by default)
     #: how Est is sent: periodic (every tick) or event-triggered ([communication] table)
     communication: Communication = PERIODIC
+    #: ``--duration-h``: the run cut to this horizon (h) without editing the file (None: the
+    #: file's ``timing.duration_h``); recorded in the run log's ``run`` metadata
+    cut_h: float | None = None
 
     @property
     def node_ids(self) -> list[int]:

@@ -311,7 +311,7 @@ def test_failure_at_tick_0_does_not_truncate_the_log(tmp_path, capsys, short, mo
     assert len(before) > 10_000
     capsys.readouterr()
     _fail_at(monkeypatch, 0, RunError("the bus went away"))
-    assert _main(["run", str(short), "-o", str(log), "-q"]) == 1
+    assert _main(["run", str(short), "-o", str(log), "-q"]) == 3  # could not complete
     line = _one_error_line(capsys, "the bus went away")
     assert log.read_bytes() == before
     assert list(tmp_path.glob("*.partial*")) == [] and "kept" not in line  # nothing was logged
@@ -324,7 +324,7 @@ def test_crash_mid_run_keeps_what_was_logged(tmp_path, capsys, short, monkeypatc
     log = tmp_path / "run.mcap"
     log.write_bytes(b"an earlier log")
     _fail_at(monkeypatch, 40, RunError("node 2 failed"))
-    assert _main(["run", str(short), "-o", str(log), "-q"]) == 1
+    assert _main(["run", str(short), "-o", str(log), "-q"]) == 3  # could not complete
     kept = tmp_path / "run.partial.mcap"
     _one_error_line(capsys, "node 2 failed", f"(what was logged is kept in {kept})")
     assert log.read_bytes() == b"an earlier log"

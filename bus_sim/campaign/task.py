@@ -37,11 +37,18 @@ def versions() -> str:
     return json.dumps(run_versions(), sort_keys=True, separators=(",", ":"))
 
 
-def verdict(metrics) -> str:
-    """``within bounds``, or ``outside: funnel, SoC error``; n/a checks in parentheses."""
-    failed = [SHORT.get(n, n) for n, ok in metrics.within_bounds.items() if not ok]
+def verdict(outcome) -> str:
+    """``within bounds``, or ``outside: funnel, SoC error``; n/a checks in parentheses (a
+    :class:`bus_sim.outcome.Outcome`: its problems, e.g. an unscripted loss, count too)."""
+    metrics = outcome.metrics
+    failed = (
+        [SHORT.get(n, n) for n, ok in metrics.within_bounds.items() if not ok] if metrics else []
+    )
+    failed += [p for p in outcome.problems if p not in failed]
+    if outcome.incomplete:
+        failed.append(outcome.incomplete)
     text = "outside: " + ", ".join(failed) if failed else "within bounds"
-    if metrics.not_applicable:
+    if metrics is not None and metrics.not_applicable:
         text += " (n/a: " + ", ".join(SHORT.get(n, n) for n in metrics.not_applicable) + ")"
     return text
 
@@ -81,23 +88,21 @@ def _figures(m, scenario) -> dict[str, Any]:
 
 
 def _reference(scenario) -> tuple[Any, dict[str, Any]]:
-    from bus_sim.metrics import compute
+    from bus_sim.outcome import evaluate_trace
     from bus_sim.reference import simulate
 
-    return compute(simulate(scenario, "fixed"), scenario), {}
+    return evaluate_trace(simulate(scenario, "fixed"), scenario), {}
 
 
 def _bus(scenario) -> tuple[Any, dict[str, Any]]:
-    from bus_sim.core.liveness import logged_losses, with_detected_losses
-    from bus_sim.log_trace import load_run
-    from bus_sim.metrics import compute
+    from bus_sim.outcome import evaluate_log
     from bus_sim.runners import run
 
     with tempfile.TemporaryDirectory(prefix="bess-hil-point-") as tmp:
         log = str(Path(tmp) / "point.mcap")
-        result = run(scenario, log, interface="simbus", progress=False).result
-        logged = load_run(log)
-        metrics = compute(logged.trace, with_detected_losses(logged.scenario, logged_losses(log)))
+        ran = run(scenario, log, interface="simbus", progress=False)
+        outcome = evaluate_log(log, ran)
+    result = ran.result
     extra = {
         "meas_lost": int(result.meas_lost),
         "rx_lost": int(sum(result.node_lost.values())),
@@ -105,7 +110,7 @@ def _bus(scenario) -> tuple[Any, dict[str, Any]]:
         "late_setpoints": int(result.timeouts),
         "frames": int(result.frames),
     }
-    return metrics, extra
+    return outcome, extra
 
 
 def run_point(task: Task) -> dict[str, Any]:
@@ -118,10 +123,12 @@ def run_point(task: Task) -> dict[str, Any]:
         scenario = loads_scenario(
             task.text, task.source, files=dict(task.files), bus=task.mode != "reference"
         )
-        metrics, extra = (_reference if task.mode == "reference" else _bus)(scenario)
-        figures = {**_figures(metrics, scenario), **extra}
-        row.update({name: figures[name] for name in task.metrics})
-        row["verdict"] = verdict(metrics)
+        outcome, extra = (_reference if task.mode == "reference" else _bus)(scenario)
+        figures = (
+            extra if outcome.metrics is None else {**_figures(outcome.metrics, scenario), **extra}
+        )
+        row.update({name: figures.get(name) for name in task.metrics})
+        row["verdict"] = verdict(outcome)
     except Exception as exc:  # noqa: BLE001 - a failed point is a row, the campaign goes on
         row["verdict"] = f"error: {type(exc).__name__}: {' '.join(str(exc).split())}"
     row["wall_s"] = time.perf_counter() - started

@@ -112,46 +112,34 @@ def _quiet_truncation_warning():
         logger.removeFilter(flt)
 
 
-def _drop_partial_ticks(trace):
-    """Cut the last ticks of a cut-short log where fewer nodes answered than the tick before.
-
-    A killed run stops in the middle of a tick: some nodes' frames of that tick are in the log,
-    others not, which would read as nodes dying at the very end.
-    """
-    from bus_sim.report import clip_trace
-
-    live = trace.alive.sum(axis=1)
-    k = live.size - 1
-    while k > 1 and live[k] < live[k - 1]:
-        k -= 1
-    return trace if k == live.size - 1 else clip_trace(trace, float(trace.t[k]))
-
-
-def _from_log(path: str, mode: str) -> tuple[object, dict, list[str]]:
+def _from_log(path: str, mode: str) -> tuple[object, dict, list[str], object]:
+    """The log's scenario, traces and notes, and its outcome (bus_sim/outcome.py: the metrics
+    and verdict ``run`` and ``sim`` print for it)."""
     try:
-        from bus_sim.log_trace import load_run
+        from bus_sim.outcome import evaluate_log
     except ImportError as exc:
         raise LogFileError(f"{path}: reading run logs is not available ({exc})") from exc
-    from bus_sim.report import clip_trace
+    from bus_sim.trace import clip_trace
 
     if not Path(path).is_file():
         raise LogFileError(f"{path}: no such file")
     try:
         with _quiet_truncation_warning():
-            logged = load_run(path)
+            outcome = evaluate_log(path)
     except BessHilError:
         raise
     except (OSError, ValueError, KeyError, EOFError) as exc:
         raise LogFileError(f"{path}: cannot read the log: {exc}") from exc
-    scenario, trace = logged.scenario, logged.trace
+    logged = outcome.logged
+    if logged is None:
+        raise LogFileError(f"{path}: nothing to report: {outcome.verdict()}")
+    scenario, trace = outcome.judged_scenario, outcome.trace
     if trace.t.size < 2:
         raise LogFileError(f"{path}: the log holds {trace.t.size} tick(s), nothing to report")
     label = f"{trace.kind} (bus)"
     traces = {label: trace}
     notes = [f"{label}: CAN-in-the-loop run read from {path}"]
     if logged.truncated:
-        trace = _drop_partial_ticks(trace)
-        traces = {label: trace}
         why = f" ({logged.problem})" if getattr(logged, "problem", None) else ""
         note = f"log truncated{why}: figures cover the run up to t = {float(trace.t[-1]):.4g} h"
         print(f"bess-hil: warning: {path}: {note}", file=sys.stderr)
@@ -175,7 +163,9 @@ def _from_log(path: str, mode: str) -> tuple[object, dict, list[str]]:
             "the bus run ran one estimator; " + ", ".join(compare) + " are from the reference "
             f"runner ({mode} mode, labelled 'reference')"
         )
-    return scenario, traces, notes
+    notes.append(outcome.coverage_line())
+    notes += ["loss: " + loss.text() for loss in outcome.losses]
+    return scenario, traces, notes, outcome
 
 
 def event_with_periodic(path: str, scenario, traces: dict, label: str) -> tuple[dict, list[str]]:
@@ -240,18 +230,29 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if Path(source).suffix.lower() in SCENARIO_SUFFIXES:
         scenario, traces, notes = _from_scenario(source, args.mode)
+        outcome = None
     else:
-        scenario, traces, notes = _from_log(source, args.mode)
+        scenario, traces, notes, outcome = _from_log(source, args.mode)
     out_dir = Path(args.output)
     if out_dir.exists() and not out_dir.is_dir():
         raise BessHilError(f"-o {out_dir}: exists and is not a directory")
     try:
+        judged = None
+        if outcome is not None:
+            main = next(iter(traces))
+            judged = {main: (outcome.metrics, outcome.verdict())}
         index = write_report(
-            scenario, traces, out_dir, title=args.title, notes=notes, formats=formats
-        )
+            scenario, traces, out_dir, title=args.title, notes=notes, formats=formats,
+            judged=judged,
+        )  # fmt: skip
     except OSError as exc:
         raise BessHilError(f"-o {out_dir}: cannot write the report: {exc}") from exc
     elapsed = time.perf_counter() - started
+    if outcome is not None:  # the figures run and sim printed for this log
+        from bus_sim.cli.summary import outcome_lines
+
+        for line in outcome_lines(outcome):
+            print(line)
     print(
         f"{scenario.name}: report of {', '.join(traces)} in {elapsed:.1f} s: "
         f"{index} (also {index.with_suffix('.html')})"

@@ -9,9 +9,10 @@ import sys
 import threading
 from pathlib import Path
 
-from bms_node.errors import BessHilError, LogFileError
+from bms_node.errors import BessHilError
 from bus_sim.cli.argtypes import CYCLE_MS, TIME_SCALE, TIMEOUT_S, port
 from bus_sim.cli.busopts import add_bus_arguments, bus_kwargs
+from bus_sim.cli.resultopts import add_result_arguments, check_summary_path, write_summary_json
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -28,9 +29,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--estimator", choices=("ppc", "linear", "prescribed_time"), help="override the estimator"
     )
     parser.add_argument("--timeout", type=TIMEOUT_S, default=5.0, help="lockstep reply timeout, s")
-    parser.add_argument(
-        "--check", action="store_true", help="exit 1 if a metric is outside its bound"
-    )
+    add_result_arguments(parser)
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     add_bus_arguments(
         parser,
@@ -88,11 +87,13 @@ def run(args: argparse.Namespace) -> int:
     from bus_sim.progress import Progress
     from bus_sim.runners import run as run_scenario
     from hil_scenarios.loader import load_scenario
+    from hil_scenarios.variants import cut_duration
 
-    scenario = load_scenario(args.scenario)
+    scenario = cut_duration(load_scenario(args.scenario), args.duration_h)
     for warning in scenario.warnings:
         print(f"bess-hil: warning: {scenario.source}: {warning}", file=sys.stderr)
     out = output_path(args.output, scenario.name)
+    check_summary_path(args)
     if not args.realtime:
         for option, value in (("--time-scale", args.time_scale), ("--cycle-ms", args.cycle_ms)):
             if value is not None:
@@ -164,40 +165,22 @@ def sigterm_as_interrupt():
 
 
 def print_summary(run, scenario, out: Path, args: argparse.Namespace) -> int:
-    """Print the run's summary (metrics from the log); returns the exit code."""
+    """Print the run's summary (metrics and verdict from the log, read once:
+    :func:`bus_sim.outcome.evaluate_log`); returns the documented exit code."""
     from bus_sim.cli.summary import (
         drops_line,
         guard_lines,
         load_line,
-        metrics_table,
+        outcome_lines,
         realtime_lines,
         wire_lines,
     )
-    from bus_sim.core.liveness import logged_boot_ups, logged_losses, with_detected_losses
-    from bus_sim.log_trace import load_run
-    from bus_sim.metrics import compute
+    from bus_sim.outcome import evaluate_log
     from bus_sim.runners.processes import exit_description
 
     per_node = getattr(args, "per_node", False)
     result = run.result
-    losses = logged_losses(str(out))
-    if run.realtime is not None:
-        from bus_sim.realtime_metrics import realtime_metrics
-
-        logged, metrics = realtime_metrics(str(out))
-    else:
-        try:
-            logged = load_run(str(out))
-        except LogFileError as exc:
-            if not run.bus:
-                raise
-            # an overloaded simulated bus may carry no Cmd at all: the bus figures say why
-            print(f"{scenario.name}: {scenario.n} nodes on simbus: no metrics: {exc}")
-            for report in run.bus:
-                print(wire_lines(report, scenario))
-            print(f"log: {out}")
-            return 1
-        metrics = compute(logged.trace, with_detected_losses(logged.scenario, losses))
+    outcome = evaluate_log(str(out), run)
     sim_s = max(result.ticks - 1, 0) * scenario.timing.period_s
     speed = (
         f"{result.ticks} ticks ({sim_s / 3600:g} h simulated) in {result.wall_s:.2f} s wall, "
@@ -214,15 +197,14 @@ def print_summary(run, scenario, out: Path, args: argparse.Namespace) -> int:
         print(f"{scenario.name}: {scenario.n} node {what}, {mode}, on {where}: {speed}")
     else:
         print(f"{scenario.name}: {scenario.n} nodes, {speed}")
-    print("metrics from the log" + (" (over the remaining nodes)" if losses else "") + ":")
-    print(metrics_table(metrics, logged.trace, per_node))
+    for line in outcome_lines(outcome, per_node):
+        print(line)
     print(load_line(scenario))
     for stats in run.bus:
         print(wire_lines(stats, scenario))
-    counts = ", ".join(f"{k} {v}" for k, v in sorted(logged.frame_counts.items()))
-    print(f"frames: {counts}; total {sum(logged.frame_counts.values())}")
-    if result.drops:
-        print("dropped by the simulator: " + ", ".join(f"{k} {v}" for k, v in result.drops.items()))
+    counts = outcome.logged.frame_counts if outcome.logged is not None else result.frame_counts
+    print(f"frames: {', '.join(f'{k} {v}' for k, v in sorted(counts.items()))}; "
+          f"total {sum(counts.values())}")  # fmt: skip
     dropped = drops_line(result.node_drops, per_node)
     if dropped:
         print(dropped)
@@ -239,14 +221,6 @@ def print_summary(run, scenario, out: Path, args: argparse.Namespace) -> int:
         )
     elif result.timeouts:
         print(f"lockstep timeouts: {result.timeouts} (node, tick) replies missed")
-    for rec in losses:
-        print(
-            f"node {rec['node']} lost at t = {rec['t_h']:.4f} h (no frame for "
-            f"{rec['detail'].get('silence_ticks')} periods; last heard at tick "
-            f"{rec['detail'].get('last_heard_tick')})"
-        )
-    for rec in logged_boot_ups(str(out)):
-        print(f"node {rec['node']} rejoined at t = {rec['t_h']:.4f} h (NMT reset and boot-up)")
     for node in run.nodes:
         if node.node_id in run.early_exits:
             print(
@@ -257,12 +231,10 @@ def print_summary(run, scenario, out: Path, args: argparse.Namespace) -> int:
             print(
                 f"node {node.node_id}: process ended with {exit_description(node.proc.returncode)}"
             )
-    if run.realtime is not None:
-        run.realtime.set_max_xi_from_trace(logged.trace)
+    if run.realtime is not None and outcome.trace is not None:
+        run.realtime.set_max_xi_from_trace(outcome.trace)
         print(realtime_lines(run.realtime, per_node))
     print(f"log: {out}")
-    if result.interrupted:
-        return 130
-    if args.check and not all(metrics.within_bounds.values()):
-        return 1
-    return 0
+    code = outcome.exit_code(args.check)
+    write_summary_json(args, outcome.as_json(args.check))
+    return code

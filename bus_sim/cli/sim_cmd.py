@@ -14,6 +14,7 @@ import sys
 
 from bus_sim.cli.argtypes import TIMEOUT_S
 from bus_sim.cli.busopts import add_bus_arguments, bus_config, open_bus_from_args
+from bus_sim.cli.resultopts import add_result_arguments, check_summary_path, write_summary_json
 from bus_sim.cli.run_cmd import output_path
 
 
@@ -28,24 +29,32 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--startup-timeout", type=TIMEOUT_S, default=30.0, help="wait for nodes, s")
     parser.add_argument("--timeout", type=TIMEOUT_S, default=5.0, help="lockstep reply timeout, s")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    add_result_arguments(parser)
+    parser.add_argument(
+        "--per-node",
+        action="store_true",
+        help="print every node's figures (default beyond 8 nodes: min / median / max)",
+    )
     add_bus_arguments(parser)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from bms_node.codec import get_codec
-    from bus_sim.cli.summary import metrics_table
+    from bus_sim.cli.summary import guard_lines, load_line, outcome_lines
     from bus_sim.core.bootup import wait_for_boot_ups
     from bus_sim.core.engine import TickEngine
     from bus_sim.core.lockstep import LockstepClock
-    from bus_sim.log_trace import load_run
-    from bus_sim.metrics import compute
+    from bus_sim.outcome import evaluate_log
     from bus_sim.progress import Progress
     from bus_sim.runlog import RunLog
+    from bus_sim.runners.result import RunResult
     from hil_scenarios.loader import load_scenario
+    from hil_scenarios.variants import cut_duration
 
-    scenario = load_scenario(args.scenario)
+    scenario = cut_duration(load_scenario(args.scenario), args.duration_h)
     out = output_path(args.output, scenario.name)
+    check_summary_path(args)
     config = bus_config(args)
     channel = str(config.get("channel", "can0"))
     from bus_sim.runners.echoing import refuse_echoing
@@ -81,14 +90,26 @@ def run(args: argparse.Namespace) -> int:
             result = clock.run(engine)
     finally:
         bus.shutdown()
-    logged = load_run(str(out))
+    outcome = evaluate_log(str(out), RunResult(result=result, processes=True))
     print(
         f"{scenario.name}: {result.ticks} ticks in {result.wall_s:.2f} s wall, {result.frames} frames"
     )
-    print(metrics_table(compute(logged.trace, logged.scenario), logged.trace))
+    for line in outcome_lines(outcome, args.per_node):
+        print(line)
+    print(load_line(scenario))
+    counts = outcome.logged.frame_counts if outcome.logged is not None else result.frame_counts
+    print(f"frames: {', '.join(f'{k} {v}' for k, v in sorted(counts.items()))}; "
+          f"total {sum(counts.values())}")  # fmt: skip
+    for line in guard_lines(result):
+        print(line)
     if result.timeouts:
-        print(f"lockstep timeouts: {result.timeouts}", file=sys.stderr)
+        print(
+            f"late set-points: {result.timeouts} (node, tick) Cmd frames not in their tick's "
+            "reply window (lockstep timeouts; the converter held its last set-point)"
+        )
     if hasattr(bus, "frames_lost"):  # zmq: the sequence gaps this bus saw
         print(f"zmq bus: {bus.summary()}", file=sys.stderr)
     print(f"log: {out}")
-    return 130 if result.interrupted else 0
+    code = outcome.exit_code(args.check)
+    write_summary_json(args, outcome.as_json(args.check))
+    return code

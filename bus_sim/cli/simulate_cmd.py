@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 from bms_node.errors import BessHilError
+from bus_sim.cli.resultopts import add_result_arguments, check_summary_path, write_summary_json
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -31,9 +32,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         choices=("ppc", "linear", "prescribed_time"),
         help="run only this estimator instead of the scenario's estimator and its comparators",
     )
-    parser.add_argument(
-        "--check", action="store_true", help="exit 1 if a metric is outside its bound"
-    )
+    add_result_arguments(parser)
     parser.set_defaults(func=run)
 
 
@@ -42,12 +41,15 @@ def _output_path(base: Path, kind: str, main_kind: str) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bus_sim.metrics import compute, format_table
+    from bus_sim.metrics import format_table
+    from bus_sim.outcome import evaluate_trace
     from bus_sim.outpath import atomic_output, check_output_path
     from bus_sim.reference import check_memory, simulate, simulate_all
     from hil_scenarios.loader import load_scenario
+    from hil_scenarios.variants import cut_duration
 
-    scenario = load_scenario(args.scenario)
+    scenario = cut_duration(load_scenario(args.scenario), args.duration_h)
+    check_summary_path(args)
     kinds = (
         {args.estimator}
         if args.estimator
@@ -69,13 +71,16 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise BessHilError(f"{scenario.source}: {exc}") from exc
     elapsed = time.perf_counter() - started
-    metrics = [compute(trace, scenario) for trace in traces.values()]
+    outcomes = [evaluate_trace(trace, scenario) for trace in traces.values()]
+    metrics = [o.metrics for o in outcomes]
     modes = sorted({t.mode for t in traces.values()})
     print(
         f"{scenario.name}: {scenario.n} nodes, {scenario.timing.duration_h:g} h at "
         f"{scenario.timing.period_s:g} s per tick, mode {'/'.join(modes)}, {elapsed:.2f} s wall"
     )
-    print(format_table(metrics))
+    print(format_table(metrics, [o.verdict() for o in outcomes]))
+    if outcomes[0].excluded:
+        print(outcomes[0].coverage_line())
     if args.output:
         base = Path(args.output)
         main_kind = next(iter(traces))
@@ -84,6 +89,11 @@ def run(args: argparse.Namespace) -> int:
             with atomic_output(str(path)) as tmp:
                 trace.save(tmp)
             print(f"time series ({kind}): {path}")
-    if args.check and not all(all(m.within_bounds.values()) for m in metrics[:1]):
-        return 1
-    return 0
+    main = outcomes[0]  # the scenario's estimator (or --estimator); comparators are shown
+    document = main.as_json(args.check)
+    document["comparators"] = {
+        o.metrics.kind: {"verdict": o.verdict(), "metrics": o.as_json()["metrics"]}
+        for o in outcomes[1:]
+    }
+    write_summary_json(args, document)
+    return main.exit_code(args.check)

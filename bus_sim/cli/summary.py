@@ -43,15 +43,17 @@ def spread(values: Mapping[int, float], spec: str = ".3f", unit: str = "") -> st
     return out
 
 
-def metrics_table(metrics, trace, per_node: bool = False) -> str:
+def metrics_table(metrics, trace, per_node: bool = False, verdict: str | None = None) -> str:
     """:func:`bus_sim.metrics.format_table` of one run, its a2 row summarised unless
-    ``per_node`` or a small network."""
+    ``per_node`` or a small network; ``verdict``: the verdict cell (default: the paper's
+    checks of ``metrics`` alone)."""
     from bus_sim.metrics import format_table
 
+    verdicts = None if verdict is None else [verdict]
     live = [nid for nid, a in zip(trace.node_ids, trace.alive[-1]) if a]
     if per_node or len(live) <= PER_NODE_MAX:
-        return format_table([metrics])
-    table = format_table([metrics])
+        return format_table([metrics], verdicts)
+    table = format_table([metrics], verdicts)
     first = table.splitlines()[0]  # "estimator" padded to the label column, then the value
     col = len(first) - len(first[len("estimator") :].lstrip())
     row = A2_ROW.ljust(col) + spread(dict(zip(live, metrics.reach_times_h)))
@@ -184,3 +186,60 @@ def guard_lines(result) -> list[str]:
             parts.append(f"Cmd watchdog trips {plant['watchdog']} ({ticks['watchdog']} BESS-ticks)")
         lines.append("converter limits: " + ", ".join(parts) + " (events in the log)")
     return lines
+
+
+def outcome_lines(outcome, per_node: bool = False) -> list[str]:
+    """A run's metrics and verdict (a :class:`bus_sim.outcome.Outcome`): the table with the
+    outcome's verdict, a table per part of a split graph, the coverage, the losses (scripted
+    and detected, with their ticks) and the drops by reason per node, simulator side and node
+    side; the same lines for ``run`` and ``sim``."""
+    lines = []
+    source = outcome.source
+    lines.append(f"metrics from the log (max |xi| from {source}):")
+    if outcome.metrics is not None:
+        lines.append(
+            metrics_table(outcome.metrics, outcome.trace, per_node, verdict=outcome.verdict())
+        )
+    else:
+        lines.append(f"no metrics; verdict: {outcome.verdict()}")
+    from bus_sim.metrics import format_table
+
+    for k, (nodes, m) in enumerate(outcome.components):
+        lines.append(f"part {k + 1} of the split graph (nodes {', '.join(map(str, nodes))}):")
+        lines.append(format_table([m]))
+    lines.append(outcome.coverage_line())
+    if outcome.reached_ticks is not None:
+        lines.append(f"ticks: {outcome.reached_ticks} of {outcome.planned_ticks} planned")
+    for loss in outcome.losses:
+        lines.append("loss: " + loss.text())
+    rejected = rejected_line(outcome.sim_drops, "rejected by the simulator", per_node)
+    if rejected:
+        lines.append(rejected)
+    if outcome.node_side_drops is None:
+        lines.append(f"dropped by the nodes: {outcome.node_side_source}")
+    return lines
+
+
+def rejected_line(per_node_drops, label: str, per_node: bool = False) -> str | None:
+    """``label: bad_crc 759; node 3: bad_crc 759``: totals by reason, then each node's (the
+    nodes with most beyond :data:`PER_NODE_MAX` unless ``per_node``)."""
+    per = {nid: c for nid, c in (per_node_drops or {}).items() if sum(c.values())}
+    if not per:
+        return None
+    reasons: Counter = Counter()
+    for c in per.values():
+        reasons.update(c)
+    order = sorted(per, key=lambda nid: (-sum(per[nid].values()), nid))
+    shown = order if per_node or len(order) <= PER_NODE_MAX else order[:PER_NODE_MAX]
+    parts = [
+        f"node {nid}: " + ", ".join(f"{k} {v}" for k, v in sorted(per[nid].items()))
+        for nid in sorted(shown)
+    ]
+    more = f"; {len(order) - len(shown)} more node(s)" if len(shown) < len(order) else ""
+    return (
+        f"{label}: "
+        + ", ".join(f"{k} {v}" for k, v in sorted(reasons.items()))
+        + "; "
+        + "; ".join(parts)
+        + more
+    )

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import Counter
 from collections.abc import Callable
 
 import can
@@ -227,6 +228,9 @@ class TickEngine:
             decoded = self.checker.check(msg)
         except DecodeError as exc:
             result.drops[exc.kind] += 1
+            nid = None if msg.is_extended_id else self.node_of.get(msg.arbitration_id)
+            if nid is not None:
+                result.sim_node_drops.setdefault(nid, Counter())[exc.kind] += 1
             return None
         if decoded.node_id is not None and decoded.node_id not in self.pos:
             result.drops[DropReason.UNKNOWN_NODE.value] += 1

@@ -13,6 +13,8 @@ class BusRunResult:
     wall_s: float
     frame_counts: Counter = field(default_factory=Counter)  # by message kind
     drops: Counter = field(default_factory=Counter)  # frames the simulator could not decode
+    #: the simulator's drops by the node the frame's id names: node id -> Counter of reasons
+    sim_node_drops: dict = field(default_factory=dict)
     timeouts: int = 0  # (tick, node) pairs whose Cmd did not arrive in time (lockstep)
     log_path: str | None = None
     interrupted: bool = False
@@ -26,3 +28,8 @@ class BusRunResult:
     foreign_syncs: int = 0  # frames on the Sync id the simulator did not send
     plant: Counter = field(default_factory=Counter)  # converter limit / watchdog onsets, by kind
     plant_ticks: Counter = field(default_factory=Counter)  # (BESS, tick) pairs they acted on
+    #: node id -> (max |xi| power, max |xi| soc) over every sub-step of the run, from the
+    #: node's own state (bms_node.node.BmsNode.run_max_xi: the quantity its Diag frames report
+    #: interval by interval, but no frame a forger could send); a rebooted node's over all it
+    #: computed. None when the nodes are not in this process (node processes).
+    node_max_xi: dict[int, tuple[float, float]] | None = None

@@ -23,17 +23,37 @@ def warn_if_truncated(mf: McapFile) -> None:
         LOG.warning("%s: MCAP file is truncated (%s)", mf.name, mf.problem)
 
 
-def iter_frames(mf: McapFile, channels: set[str] | None = None) -> Iterator[can.Message]:
+def iter_frames(
+    mf: McapFile,
+    channels: set[str] | None = None,
+    json_sink: dict[str, list] | None = None,
+) -> Iterator[can.Message]:
     """The CAN frames of every ``/can/<channel>`` topic (or of ``channels`` only), in log-time
-    order, both schemas (``bess_hil.CanFrame`` and ``bess_hil.CanFrameBatch``)."""
+    order, both schemas (``bess_hil.CanFrame`` and ``bess_hil.CanFrameBatch``).
+
+    ``json_sink``: topic -> list; the JSON messages of those topics are decoded and appended
+    to their list as they pass (in the same read of the file), not yielded.
+    """
+    sink = json_sink or {}
 
     def want(channel: Channel, schema: Schema | None) -> bool:
-        if not channel.topic.startswith(CAN_TOPIC_PREFIX) or channel.message_encoding != "json":
+        if channel.message_encoding != "json":
+            return False
+        if channel.topic in sink:
+            return True
+        if not channel.topic.startswith(CAN_TOPIC_PREFIX):
             return False
         return channels is None or channel.topic[len(CAN_TOPIC_PREFIX) :] in channels
 
     try:
         for channel, schema, message in mf.messages(want):
+            records = sink.get(channel.topic)
+            if records is not None:
+                try:
+                    records.append(json.loads(message.data))
+                except ValueError:
+                    LOG.warning("%s: skipping a message that is not JSON", channel.topic)
+                continue
             default = topic_channel(channel.topic)
             if schema is not None and schema.name == CAN_FRAME_BATCH_SCHEMA_NAME:
                 yield from decode_batch(message.data, message.log_time, default, channel.topic)

@@ -59,15 +59,20 @@ class McapReader(MessageReader):
 
     :param file: path or binary file object.
     :param channels: only these bus channels (names as in the topic), or all when ``None``.
+    :param json_sink: topic -> list: the JSON messages of those topics are appended to their
+        list during the same pass over the file (:func:`bus_sim.mcaplog.frames.iter_frames`).
     """
 
-    def __init__(self, file: Any, channels: Any = None, **kwargs: Any) -> None:
+    def __init__(
+        self, file: Any, channels: Any = None, json_sink: Any = None, **kwargs: Any
+    ) -> None:
         self._mcap = McapFile(file)
         self.name = self._mcap.name
         self.file = self._mcap.stream
         if isinstance(channels, str):
             channels = [channels]
         self._wanted = None if channels is None else {str(c) for c in channels}
+        self._json_sink = json_sink
 
     @property
     def truncated(self) -> bool:
@@ -92,7 +97,7 @@ class McapReader(MessageReader):
 
     def __iter__(self) -> Iterator[can.Message]:
         try:
-            yield from iter_frames(self._mcap, self._wanted)
+            yield from iter_frames(self._mcap, self._wanted, self._json_sink)
         finally:
             self.stop()
 
