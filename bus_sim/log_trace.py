@@ -260,6 +260,23 @@ def load_run(path: str, keep_frames: bool = False, trust_diag: bool | None = Non
         for name in ("power", "maxxi_p", "maxxi_e"):
             arrays[name][r] = row[name][0]  # absent or SNA: 0
         alive[r], fresh[r], diag[r] = row["alive"], row["fresh"], row["diag"]
+    for name in ("soc", "load"):
+        # a Meas the simulator did not send (frame_loss) holds the last one; before a node's
+        # first Meas its value is unknown, not 0 (0 would read as "reached a2 at t = 0"): the
+        # first logged value stands for the ticks before it
+        first, got = np.zeros(n), np.zeros(n, dtype=bool)
+        for k in ticks:
+            values, has = rows[k][name]
+            new = has & ~got
+            first[new], got[new] = values[new], True
+            if got.all():
+                break
+        cum = np.zeros(n, dtype=bool)
+        for r, k in enumerate(ticks):
+            cum |= rows[k][name][1]
+            if cum.all():
+                break
+            arrays[name][r] = np.where(cum, arrays[name][r], first)
     est_sent = None
     if getattr(scenario, "communication", None) is not None and scenario.communication.event:
         # event-triggered Est: every node's estimate at every tick, as the node logged it

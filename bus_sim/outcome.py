@@ -428,9 +428,14 @@ def extend_to_tick(trace, last_tick: int | None, period_h: float):
     return dataclasses.replace(trace, **changes)
 
 
-def evaluate_trace(trace, scenario, *, reached_ticks: int | None = None) -> Outcome:
-    """The outcome of a trace made in memory (the reference runner): scripted losses only."""
-    return _judge(trace, scenario, losses=_losses(scenario, []), reached_ticks=reached_ticks)
+def evaluate_trace(
+    trace, scenario, *, reached_ticks: int | None = None, events: list | None = None
+) -> Outcome:
+    """The outcome of a trace made in memory (the reference runner): its scenario's scripted
+    losses and, from ``events`` (``/sim/events`` records), detected losses and rejoins."""
+    return _judge(
+        trace, scenario, losses=_losses(scenario, events or []), reached_ticks=reached_ticks
+    )
 
 
 def evaluate_log(path: str, run=None, *, trust_diag: bool | None = None) -> Outcome:
@@ -454,6 +459,7 @@ def evaluate_log(path: str, run=None, *, trust_diag: bool | None = None) -> Outc
             interrupted=bool(getattr(result, "interrupted", False)),
         )
         out.sim_drops = dict(getattr(result, "sim_node_drops", None) or found["node_drops"])
+        out.node_side_source = "n/a (no tick was answered)"
         return out
     scenario = logged.scenario
     trace = logged.trace

@@ -472,10 +472,13 @@ def figure_supply_demand(scenario: Scenario, label: str, trace: Trace, metrics: 
     mismatch = supply - demand
     bound = metrics.bound_mismatch
     ax2.plot(trace.t, mismatch, color="tab:purple", lw=1.2, label=r"$\sum P_i - \sum D_i$")
-    ax2.axhspan(
-        -bound, bound, color="tab:green", alpha=0.12, lw=0, label=f"$\\pm$bound {bound:.3g}"
-    )
-    ax2.set_yscale("symlog", linthresh=_decade_below(bound / 4), linscale=2.0)
+    if math.isfinite(bound) and bound > 0:
+        ax2.axhspan(
+            -bound, bound, color="tab:green", alpha=0.12, lw=0, label=f"$\\pm$bound {bound:.3g}"
+        )
+    else:  # a split graph or no live node: no bound applies to the whole
+        bound = float(np.nanmax(np.abs(mismatch))) if np.isfinite(mismatch).any() else 1e-3
+    ax2.set_yscale("symlog", linthresh=_decade_below(max(bound, 1e-6) / 4), linscale=2.0)
     ax2.set_ylabel(r"mismatch $\sum P_i - \sum D_i$ (1/h)")
     ax2.set_xlabel(r"time $t$ (h)")
     ax2.set_xlim(trace.t[0], trace.t[-1])

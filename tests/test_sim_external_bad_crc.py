@@ -52,6 +52,7 @@ class SimRun:
     node_stderr: dict[int, str]
     node_codes: dict[int, int | None]
     wall_s: float
+    log_path: Path
 
 
 def _stop(proc: subprocess.Popen) -> None:
@@ -124,6 +125,7 @@ def _run_case1(directory: Path, node3: list[str]) -> SimRun:
         node_stderr={nid: p.read_text() for nid, p in errs.items()},
         node_codes={nid: p.returncode for nid, p in nodes.items()},
         wall_s=wall_s,
+        log_path=log_path,
     )
 
 
@@ -223,3 +225,23 @@ def test_stock_node_3_run_is_clean(stock_run):
     assert run.returncode == 0, run.stdout + run.stderr
     verdicts = _lines(run.stdout, "verdict")
     assert len(verdicts) == 1 and "outside" not in verdicts[0], run.stdout
+
+
+def metrics_block(text: str) -> list[str]:
+    """The metrics table, coverage, ticks and loss lines a summary prints (run, sim, report)."""
+    lines = text.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("metrics from the log"))
+    end = next(i for i, line in enumerate(lines) if i > start and line.startswith("ticks:"))
+    losses = [line for line in lines[end:] if line.startswith("loss: ")]
+    return [line.rstrip() for line in lines[start : end + 1]] + losses
+
+
+@pytest.mark.parametrize("which", ["bad_run", "stock_run"])
+def test_report_prints_the_metrics_sim_printed(which, request, tmp_path):
+    run = request.getfixturevalue(which)
+    report = subprocess.run(
+        [*BESS_HIL, "report", str(run.log_path), "-o", str(tmp_path / "rep")],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert report.returncode == 0, report.stderr
+    assert metrics_block(report.stdout) == metrics_block(run.stdout)

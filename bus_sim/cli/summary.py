@@ -195,13 +195,14 @@ def outcome_lines(outcome, per_node: bool = False) -> list[str]:
     side; the same lines for ``run`` and ``sim``."""
     lines = []
     source = outcome.source
-    lines.append(f"metrics from the log (max |xi| from {source}):")
     if outcome.metrics is not None:
+        lines.append(f"metrics from the log (max |xi| from {source}):")
         lines.append(
             metrics_table(outcome.metrics, outcome.trace, per_node, verdict=outcome.verdict())
         )
     else:
-        lines.append(f"no metrics; verdict: {outcome.verdict()}")
+        lines.append("metrics from the log: none")
+        lines.append(f"verdict: {outcome.verdict()}")
     from bus_sim.metrics import format_table
 
     for k, (nodes, m) in enumerate(outcome.components):
@@ -215,7 +216,7 @@ def outcome_lines(outcome, per_node: bool = False) -> list[str]:
     rejected = rejected_line(outcome.sim_drops, "rejected by the simulator", per_node)
     if rejected:
         lines.append(rejected)
-    if outcome.node_side_drops is None:
+    if outcome.node_side_drops is None and outcome.node_side_source:
         lines.append(f"dropped by the nodes: {outcome.node_side_source}")
     return lines
 
