@@ -93,6 +93,7 @@ class Outcome:
     excluded: dict[int, str] = field(default_factory=dict)  # node -> why not covered
     losses: list[Loss] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)  # each makes the verdict "outside"
+    node_problems: list[tuple[int, str]] = field(default_factory=list)  # (node, what), ditto
     incomplete: str | None = None  # why the run did not complete (exit 3)
     interrupted: bool = False
     source: str = "Est and Diag frames"  # where the funnel figures come from
@@ -124,7 +125,12 @@ class Outcome:
                 for name, ok in part.within_bounds.items()
                 if not ok
             ]
-        return out + self.problems + ([self.incomplete] if self.incomplete else [])
+        return (
+            out
+            + grouped_by_reason(self.node_problems)
+            + self.problems
+            + ([self.incomplete] if self.incomplete else [])
+        )
 
     @property
     def ok(self) -> bool:
@@ -162,7 +168,7 @@ class Outcome:
         n, k = len(self.node_ids), len(self.covered)
         if not self.excluded:
             return f"metrics over all {n} nodes"
-        why = "; ".join(f"node {nid}: {text}" for nid, text in sorted(self.excluded.items()))
+        why = "; ".join(grouped_by_reason(sorted(self.excluded.items())))
         scripted_only = all(
             "scripted" in t and "not scripted" not in t for t in self.excluded.values()
         )
@@ -213,6 +219,7 @@ class Outcome:
                 if self.node_side_drops is None
                 else {str(k): dict(v) for k, v in self.node_side_drops.items()},
                 "problems": self.problems,
+                "node_problems": [{"node": nid, "what": what} for nid, what in self.node_problems],
                 "incomplete": self.incomplete,
                 "interrupted": self.interrupted,
                 "verdict": self.verdict(),
@@ -222,6 +229,39 @@ class Outcome:
                 "check": check,
             }
         )
+
+
+#: Up to this many nodes a reason is named per node; beyond, the nodes are grouped by reason.
+NAMED_NODES_MAX = 8
+
+
+def id_ranges(ids: list[int]) -> str:
+    """``[1, 2, 3, 5, 7, 8]`` -> ``1-3, 5, 7-8``."""
+    out, run = [], []
+    for nid in sorted(ids):
+        if run and nid == run[-1] + 1:
+            run.append(nid)
+            continue
+        if run:
+            out.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else str(run[0]))
+        run = [nid]
+    if run:
+        out.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else str(run[0]))
+    return ", ".join(out)
+
+
+def grouped_by_reason(items: list[tuple[int, str]]) -> list[str]:
+    """``node 3: no Cmd accepted`` per node, or beyond :data:`NAMED_NODES_MAX` nodes one entry
+    per reason: ``no Cmd accepted: 41 nodes (87-127)``."""
+    if len(items) <= NAMED_NODES_MAX:
+        return [f"node {nid}: {what}" for nid, what in items]
+    by: dict[str, list[int]] = {}
+    for nid, what in items:
+        by.setdefault(what, []).append(nid)
+    return [
+        f"{what}: {len(ids)} node{'s' if len(ids) != 1 else ''} ({id_ranges(ids)})"
+        for what, ids in by.items()
+    ]
 
 
 # -------------------------------------------------------------------- building it
@@ -337,7 +377,7 @@ def _judge(
     for i, nid in enumerate(trace.node_ids):
         loss = by_node.get(nid)
         if loss is not None and not loss.scripted:
-            out.problems.append(f"node {nid} lost (not scripted) at tick {loss.tick}")
+            out.node_problems.append((nid, f"lost (not scripted) at tick {loss.tick}"))
         if alive_end[i]:
             continue
         if loss is not None and loss.scripted:
@@ -346,11 +386,11 @@ def _judge(
             out.excluded[nid] = f"lost from tick {loss.tick}, not scripted"
         elif not ever[i]:
             out.excluded[nid] = "no Cmd accepted"
-            out.problems.append(f"node {nid}: no Cmd accepted")
+            out.node_problems.append((nid, "no Cmd accepted"))
         else:
             last = int(round(float(trace.t[_last_alive(trace, i)]) / scenario.timing.period_h))
             out.excluded[nid] = f"no Cmd after tick {last}"
-            out.problems.append(f"node {nid}: no Cmd after tick {last}")
+            out.node_problems.append((nid, f"no Cmd after tick {last}"))
     parts = m.components or []
     if not parts:
         out.problems.append("no live node at the end")

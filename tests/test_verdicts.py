@@ -137,7 +137,7 @@ def test_an_unscripted_loss_fails_rejoined_or_not(tmp_path):
     assert clean.ok and clean.exit_code(True) == 0
     back = evaluate_trace(trace, sc, events=[loss, {"kind": "boot_up", "node": 2, "t_h": 50 * dt}])
     assert not back.ok and back.exit_code(True) == 1 and back.exit_code(False) == 0
-    assert "node 2 lost (not scripted) at tick 38" in back.verdict()
+    assert "node 2: lost (not scripted) at tick 38" in back.verdict()
     text = back.losses[0].text()
     assert (
         "from tick 38" in text and "declared at tick 40" in text and "rejoined at tick 50" in text

@@ -44,7 +44,9 @@ def verdict(outcome) -> str:
     failed = (
         [SHORT.get(n, n) for n, ok in metrics.within_bounds.items() if not ok] if metrics else []
     )
-    failed += [p for p in outcome.problems if p not in failed]
+    from bus_sim.outcome import grouped_by_reason
+
+    failed += grouped_by_reason(outcome.node_problems) + list(outcome.problems)
     if outcome.incomplete:
         failed.append(outcome.incomplete)
     text = "outside: " + ", ".join(failed) if failed else "within bounds"
