@@ -245,3 +245,14 @@ def test_report_prints_the_metrics_sim_printed(which, request, tmp_path):
     )  # fmt: skip
     assert report.returncode == 0, report.stderr
     assert metrics_block(report.stdout) == metrics_block(run.stdout)
+
+
+def test_sim_gives_the_neighbours_drops_from_their_diag(bad_run, stock_run):
+    """Node 3's ring neighbours (2 and 4) drop its Est; they say so in their Diag, and sim
+    prints it (the nodes run in other processes: their Diag is the only source)."""
+    line = next(
+        (x for x in bad_run.stdout.splitlines() if x.startswith("dropped by the nodes")), None
+    )
+    assert line is not None, bad_run.stdout
+    assert "node 2: " in line and "node 4: " in line and "node 1: " not in line
+    assert not any(x.startswith("dropped by the nodes") for x in stock_run.stdout.splitlines())

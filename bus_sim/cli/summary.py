@@ -218,6 +218,17 @@ def outcome_lines(outcome, per_node: bool = False) -> list[str]:
         lines.append(rejected)
     if outcome.node_side_drops is None and outcome.node_side_source:
         lines.append(f"dropped by the nodes: {outcome.node_side_source}")
+    elif outcome.node_side_drops and "Diag" in outcome.node_side_source:
+        # nodes in other processes: what each reported in its last Diag (DroppedFrames)
+        totals = {nid: sum(c.values()) for nid, c in outcome.node_side_drops.items()}
+        if any(totals.values()):
+            shown = ", ".join(f"node {nid}: {totals[nid]}" for nid in sorted(totals) if totals[nid])
+            if not per_node and len(totals) > PER_NODE_MAX:
+                shown = spread(totals, "d")
+            lines.append(
+                f"dropped by the nodes (their last Diag, DroppedFrames): "
+                f"{sum(totals.values())}; {shown}"
+            )
     return lines
 
 
