@@ -1,17 +1,32 @@
 """CAN in the loop on the python-can virtual bus: Cases 1, 3, 4 from the MCAP log alone.
 
-Parity tolerance with the fixed-step reference runner (same information pattern, no CAN),
-derived from the DBC scaling: every value crossing the bus (SoC, Load, estimates, set-points) is
-rounded to its 1e-5 grid, an error of at most q = 5e-6 per value and per tick. An estimate is
-its own quantised measurement plus a consensus average of quantised neighbour values, so it
-carries a few q (measured: 3e-5 on Case 1, 1.2e-4 on Case 4 where 12 nodes average
-their errors over a diameter of 4); we allow 40 q = 2e-4 on Phat, and on Ehat = z + E that plus
-the SoC tolerance (Ehat inherits the SoC deviation). The SoC integrates the
-quantised set-points: N ticks of dt h with at most q each, a random walk of about
-q * dt * sqrt(N) and at most q * dt * N = 5e-5 over Case 1's 3600 ticks of 1/360 h, plus the
-set-point differences the estimate deviations cause; we allow 5e-4. Set-points are compared in
-the supply window (before the first BESS reaches a2), where they are a smooth function of
-the estimates: 2e-3.
+Parity with the fixed-step reference runner (same information pattern, no CAN). Every value
+crossing the bus (SoC, Load, estimates, set-points) is rounded to its DBC grid q = 1e-5, an
+error of at most q/2 per value and per tick; lockstep runs are deterministic, so each deviation
+below is one exact figure per case. Measured max |bus - reference| over the live nodes (q =
+1e-5; Case 1 / Case 3 / Case 4 on simbus; the step-load run of the last test):
+
+==============================  ======================================  =========
+quantity                        measured                                tolerance
+==============================  ======================================  =========
+Phat, whole run                 2.3e-5 / 2.3e-5 / 2.9e-5; step 2.1e-5   6e-5 (6 q)
+SoC, supply window              1.9e-5 / 3.1e-5 / 2.4e-5                7e-5 (7 q)
+Ehat, supply window             3.3e-5 / 3.9e-5 / 3.7e-5                8e-5 (8 q)
+P_i set-points, supply window   4.3e-5 / 5.1e-5 / 8.3e-5                1.6e-4 (16 q)
+SoC, whole run                  9.1e-5 / 1.7e-4 / 1.5e-4                3.5e-4 (35 q)
+Ehat, whole run                 8.1e-5 / 1.7e-4 / 1.7e-4                3.5e-4 (35 q)
+max |xi| per channel (Diag)     2.3e-5, 1.7e-4 / same / 2.3e-5, 2.9e-4  5e-4 (half a Diag step)
+a2 reach time, per node         4.7e-4 / 1.8e-3 / 5.6e-4 h              one tick (2.8e-3 h)
+==============================  ======================================  =========
+
+Each tolerance is about twice the largest measured figure, rounded up to whole q: the
+deviation is the quantisation carried through the loop, not an arbitrary slack, so a change
+that moves the bus run off the reference by a few q fails. The supply window is the metrics'
+one (settled or not, up to SUPPLY_MARGIN_H = 15 min before the first BESS reaches a2): in the
+last minutes before a2 every allocation denominator (Ehat_i - a2) tends to 0, the set-points
+become ill-conditioned in the estimates and the bus run's P_i differ from the reference's by up
+to 6.0e-3 / 0.11 / 3.7e-2 1/h (not compared: not "the signal resolution"); the SoC inherits
+that over the last ticks (whole-run figures), and so do the reach times (up to 0.66 tick).
 """
 
 from __future__ import annotations
@@ -26,7 +41,7 @@ from bms_node.codec import SIGNALS, get_codec
 from bms_node.graph import diameter
 from bus_sim.log_trace import load_run
 from bus_sim.mcap_can import McapReader, iter_json
-from bus_sim.metrics import compute, format_table
+from bus_sim.metrics import SUPPLY_MARGIN_H, compute, format_table
 from bus_sim.reference import simulate
 from bus_sim.runners import run as run_scenario
 from bus_sim.runners import run_in_loop
@@ -34,9 +49,14 @@ from dbc import dbc_path
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario
 
-ESTIMATE_TOL = 2e-4
-SOC_TOL = 5e-4
-POWER_TOL = 2e-3
+Q = 1e-5  # the DBC grid of SoC, Load, the estimates and the set-points
+PHAT_TOL = 6 * Q
+SOC_WINDOW_TOL = 7 * Q
+EHAT_WINDOW_TOL = 8 * Q
+POWER_WINDOW_TOL = 16 * Q
+SOC_TOL = 35 * Q  # whole run, the last minutes before a2 included
+EHAT_TOL = 35 * Q
+XI_TOL = 5e-4  # Diag.MaxXi* is on a 1e-3 grid
 
 
 @pytest.fixture(scope="module")
@@ -54,17 +74,50 @@ def _assert_properties(m, live_diameter, rho_inf):
     assert m.mismatch <= m.bound_mismatch
 
 
-def _assert_parity(trace, ref):
+def deviations(trace, ref, scenario) -> dict[str, float]:
+    """Max |bus - reference| of each compared quantity over the live nodes."""
     assert trace.t.shape == ref.t.shape
     assert (trace.alive == ref.alive).all()
     live = ref.alive  # a lost node's estimates are not compared
-    assert np.abs(trace.phat - ref.phat)[live].max() < ESTIMATE_TOL
-    # Ehat = z + E carries the SoC deviation on top of its own
-    assert np.abs(trace.ehat - ref.ehat)[live].max() < ESTIMATE_TOL + SOC_TOL
-    assert np.abs(trace.soc - ref.soc)[live].max() < SOC_TOL
-    first = np.argmax((ref.soc <= 0.1 + 1e-3).any(axis=1))
-    window = slice(0, max(first - 90, 1))  # 90 ticks = 15 min before the first reaches a2
-    assert np.abs(trace.power[window] - ref.power[window]).max() < POWER_TOL
+    m_ref = compute(ref, scenario)
+    window = (ref.t <= min(m_ref.reach_times_h) - SUPPLY_MARGIN_H)[:, None] & live
+
+    def dev(name, where):
+        return float(np.abs(getattr(trace, name) - getattr(ref, name))[where].max())
+
+    m = compute(trace, scenario)
+    return {
+        "phat": dev("phat", live),
+        "soc_window": dev("soc", window),
+        "ehat_window": dev("ehat", window),
+        "power_window": dev("power", window),
+        "soc": dev("soc", live),
+        "ehat": dev("ehat", live),
+        "max_xi_power": abs(m.max_xi_power - m_ref.max_xi_power),
+        "max_xi_soc": abs(m.max_xi_soc - m_ref.max_xi_soc),
+        "reach_h": float(np.max(np.abs(np.subtract(m.reach_times_h, m_ref.reach_times_h)))),
+    }
+
+
+TOLERANCES = {
+    "phat": PHAT_TOL,
+    "soc_window": SOC_WINDOW_TOL,
+    "ehat_window": EHAT_WINDOW_TOL,
+    "power_window": POWER_WINDOW_TOL,
+    "soc": SOC_TOL,
+    "ehat": EHAT_TOL,
+    "max_xi_power": XI_TOL,
+    "max_xi_soc": XI_TOL,
+    "reach_h": None,  # one tick of the scenario
+}
+
+
+def _assert_parity(trace, ref, scenario):
+    devs = deviations(trace, ref, scenario)
+    print("bus - reference, max |deviation|:", {k: f"{v:.3g}" for k, v in devs.items()})
+    tol = dict(TOLERANCES, reach_h=scenario.timing.period_h)
+    over = {k: (f"{v:.3g}", tol[k]) for k, v in devs.items() if not v < tol[k]}
+    assert not over, f"deviation (measured, tolerance) beyond the tolerance: {over}"
 
 
 def test_case1_through_the_bus(case1_log):
@@ -81,7 +134,7 @@ def test_case1_through_the_bus(case1_log):
     beats = 4 * (sc.timing.n_ticks // 10 + 1)
     assert run.frame_counts["Diag"] == run.frame_counts["Heartbeat"] == beats
     ref = simulate(sc, "fixed")
-    _assert_parity(run.trace, ref)
+    _assert_parity(run.trace, ref, sc)
 
 
 def test_case1_bus_max_xi_per_channel_matches_the_reference(case1_log):
@@ -93,8 +146,14 @@ def test_case1_bus_max_xi_per_channel_matches_the_reference(case1_log):
     ref = compute(simulate(run.scenario), run.scenario)
     assert ref.max_xi_power == pytest.approx(0.452, abs=5e-4)
     assert ref.max_xi_soc == pytest.approx(0.968, abs=5e-4)
-    assert abs(m.max_xi_power - ref.max_xi_power) < 0.05, (m.max_xi_power, ref.max_xi_power)
-    assert abs(m.max_xi_soc - ref.max_xi_soc) < 0.05, (m.max_xi_soc, ref.max_xi_soc)
+    # measured: 2.3e-5 (power), 1.7e-4 (SoC); the Diag frames carry them on a 1e-3 grid
+    print(
+        "max |xi| bus - reference:",
+        m.max_xi_power - ref.max_xi_power,
+        m.max_xi_soc - ref.max_xi_soc,
+    )
+    assert abs(m.max_xi_power - ref.max_xi_power) < XI_TOL, (m.max_xi_power, ref.max_xi_power)
+    assert abs(m.max_xi_soc - ref.max_xi_soc) < XI_TOL, (m.max_xi_soc, ref.max_xi_soc)
     # the nodes' own reports, as the log holds them, per node
     assert set(run.diagnostics) == set(run.scenario.node_ids)
     for diag in run.diagnostics.values():
@@ -115,7 +174,7 @@ def test_case3_through_the_bus(tmp_path):
     assert len(m.reach_times_h) == 3
     events = [rec for _, _, rec in iter_json(str(path), "/sim/events")]
     assert events and events[0]["kind"] == "node_loss" and events[0]["node"] == 3
-    _assert_parity(run.trace, simulate(sc, "fixed"))
+    _assert_parity(run.trace, simulate(sc, "fixed"), sc)
 
 
 def test_case4_through_the_bus(tmp_path):
@@ -129,7 +188,7 @@ def test_case4_through_the_bus(tmp_path):
     print(format_table([m]))
     _assert_properties(m, diameter(sc.node_ids, sc.edges), sc.estimator.power.rho_inf)
     assert len(m.reach_times_h) == 12
-    _assert_parity(run.trace, simulate(sc, "fixed"))
+    _assert_parity(run.trace, simulate(sc, "fixed"), sc)
 
 
 def test_log_opens_with_mcap_reader_and_raw_frames_decode_with_plain_cantools(case1_log):
@@ -192,5 +251,7 @@ def test_reopened_funnel_on_the_bus_matches_the_reference(tmp_path):
     ref = simulate(sc, "fixed")
     # the step puts |xi| at ~20 for a moment; then both re-open the same funnels
     late = ref.t > 5.6
-    assert np.abs(run.trace.phat - ref.phat)[late].max() < ESTIMATE_TOL
+    dev = np.abs(run.trace.phat - ref.phat)[late].max()
+    print(f"step load: Phat bus - reference after 5.6 h: {dev:.3g}")  # measured 1.7e-5
+    assert dev < PHAT_TOL
     assert run.trace.xi_power[late].max() < 1.0

@@ -285,44 +285,98 @@ def check_document(text: str) -> str:
     return "accepted"
 
 
-def _tally(outcome: str) -> None:
+def _tally(outcome: str, tally: Counter[str]) -> None:
     OUTCOMES[outcome] += 1
+    tally[outcome] += 1
+    tally["examples"] += 1
 
 
-@FUZZ
-@given(tree=mutated_trees())
-def test_mutated_schema_documents(tree):
-    _tally(check_document(toml_document(tree)))
+def _share(tally: Counter[str], outcome: str) -> float:
+    return tally[outcome] / max(tally["examples"], 1)
 
 
-@FUZZ
-@given(text=mangled_texts())
-def test_mangled_scenario_text(text):
-    _tally(check_document(text))
+def test_mutated_schema_documents():
+    tally: Counter[str] = Counter()
+
+    @FUZZ
+    @given(tree=mutated_trees())
+    def case(tree):
+        _tally(check_document(toml_document(tree)), tally)
+
+    case()
+    errors = [k for k in tally if k.startswith("error ")]
+    print(f"mutated trees: {len(errors)} kinds of error, {dict(tally.most_common(6))}")
+    assert tally["examples"] >= EXAMPLES // 2, tally
+    # measured with the CI seed: 32 of 250 accepted, the rest one-line errors of 49 kinds (by
+    # field, or TOML syntax); a strategy whose documents no longer reach the run (accepted:
+    # loaded and prepared, a few reference ticks) fails here
+    assert _share(tally, "accepted") >= 0.06, tally
+    assert len(errors) >= 20, tally
 
 
-@settings(FUZZ, max_examples=max(EXAMPLES // 5, 20))
-@given(text=st.text(max_size=200))
-def test_random_text(text):
-    _tally(check_document(text))
+def test_mangled_scenario_text():
+    tally: Counter[str] = Counter()
+
+    @FUZZ
+    @given(text=mangled_texts())
+    def case(text):
+        _tally(check_document(text), tally)
+
+    case()
+    print(f"mangled texts: {dict(tally.most_common(6))}")
+    assert tally["examples"] >= EXAMPLES // 2, tally
+    # measured with the CI seed: 25 of 250 accepted, 214 TOML syntax errors, 11 field errors
+    assert _share(tally, "accepted") >= 0.05, tally
+    assert tally["examples"] - tally["error TOML syntax"] - tally["accepted"] >= 5, tally
 
 
-@settings(FUZZ, max_examples=8 if not LONG else 100)
-@given(tree=mutated_trees(max_mutations=2, ops=("perturb",)))
-def test_accepted_documents_run_a_few_ticks(tree):
-    """Accepted documents also run a few lockstep ticks on the simulated bus."""
+def test_random_text():
+    tally: Counter[str] = Counter()
+
+    @settings(FUZZ, max_examples=max(EXAMPLES // 5, 20))
+    @given(text=st.text(max_size=200))
+    def case(text):
+        _tally(check_document(text), tally)
+
+    case()
+    print(f"random text: {dict(tally.most_common(6))}")
+    # random text is never a scenario: it must all be refused with a one-line error (checked in
+    # check_document); some of it is TOML and reaches the schema checks (measured: 1 of 50)
+    assert tally["examples"] >= max(EXAMPLES // 10, 10), tally
+    assert tally["accepted"] == 0, tally
+    assert tally["examples"] - tally["error TOML syntax"] >= 1, tally
+
+
+def test_accepted_documents_run_a_few_ticks():
+    """Accepted documents also run a few lockstep ticks on the simulated bus: every tick of
+    them, or a one-line error (measured with the CI seed: 4 of 24 accepted and ran)."""
     from bus_sim.runners.wire import run_simbus
 
-    text = toml_document(tree)
-    if check_document(text) != "accepted":
-        return
-    scenario = _short(loads_scenario(text, source="<fuzz>", base_dir=WORKDIR), ticks=2)
-    with time_bound(4 * CASE_TIMEOUT_S):
-        try:
-            run_simbus(scenario, None)
-        except BessHilError as exc:
-            assert "\n" not in str(exc)
-    _tally("ran a few ticks")
+    tally: Counter[str] = Counter()
+
+    @settings(FUZZ, max_examples=24 if not LONG else 100)
+    @given(tree=mutated_trees(max_mutations=2, ops=("perturb",)))
+    def case(tree):
+        text = toml_document(tree)
+        tally["examples"] += 1
+        if check_document(text) != "accepted":
+            return
+        scenario = _short(loads_scenario(text, source="<fuzz>", base_dir=WORKDIR), ticks=2)
+        with time_bound(4 * CASE_TIMEOUT_S):
+            try:
+                run = run_simbus(scenario, None)
+            except BessHilError as exc:
+                assert "\n" not in str(exc)
+                tally["one-line error"] += 1
+                return
+        assert run.result.ticks == scenario.timing.n_ticks + 1, run.result
+        OUTCOMES["ran a few ticks"] += 1
+        tally["ran a few ticks"] += 1
+
+    case()
+    print(f"perturbed, run on simbus: {dict(tally)}")
+    assert tally["examples"] >= 12, tally
+    assert tally["ran a few ticks"] >= 2, tally
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -13,7 +13,7 @@ def test_fixture_fails_a_test_that_leaks_a_virtual_bus(pytester):
     pytester.makepyfile(
         textwrap.dedent(
             """
-            import can, threading, time
+            import can, threading
 
             KEEP = []
 
@@ -21,7 +21,9 @@ def test_fixture_fails_a_test_that_leaks_a_virtual_bus(pytester):
                 KEEP.append(can.Bus(interface="virtual", channel="leak-test"))
 
             def test_leaks_thread():
-                threading.Thread(target=time.sleep, args=(5,), daemon=True).start()
+                # blocks for good (a daemon: the process still exits), whatever the fixture's
+                # deadline and the machine's load
+                threading.Thread(target=threading.Event().wait, daemon=True).start()
 
             def test_clean():
                 with can.Bus(interface="virtual", channel="clean-test"):

@@ -144,16 +144,25 @@ def test_python_can_logconvert(tmp_path):
 
 
 def test_python_can_logger_module(tmp_path):
-    # python -m can.logger on a virtual bus: a frame sent from the same process is logged
+    # python -m can.logger on a virtual bus: a frame sent from the same process is logged. The
+    # sending thread waits on conditions, not on sleeps: the logger's main thread waiting in
+    # its bus's recv (its bus is on the channel), then its queue empty with the main thread back
+    # in recv (every frame taken and written); then Ctrl-C.
     path = tmp_path / "cli.mcap"
     script = (
-        "import sys, threading, can, can.logger\n"
+        "import sys, threading, can, can.logger, _thread\n"
+        f"sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
+        "from can.interfaces import virtual\n"
+        "from waiting import blocked_in, wait_until\n"
+        "main = threading.main_thread().ident\n"
         "def send():\n"
-        "    import time; time.sleep(1.0)\n"
+        "    wait_until(lambda: blocked_in(main, '_recv_internal'), 'the logger in recv', 60)\n"
         "    with can.Bus(interface='virtual', channel='vc0') as bus:\n"
         "        for i in range(20): bus.send(can.Message(arbitration_id=0x100 + i, data=[i]))\n"
-        "    time.sleep(0.5)\n"
-        "    import _thread; _thread.interrupt_main()\n"
+        "        queues = list(virtual.channels['vc0'])\n"
+        "        wait_until(lambda: all(q.empty() for q in queues)\n"
+        "                   and blocked_in(main, '_recv_internal'), 'all 20 taken', 60)\n"
+        "    _thread.interrupt_main()\n"
         "threading.Thread(target=send, daemon=True).start()\n"
         f"sys.argv = ['can.logger', '-i', 'virtual', '-c', 'vc0', '-f', {str(path)!r}]\n"
         "can.logger.main()\n"

@@ -15,6 +15,7 @@ from pathlib import Path
 import can
 import pytest
 from childproc import default_sigint
+from waiting import process_sleeping, wait_until
 
 from bms_node.errors import LogFileError
 from bus_sim.mcap_can import (
@@ -199,10 +200,10 @@ def test_can_logger_writes_a_finished_mcap_on_ctrl_c(tmp_path):
     )
     try:
         assert "Can Logger" in _read_until(proc, "Can Logger")
-        deadline = time.monotonic() + 30
-        while not (path.exists() and path.stat().st_size > 0) and time.monotonic() < deadline:
-            time.sleep(0.02)  # the logger opens the file after printing its banner
-        time.sleep(0.2)
+        # the logger opens the file after printing its banner, then waits in bus.recv(1):
+        # Ctrl-C once it waits there, not while it is still setting up
+        wait_until(lambda: path.exists() and path.stat().st_size > 0, "the logger's file")
+        wait_until(lambda: process_sleeping(proc.pid), "the logger waiting in bus.recv")
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=30)
     finally:

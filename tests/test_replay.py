@@ -42,7 +42,7 @@ def drain(bus: can.BusABC) -> list[can.Message]:
     return out
 
 
-def test_speed_10_of_a_2s_log_takes_about_0_2s_and_delivers_every_frame_in_order(tmp_path):
+def _replay_at_speed_10(tmp_path):
     frames = two_second_log()
     write_mcap(tmp_path / "two.mcap", frames)
     channel = unique_channel()
@@ -54,15 +54,28 @@ def test_speed_10_of_a_2s_log_takes_about_0_2s_and_delivers_every_frame_in_order
         result = replay(tx, tmp_path / "two.mcap", speed=10)
         elapsed = time.perf_counter() - t
         got = drain(rx)
-    # deadline-based: never early (the last frame is due at 0.2 s), late only by scheduling noise
-    assert 0.195 <= elapsed < 0.2 + 0.4
+    return frames, result, got, elapsed
+
+
+def test_speed_10_of_a_2s_log_delivers_every_frame_in_order(tmp_path):
+    # the schedule itself (deadlines, never early) is checked on a fake clock below; the wall
+    # time of a real replay is a wallclock test
+    frames, result, got, _ = _replay_at_speed_10(tmp_path)
     assert result.frames_sent == len(frames)
     assert result.log_time_reached == pytest.approx(2.0)
     assert [int.from_bytes(m.data, "little") for m in got] == list(range(len(frames)))
     assert [m.arbitration_id for m in got] == [m.arbitration_id for m in frames]
 
 
-def test_cli_replay_at_speed_10(tmp_path, capsys):
+@pytest.mark.wallclock
+def test_speed_10_of_a_2s_log_takes_about_0_2s(tmp_path):
+    frames, result, got, elapsed = _replay_at_speed_10(tmp_path)
+    # deadline-based: never early (the last frame is due at 0.2 s), late only by scheduling noise
+    assert 0.195 <= elapsed < 0.2 + 0.4
+    assert len(got) == result.frames_sent == len(frames)
+
+
+def _cli_replay_at_speed_10(tmp_path):
     frames = two_second_log()
     write_mcap(tmp_path / "two.mcap", frames)
     channel = unique_channel()
@@ -72,10 +85,21 @@ def test_cli_replay_at_speed_10(tmp_path, capsys):
                      "--speed", "10"])  # fmt: skip
         elapsed = time.perf_counter() - t
         got = drain(rx)
+    return frames, code, got, elapsed
+
+
+def test_cli_replay_at_speed_10(tmp_path, capsys):
+    frames, code, got, _ = _cli_replay_at_speed_10(tmp_path)
     assert code == 0
-    assert 0.195 <= elapsed < 0.2 + 0.6
-    assert len(got) == len(frames)
+    assert [int.from_bytes(m.data, "little") for m in got] == list(range(len(frames)))
     assert f"{len(frames)} frames sent" in capsys.readouterr().err
+
+
+@pytest.mark.wallclock
+def test_cli_replay_at_speed_10_takes_about_0_2s(tmp_path):
+    frames, code, got, elapsed = _cli_replay_at_speed_10(tmp_path)
+    assert code == 0 and len(got) == len(frames)
+    assert 0.195 <= elapsed < 0.2 + 0.6
 
 
 class FakeClock:

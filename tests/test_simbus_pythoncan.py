@@ -8,6 +8,7 @@ import time
 
 import can
 import pytest
+from waiting import DEADLINE_S, blocked_in, wait_until
 
 from bus_sim.simbus import Medium, SimBus, shared_channels, shared_medium
 
@@ -127,9 +128,12 @@ def test_shutdown_wakes_a_blocked_recv_in_another_thread():
 
     t = threading.Thread(target=reader, name="simbus-reader")
     t.start()
-    time.sleep(0.05)
-    bus.shutdown()
-    t.join(2.0)
+    try:
+        # shut down only once the reader is blocked in recv (not before it got there)
+        wait_until(lambda: blocked_in(t.ident, "_recv_internal"), "the reader blocked in recv()")
+    finally:
+        bus.shutdown()
+    t.join(DEADLINE_S)
     assert not t.is_alive()
     assert errors and "closed" in str(errors[0])
 
@@ -186,7 +190,7 @@ def test_send_periodic_runs_on_a_free_running_channel_and_stops_at_shutdown():
     tx = can.Bus(interface="simbus", channel="periodic")
     try:
         tx.send_periodic(_std(0x700, b"\x05"), period=0.01)
-        got = [rx.recv(2.0) for _ in range(3)]
+        got = [rx.recv(DEADLINE_S) for _ in range(3)]
         assert [g.arbitration_id for g in got] == [0x700] * 3
         stamps = [g.timestamp for g in got]
         assert stamps == sorted(stamps)

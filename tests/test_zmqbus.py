@@ -14,6 +14,7 @@ import time
 import can
 import pytest
 import zmq
+from waiting import DEADLINE_S
 
 from bus_sim.cli import main
 from bus_sim.zmqbus import Broker, ChannelError, ZmqBus, endpoints, topics, wire
@@ -33,10 +34,32 @@ def _bus(channel, **kw) -> ZmqBus:
     return bus
 
 
-def _drain(bus, timeout=0.3) -> list[can.Message]:
-    out = []
-    while (msg := bus.recv(timeout)) is not None:
-        out.append(msg)
+#: The end marker: a sender sends it after the frames under test. ZeroMQ keeps one sender's
+#: order through the proxy, and the proxy hands every subscriber the frames in the one order it
+#: forwards them, so once a bus has the marker it has every earlier frame (of that sender, and
+#: of any other sender whose frames an observer had before the marker was sent) that it will
+#: ever get: a drain ends on the marker, not on a guessed stretch of silence.
+END = 0x7EE
+END_FILTER = {"can_id": END, "can_mask": 0x7FF, "extended": False}
+
+
+def _end(bus) -> None:
+    bus.send(can.Message(arbitration_id=END, data=b"end", is_extended_id=False))
+
+
+def _drain(bus, ends: int = 1, timeout: float = DEADLINE_S) -> list[can.Message]:
+    """The frames ``bus`` receives until ``ends`` end markers (not returned); ``timeout`` only
+    bounds a hang."""
+    out: list[can.Message] = []
+    deadline = time.monotonic() + timeout
+    while ends:
+        msg = bus.recv(max(deadline - time.monotonic(), 0.0))
+        if msg is None:
+            pytest.fail(f"no end marker within {timeout:g} s; received {out}")
+        if msg.arbitration_id == END and not msg.is_extended_id:
+            ends -= 1
+        else:
+            out.append(msg)
     return out
 
 
@@ -66,6 +89,7 @@ def test_every_field_survives_the_round_trip(channel):
     try:
         for m in sent:
             a.send(m)
+        _end(a)
         got = _drain(b)
     finally:
         a.shutdown()
@@ -84,7 +108,7 @@ def test_timestamp_of_a_message_without_one_is_the_send_time(channel):
     try:
         before = time.time()
         a.send(can.Message(arbitration_id=0x55, data=b"\x00", is_extended_id=False))
-        got = b.recv(2.0)
+        got = b.recv(DEADLINE_S)
     finally:
         a.shutdown()
         b.shutdown()
@@ -104,18 +128,23 @@ def test_filters_are_subscriptions_and_a_bus_gets_only_what_it_subscribed(channe
     ext_only = [{"can_id": 0x18FF0123, "can_mask": 0x1FFFFFFF}]
     assert topics(ext_only) == {wire.topic(0x18FF0123, True)}
     tx = _bus(channel)
-    only = _bus(channel, can_filters=exact)
-    masked = _bus(channel, can_filters=[{"can_id": 0x180, "can_mask": 0x7F0, "extended": False}])
-    wide = _bus(channel, can_filters=[{"can_id": 0x181, "can_mask": 0x7FF}])
-    ext29 = _bus(channel, can_filters=[{"can_id": 0x40181, "can_mask": 0x1FFFFFFF}])
+    # each bus also takes the end marker (its own exact filter)
+    only = _bus(channel, can_filters=[*exact, END_FILTER])
+    masked = _bus(
+        channel,
+        can_filters=[{"can_id": 0x180, "can_mask": 0x7F0, "extended": False}, END_FILTER],
+    )
+    wide = _bus(channel, can_filters=[{"can_id": 0x181, "can_mask": 0x7FF}, END_FILTER])
+    ext29 = _bus(channel, can_filters=[{"can_id": 0x40181, "can_mask": 0x1FFFFFFF}, END_FILTER])
     try:
         ids = [(0x181, False), (0x182, False), (0x191, False), (0x181, True), (0x40181, True)]
         for i, ext in ids:
             tx.send(can.Message(arbitration_id=i, is_extended_id=ext, data=b"\x01"))
+        _end(tx)
         got = {name: [(m.arbitration_id, m.is_extended_id) for m in _drain(bus)]
                for name, bus in (("only", only), ("masked", masked), ("wide", wide), ("ext", ext29))}  # fmt: skip
-        # filtered in ZeroMQ: the exact bus never even received the others
-        assert only.frames_received == 1
+        # filtered in ZeroMQ: the exact bus never even received the others (0x181 and the end)
+        assert only.frames_received == 2
     finally:
         for bus in (tx, only, masked, wide, ext29):
             bus.shutdown()
@@ -131,9 +160,10 @@ def test_set_filters_changes_the_subscriptions(channel):
         _bus(channel, can_filters=[{"can_id": 1, "can_mask": 0x7FF, "extended": False}]),
     )
     try:
-        rx.set_filters([{"can_id": 2, "can_mask": 0x7FF, "extended": False}])
+        rx.set_filters([{"can_id": 2, "can_mask": 0x7FF, "extended": False}, END_FILTER])
         for i in (1, 2):
             tx.send(can.Message(arbitration_id=i, is_extended_id=False))
+        _end(tx)
         got = [m.arbitration_id for m in _drain(rx)]
     finally:
         tx.shutdown()
@@ -145,8 +175,16 @@ def test_own_frames_only_when_asked(channel):
     plain, own, other = _bus(channel), _bus(channel, receive_own_messages=True), _bus(channel)
     try:
         plain.send(can.Message(arbitration_id=0x10, is_extended_id=False))
+        _end(plain)
+        # other has plain's frames: the proxy forwarded them before own sends anything, so
+        # every bus gets them before own's end marker
+        got_other = _drain(other)
         own.send(can.Message(arbitration_id=0x11, is_extended_id=False))
-        got_plain, got_own, got_other = _drain(plain), _drain(own), _drain(other)
+        _end(own)
+        got_other += _drain(other)
+        # plain: its own two frames come back and are dropped, then own's two; own: plain's
+        # two, then its own two back
+        got_plain, got_own = _drain(plain), _drain(own, ends=2)
     finally:
         for bus in (plain, own, other):
             bus.shutdown()
@@ -177,14 +215,17 @@ def test_sequence_gaps_are_counted(channel):
             pub.send(wire.encode(other, sender, seq, 1.0, b""))
         pub.send(b"\x00\x00\x01\x81 too short")  # not frames: skipped and counted
         pub.send(wire.encode(other, sender, 3, 1.0, b"") + bytes(70))
+        end = can.Message(arbitration_id=END, data=b"end", is_extended_id=False)
+        pub.send(wire.encode(end, sender, 0, 1.0, b""))  # its own identifier: no gap
         got = _drain(rx)
     finally:
         pub.close(0)
         ctx.term()
         rx.shutdown()
     assert len(got) == 8
-    assert rx.frames_lost == 5 and rx.frames_received == 8 and rx.frames_reordered == 0
-    assert rx.stats() == {"sent": 0, "received": 8, "lost": 5, "reordered": 0, "malformed": 2}
+    # received: the 8 frames and the end marker
+    assert rx.frames_lost == 5 and rx.frames_received == 9 and rx.frames_reordered == 0
+    assert rx.stats() == {"sent": 0, "received": 9, "lost": 5, "reordered": 0, "malformed": 2}
 
 
 def test_gap_counter_wraps_and_counts_steps_back():
@@ -200,23 +241,33 @@ def test_gap_counter_wraps_and_counts_steps_back():
 def test_the_first_frames_of_a_new_bus_arrive(channel):
     """ZeroMQ subscribes asynchronously; the probe at open makes a new bus's frames go out
     only once its peers' subscriptions are in place: none of the first 2000 is lost."""
-    rx = _bus(channel, can_filters=[{"can_id": 0x200, "can_mask": 0x7FF, "extended": False}])
+    rx = _bus(
+        channel, can_filters=[{"can_id": 0x200, "can_mask": 0x7FF, "extended": False}, END_FILTER]
+    )
     tx = _bus(channel)
     try:
         for k in range(2000):
             tx.send(
                 can.Message(arbitration_id=0x200, data=k.to_bytes(2, "big"), is_extended_id=False)
             )
-        got = _drain(rx, 1.0)
+        _end(tx)
+        got = _drain(rx)
         sent = tx.frames_sent
     finally:
         tx.shutdown()
         rx.shutdown()
-    assert sent == 2000
+    assert sent == 2001  # and the end marker
     assert [int.from_bytes(m.data, "big") for m in got] == list(range(2000))
     assert rx.frames_lost == 0
 
 
+def test_a_sub_millisecond_timeout_returns_none(channel):
+    with _bus(channel) as bus:
+        for timeout in (0.0008, 0.0001, 0.0):
+            assert bus.recv(timeout) is None
+
+
+@pytest.mark.wallclock
 def test_a_sub_millisecond_timeout_sleeps_instead_of_spinning(channel):
     # ZeroMQ polls in whole milliseconds: a wait of less than one must not become a busy
     # loop (a node timer waits that long before nearly every firing)
@@ -265,7 +316,7 @@ def test_broker_command_over_tcp_loopback():
         a = _bus(ch, ready_timeout=20)
         b = _bus(ch, ready_timeout=20)
         a.send(can.Message(arbitration_id=0x42, data=b"hi", is_extended_id=False))
-        got = b.recv(2.0)
+        got = b.recv(DEADLINE_S)
         a.shutdown()
         b.shutdown()
         proc.send_signal(signal.SIGTERM)
@@ -301,6 +352,7 @@ def test_broker_statistics_and_ipc_files_removed(tmp_path):
         a, b = _bus(ch), _bus(ch)
         for _ in range(10):
             a.send(can.Message(arbitration_id=1, is_extended_id=False))
+        _end(a)
         assert len(_drain(b)) == 10
         stats = broker.statistics()
         a.shutdown()

@@ -32,7 +32,10 @@ def _value(v: Any) -> str:
             return "inf" if v > 0 else "-inf"
         return repr(v)
     if isinstance(v, str):
-        return json.dumps(v)  # JSON's escapes are TOML basic-string escapes
+        # JSON's escapes are TOML basic-string escapes, but JSON writes a character beyond the
+        # Basic Multilingual Plane as a surrogate pair (\ud83d\ude00), which TOML rejects: keep
+        # such characters literal and escape only what TOML requires (controls, DEL)
+        return json.dumps(v, ensure_ascii=False).replace("\x7f", "\\u007f")
     if isinstance(v, list):
         return "[" + ", ".join(_value(x) for x in v) + "]"
     if isinstance(v, dict):
