@@ -26,6 +26,7 @@ API (everything else is internal)::
                                                    # the receivers (a frame lost at some)
     group.step(tick, period_ms, heard=..., resume=...) -> {node id: answers}   # real time
     group.reset(node_id)                           # reboot of one node
+    group.run_max_xi() -> {node id: (power, soc)}  # each node's max |xi| over the run
     group.nodes[node_id]                           # the BmsNode: drops, violations, ...
 """
 
@@ -180,6 +181,11 @@ class NodeGroup:
         """Boot state of one node (a reboot), as :meth:`BmsNode.reset`."""
         self.nodes[node_id].reset()
 
+    def run_max_xi(self) -> dict[int, tuple[float, float]]:
+        """Each node's largest |xi| per channel (power, soc) over every sub-step of the run,
+        from its own state (:attr:`BmsNode.run_max_xi`: never reset, a reboot included)."""
+        return run_max_xi(self.nodes.values())
+
     def _limits(self, nodes: list[BmsNode]) -> tuple[np.ndarray, ...]:
         """(a1, a2, rating) of ``nodes`` as arrays, kept per set of nodes (configs are fixed)."""
         key = tuple(n.node_id for n in nodes)
@@ -222,4 +228,9 @@ class NodeGroup:
         return {node.node_id: node.end_sync(step, p) for (node, step), p in zip(steps, power)}
 
 
-__all__ = ["NodeGroup"]
+def run_max_xi(nodes: Iterable[BmsNode]) -> dict[int, tuple[float, float]]:
+    """node id -> (max |xi| power, max |xi| soc) over the run, from each node's own state."""
+    return {n.node_id: (float(n.run_max_xi[0]), float(n.run_max_xi[1])) for n in nodes}
+
+
+__all__ = ["NodeGroup", "run_max_xi"]

@@ -147,6 +147,10 @@ class BmsNode:
         self.sub_power = self.est_power.substeps_for(cfg.substeps)
         self.sub_soc = self.est_soc.substeps_for(cfg.substeps)
         self.checker = self.codec.checker()
+        #: largest |xi| per channel (power, soc) over every sub-step the node integrated in
+        #: the whole run: the quantity its Diag frames report interval by interval, never
+        #: reset (neither at a Diag nor by a reboot, :meth:`reset`)
+        self.run_max_xi = [0.0, 0.0]
         self._guard_syncs()
         self.node_id = cfg.node_id
         self._ids = {
@@ -462,9 +466,16 @@ class BmsNode:
         channel whether the integration was not finite (z kept)."""
         tick = step.tick
         self.step_xi = max_xi
-        for channel, value in zip(("power", "soc"), max_xi):
-            if value > self.max_xi_since_heartbeat[channel]:
-                self.max_xi_since_heartbeat[channel] = value
+        xi_p, xi_e = max_xi
+        peak, run = self.max_xi_since_heartbeat, self.run_max_xi
+        if xi_p > peak["power"]:
+            peak["power"] = xi_p
+            if xi_p > run[0]:  # the run-long max is at least the interval's
+                run[0] = xi_p
+        if xi_e > peak["soc"]:
+            peak["soc"] = xi_e
+            if xi_e > run[1]:
+                run[1] = xi_e
         for channel, j, value in escapes:
             self.violations.append(Violation(tick, channel, j, value))
         for channel, bad in zip(("power", "soc"), nonfinite):

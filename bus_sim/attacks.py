@@ -2,11 +2,17 @@
 
 =============  =================================================================================
 forge          an outsider (no key) sends ``count`` frames per tick (default 1) of ``messages``
-               (default ["Est"]; any of Est, Cmd, Meas, Sync) of ``node``, each carrying the
-               next tick's freshness (the counter the victim will use) and a MAC drawn from a
-               generator seeded by (``seed``, fault index); the values are ``power`` / ``soc``
+               (default ["Est"]; any of Est, Cmd, Meas, Sync, Diag) of ``node``, each carrying
+               the next tick's freshness (the counter the victim will use) and a MAC drawn from
+               a generator seeded by (``seed``, fault index); the values are ``power`` / ``soc``
                (default: the victim's last genuine values) plus ``offset`` (e.g. 0.9 rho_inf:
                inside the funnel). Sent at the start of each tick, ahead of the genuine frames.
+               Diag: sent in the victim's Diag ticks only (every 10 ticks), with the alive
+               counter of its Diag; ``max_xi_power`` / ``max_xi_soc`` (0..4.094, the signals'
+               range) are the MaxXiPower / MaxXiSoc it reports (default: the victim's last
+               genuine values); its other signals are the victim's last genuine ones. Diag
+               has no MAC in the classic profile (CRC and counter only): there the forgery is
+               accepted, as every forgery is with security off; the fd profile refuses it.
 replay         the recorded wire frames of ``messages`` (default ["Est"]) of ``node`` (of every
                node without it) of tick k - ``ticks_back`` (default 1) are sent again at tick k;
                with ``earlier_run = true`` the frames are those of an earlier run of the same
@@ -25,14 +31,17 @@ receivers expect (the attacks of the table in docs/secoc.md, security off).
 
 from __future__ import annotations
 
+from bms_node.node import MAX_XI_LIMIT
 from bus_sim.faults import FaultSpec, _window, fault_rows
 
 ATTACK_PARAMS: dict[str, tuple[str, ...]] = {
-    "forge": ("messages", "power", "soc", "offset", "count", "seed"),
+    "forge": ("messages", "power", "soc", "offset", "count", "seed", "max_xi_power", "max_xi_soc"),
     "replay": ("messages", "ticks_back", "earlier_run"),
     "compromised": ("power_offset", "soc_offset", "as_node"),
 }
-ATTACK_MESSAGES = ("Est", "Cmd", "Meas", "Sync")
+#: The messages ``forge`` may forge; ``replay`` takes the same but Diag.
+ATTACK_MESSAGES = ("Est", "Cmd", "Meas", "Sync", "Diag")
+REPLAY_MESSAGES = ("Est", "Cmd", "Meas", "Sync")
 MAX_COUNT = 100
 
 
@@ -43,11 +52,17 @@ def attack_specs(scenario) -> list[FaultSpec]:
         fail, number, p = row.fail, row.number, row.params
         params: dict = {}
         if "messages" in row.allowed:
-            params["messages"] = row.messages(ATTACK_MESSAGES)
+            choices = ATTACK_MESSAGES if f.kind == "forge" else REPLAY_MESSAGES
+            params["messages"] = row.messages(choices)
         if f.kind == "forge":
             for key in ("power", "soc"):
                 if key in p:
                     params[key] = float(number(key, 0.0, -5.0, 5.0))
+            for key in ("max_xi_power", "max_xi_soc"):
+                if key in p:
+                    params[key] = float(number(key, 0.0, 0.0, MAX_XI_LIMIT))
+                    if "Diag" not in params["messages"]:
+                        fail(key, 'the MaxXi of a forged Diag: add "Diag" to messages')
             params["offset"] = float(number("offset", 0.0, -5.0, 5.0))
             params["count"] = number("count", 1, 1, MAX_COUNT, integer=True)
             params["seed"] = number("seed", 0, 0, 2**63 - 1, integer=True)

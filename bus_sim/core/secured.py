@@ -25,9 +25,11 @@ import numpy as np
 from bms_node.codec import get_codec
 from bms_node.e2e import e2e_crc
 from bms_node.errors import DecodeError
+from bms_node.node import NodeConfig
 from bms_node.secoc import keys as K
 from bms_node.secoc.endpoint import SecocEndpoint
 from bms_node.secoc.freshness import SIMULATION_EPOCH, EpochStore
+from bms_node.trigger import heartbeat_due
 from bus_sim.attacks import attack_specs
 from bus_sim.core.faultbus import FaultLayer
 
@@ -242,6 +244,7 @@ class _Attacker:
         self.history: dict[int, dict[int, dict]] = defaultdict(dict)  # fid -> tick -> values
         self.rho_inf = ctx.scenario.estimator.power.rho_inf if hasattr(
             ctx.scenario.estimator, "power") else 0.005  # fmt: skip
+        self._diag_rule: dict[int, tuple] = {}  # node -> (communication, heartbeat_ticks)
 
     def observe(self, msg: can.Message, plain: can.Message | None = None) -> None:
         if not self.specs:
@@ -298,9 +301,31 @@ class _Attacker:
                 values[name] = p.get("power", values[name]) + p["offset"]
             elif name in ("SocEstimate", "SoC") and values[name] is not None:
                 values[name] = p.get("soc", values[name]) + p["offset"]
+        if kind == "Diag":  # the node's reported max |xi| per channel, as chosen
+            for name, key in (("MaxXiPower", "max_xi_power"), ("MaxXiSoc", "max_xi_soc")):
+                if key in p:
+                    values[name] = p[key]
         return values
 
+    def _diag_counter(self, node: int, tick: int) -> int | None:
+        """The alive counter of ``node``'s Diag at ``tick`` if the node sends one then (the
+        protocol's public rule, :func:`bms_node.trigger.heartbeat_due`; the counter counts
+        Diag frames: tick // heartbeat_ticks), else None."""
+        rule = self._diag_rule.get(node)
+        if rule is None:
+            cfg = NodeConfig.from_scenario(self.ctx.scenario, node)
+            rule = self._diag_rule[node] = (cfg.communication, cfg.heartbeat_ticks)
+        comm, every = rule
+        return tick // every if heartbeat_due(comm, tick, node, every) else None
+
     def _forge(self, spec, kind, node, fid, tick) -> list[can.Message]:
+        counter = tick
+        if kind == "Diag":
+            # sent in the victim's Diag ticks only, ahead of its genuine Diag, with the
+            # counter that Diag carries (the genuine one is then a repeated counter)
+            counter = self._diag_counter(node, tick)
+            if counter is None:
+                return []
         values = self._values(spec, kind, fid)
         if values is None:
             return []
@@ -309,16 +334,18 @@ class _Attacker:
         for _ in range(spec.params["count"]):
             self.ctx.sent["forge"] += 1
             if not self.ep.mac_bits(kind):  # security off / unsecured kind: a valid CRC
-                out.append(self._plain_forgery(kind, node, values, tick))
+                out.append(self._plain_forgery(kind, node, values, counter))
                 continue
+            if kind == "Diag":  # FD: the alive counter is an authenticated signal
+                values["AliveCounter"] = counter & 0xF
             msg, _ = self.ep.pack_unsigned(kind, fid, _clip(values), (self.ep.epoch, tick, 0))
             bits = self.ep.mac_bits(kind)
             mac = int.from_bytes(rng.bytes(16), "big") >> (128 - bits)
             out.append(self.ep.with_mac(msg, kind, mac))
         return out
 
-    def _plain_forgery(self, kind, node, values, tick) -> can.Message:
-        msg = self.codec.encode(kind, node, _clip(values), counter=tick)
+    def _plain_forgery(self, kind, node, values, counter) -> can.Message:
+        msg = self.codec.encode(kind, node, _clip(values), counter=counter)
         msg.data[0] = e2e_crc(msg.arbitration_id, msg.data)
         return msg
 

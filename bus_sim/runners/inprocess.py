@@ -19,6 +19,7 @@ from typing import Any
 
 from bms_node.agent import NodeAgent
 from bms_node.errors import RunError
+from bms_node.group import run_max_xi
 from bms_node.node import BmsNode, NodeConfig
 from bms_node.realtime_agent import RealtimeAgent
 from bus_sim.channels import run_channels
@@ -105,6 +106,7 @@ def run_inprocess(
             result.node_drops[nid] = agent.node.drops.copy()
             result.node_lost[nid] = layers[nid].rx_lost
             result.node_faults[nid] = layers[nid].faults
+        result.node_max_xi = run_max_xi(a.node for a in agents.values())  # own state, no frame
         if realtime is not None:
             for nid, agent in agents.items():
                 clock.report.nodes[nid].timer = agent.stats.as_dict()

@@ -373,6 +373,7 @@ def run_simbus(
                 result.node_drops[nid].update(security.drops(nid))
             result.node_lost[nid] = layers[nid].rx_lost
             result.node_faults[nid] = layers[nid].faults
+        result.node_max_xi = group.run_max_xi()  # the nodes' own state, no frame
         run = RunResult(result=result, interface="simbus", channel=name)
         reports[0].overwritten = nodes.overwritten
         run.bus = reports
