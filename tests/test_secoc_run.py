@@ -10,7 +10,7 @@ import pytest
 
 from bms_node.errors import ScenarioError
 from bus_sim.log_trace import load_run
-from bus_sim.metrics import compute
+from bus_sim.outcome import evaluate_log
 from bus_sim.runners.wire import run_simbus
 from hil_scenarios.loader import load_scenario, loads_scenario
 
@@ -49,8 +49,14 @@ def test_case1_attack_within_bounds_and_log_records_key_ids(tmp_path):
     log = str(tmp_path / "a.mcap")
     run = run_simbus(sc, log)
     assert run.result.security["forged_accepted"] == 0
-    logged = load_run(log)
-    assert compute(logged.trace, sc).within_bounds
+    outcome = evaluate_log(log, run)
+    checks = outcome.metrics.checks
+    # every steady-state bound was computed (4.5 h is past the settled window) and holds
+    for name in ("funnel held", "power estimate error", "SoC estimate error"):
+        assert checks[name] is True, (name, outcome.verdict())
+    assert outcome.metrics.err_soc <= outcome.metrics.bound_soc
+    assert outcome.ok and outcome.coverage_line() == "metrics over all 4 nodes", outcome.verdict()
+    assert "nodes' own state" in outcome.source
     raw = Path(log).read_bytes()
     assert b"simulation-only" in raw and b"key_ids" in raw and b"link.1:" in raw
 
