@@ -172,3 +172,22 @@ def test_simulate_check_fails_on_a_split_graph(tmp_path, capsys, cmd):
     out = capsys.readouterr().out
     assert "live graph split into 1 | 3" in _verdict(out)
     assert main([cmd, str(_scenario(tmp_path, "ok_ref", 0.5)), "--check"]) == 0
+
+
+@pytest.mark.parametrize("options", [[], ["--realtime", "--cycle-ms", "10", "-i", "virtual"]])
+def test_the_summary_reads_its_log_once(tmp_path, capsys, monkeypatch, options):
+    """run's summary (metrics, verdict, losses, rejoins, real-time figures) from one read."""
+    from bus_sim.mcaplog import reader
+
+    opened: list[str] = []
+    original = reader.McapFile.__init__
+
+    def counting(self, file, *args, **kwargs):
+        opened.append(str(file))
+        original(self, file, *args, **kwargs)
+
+    monkeypatch.setattr(reader.McapFile, "__init__", counting)
+    path = _scenario(tmp_path, "once", 0.1, _losses(3, t_h=0.05))
+    code, out = _run(capsys, path, *options)
+    assert code == 0 and "loss: node 3: scripted" in out, out
+    assert opened.count(str(path.with_suffix(".mcap"))) == 1, opened
