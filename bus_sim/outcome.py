@@ -321,6 +321,7 @@ def _judge(
     node_max_xi: dict | None = None,
     diag_trusted: bool = True,
     incomplete: str | None = None,
+    every_tick: bool = False,
 ) -> Outcome:
     """Metrics, coverage and problems of ``trace`` (the shared core of both entry points)."""
     from bus_sim.core.liveness import with_detected_losses
@@ -391,6 +392,8 @@ def _judge(
             last = int(round(float(trace.t[_last_alive(trace, i)]) / scenario.timing.period_h))
             out.excluded[nid] = f"no Cmd after tick {last}"
             out.node_problems.append((nid, f"no Cmd after tick {last}"))
+    if every_tick and reached_ticks is not None:
+        _missed_cmds(out, trace, scenario, losses, reached_ticks)
     parts = m.components or []
     if not parts:
         out.problems.append("no live node at the end")
@@ -402,6 +405,36 @@ def _judge(
             sub = compute(subtrace(trace, part), judged)
             out.components.append((part, sub))
     return out
+
+
+def _missed_cmds(out: Outcome, trace, scenario, losses: list[Loss], reached: int) -> None:
+    """Lockstep: every live node answers every tick. A node of the metrics whose Cmd is missing
+    from ticks it owed (before a scripted loss, outside a detected loss and its rejoin) is a
+    problem: the plant held a stale set-point there (late, rejected or never sent)."""
+    import numpy as np
+
+    period_h = scenario.timing.period_h
+    rows = np.rint(trace.t / period_h).astype(int)
+    for i, nid in enumerate(trace.node_ids):
+        if nid in out.excluded:
+            continue  # explained already (lost, never answered, silent at the end)
+        owed = np.ones(reached, dtype=bool)
+        for loss in losses:
+            if loss.node != nid:
+                continue
+            end = reached if loss.rejoin_tick is None or loss.scripted else loss.rejoin_tick + 1
+            owed[loss.tick : end] = False
+        answered = np.zeros(reached, dtype=bool)
+        hit = rows[trace.alive[:, i]]
+        answered[hit[(hit >= 0) & (hit < reached)]] = True
+        missed = np.flatnonzero(owed & ~answered)
+        if missed.size:
+            out.node_problems.append(
+                (
+                    nid,
+                    f"no Cmd in {missed.size} of {int(owed.sum())} ticks (first tick {missed[0]})",
+                )
+            )
 
 
 def _last_alive(trace, col: int) -> int:
@@ -533,6 +566,7 @@ def evaluate_log(path: str, run=None, *, trust_diag: bool | None = None) -> Outc
         node_max_xi=node_max_xi,
         diag_trusted=logged.diag_trusted,
         incomplete=incomplete,
+        every_tick=not realtime,  # lockstep: every live node answers every tick
     )
     out.logged = logged
     sim = getattr(result, "sim_node_drops", None)

@@ -191,3 +191,16 @@ def test_the_summary_reads_its_log_once(tmp_path, capsys, monkeypatch, options):
     code, out = _run(capsys, path, *options)
     assert code == 0 and "loss: node 3: scripted" in out, out
     assert opened.count(str(path.with_suffix(".mcap"))) == 1, opened
+
+
+def test_cmds_missing_in_the_middle_of_a_lockstep_run_fail_check(tmp_path, capsys):
+    """Node 2's Cmd frames fail their CRC from 0.1 h to 0.2 h: the plant held a stale set-point
+    for 36 ticks; the run is still complete and node 2 is live at the end."""
+    extra = (
+        '\n[[faults]]\nkind = "bad_crc"\nnode = 2\nmessages = ["Cmd"]\n'
+        "t_start_h = 0.1\nt_end_h = 0.2\n"
+    )
+    code, out = _run(capsys, _scenario(tmp_path, "gap", 0.3, extra), "--check")
+    assert code == 1, out
+    assert "node 2: no Cmd in 36 of 109 ticks (first tick 36)" in _verdict(out)
+    assert "metrics over all 4 nodes" in out
