@@ -58,6 +58,7 @@ from bms_node import e2e
 from bms_node.errors import DbcError, DecodeError, EncodeError
 from bms_node.syncrule import SYNC_AHEAD, SYNC_BEHIND, SYNC_PERIOD, SYNC_REPEATED, SyncRule
 from dbc import layout
+from hil_scenarios import textfile
 
 #: Message kinds, in the order of their identifiers.
 KINDS: tuple[str, ...] = layout.KINDS
@@ -198,12 +199,17 @@ class Codec:
 
             path = dbc_path()
         self.path = Path(path)
+        shown = textfile.shown(self.path)
         try:
-            raw_text = self.path.read_bytes()
-        except FileNotFoundError as exc:
-            raise DbcError(f"{self.path}: DBC file not found") from exc
-        except OSError as exc:
-            raise DbcError(f"{self.path}: cannot read DBC file: {exc}") from exc
+            # a regular file of at most LIMITS["DBC"] bytes (not /dev/zero, not a FIFO), read
+            # once: the cantools parse below reads these bytes, not the file again
+            raw_text = textfile.read_bytes(self.path, "DBC")
+        except textfile.InputFileError as exc:
+            cause = exc.__cause__ or exc  # the OSError, when there is one
+            if exc.reason == "no such file":
+                raise DbcError(f"{shown}: DBC file not found") from cause
+            raise DbcError(f"{shown}: cannot read DBC file: {exc.reason}") from cause
+        self._raw = raw_text
         self._db = None
         #: True when the file is the generator's own text (``python -m dbc.generate``)
         self.generated = raw_text == _generated_dbc()
@@ -239,17 +245,25 @@ class Codec:
 
     # ------------------------------------------------------------------ building
     def _load(self):
+        """Parse the bytes read in ``__init__`` as ``cantools.database.load_file`` would the
+        file: the format from the suffix (``.dbc``), cp1252 text with undecodable bytes
+        replaced (a UTF-8 byte-order mark: UTF-8 text), strict."""
         import cantools.database
 
+        shown = textfile.shown(self.path)
+        fmt = self.path.suffix[1:].lower()
         try:
-            return cantools.database.load_file(str(self.path), strict=True)
-        except FileNotFoundError as exc:
-            raise DbcError(f"{self.path}: DBC file not found") from exc
-        except OSError as exc:
-            raise DbcError(f"{self.path}: cannot read DBC file: {exc}") from exc
+            text = textfile.decode(
+                self._raw, self.path, "cp1252" if fmt in ("dbc", "sym") else "utf-8", "replace"
+            )
+        except textfile.InputFileError as exc:
+            raise DbcError(f"{shown}: not a loadable DBC file: {exc.reason}") from exc
+        try:
+            return cantools.database.load_string(text, database_format=fmt, strict=True)
         except Exception as exc:  # cantools raises parse/format errors of several types
-            reason = " ".join(str(exc).split())  # cantools' messages may span lines
-            raise DbcError(f"{self.path}: not a loadable DBC file: {reason}") from exc
+            # cantools' messages may span lines and quote the file's bytes: one printable line
+            reason = textfile.printable(str(exc), 300)
+            raise DbcError(f"{shown}: not a loadable DBC file: {reason}") from exc
 
     def _read_kind(self, kind: str) -> MessageSpec:
         """Check every message of ``kind`` (each node-ID's) against the layout; node 1's spec."""

@@ -5,14 +5,21 @@ Every node frame (Est, Meas, Cmd, Heartbeat) carries
 - ``Crc`` in byte 0: CRC-8 SAE J1850 (polynomial 0x1D, initial value 0xFF, final XOR 0xFF,
   not reflected; check value of ``b"123456789"`` is 0x4B) computed over the 16-bit *data ID*
   followed by payload bytes 1..7 (every byte except the CRC byte itself);
-- ``AliveCounter`` in the low nibble of byte 1: 0..15, +1 per sent frame, wrapping.
+- ``AliveCounter`` in the low nibble of byte 1: 0..15, wrapping.
 
-The alive counter counts frames sent, not ticks. A periodic Est or Cmd (one per tick) carries
-the tick mod 16, which is that count; an event-triggered Est (:mod:`bms_node.trigger`) carries
-the number of Est frames its node sent, so silent ticks do not advance it. A receiver
-(:class:`bms_node.codec.FrameChecker`) drops a repeated counter, accepts steps of 1..3 (up to two
-lost frames) and drops a larger step as stale, resynchronising on it; freshness in time is the
-Heartbeat's (docs/event_triggered.md section 4).
+The alive counter has one rule in every profile and mode: it numbers the sender's
+*transmission slots* of that message, mod 16. A message sent every tick (Meas, Cmd, periodic
+Est) has one slot per tick, so its counter is the tick mod 16 (a slot the sender missed, e.g.
+while it booted, shows as a step, as a lost frame would); Diag has one per heartbeat period,
+so ``tick // heartbeat_ticks``; an event-triggered Est (:mod:`bms_node.trigger`) has one per
+frame sent, so its counter is the number of Est frames its node sent before it and silent ticks
+do not advance it. A receiver (:class:`bms_node.codec.FrameChecker`) drops a repeated counter,
+accepts steps of 1..3 (up to two lost frames) and drops a larger step as stale,
+resynchronising on it; freshness in time is the Heartbeat's (docs/event_triggered.md section
+4). With SecOC (docs/secoc.md section 2) the ``fd`` layout carries the counter, authenticated;
+``classic`` has no room for it in Est, Meas and Cmd, and the receiving endpoint
+(:mod:`bms_node.secoc.endpoint`) rebuilds it by this rule: the tick of the frame's freshness
+value, or, for an event-triggered Est, the count of that sender's frames it authenticated.
 
 The data ID is the frame's actual identifier (function code + node-ID) as two bytes,
 little-endian. It is not transmitted; a receiver that files a frame under the wrong

@@ -16,7 +16,9 @@ xhat_i(t_k) = z_i(t_k) + x_i(t_k), computes its set-point with :func:`bms_node.a
 and answers ``Est(k)``, every ``heartbeat_ticks`` ticks its ``Diag`` (max |xi| per channel since
 the last one, funnel violations, dropped frames, live neighbours) and its CiA 301 ``Heartbeat``
 (the NMT state), and ``Cmd(k)`` last (the bus simulator waits for the ``Cmd`` frames). The alive
-counter of Est and Cmd is the tick (mod 16), that of Diag counts the Diag frames.
+counter numbers the node's transmission slots of each message (:mod:`bms_node.e2e`): Est and
+Cmd carry the tick (mod 16), Diag the tick // heartbeat_ticks, an event-triggered Est the
+number of Est frames sent.
 
 Neighbour liveness: a neighbour whose last estimate is ``silence_ticks`` or more ticks old is
 dropped from the sum (counted in :attr:`BmsNode.neighbour_drops`); when its frames come back it
@@ -26,7 +28,9 @@ reference runner's fixed-step mode applies, so both see the same information pat
 Every frame addressed to the node (own Meas, neighbours' Est, Sync) goes through the E2E
 checker; a bad frame is dropped and counted by reason (:attr:`BmsNode.drops`); Sync frames
 also through the Sync acceptance rule (:mod:`bms_node.syncrule`: a repeated Sync is never
-answered twice, a jump ahead is adopted only when the next Sync confirms it). Estimates never
+answered twice, a jump ahead is adopted only when the next Sync confirms it, the first Sync is
+answered at once but given up when two Syncs in a row agree on another timeline: the node then
+starts again there, :meth:`BmsNode.restart_clock`). Estimates never
 leave the node as NaN or inf: a non-finite result (which the bounded coupling should make
 impossible) is counted as a funnel violation and replaced by the last finite value.
 
@@ -43,8 +47,9 @@ Event-triggered Est (``[communication] est = "event"``, :mod:`bms_node.trigger`,
 docs/event_triggered.md): the Est goes out only when the trigger fires, its alive counter
 counts Est frames, the node couples on its own last-sent values (:attr:`BmsNode.sent`) against
 its neighbours' held ones, listens to its neighbours' Heartbeats (a neighbour is live while
-heard within :func:`bms_node.trigger.liveness_ticks`) and sends Diag and Heartbeat staggered by
-node id. A periodic node is unchanged, byte for byte.
+heard within :func:`bms_node.trigger.liveness_ticks`; with SecOC on, ``NodeConfig.authenticated``,
+only its authenticated Est counts: a Heartbeat has no MAC) and sends Diag and Heartbeat
+staggered by node id. A periodic node is unchanged, byte for byte.
 """
 
 from __future__ import annotations
@@ -94,6 +99,9 @@ class NodeConfig:
     heartbeat_ticks: int = 10
     trim_f: int = 0  # W-MSR-style resilient rule: neighbour values trimmed per side (wmsr.py)
     communication: object = PERIODIC  # bms_node.trigger.Communication: periodic or event Est
+    #: a SecOC profile is on: neighbour liveness rests on authenticated frames only (event
+    #: mode: the Est, not the Heartbeat, which has no MAC; bms_node.trigger.liveness_ticks)
+    authenticated: bool = False
     period_ms: float | None = None  # the scenario's Sync period (None: the first Sync's)
 
     @classmethod
@@ -111,6 +119,7 @@ class NodeConfig:
             silence_ticks=scenario.timing.silence_ticks,
             trim_f=scenario.security.resilient_f,
             communication=getattr(scenario, "communication", PERIODIC),
+            authenticated=bool(getattr(scenario.security, "on", False)),
             period_ms=round(scenario.timing.period_s * 1000),
         )
 
@@ -161,14 +170,17 @@ class BmsNode:
         for j in cfg.neighbours:
             self._ids[self.codec.frame_id("Est", j)] = j
         self._init_nmt()
-        # event-triggered Est (bms_node.trigger): neighbours' Heartbeats say they are alive
+        # event-triggered Est (bms_node.trigger): neighbours' Heartbeats say they are alive,
+        # unless SecOC is on (a Heartbeat has no MAC: then only the authenticated Est does)
         self.comm = cfg.communication
         self.event = self.comm.event
         self._heartbeat_of = {}
-        if self.event:
+        if self.event and not cfg.authenticated:
             self._heartbeat_of = {self.codec.frame_id("Heartbeat", j): j for j in cfg.neighbours}
             self._ids.update(dict.fromkeys(self._heartbeat_of, "heartbeat"))
-        self.silence_limit = liveness_ticks(self.comm, cfg.silence_ticks, cfg.heartbeat_ticks)
+        self.silence_limit = liveness_ticks(
+            self.comm, cfg.silence_ticks, cfg.heartbeat_ticks, cfg.authenticated
+        )
         # ascending id: the kernel's summation order
         self.neighbours: dict[int, _Neighbour] = {j: _Neighbour() for j in sorted(cfg.neighbours)}
         self.reopen = getattr(cfg.estimator, "on_escape", "reopen") == "reopen"
@@ -221,8 +233,26 @@ class BmsNode:
         """Sync frames are judged by the Sync acceptance rule with the scenario's period
         (bms_node/syncrule.py): a repeated, older or unconfirmed jump-ahead Sync is dropped
         and counted by reason, so the node never answers a Sync twice and no single forged
-        Sync moves its clock."""
+        Sync moves its clock for good (a forged first Sync is answered once, then given up
+        for the real timeline: :meth:`restart_clock`)."""
         self.checker.sync_rule = SyncRule(self.config.period_ms)
+
+    def restart_clock(self, tick: int) -> None:
+        """The Sync rule gave up the node's provisional timeline (that of its first Sync, not
+        yet confirmed by a second one: a forged first Sync) for the one Sync ``tick`` has just
+        confirmed (bms_node/syncrule.py, ``SyncRule.restarted``): the node answers ``tick`` as
+        its first Sync, integrating nothing over the gap from the dropped timeline's last tick;
+        the ticks it heard its neighbours (and, event mode, sent its Est) at keep their age on
+        the new timeline (the dropped timeline's last tick counts as ``tick - 1``)."""
+        old, self.last_tick = self.last_tick, None
+        if old is None:
+            return
+        shift = tick - 1 - old
+        for nb in self.neighbours.values():
+            if nb.tick is not None:
+                nb.tick += shift
+        if self.sent_tick is not None:
+            self.sent_tick += shift
 
     @property
     def drops(self) -> Counter[str]:
@@ -275,7 +305,10 @@ class BmsNode:
             return None  # counted by the checker
         sig = decoded.signals
         if who == "sync":
-            return int(sig["Tick"]), float(sig["PeriodMs"])
+            tick = int(sig["Tick"])
+            if self.checker.sync_rule.restarted:
+                self.restart_clock(tick)  # a provisional first Sync given up for this one
+            return tick, float(sig["PeriodMs"])
         if who == "meas":
             if sig["SoC"] is None or sig["Load"] is None:
                 self.checker.drops[SNA_VALUE] += 1
@@ -348,6 +381,8 @@ class BmsNode:
             tick = int(self.checker.check(msg).signals["Tick"])
         except DecodeError:
             return  # counted by the checker
+        if self.checker.sync_rule.restarted:
+            self.restart_clock(tick)
         self._idle_heartbeat(tick)
 
     def _idle_heartbeat(self, tick: int) -> None:

@@ -10,7 +10,10 @@ next Sync). At each firing it reads its clock,
 ``t_sim = (now - epoch) * time_scale``, takes ``tick = floor(t_sim / period)`` and, when the
 tick advanced, steps the node (estimators over the elapsed ticks with its latest Meas and its
 neighbours' latest Est) and sends what the node answers (Est, Diag and Heartbeat every 10 ticks, Cmd).
-Between firings it receives: Meas and Est frames go to the node, Sync frames set the clock.
+Between firings it receives: Meas and Est frames go to the node, Sync frames set the clock
+(those the node's Sync acceptance rule takes, bms_node/syncrule.py; when the rule gives up the
+provisional timeline of the first Sync, a forged one, for another, the epoch is learnt anew
+from the Sync that replaced it, the node starts again there and the timer restarts).
 
 NMT as in :class:`bms_node.agent.NodeAgent`: the node's NMT frames go out as it queues them; with
 a ``sync_timeout_s`` the node stops by itself on Sync silence, and after a pause (the loop's
@@ -111,19 +114,28 @@ class RealtimeAgent(AgentThread):
         self._est_ids = {node.codec.frame_id("Est", j): j for j in node.neighbours}
         self._sync_id = node.codec.frame_id("Sync")
         self._heard: set[int] = set()  # neighbours whose Est arrived since the last step
+        self._restart = False  # the epoch restarted on a new timeline: the timer restarts
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
     def _on_sync(self, msg: can.Message, now: float) -> None:
+        node = self.node
         try:
-            d = self.node.checker.check(msg)
+            d = node.checker.check(msg)
         except DecodeError:
             return  # counted by the node's checker
         tick, period_ms = int(d.signals["Tick"]), float(d.signals["PeriodMs"])
         self._period_ms = period_ms
         tick_wall = period_ms / 1e3 / self.time_scale
         estimate = now - tick * tick_wall
-        if self.epoch is None or estimate < self.epoch:
+        if node.checker.sync_rule.restarted:
+            # the Sync rule gave up the provisional timeline of the node's first Sync (a
+            # forged one) for this one (bms_node/syncrule.py): the epoch learnt from it is
+            # dropped, the node starts again here and the timer restarts from this schedule
+            node.restart_clock(tick)
+            self.epoch = estimate
+            self._restart = True
+        elif self.epoch is None or estimate < self.epoch:
             self.epoch = estimate
 
     def _fire(self, slot: int) -> None:
@@ -181,6 +193,9 @@ class RealtimeAgent(AgentThread):
                         self.sent += 1
                     if event == JUMP:
                         slot = None  # the timer restarts from the Sync schedule
+                if self._restart:  # the clock restarted on a new timeline (_on_sync)
+                    self._restart = False
+                    slot = None
                 next_fire = None
                 if self.epoch is not None:
                     if slot is None:  # first firing: the next slot of the Sync schedule
@@ -200,6 +215,8 @@ class RealtimeAgent(AgentThread):
                             if queued is None:
                                 break
                             self._take(queued)
+                        if self._restart:
+                            continue  # the next firing is the new timeline's (loop's top)
                         now = time.monotonic()
                         current = math.floor((now - self.epoch) / cycle - self.phase)
                         slot = max(slot, current)

@@ -15,8 +15,10 @@ symmetrically: at the start of each step both ends of an edge use their own last
 against the other's last-sent value (:func:`bms_node.kernel.integrate` with ``own``), so the
 coupling cancels in pairs as in periodic mode.
 
-Liveness does not depend on Est: a node sends its Heartbeat every ``heartbeat_ticks`` ticks,
-and a neighbour is live while it was heard (Est or Heartbeat) within :func:`liveness_ticks`.
+Liveness does not depend on Est alone: a node sends its Heartbeat every ``heartbeat_ticks``
+ticks, and a neighbour is live while it was heard (Est or Heartbeat) within
+:func:`liveness_ticks`. With a SecOC profile on, only its authenticated Est counts (the
+Heartbeat has no MAC), within ``max_silence - 1 + silence_ticks`` ticks.
 
 This module is the one rule; the node (:class:`bms_node.node.BmsNode`) and the reference runner
 (:mod:`bus_sim.reference`) both call it, so their frames and their numbers agree bit for bit.
@@ -71,17 +73,24 @@ def problems(comm: Communication) -> list[tuple[str, str]]:
     return out
 
 
-def liveness_ticks(comm: Communication, silence_ticks: int, heartbeat_ticks: int) -> int:
+def liveness_ticks(
+    comm: Communication, silence_ticks: int, heartbeat_ticks: int, authenticated: bool = False
+) -> int:
     """Ticks without any frame of a neighbour after which it is dropped from the sum.
 
     Periodic: ``silence_ticks`` (an Est every tick). Event mode: a live neighbour sends a frame
     (Est or Heartbeat) at least every ``g = min(max_silence, heartbeat_ticks)`` ticks, so it
     is dropped after ``g - 1 + silence_ticks`` silent ticks: never while it is alive and its
     frames arrive, and ``silence_ticks`` ticks after its longest legitimate silence.
+
+    ``authenticated`` (a SecOC profile is on): liveness rests on authenticated frames only.
+    The Heartbeat carries no MAC in any profile (anyone can keep a lost node alive with it),
+    so only the Est counts and ``g = max_silence``: ``max_silence - 1 + silence_ticks``.
     """
     if not comm.event:
         return silence_ticks
-    return min(comm.max_silence, heartbeat_ticks) - 1 + silence_ticks
+    gap = comm.max_silence if authenticated else min(comm.max_silence, heartbeat_ticks)
+    return gap - 1 + silence_ticks
 
 
 def heartbeat_due(comm: Communication, tick: int, node_id: int, heartbeat_ticks: int) -> bool:

@@ -2,11 +2,14 @@
 
 =============  =================================================================================
 forge          an outsider (no key) sends ``count`` frames per tick (default 1) of ``messages``
-               (default ["Est"]; any of Est, Cmd, Meas, Sync, Diag) of ``node``, each carrying
-               the next tick's freshness (the counter the victim will use) and a MAC drawn from
-               a generator seeded by (``seed``, fault index); the values are ``power`` / ``soc``
-               (default: the victim's last genuine values) plus ``offset`` (e.g. 0.9 rho_inf:
-               inside the funnel). Sent at the start of each tick, ahead of the genuine frames.
+               (default ["Est"]; any of Est, Cmd, Meas, Sync, Diag, Heartbeat) of ``node``, each
+               carrying the next tick's freshness and the alive counter the victim will use
+               (the tick; an event-triggered Est: the victim's last counter + 1) and a MAC
+               drawn from a generator seeded by (``seed``, fault index); the values are
+               ``power`` / ``soc`` (default: the victim's last genuine values) plus ``offset``
+               (e.g. 0.9 rho_inf: inside the funnel). Sent at the start of each tick, ahead of
+               the genuine frames. Heartbeat (no MAC in any profile: CiA 301, DLC 1): the
+               victim's last genuine NodeState, every tick, also after the victim is gone.
                Diag: sent in the victim's Diag ticks only (every 10 ticks), with the alive
                counter of its Diag; ``max_xi_power`` / ``max_xi_soc`` (0..4.094, the signals'
                range) are the MaxXiPower / MaxXiSoc it reports (default: the victim's last
@@ -39,8 +42,8 @@ ATTACK_PARAMS: dict[str, tuple[str, ...]] = {
     "replay": ("messages", "ticks_back", "earlier_run"),
     "compromised": ("power_offset", "soc_offset", "as_node"),
 }
-#: The messages ``forge`` may forge; ``replay`` takes the same but Diag.
-ATTACK_MESSAGES = ("Est", "Cmd", "Meas", "Sync", "Diag")
+#: The messages ``forge`` may forge; ``replay`` takes the same but Diag and Heartbeat.
+ATTACK_MESSAGES = ("Est", "Cmd", "Meas", "Sync", "Diag", "Heartbeat")
 REPLAY_MESSAGES = ("Est", "Cmd", "Meas", "Sync")
 MAX_COUNT = 100
 

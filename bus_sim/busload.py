@@ -25,6 +25,15 @@ For planning from the DBC there is no frame content, so the default is the true 
 (extended), the bound of Davis, Burns, Bril and Lukkien (2007). It is an upper bound of
 what ``canbusload -e`` can report for the same frames: 135 bits for a standard 8-byte frame
 (160 extended).
+
+A SecOC profile (``[security] profile``, docs/secoc.md) changes the frames: ``classic`` keeps
+8-byte classic frames (the MAC replaces CRC and counter: the same bits on the wire), ``fd``
+sends CAN FD frames of 24 data bytes with bit-rate switch. An FD frame is counted as the
+simulated bus counts it (:mod:`bus_sim.simbus.wire`): its arbitration phase (SOF .. BRS and
+the 13 trailer bits) at the nominal bitrate, its data phase (ESI, DLC, data, stuff count and
+CRC with their fixed stuff bits) at :data:`FD_DATA_BITRATE`; the worst case puts every dynamic
+stuff bit the Davis bound allows over SOF .. data, as many as fit into the arbitration phase
+there (:func:`fd_frame_bits`). The load is then wire time per second.
 """
 
 from __future__ import annotations
@@ -42,6 +51,10 @@ BITRATES: tuple[int, ...] = (125_000, 250_000, 500_000, 1_000_000)
 #: Load above which reports warn.
 WARN_LOAD = 0.70
 MAX_CLASSIC_DLC = 8
+#: CAN FD data-phase bitrate of the simulated bus (bus_sim/simbus/medium.py), bit/s.
+FD_DATA_BITRATE = 2_000_000
+#: Data lengths a CAN FD frame can carry, bytes.
+FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 
 
 class BusLoadError(BessHilError, ValueError):
@@ -75,6 +88,35 @@ def frame_bits(n_bytes: int = 8, extended: bool = False, stuffing: Stuffing = "w
     if stuffing == "none":
         return fixed
     raise BusLoadError(f"stuffing must be worst, canbusload or none, not {stuffing!r}")
+
+
+def fd_frame_bits(
+    n_bytes: int, extended: bool = False, stuffing: Stuffing = "worst"
+) -> tuple[int, int]:
+    """(arbitration-phase bits, data-phase bits) of one CAN FD data frame with bit-rate switch,
+    interframe space included, as :func:`bus_sim.simbus.wire.fd_bits` counts a real one.
+
+    ``stuffing="worst"``: the dynamic stuff bits over SOF .. end of data at the Davis bound
+    ``(g - 1) // 4`` (g = the bits of that region), as many in the arbitration phase as its
+    own bound allows (they take longest there); ``"none"``: no dynamic stuff bits. The stuff
+    count and the CRC always carry their fixed stuff bits."""
+    if n_bytes not in FD_LENGTHS:
+        raise BusLoadError(
+            f"CAN FD carries {', '.join(map(str, FD_LENGTHS))} data bytes, not {n_bytes}"
+        )
+    if stuffing not in ("worst", "none"):
+        raise BusLoadError(
+            f"CAN FD frames are counted with stuffing worst or none, not {stuffing!r}"
+        )
+    head = 36 if extended else 17  # SOF, identifier (SRR, IDE), RRS, (IDE,) FDF, res, BRS
+    body = 5 + 8 * n_bytes  # ESI, DLC, data
+    crc_bits, fixed_stuff = (17, 6) if n_bytes <= 16 else (21, 7)
+    arb_stuff = data_stuff = 0
+    if stuffing == "worst":
+        arb_stuff = (head - 1) // 4
+        data_stuff = (head + body - 1) // 4 - arb_stuff
+    nominal = head + arb_stuff + 13  # + CRC delimiter, ACK, ACK delimiter, EOF, IFS
+    return nominal, body + data_stuff + 4 + crc_bits + fixed_stuff
 
 
 def _crc15(bits: Sequence[int]) -> int:
@@ -166,12 +208,16 @@ def measured_load(messages: Iterable, duration_s: float, bitrate: int) -> float:
 
 @dataclass(frozen=True)
 class Traffic:
-    """One stream of identical-length frames: ``count`` senders, each at ``frames_per_s``."""
+    """One stream of identical-length frames: ``count`` senders, each at ``frames_per_s``.
+
+    ``bits_per_frame`` are at the nominal bitrate; a CAN FD frame with bit-rate switch adds
+    ``data_bits_per_frame`` at the data bitrate (0 for classic frames)."""
 
     name: str
     count: int
     frames_per_s: float  # per sender
     bits_per_frame: int
+    data_bits_per_frame: int = 0
 
     @property
     def total_frames_per_s(self) -> float:
@@ -179,7 +225,13 @@ class Traffic:
 
     @property
     def bits_per_s(self) -> float:
+        """Nominal-rate bits per second."""
         return self.total_frames_per_s * self.bits_per_frame
+
+    @property
+    def data_bits_per_s(self) -> float:
+        """Data-phase bits per second (CAN FD with bit-rate switch)."""
+        return self.total_frames_per_s * self.data_bits_per_frame
 
 
 def mix_bits_per_s(mix: Mapping[str, float], stuffing: Stuffing = "worst") -> float:
@@ -211,13 +263,17 @@ def dbc_traffic(
     node_ids: Iterable[int],
     stuffing: Stuffing = "worst",
     tick_period_s: float | None = None,
+    profile: str = "off",
 ) -> list[Traffic]:
     """Traffic of a run with these nodes at the DBC cycle times (``GenMsgCycleTime``).
 
     One Sync per tick from the bus master and, per node, one Est, Meas and Cmd per tick and a
     Diag and a Heartbeat (DLC 1) at their own cycle time. ``tick_period_s`` overrides the cycle
     time of the tick-driven messages (wall-clock seconds per tick; the DBC says 0.1 s).
+    ``profile``: the frames of a SecOC profile (``classic``, ``fd``: dbc/secoc_layout.py;
+    ``off``: the plain DBC). NMT commands are not periodic and not counted.
     """
+    layouts = _profile_layouts(profile)
     from bms_node.codec import NODE_ID_MAX, NODE_ID_MIN, get_codec
     from dbc.layout import HEARTBEAT_KINDS
 
@@ -237,8 +293,27 @@ def dbc_traffic(
         if tick_period_s is not None and kind not in HEARTBEAT_KINDS:
             period = tick_period_s
         count = 1 if spec.function_code is None else len(ids)
-        out.append(Traffic(kind, count, 1.0 / period, frame_bits(spec.length, False, stuffing)))
+        sec = layouts.get(kind)
+        if sec is not None and sec.fd:
+            nominal, data = fd_frame_bits(sec.message.length, False, stuffing)
+            out.append(Traffic(kind, count, 1.0 / period, nominal, data))
+            continue
+        length = sec.message.length if sec is not None else spec.length
+        out.append(Traffic(kind, count, 1.0 / period, frame_bits(length, False, stuffing)))
     return out
+
+
+def _profile_layouts(profile: str | None) -> dict:
+    """The secured layouts of ``profile`` by message kind (empty for the plain DBC)."""
+    if profile in (None, "off"):
+        return {}
+    from dbc import secoc_layout
+
+    if profile not in secoc_layout.PROFILES:
+        raise BusLoadError(
+            f"unknown SecOC profile {profile!r} (off, {', '.join(secoc_layout.PROFILES)})"
+        )
+    return secoc_layout.secured(profile)
 
 
 @dataclass(frozen=True)
@@ -246,8 +321,10 @@ class LoadReport:
     """Bus load of a traffic mix at several bitrates."""
 
     traffic: tuple[Traffic, ...]
-    loads: dict[int, float]  # bitrate -> load fraction
+    loads: dict[int, float]  # bitrate -> load fraction (wire time per second)
     stuffing: str
+    profile: str = "off"
+    data_bitrate: int = FD_DATA_BITRATE  # of the CAN FD data phase, when there is one
 
     @property
     def frames_per_s(self) -> float:
@@ -255,7 +332,13 @@ class LoadReport:
 
     @property
     def bits_per_s(self) -> float:
+        """Nominal-rate bits per second."""
         return sum(t.bits_per_s for t in self.traffic)
+
+    @property
+    def data_bits_per_s(self) -> float:
+        """CAN FD data-phase bits per second (0 without FD frames)."""
+        return sum(t.data_bits_per_s for t in self.traffic)
 
     def over(self, threshold: float = WARN_LOAD) -> list[int]:
         """Bitrates at which the load exceeds ``threshold``."""
@@ -263,11 +346,20 @@ class LoadReport:
 
 
 def traffic_load(
-    traffic: Iterable[Traffic], bitrates: Iterable[int] = BITRATES, stuffing: str = "worst"
+    traffic: Iterable[Traffic],
+    bitrates: Iterable[int] = BITRATES,
+    stuffing: str = "worst",
+    profile: str = "off",
+    data_bitrate: int = FD_DATA_BITRATE,
 ) -> LoadReport:
+    """Load of ``traffic`` at each nominal bitrate: nominal bits / bitrate plus CAN FD
+    data-phase bits / ``data_bitrate``."""
     items = tuple(traffic)
     bits = sum(t.bits_per_s for t in items)
-    return LoadReport(items, {b: load_fraction(bits, b) for b in bitrates}, stuffing)
+    data = sum(t.data_bits_per_s for t in items)
+    extra = load_fraction(data, data_bitrate) if data else 0.0
+    loads = {b: load_fraction(bits, b) + extra for b in bitrates}
+    return LoadReport(items, loads, stuffing, profile, data_bitrate)
 
 
 def node_load(
@@ -275,9 +367,12 @@ def node_load(
     bitrates: Iterable[int] = BITRATES,
     stuffing: Stuffing = "worst",
     tick_period_s: float | None = None,
+    profile: str = "off",
 ) -> LoadReport:
-    """Load of the DBC traffic of these nodes (:func:`dbc_traffic`) at each bitrate."""
-    return traffic_load(dbc_traffic(node_ids, stuffing, tick_period_s), bitrates, stuffing)
+    """Load of the DBC traffic of these nodes (:func:`dbc_traffic`, in the frames of SecOC
+    ``profile``) at each bitrate."""
+    traffic = dbc_traffic(node_ids, stuffing, tick_period_s, profile)
+    return traffic_load(traffic, bitrates, stuffing, profile or "off")
 
 
 def scenario_load(
@@ -285,10 +380,15 @@ def scenario_load(
     bitrates: Iterable[int] = BITRATES,
     stuffing: Stuffing = "worst",
     tick_period_s: float | None = None,
+    profile: str | None = None,
 ) -> LoadReport:
-    """Load of a scenario's traffic (its node ids) at the DBC cycle times, per bitrate.
+    """Load of a scenario's traffic (its node ids, in the frames of its SecOC profile unless
+    ``profile`` names another) at the DBC cycle times, per bitrate.
 
     The scenario's ``timing.period_s`` is *simulated* time per tick; on the bus a tick takes
     the DBC cycle time (100 ms) unless ``tick_period_s`` says otherwise.
     """
-    return node_load(scenario.node_ids, bitrates, stuffing, tick_period_s)
+    if profile is None:
+        security = getattr(scenario, "security", None)
+        profile = getattr(security, "profile", "off") or "off"
+    return node_load(scenario.node_ids, bitrates, stuffing, tick_period_s, profile)

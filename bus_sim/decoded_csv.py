@@ -29,12 +29,11 @@ frames, garbage), and a long table keeps every frame with its own time; pivot it
 from __future__ import annotations
 
 import csv
-import os
 from collections import Counter
 from dataclasses import dataclass, field
 
 from bms_node.codec import KINDS, SIGNALS, get_codec
-from bms_node.errors import DecodeError, LogFileError
+from bms_node.errors import DecodeError
 from bms_node.syncrule import SyncRule
 from bus_sim import replay as rp
 
@@ -66,77 +65,79 @@ def export_decoded(
     start: float | None = None,
     stop: float | None = None,
 ) -> DecodedExport:
-    """Write the decoded frames of ``log`` (any format python-can reads) to the CSV ``out``."""
-    if os.path.abspath(log) == os.path.abspath(out):
-        raise LogFileError(f"{out}: output is the input log")
+    """Write the decoded frames of ``log`` (any format python-can reads) to the CSV ``out``.
+
+    ``out`` is written as its partial file (:func:`bus_sim.outpath.partial_path`) and renamed
+    when complete, so a failed export (a bad input, a full disk: one-line
+    :class:`LogFileError`) leaves an earlier ``out`` as it was; ``out`` must not be ``log``
+    under any name (symlink, hard link)."""
+    from bus_sim.outpath import atomic_output, check_not_input
+
+    check_not_input(out, [log], "OUT")
     codec = get_codec()
     result = DecodedExport()
     frames = rp.iter_log(log, result.status)
-    with rp.quiet_truncation():
-        first = next(frames, None)  # opens (and checks) the input first
-    if first is None and result.status.truncated:
-        frames.close()
-        raise rp.no_frames_error(log, result.status.problem)
     try:
-        f = open(out, "w", newline="", encoding="utf-8")  # noqa: SIM115 - closed below
-    except OSError as exc:
-        frames.close()
-        raise LogFileError(f"{out}: cannot write: {exc.strerror or exc}") from None
-    try:
-        writer = csv.writer(f)
-        writer.writerow(COLUMNS)
-        if first is None:
-            return result
-        t0 = first.timestamp
-        tick: int | None = None
-        sync_rule = SyncRule()  # the receivers' Sync acceptance rule (bms_node/syncrule.py)
-        pending: list[tuple[str, list]] = []  # (message, row) since the last Sync
-
-        def flush(new_tick: int | None) -> None:
-            for kind, row in pending:
-                row[1] = _text(new_tick if kind == "Meas" else tick)
-                writer.writerow(row)
-            pending.clear()
-
-        for msg in _chain(first, frames):
-            try:
-                d = codec.decode(msg)
-            except DecodeError as exc:
-                result.skipped[exc.kind] += 1
-                continue
-            rel = msg.timestamp - t0
-            if stop is not None and rel > stop:
-                break
-            if d.kind == "Sync":
-                new = int(d.signals["Tick"])
-                reason = sync_rule.judge(new, d.signals["PeriodMs"])
-                if reason is not None:
-                    result.skipped[reason] += 1
-                    continue
-                flush(new)
-                tick = new
-            keep = (start is None or rel >= start) and (
-                not id_filters or any((msg.arbitration_id & m) == (i & m) for i, m in id_filters)
-            )
-            if not keep:
-                continue
-            row = [repr(float(msg.timestamp)), "", d.kind, _text(d.node_id), _text(d.counter)]
-            row += [
-                _text(d.signals.get(name)) if name in d.signals else "" for name in SIGNAL_COLUMNS
-            ]
-            if d.kind == "Sync":
-                row[1] = _text(tick)
-                writer.writerow(row)
-            else:
-                pending.append((d.kind, row))
-            result.rows += 1
-            result.by_kind[d.kind] += 1
-            result.status.log_time_reached = rel
-        flush(None)
+        with rp.quiet_truncation():
+            first = next(frames, None)  # opens (and checks) the input first
+        if first is None and result.status.truncated:
+            raise rp.no_frames_error(log, result.status.problem)
+        with atomic_output(out, "OUT") as tmp, open(tmp, "w", newline="", encoding="utf-8") as f:
+            _write(codec, csv.writer(f), first, frames, result, id_filters, start, stop)
     finally:
         frames.close()
-        f.close()
     return result
+
+
+def _write(codec, writer, first, frames, result, id_filters, start, stop) -> None:
+    """The rows of :func:`export_decoded`, header first."""
+    writer.writerow(COLUMNS)
+    if first is None:
+        return
+    t0 = first.timestamp
+    tick: int | None = None
+    sync_rule = SyncRule()  # the receivers' Sync acceptance rule (bms_node/syncrule.py)
+    pending: list[tuple[str, list]] = []  # (message, row) since the last Sync
+
+    def flush(new_tick: int | None) -> None:
+        for kind, row in pending:
+            row[1] = _text(new_tick if kind == "Meas" else tick)
+            writer.writerow(row)
+        pending.clear()
+
+    for msg in _chain(first, frames):
+        try:
+            d = codec.decode(msg)
+        except DecodeError as exc:
+            result.skipped[exc.kind] += 1
+            continue
+        rel = msg.timestamp - t0
+        if stop is not None and rel > stop:
+            break
+        if d.kind == "Sync":
+            new = int(d.signals["Tick"])
+            reason = sync_rule.judge(new, d.signals["PeriodMs"])
+            if reason is not None:
+                result.skipped[reason] += 1
+                continue
+            flush(new)
+            tick = new
+        keep = (start is None or rel >= start) and (
+            not id_filters or any((msg.arbitration_id & m) == (i & m) for i, m in id_filters)
+        )
+        if not keep:
+            continue
+        row = [repr(float(msg.timestamp)), "", d.kind, _text(d.node_id), _text(d.counter)]
+        row += [_text(d.signals.get(name)) if name in d.signals else "" for name in SIGNAL_COLUMNS]
+        if d.kind == "Sync":
+            row[1] = _text(tick)
+            writer.writerow(row)
+        else:
+            pending.append((d.kind, row))
+        result.rows += 1
+        result.by_kind[d.kind] += 1
+        result.status.log_time_reached = rel
+    flush(None)
 
 
 def _chain(first, rest):

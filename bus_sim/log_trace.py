@@ -187,6 +187,12 @@ def load_run(path: str, keep_frames: bool = False, trust_diag: bool | None = Non
                 drops[reason] += 1
                 continue
             counts[d.kind] += 1
+            if sync_rule.restarted and tick is not None:
+                # the first Sync's timeline was given up for another one two Syncs agreed on
+                # (a forged first Sync): its tick is not one of the run's
+                if tick in rows:
+                    del rows[tick]
+                last_sync = None
             last_sync = new if last_sync is None else max(last_sync, new)
             if tick is not None and new != tick and tick in rows:
                 rows[tick] = _pack(rows[tick], n)  # complete: later frames go to the new tick

@@ -3,7 +3,8 @@
 :func:`check_output_path` refuses, in one line, a path whose directory is missing or is a file;
 :func:`atomic_output` writes a file under :func:`partial_path` of its target and renames it to
 the target only when it is complete, so an existing file there is never truncated by a failed
-command. The run log (:class:`bus_sim.mcaplog.writer.McapLog` with ``atomic=True``) follows the
+command; :func:`check_not_input` refuses an output that is one of the command's inputs under
+another name (a symlink, a hard link, ``./x``), or whose partial file would be. The run log (:class:`bus_sim.mcaplog.writer.McapLog` with ``atomic=True``) follows the
 same rule and keeps a failed run's partial log.
 """
 
@@ -11,9 +12,9 @@ from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 
-from bms_node.errors import LogFileError
+from bms_node.errors import BessHilError, LogFileError
 
 
 def partial_path(path: str) -> str:
@@ -46,18 +47,56 @@ def check_output_path(path: str, what: str = "") -> None:
         raise LogFileError(f"{label}: {head} is a file, not a directory")
 
 
+def same_file(a: str, b: str) -> bool:
+    """Whether paths ``a`` and ``b`` name one file: the same device and inode when both exist
+    (symlinks followed, hard links found), else the same absolute, symlink-resolved path."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return os.path.realpath(a) == os.path.realpath(b)
+
+
+def check_not_input(
+    out: str, inputs: Iterable[str], what: str = "", role: str = "the input"
+) -> None:
+    """Refuse in one line an output ``out`` that is one of ``inputs`` (compared as files, see
+    :func:`same_file`), or whose :func:`partial_path`, written first, is one. ``role`` names
+    what the others are in the message (``the input``, ``the run log``)."""
+    label = f"{what} {out}" if what else out
+    for name in inputs:
+        if same_file(out, name):
+            raise LogFileError(f"{label}: is {role} {name} (under another name); not overwritten")
+        if same_file(partial_path(out), name):
+            raise LogFileError(
+                f"{label}: is written as {partial_path(out)} first, and that is {role} "
+                f"{name}; rename it or choose another output"
+            )
+
+
 @contextlib.contextmanager
 def atomic_output(path: str, what: str = "-o") -> Iterator[str]:
     """Yield the partial path to write; rename it to ``path`` when the block ends well.
 
     A failed write (``OSError``: full disk, permission) becomes one-line :class:`LogFileError`
-    naming ``what`` and ``path``; the partial file is removed and ``path`` left as it was.
+    naming ``what`` and ``path``; the partial file is removed and ``path`` left as it was. A
+    :class:`BessHilError` from the block (a bad input, already one line) passes unchanged.
     """
     check_output_path(path, what)
     tmp = partial_path(path)
+    if os.path.isdir(tmp) and not os.path.islink(tmp):
+        raise LogFileError(f"{what} {path}: its partial file {tmp} is a directory")
+    if os.path.islink(tmp):  # a stale partial of ours: never write through a link
+        try:
+            os.remove(tmp)
+        except OSError as exc:
+            raise LogFileError(f"{what} {path}: cannot remove {tmp}: {exc.strerror}") from None
     try:
         yield tmp
         os.replace(tmp, path)
+    except BessHilError:
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        raise
     except OSError as exc:
         with contextlib.suppress(OSError):
             os.remove(tmp)

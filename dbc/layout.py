@@ -70,7 +70,8 @@ class Message:
 E2E_COMMENTS = {
     "Crc": "CRC-8 SAE J1850 over the data ID (frame id, 2 bytes little-endian) and payload "
     "bytes 1..7.",
-    "AliveCounter": "Alive counter, +1 per sent frame, modulo 16.",
+    "AliveCounter": "Alive counter mod 16, the sender's slot number: the tick (Meas, Cmd, "
+    "periodic Est), tick / heartbeat_ticks (Diag), Est frames sent (event-triggered Est).",
 }
 E2E_SIGNALS: tuple[Signal, ...] = (
     Signal("Crc", 0, 8, 1, 0, 0, 255, "1", E2E_COMMENTS["Crc"]),

@@ -32,6 +32,12 @@ the tick is the Sync tick the frame belongs to, seq numbers frames of one data I
 (NMT only; 0 elsewhere). ``Freshness`` carries the tick's low bits (Sync: the tick itself,
 truncated to 24 bits in ``classic``); receivers rebuild the full value from their last
 authenticated Sync (:mod:`bms_node.secoc.freshness`).
+
+The alive counter keeps the one rule of the plain layout (:data:`dbc.layout.E2E_COMMENTS`: it
+numbers the sender's transmission slots). ``fd`` carries it, authenticated. ``classic`` gives it
+up in Est, Meas and Cmd; the receiving endpoint rebuilds the plain frame's counter: the tick of
+the freshness value for a per-tick message, the count of that data ID's authenticated frames
+for an event-triggered Est (:mod:`bms_node.secoc.endpoint`).
 """
 
 from __future__ import annotations
@@ -298,7 +304,10 @@ def network_comment(profile: str) -> str:
         "the full freshness value (epoch 4 bytes, tick 4 bytes, seq 1 byte, big-endian), "
         "truncated to the Mac field(s). Freshness carries the low bits of the tick; receivers "
         "rebuild the full value from their last authenticated Sync and drop a frame as bad_mac "
-        "or stale_freshness. The MAC replaces CRC and alive counter. Keys: per-link for Meas, "
+        "or stale_freshness. The MAC replaces CRC and alive counter; where a layout has no "
+        "AliveCounter the receiver rebuilds the plain one by the rule of bess_hil.dbc (per-tick "
+        "messages: the tick of the freshness value; event-triggered Est: the Est frames of that "
+        "data ID it authenticated). Keys: per-link for Meas, "
         "Cmd and (CAN FD) Diag, per-sender for Est, one network key for Sync and NMT "
         "(docs/secoc.md). "
         "Identifiers, byte order and SNA as in bess_hil.dbc. Generated from dbc/secoc_layout.py "

@@ -25,7 +25,7 @@ else:  # pragma: no cover - python 3.10
 
 from bms_node import graph as g
 from bms_node.errors import ScenarioError
-from hil_scenarios import limits
+from hil_scenarios import limits, textfile
 from hil_scenarios.communication import communication
 from hil_scenarios.model import (
     MIN_RHO_INF,
@@ -286,17 +286,11 @@ def _unknown(value: str, known: Iterable[str], what: str) -> str:
 def load_scenario(path: str | Path) -> Scenario:
     """Read, parse and validate a scenario file. Raises :class:`ScenarioError`."""
     p = Path(path)
-    file = str(path)
+    file = textfile.shown(path)  # one line in messages, whatever the name holds
     try:
-        raw = p.read_bytes()
-    except FileNotFoundError:
-        raise ScenarioError(file, "file", "no such file") from None
-    except OSError as exc:
-        raise ScenarioError(file, "file", f"cannot read: {exc.strerror or exc}") from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise ScenarioError(file, "file", f"not UTF-8 text (byte {exc.start})") from None
+        text = textfile.read_text(p, "scenario")
+    except textfile.InputFileError as exc:
+        raise ScenarioError(file, "file", exc.reason) from None
     return loads_scenario(text, source=file, base_dir=p.parent, name=p.stem)
 
 
@@ -338,7 +332,9 @@ _AT_EOF_RE = re.compile(r"\s*\(at end of document\)\s*$")
 
 def _parse_toml(ctx: _Ctx, text: str) -> dict[str, Any]:
     try:
-        return tomllib.loads(text)
+        return textfile.loads_toml(text)
+    except textfile.TomlDepthError as exc:
+        ctx.fail(exc.field, exc.reason)
     except tomllib.TOMLDecodeError as exc:
         msg = str(exc.msg if hasattr(exc, "msg") else exc)
         full = str(exc)
@@ -381,6 +377,10 @@ def _build(ctx: _Ctx, data: dict[str, Any], text: str, default_name: str) -> Sce
     check_resilience(ctx, security, ids, edges)
     _stability_warnings(ctx, estimator, timing, ids, edges)
     comm = communication(ctx, data, estimator, timing)
+    for k, kind in enumerate(estimator.compare if comm.event else ()):
+        problem = event_estimator_problem(kind)
+        if problem:
+            ctx.fail(f"estimator.compare[{k}]", f"{problem} ([communication] est = 'event')")
     ticks = timing.duration_h / timing.period_h
     if abs(ticks - round(ticks)) > 1e-6 * max(1.0, ticks):
         ctx.warnings.append(
@@ -748,11 +748,11 @@ def _read_csv(ctx: _Ctx, file: str, field: str, scale: float) -> list[tuple[floa
         if not p.is_absolute():
             p = ctx.base_dir / p
         try:
-            text = p.read_text(encoding="utf-8")
-        except FileNotFoundError:
-            ctx.fail(field, f"CSV file {file!r} not found (looked for {p})")
-        except (OSError, UnicodeDecodeError) as exc:
-            ctx.fail(field, f"cannot read CSV file {file!r}: {exc}")
+            text = textfile.read_text(p, "load CSV")
+        except textfile.InputFileError as exc:
+            if exc.reason == "no such file":
+                ctx.fail(field, f"CSV file {file!r} not found (looked for {exc.path})")
+            ctx.fail(field, f"CSV file {file!r}: {exc.reason}")
     ctx.files[file] = text
     points: list[tuple[float, float]] = []
     first_content = True
@@ -1132,3 +1132,36 @@ def _faults(ctx: _Ctx, data: dict[str, Any], ids: list[int], timing: Timing) -> 
                 )
         out.append(Fault(kind=kind, t_start_h=t0, t_end_h=t1, node=node, params=params))
     return out
+
+
+# ---- the estimator under event-triggered Est (hil_scenarios/communication.py) ---------------
+
+
+def event_estimator_problem(kind: str) -> str | None:
+    """Why estimator ``kind`` cannot run with ``[communication] est = "event"`` (None: it
+    can): the trigger threshold is a share of the funnel margin, so only ppc has one. The
+    rule communication.py applies to ``[estimator] kind``, here for the comparators and the
+    command line's ``--estimator`` (:func:`check_estimator_override`)."""
+    if kind == "ppc":
+        return None
+    return (
+        f"event-triggered Est needs the ppc estimator (its funnel sets the threshold), not {kind!r}"
+    )
+
+
+def check_estimator_override(
+    scenario: Scenario, kind: str | None, option: str = "--estimator"
+) -> None:
+    """``--estimator KIND`` of run, node and simulate against the scenario's communication:
+    one-line :class:`bms_node.errors.BessHilError` naming the option when the loader would
+    have refused KIND as the scenario's ``[estimator] kind``."""
+    from bms_node.errors import BessHilError
+
+    comm = getattr(scenario, "communication", None)
+    if kind is None or comm is None or not comm.event:
+        return
+    problem = event_estimator_problem(kind)
+    if problem:
+        raise BessHilError(
+            f"{option} {kind}: {scenario.source} has [communication] est = 'event': {problem}"
+        )

@@ -24,6 +24,13 @@ def _open_virtual_channels() -> dict[object, int]:
 
 
 @pytest.fixture(autouse=True)
+def private_state_dir(tmp_path_factory, monkeypatch):
+    """SecOC epochs (bms_node/secoc/freshness.py) go to a directory of the test session, never
+    to the user's ~/.local/state/bess-hil; child processes inherit it through the environment."""
+    monkeypatch.setenv("BESS_HIL_STATE_DIR", str(tmp_path_factory.getbasetemp() / "state"))
+
+
+@pytest.fixture(autouse=True)
 def no_leaked_bus_or_thread():
     """Fail the test that leaves a python-can virtual or simbus bus open or a thread running."""
     channels_before = _open_virtual_channels()

@@ -84,8 +84,8 @@ def test_key_file_run_records_key_ids_and_a_new_epoch(tmp_path):
         run = run_simbus(sc, str(log), key_file=str(keys))
         assert run.result.security["forged_accepted"] == 0
         raw = log.read_bytes()
-        assert b"'source': 'file'" in raw and b"simulation-only" not in raw
-        assert f"'epoch': {epoch},".encode() in raw
+        assert b'"source": "file"' in raw and b"simulation-only" not in raw
+        assert f'"epoch": {epoch},'.encode() in raw
         assert keys.read_text().split()[-1].encode() not in raw  # no key in the log
 
 

@@ -14,6 +14,17 @@ in :attr:`drops`:
   the freshness value is not above the last one accepted from that data ID (a repeated frame);
 - ``wrong_length``: not the secured frame's length or frame format.
 
+The alive counter (one rule in every profile and mode, :mod:`bms_node.e2e`): it numbers the
+sender's transmission slots of that data ID, mod 16. A message sent every tick (Meas, Cmd,
+periodic Est) has a slot per tick, so its counter is the tick mod 16; an event-triggered Est
+has a slot per frame it sends, so its counter is the number of Est frames sent before it. Where
+the secured layout keeps the counter (fd) it is carried and authenticated; where it gives the
+counter up (classic Est, Meas, Cmd) :meth:`verify` rebuilds it: the tick from the freshness
+value for a per-tick message, and for a ``counted`` kind (event-triggered Est) the count of
+frames of that data ID this endpoint authenticated (the sender's count unless a frame of it was
+lost on the wire: then one behind, a step of 1 where the sender made 2; a repeated or replayed
+frame never reaches that count, the freshness value refuses it first).
+
 The endpoint keeps its freshness state across a node reboot (it is the SecOC module's, not the
 application's); :meth:`state` and ``restore=`` model a power cycle that keeps only the epoch and
 the last Sync tick (non-volatile memory): frames of ticks up to that Sync are refused after it.
@@ -69,7 +80,8 @@ class SecocEndpoint:
     ``keys``: the party's key ring (:mod:`bms_node.secoc.keys`); ``node_ids``: the run's nodes;
     ``neighbours``: the node's neighbours (whose Est it verifies); ``epoch``: the simulator's
     epoch (a node starts from its stored epoch and adopts a newer one from an authenticated
-    Sync).
+    Sync); ``counted``: message kinds whose alive counter counts the frames sent (``("Est",)``
+    with event-triggered Est), rebuilt by counting where the layout does not carry it.
     """
 
     def __init__(
@@ -83,6 +95,7 @@ class SecocEndpoint:
         epoch: int = 0,
         restore: dict | None = None,
         codec: Codec | None = None,
+        counted: Iterable[str] = (),
     ) -> None:
         self.profile = profile
         self.keys = keys
@@ -104,6 +117,8 @@ class SecocEndpoint:
                 self._floor = (self.epoch, self.sync_tick, 255)
         self._last: dict[int, tuple[int, int, int]] = {}
         self._last_tx: dict[int, tuple[int, int, int]] = {}
+        self._counted = frozenset(counted)
+        self._rx_count: dict[int, int] = {}  # data ID -> rebuilt counter of its last frame
         self._plans: dict[str, _Field] = {k: _Field(s) for k, s in self.spec.items() if s.secured}
         ids = sorted(node_ids)
         nbrs = set(neighbours)
@@ -328,7 +343,13 @@ class SecocEndpoint:
                 is_extended_id=False,
             )  # fmt: skip
         else:
-            counter = values.pop("AliveCounter", tick)
+            counter = values.pop("AliveCounter", None)
+            if counter is None:  # not carried (classic): rebuilt, see the module docstring
+                if kind in self._counted:
+                    counter = (self._rx_count.get(fid, -1) + 1) & 0xF
+                else:
+                    counter = tick & 0xF
+            self._rx_count[fid] = counter
             plain = self.codec.encode(kind, node, values, counter=counter)
         return _restamp(plain, msg)
 

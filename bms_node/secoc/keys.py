@@ -14,9 +14,9 @@ compromised node holds ``sync`` and can forge Sync and NMT frames for every node
 insider can appear as several liars, which the W-MSR bound with F = 1 does not cover). Per-link
 Est keys need one MAC per receiver in each Est frame (room only in CAN FD); not built.
 
-Key file (``--key-file PATH``): UTF-8 text, one key per line, ``<name> <32 hex digits>``
-(AES-128), ``#`` starts a comment; the file must not be readable by group or other
-(``chmod 600``). A key ID (what the log records; never the key) is ``<name>:<6 hex digits>``,
+Key file (``--key-file PATH``): UTF-8 text (a leading byte order mark is skipped), one key
+per line, ``<name> <32 hex digits>`` (AES-128), ``#`` starts a comment; the file must not be
+readable by group or other (``chmod 600``). A key ID (what the log records; never the key) is ``<name>:<6 hex digits>``,
 the key's check value: the first 3 bytes of the CMAC of 16 zero bytes.
 
 Simulation keys (no key file, in-process runs only): key ``name`` = the first 16 bytes of
@@ -26,6 +26,7 @@ decimal text, first 16 bytes. The log records the seed, marked simulation-only.
 
 from __future__ import annotations
 
+import codecs
 import hashlib
 import os
 import stat
@@ -34,6 +35,7 @@ from pathlib import Path
 
 from bms_node.errors import KeyFileError
 from bms_node.secoc.cmac import KEY_BYTES, Authenticator
+from bms_node.secoc.freshness import fingerprint
 
 SYNC_KEY = "sync"
 
@@ -85,6 +87,11 @@ class KeyRing:
                 raise KeyFileError(f"{self.source}: no key {name!r} (needed by {who})")
         return KeyRing({n: self._keys[n] for n in wanted}, self.source, self.seed)
 
+    def fingerprints(self) -> list[str]:
+        """The keys' fingerprints (:func:`bms_node.secoc.freshness.fingerprint`: they name the
+        keys' epoch state; never the keys)."""
+        return sorted({fingerprint(k) for k in self._keys.values()})
+
     def ids(self) -> dict[str, str]:
         """name -> key ID, for the log (never the keys)."""
         return {name: key_id(name, k) for name, k in sorted(self._keys.items())}
@@ -123,9 +130,10 @@ def load_key_file(path: str | Path) -> KeyRing:
             f"chmod 600 {path}"
         )
     try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise KeyFileError(f"{path}: cannot read key file: {exc}") from exc
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise KeyFileError(f"{path}: cannot read key file: {exc.strerror}") from exc
+    text = _text(path, raw)
     keys: dict[str, bytes] = {}
     for lineno, line in enumerate(text.splitlines(), 1):
         body = line.split("#", 1)[0].strip()
@@ -136,6 +144,8 @@ def load_key_file(path: str | Path) -> KeyRing:
         if len(parts) != 2:
             raise KeyFileError(f"{where}: expected '<name> <32 hex digits>'")
         name, hexkey = parts
+        if not (name.isascii() and name.isprintable()):
+            raise KeyFileError(f"{where}: key name {name!r} has a character that is not ASCII")
         try:
             key = bytes.fromhex(hexkey)
         except ValueError as exc:
@@ -149,6 +159,34 @@ def load_key_file(path: str | Path) -> KeyRing:
             raise KeyFileError(f"{where}: key {name!r} given twice")
         keys[name] = key
     return KeyRing(keys, f"file:{path}")
+
+
+#: Byte order marks of encodings a key file must not be in (UTF-32 first: it starts like UTF-16).
+_OTHER_BOMS = (
+    (codecs.BOM_UTF32_LE, "UTF-32"), (codecs.BOM_UTF32_BE, "UTF-32"),
+    (codecs.BOM_UTF16_LE, "UTF-16"), (codecs.BOM_UTF16_BE, "UTF-16"),
+)  # fmt: skip
+
+
+def _text(path: Path, raw: bytes) -> str:
+    """The key file's text: UTF-8, with or without a byte order mark (some editors write one;
+    it is skipped); a UTF-16 or UTF-32 file, or bytes that are not UTF-8, in one line."""
+    if raw.startswith(codecs.BOM_UTF8):
+        raw = raw[len(codecs.BOM_UTF8) :]
+    else:
+        for bom, name in _OTHER_BOMS:
+            if raw.startswith(bom):
+                raise KeyFileError(
+                    f"{path}: key file is {name} (it starts with a {name} byte order mark); "
+                    "save it as UTF-8"
+                )
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise KeyFileError(
+            f"{path}:{line}: not UTF-8 (byte 0x{raw[exc.start]:02x}); key files are UTF-8 text"
+        ) from None
 
 
 def write_key_file(path: str | Path, names: Iterable[str]) -> Path:

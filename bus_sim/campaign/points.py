@@ -136,6 +136,7 @@ def _ignored(kind: str, path: str) -> bool:
 
 def build_points(spec: CampaignSpec) -> list[Task]:
     """Every point of ``spec`` as a :class:`Task`, each scenario validated (one-line errors)."""
+    from bus_sim.attacks import attack_specs
     from bus_sim.faults import fault_specs, loss_specs
     from hil_scenarios.loader import loads_scenario
 
@@ -176,6 +177,7 @@ def build_points(spec: CampaignSpec) -> list[Task]:
             )  # fmt: skip
             fault_specs(scenario)
             loss_specs(scenario)
+            attack_specs(scenario)  # forge, replay, compromised: as the run checks them
         except ScenarioError as exc:
             raise ScenarioError(spec.source, where, f"{_spec_field(exc.field, n_base, names)}: "
                                 f"{exc.reason}") from exc  # fmt: skip

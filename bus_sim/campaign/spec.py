@@ -24,8 +24,10 @@ else:  # pragma: no cover - python 3.10
     import tomli as tomllib
 
 from bms_node.errors import ScenarioError
+from bus_sim.attacks import ATTACK_PARAMS
 from bus_sim.campaign.columns import DEFAULT_METRICS, METRICS
 from bus_sim.faults import FAULT_PARAMS
+from hil_scenarios import textfile
 
 MODES = ("reference", "bus")
 TOP_KEYS = (
@@ -45,8 +47,12 @@ TOP_KEYS = (
 SCENARIO_ROOTS = ("a1", "a2", "timing", "estimator", "graph", "nodes", "defaults")
 #: Keys of a fault row besides its kind's parameters.
 FAULT_ROW_KEYS = ("node", "t_h", "t_start_h", "t_end_h")
-#: Parameters of the fault kinds bus_sim/faults.py's table does not list.
-EXTRA_FAULT_PARAMS = {"node_loss": (), "frame_loss": ("rate", "seed")}
+#: The most points a campaign may have (grid x samples x replicates): every point is built and
+#: validated before any runs (about 5 ms and 2 KB each), so 100,000 points are some 10 minutes
+#: of validation and 200 MB; a larger campaign is refused up front, before building any point.
+MAX_POINTS = 100_000
+#: The bounds of an ``integers`` sample (numpy's int64).
+INT64 = (-(2**63), 2**63 - 1)
 #: Timing fields only the bus has (the reference runner has no wire).
 BUS_ONLY_TIMING = ("bitrate", "cycle_ms", "plant_channel")
 #: Fault kinds the reference runner models (bus_sim/reference.py).
@@ -56,8 +62,12 @@ RANGES = ("linspace", "geomspace")
 
 
 def fault_params(kind: str) -> tuple[str, ...]:
-    """The parameters a fault kind takes (bus_sim/faults.py)."""
-    return EXTRA_FAULT_PARAMS.get(kind, FAULT_PARAMS.get(kind, ()))
+    """The parameters a fault kind takes, from the tables the run checks them with:
+    ``FAULT_PARAMS`` (bus_sim/faults.py: every plain fault kind, node_loss and frame_loss
+    included) and ``ATTACK_PARAMS`` (bus_sim/attacks.py: forge, replay, compromised)."""
+    if kind in FAULT_PARAMS:
+        return FAULT_PARAMS[kind]
+    return ATTACK_PARAMS.get(kind, ())
 
 
 @dataclass(frozen=True)
@@ -139,11 +149,13 @@ class _Check:
             self.fail(field, f"expected a finite number, got {_describe(value)}")
         return value
 
-    def integer(self, value: Any, field: str, lo: int = 0) -> int:
+    def integer(self, value: Any, field: str, lo: int = 0, hi: int | None = None) -> int:
         if isinstance(value, bool) or not isinstance(value, int):
             self.fail(field, f"expected an integer, got {_describe(value)}")
         if value < lo:
             self.fail(field, f"{value} must be at least {lo}")
+        if hi is not None and value > hi:
+            self.fail(field, f"{value} must be at most {hi}")
         return value
 
     def table(self, value: Any, field: str) -> dict:
@@ -201,6 +213,8 @@ def _values(chk: _Check, raw: Any, field: str) -> tuple:
             chk.fail(f, "expected [first, last, count]")
         a, b = chk.number(args[0], f), chk.number(args[1], f)
         n = chk.integer(args[2], f, lo=1)
+        if n > MAX_POINTS:  # before building them
+            chk.fail(f, f"count {n:,} is more than the {MAX_POINTS:,} points a campaign may have")
         if kind == "geomspace" and not (a > 0 and b > 0):
             chk.fail(f, "geomspace needs positive first and last values")
         if n == 1:
@@ -228,14 +242,38 @@ def _sampled(chk: _Check, path: str, raw: Any, field: str) -> Sampled:
     if len(args) != 2:
         chk.fail(f, "expected [low, high]")
     if dist == "integers":
-        lo, hi = chk.integer(args[0], f, lo=-(2**62)), chk.integer(args[1], f, lo=-(2**62))
+        lo, hi = (chk.integer(a, f"{f}[{i}]", *INT64) for i, a in enumerate(args))
     else:
         lo, hi = chk.number(args[0], f), chk.number(args[1], f)
     if not lo <= hi:
         chk.fail(f, f"low {lo} is above high {hi}")
     if dist == "log_uniform" and not lo > 0:
         chk.fail(f, "log_uniform needs a positive low")
+    if dist == "uniform" and not math.isfinite(hi - lo):
+        chk.fail(f, f"the range {hi:g} - {lo:g} is not a finite number (numpy draws none)")
     return Sampled(path, dist, (lo, hi))
+
+
+def _check_size(chk: _Check, grid: list[tuple[str, tuple]], samples: int, replicates: int) -> None:
+    """Refuse, before any point is built, a campaign of more than :data:`MAX_POINTS` points,
+    naming the field that takes it over (the grid fields in order, then the samples, then the
+    replicates)."""
+    factors = [(f"grid.{_quoted(k)}", len(v), f"{len(v):,}") for k, v in grid]
+    factors += [("sample.count", samples, f"{samples:,} samples"),
+                ("replicates", replicates, f"{replicates:,} replicates")]  # fmt: skip
+    total, parts = 1, []
+    for field, n, text in factors:
+        if n == 1 and field != "replicates":
+            continue
+        total *= n
+        parts.append(text)
+        if total > MAX_POINTS:
+            chk.fail(
+                field,
+                f"the campaign would have {total:,} points ({' x '.join(parts)}"
+                f"{' x ...' if field != 'replicates' else ''}), more than the {MAX_POINTS:,} "
+                "a campaign may have; split it into several campaigns",
+            )
 
 
 def load_spec(path: str | Path) -> CampaignSpec:
@@ -243,28 +281,31 @@ def load_spec(path: str | Path) -> CampaignSpec:
     from hil_scenarios.loader import FAULT_KINDS, load_scenario
 
     p = Path(path)
-    file = str(path)
+    file = textfile.shown(path)  # one line in messages, whatever the name holds
     chk = _Check(file)
     try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        chk.fail("file", "no such file")
-    except (OSError, UnicodeDecodeError) as exc:
-        chk.fail("file", f"cannot read: {exc}")
+        text = textfile.read_text(p, "campaign")
+    except textfile.InputFileError as exc:
+        chk.fail("file", exc.reason)
     try:
-        data = tomllib.loads(text)
+        data = textfile.loads_toml(text)
+    except textfile.TomlDepthError as exc:
+        chk.fail(exc.field, exc.reason)
     except tomllib.TOMLDecodeError as exc:
         chk.fail("toml", f"TOML syntax error: {exc}")
     chk.keys(data, "", TOP_KEYS)
     if "scenario" not in data:
         chk.fail("scenario", "missing required key: the base scenario file")
-    if not isinstance(data["scenario"], str):
+    if not isinstance(data["scenario"], str) or not data["scenario"]:
         chk.fail("scenario", f"expected a file name, got {_describe(data['scenario'])}")
     scen_path = Path(data["scenario"])
     if not scen_path.is_absolute():
         scen_path = p.parent / scen_path
-    if not scen_path.is_file():
+    why = textfile.not_regular(scen_path)
+    if why == "no such file":
         chk.fail("scenario", f"{data['scenario']!r}: no such file (looked for {scen_path})")
+    if why is not None:
+        chk.fail("scenario", f"{data['scenario']!r}: {why}")
     base = load_scenario(scen_path)  # its own one-line errors name the scenario file
     mode = data.get("mode", "reference")
     if mode not in MODES:
@@ -277,6 +318,9 @@ def load_spec(path: str | Path) -> CampaignSpec:
     name = data.get("name", p.stem)
     if not isinstance(name, str) or not name:
         chk.fail("name", f"expected a non-empty string, got {_describe(name)}")
+    if not name.isprintable() or len(name) > 200:
+        # it heads the progress line, the summary and the maps: one line of text
+        chk.fail("name", f"{name[:40]!r}: must be one line of printable text, at most 200 long")
     description = data.get("description", "")
     if not isinstance(description, str):
         chk.fail("description", f"expected a string, got {_describe(description)}")
@@ -340,6 +384,7 @@ def load_spec(path: str | Path) -> CampaignSpec:
         chk.fail("sample.count", "missing required key: how many random samples to draw")
     if samples and not sampled:
         chk.fail("sample", "count is given but no field to sample")
+    _check_size(chk, grid, samples if sampled else 1, replicates)
 
     digest = hashlib.blake2b(digest_size=8)
     for part in (text, base.text, *(t for _, t in base.files)):

@@ -85,7 +85,8 @@ def port() -> Callable[[str], int]:
 TIMEOUT_S = positive_float(86_400.0)
 #: Simulated seconds per wall second of a real-time run.
 TIME_SCALE = positive_float(1e6)
-#: A real-time wall cycle, ms: 0.1 ms (a timer finer than that only spins) .. an hour.
-CYCLE_MS = finite_float(0.1, 3_600_000.0)
+#: A real-time wall cycle, ms: 1 ms (a timer finer than that only spins) .. an hour, the
+#: bounds of the simulator's period in wall time (bus_sim/core/realtime.py).
+CYCLE_MS = finite_float(1.0, 3_600_000.0)
 #: A time in a log, s from its first frame.
 LOG_TIME_S = finite_float(0.0)

@@ -4,8 +4,12 @@ Prints every message kind of the DBC (id range over the node-IDs, DLC, cycle tim
 signals with bit position, scaling, range, unit, SNA and value tables). With a scenario file
 (or ``--nodes N``) it adds the bus load of that traffic at the DBC cycle times, per bitrate
 (125k, 250k, 500k, 1M, or the one ``--bitrate`` names), with worst-case bit stuffing, and
-warns on stderr above 70%. ``--write PATH`` writes the DBC generated from ``dbc/layout.py``
-(every message for every node-ID 1..127) to PATH and prints nothing else.
+warns on stderr above 70%. The load counts the frames of the scenario's SecOC profile
+(``[security] profile``; ``--profile classic|fd`` for another one, or for ``--nodes``):
+``classic`` keeps 8-byte classic frames, ``fd`` sends 24-byte CAN FD frames whose data phase
+runs at 2 Mbit/s, as on the simulated bus. ``--profile`` alone prints the secured layout.
+``--write PATH`` writes the DBC generated from ``dbc/layout.py`` (every message for every
+node-ID 1..127; with ``--profile`` its secured DBC) to PATH and prints nothing else.
 """
 
 from __future__ import annotations
@@ -46,8 +50,9 @@ def add_subparser(subparsers) -> None:
     )
     p.add_argument(
         "--profile",
-        choices=("classic", "fd"),
-        help="the secured layout of a SecOC profile (with --write: its DBC); docs/secoc.md",
+        choices=("off", "classic", "fd"),
+        help="the secured layout of a SecOC profile (with --write: its DBC; with SCENARIO or "
+        "--nodes: the bus load in its frames, instead of the scenario's profile); docs/secoc.md",
     )
     p.set_defaults(func=run)
 
@@ -127,14 +132,27 @@ def message_table(codec) -> str:
 def load_table(report, title: str, marked: int | None = None) -> str:
     """The bus-load report as text."""
     lines = [title]
+    data_rate = f"{report.data_bitrate / 1e6:g} Mbit/s"
     for t in report.traffic:
+        if t.data_bits_per_frame:
+            lines.append(
+                f"    {t.name:<10} {t.count:>3} x {t.frames_per_s:>7.3f} frames/s x "
+                f"{t.bits_per_frame} + {t.data_bits_per_frame} bits (CAN FD: nominal + data "
+                f"phase) = {t.bits_per_s:.0f} + {t.data_bits_per_s:.0f} bit/s"
+            )
+            continue
         lines.append(
             f"    {t.name:<10} {t.count:>3} x {t.frames_per_s:>7.3f} frames/s x "
             f"{t.bits_per_frame} bits = {t.bits_per_s:>9.0f} bit/s"
         )
+    data = (
+        f" + {report.data_bits_per_s:.0f} bit/s of CAN FD data phase at {data_rate}"
+        if report.data_bits_per_s
+        else ""
+    )
     lines.append(
-        f"    total      {report.frames_per_s:.1f} frames/s, {report.bits_per_s:.0f} bit/s "
-        f"({report.stuffing}-case bit stuffing)"
+        f"    total      {report.frames_per_s:.1f} frames/s, {report.bits_per_s:.0f} bit/s"
+        f"{data} ({report.stuffing}-case bit stuffing)"
     )
     lines.append(f"    {'bitrate':>15} {'load':>6}")
     for bitrate, load in report.loads.items():
@@ -147,25 +165,26 @@ def load_table(report, title: str, marked: int | None = None) -> str:
 def run(args: argparse.Namespace) -> int:
     from bms_node.codec import get_codec
 
-    if getattr(args, "profile", None) and not args.write:
-        from bus_sim.cli.secoc_table import profile_table
-
-        print(profile_table(args.profile))
-        return 0
+    profile = getattr(args, "profile", None)
     if args.write:
         from dbc.generate import write
 
-        if args.scenario or args.nodes is not None or args.bitrate or args.tick_ms:
+        if (
+            args.scenario
+            or args.nodes is not None
+            or args.bitrate is not None
+            or args.tick_ms is not None
+        ):
             raise busload.BusLoadError("--write takes no SCENARIO, --nodes, --bitrate or --tick-ms")
         try:
-            print(write(args.write, getattr(args, "profile", None)))
+            print(write(args.write, None if profile == "off" else profile))
         except OSError as exc:
             raise DbcError(f"{args.write}: cannot write the DBC: {exc.strerror}") from exc
         return 0
     codec = get_codec()
     if args.bitrate is not None and not 0 < args.bitrate <= 1_000_000:
         raise busload.BusLoadError(
-            f"--bitrate {args.bitrate}: classic CAN bitrates are 1..1000000 bit/s"
+            f"--bitrate {args.bitrate}: CAN (nominal) bitrates are 1..1000000 bit/s"
         )
     if args.nodes is not None and not 1 <= args.nodes <= NODE_ID_MAX:
         raise busload.BusLoadError(f"--nodes {args.nodes}: must be 1..{NODE_ID_MAX}")
@@ -178,28 +197,45 @@ def run(args: argparse.Namespace) -> int:
         if not args.tick_ms > 0:
             raise busload.BusLoadError(f"--tick-ms {args.tick_ms}: must be positive")
         tick_s = args.tick_ms / 1000.0
+        if not tick_s > 0:
+            raise busload.BusLoadError(f"--tick-ms {args.tick_ms:g}: too small to be a tick")
     bitrates = (args.bitrate,) if args.bitrate is not None else busload.BITRATES
 
-    print(message_table(codec))
-    if not (args.scenario or args.nodes):
-        return 0
-    if args.scenario:
+    scenario = None
+    if args.scenario:  # read (and checked) before anything is printed
         from hil_scenarios.loader import load_scenario
 
         scenario = load_scenario(args.scenario)
+    if profile not in (None, "off"):
+        from bus_sim.cli.secoc_table import profile_table
+
+        print(profile_table(profile))
+    else:
+        print(message_table(codec))
+    if not (args.scenario or args.nodes):
+        return 0
+    if scenario is not None:
         node_ids = scenario.node_ids
         marked = scenario.timing.bitrate
+        own = scenario.security.profile
         what = (
             f"scenario {scenario.name!r} ({scenario.n} nodes; simulated period "
             f"{scenario.timing.period_s:g} s per tick)"
         )
+        if profile is None:
+            profile = own
+            frames = f"SecOC profile {own} ([security])" if own != "off" else "plain frames"
+        else:
+            frames = f"SecOC profile {profile} (--profile; the scenario's: {own})"
     else:
         node_ids = list(range(1, args.nodes + 1))
         marked = None
         what = f"nodes 1..{args.nodes}"
-    report = busload.node_load(node_ids, bitrates, "worst", tick_s)
+        profile = profile or "off"
+        frames = f"SecOC profile {profile} (--profile)" if profile != "off" else "plain frames"
+    report = busload.node_load(node_ids, bitrates, "worst", tick_s, profile)
     tick = f"{args.tick_ms:g} ms per tick" if tick_s is not None else "DBC cycle times"
-    print(load_table(report, f"Bus load of {what} at {tick}:", marked))
+    print(load_table(report, f"Bus load of {what} at {tick}, {frames}:", marked))
     for bitrate in report.over(busload.WARN_LOAD):
         print(
             f"bess-hil: warning: bus load {report.loads[bitrate]:.1%} at "

@@ -10,11 +10,18 @@ A ``.blf`` or ``.asc`` OUT numbers the log's N channels 1..N (:class:`ChannelNum
 ``--decoded`` (OUT ``.csv``) writes the decoded signals instead of the raw frames, through the
 codec: one row per decoded frame (``time_s, tick, message, node, counter`` and one column per
 signal); see :mod:`bus_sim.decoded_csv`.
+
+OUT is written as its partial file (``out.partial.blf``, :func:`bus_sim.outpath.partial_path`)
+and renamed when complete, so a failed export (a bad input, a full disk) leaves an earlier OUT
+as it was; OUT may not be LOG under any name (a symlink, a hard link: compared as files), nor
+may its partial file. ``--decoded`` and ``--compact`` exclude each other, and ``--stop`` may not
+come before ``--start``.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 
@@ -60,8 +67,9 @@ def _writable_suffixes() -> list[str]:
     return sorted(MESSAGE_WRITERS)
 
 
-def open_writer(path: str, **kwargs) -> can.io.generic.MessageWriter:
-    """``can.Logger(path, **kwargs)`` with one-line :class:`LogFileError` messages."""
+def check_writable(path: str) -> None:
+    """One-line :class:`LogFileError` unless python-can has a writer for ``path``'s suffix (and
+    its optional package is installed)."""
     suffix = os.path.splitext(path)[1].lower()
     if suffix not in _writable_suffixes():
         raise LogFileError(
@@ -69,12 +77,20 @@ def open_writer(path: str, **kwargs) -> can.io.generic.MessageWriter:
             f" (writable: {', '.join(_writable_suffixes())})"
         )
     require_for_log(path, "write")
+
+
+def open_writer(path: str, name: str | None = None, **kwargs) -> can.io.generic.MessageWriter:
+    """``can.Logger(path, **kwargs)`` with one-line :class:`LogFileError` messages (naming
+    ``name``, the file the user gave, when ``path`` is its partial file)."""
+    label = name or path
+    check_writable(label)
     try:
         return can.Logger(path, **kwargs)
     except LogFileError:
         raise
     except (OSError, ValueError, ImportError, NotImplementedError) as exc:
-        raise LogFileError(f"{path}: cannot write: {rp._one_line(exc)}") from None
+        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else rp._one_line(exc)
+        raise LogFileError(f"{label}: cannot write: {why}") from None
 
 
 def export(
@@ -87,43 +103,58 @@ def export(
     writer_kwargs: dict | None = None,
 ) -> tuple[int, rp.ReplayResult]:
     """Copy the frames of ``log`` into ``out`` (format by suffix); returns (frames written,
-    read status)."""
-    if os.path.abspath(log) == os.path.abspath(out):
-        raise LogFileError(f"{out}: output is the input log")
+    read status).
+
+    ``out`` is written as its partial file (:func:`bus_sim.outpath.partial_path`) and renamed
+    when complete: a failed export (a bad input, a full disk) leaves an earlier ``out`` as it
+    was. ``out`` must not be ``log`` under any name (symlink, hard link)."""
+    from bus_sim.outpath import atomic_output, check_not_input
+
+    check_not_input(out, [log], "OUT")
+    check_writable(out)
     status = rp.ReplayResult()
     frames = rp.iter_log(log, status)  # opens (and checks) the input first
-    with rp.quiet_truncation():
-        first = next(frames, None)
-    if first is None and status.truncated:
-        frames.close()
-        raise rp.no_frames_error(log, status.problem)
-    writer = open_writer(out, **(writer_kwargs or {}))
-    numbered = os.path.splitext(out)[1].lower() in NUMBERED_SUFFIXES
-    numbering = ChannelNumbers(log) if numbered else None
-    count = 0
     try:
-        if first is not None:
-            t0 = first.timestamp
-            for msg in _chain(first, frames):
-                rel = msg.timestamp - t0
-                if start is not None and rel < start:
-                    continue
-                if stop is not None and rel > stop:
-                    break
-                if id_filters and not any(
-                    (msg.arbitration_id & m) == (i & m) for i, m in id_filters
-                ):
-                    continue
-                if numbering is not None:
-                    msg.channel = numbering(msg.channel)
-                writer.on_message_received(msg)
-                count += 1
-                status.log_time_reached = rel
+        with rp.quiet_truncation():
+            first = next(frames, None)
+        if first is None and status.truncated:
+            raise rp.no_frames_error(log, status.problem)
+        numbered = os.path.splitext(out)[1].lower() in NUMBERED_SUFFIXES
+        numbering = ChannelNumbers(log) if numbered else None
+        with atomic_output(out, "OUT") as tmp:
+            count = _copy(first, frames, open_writer(tmp, name=out, **(writer_kwargs or {})),
+                          numbering, status, id_filters, start, stop)  # fmt: skip
     finally:
         frames.close()
-        writer.stop()
     status.channel_numbers = numbering.renamed if numbering is not None else {}
     return count, status
+
+
+def _copy(first, frames, writer, numbering, status, id_filters, start, stop) -> int:
+    """Write the selected frames (``first``, then the rest of ``frames``) with ``writer``,
+    then stop it (close its file); a failed write stops it too and raises the first error."""
+    count = 0
+    try:
+        t0 = first.timestamp if first is not None else 0.0
+        for msg in _chain(first, frames) if first is not None else ():
+            rel = msg.timestamp - t0
+            if start is not None and rel < start:
+                continue
+            if stop is not None and rel > stop:
+                break
+            if id_filters and not any((msg.arbitration_id & m) == (i & m) for i, m in id_filters):
+                continue
+            if numbering is not None:
+                msg.channel = numbering(msg.channel)
+            writer.on_message_received(msg)
+            count += 1
+            status.log_time_reached = rel
+    except BaseException:
+        with contextlib.suppress(Exception):  # the first error is the one to tell
+            writer.stop()
+        raise
+    writer.stop()  # a failing final flush (a full disk) is an OSError too
+    return count
 
 
 class ChannelNumbers:
@@ -169,9 +200,16 @@ def _chain(first, rest):
 
 
 def run(args: argparse.Namespace) -> int:
-    from bus_sim.outpath import check_output_path
+    from bus_sim.outpath import check_not_input, check_output_path
 
     check_output_path(args.out, "OUT")  # before the log is read
+    check_not_input(args.out, [args.log], "OUT")
+    if args.decoded and args.compact:
+        raise LogFileError(
+            "--decoded and --compact: --decoded writes CSV, --compact an .mcap; choose one"
+        )
+    if args.start is not None and args.stop is not None and args.stop < args.start:
+        raise rp.ReplayOptionError(f"--stop {args.stop:g} is before --start {args.start:g}")
     filters = rp.parse_id_filters(args.id_filter)
     suffix = os.path.splitext(args.out)[1].lower()
     if args.decoded:

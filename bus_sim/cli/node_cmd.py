@@ -53,8 +53,18 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--realtime", action="store_true", help="step on its own timer, not on each Sync"
     )
-    parser.add_argument("--time-scale", type=TIME_SCALE, help="real time: simulated s per wall s")
-    parser.add_argument("--cycle-ms", type=CYCLE_MS, help="real time: timer cycle (default: DBC)")
+    parser.add_argument(
+        "--time-scale",
+        type=TIME_SCALE,
+        help="real time: simulated s per wall s (default: period / cycle; alone: the cycle is "
+        "period / S, 1 ms .. 1 h)",
+    )
+    parser.add_argument(
+        "--cycle-ms",
+        type=CYCLE_MS,
+        help="real time: timer cycle, ms (default: the DBC's 100 ms, or period / --time-scale; "
+        "with --time-scale it must equal period / S)",
+    )
     parser.add_argument(
         "--sync-timeout",
         type=float,
@@ -76,9 +86,13 @@ def run(args: argparse.Namespace) -> int:
     from bms_node.agent import NodeAgent
     from bms_node.node import BmsNode, NodeConfig
     from bus_sim.core.faultbus import FaultBus, NodeFaultLayer
-    from hil_scenarios.loader import load_scenario
+    from hil_scenarios.loader import check_estimator_override, load_scenario
 
     scenario = load_scenario(args.scenario)
+    check_estimator_override(scenario, args.estimator)
+    from bus_sim.runners import refuse_secured
+
+    refuse_secured(scenario, None, "a node process (bess-hil node)")
     if scenario.communication.event:
         raise BessHilError(f"{scenario.source}: event-triggered Est runs on the simulated bus in lockstep only (bess-hil run -i simbus), not in a node process")  # fmt: skip
     if args.node_id not in scenario.node_ids:
@@ -87,6 +101,15 @@ def run(args: argparse.Namespace) -> int:
             f"(nodes {', '.join(map(str, scenario.node_ids))})"
         )
     sync_timeout = check_sync_timeout(args.sync_timeout)
+    if not args.realtime:
+        for option, value in (("--time-scale", args.time_scale), ("--cycle-ms", args.cycle_ms)):
+            if value is not None:
+                raise BessHilError(f"{option} {value:g}: only a --realtime node has a wall clock")
+    opts = None
+    if args.realtime:  # checked before the bus is opened
+        from bus_sim.core.realtime import RealtimeOptions
+
+        opts = RealtimeOptions.make(scenario, args.cycle_ms, args.time_scale)
     parent = None
     if args.die_with_parent:
         from bus_sim.runners.lifetime import ParentWatch
@@ -106,15 +129,9 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    if args.realtime:
+    if opts is not None:
         from bms_node.realtime_agent import RealtimeAgent
-        from bus_sim.core.realtime import RealtimeOptions
 
-        try:
-            opts = RealtimeOptions.make(scenario, args.cycle_ms, args.time_scale)
-        except BessHilError:
-            bus.shutdown()
-            raise
         agent = RealtimeAgent(node, bus, opts.cycle_s, opts.time_scale, sync_timeout_s=sync_timeout)
     else:
         agent = NodeAgent(node, bus, sync_timeout_s=sync_timeout)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import signal
 import sys
 import threading
@@ -41,7 +42,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--key-file",
         metavar="PATH",
-        help="SecOC keys of a [security] run (docs/secoc.md; without it: simulation keys)",
+        help="SecOC keys of a [security] run (docs/secoc.md; without it: simulation keys; "
+        "refused for a scenario without a [security] profile)",
     )
     multi = parser.add_argument_group("separate processes and real time (bus_sim/runners/)")
     multi.add_argument(
@@ -62,10 +64,15 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     multi.add_argument(
         "--time-scale",
         type=TIME_SCALE,
-        help="real time: simulated s per wall s (default: period/cycle)",
+        help="real time: simulated s per wall s (default: period / cycle); alone, it sets the "
+        "cycle to period / S. One tick per cycle: the simulator's period, period / S, must be "
+        "1 ms .. 1 h of wall time, and equal --cycle-ms when both are given",
     )
     multi.add_argument(
-        "--cycle-ms", type=CYCLE_MS, help="real time: wall cycle, ms (default: the DBC's 100 ms)"
+        "--cycle-ms",
+        type=CYCLE_MS,
+        help="real time: the nodes' (and the simulator's) wall cycle, 1 .. 3600000 ms "
+        "(default: the DBC's 100 ms, or period / --time-scale)",
     )
     multi.add_argument(
         "--sync-timeout",
@@ -86,19 +93,23 @@ def run(args: argparse.Namespace) -> int:
     from bus_sim.core.realtime import RealtimeOptions
     from bus_sim.progress import Progress
     from bus_sim.runners import run as run_scenario
-    from hil_scenarios.loader import load_scenario
+    from hil_scenarios.loader import check_estimator_override, load_scenario
     from hil_scenarios.variants import cut_duration
 
     scenario = cut_duration(load_scenario(args.scenario), args.duration_h)
+    check_estimator_override(scenario, args.estimator)
+    check_key_file(scenario, getattr(args, "key_file", None))
     for warning in scenario.warnings:
         print(f"bess-hil: warning: {scenario.source}: {warning}", file=sys.stderr)
     out = output_path(args.output, scenario.name)
     check_summary_path(args)
+    check_outputs_apart(args, out)
     if not args.realtime:
         for option, value in (("--time-scale", args.time_scale), ("--cycle-ms", args.cycle_ms)):
             if value is not None:
                 raise BessHilError(f"{option} {value:g}: only a --realtime run has a wall clock")
     processes = getattr(args, "processes", False)
+    check_process_options(args, processes)
     from bus_sim.cli.node_cmd import check_sync_timeout
 
     sync_timeout = check_sync_timeout(getattr(args, "sync_timeout", None))
@@ -127,9 +138,55 @@ def run(args: argparse.Namespace) -> int:
     return print_summary(run, scenario, out, args)
 
 
+def check_key_file(scenario, key_file: str | None) -> None:
+    """``--key-file PATH`` needs a scenario with a ``[security]`` profile: without one no frame
+    is authenticated and the keys would be ignored (a missing file too): one line."""
+    if key_file is not None and not scenario.security.on:
+        raise BessHilError(f"--key-file {key_file}: the scenario has no [security] profile")
+
+
+def check_outputs_apart(args: argparse.Namespace, out: Path) -> None:
+    """The run log and ``--summary-json`` are neither the scenario file (under any name) nor
+    each other: one line before the run, instead of an input or the log overwritten."""
+    from bus_sim.outpath import check_not_input, partial_path
+
+    what = "-o" if args.output is not None else "the default log"
+    check_not_input(str(out), [args.scenario], what, "the scenario")
+    summary = getattr(args, "summary_json", None)
+    if summary:
+        check_not_input(summary, [args.scenario], "--summary-json", "the scenario")
+        check_not_input(summary, [str(out)], "--summary-json", "the run log")
+        check_not_input(
+            summary, [partial_path(str(out))], "--summary-json", "the run log's partial"
+        )
+
+
+def check_process_options(args: argparse.Namespace, processes: bool) -> None:
+    """Options of the node-process mode that another mode would ignore: one line."""
+    interface = args.interface
+    # --processes runs on zmq by default, and instead of python-can's virtual bus
+    zmq = interface == "zmq" or (processes and interface in (None, "virtual"))
+    if getattr(args, "broker", False) and not zmq:
+        raise BessHilError(
+            f"--broker starts a ZeroMQ proxy: it needs -i zmq (the default with --processes), "
+            f"not {interface or 'the default simbus'}"
+        )
+    port = getattr(args, "remote_port", None)
+    if port is not None and not (processes and interface == "remote" and not args.channel):
+        raise BessHilError(
+            f"--remote-port {port}: only bess-hil run --processes -i remote (without -c) starts "
+            "a python-can-remote server"
+        )
+    sync = getattr(args, "sync_timeout", None)
+    if sync is not None and not processes:
+        raise BessHilError(
+            f"--sync-timeout {sync:g}: only node processes (--processes) stop on Sync silence"
+        )
+
+
 def output_path(option: str | None, name: str) -> Path:
     """The run log's path: ``-o`` (checked, never created) or ``runs/<name>.mcap``."""
-    from bus_sim.outpath import check_output_path
+    from bus_sim.outpath import check_output_path, partial_path
 
     if option is None:
         out = Path("runs") / f"{name}.mcap"  # the loader keeps the name a plain file name
@@ -140,7 +197,11 @@ def output_path(option: str | None, name: str) -> Path:
         out = Path(option)
     if out.suffix != ".mcap":
         raise BessHilError(f"-o {out}: the run log is written as .mcap")
-    check_output_path(str(out), "-o" if option is not None else "")
+    what = "-o" if option is not None else ""
+    check_output_path(str(out), what)
+    partial = partial_path(str(out))
+    if os.path.isdir(partial):
+        raise BessHilError(f"{what} {out}: its partial file {partial} is a directory".lstrip())
     return out
 
 

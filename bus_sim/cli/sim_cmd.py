@@ -60,6 +60,9 @@ def run(args: argparse.Namespace) -> int:
     from bus_sim.runners.echoing import refuse_echoing
 
     refuse_echoing(config.get("interface"), "bess-hil sim")
+    from bus_sim.runners import refuse_secured
+
+    refuse_secured(scenario, None, "the simulator against node processes (bess-hil sim)")
     bus = open_bus_from_args(args)
 
     def interrupt(*_):

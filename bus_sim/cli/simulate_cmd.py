@@ -16,7 +16,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "simulate",
         help="run a scenario on the reference runner (all nodes at once, no CAN)",
         description="Run a scenario on the reference runner and print the metrics against the "
-        "paper's bounds. Time series go to -o as CSV (one row per tick) or .npz.",
+        "paper's bounds. Time series go to -o as CSV (one row per tick) or .npz. The runner "
+        "has no bus: of the faults it models node_loss only; every other fault kind (and a "
+        "[security] profile) is ignored with one warning line per kind on stderr.",
     )
     parser.add_argument("scenario", help="scenario file (TOML)")
     parser.add_argument("-o", "--output", help="write the time series to FILE (.csv or .npz)")
@@ -36,6 +38,52 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+#: Fault kinds the reference runner models (bus_sim/reference.py, ``loss_times``); it has no
+#: bus, so every other kind (frame_loss, delay, corrupt, bad_crc, babble, spoof, wire_error,
+#: the attacks, ...) is left out of the run, with a warning.
+MODELLED_FAULTS = ("node_loss",)
+
+
+def ignored_lines(scenario) -> list[str]:
+    """One warning per fault kind (and SecOC profile) the reference runner ignores, naming
+    the scenario's entries of that kind."""
+    by_kind: dict[str, list[int]] = {}
+    for i, fault in enumerate(scenario.faults):
+        if fault.kind not in MODELLED_FAULTS:
+            by_kind.setdefault(fault.kind, []).append(i)
+    tail = "the reference runner has no bus; run it with bess-hil run"
+    lines = [
+        f"{scenario.source}: {', '.join(f'faults[{i}]' for i in idx)}: {kind} ignored: {tail}"
+        for kind, idx in by_kind.items()
+    ]
+    profile = scenario.security.profile
+    if profile != "off":
+        lines.append(
+            f"{scenario.source}: security.profile: {profile!r} ignored (no frame is "
+            f"authenticated; resilient_f is applied): {tail}"
+        )
+    return lines
+
+
+def _check_outputs_apart(args: argparse.Namespace, kinds: set[str], main_kind: str) -> None:
+    """Neither the time series (one file per estimator) nor ``--summary-json`` is the scenario
+    file, and the summary is no time series: one line before the run."""
+    from bus_sim.outpath import check_not_input, partial_path
+
+    series = []
+    if args.output:
+        base = Path(args.output)
+        main = args.estimator or main_kind
+        series = [str(_output_path(base, kind, main)) for kind in sorted(kinds)]
+        for path in series:
+            check_not_input(path, [args.scenario], "-o", "the scenario")
+    summary = getattr(args, "summary_json", None)
+    if summary:
+        check_not_input(summary, [args.scenario], "--summary-json", "the scenario")
+        written = [p for path in series for p in (path, partial_path(path))]
+        check_not_input(summary, written, "--summary-json", "the time series")
+
+
 def _output_path(base: Path, kind: str, main_kind: str) -> Path:
     return base if kind == main_kind else base.with_name(f"{base.stem}.{kind}{base.suffix}")
 
@@ -45,10 +93,11 @@ def run(args: argparse.Namespace) -> int:
     from bus_sim.outcome import evaluate_trace
     from bus_sim.outpath import atomic_output, check_output_path
     from bus_sim.reference import check_memory, simulate, simulate_all
-    from hil_scenarios.loader import load_scenario
+    from hil_scenarios.loader import check_estimator_override, load_scenario
     from hil_scenarios.variants import cut_duration
 
     scenario = cut_duration(load_scenario(args.scenario), args.duration_h)
+    check_estimator_override(scenario, args.estimator)
     check_summary_path(args)
     kinds = (
         {args.estimator}
@@ -58,10 +107,13 @@ def run(args: argparse.Namespace) -> int:
     check_memory(scenario, len(kinds))  # refused before the warnings: one line
     for warning in scenario.warnings:
         print(f"bess-hil: warning: {scenario.source}: {warning}", file=sys.stderr)
+    for warning in ignored_lines(scenario):
+        print(f"bess-hil: warning: {warning}", file=sys.stderr)
     if args.output and Path(args.output).suffix not in (".csv", ".npz"):
         raise BessHilError(f"-o {args.output}: the time series is written as .csv or .npz")
     if args.output:
         check_output_path(args.output, "-o")
+    _check_outputs_apart(args, kinds, scenario.estimator.kind)
     started = time.perf_counter()
     try:
         if args.estimator:

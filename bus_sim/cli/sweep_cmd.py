@@ -5,6 +5,11 @@ from __future__ import annotations
 import argparse
 import sys
 
+from bus_sim.cli.argtypes import bounded_int
+
+#: The most local worker processes (a pool beyond the cores only shares them).
+MAX_WORKERS = 1024
+
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
@@ -20,9 +25,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("spec", metavar="SPEC", help="campaign file (TOML)")
     parser.add_argument("-o", "--output", required=True, metavar="TABLE",
                         help="results table, .parquet (pyarrow) or .csv")  # fmt: skip
-    parser.add_argument("--points", type=int, metavar="N", help="run only the first N points")
+    parser.add_argument("--points", type=bounded_int(1), metavar="N",
+                        help="run only the first N points")  # fmt: skip
     where = parser.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=int, metavar="N",
+    where.add_argument("--workers", type=bounded_int(1, MAX_WORKERS), metavar="N",
                        help="local process pool size (default: all cores; 1: this process)")  # fmt: skip
     where.add_argument("--scheduler", metavar="ADDRESS",
                        help="run the points on the Dask distributed cluster whose scheduler "
@@ -36,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
     from bus_sim.campaign.executors import default_workers
     from bus_sim.campaign.table import check_suffix
     from bus_sim.progress import CountProgress
+    from hil_scenarios.textfile import shown
 
     check_suffix(args.output)
     spec = load_spec(args.spec)
@@ -47,14 +54,14 @@ def run(args: argparse.Namespace) -> int:
         if args.workers == 1
         else f"{args.workers or default_workers()} local processes"
     )
-    n = min(len(tasks), args.points) if args.points else len(tasks)
+    n = len(tasks) if args.points is None else min(len(tasks), args.points)
     print(f"{spec.name}: {n} of {len(tasks)} points, mode {spec.mode}, on {where}")
     progress = CountProgress(n, spec.name, enabled=not args.quiet)
     try:
         result = run_campaign(spec, args.output, points=args.points, workers=args.workers,
                               scheduler=args.scheduler, progress=progress, tasks=tasks)  # fmt: skip
     except KeyboardInterrupt:
-        print(f"bess-hil: interrupted; the points done are in {args.output} "
+        print(f"bess-hil: interrupted; the points done are in {shown(args.output)} "
               "(run the same command again to resume)", file=sys.stderr)  # fmt: skip
         return 130
     print(

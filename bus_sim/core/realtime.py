@@ -58,6 +58,19 @@ def dbc_cycle_ms() -> float:
     return float(get_codec().messages["Sync"].cycle_time_ms or 100)
 
 
+#: Bounds of the simulator's period in wall time (one real-time tick), s: a timer finer than a
+#: millisecond only spins, one longer than an hour is a run nobody watches (and waits that
+#: long overflow ``threading``'s timeouts far beyond it).
+MIN_TICK_WALL_S = 1e-3
+MAX_TICK_WALL_S = 3600.0
+#: Relative tolerance of ``--cycle-ms`` against the cycle ``--time-scale`` implies.
+CYCLE_REL_TOL = 1e-9
+
+
+class RealtimeOptionError(BessHilError, ValueError):
+    """``--cycle-ms`` / ``--time-scale`` out of range or contradicting each other."""
+
+
 @dataclass(frozen=True)
 class RealtimeOptions:
     cycle_s: float  # node timer, wall s
@@ -65,13 +78,45 @@ class RealtimeOptions:
 
     @classmethod
     def make(cls, scenario, cycle_ms: float | None = None, time_scale: float | None = None):
-        if cycle_ms is not None and cycle_ms <= 0:
-            raise BessHilError(f"--cycle-ms {cycle_ms:g}: must be positive")
-        if time_scale is not None and time_scale <= 0:
-            raise BessHilError(f"--time-scale {time_scale:g}: must be positive")
-        cycle_s = (cycle_ms if cycle_ms is not None else dbc_cycle_ms()) / 1e3
-        if time_scale is None:
-            time_scale = scenario.timing.period_s / cycle_s
+        """The options of a real-time run: one tick per node cycle.
+
+        The simulator fires every ``period_s / time_scale`` wall seconds, a node every
+        ``cycle`` s; both are the same period. ``--cycle-ms`` alone sets the cycle (and the
+        time scale ``period_s / cycle``), ``--time-scale`` alone the time scale (and the cycle
+        ``period_s / time_scale``), neither: the DBC's 100 ms. Both given must agree within a
+        relative 1e-9, and the period must be 1 ms .. 1 h of wall time (one line otherwise).
+        """
+        for option, value in (("--cycle-ms", cycle_ms), ("--time-scale", time_scale)):
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise RealtimeOptionError(f"{option} {value:g}: must be a positive number")
+        period_s = scenario.timing.period_s
+        if cycle_ms is not None and time_scale is not None:
+            implied_ms = period_s / time_scale * 1e3
+            if not math.isclose(implied_ms, cycle_ms, rel_tol=CYCLE_REL_TOL, abs_tol=0.0):
+                raise RealtimeOptionError(
+                    f"--cycle-ms {cycle_ms:g} and --time-scale {time_scale:g} disagree: "
+                    f"--time-scale {time_scale:g} makes the simulator's period "
+                    f"{period_s:g} s / {time_scale:g} = {implied_ms:.6g} ms of wall time, "
+                    f"--cycle-ms {cycle_ms:g} times the nodes at {cycle_ms:g} ms (one tick per "
+                    f"cycle: --time-scale {period_s * 1e3 / cycle_ms:.6g}); give only one"
+                )
+            cycle_s = cycle_ms / 1e3
+        elif time_scale is not None:
+            cycle_s = period_s / time_scale
+        else:
+            cycle_s = (cycle_ms if cycle_ms is not None else dbc_cycle_ms()) / 1e3
+            time_scale = period_s / cycle_s
+        tick_wall = period_s / time_scale
+        if not MIN_TICK_WALL_S <= tick_wall <= MAX_TICK_WALL_S:
+            option = (
+                f"--time-scale {time_scale:g}" if cycle_ms is None else f"--cycle-ms {cycle_ms:g}"
+            )
+            raise RealtimeOptionError(
+                f"{option}: the simulator's period would be {period_s:g} s / {time_scale:g} = "
+                f"{tick_wall:.6g} s of wall time; a real-time tick takes 1 ms .. 1 h "
+                f"(--time-scale {period_s / MAX_TICK_WALL_S:.6g} .. "
+                f"{period_s / MIN_TICK_WALL_S:.6g} for a {period_s:g} s period)"
+            )
         return cls(cycle_s=cycle_s, time_scale=time_scale)
 
     @classmethod

@@ -9,13 +9,15 @@ frames'. The attacks (:mod:`bus_sim.attacks`) are sent by the simulator's layer 
 of a tick, past its endpoint, as a device on the bus would; every attack frame is registered,
 and a receiver that accepts one counts it in :attr:`SecurityContext.forged_accepted`.
 
-Keys: from ``key_file`` (the simulator's epoch then from ``<key file>.epoch``, incremented per
-start), else simulation keys from ``[security] seed`` (epoch
+Keys: from ``key_file`` (the simulator's epoch then from the keys' epoch state,
+:func:`bms_node.secoc.freshness.next_epoch`, incremented per start whatever path the keys came
+through), else simulation keys from ``[security] seed`` (epoch
 :data:`bms_node.secoc.freshness.SIMULATION_EPOCH`), recorded in the log as simulation-only.
 """
 
 from __future__ import annotations
 
+import json
 import math
 from collections import Counter, defaultdict
 
@@ -28,7 +30,7 @@ from bms_node.errors import DecodeError
 from bms_node.node import NodeConfig
 from bms_node.secoc import keys as K
 from bms_node.secoc.endpoint import SecocEndpoint
-from bms_node.secoc.freshness import SIMULATION_EPOCH, EpochStore
+from bms_node.secoc.freshness import SIMULATION_EPOCH, next_epoch
 from bms_node.trigger import heartbeat_due
 from bus_sim.attacks import attack_specs
 from bus_sim.core.faultbus import FaultLayer
@@ -52,6 +54,10 @@ class SecurityContext:
         self.sent: Counter[str] = Counter()  # attack frames sent, by kind
         self.forged_accepted = 0
         self.lies = 0  # Est frames a compromised node sent with its lie
+        # event-triggered Est: its alive counter counts the frames sent (bms_node.e2e), which
+        # the classic layout does not carry: the receivers' endpoints rebuild it by counting
+        comm = getattr(scenario, "communication", None)
+        self.counted = ("Est",) if comm is not None and comm.event else ()
 
     @classmethod
     def for_run(cls, scenario, key_file: str | None = None) -> SecurityContext | None:
@@ -62,7 +68,8 @@ class SecurityContext:
         names = K.all_keys(scenario.node_ids)
         if key_file is not None:
             keys = K.load_key_file(key_file).subset(names, "the simulator")
-            epoch = EpochStore(f"{key_file}.epoch").next()
+            # the epoch belongs to the keys (their fingerprints), not to the file's path
+            epoch = next_epoch(keys.fingerprints(), legacy=f"{key_file}.epoch")
         else:
             keys = K.simulation_keys(spec.seed, names)
             epoch = SIMULATION_EPOCH
@@ -76,12 +83,13 @@ class SecurityContext:
                 ep = _Open()
             elif nid is None:
                 ep = SecocEndpoint(self.profile, self.keys, node_id=None, node_ids=self.ids,
-                                   epoch=self.epoch)  # fmt: skip
+                                   epoch=self.epoch, counted=self.counted)  # fmt: skip
             else:
                 nbrs = self.scenario.neighbours(nid)
                 share = self.keys.subset(K.node_keys(nid, nbrs), f"node {nid}")
                 ep = SecocEndpoint(self.profile, share, node_id=nid, node_ids=self.ids,
-                                   neighbours=nbrs, epoch=self.epoch)  # fmt: skip
+                                   neighbours=nbrs, epoch=self.epoch,
+                                   counted=self.counted)  # fmt: skip
             self.endpoints[nid] = ep
         return ep
 
@@ -104,10 +112,12 @@ class SecurityContext:
         return Counter() if ep is None else Counter(ep.drops)
 
     def record(self) -> dict:
-        """What the log's run metadata records: profile, key source and IDs, epoch."""
+        """What the log's run metadata records: profile, key source and IDs, epoch. A dict whose
+        ``str()`` is its JSON text (the run record's values are strings,
+        :class:`bus_sim.runlog.RunLog`): the log holds JSON, not a Python repr."""
         if self.keys is None:
-            return {"profile": "off"}
-        return {"profile": self.profile, "epoch": self.epoch, **self.keys.record()}
+            return JsonRecord({"profile": "off"})
+        return JsonRecord({"profile": self.profile, "epoch": self.epoch, **self.keys.record()})
 
     def summary(self) -> dict:
         """Counts of the run: attack frames sent and accepted, drops by reason, forgery bound."""
@@ -136,6 +146,13 @@ class SecurityContext:
             "forgery_bound": (guessed * len(self.ids)) * 2.0**-m if m else None,
             "compromised_lies": self.lies,
         }
+
+
+class JsonRecord(dict):
+    """A metadata record whose text (``str()``) is JSON: keys in their order, ASCII only."""
+
+    def __str__(self) -> str:
+        return json.dumps(self, separators=(", ", ": "))
 
 
 class SecuredLayer(FaultLayer):
@@ -241,6 +258,7 @@ class _Attacker:
         # frame id -> {tick: secured frame}, and the last plain values per frame id
         self.wire: dict[int, dict[int, can.Message]] = defaultdict(dict)
         self.plain: dict[int, dict] = {}
+        self.counter: dict[int, int] = {}  # the last genuine alive counter per frame id
         self.history: dict[int, dict[int, dict]] = defaultdict(dict)  # fid -> tick -> values
         self.rho_inf = ctx.scenario.estimator.power.rho_inf if hasattr(
             ctx.scenario.estimator, "power") else 0.005  # fmt: skip
@@ -260,6 +278,8 @@ class _Attacker:
         except DecodeError:
             return
         self.plain[fid] = d.signals
+        if d.counter is not None:
+            self.counter[fid] = d.counter
         hist = self.history[fid]
         hist[self.tick] = d.signals
         if len(hist) > HISTORY_TICKS:
@@ -319,7 +339,9 @@ class _Attacker:
         return tick // every if heartbeat_due(comm, tick, node, every) else None
 
     def _forge(self, spec, kind, node, fid, tick) -> list[can.Message]:
-        counter = tick
+        counter = tick  # the alive counter the victim will use (bms_node.e2e)
+        if kind in self.ctx.counted:  # event-triggered Est: one step per frame sent
+            counter = self.counter.get(fid, -1) + 1
         if kind == "Diag":
             # sent in the victim's Diag ticks only, ahead of its genuine Diag, with the
             # counter that Diag carries (the genuine one is then a repeated counter)
@@ -336,7 +358,7 @@ class _Attacker:
             if not self.ep.mac_bits(kind):  # security off / unsecured kind: a valid CRC
                 out.append(self._plain_forgery(kind, node, values, counter))
                 continue
-            if kind == "Diag":  # FD: the alive counter is an authenticated signal
+            if kind == "Diag" or kind in self.ctx.counted:  # FD: an authenticated signal
                 values["AliveCounter"] = counter & 0xF
             msg, _ = self.ep.pack_unsigned(kind, fid, _clip(values), (self.ep.epoch, tick, 0))
             bits = self.ep.mac_bits(kind)
@@ -346,7 +368,8 @@ class _Attacker:
 
     def _plain_forgery(self, kind, node, values, counter) -> can.Message:
         msg = self.codec.encode(kind, node, _clip(values), counter=counter)
-        msg.data[0] = e2e_crc(msg.arbitration_id, msg.data)
+        if kind != "Heartbeat":  # the CiA 301 heartbeat (DLC 1) is its NodeState only
+            msg.data[0] = e2e_crc(msg.arbitration_id, msg.data)
         return msg
 
     def _replay(self, spec, kind, node, fid, tick) -> list[can.Message]:

@@ -20,14 +20,16 @@ from bus_sim.runners.wire import run_simbus
 from bus_sim.runners.wire_faults import refuse as refuse_wire_faults
 
 
-def refuse_secured(scenario, key_file: str | None) -> None:
-    """SecOC profiles, attack faults and key files run on the simulated bus only (for now)."""
+def refuse_secured(scenario, key_file: str | None, where: str | None = None) -> None:
+    """SecOC profiles, attack faults and key files run on the simulated bus only (for now):
+    refused in one line for ``where`` (default: the composition bess-hil run was asked for)."""
     from bus_sim.attacks import attack_specs
 
     if scenario.security.on or key_file is not None or attack_specs(scenario):
         raise BessHilError(
             "[security], attack faults and --key-file run on the simulated bus in lockstep "
             "(-i simbus, the default of bess-hil run) only"
+            + (f", not in {where}" if where else "")
         )
 
 
