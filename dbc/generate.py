@@ -174,9 +174,21 @@ def render(node_ids: Iterable[int] | None = None, profile: str | None = None) ->
 
 
 def write(path: str | Path, profile: str | None = None) -> Path:
-    """Write the DBC text (of ``profile``, default the plain layout) to ``path``."""
+    """Write the DBC text (of ``profile``, default the plain layout) to ``path``: to a partial
+    file beside it, renamed over ``path`` when complete (a full disk never leaves a cut DBC)."""
+    import os
+
     path = Path(path)
-    path.write_text(render(profile=profile), encoding="utf-8", newline="\n")
+    tmp = path.with_name(f".{path.name}.partial")
+    try:
+        with open(tmp, "w", encoding="utf-8", newline="\n") as f:
+            f.write(render(profile=profile))
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     return path
 
 
