@@ -142,6 +142,13 @@ def load_run(path: str, keep_frames: bool = False, trust_diag: bool | None = Non
         raise LogFileError(f"{path}: the scenario embedded in the log is not valid: {exc}") from exc
     run_info = dict(meta.get("run", {}))
     kind = run_info.get("estimator", scenario.estimator.kind)
+    from hil_scenarios.loader import ESTIMATOR_KINDS
+
+    if kind not in ESTIMATOR_KINDS:  # metadata carry no CRC: a damaged byte shows up here
+        raise LogFileError(
+            f"{path}: metadata run.estimator = {kind!r} is no estimator "
+            f"({', '.join(ESTIMATOR_KINDS)})"
+        )
     if trust_diag is None:
         trust_diag = not diag_is_forgeable(scenario)
 

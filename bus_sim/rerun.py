@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 import can
 
 from bms_node.codec import get_codec
-from bms_node.errors import DecodeError
+from bms_node.errors import BessHilError, DecodeError, LogFileError
 from bms_node.node import BmsNode, NodeConfig
 from bms_node.syncrule import SyncRule
 from bus_sim.faults import NodeFaults, RxLoss
@@ -171,7 +171,16 @@ def rerun_log(
     ``progress``: a progress line on stderr (simulated hours compared, frames/s).
     ``node_factory(config)`` builds each node (default :class:`BmsNode`).
     """
-    run = load_run(path, keep_frames=True)
+    try:
+        run = load_run(path, keep_frames=True)
+    except KeyError as exc:  # a metadata record without a field the scenario is rebuilt from
+        raise LogFileError(
+            f"{path}: {_missing_field(path, exc)}: cannot rebuild its scenario"
+        ) from None
+    except BessHilError:
+        raise
+    except ValueError as exc:  # metadata carry no CRC: e.g. an unknown run.estimator
+        raise LogFileError(f"{path}: cannot read the log: {exc}") from None
     sc = run.scenario
     kind = run.run_info.get("estimator") or sc.estimator.kind
     codec = get_codec()
@@ -186,7 +195,11 @@ def rerun_log(
     period_ms = int(round(sc.timing.period_s * 1000))
     dt_h = sc.timing.period_h
     ids = list(sc.node_ids)
-    nodes = {nid: node_factory(NodeConfig.from_scenario(sc, nid, kind)) for nid in ids}
+    try:
+        configs = {nid: NodeConfig.from_scenario(sc, nid, kind) for nid in ids}
+    except ValueError as exc:  # metadata carry no CRC: ``run.estimator`` may be anything
+        raise LogFileError(f"{path}: metadata run.estimator = {kind!r}: {exc}") from None
+    nodes = {nid: node_factory(config) for nid, config in configs.items()}
     rx_filters = {}
     for nid in ids:
         loss = RxLoss(sc, nid)
@@ -220,6 +233,29 @@ def rerun_log(
         if bar is not None:
             bar.close(result.last_h, sum(result.compared.values()))
     return result
+
+
+def _missing_field(path: str, exc: KeyError) -> str:
+    """Which metadata record lacks the field ``exc`` names (``metadata record 'scenario' has no
+    field 'text'``), as far as the log's metadata tell."""
+    key = str(exc.args[0]) if exc.args else "?"
+    try:
+        from bus_sim.mcaplog.reader import McapFile
+
+        mf = McapFile(path)
+        try:
+            metadata = mf.metadata
+        finally:
+            mf.close()
+    except (OSError, LogFileError):
+        metadata = {}
+    if key in ("scenario", "run", "bess_hil.log") and key not in metadata:
+        return f"no {key!r} metadata record"
+    lacking = [name for name in ("scenario", "bess_hil.log", "run") if name in metadata
+               and key not in metadata[name]]  # fmt: skip
+    if lacking:
+        return f"metadata record {lacking[0]!r} has no field {key!r}"
+    return f"a metadata field {key!r} is missing"
 
 
 def _compare(

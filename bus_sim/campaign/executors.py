@@ -7,6 +7,7 @@ generator (an interrupt) cancels the points not started and leaves the cluster r
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 from collections.abc import Iterator, Sequence
@@ -47,18 +48,79 @@ def local_pool(tasks: Sequence[Task], workers: int) -> Iterator[Result]:
         pool.shutdown(wait=finished, cancel_futures=True)
 
 
-def dask(tasks: Sequence[Task], address: str) -> Iterator[Result]:
-    """The points as Dask futures on the cluster whose scheduler is at ``address``."""
+#: How long ``--scheduler`` waits to reach the scheduler (the TCP connect, then Dask's own
+#: handshake each), s.
+CONNECT_TIMEOUT_S = 5.0
+#: Schemes whose location is HOST:PORT, reached over TCP (checked with a plain connect first).
+_TCP_SCHEMES = ("tcp", "tls", "ws", "wss")
+
+
+def check_scheduler(address: str) -> tuple[str, str, int | None]:
+    """``(scheme, host, port)`` of a ``--scheduler`` address in Dask's form (``tcp://HOST:PORT``,
+    ``HOST:PORT`` meaning tcp, ``tls://``, ``ws://``, ...); a one-line :class:`BessHilError`
+    for one Dask would not take, before anything connects. ``port`` is None for a scheme
+    that has none (``inproc://``, ``ucx://``: left to Dask)."""
     from bus_sim.optional import require
 
     require("distributed", "bess-hil[campaign]", "--scheduler (a Dask cluster)")
+    from distributed.comm.addressing import parse_address, parse_host_port
+
+    form = "give the scheduler as tcp://HOST:PORT (e.g. tcp://127.0.0.1:8786)"
+    if not isinstance(address, str) or not address.strip() or address != address.strip():
+        raise BessHilError(f"--scheduler {address!r}: {form}")
+    try:
+        scheme, location = parse_address(address)
+    except (TypeError, ValueError) as exc:
+        raise BessHilError(f"--scheduler {address!r}: {exc}; {form}") from None
+    if scheme not in _TCP_SCHEMES:
+        from distributed.comm.registry import backends
+
+        if scheme not in backends:
+            raise BessHilError(f"--scheduler {address!r}: unknown transport {scheme}://; {form}")
+        return scheme, location, None
+    try:
+        host, port = parse_host_port(location)
+    except (TypeError, ValueError) as exc:
+        raise BessHilError(f"--scheduler {address!r}: {exc}; {form}") from None
+    if not host or not 0 < int(port) < 65536:
+        raise BessHilError(f"--scheduler {address!r}: no host or a port outside 1..65535; {form}")
+    return scheme, host, int(port)
+
+
+def _reachable(address: str, host: str, port: int) -> None:
+    """A plain TCP connect to the scheduler, bounded by :data:`CONNECT_TIMEOUT_S` (Dask's own
+    connect retries a refused port until its timeout)."""
+    import socket
+
+    try:
+        socket.create_connection((host, port), timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as exc:
+        why = "timed out" if isinstance(exc, TimeoutError) else (exc.strerror or str(exc))
+        raise BessHilError(
+            f"--scheduler {address}: cannot connect to {host}:{port}: {why}"
+            f" (within {CONNECT_TIMEOUT_S:g} s)"
+        ) from None
+
+
+def dask(tasks: Sequence[Task], address: str) -> Iterator[Result]:
+    """The points as Dask futures on the cluster whose scheduler is at ``address``."""
+    scheme, host, port = check_scheduler(address)
     from distributed import Client
     from distributed import as_completed as dask_completed
 
+    if port is not None:
+        _reachable(address, host, port)
+    # a Client whose start failed closes itself at exit, waiting out twice its timeout (20 s
+    # before): made in two steps, so that one is at hand to close at once
+    client = Client.__new__(Client)
     try:
-        client = Client(address, timeout="10s", set_as_default=False)
-    except (OSError, TimeoutError, ValueError) as exc:
-        raise BessHilError(f"--scheduler {address}: cannot connect: {exc}") from exc
+        client.__init__(address, timeout=f"{CONNECT_TIMEOUT_S:g}s", set_as_default=False)
+    except Exception as exc:  # noqa: BLE001 - anything at that address but a scheduler
+        with contextlib.suppress(Exception):
+            client.close(timeout=1)
+        why = " ".join(str(exc).split())[:200] or type(exc).__name__
+        hint = " (is a Dask scheduler listening there?)" if port is not None else ""
+        raise BessHilError(f"--scheduler {address}: cannot connect{hint}: {why}") from None
     try:
         futures = client.map(run_point, list(tasks), pure=False)
         by_key = {f.key: t for f, t in zip(futures, tasks)}
@@ -72,7 +134,8 @@ def execute(
     tasks: Sequence[Task], *, workers: int | None = None, scheduler: str | None = None
 ) -> Iterator[Result]:
     """Run ``tasks`` on Dask (``scheduler``), in this process (``workers=1``) or on a pool."""
-    if scheduler:
+    if scheduler is not None:
+        check_scheduler(scheduler)  # a malformed address fails here, before any point
         return dask(tasks, scheduler)
     if workers is not None and workers < 1:
         raise BessHilError(f"--workers {workers}: must be at least 1")

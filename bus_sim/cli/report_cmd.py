@@ -170,7 +170,8 @@ def _from_log(path: str, mode: str) -> tuple[object, dict, list[str], object]:
 
 def event_with_periodic(path: str, scenario, traces: dict, label: str) -> tuple[dict, list[str]]:
     """An event-triggered log's trace with its bus load, and the same scenario with periodic
-    Est run here on the simulated bus (in a temporary log) beside it."""
+    Est run here on the simulated bus (in a temporary log) beside it, up to the log's horizon
+    (its last tick: a run cut with ``--duration-h`` or killed early gets as many ticks)."""
     import dataclasses
     import tempfile
 
@@ -179,12 +180,14 @@ def event_with_periodic(path: str, scenario, traces: dict, label: str) -> tuple[
     from bus_sim.log_state import read_bus_offered
     from bus_sim.log_trace import load_run
     from bus_sim.runners import run_simbus
-    from hil_scenarios.variants import periodic_twin
+    from hil_scenarios.variants import cut_duration, periodic_twin
 
     event = traces[label]
     out = {f"{label}, event": dataclasses.replace(
         event, bus_offered=read_bus_offered(path, np.rint(event.t / scenario.timing.period_h)))}  # fmt: skip
-    periodic = periodic_twin(scenario)
+    # the twin is rebuilt from the scenario's text, which holds the file's full duration
+    horizon = min(float(event.t[-1]), scenario.timing.duration_h)
+    periodic = cut_duration(periodic_twin(scenario), horizon, option="the log's horizon")
     with tempfile.TemporaryDirectory() as tmp:
         log = str(Path(tmp) / "periodic.mcap")
         run_simbus(periodic, log)

@@ -20,12 +20,22 @@ every command is also an ``nmt`` event. A boot-up is not logged as a frame (as b
 bus_sim/core/bootup.py), only as its event. None of this happens unless a node is lost, so a
 run where no node is ever lost logs exactly what it logged before.
 
+A second sender of a node id (a second ``bess-hil node --node-id N`` started after the
+boot-up wait, which refuses two senders before the run, bus_sim/core/bootup.py) announces its
+boot-up while the node is live. Each node may announce itself once during the run without
+being asked (an announcement sent just before the run's "start" reached it), once per
+scripted ``reboot`` fault and once per "reset node" sent; a boot-up beyond that is a
+``duplicate_node`` event and one line on stderr (once per node; :attr:`NmtMaster.duplicates`
+counts them). The master does not stop the run for it: it cannot tell which sender is the
+node of the run.
+
 An NMT command is an unauthenticated frame: anyone on the bus can send one (README: NMT).
 """
 
 from __future__ import annotations
 
 import math
+import sys
 from collections import Counter
 
 import can
@@ -55,6 +65,13 @@ class NmtMaster:
         self.last_reset: dict[int, int] = {}
         self.sent: Counter[str] = Counter()
         self.boot_ups: list[tuple[int, int]] = []  # (node, tick) of every rejoin boot-up
+        # boot-ups a node may send during the run unasked (module docstring): one late
+        # announcement, one per scripted reboot; each reset sent adds one
+        self._boot_allowance: Counter[int] = Counter({nid: 1 for nid in engine.ids})
+        for fault in getattr(engine.scenario, "faults", ()):
+            if fault.kind == "reboot" and fault.node in self._boot_allowance:
+                self._boot_allowance[fault.node] += 1
+        self.duplicates: dict[int, int] = {}  # node -> boot-ups beyond its allowance
 
     # ------------------------------------------------------------------ commands
     def send(self, cmd: NmtCommand, node: int, tick: int, reason: str) -> None:
@@ -63,6 +80,8 @@ class NmtMaster:
         msg = nmt_frame(cmd, node)
         engine.bus.bus.send(msg)
         self.sent[cmd.name.lower()] += 1
+        if cmd in (NmtCommand.RESET_NODE, NmtCommand.RESET_COMMUNICATION):
+            self._boot_allowance[node] += 1
         if engine.log is not None:
             msg.timestamp = engine.tick_t_s
             msg.channel = engine.channel
@@ -92,6 +111,11 @@ class NmtMaster:
         engine = self.engine
         tick = engine.tick_now
         if state == NmtState.BOOT_UP:
+            if not msg.is_extended_id:  # a 29-bit frame is not the node's heartbeat
+                if self._boot_allowance[node] > 0:
+                    self._boot_allowance[node] -= 1
+                else:
+                    self._duplicate(node, tick)
             if node in self.stopped or node in self.resetting:
                 self._rejoin(node, tick)
             return True  # a late announcement from before the run: not part of it
@@ -104,6 +128,23 @@ class NmtMaster:
         elif state == NmtState.PRE_OPERATIONAL:
             self.send(NmtCommand.START, node, tick, "heard pre-operational")
         return True
+
+    def _duplicate(self, node: int, tick: int) -> None:
+        """A boot-up of ``node`` nobody asked for: a second sender of its id (docstring)."""
+        first = node not in self.duplicates
+        self.duplicates[node] = self.duplicates.get(node, 0) + 1
+        if not first:
+            return
+        engine = self.engine
+        engine.event(
+            tick * engine.dt_h, "duplicate_node", node, reason="unexpected boot-up", tick=tick
+        )
+        print(
+            f"bess-hil: warning: node {node}: a boot-up at tick {tick} while it is live: a second"
+            f" sender with node id {node} on the bus (a second 'bess-hil node --node-id {node}'"
+            "?); its frames mix with the node's (duplicate_node event)",
+            file=sys.stderr,
+        )
 
     def _rejoin(self, node: int, tick: int) -> None:
         engine = self.engine

@@ -14,6 +14,7 @@ import inspect
 import json
 import logging
 import math
+from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -281,11 +282,95 @@ _MAX_PREFIXES = 1 << 14
 _PREFIX_KEYS = frozenset(("channel", *_FLAG_NAMES, "dlc", "arbitration_id"))
 
 
+# -- what a reader skips -----------------------------------------------------------------------
+
+#: Largest arbitration id of a standard (11-bit) and of an extended (29-bit) frame.
+MAX_STANDARD_ID = 0x7FF
+MAX_EXTENDED_ID = 0x1FFFFFFF
+#: Largest payload of a frame (CAN FD), bytes; the largest ``dlc`` python-can holds.
+MAX_DATA = 64
+
+#: Countable reasons a reader skips a frame or a message (the key of :class:`Skips`).
+NOT_A_FRAME = "not a bess_hil.CanFrame"
+NOT_A_BATCH = "not a bess_hil.CanFrameBatch"
+BAD_ID = "arbitration id out of range (standard 0..0x7FF, extended 0..0x1FFFFFFF)"
+BAD_TIME = "timestamp not a finite number"
+BAD_DLC = f"dlc outside 0..{MAX_DATA}"
+BAD_SIZE = f"payload longer than {MAX_DATA} bytes"
+BAD_DT = "dt_ns takes a frame time outside 0..2^64-1 ns"
+
+
+class FrameSkip(ValueError):
+    """A frame or message a reader skips: ``reason`` is its countable kind (one of the
+    constants above), the message adds the detail."""
+
+    def __init__(self, reason: str, detail: str = "") -> None:
+        self.reason = reason
+        self.detail = detail
+        super().__init__(f"{reason} ({detail})" if detail else reason)
+
+
+class Skips:
+    """What a reader of ``name`` skipped, counted by ``(topic, what, reason)``; the first of
+    each kind is a warning at once, a count of more at :meth:`report` (one line each), so a
+    crafted file of a million bad frames costs a few lines, not a million."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.counts: Counter[tuple[str, str, str]] = Counter()
+
+    def add(self, topic: str, what: str, reason: str, detail: str = "", n: int = 1) -> None:
+        """``n`` ``what`` ("frame", "message") of ``topic`` skipped for ``reason``."""
+        key = (topic, what, reason)
+        if key not in self.counts and (self.name, key) not in _SAID:
+            why = f"{reason} ({detail})" if detail else reason
+            LOG.warning("%s: %s: skipping a %s: %s", self.name, topic, what, why)
+            _SAID[(self.name, key)] = n
+        self.counts[key] += n
+
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+    def report(self) -> None:
+        """One warning per kind of which more were skipped than already said (a second read
+        of the same file in this process, as ``export`` makes, says nothing new)."""
+        for key, n in self.counts.items():
+            if n > _SAID.get((self.name, key), 0):
+                topic, what, reason = key
+                LOG.warning("%s: %s: %d %ss skipped in all: %s", self.name, topic, n, what, reason)
+                _SAID[(self.name, key)] = n
+
+
+#: (file, (topic, what, reason)) -> the count already said in this process (:class:`Skips`).
+_SAID: dict[tuple[str, tuple[str, str, str]], int] = {}
+
+
+def _skip(
+    skips: Skips | None, topic: str, what: str, exc: BaseException, default_reason: str
+) -> None:
+    reason = exc.reason if isinstance(exc, FrameSkip) else default_reason
+    detail = exc.detail if isinstance(exc, FrameSkip) else " ".join(str(exc).split())[:120]
+    if skips is not None:
+        skips.add(topic, what, reason, detail)
+    else:
+        why = f"{reason} ({detail})" if detail else reason
+        LOG.warning("%s: skipping a %s: %s", topic, what, why)
+
+
+def check_id(aid: int, ext: bool, err: bool) -> None:
+    """:class:`FrameSkip` for an arbitration id no CAN frame carries (an error frame's id is
+    SocketCAN's error class: up to 29 bits, whatever ``ext``)."""
+    if aid < 0 or aid > (MAX_EXTENDED_ID if ext or err else MAX_STANDARD_ID):
+        kind = "an extended" if ext else ("an error" if err else "a standard")
+        raise FrameSkip(BAD_ID, f"0x{aid:X} in {kind} frame" if aid >= 0 else f"{aid}")
+
+
 def _prefix(raw: bytes) -> tuple[Any, ...] | None:
-    """Decode and cache a frame prefix; ``None`` if it is not exactly our ten fields."""
+    """Decode and cache a frame prefix; ``None`` if it is not exactly our ten fields (with an
+    id and dlc a frame can have)."""
     try:
         d = json.loads(raw + b"}")
-    except ValueError:
+    except (ValueError, RecursionError):
         return None
     if not isinstance(d, dict) or d.keys() != _PREFIX_KEYS:
         return None
@@ -299,6 +384,12 @@ def _prefix(raw: bytes) -> tuple[Any, ...] | None:
         return None
     if type(dlc) is not int or type(arbitration_id) is not int:
         return None
+    if not 0 <= dlc <= MAX_DATA:
+        return None
+    try:
+        check_id(arbitration_id, flags[0], flags[2])
+    except FrameSkip:
+        return None
     head = (channel, *flags, dlc, arbitration_id)
     if len(_prefixes) < _MAX_PREFIXES:
         _prefixes[raw] = head
@@ -306,28 +397,55 @@ def _prefix(raw: bytes) -> tuple[Any, ...] | None:
 
 
 def _frame_from_dict(d: Mapping[str, Any], default_channel: Any, log_time: int) -> can.Message:
+    """The frame of a JSON object with ``bess_hil.CanFrame``'s fields (any order; all but the
+    arbitration id may be left out); :class:`FrameSkip` for one no CAN frame could be."""
+    aid = d.get("arbitration_id")
+    if type(aid) is not int:
+        raise FrameSkip(NOT_A_FRAME, "no integer arbitration_id")
+    flags = {}
+    for name in _FLAG_NAMES:
+        value = d.get(name, name == "is_rx")
+        if type(value) is not bool:
+            raise FrameSkip(NOT_A_FRAME, f"{name} is not a boolean")
+        flags[name] = value
+    check_id(aid, flags["is_extended_id"], flags["is_error_frame"])
     data = d.get("data") or ""
+    if not isinstance(data, str):
+        raise FrameSkip(NOT_A_FRAME, "data is not a base64 string")
+    payload = b64decode("".join(data.split()).encode("ascii")) if data else b""  # line breaks ok
+    if len(payload) > MAX_DATA:
+        raise FrameSkip(BAD_SIZE, f"{len(payload)} bytes")
+    dlc = d.get("dlc")
+    if dlc is not None and (type(dlc) is not int or not 0 <= dlc <= MAX_DATA):
+        raise FrameSkip(BAD_DLC, repr(dlc)[:20])
     ts = d.get("timestamp")
+    if ts is None:
+        ts = log_time / 1e9
+    elif type(ts) not in (int, float) or not math.isfinite(ts):
+        raise FrameSkip(BAD_TIME, repr(ts)[:20])
+    channel = d["channel"] if "channel" in d else default_channel
+    if not (channel is None or isinstance(channel, (str, int))) or isinstance(channel, bool):
+        raise FrameSkip(NOT_A_FRAME, "channel is neither a string, an integer nor null")
     return can.Message(
-        timestamp=float(ts) if ts is not None else log_time / 1e9,
-        arbitration_id=int(d.get("arbitration_id", 0)),
-        is_extended_id=bool(d.get("is_extended_id", False)),
-        is_remote_frame=bool(d.get("is_remote_frame", False)),
-        is_error_frame=bool(d.get("is_error_frame", False)),
-        is_fd=bool(d.get("is_fd", False)),
-        bitrate_switch=bool(d.get("bitrate_switch", False)),
-        error_state_indicator=bool(d.get("error_state_indicator", False)),
-        is_rx=bool(d.get("is_rx", True)),
-        dlc=d.get("dlc"),
-        data=binascii.a2b_base64(data) if data else b"",
-        channel=d["channel"] if "channel" in d else default_channel,
+        timestamp=float(ts),
+        arbitration_id=aid,
+        dlc=dlc,
+        data=payload,
+        channel=channel,
+        **flags,
     )
 
 
 def decode_frame(
-    data: bytes, log_time: int, default_channel: Any, topic: str = ""
+    data: bytes,
+    log_time: int,
+    default_channel: Any,
+    topic: str = "",
+    skips: Skips | None = None,
 ) -> can.Message | None:
-    """The frame of a ``bess_hil.CanFrame`` payload (``None``, with a warning, if it is not one).
+    """The frame of a ``bess_hil.CanFrame`` payload; ``None`` if it is not one, or not a frame
+    a CAN bus could carry (an arbitration id beyond 11 or 29 bits, a dlc or payload beyond 64
+    bytes, a timestamp that is not a finite number): counted in ``skips`` (a warning without).
 
     Our layout (:func:`encode_frame`) is read without a JSON parser for the varying part; any
     other JSON object with the same fields is read too.
@@ -341,72 +459,118 @@ def decode_frame(
         if head is not None:
             chv, ext, rtr, err, fd, brs, esi, rx, dlc, aid = head
             try:
-                return make_message(
-                    float(data[j + 13 : k]),
-                    aid,
-                    ext,
-                    rtr,
-                    err,
-                    chv,
-                    dlc,
-                    b64decode(data[k + 9 : -2]),
-                    fd,
-                    rx,
-                    brs,
-                    esi,
-                )
+                ts = float(data[j + 13 : k])
+                payload = b64decode(data[k + 9 : -2])
+                if ts - ts == 0.0 and len(payload) <= MAX_DATA:  # else: the general path says why
+                    return make_message(ts, aid, ext, rtr, err, chv, dlc, payload, fd, rx, brs, esi)
             except (ValueError, binascii.Error):
                 pass
     try:
         d = json.loads(data)
         if not isinstance(d, dict):
-            raise ValueError("not a JSON object")
+            raise FrameSkip(NOT_A_FRAME, "not a JSON object")
         return _frame_from_dict(d, default_channel, log_time)
-    except (ValueError, TypeError, binascii.Error) as exc:
-        LOG.warning("%s: skipping a frame that is not a bess_hil.CanFrame: %s", topic, exc)
+    except (ValueError, TypeError, RecursionError, binascii.Error) as exc:
+        _skip(skips, topic, "frame", exc, NOT_A_FRAME)
         return None
 
 
+_NUMBERS = {int, float}
+_MAX_NS = 2**64 - 1
+#: flag mask -> flags, for the masks a batch may hold (a dict: a negative mask is no index)
+_FLAGS_OF_MASK: dict[int, tuple[bool, ...]] = dict(enumerate(_MASK_TO_FLAGS))
+
+
+def _int_column(d: Mapping[str, Any], name: str, n: int | None) -> list[int]:
+    """Column ``name`` of a batch: a list of integers (``sum``: a float in it makes a float, a
+    string or null raises), of length ``n``."""
+    col = d[name]
+    if type(col) is not list or type(sum(col)) is not int:
+        raise FrameSkip(NOT_A_BATCH, f"{name} is not a list of integers")
+    if n is not None and len(col) != n:
+        raise FrameSkip(NOT_A_BATCH, "columns of different lengths")
+    return col
+
+
 def decode_batch(
-    payload: bytes, log_time: int, default_channel: Any, topic: str = ""
+    payload: bytes,
+    log_time: int,
+    default_channel: Any,
+    topic: str = "",
+    skips: Skips | None = None,
 ) -> list[can.Message]:
-    """The frames of a ``bess_hil.CanFrameBatch`` payload (none, with a warning, if damaged)."""
+    """The frames of a ``bess_hil.CanFrameBatch`` payload: none if the message is damaged (its
+    columns not of one length or of integers, a flags mask beyond 0..127, a dlc or size beyond
+    0..64, its data not their sizes, its ``dt_ns`` taking a frame time outside MCAP's
+    0..2^64-1 ns), and without a frame whose id no CAN bus carries (as :func:`decode_frame`);
+    each counted in ``skips`` (a warning without). A negative ``dt_ns`` is a frame written out
+    of time order, and kept."""
     try:
         d = json.loads(payload)
-        ids = d["arbitration_id"]
-        masks = d["flags"]
-        dlcs = d["dlc"]
-        deltas = d["dt_ns"]
-        sizes = d.get("size") or dlcs
-        data = b64decode(d["data"].encode("ascii"))
-        stamps = d.get("timestamp")
+        if not isinstance(d, dict):
+            raise FrameSkip(NOT_A_BATCH, "not a JSON object")
+        ids = _int_column(d, "arbitration_id", None)
         n = len(ids)
-        if not (len(masks) == len(dlcs) == len(deltas) == len(sizes) == n):
-            raise ValueError("columns of different lengths")
+        masks = _int_column(d, "flags", n)
+        dlcs = _int_column(d, "dlc", n)
+        deltas = _int_column(d, "dt_ns", n)
+        sizes = _int_column(d, "size", n) if d.get("size") else dlcs
+        data_text = d["data"]
+        if not isinstance(data_text, str):
+            raise FrameSkip(NOT_A_BATCH, "data is not a base64 string")
+        data = b64decode(data_text.encode("ascii"))
+        if n and (min(dlcs) < 0 or max(dlcs) > MAX_DATA):
+            raise FrameSkip(BAD_DLC, "dlc column")
+        if sizes is not dlcs and n and (min(sizes) < 0 or max(sizes) > MAX_DATA):
+            raise FrameSkip(BAD_SIZE if max(sizes) > MAX_DATA else NOT_A_BATCH, "size column")
+        if sum(sizes) != len(data):
+            raise FrameSkip(NOT_A_BATCH, "data length does not match the frame sizes")
+        stamps = d.get("timestamp")
         if stamps is None:
             stamps = []
             t = log_time
             for dt in deltas:
                 t += dt
                 stamps.append(t / _NS)  # int / int: correctly rounded
-        elif len(stamps) != n:
-            raise ValueError("columns of different lengths")
-        if sum(sizes) != len(data):
-            raise ValueError("data length does not match the frame sizes")
+            if (
+                n
+                and (t > _MAX_NS or min(deltas) < 0)
+                and (min(stamps) < 0 or max(stamps) > _MAX_NS / _NS)
+            ):
+                low = min(stamps)
+                raise FrameSkip(BAD_DT, f"to {low if low < 0 else max(stamps):.6g} s")
+        elif type(stamps) is not list or len(stamps) != n:
+            raise FrameSkip(NOT_A_BATCH, "columns of different lengths")
+        elif not set(map(type, stamps)) <= _NUMBERS or not all(map(math.isfinite, stamps)):
+            raise FrameSkip(BAD_TIME, "timestamp column")
         channel = d["channel"] if "channel" in d else default_channel
+        if not (channel is None or isinstance(channel, (str, int))) or isinstance(channel, bool):
+            raise FrameSkip(NOT_A_BATCH, "channel is neither a string, an integer nor null")
+        suspect = n and (max(ids) > MAX_STANDARD_ID or min(ids) < 0)  # check each frame's id
         make = make_message
-        flags = _MASK_TO_FLAGS
+        flags = _FLAGS_OF_MASK
         out: list[can.Message] = []
         append = out.append
         pos = 0
         for ts, aid, mask, dlc, size in zip(stamps, ids, masks, dlcs, sizes):
-            ext, rtr, err, fd, brs, esi, rx = flags[mask]
+            try:
+                ext, rtr, err, fd, brs, esi, rx = flags[mask]
+            except KeyError:
+                raise FrameSkip(NOT_A_BATCH, f"flags mask {mask} outside 0..127") from None
+            if suspect:
+                try:
+                    check_id(aid, ext, err)
+                except FrameSkip as exc:
+                    _skip(skips, topic, "frame", exc, NOT_A_BATCH)
+                    pos += size
+                    continue
             append(
                 make(float(ts), aid, ext, rtr, err, channel, dlc, data[pos : pos + size],
                      fd, rx, brs, esi)
             )  # fmt: skip
             pos += size
         return out
-    except (ValueError, TypeError, KeyError, IndexError, AttributeError, binascii.Error) as exc:
-        LOG.warning("%s: skipping a message that is not a bess_hil.CanFrameBatch: %s", topic, exc)
+    except (ValueError, TypeError, KeyError, IndexError, AttributeError, RecursionError,
+            binascii.Error) as exc:  # fmt: skip
+        _skip(skips, topic, "message", exc, NOT_A_BATCH)
         return []

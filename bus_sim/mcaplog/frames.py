@@ -11,7 +11,7 @@ from typing import IO, Any
 import can
 from mcap.records import Channel, Schema
 
-from bus_sim.mcaplog.codec import decode_batch, decode_frame
+from bus_sim.mcaplog.codec import Skips, decode_batch, decode_frame
 from bus_sim.mcaplog.reader import McapFile
 from bus_sim.mcaplog.schema import CAN_FRAME_BATCH_SCHEMA_NAME, CAN_TOPIC_PREFIX, topic_channel
 
@@ -27,20 +27,28 @@ def iter_frames(
     mf: McapFile,
     channels: set[str] | None = None,
     json_sink: dict[str, list] | None = None,
+    skips: Skips | None = None,
 ) -> Iterator[can.Message]:
     """The CAN frames of every ``/can/<channel>`` topic (or of ``channels`` only), in log-time
     order, both schemas (``bess_hil.CanFrame`` and ``bess_hil.CanFrameBatch``).
 
     ``json_sink``: topic -> list; the JSON messages of those topics are decoded and appended
-    to their list as they pass (in the same read of the file), not yielded.
+    to their list as they pass (in the same read of the file), not yielded (a message that is
+    not a JSON object is skipped).
+
+    What is skipped is counted in ``skips`` (one is made when not given) and said on the
+    ``bus_sim.mcap_can`` logger, the first of each kind at once and the count at the end:
+    frames no CAN bus could carry (:func:`~bus_sim.mcaplog.codec.decode_frame`), damaged
+    messages, and the messages of a ``/can/`` topic in another message encoding than JSON
+    (bess-hil reads only its own JSON schemas).
     """
     sink = json_sink or {}
+    if skips is None:
+        skips = Skips(mf.name)
 
     def want(channel: Channel, schema: Schema | None) -> bool:
-        if channel.message_encoding != "json":
-            return False
         if channel.topic in sink:
-            return True
+            return channel.message_encoding == "json"
         if not channel.topic.startswith(CAN_TOPIC_PREFIX):
             return False
         return channels is None or channel.topic[len(CAN_TOPIC_PREFIX) :] in channels
@@ -50,18 +58,33 @@ def iter_frames(
             records = sink.get(channel.topic)
             if records is not None:
                 try:
-                    records.append(json.loads(message.data))
-                except ValueError:
-                    LOG.warning("%s: skipping a message that is not JSON", channel.topic)
+                    record = json.loads(message.data)
+                except (ValueError, RecursionError) as exc:
+                    skips.add(channel.topic, "message", "not JSON", " ".join(str(exc).split())[:80])
+                    continue
+                if not isinstance(record, dict):
+                    skips.add(channel.topic, "message", "not a JSON object")
+                    continue
+                records.append(record)
+                continue
+            if channel.message_encoding != "json":
+                skips.add(
+                    channel.topic, "message",
+                    f"message encoding {channel.message_encoding!r}, not json (bess-hil reads"
+                    " its JSON schemas only)",
+                )  # fmt: skip
                 continue
             default = topic_channel(channel.topic)
             if schema is not None and schema.name == CAN_FRAME_BATCH_SCHEMA_NAME:
-                yield from decode_batch(message.data, message.log_time, default, channel.topic)
+                yield from decode_batch(
+                    message.data, message.log_time, default, channel.topic, skips
+                )
             else:
-                frame = decode_frame(message.data, message.log_time, default, channel.topic)
+                frame = decode_frame(message.data, message.log_time, default, channel.topic, skips)
                 if frame is not None:
                     yield frame
     finally:
+        skips.report()
         warn_if_truncated(mf)
 
 
@@ -85,7 +108,7 @@ def iter_json(
             for channel, _, message in mf.messages(want):
                 try:
                     obj = json.loads(message.data)
-                except ValueError:
+                except (ValueError, RecursionError):
                     LOG.warning("%s: skipping a message that is not JSON", channel.topic)
                     continue
                 yield channel.topic, message.log_time, obj

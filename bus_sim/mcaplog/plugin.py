@@ -14,6 +14,7 @@ from typing import Any
 import can
 from can.io.generic import MessageReader, SizedMessageWriter
 
+from bus_sim.mcaplog.codec import Skips
 from bus_sim.mcaplog.frames import iter_frames
 from bus_sim.mcaplog.reader import McapFile
 from bus_sim.mcaplog.writer import McapLog
@@ -73,6 +74,9 @@ class McapReader(MessageReader):
             channels = [channels]
         self._wanted = None if channels is None else {str(c) for c in channels}
         self._json_sink = json_sink
+        #: what the reading skipped, by (topic, "frame" or "message", reason): frames no CAN
+        #: bus carries, damaged messages, /can topics not in JSON (each also a warning)
+        self.skips = Skips(self.name)
 
     @property
     def truncated(self) -> bool:
@@ -97,7 +101,7 @@ class McapReader(MessageReader):
 
     def __iter__(self) -> Iterator[can.Message]:
         try:
-            yield from iter_frames(self._mcap, self._wanted, self._json_sink)
+            yield from iter_frames(self._mcap, self._wanted, self._json_sink, self.skips)
         finally:
             self.stop()
 

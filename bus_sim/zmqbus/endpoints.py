@@ -38,8 +38,16 @@ class Endpoints:
     sub: str  # buses subscribe here (the proxy's XPUB binds it)
 
     def ipc_paths(self) -> list[str]:
-        """The socket files of ipc:// endpoints (to remove after the broker)."""
-        return [e[len("ipc://") :] for e in (self.pub, self.sub) if e.startswith("ipc://")]
+        """The socket files of ipc:// endpoints (to remove after the broker); an abstract
+        socket (``ipc://@NAME``, Linux) has no file and is not listed."""
+        paths = [e[len("ipc://") :] for e in (self.pub, self.sub) if e.startswith("ipc://")]
+        return [p for p in paths if p and not p.startswith("@")]
+
+
+def lock_path(socket_path: str) -> str:
+    """The lock file of a broker serving the ipc:// socket file ``socket_path`` (next to it,
+    holding the broker's pid; :mod:`bus_sim.zmqbus.broker`)."""
+    return socket_path + ".lock"
 
 
 def named_dir() -> str:
