@@ -393,14 +393,7 @@ OTHER_INPUTS = {
 }
 
 #: Inputs a command still fails on, outside the files of this change (exact: strict xfail).
-KNOWN_GAPS = {
-    "timestamp-1e300": pytest.mark.xfail(
-        raises=OverflowError,
-        strict=True,
-        reason="python-can's BLF writer cannot hold the time; bess-hil export "
-        "(bus_sim/cli/export_cmd.py) does not turn a writer's error into one line",
-    ),
-}
+KNOWN_GAPS: dict = {}  # none left: export turns a writer's error into one line
 
 ADVERSARIAL = (
     [pytest.param("file", k, id=f"file-{k}") for k in FILE_DAMAGE]

@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+import struct
 import sys
 
 import can
@@ -146,7 +147,15 @@ def _copy(first, frames, writer, numbering, status, id_filters, start, stop) -> 
                 continue
             if numbering is not None:
                 msg.channel = numbering(msg.channel)
-            writer.on_message_received(msg)
+            try:
+                writer.on_message_received(msg)
+            except (OverflowError, ValueError, struct.error) as exc:
+                # the format cannot hold this frame (a time or id beyond its fields): one line
+                raise LogFileError(
+                    f"frame {count + 1} (log time "
+                    f"{msg.timestamp!r} s, id 0x{msg.arbitration_id:X}) cannot be written in "
+                    f"this format: {exc}"
+                ) from exc
             count += 1
             status.log_time_reached = rel
     except BaseException:
