@@ -29,12 +29,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bms_node.codec import DropReason, get_codec
-from bms_node.config import make_pair
+from bms_node.config import ESTIMATOR_KINDS, make_pair
 from bms_node.errors import DecodeError, LogFileError, ScenarioError
 from bms_node.syncrule import SyncRule
 from bus_sim.log_state import read_node_state
 from bus_sim.logformat import scenario_from_log
-from bus_sim.mcap_can import McapReader
+from bus_sim.mcaplog import McapReader
 from bus_sim.runlog import EVENTS_TOPIC, STATE_TOPIC
 from bus_sim.trace import Trace, Violation
 
@@ -142,6 +142,11 @@ def load_run(path: str, keep_frames: bool = False, trust_diag: bool | None = Non
         raise LogFileError(f"{path}: the scenario embedded in the log is not valid: {exc}") from exc
     run_info = dict(meta.get("run", {}))
     kind = run_info.get("estimator", scenario.estimator.kind)
+    if kind not in ESTIMATOR_KINDS:  # a damaged byte in the run record (no CRC either)
+        raise LogFileError(
+            f"{path}: the 'run' metadata record names no estimator of {', '.join(ESTIMATOR_KINDS)}"
+            f" (damaged?): {str(kind)[:40]!r}"
+        )
     if trust_diag is None:
         trust_diag = not diag_is_forgeable(scenario)
 
