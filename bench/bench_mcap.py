@@ -44,7 +44,7 @@ from pathlib import Path
 
 import can
 
-from bus_sim.mcap_can import McapReader, McapWriter
+from bus_sim.mcaplog import McapReader, McapWriter
 
 #: frames per MCAP message of the compact form (``bess_hil.CanFrameBatch``)
 COMPACT = 256

@@ -29,7 +29,7 @@ from mcap.reader import SeekingReader
 
 from bus_sim import hostile
 from bus_sim.log_trace import load_run
-from bus_sim.mcap_can import iter_json
+from bus_sim.mcaplog import iter_json
 from bus_sim.mcaplog.reader import McapFile
 from bus_sim.runners import run_in_loop
 from hil_scenarios import shipped

@@ -9,7 +9,7 @@ import numpy as np
 
 from bus_sim.core.liveness import HEARTBEAT_LOSS, with_detected_losses
 from bus_sim.log_trace import load_run
-from bus_sim.mcap_can import iter_json
+from bus_sim.mcaplog import iter_json
 from bus_sim.metrics import compute
 from bus_sim.runlog import EVENTS_TOPIC
 

@@ -3,7 +3,7 @@
 Topics (JSON message encoding, JSON schemas; see README "MCAP log"):
 
 ``/can/<channel>``           every frame on the bus, schema ``bess_hil.CanFrame``
-                             (:mod:`bus_sim.mcap_can`); log time = simulated time.
+                             (:mod:`bus_sim.mcaplog`); log time = simulated time.
 ``/signals/<Kind>/<node>``   decoded signals per message kind and node (``/signals/Sync`` for
                              SYNC): ``{"tick", "counter", <signal>: number or null (SNA)}``,
                              schema ``bess_hil.signals.<Kind>``; plottable in Foxglove.
@@ -44,7 +44,7 @@ import can
 
 from bms_node.codec import SIGNALS, Decoded
 from bus_sim.logformat import embed_run_files
-from bus_sim.mcap_can import McapLog
+from bus_sim.mcaplog import McapLog
 from bus_sim.mcaplog.writer import DEFAULT_CHUNK_SECONDS
 from bus_sim.signals_json import signals_json
 

@@ -40,7 +40,7 @@ import pytest
 from bms_node.codec import SIGNALS, get_codec
 from bms_node.graph import diameter
 from bus_sim.log_trace import load_run
-from bus_sim.mcap_can import McapReader, iter_json
+from bus_sim.mcaplog import McapReader, iter_json
 from bus_sim.metrics import SUPPLY_MARGIN_H, compute, format_table
 from bus_sim.reference import simulate
 from bus_sim.runners import run as run_scenario

@@ -9,7 +9,7 @@ from scenario_files import shortened
 
 from bus_sim.channels import DEFAULT_CHANNEL, run_channels
 from bus_sim.cli import main
-from bus_sim.mcap_can import McapWriter
+from bus_sim.mcaplog import McapWriter
 from bus_sim.runners import run_in_loop
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario

@@ -6,7 +6,7 @@ import can
 import pytest
 
 from bus_sim.cli import main
-from bus_sim.mcap_can import McapReader, McapWriter
+from bus_sim.mcaplog import McapReader, McapWriter
 
 
 def frames() -> list[can.Message]:

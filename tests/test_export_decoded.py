@@ -10,7 +10,7 @@ import pytest
 from bms_node.codec import get_codec
 from bus_sim.cli import main
 from bus_sim.decoded_csv import COLUMNS
-from bus_sim.mcap_can import McapWriter
+from bus_sim.mcaplog import McapWriter
 
 
 def two_ticks() -> list[can.Message]:

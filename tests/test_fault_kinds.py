@@ -13,7 +13,7 @@ from bms_node.codec import get_codec
 from bms_node.e2e import e2e_crc
 from bms_node.errors import ScenarioError
 from bus_sim.log_trace import load_run
-from bus_sim.mcap_can import iter_json
+from bus_sim.mcaplog import iter_json
 from bus_sim.metrics import compute
 from bus_sim.rerun import rerun_log
 from bus_sim.runners import run_in_loop

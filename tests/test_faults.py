@@ -10,7 +10,7 @@ import numpy as np
 from bms_node.codec import get_codec
 from bms_node.errors import DecodeError
 from bus_sim.log_trace import load_run
-from bus_sim.mcap_can import iter_json
+from bus_sim.mcaplog import iter_json
 from bus_sim.metrics import compute
 from bus_sim.runners import run_in_loop
 from hil_scenarios import shipped

@@ -12,7 +12,7 @@ import pytest
 from bms_node.errors import ScenarioError
 from bus_sim import hostile
 from bus_sim.cli.summary import guard_lines
-from bus_sim.mcap_can import iter_json
+from bus_sim.mcaplog import iter_json
 from bus_sim.plant import PlantParams, clamp_setpoints, step_held, step_limited
 from bus_sim.runners import run_in_loop
 from hil_scenarios import shipped

@@ -19,7 +19,7 @@ import pytest
 
 from bms_node.codec import get_codec
 from bus_sim.log_trace import load_run
-from bus_sim.mcap_can import iter_json
+from bus_sim.mcaplog import iter_json
 from bus_sim.runners import run_in_loop
 from hil_scenarios import shipped
 from hil_scenarios.loader import loads_scenario

@@ -15,7 +15,7 @@ from pathlib import Path
 import can
 import pytest
 
-from bus_sim.mcap_can import (
+from bus_sim.mcaplog import (
     CAN_FRAME_BATCH_SCHEMA,
     CAN_FRAME_BATCH_SCHEMA_NAME,
     FLAG_BITS,

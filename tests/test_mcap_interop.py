@@ -26,7 +26,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 from test_mcap_plugin import sample_frames
 
 from bus_sim.cli import main
-from bus_sim.mcap_can import McapReader, McapWriter
+from bus_sim.mcaplog import McapReader, McapWriter
 from bus_sim.runners import run_in_loop
 from hil_scenarios import shipped
 from hil_scenarios.loader import loads_scenario

@@ -18,7 +18,7 @@ from childproc import default_sigint
 from waiting import process_sleeping, wait_until
 
 from bms_node.errors import LogFileError
-from bus_sim.mcap_can import (
+from bus_sim.mcaplog import (
     CAN_FRAME_SCHEMA,
     CAN_FRAME_SCHEMA_NAME,
     McapLog,
@@ -268,7 +268,7 @@ def test_file_of_a_killed_writer_is_readable(tmp_path):
     script = textwrap.dedent(
         f"""
         import can, sys
-        from bus_sim.mcap_can import McapLog
+        from bus_sim.mcaplog import McapLog
         log = McapLog({str(path)!r}, chunk_size=16 * 1024)
         i = 0
         while True:
@@ -494,3 +494,14 @@ def test_a_finished_file_of_another_writer_without_chunks_is_read(tmp_path):
     back = list(reader)
     assert reader.truncated is False
     assert all(a.equals(b, timestamp_delta=None) for a, b in zip(back, frames, strict=True))
+
+
+def test_the_former_mcap_can_module_warns_and_hands_on_mcaplog():
+    import importlib
+
+    import bus_sim.mcaplog as mcaplog
+
+    sys.modules.pop("bus_sim.mcap_can", None)
+    with pytest.warns(DeprecationWarning, match="import from bus_sim.mcaplog"):
+        old = importlib.import_module("bus_sim.mcap_can")
+    assert old.McapReader is mcaplog.McapReader and old.__all__ == mcaplog.__all__

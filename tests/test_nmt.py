@@ -218,7 +218,7 @@ def test_nmt_master_stops_a_lost_node_resets_it_when_heard_and_restarts_it(tmp_p
         engine.finish()
         log.close()
         bus.shutdown()
-    from bus_sim.mcap_can import iter_json
+    from bus_sim.mcaplog import iter_json
 
     events = [
         (r["kind"], r["node"]) for _, _, r in iter_json(str(tmp_path / "m.mcap"), "/sim/events")

@@ -24,7 +24,7 @@ from scenario_files import shortened
 
 from bms_node.codec import get_codec
 from bus_sim.log_trace import load_run
-from bus_sim.mcap_can import iter_json
+from bus_sim.mcaplog import iter_json
 from bus_sim.runners import run_processes
 from bus_sim.runners.processes import free_port
 from hil_scenarios.loader import loads_scenario

@@ -10,7 +10,7 @@ import pytest
 from bms_node.codec import get_codec
 from bms_node.errors import BessHilError, ScenarioError
 from bus_sim.log_trace import load_run
-from bus_sim.mcap_can import iter_json
+from bus_sim.mcaplog import iter_json
 from bus_sim.metrics import compute
 from bus_sim.rerun import rerun_log
 from bus_sim.runlog import BUS_TOPIC, TRUTH_TOPIC

@@ -19,7 +19,7 @@ from bms_node.errors import ScenarioError
 from bms_node.node import BmsNode, NodeConfig
 from bus_sim.attacks import attack_specs
 from bus_sim.core.realtime import RealtimeOptions
-from bus_sim.mcap_can import McapReader
+from bus_sim.mcaplog import McapReader
 from bus_sim.runners import run, run_realtime_inprocess
 from bus_sim.runners.wire import run_simbus
 from hil_scenarios.loader import load_scenario, loads_scenario

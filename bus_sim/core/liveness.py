@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from bus_sim.mcap_can import iter_json
+from bus_sim.mcaplog import iter_json
 from bus_sim.runlog import EVENTS_TOPIC
 
 HEARTBEAT_LOSS = "heartbeat_loss"
