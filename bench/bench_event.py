@@ -18,7 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bus_sim.outcome import evaluate_log
+from bus_sim.analysis.outcome import evaluate_log
 from bus_sim.runners import run_simbus
 from hil_scenarios import shipped
 from hil_scenarios.loader import loads_scenario

@@ -2,7 +2,7 @@
 
 ``python bench/bench_kernel.py [n ...] [--ticks T]`` builds, per node count, a scenario with node
 IDs 1..n on a random connected graph (mean degree about 5.6), the paper's gains and sinusoidal
-loads, and measures in lockstep with ideal delivery (:mod:`bus_sim.ideal`: one thread, each
+loads, and measures in lockstep with ideal delivery (:mod:`bus_sim.runners.ideal`: one thread, each
 frame handed only to the nodes that listen to it, no bus, no log):
 
 * ``BmsNode x n``  one :class:`bms_node.node.BmsNode` per node (the kernel as a batch of one),
@@ -10,7 +10,7 @@ frame handed only to the nodes that listen to it, no bus, no log):
 
 the median CPU time (of the running thread: less sensitive than wall time to other work on a
 shared machine) of the nodes' whole work per tick (E2E checks, integration, allocation,
-encoding), and the reference runner's fixed-step mode (:func:`bus_sim.reference.simulate`,
+encoding), and the reference runner's fixed-step mode (:func:`bus_sim.reference.runner.simulate`,
 the same kernel over the whole network, no frames) per tick, best of three runs (the whole
 simulation, plant and allocation included). Ratios are from the same run; the NodeGroup's
 median wall time per tick is printed too.
@@ -24,8 +24,8 @@ import math
 import sys
 import time
 
-from bus_sim.ideal import run_ideal
-from bus_sim.reference import simulate
+from bus_sim.reference.runner import simulate
+from bus_sim.runners.ideal import run_ideal
 from hil_scenarios import shipped
 from hil_scenarios.loader import loads_scenario
 

@@ -1,6 +1,6 @@
 """Hostile frames against Case 1, and damaged logs read back: the figures of docs/hostile.md.
 
-Part 1: each hostile kind of :mod:`bus_sim.hostile` is injected into Case 1 (lockstep, in
+Part 1: each hostile kind of :mod:`bus_sim.faults.hostile` is injected into Case 1 (lockstep, in
 process, python-can's virtual bus) and compared with the clean run: frames sent, dropped by
 reason (the nodes' checkers and the simulator's), Syncs the simulator did not send, converter
 limits and watchdog trips, and the largest change of any node's estimate (Phat, Ehat from the
@@ -8,7 +8,7 @@ Est frames), of any set-point (Cmd frames) and of any SoC (the plant) against th
 
 Part 2: the clean run's log is damaged (a flipped byte in the first chunk, in a middle chunk,
 in a record's framing with the summary cut off, a cut) and read back through
-``bus_sim.log_trace.load_run``: messages and bytes recovered, ticks of the trace.
+``bus_sim.logs.log_trace.load_run``: messages and bytes recovered, ticks of the trace.
 
 Usage::
 
@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 from mcap.reader import SeekingReader
 
-from bus_sim import hostile
-from bus_sim.log_trace import load_run
+from bus_sim.faults import hostile
+from bus_sim.logs.log_trace import load_run
 from bus_sim.mcaplog import iter_json
 from bus_sim.mcaplog.reader import McapFile
 from bus_sim.runners import run_in_loop

@@ -28,7 +28,7 @@ from bms_node.codec import get_codec
 from bms_node.secoc.cmac import Authenticator, mac_input
 from bms_node.secoc.endpoint import SecocEndpoint
 from bms_node.secoc.keys import all_keys, node_keys, simulation_keys
-from bus_sim.log_trace import load_run
+from bus_sim.logs.log_trace import load_run
 from bus_sim.runners.wire import run_simbus
 from hil_scenarios.loader import loads_scenario
 

@@ -2,7 +2,7 @@
 
 Every path that integrates estimator states goes through :func:`integrate`: a single
 :class:`bms_node.node.BmsNode` (a batch of one), a :class:`bms_node.group.NodeGroup` (all its
-nodes at once) and the reference runner's fixed-step mode (:mod:`bus_sim.reference`, the whole
+nodes at once) and the reference runner's fixed-step mode (:mod:`bus_sim.reference.runner`, the whole
 network). Fed the same values they therefore agree bit for bit.
 
 The scheme (paper notation, time in hours; see :mod:`bms_node.estimators`): over the node's step

@@ -21,7 +21,7 @@ ticks, and a neighbour is live while it was heard (Est or Heartbeat) within
 Heartbeat has no MAC), within ``max_silence - 1 + silence_ticks`` ticks.
 
 This module is the one rule; the node (:class:`bms_node.node.BmsNode`) and the reference runner
-(:mod:`bus_sim.reference`) both call it, so their frames and their numbers agree bit for bit.
+(:mod:`bus_sim.reference.runner`) both call it, so their frames and their numbers agree bit for bit.
 """
 
 from __future__ import annotations

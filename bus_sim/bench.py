@@ -216,7 +216,7 @@ def fleet_text_plant(sc):
 
 
 def overload(hours: float) -> None:
-    from bus_sim.outcome import evaluate_log
+    from bus_sim.analysis.outcome import evaluate_log
 
     print(f"4. fleet127, 100 ms cycle, {hours:g} h")
     est = {get_codec().frame_id("Est", nid) for nid in range(1, 128)}

@@ -954,7 +954,7 @@ def _gains(
 def _estimator(
     ctx: _Ctx, est: dict[str, Any], nodes: list[NodeSpec], edges: list[tuple[int, int]]
 ) -> EstimatorSpec:
-    from bus_sim.loads import evaluate  # lazy: bus_sim imports the model, not the loader
+    from bus_sim.plant.loads import evaluate  # lazy: bus_sim imports the model, not the loader
 
     p = "estimator"
     ctx.check_keys(est, p, ESTIMATOR_KEYS)
@@ -1069,15 +1069,15 @@ def _stability_warnings(
 
 
 def _fault_params(kind: str) -> tuple[str, ...] | None:
-    """The parameters fault ``kind`` takes (bus_sim/faults.py), None if it does not say."""
-    from bus_sim.faults import FAULT_PARAMS  # lazy: bus_sim imports the model, not the loader
+    """The parameters fault ``kind`` takes (bus_sim/faults/kinds.py), None if it does not say."""
+    from bus_sim.faults.kinds import FAULT_PARAMS  # lazy: bus_sim imports the model, not the loader
 
     return FAULT_PARAMS.get(kind)
 
 
 def _check_fault_params(scenario: Scenario) -> None:
     """Every fault parameter in its range, as the run reads them (raises ScenarioError)."""
-    from bus_sim.faults import fault_specs
+    from bus_sim.faults.kinds import fault_specs
 
     fault_specs(scenario)
 

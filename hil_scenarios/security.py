@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 PROFILES = ("off", "classic", "fd")
 SECURITY_KEYS = ("profile", "seed", "resilient_f")
-#: The attack fault kinds (bus_sim/attacks.py); they need a profile other than "off" to be
+#: The attack fault kinds (bus_sim/faults/attacks.py); they need a profile other than "off" to be
 #: told from genuine frames, but run with security off too (the attack table's "off" rows).
 ATTACK_KINDS = ("forge", "replay", "compromised")
 

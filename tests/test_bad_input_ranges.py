@@ -154,7 +154,7 @@ def test_simulate_refuses_a_horizon_needing_terabytes(tmp_path, capsys):
 
 
 def test_memory_estimate_refuses_before_allocating():
-    from bus_sim.reference import check_memory, trace_bytes
+    from bus_sim.reference.runner import check_memory, trace_bytes
 
     sc = loads_scenario(CASE1)
     assert trace_bytes(sc) == 3601 * (8 * (1 + 5 * 4 + 2 + 2 * 4) + 4)
@@ -272,7 +272,7 @@ def test_full_disk_is_one_line_and_the_previous_log_stays(tmp_path, capsys, shor
 
 
 def test_simulate_full_disk_leaves_the_previous_file(tmp_path, capsys, short, monkeypatch):
-    from bus_sim.trace import Trace
+    from bus_sim.logs.trace import Trace
 
     out = tmp_path / "ts.csv"
     out.write_text("previous\n")
@@ -319,7 +319,7 @@ def test_failure_at_tick_0_does_not_truncate_the_log(tmp_path, capsys, short, mo
 
 def test_crash_mid_run_keeps_what_was_logged(tmp_path, capsys, short, monkeypatch):
     from bms_node.errors import RunError
-    from bus_sim.log_trace import load_run
+    from bus_sim.logs.log_trace import load_run
 
     log = tmp_path / "run.mcap"
     log.write_bytes(b"an earlier log")
@@ -334,7 +334,7 @@ def test_crash_mid_run_keeps_what_was_logged(tmp_path, capsys, short, monkeypatc
 
 def test_interrupt_mid_run_finishes_the_log_at_its_name(tmp_path, capsys, short, monkeypatch):
     """Ctrl-C is a way to end a run, not a failure: the clock finishes the log, renamed."""
-    from bus_sim.log_trace import load_run
+    from bus_sim.logs.log_trace import load_run
 
     log = tmp_path / "run.mcap"
     _fail_at(monkeypatch, 30, KeyboardInterrupt())
@@ -366,7 +366,7 @@ def test_prescribed_time_substeps_bounded():
 
 
 def test_a_load_profile_built_in_code_must_be_finite():
-    from bus_sim.loads import LoadSet
+    from bus_sim.plant.loads import LoadSet
     from hil_scenarios.model import LoadProfile
 
     with pytest.raises(ValueError, match="load of node 1: sine profile holds nan"):

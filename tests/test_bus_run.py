@@ -39,10 +39,10 @@ import pytest
 
 from bms_node.codec import SIGNALS, get_codec
 from bms_node.graph import diameter
-from bus_sim.log_trace import load_run
+from bus_sim.analysis.metrics import SUPPLY_MARGIN_H, compute, format_table
+from bus_sim.logs.log_trace import load_run
 from bus_sim.mcaplog import McapReader, iter_json
-from bus_sim.metrics import SUPPLY_MARGIN_H, compute, format_table
-from bus_sim.reference import simulate
+from bus_sim.reference.runner import simulate
 from bus_sim.runners import run as run_scenario
 from bus_sim.runners import run_in_loop
 from dbc import dbc_path

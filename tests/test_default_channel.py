@@ -7,10 +7,10 @@ import threading
 import can
 from scenario_files import shortened
 
-from bus_sim.channels import DEFAULT_CHANNEL, run_channels
 from bus_sim.cli import main
 from bus_sim.mcaplog import McapWriter
 from bus_sim.runners import run_in_loop
+from bus_sim.runners.channels import DEFAULT_CHANNEL, run_channels
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario
 

@@ -20,9 +20,9 @@ from bms_node.codec import get_codec
 from bms_node.errors import BessHilError, ScenarioError
 from bms_node.node import BmsNode, NodeConfig
 from bms_node.trigger import Communication, sigma_bound
-from bus_sim.log_trace import load_run
-from bus_sim.metrics import compute
-from bus_sim.reference import simulate
+from bus_sim.analysis.metrics import compute
+from bus_sim.logs.log_trace import load_run
+from bus_sim.reference.runner import simulate
 from bus_sim.runners import run, run_simbus
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario, loads_scenario
@@ -127,7 +127,7 @@ def test_no_node_dropped_as_silent_while_alive(bus_run):
 
 
 def test_single_nodes_and_a_group_answer_alike_and_keep_every_neighbour():
-    from bus_sim.ideal import run_ideal
+    from bus_sim.runners.ideal import run_ideal
 
     sc = _event_case(hours=3.0)
     single = run_ideal(sc, "single", record=True)
@@ -200,7 +200,7 @@ def short_event_log(tmp_path_factory):
 
 
 def test_rerun_of_an_event_log_is_exact(short_event_log):
-    from bus_sim.rerun import rerun_log
+    from bus_sim.analysis.rerun import rerun_log
 
     result = rerun_log(str(short_event_log))
     assert result.identical, result.summary()

@@ -9,8 +9,8 @@ import pytest
 
 from bms_node.codec import get_codec
 from bus_sim.cli import main
-from bus_sim.decoded_csv import COLUMNS
 from bus_sim.mcaplog import McapWriter
+from bus_sim.tools.decoded_csv import COLUMNS
 
 
 def two_ticks() -> list[can.Message]:

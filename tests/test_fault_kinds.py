@@ -1,5 +1,5 @@
 """The fault kinds of issue 7 beyond frame loss: reboot, stuck estimate, frozen counter, bad CRC,
-corrupt payload, wrong DLC, spoof, babble, delay (bus_sim/faults.py), on Case 1."""
+corrupt payload, wrong DLC, spoof, babble, delay (bus_sim/faults/kinds.py), on Case 1."""
 
 from __future__ import annotations
 
@@ -12,10 +12,10 @@ import pytest
 from bms_node.codec import get_codec
 from bms_node.e2e import e2e_crc
 from bms_node.errors import ScenarioError
-from bus_sim.log_trace import load_run
+from bus_sim.analysis.metrics import compute
+from bus_sim.analysis.rerun import rerun_log
+from bus_sim.logs.log_trace import load_run
 from bus_sim.mcaplog import iter_json
-from bus_sim.metrics import compute
-from bus_sim.rerun import rerun_log
 from bus_sim.runners import run_in_loop
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario

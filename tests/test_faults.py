@@ -9,9 +9,9 @@ import numpy as np
 
 from bms_node.codec import get_codec
 from bms_node.errors import DecodeError
-from bus_sim.log_trace import load_run
+from bus_sim.analysis.metrics import compute
+from bus_sim.logs.log_trace import load_run
 from bus_sim.mcaplog import iter_json
-from bus_sim.metrics import compute
 from bus_sim.runners import run_in_loop
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario
@@ -25,7 +25,7 @@ def _case1_with(tmp_path: Path, fault: str) -> Path:
 
 def test_random_frame_loss_5_percent_holds_the_funnel(tmp_path):
     # 5 % of the Meas frames the simulator sends and 5 % of every frame each node listens to
-    # (Sync excepted, see bus_sim.faults) are lost from t = 0.01 h (after the first tick).
+    # (Sync excepted, see bus_sim.faults.kinds) are lost from t = 0.01 h (after the first tick).
     # Measured with seed 7: 702 Meas frames not sent, 504..554 receptions lost per node, funnel
     # held, err_power 3.6e-4 (bound 5e-3), err_soc 2.2e-3 (bound 5e-3).
     scenario = load_scenario(

@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import re
 
+from bus_sim.analysis.outcome import evaluate_log
 from bus_sim.cli import main
-from bus_sim.outcome import evaluate_log
 from hil_scenarios import shipped
 
 FORGED_DIAG = """

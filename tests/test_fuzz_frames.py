@@ -29,8 +29,8 @@ from bms_node.codec import FUNCTION_CODES, SYNC_ID, get_codec
 from bms_node.errors import LogFileError
 from bms_node.node import BmsNode, NodeConfig
 from bus_sim.core.engine import TickEngine
-from bus_sim.hostile import random_values
-from bus_sim.log_trace import load_run
+from bus_sim.faults.hostile import random_values
+from bus_sim.logs.log_trace import load_run
 from bus_sim.mcaplog.reader import McapFile
 from bus_sim.runners import run_in_loop
 from hil_scenarios import shipped
@@ -224,7 +224,7 @@ def small_log(tmp_path_factory) -> _Log:
     """A short run log (19 ticks) written with small chunks (4 kB of records): many chunks."""
     import functools
 
-    from bus_sim import runlog
+    from bus_sim.logs import runlog
 
     path = tmp_path_factory.mktemp("fuzzlog") / "small.mcap"
     with pytest.MonkeyPatch.context() as mp:

@@ -131,7 +131,7 @@ def test_the_toml_writer_round_trips():
 @st.composite
 def fault_tables(draw) -> dict[str, Any]:
     """A fault table of a real kind with some of its real parameters, values random."""
-    from bus_sim.faults import FAULT_PARAMS
+    from bus_sim.faults.kinds import FAULT_PARAMS
 
     kind = draw(st.sampled_from(loader.FAULT_KINDS))
     table: dict[str, Any] = {"kind": kind, "t_start_h": draw(st.sampled_from([0.0, 0.01, 1.0]))}
@@ -249,9 +249,9 @@ def prepare_run(scenario) -> None:
 
     from bms_node.node import BmsNode, NodeConfig
     from bus_sim.core.faultbus import NodeFaultLayer
-    from bus_sim.faults import MeasLoss, SimFaults, fault_specs
-    from bus_sim.loads import LoadSet
-    from bus_sim.reference import simulate
+    from bus_sim.faults.kinds import MeasLoss, SimFaults, fault_specs
+    from bus_sim.plant.loads import LoadSet
+    from bus_sim.reference.runner import simulate
 
     fault_specs(scenario)
     MeasLoss(scenario)

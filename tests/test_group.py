@@ -1,7 +1,7 @@
 """NodeGroup: many nodes integrated in one kernel call answer exactly as separate BmsNodes.
 
 Compared byte for byte, every answer frame: a whole Case 1 run and Case 4 in lockstep with ideal
-delivery (bus_sim.ideal), and a Case 1 hour with per-receiver frame loss, Est frames overtaking
+delivery (bus_sim.runners.ideal), and a Case 1 hour with per-receiver frame loss, Est frames overtaking
 a Sync (the early-Est rule), reboots and node loss; the timer-driven step of real-time mode.
 """
 
@@ -17,9 +17,9 @@ from bms_node.codec import get_codec
 from bms_node.group import NodeGroup
 from bms_node.node import BmsNode, NodeConfig
 from bus_sim.core.engine import plant_frames
-from bus_sim.ideal import run_ideal
-from bus_sim.loads import LoadSet
-from bus_sim.plant import PlantParams, step_held
+from bus_sim.plant.loads import LoadSet
+from bus_sim.plant.soc import PlantParams, step_held
+from bus_sim.runners.ideal import run_ideal
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario, loads_scenario
 

@@ -1,5 +1,5 @@
 """Every received frame is checked before use (issue 13): hostile frames injected into a short
-Case 1 run (bus_sim/hostile.py) are dropped and counted by reason, never end the run, never
+Case 1 run (bus_sim/faults/hostile.py) are dropped and counted by reason, never end the run, never
 make a node answer a Sync twice, and leave every estimate, set-point and SoC bit for bit as in
 the clean run."""
 
@@ -10,9 +10,9 @@ import re
 import numpy as np
 import pytest
 
-from bus_sim import hostile
 from bus_sim.cli.summary import guard_lines
-from bus_sim.log_trace import load_run
+from bus_sim.faults import hostile
+from bus_sim.logs.log_trace import load_run
 from bus_sim.mcaplog import iter_json
 from bus_sim.runners import run_in_loop
 from hil_scenarios import shipped

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import pytest
 
-import bus_sim.reference
+import bus_sim.reference.runner
 import bus_sim.runners
 from bms_node.errors import ScenarioError
 from bus_sim.cli import main, node_cmd
@@ -29,8 +29,8 @@ def no_run(monkeypatch):
 
     monkeypatch.setattr(bus_sim.runners, "run", started)
     monkeypatch.setattr(node_cmd, "open_bus_from_args", started)
-    monkeypatch.setattr(bus_sim.reference, "simulate", started)
-    monkeypatch.setattr(bus_sim.reference, "simulate_all", started)
+    monkeypatch.setattr(bus_sim.reference.runner, "simulate", started)
+    monkeypatch.setattr(bus_sim.reference.runner, "simulate_all", started)
 
 
 def _one_error_line(capsys, *needles: str) -> str:

@@ -12,9 +12,9 @@ import os
 import pytest
 from scenario_files import shortened
 
-from bus_sim import decoded_csv
 from bus_sim.cli import export_cmd, main
 from bus_sim.outpath import partial_path
+from bus_sim.tools import decoded_csv
 
 
 def _one_error_line(capsys, *needles: str) -> str:
@@ -152,7 +152,7 @@ def test_full_disk_without_an_old_output_leaves_nothing(log, tmp_path, capsys, m
 
 
 class _FullDiskCsv:
-    """Stands in for the ``csv`` module of bus_sim.decoded_csv: rows fail after ``after``."""
+    """Stands in for the ``csv`` module of bus_sim.tools.decoded_csv: rows fail after ``after``."""
 
     def __init__(self, after: int) -> None:
         import csv

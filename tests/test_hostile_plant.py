@@ -1,6 +1,6 @@
 """The plant enforces its limits (issue 13): each converter clamps its set-point to its rating,
 stops discharging at a2 and charging at a1 whatever it is told, and ramps to zero when its Cmd
-frames stop for the watchdog time (bus_sim/core/plantguard.py, bus_sim/plant.py)."""
+frames stop for the watchdog time (bus_sim/core/plantguard.py, bus_sim/plant/soc.py)."""
 
 from __future__ import annotations
 
@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from bms_node.errors import ScenarioError
-from bus_sim import hostile
 from bus_sim.cli.summary import guard_lines
+from bus_sim.faults import hostile
 from bus_sim.mcaplog import iter_json
-from bus_sim.plant import PlantParams, clamp_setpoints, step_held, step_limited
+from bus_sim.plant.soc import PlantParams, clamp_setpoints, step_held, step_limited
 from bus_sim.runners import run_in_loop
 from hil_scenarios import shipped
 from hil_scenarios.loader import loads_scenario

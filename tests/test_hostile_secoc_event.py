@@ -21,9 +21,9 @@ from bms_node.codec import get_codec
 from bms_node.secoc import keys as K
 from bms_node.secoc.endpoint import SecocEndpoint
 from bms_node.trigger import Communication, liveness_ticks
-from bus_sim.log_trace import load_run
-from bus_sim.outcome import evaluate_log
-from bus_sim.rerun import rerun_log
+from bus_sim.analysis.outcome import evaluate_log
+from bus_sim.analysis.rerun import rerun_log
+from bus_sim.logs.log_trace import load_run
 from bus_sim.runners.wire import run_simbus
 from hil_scenarios.loader import loads_scenario
 

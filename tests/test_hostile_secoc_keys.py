@@ -33,7 +33,7 @@ from bms_node.secoc.freshness import (
     next_epoch,
 )
 from bus_sim.core.secured import SecurityContext
-from bus_sim.log_trace import load_run
+from bus_sim.logs.log_trace import load_run
 from bus_sim.runners.wire import run_simbus
 from hil_scenarios.loader import loads_scenario
 

@@ -30,9 +30,9 @@ from bms_node.syncrule import (
     TICK_MODULUS,
     SyncRule,
 )
+from bus_sim.analysis.metrics import compute
 from bus_sim.core.engine import plant_frames
-from bus_sim.log_trace import load_run
-from bus_sim.metrics import compute
+from bus_sim.logs.log_trace import load_run
 from bus_sim.runners import run_in_loop
 from hil_scenarios import shipped
 from hil_scenarios.loader import loads_scenario
@@ -284,7 +284,7 @@ def test_lockstep_run_with_a_forged_sync_before_the_first_real_one(tmp_path):
     assert m.funnel_held and m.violations == 0
     # the log's reader drops the given-up tick 5000 and ends at the run's last tick
     assert run.last_sync_tick == n_ticks - 1 and 5000 * sc.timing.period_h not in run.trace.t
-    from bus_sim.outcome import evaluate_log
+    from bus_sim.analysis.outcome import evaluate_log
 
     outcome = evaluate_log(str(path))
     assert outcome.reached_ticks == n_ticks and outcome.incomplete is None

@@ -27,9 +27,9 @@ from bms_node.estimators import (
 from bms_node.group import NodeGroup
 from bms_node.kernel import integrate, step_times
 from bms_node.node import BmsNode, NodeConfig
-from bus_sim.loads import LoadSet
-from bus_sim.plant import PlantParams, step_held
-from bus_sim.reference import simulate
+from bus_sim.plant.loads import LoadSet
+from bus_sim.plant.soc import PlantParams, step_held
+from bus_sim.reference.runner import simulate
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario, loads_scenario
 

@@ -1,5 +1,5 @@
 """The package's import graph (read with ast, every import, also those inside functions) has no
-cycle, and the layers import downwards only: core below runners below the command line."""
+cycle, and the layers (bus_sim's folders, :data:`LAYERS`) import downwards only."""
 
 from __future__ import annotations
 
@@ -103,20 +103,57 @@ def test_no_import_cycle():
     assert cycles(graph) == []
 
 
+#: The layers of bus_sim, bottom first: its folders (and the helper modules at its top). A module
+#: imports only its own package and the layers below its own, never a sibling of its layer.
+LAYERS = (
+    ("bus_sim.busload", "bus_sim.optional", "bus_sim.outpath", "bus_sim.progress"),
+    ("bus_sim.mcaplog", "bus_sim.simbus", "bus_sim.zmqbus"),
+    ("bus_sim.plant", "bus_sim.faults", "bus_sim.tools"),
+    ("bus_sim.logs", "bus_sim.mcap_can"),
+    ("bus_sim.reference",),
+    ("bus_sim.core",),
+    ("bus_sim.runners", "bus_sim.analysis"),
+    ("bus_sim.report",),
+    ("bus_sim.campaign", "bus_sim.bench"),
+    ("bus_sim.cli",),
+)
+
+
+def _layer(module: str) -> tuple[int, str] | None:
+    for rank, packages in enumerate(LAYERS):
+        for pkg in packages:
+            if module == pkg or module.startswith(pkg + "."):
+                return rank, pkg
+    return None
+
+
+def test_every_module_of_bus_sim_has_a_layer():
+    graph = import_graph()
+    loose = [m for m in graph if m.startswith("bus_sim.") and _layer(m) is None]
+    assert loose == ["bus_sim.__main__"]
+
+
 def test_layers_import_downwards_only():
     graph = import_graph()
-    rules = {
-        "bus_sim.core": ("bus_sim.runners", "bus_sim.cli"),
-        "bus_sim.runners": ("bus_sim.cli", "bus_sim.campaign"),
-        "bus_sim.campaign": ("bus_sim.cli",),
-        "bms_node": ("bus_sim.runners", "bus_sim.cli"),
-    }
+    wrong = []
+    for mod, deps in graph.items():
+        here = _layer(mod)
+        for dep in deps:
+            there = _layer(dep)
+            if here is None or there is None:
+                continue
+            if there[0] > here[0] or (there[0] == here[0] and there[1] != here[1]):
+                wrong.append((mod, dep))
+    assert wrong == []
+
+
+def test_the_nodes_know_nothing_of_the_simulator():
+    graph = import_graph()
     wrong = [
         (mod, dep)
         for mod, deps in graph.items()
-        for layer, above in rules.items()
-        if mod == layer or mod.startswith(layer + ".")
+        if mod.split(".")[0] in ("bms_node", "dbc")
         for dep in deps
-        if any(dep == a or dep.startswith(a + ".") for a in above)
+        if dep.split(".")[0] == "bus_sim"
     ]
     assert wrong == []

@@ -1,4 +1,4 @@
-"""Load-profile evaluation of bus_sim.loads."""
+"""Load-profile evaluation of bus_sim.plant.loads."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bus_sim.loads import LoadSet, evaluate
+from bus_sim.plant.loads import LoadSet, evaluate
 from hil_scenarios.loader import loads_scenario
 from hil_scenarios.model import LoadProfile, NodeSpec
 

@@ -18,7 +18,7 @@ import can
 import pytest
 
 from bms_node.codec import get_codec
-from bus_sim.log_trace import load_run
+from bus_sim.logs.log_trace import load_run
 from bus_sim.mcaplog import iter_json
 from bus_sim.runners import run_in_loop
 from hil_scenarios import shipped
@@ -108,7 +108,7 @@ def test_lockstep_log_equals_its_recorded_digest(tmp_path, name):
 
 def test_two_lockstep_runs_give_identical_logs(tmp_path):
     """Every record of every topic, in order, and the files' bytes (a lockstep log's chunks
-    close by size only, bus_sim/runlog.py)."""
+    close by size only, bus_sim/logs/runlog.py)."""
     paths = [tmp_path / "a.mcap", tmp_path / "b.mcap"]
     for p in paths:
         _run("every_fault", p)

@@ -16,7 +16,7 @@ import time
 import pytest
 from childproc import default_sigint
 
-from bus_sim.log_trace import load_run
+from bus_sim.logs.log_trace import load_run
 from hil_scenarios import shipped
 
 # wall-clock timing (real time, node processes): run alone, not beside other tests

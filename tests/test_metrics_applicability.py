@@ -7,9 +7,9 @@ import math
 
 import pytest
 
+from bus_sim.analysis.metrics import compute, format_table
 from bus_sim.cli import main
-from bus_sim.metrics import compute, format_table
-from bus_sim.reference import simulate
+from bus_sim.reference.runner import simulate
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario
 

@@ -1,7 +1,7 @@
-"""bus_sim.metrics.compute on hand-built traces with known, injected errors.
+"""bus_sim.analysis.metrics.compute on hand-built traces with known, injected errors.
 
 Every figure is checked exactly (float tolerance) against a value worked out by hand from the
-definitions in the module docstring of :mod:`bus_sim.metrics`:
+definitions in the module docstring of :mod:`bus_sim.analysis.metrics`:
 
 * settled from t = max(ln(1/SETTLE_FRACTION) / min k_r,
   ln((rho0 - rho_inf) / (FUNNEL_SETTLED rho_inf)) / lambda per channel);
@@ -23,8 +23,8 @@ import math
 import numpy as np
 import pytest
 
-from bus_sim.metrics import compute, settle_time
-from bus_sim.trace import Trace
+from bus_sim.analysis.metrics import compute, settle_time
+from bus_sim.logs.trace import Trace
 from hil_scenarios.loader import loads_scenario
 
 DT = 0.01  # h per tick (36 s)

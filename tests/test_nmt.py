@@ -20,7 +20,7 @@ from bms_node.sync_watch import JUMP, SILENCE, SyncWatch, on_watch
 from bus_sim.cli import main
 from bus_sim.core.engine import TickEngine
 from bus_sim.core.liveness import LostNode, SilenceMonitor
-from bus_sim.runlog import RunLog
+from bus_sim.logs.runlog import RunLog
 from bus_sim.runners.echoing import refuse_echoing
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario

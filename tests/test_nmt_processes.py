@@ -23,7 +23,7 @@ from childproc import wait_for_partial_log
 from scenario_files import shortened
 
 from bms_node.codec import get_codec
-from bus_sim.log_trace import load_run
+from bus_sim.logs.log_trace import load_run
 from bus_sim.mcaplog import iter_json
 from bus_sim.runners import run_processes
 from bus_sim.runners.processes import free_port

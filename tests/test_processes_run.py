@@ -16,11 +16,11 @@ import signal
 import pytest
 from childproc import wait_for_partial_log
 
+from bus_sim.analysis.metrics import compute
 from bus_sim.cli import main
 from bus_sim.core.liveness import logged_losses, with_detected_losses
-from bus_sim.log_trace import load_run
+from bus_sim.logs.log_trace import load_run
 from bus_sim.mcaplog import iter_json
-from bus_sim.metrics import compute
 from bus_sim.runners import run_processes
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario

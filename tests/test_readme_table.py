@@ -25,8 +25,8 @@ from pathlib import Path
 
 import pytest
 
-from bus_sim.metrics import Metrics, compute
-from bus_sim.reference import simulate
+from bus_sim.analysis.metrics import Metrics, compute
+from bus_sim.reference.runner import simulate
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario
 

@@ -11,11 +11,11 @@ import math
 import pytest
 
 from bms_node.realtime_agent import TimerStats, percentiles_ms
+from bus_sim.analysis.realtime_metrics import realtime_metrics
 from bus_sim.cli import main
 from bus_sim.core.liveness import HEARTBEAT_LOSS
 from bus_sim.core.realtime import RealtimeOptions, dbc_cycle_ms
 from bus_sim.mcaplog import iter_json
-from bus_sim.realtime_metrics import realtime_metrics
 from bus_sim.runners import run_realtime_inprocess
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from bms_node.graph import diameter
-from bus_sim.metrics import compute, format_table
-from bus_sim.reference import simulate, simulate_all
+from bus_sim.analysis.metrics import compute, format_table
+from bus_sim.reference.runner import simulate, simulate_all
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario
 

@@ -11,7 +11,7 @@ import pytest
 from bms_node.errors import BusError, LogFileError
 from bus_sim.cli import main
 from bus_sim.mcaplog import McapWriter
-from bus_sim.replay import ReplayOptionError, replay
+from bus_sim.tools.replay import ReplayOptionError, replay
 
 _channel_numbers = itertools.count()
 

@@ -7,7 +7,7 @@ import re
 import pytest
 
 from bus_sim.cli import main
-from bus_sim.report import FIGURES
+from bus_sim.report.figures import FIGURES
 from hil_scenarios import shipped
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -124,8 +124,8 @@ def test_report_from_truncated_log_warns_once_and_notes_it(short_case2_log, tmp_
 
 def test_funnel_escapes_and_a_lost_node_are_drawn(tmp_path):
     """A step load breaks the funnel (Assumption 1): the report counts the escapes."""
-    from bus_sim.reference import simulate
-    from bus_sim.report import write_report
+    from bus_sim.reference.runner import simulate
+    from bus_sim.report.figures import write_report
     from hil_scenarios.loader import loads_scenario
 
     text = shipped("case3").read_text().replace("duration_h = 10.0", "duration_h = 6.0")

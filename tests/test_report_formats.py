@@ -64,8 +64,8 @@ def test_bad_format_is_one_line(tmp_path, capsys, bad):
 
 
 def test_labels_are_mathtext_and_titles_name_the_run_in_words(tmp_path):
-    from bus_sim.reference import simulate
-    from bus_sim.report import figure_consensus, figure_power, figure_soc
+    from bus_sim.reference.runner import simulate
+    from bus_sim.report.figures import figure_consensus, figure_power, figure_soc
 
     scenario = load_scenario(case1_cut(tmp_path, 0.3))
     trace = simulate(scenario, "fixed")

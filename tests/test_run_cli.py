@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from bus_sim.cli import main
-from bus_sim.log_trace import load_run
+from bus_sim.logs.log_trace import load_run
 from hil_scenarios import shipped
 
 

@@ -12,7 +12,7 @@ import pytest
 from mcap.reader import SeekingReader
 
 from bus_sim.cli import main
-from bus_sim.log_trace import load_run
+from bus_sim.logs.log_trace import load_run
 from bus_sim.mcaplog.reader import McapFile
 from bus_sim.mcaplog.salvage import walk
 from bus_sim.runners import run_in_loop

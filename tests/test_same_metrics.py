@@ -1,5 +1,5 @@
 """``run``, ``sim`` and ``report`` print the same metrics for the same log: they all judge
-through bus_sim/outcome.py. Logs of an in-process lockstep run, a real-time run, a node-process
+through bus_sim/analysis/outcome.py. Logs of an in-process lockstep run, a real-time run, a node-process
 run and a degraded run (every node lost); ``sim``'s own logs are in
 tests/test_sim_external_bad_crc.py (a clean and a CRC-broken external node)."""
 

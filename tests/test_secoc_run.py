@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 
 from bms_node.errors import ScenarioError
-from bus_sim.log_trace import load_run
-from bus_sim.outcome import evaluate_log
+from bus_sim.analysis.outcome import evaluate_log
+from bus_sim.logs.log_trace import load_run
 from bus_sim.runners.wire import run_simbus
 from hil_scenarios.loader import load_scenario, loads_scenario
 

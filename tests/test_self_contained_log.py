@@ -14,7 +14,7 @@ import pytest
 
 from bms_node.codec import get_codec
 from bus_sim.cli import main
-from bus_sim.logformat import LOG_FORMAT_VERSION, LOG_RECORD
+from bus_sim.logs.logformat import LOG_FORMAT_VERSION, LOG_RECORD
 from bus_sim.mcaplog import McapLog, McapReader
 from dbc.generate import render
 from hil_scenarios import shipped

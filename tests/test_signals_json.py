@@ -1,4 +1,4 @@
-"""The fast /signals record text (bus_sim/signals_json.py) is byte for byte the generic encoder's
+"""The fast /signals record text (bus_sim/logs/signals_json.py) is byte for byte the generic encoder's
 (bus_sim/mcaplog/codec.py ``dumps``) for the same dict, whatever the values."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ import random
 import numpy as np
 import pytest
 
+from bus_sim.logs.signals_json import signals_json
 from bus_sim.mcaplog.codec import dumps
-from bus_sim.signals_json import signals_json
 
 VALUES = [
     0.0, -0.0, 5e-324, 1e-300, 1.7976931348623157e308, 0.1, -3.25, 1e16, 2**70, -5, 0, None,

@@ -13,8 +13,8 @@ import socket
 import numpy as np
 import pytest
 
-from bus_sim.log_trace import load_run
-from bus_sim.metrics import compute
+from bus_sim.analysis.metrics import compute
+from bus_sim.logs.log_trace import load_run
 from bus_sim.runners import run_in_loop
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario

@@ -9,9 +9,9 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from bus_sim.analysis.metrics import Metrics
 from bus_sim.cli.summary import PER_NODE_MAX, drops_line, metrics_table, realtime_lines, spread
 from bus_sim.core.realtime import NodeRealtime, RealtimeReport
-from bus_sim.metrics import Metrics
 
 N = 127
 IDS = list(range(1, N + 1))

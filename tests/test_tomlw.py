@@ -3,9 +3,8 @@ characters beyond the Basic Multilingual Plane and control characters included."
 
 from __future__ import annotations
 
-import tomllib
-
 import pytest
+import tomllib
 
 from bus_sim.campaign.tomlw import dumps
 

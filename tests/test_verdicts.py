@@ -105,7 +105,7 @@ def test_a_bound_exceeded_fails_check_and_its_control_passes(tmp_path, capsys):
 
 
 def test_duration_h_cuts_the_run_and_the_log_remembers(tmp_path, capsys):
-    from bus_sim.log_trace import load_run
+    from bus_sim.logs.log_trace import load_run
 
     log = tmp_path / "cut.mcap"
     code = main(["run", str(shipped("case1")), "-o", str(log), "-q", "--duration-h", "0.25"])
@@ -121,8 +121,8 @@ def test_duration_h_cuts_the_run_and_the_log_remembers(tmp_path, capsys):
 
 
 def test_an_unscripted_loss_fails_rejoined_or_not(tmp_path):
-    from bus_sim.outcome import evaluate_trace
-    from bus_sim.reference import simulate
+    from bus_sim.analysis.outcome import evaluate_trace
+    from bus_sim.reference.runner import simulate
 
     sc = load_scenario(_scenario(tmp_path, "short", 0.5))
     trace = simulate(sc, "fixed")
@@ -154,8 +154,8 @@ def test_an_unscripted_loss_fails_rejoined_or_not(tmp_path):
 def test_a_run_that_ends_early_exits_3(tmp_path, capsys, monkeypatch):
     """A log whose last Sync is before the planned end (e.g. the simulator was killed and the
     log salvaged) reads incomplete: exit 3 whatever --check says."""
-    from bus_sim.outcome import evaluate_trace
-    from bus_sim.reference import simulate
+    from bus_sim.analysis.outcome import evaluate_trace
+    from bus_sim.reference.runner import simulate
 
     sc = load_scenario(_scenario(tmp_path, "short", 0.5))
     trace = simulate(sc, "fixed")

@@ -366,7 +366,7 @@ def test_an_in_process_run_on_zmq_starts_its_own_proxy_and_equals_the_virtual_bu
     import numpy as np
     from scenario_files import shortened
 
-    from bus_sim.log_trace import load_run
+    from bus_sim.logs.log_trace import load_run
     from bus_sim.runners import run
     from hil_scenarios.loader import load_scenario
 

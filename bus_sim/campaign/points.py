@@ -136,8 +136,8 @@ def _ignored(kind: str, path: str) -> bool:
 
 def build_points(spec: CampaignSpec) -> list[Task]:
     """Every point of ``spec`` as a :class:`Task`, each scenario validated (one-line errors)."""
-    from bus_sim.attacks import attack_specs
-    from bus_sim.faults import fault_specs, loss_specs
+    from bus_sim.faults.attacks import attack_specs
+    from bus_sim.faults.kinds import fault_specs, loss_specs
     from hil_scenarios.loader import loads_scenario
 
     base_doc = tomllib.loads(spec.base_text)

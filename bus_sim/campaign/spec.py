@@ -24,9 +24,9 @@ else:  # pragma: no cover - python 3.10
     import tomli as tomllib
 
 from bms_node.errors import ScenarioError
-from bus_sim.attacks import ATTACK_PARAMS
 from bus_sim.campaign.columns import DEFAULT_METRICS, METRICS
-from bus_sim.faults import FAULT_PARAMS
+from bus_sim.faults.attacks import ATTACK_PARAMS
+from bus_sim.faults.kinds import FAULT_PARAMS
 from hil_scenarios import textfile
 
 MODES = ("reference", "bus")
@@ -55,7 +55,7 @@ MAX_POINTS = 100_000
 INT64 = (-(2**63), 2**63 - 1)
 #: Timing fields only the bus has (the reference runner has no wire).
 BUS_ONLY_TIMING = ("bitrate", "cycle_ms", "plant_channel")
-#: Fault kinds the reference runner models (bus_sim/reference.py).
+#: Fault kinds the reference runner models (bus_sim/reference/runner.py).
 REFERENCE_FAULTS = ("node_loss",)
 DISTRIBUTIONS = {"uniform": 2, "log_uniform": 2, "integers": 2, "choice": None}
 RANGES = ("linspace", "geomspace")
@@ -63,8 +63,8 @@ RANGES = ("linspace", "geomspace")
 
 def fault_params(kind: str) -> tuple[str, ...]:
     """The parameters a fault kind takes, from the tables the run checks them with:
-    ``FAULT_PARAMS`` (bus_sim/faults.py: every plain fault kind, node_loss and frame_loss
-    included) and ``ATTACK_PARAMS`` (bus_sim/attacks.py: forge, replay, compromised)."""
+    ``FAULT_PARAMS`` (bus_sim/faults/kinds.py: every plain fault kind, node_loss and frame_loss
+    included) and ``ATTACK_PARAMS`` (bus_sim/faults/attacks.py: forge, replay, compromised)."""
     if kind in FAULT_PARAMS:
         return FAULT_PARAMS[kind]
     return ATTACK_PARAMS.get(kind, ())

@@ -1,6 +1,6 @@
 """Run one campaign point (in whichever process or Dask worker gets it): :func:`run_point`.
 
-Mode ``reference``: the reference runner's fixed-step mode (bus_sim/reference.py, the bus's
+Mode ``reference``: the reference runner's fixed-step mode (bus_sim/reference/runner.py, the bus's
 information pattern, no CAN). Mode ``bus``: :func:`bus_sim.runners.run` on the simulated CAN
 bus in lockstep, logged to a temporary MCAP file; the metrics come from the log, as for
 ``bess-hil run``. A point whose run fails gives a row with ``verdict = "error: ..."`` and no
@@ -32,19 +32,19 @@ SHORT = {
 
 def versions() -> str:
     """bess-hil and its numerical packages, as one JSON text (the table's ``versions``)."""
-    from bus_sim.runlog import versions as run_versions
+    from bus_sim.logs.runlog import versions as run_versions
 
     return json.dumps(run_versions(), sort_keys=True, separators=(",", ":"))
 
 
 def verdict(outcome) -> str:
     """``within bounds``, or ``outside: funnel, SoC error``; n/a checks in parentheses (a
-    :class:`bus_sim.outcome.Outcome`: its problems, e.g. an unscripted loss, count too)."""
+    :class:`bus_sim.analysis.outcome.Outcome`: its problems, e.g. an unscripted loss, count too)."""
     metrics = outcome.metrics
     failed = (
         [SHORT.get(n, n) for n, ok in metrics.within_bounds.items() if not ok] if metrics else []
     )
-    from bus_sim.outcome import grouped_by_reason
+    from bus_sim.analysis.outcome import grouped_by_reason
 
     failed += grouped_by_reason(outcome.node_problems) + list(outcome.problems)
     if outcome.incomplete:
@@ -90,14 +90,14 @@ def _figures(m, scenario) -> dict[str, Any]:
 
 
 def _reference(scenario) -> tuple[Any, dict[str, Any]]:
-    from bus_sim.outcome import evaluate_trace
-    from bus_sim.reference import simulate
+    from bus_sim.analysis.outcome import evaluate_trace
+    from bus_sim.reference.runner import simulate
 
     return evaluate_trace(simulate(scenario, "fixed"), scenario), {}
 
 
 def _bus(scenario) -> tuple[Any, dict[str, Any]]:
-    from bus_sim.outcome import evaluate_log
+    from bus_sim.analysis.outcome import evaluate_log
     from bus_sim.runners import run
 
     with tempfile.TemporaryDirectory(prefix="bess-hil-point-") as tmp:

@@ -88,7 +88,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _kept(exc: BaseException) -> str:
-    """The tail of the error line naming the partial log a failed run left (bus_sim/runlog.py)."""
+    """The tail of the error line naming the partial log a failed run left (bus_sim/logs/runlog.py)."""
     kept = getattr(exc, "partial_log", None)
     return f" (what was logged is kept in {kept})" if kept else ""
 

@@ -9,7 +9,7 @@ A ``.blf`` or ``.asc`` OUT numbers the log's N channels 1..N (:class:`ChannelNum
 
 ``--decoded`` (OUT ``.csv``) writes the decoded signals instead of the raw frames, through the
 codec: one row per decoded frame (``time_s, tick, message, node, counter`` and one column per
-signal); see :mod:`bus_sim.decoded_csv`.
+signal); see :mod:`bus_sim.tools.decoded_csv`.
 
 OUT is written as its partial file (``out.partial.blf``, :func:`bus_sim.outpath.partial_path`)
 and renamed when complete, so a failed export (a bad input, a full disk) leaves an earlier OUT
@@ -28,9 +28,9 @@ import sys
 import can
 
 from bms_node.errors import LogFileError
-from bus_sim import replay as rp
 from bus_sim.cli.logopts import add_selection_arguments
 from bus_sim.optional import require_for_log
+from bus_sim.tools import replay as rp
 
 
 def add_subparser(subparsers) -> None:
@@ -215,7 +215,7 @@ def run(args: argparse.Namespace) -> int:
     if args.decoded:
         if suffix != ".csv":
             raise LogFileError(f"{args.out}: --decoded writes CSV: give OUT a .csv suffix")
-        from bus_sim.decoded_csv import export_decoded
+        from bus_sim.tools.decoded_csv import export_decoded
 
         res = export_decoded(
             args.log, args.out, id_filters=filters, start=args.start, stop=args.stop

@@ -14,9 +14,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from bus_sim import replay as rp
 from bus_sim.cli.busopts import add_bus_arguments, bus_config, open_bus
 from bus_sim.cli.logopts import add_selection_arguments
+from bus_sim.tools import replay as rp
 
 
 def add_subparser(subparsers) -> None:

@@ -2,7 +2,7 @@
 
 INPUT is either
 
-- an MCAP log of ``bess-hil run`` (read with :func:`bus_sim.log_trace.load_run`): the figures
+- an MCAP log of ``bess-hil run`` (read with :func:`bus_sim.logs.log_trace.load_run`): the figures
   show the bus run; when the scenario has ``compare`` estimators, the bus ran only one of them,
   so the others are run here on the reference runner and labelled "(reference)"; or
 - a scenario file (``.toml``): every trace (the estimator and its comparators) comes from the
@@ -30,7 +30,7 @@ from bms_node.errors import BessHilError, LogFileError
 SCENARIO_SUFFIXES = (".toml",)
 #: File suffixes read as campaign tables of ``bess-hil sweep`` (heat maps, bus_sim/campaign/maps.py).
 CAMPAIGN_SUFFIXES = (".csv", ".parquet")
-#: Figure formats (as bus_sim.report.FORMATS, without importing matplotlib for --help).
+#: Figure formats (as bus_sim.report.figures.FORMATS, without importing matplotlib for --help).
 FIGURE_FORMATS = ("png", "svg", "pdf")
 
 
@@ -68,7 +68,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _reference(scenario, mode: str, kind: str | None = None):
-    from bus_sim.reference import DISCONTINUOUS_KINDS, simulate, simulate_all
+    from bus_sim.reference.runner import DISCONTINUOUS_KINDS, simulate, simulate_all
 
     try:
         if kind is None:
@@ -113,13 +113,13 @@ def _quiet_truncation_warning():
 
 
 def _from_log(path: str, mode: str) -> tuple[object, dict, list[str], object]:
-    """The log's scenario, traces and notes, and its outcome (bus_sim/outcome.py: the metrics
+    """The log's scenario, traces and notes, and its outcome (bus_sim/analysis/outcome.py: the metrics
     and verdict ``run`` and ``sim`` print for it)."""
     try:
-        from bus_sim.outcome import evaluate_log
+        from bus_sim.analysis.outcome import evaluate_log
     except ImportError as exc:
         raise LogFileError(f"{path}: reading run logs is not available ({exc})") from exc
-    from bus_sim.trace import clip_trace
+    from bus_sim.logs.trace import clip_trace
 
     if not Path(path).is_file():
         raise LogFileError(f"{path}: no such file")
@@ -176,8 +176,8 @@ def event_with_periodic(path: str, scenario, traces: dict, label: str) -> tuple[
 
     import numpy as np
 
-    from bus_sim.log_state import read_bus_offered
-    from bus_sim.log_trace import load_run
+    from bus_sim.logs.log_state import read_bus_offered
+    from bus_sim.logs.log_trace import load_run
     from bus_sim.runners import run_simbus
     from hil_scenarios.variants import periodic_twin
 
@@ -218,7 +218,7 @@ def run(args: argparse.Namespace) -> int:
 
     formats = parse_formats(args.format)
     require("matplotlib", "matplotlib", "bess-hil report (the figures)")
-    from bus_sim.report import write_report
+    from bus_sim.report.figures import write_report
 
     started = time.perf_counter()
     source = args.input

@@ -26,7 +26,7 @@ def add_subparser(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bus_sim.rerun import rerun_log
+    from bus_sim.analysis.rerun import rerun_log
 
     result = rerun_log(args.log, progress=not args.quiet)
     if result.truncated:

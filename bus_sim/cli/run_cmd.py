@@ -227,7 +227,8 @@ def sigterm_as_interrupt():
 
 def print_summary(run, scenario, out: Path, args: argparse.Namespace) -> int:
     """Print the run's summary (metrics and verdict from the log, read once:
-    :func:`bus_sim.outcome.evaluate_log`); returns the documented exit code."""
+    :func:`bus_sim.analysis.outcome.evaluate_log`); returns the documented exit code."""
+    from bus_sim.analysis.outcome import evaluate_log
     from bus_sim.cli.summary import (
         drops_line,
         guard_lines,
@@ -236,7 +237,6 @@ def print_summary(run, scenario, out: Path, args: argparse.Namespace) -> int:
         realtime_lines,
         wire_lines,
     )
-    from bus_sim.outcome import evaluate_log
     from bus_sim.runners.processes import exit_description
 
     per_node = getattr(args, "per_node", False)

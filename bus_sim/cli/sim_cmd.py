@@ -41,13 +41,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from bms_node.codec import get_codec
+    from bus_sim.analysis.outcome import evaluate_log
     from bus_sim.cli.summary import guard_lines, load_line, outcome_lines
     from bus_sim.core.bootup import wait_for_boot_ups
     from bus_sim.core.engine import TickEngine
     from bus_sim.core.lockstep import LockstepClock
-    from bus_sim.outcome import evaluate_log
+    from bus_sim.logs.runlog import RunLog
     from bus_sim.progress import Progress
-    from bus_sim.runlog import RunLog
     from bus_sim.runners.result import RunResult
     from hil_scenarios.loader import load_scenario
     from hil_scenarios.variants import cut_duration

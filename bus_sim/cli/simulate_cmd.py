@@ -38,7 +38,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-#: Fault kinds the reference runner models (bus_sim/reference.py, ``loss_times``); it has no
+#: Fault kinds the reference runner models (bus_sim/reference/runner.py, ``loss_times``); it has no
 #: bus, so every other kind (frame_loss, delay, corrupt, bad_crc, babble, spoof, wire_error,
 #: the attacks, ...) is left out of the run, with a warning.
 MODELLED_FAULTS = ("node_loss",)
@@ -89,10 +89,10 @@ def _output_path(base: Path, kind: str, main_kind: str) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bus_sim.metrics import format_table
-    from bus_sim.outcome import evaluate_trace
+    from bus_sim.analysis.metrics import format_table
+    from bus_sim.analysis.outcome import evaluate_trace
     from bus_sim.outpath import atomic_output, check_output_path
-    from bus_sim.reference import check_memory, simulate, simulate_all
+    from bus_sim.reference.runner import check_memory, simulate, simulate_all
     from hil_scenarios.loader import check_estimator_override, load_scenario
     from hil_scenarios.variants import cut_duration
 

@@ -44,10 +44,10 @@ def spread(values: Mapping[int, float], spec: str = ".3f", unit: str = "") -> st
 
 
 def metrics_table(metrics, trace, per_node: bool = False, verdict: str | None = None) -> str:
-    """:func:`bus_sim.metrics.format_table` of one run, its a2 row summarised unless
+    """:func:`bus_sim.analysis.metrics.format_table` of one run, its a2 row summarised unless
     ``per_node`` or a small network; ``verdict``: the verdict cell (default: the paper's
     checks of ``metrics`` alone)."""
-    from bus_sim.metrics import format_table
+    from bus_sim.analysis.metrics import format_table
 
     verdicts = None if verdict is None else [verdict]
     live = [nid for nid, a in zip(trace.node_ids, trace.alive[-1]) if a]
@@ -189,7 +189,7 @@ def guard_lines(result) -> list[str]:
 
 
 def outcome_lines(outcome, per_node: bool = False) -> list[str]:
-    """A run's metrics and verdict (a :class:`bus_sim.outcome.Outcome`): the table with the
+    """A run's metrics and verdict (a :class:`bus_sim.analysis.outcome.Outcome`): the table with the
     outcome's verdict, a table per part of a split graph, the coverage, the losses (scripted
     and detected, with their ticks) and the drops by reason per node, simulator side and node
     side; the same lines for ``run`` and ``sim``."""
@@ -203,7 +203,7 @@ def outcome_lines(outcome, per_node: bool = False) -> list[str]:
     else:
         lines.append("metrics from the log: none")
         lines.append(f"verdict: {outcome.verdict()}")
-    from bus_sim.metrics import format_table
+    from bus_sim.analysis.metrics import format_table
 
     for k, (nodes, m) in enumerate(outcome.components):
         lines.append(f"part {k + 1} of the split graph (nodes {', '.join(map(str, nodes))}):")

@@ -1,14 +1,12 @@
 """The simulator core: one tick engine, two clocks, faults as a bus layer.
 
-Layers (each imports only the ones below it)::
+engine.py (plant, loads, faults, frame accounting, log), lockstep.py, wireclock.py and
+realtime.py (the clocks) with their one run loop (drive.py), faultbus.py (faults as a python-can
+bus wrapper), liveness.py, bootup.py, nmt_master.py, result.py.
 
-    bus_sim/cli/        the command line: parses, calls a runner, prints (the only printing)
-    bus_sim/runners/    compose {in-process, processes} x {lockstep, real time}; return a result
-    bus_sim/core/       engine.py (plant, loads, faults, frame accounting, log), lockstep.py and
-                        realtime.py (the clocks), faultbus.py (faults as a python-can bus
-                        wrapper), liveness.py, bootup.py, result.py
-    logs and analysis   bus_sim/runlog.py, mcap_can.py, log_trace.py, metrics.py, report.py, ...
-    plant and nodes     bus_sim/plant.py, loads.py, faults.py; bms_node/
+The layer above :mod:`bus_sim.plant`, :mod:`bus_sim.faults`, :mod:`bus_sim.logs` and
+:mod:`bus_sim.reference` (it may import those and the layers below them) and below
+:mod:`bus_sim.runners` and :mod:`bus_sim.analysis` (docs/DESIGN.md section 3).
 
 Any python-can bus plugs in: one per node (wrapped in its fault layer) and one for the simulator.
 """

@@ -18,7 +18,7 @@ tick ``k`` (``t_k = k * period``, hours) the clock asks the engine to
    converter holds its reference; :meth:`TickEngine.hold_lost` applies the converters'
    watchdog: :mod:`bus_sim.core.plantguard`);
 4. :meth:`TickEngine.truth` and :meth:`TickEngine.advance`: log the ground truth, advance the plant
-   with the zero-order hold and the converters' SoC limits (:func:`bus_sim.plant.step_limited`).
+   with the zero-order hold and the converters' SoC limits (:func:`bus_sim.plant.soc.step_limited`).
 
 ``node_loss``: from the first tick at or after its time the node gets no Meas frames, supplies no
 power and its load leaves the network (its own bus, :class:`bus_sim.core.faultbus.NodeFaultLayer`,
@@ -44,10 +44,10 @@ from bus_sim.core.liveness import HEARTBEAT_LOSS, LostNode
 from bus_sim.core.nmt_master import NmtMaster
 from bus_sim.core.plantguard import PlantGuard
 from bus_sim.core.result import BusRunResult
-from bus_sim.loads import LoadSet
-from bus_sim.plant import PlantParams
-from bus_sim.reference import loss_times
-from bus_sim.runlog import RunLog
+from bus_sim.logs.runlog import RunLog
+from bus_sim.plant.loads import LoadSet
+from bus_sim.plant.soc import PlantParams
+from bus_sim.reference.runner import loss_times
 
 #: Event kind of a frame on the Sync id the simulator did not send.
 FOREIGN_SYNC = "foreign_sync"

@@ -14,19 +14,19 @@ frames it passes to the node, and a sent frame's tick from its alive counter.
 node_loss       from the node's first Sync at or after the fault: nothing reaches the node and
                 nothing it sends reaches the bus (a node that lost power).
 frame_loss      frames the node listens to (its Meas, its neighbours' Est; never Sync) are lost
-                at this receiver (:class:`bus_sim.faults.RxLoss`, seeded per receiver and id).
+                at this receiver (:class:`bus_sim.faults.kinds.RxLoss`, seeded per receiver and id).
 reboot          a CANopen NMT "reset node" command (id 0x000, data ``[0x81, node id]``) is
                 handed to the node before its Meas (or Sync) of the fault's tick; the node obeys
                 it (:meth:`bms_node.node.BmsNode.on_frame`) and answers as a fresh node.
 delay           neighbours' Est frames are held and released after the Sync of the tick they
-                are due in (:class:`bus_sim.faults.NodeFaults`).
+                are due in (:class:`bus_sim.faults.kinds.NodeFaults`).
 stuck_estimate, frozen_counter, bad_crc, corrupt, wrong_dlc
-                applied to the frames the node sends (:meth:`bus_sim.faults.NodeFaults.tx`).
+                applied to the frames the node sends (:meth:`bus_sim.faults.kinds.NodeFaults.tx`).
 =============== ================================================================================
 
 Simulator side (:class:`SimFaultLayer`): ``frame_loss`` Meas frames not sent
-(:class:`bus_sim.faults.MeasLoss`), ``babble`` and ``spoof`` frames sent at the start of each
-tick (:class:`bus_sim.faults.SimFaults`; the simulator marks the start with
+(:class:`bus_sim.faults.kinds.MeasLoss`), ``babble`` and ``spoof`` frames sent at the start of each
+tick (:class:`bus_sim.faults.kinds.SimFaults`; the simulator marks the start with
 :meth:`FaultBus.start_tick`); the spoofer's Est frames are observed as they are received.
 
 A wrapper without faults passes frames through unchanged, so a run without faults is the same
@@ -43,8 +43,8 @@ import can
 from bms_node.codec import get_codec
 from bms_node.errors import DecodeError
 from bms_node.nmt import NmtCommand, nmt_frame
-from bus_sim.faults import MeasLoss, NodeFaults, RxLoss, SimFaults
-from bus_sim.reference import loss_times
+from bus_sim.faults.kinds import MeasLoss, NodeFaults, RxLoss, SimFaults
+from bus_sim.reference.runner import loss_times
 
 
 def nmt_reset(node_id: int) -> can.Message:
@@ -167,7 +167,7 @@ class NodeFaultLayer(FaultLayer):
     """The scenario's faults at node ``node_id``'s bus (see the module docstring).
 
     Counters: :attr:`rx_lost` (frames lost on receive), :attr:`blocked` (frames not passed
-    after a node_loss, by direction), :attr:`faults` (the :class:`bus_sim.faults.NodeFaults`:
+    after a node_loss, by direction), :attr:`faults` (the :class:`bus_sim.faults.kinds.NodeFaults`:
     ``applied``, ``held``, ``rebooted``).
     """
 

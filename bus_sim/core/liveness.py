@@ -22,8 +22,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from bus_sim.logs.runlog import EVENTS_TOPIC
 from bus_sim.mcaplog import iter_json
-from bus_sim.runlog import EVENTS_TOPIC
 
 HEARTBEAT_LOSS = "heartbeat_loss"
 

@@ -4,7 +4,7 @@ A converter does not obey any set-point it is told (a forged Cmd of 5.0/h once d
 from SoC 0.77 to 0 in 0.42 h). Each one, whatever its Cmd frames say:
 
 * clamps its set-point to +-its rating (``rating``, 1/h): ``rating`` clamp;
-* stops discharging at ``a2`` and charging at ``a1`` (:func:`bus_sim.plant.step_limited`,
+* stops discharging at ``a2`` and charging at ``a1`` (:func:`bus_sim.plant.soc.step_limited`,
   also within a step): ``a2`` / ``a1`` cut-off;
 * has a watchdog: when no Cmd frame of its node was accepted for ``timing.watchdog_s``
   (default ``silence_ticks`` periods) it ramps its set-point to zero, full rating to zero in
@@ -25,7 +25,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from bus_sim.plant import PlantParams, step_limited
+from bus_sim.plant.soc import PlantParams, step_limited
 
 CLAMP = "plant_clamp"
 WATCHDOG = "watchdog"

@@ -21,7 +21,7 @@ arrival jitter of its Cmd frames (|interval - simulator period|), and detects a 
 for ``silence_ticks`` periods it listened through on time (:class:`bus_sim.core.liveness.
 SilenceMonitor`; a ``heartbeat_loss`` event, a ``node_rejoin`` event when it is heard again).
 Unlike lockstep, a detected loss does not change the plant: a stalled node is silent too, and
-the converter holds its last set-point; the metrics (:func:`bus_sim.realtime_metrics.
+the converter holds its last set-point; the metrics (:func:`bus_sim.analysis.realtime_metrics.
 realtime_metrics`) take the node out from the tick after it was last heard. Nodes report their
 own timer jitter (in-process: the agents; node processes: a ``realtime-stats`` JSON line on
 stderr at exit, :func:`parse_node_stats`).

@@ -22,7 +22,7 @@ class BusRunResult:
     injected: int = 0  # frames sent by the ``inject`` hook
     node_drops: dict = field(default_factory=dict)  # node id -> Counter of its checker drops
     node_lost: dict = field(default_factory=dict)  # node id -> frames lost on receive
-    node_faults: dict = field(default_factory=dict)  # node id -> its bus_sim.faults.NodeFaults
+    node_faults: dict = field(default_factory=dict)  # node id -> its faults.kinds.NodeFaults
     fault_frames: Counter = field(default_factory=Counter)  # babble/spoof frames sent, by kind
     security: dict | None = None  # SecOC counts (bus_sim.core.secured.SecurityContext.summary)
     foreign_syncs: int = 0  # frames on the Sync id the simulator did not send

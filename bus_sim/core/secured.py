@@ -5,7 +5,7 @@ each node's fault layer and the simulator's in a :class:`SecuredLayer`, between 
 the wire: frames inside keep the plain layout (the node, the engine and the log are
 unchanged: the log holds frames as their receivers authenticated them), frames on the wire
 have the profile's secured layout (:mod:`dbc.secoc_layout`), so the bus load is the secured
-frames'. The attacks (:mod:`bus_sim.attacks`) are sent by the simulator's layer at the start
+frames'. The attacks (:mod:`bus_sim.faults.attacks`) are sent by the simulator's layer at the start
 of a tick, past its endpoint, as a device on the bus would; every attack frame is registered,
 and a receiver that accepts one counts it in :attr:`SecurityContext.forged_accepted`.
 
@@ -32,8 +32,8 @@ from bms_node.secoc import keys as K
 from bms_node.secoc.endpoint import SecocEndpoint
 from bms_node.secoc.freshness import SIMULATION_EPOCH, next_epoch
 from bms_node.trigger import heartbeat_due
-from bus_sim.attacks import attack_specs
 from bus_sim.core.faultbus import FaultLayer
+from bus_sim.faults.attacks import attack_specs
 
 #: Ticks of wire frames the attacker keeps (the largest useful ``ticks_back``).
 HISTORY_TICKS = 1000
@@ -114,7 +114,7 @@ class SecurityContext:
     def record(self) -> dict:
         """What the log's run metadata records: profile, key source and IDs, epoch. A dict whose
         ``str()`` is its JSON text (the run record's values are strings,
-        :class:`bus_sim.runlog.RunLog`): the log holds JSON, not a Python repr."""
+        :class:`bus_sim.logs.runlog.RunLog`): the log holds JSON, not a Python repr."""
         if self.keys is None:
             return JsonRecord({"profile": "off"})
         return JsonRecord({"profile": self.profile, "epoch": self.epoch, **self.keys.record()})

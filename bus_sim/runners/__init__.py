@@ -4,7 +4,10 @@
 ``bess-hil node`` processes, :mod:`bus_sim.runners.processes`), drives the tick engine
 (:mod:`bus_sim.core`) with the clock of the mode and returns a
 :class:`bus_sim.runners.result.RunResult`. Runners print nothing (the command line does);
-the process runner hands its messages about its children to ``notify``.
+the process runner hands its messages about its children to ``notify``. Also here: the
+channel a run logs and travels on (:mod:`.channels`) and lockstep with ideal delivery, no bus
+(:mod:`.ideal`). May import :mod:`bus_sim.core` and the layers below it; not
+:mod:`bus_sim.analysis` (beside it), the campaigns or the command line.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from bus_sim.runners.wire_faults import refuse as refuse_wire_faults
 def refuse_secured(scenario, key_file: str | None, where: str | None = None) -> None:
     """SecOC profiles, attack faults and key files run on the simulated bus only (for now):
     refused in one line for ``where`` (default: the composition bess-hil run was asked for)."""
-    from bus_sim.attacks import attack_specs
+    from bus_sim.faults.attacks import attack_specs
 
     if scenario.security.on or key_file is not None or attack_specs(scenario):
         raise BessHilError(

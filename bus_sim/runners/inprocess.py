@@ -2,11 +2,11 @@
 
 :func:`run_inprocess` opens one bus per node and one for the simulator on the same channel of
 any python-can interface (default: the in-process ``virtual`` interface on a channel private to
-the run, logged as ``bess0``: :func:`bus_sim.channels.run_channels`), wraps each node's bus in a :class:`bus_sim.core.faultbus.FaultBus` with the node's
+the run, logged as ``bess0``: :func:`bus_sim.runners.channels.run_channels`), wraps each node's bus in a :class:`bus_sim.core.faultbus.FaultBus` with the node's
 faults, starts a :class:`bms_node.agent.NodeAgent` (lockstep) or
 :class:`bms_node.realtime_agent.RealtimeAgent` (real time) per node, drives the
 :class:`bus_sim.core.engine.TickEngine` with the clock of the mode and an MCAP
-:class:`bus_sim.runlog.RunLog`, and always stops every thread and closes every bus and the log,
+:class:`bus_sim.logs.runlog.RunLog`, and always stops every thread and closes every bus and the log,
 also on an error or Ctrl-C.
 """
 
@@ -22,14 +22,14 @@ from bms_node.errors import RunError
 from bms_node.group import run_max_xi
 from bms_node.node import BmsNode, NodeConfig
 from bms_node.realtime_agent import RealtimeAgent
-from bus_sim.channels import run_channels
 from bus_sim.core.engine import TickEngine
 from bus_sim.core.faultbus import FaultBus, NodeFaultLayer
 from bus_sim.core.lockstep import LockstepClock
 from bus_sim.core.realtime import REALTIME_SWITCH_S, RealtimeClock, RealtimeOptions
 from bus_sim.core.result import BusRunResult
-from bus_sim.runlog import RunLog
+from bus_sim.logs.runlog import RunLog
 from bus_sim.runners.buses import open_bus, progress_bar, run_info
+from bus_sim.runners.channels import run_channels
 from bus_sim.runners.result import RunResult
 
 

@@ -3,7 +3,7 @@
 With event-triggered Est the frames carry a node's estimates only at its events, so metrics
 taken from the frames alone would see held values. An in-process run has the node objects:
 after each tick's frames the run writes their estimates on ``/node/state``
-(:meth:`bus_sim.runlog.RunLog.node_state`), which :func:`bus_sim.log_trace.load_run` reads.
+(:meth:`bus_sim.logs.runlog.RunLog.node_state`), which :func:`bus_sim.logs.log_trace.load_run` reads.
 """
 
 from __future__ import annotations

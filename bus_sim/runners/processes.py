@@ -51,7 +51,7 @@ from bus_sim.core.engine import TickEngine
 from bus_sim.core.liveness import LostNode
 from bus_sim.core.lockstep import LockstepClock
 from bus_sim.core.realtime import RealtimeClock, parse_node_stats
-from bus_sim.runlog import RunLog
+from bus_sim.logs.runlog import RunLog
 from bus_sim.runners.buses import bus_cli_args, open_bus, progress_bar, run_info
 from bus_sim.runners.lifetime import pdeathsig_preexec, run_tmpdir
 from bus_sim.runners.result import RunResult

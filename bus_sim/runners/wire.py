@@ -32,7 +32,7 @@ from bus_sim.core.faultbus import NodeFaultLayer
 from bus_sim.core.realtime import dbc_cycle_ms
 from bus_sim.core.secured import SecurityContext
 from bus_sim.core.wireclock import WireLockstepClock
-from bus_sim.runlog import RunLog
+from bus_sim.logs.runlog import RunLog
 from bus_sim.runners.buses import progress_bar, run_info
 from bus_sim.runners.node_state import log_node_state
 from bus_sim.runners.result import RunResult

@@ -16,7 +16,7 @@ import math
 
 from bms_node.codec import get_codec
 from bms_node.errors import BessHilError, ScenarioError
-from bus_sim.faults import fault_specs
+from bus_sim.faults.kinds import fault_specs
 
 KIND = "wire_error"
 _NODE_KINDS = ("Est", "Cmd", "Diag", "Heartbeat")

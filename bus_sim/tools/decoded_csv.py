@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 from bms_node.codec import KINDS, SIGNALS, get_codec
 from bms_node.errors import DecodeError
 from bms_node.syncrule import SyncRule
-from bus_sim import replay as rp
+from bus_sim.tools import replay as rp
 
 SIGNAL_COLUMNS: tuple[str, ...] = tuple(name for kind in KINDS for name in SIGNALS[kind])
 COLUMNS: tuple[str, ...] = ("time_s", "tick", "message", "node", "counter", *SIGNAL_COLUMNS)

@@ -1,7 +1,7 @@
 """The JSON text of one ``/signals`` record, fast: :func:`signals_json`.
 
 A record is ``{"tick": <int>, "counter": <int or null>, <signal>: <number or null>, ...}`` in
-the order of the decoded signals (:mod:`bus_sim.runlog`). Written with a per-layout template,
+the order of the decoded signals (:mod:`bus_sim.logs.runlog`). Written with a per-layout template,
 it is byte for byte what the generic compact encoder (:func:`bus_sim.mcaplog.codec.dumps`)
 gives for the same dict: ``int`` and ``float`` as their ``repr`` (which is what ``json``
 writes), ``None`` as ``null``. Any other value (a non-finite float, a bool, a numpy scalar)

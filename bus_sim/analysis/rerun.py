@@ -1,6 +1,6 @@
 """Re-run a recorded bus log through fresh nodes and compare their frames with the recorded ones.
 
-``rerun_log(path)`` reads a ``bess-hil run`` MCAP log (:func:`bus_sim.log_trace.load_run`),
+``rerun_log(path)`` reads a ``bess-hil run`` MCAP log (:func:`bus_sim.logs.log_trace.load_run`),
 builds one fresh :class:`bms_node.node.BmsNode` per BESS from the scenario in the log's
 metadata (estimator kind from the ``run`` record) and feeds each node every recorded frame it
 listens to (its Meas, the Sync, its neighbours' recorded Est frames, and anything injected on
@@ -19,9 +19,9 @@ node (and tick) where it arises, and does not cascade through the graph first.
 
 Faults are reproduced as the run applied them: a ``node_loss`` node is fed nothing from the tick
 it was stopped at; ``frame_loss`` receptions lost at a node are drawn with the same seeded
-:class:`bus_sim.faults.RxLoss` the node agent used; the node-side faults (reboot, delay,
+:class:`bus_sim.faults.kinds.RxLoss` the node agent used; the node-side faults (reboot, delay,
 stuck_estimate, frozen_counter, bad_crc, corrupt, wrong_dlc) through a fresh
-:class:`bus_sim.faults.NodeFaults` per node, as the nodes' fault layers (bus_sim/core/faultbus.py) applied them (babble and spoof
+:class:`bus_sim.faults.kinds.NodeFaults` per node, as the nodes' fault layers (bus_sim/core/faultbus.py) applied them (babble and spoof
 frames are in the log). A truncated log is compared up to its last complete tick.
 
 The tick structure above is the lockstep clock's; a log of a real-time run (``run`` mode
@@ -42,10 +42,10 @@ from bms_node.codec import get_codec
 from bms_node.errors import DecodeError
 from bms_node.node import BmsNode, NodeConfig
 from bms_node.syncrule import SyncRule
-from bus_sim.faults import NodeFaults, RxLoss
-from bus_sim.log_trace import load_run
+from bus_sim.faults.kinds import NodeFaults, RxLoss
+from bus_sim.logs.log_trace import load_run
 from bus_sim.progress import Progress
-from bus_sim.reference import loss_times
+from bus_sim.reference.runner import loss_times
 
 #: The message kinds a node sends, compared by the re-run.
 COMPARED_KINDS = ("Est", "Cmd", "Diag", "Heartbeat")
@@ -133,7 +133,7 @@ class _Tick:
 
 def _ticks(frames: list[can.Message], period_ms: int) -> list[_Tick]:
     """Cut the log into ticks (see the module docstring); the Sync sequence rule of
-    :func:`bus_sim.log_trace.load_run` decides which Sync frame is the tick's."""
+    :func:`bus_sim.logs.log_trace.load_run` decides which Sync frame is the tick's."""
     codec = get_codec()
     sync_id = codec.frame_id("Sync")
     out: list[_Tick] = []

@@ -1,6 +1,6 @@
 """Run metrics, shared by every runner: reference, CAN-in-the-loop, and logs read back.
 
-All computed from a :class:`bus_sim.trace.Trace` and the scenario (gains, graph, faults):
+All computed from a :class:`bus_sim.logs.trace.Trace` and the scenario (gains, graph, faults):
 
 funnel           max |xi| over the run per channel; the funnel held iff it stays < 1; the
                  number of recorded escapes (tick, edge) with |xi| >= 1.
@@ -37,7 +37,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from bms_node.graph import diameter, is_connected, reachable
-from bus_sim.trace import Trace
+from bus_sim.logs.trace import Trace
 from hil_scenarios.model import Scenario
 
 SETTLE_FRACTION = 0.01
@@ -356,7 +356,7 @@ def format_table(metrics: list[Metrics], verdicts: list[str] | None = None) -> s
 def paper_verdict(m: Metrics) -> str:
     """The verdict of the paper's checks alone: ``all within paper bounds`` or ``outside: ...``
     with the checks that do not apply in parentheses (a run's full verdict, which also judges
-    its coverage and completion, is :meth:`bus_sim.outcome.Outcome.verdict`)."""
+    its coverage and completion, is :meth:`bus_sim.analysis.outcome.Outcome.verdict`)."""
     failed = [name for name, ok in m.within_bounds.items() if not ok]
     verdict = "all within paper bounds" if not failed else "outside: " + ", ".join(failed)
     if m.not_applicable:

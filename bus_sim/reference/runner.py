@@ -1,6 +1,6 @@
 """Reference runner: all nodes at once, no CAN.
 
-Two modes over the same model (:mod:`bus_sim.plant`), estimators (:mod:`bms_node.estimators`)
+Two modes over the same model (:mod:`bus_sim.plant.soc`), estimators (:mod:`bms_node.estimators`)
 and allocation (:mod:`bms_node.allocation`):
 
 ``continuous``
@@ -22,7 +22,7 @@ and allocation (:mod:`bms_node.allocation`):
     the bus does); until then its last value is held.
 
     With ``[communication] est = "event"`` the nodes send their estimates through the
-    trigger of :mod:`bms_node.trigger` (:mod:`bus_sim.reference_event`): neighbours hold the
+    trigger of :mod:`bms_node.trigger` (:mod:`bus_sim.reference.event`): neighbours hold the
     last value sent, each node's own side of the coupling is its own last-sent value, and
     |xi| per edge is the larger of the coupled and the estimates' own differences.
 
@@ -46,10 +46,10 @@ from bms_node.graph import directed_edge_arrays
 from bms_node.kernel import integrate, step_times
 from bms_node.trigger import PERIODIC
 from bms_node.wmsr import keep_mask
-from bus_sim.loads import LoadSet
-from bus_sim.plant import PlantParams, step_held
-from bus_sim.reference_event import EventComm
-from bus_sim.trace import Trace, Violation
+from bus_sim.logs.trace import Trace, Violation
+from bus_sim.plant.loads import LoadSet
+from bus_sim.plant.soc import PlantParams, step_held
+from bus_sim.reference.event import EventComm
 from hil_scenarios.model import Scenario
 
 MODES = ("fixed", "continuous")
@@ -347,7 +347,7 @@ def _simulate_continuous(
         src, dst = topo.src[edge_on], topo.dst[edge_on]
         dz_p = np.where(alive, est_p.derivative(t, z_p, phat, phat[dst], src), 0.0)
         dz_e = np.where(alive, est_e.derivative(t, z_e, ehat, ehat[dst], src), 0.0)
-        # the plant model: dE/dt = -P (bus_sim.plant.update with T = 1)
+        # the plant model: dE/dt = -P (bus_sim.plant.soc.update with T = 1)
         return np.concatenate([-power, dz_p, dz_e])
 
     y = np.concatenate([[node.soc0 for node in scenario.nodes], np.zeros(2 * n)])

@@ -5,11 +5,11 @@ simulator's ground-truth topic: the tick from ``Sync``, E_i and D_i from ``Meas`
 Ehat_i from ``Est``, P_i from ``Cmd``, the nodes' own max |xi| per channel, funnel violations
 and dropped frames from ``Diag``. A node is live at tick k when its ``Cmd(k)`` is in the log.
 The scenario is rebuilt from the texts the log embeds (the scenario and the files it uses:
-:mod:`bus_sim.logformat`), so a log is self-contained: it reads the same from any directory and
+:mod:`bus_sim.logs.logformat`), so a log is self-contained: it reads the same from any directory and
 on another machine.
 
 Event-triggered Est (``[communication] est = "event"``): Phat_i and Ehat_i come from the
-nodes' own state logged on ``/node/state`` at every tick (:mod:`bus_sim.log_state`), not from
+nodes' own state logged on ``/node/state`` at every tick (:mod:`bus_sim.logs.log_state`), not from
 the sparse Est frames; the frames sent per node and tick are in :attr:`Trace.est_sent`.
 
 Funnel figures per edge: |xhat_i(t_k) - xhat_j(t_k)| / rho(t_k) from the two nodes' Est frames
@@ -32,11 +32,11 @@ from bms_node.codec import DropReason, get_codec
 from bms_node.config import ESTIMATOR_KINDS, make_pair
 from bms_node.errors import DecodeError, LogFileError, ScenarioError
 from bms_node.syncrule import SyncRule
-from bus_sim.log_state import read_node_state
-from bus_sim.logformat import scenario_from_log
+from bus_sim.logs.log_state import read_node_state
+from bus_sim.logs.logformat import scenario_from_log
+from bus_sim.logs.runlog import EVENTS_TOPIC, STATE_TOPIC
+from bus_sim.logs.trace import Trace, Violation
 from bus_sim.mcaplog import McapReader
-from bus_sim.runlog import EVENTS_TOPIC, STATE_TOPIC
-from bus_sim.trace import Trace, Violation
 
 
 @dataclass

@@ -27,7 +27,7 @@ Metadata records, written first so that even a killed run's log names its scenar
 ``scenario`` (name, source, text), ``versions`` (bess-hil, python-can, cantools, numpy, scipy,
 python), ``run`` (interface, channel, mode, estimator, period_s), ``bess_hil.log`` (format
 version and the embedded files). Attachments, also written first: the scenario file, every file
-it uses (load CSVs) and the DBC (:mod:`bus_sim.logformat`).
+it uses (load CSVs) and the DBC (:mod:`bus_sim.logs.logformat`).
 """
 
 from __future__ import annotations
@@ -43,10 +43,10 @@ from typing import Any
 import can
 
 from bms_node.codec import SIGNALS, Decoded
-from bus_sim.logformat import embed_run_files
+from bus_sim.logs.logformat import embed_run_files
+from bus_sim.logs.signals_json import signals_json
 from bus_sim.mcaplog import McapLog
 from bus_sim.mcaplog.writer import DEFAULT_CHUNK_SECONDS
-from bus_sim.signals_json import signals_json
 
 TRUTH_TOPIC = "/sim/truth"
 EVENTS_TOPIC = "/sim/events"

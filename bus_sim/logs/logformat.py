@@ -1,7 +1,7 @@
 """A run log stands alone: the files it ran with are in it, and it says its format version.
 
-Written by :class:`bus_sim.runlog.RunLog` (:func:`embed_run_files`), read by
-:func:`bus_sim.log_trace.load_run` (:func:`scenario_from_log`):
+Written by :class:`bus_sim.logs.runlog.RunLog` (:func:`embed_run_files`), read by
+:func:`bus_sim.logs.log_trace.load_run` (:func:`scenario_from_log`):
 
 - **MCAP attachments** hold the files themselves, byte for byte: the scenario
   (``scenario/<file name>``, ``application/toml``), every file the scenario uses, named as it is

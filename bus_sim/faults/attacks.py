@@ -35,7 +35,7 @@ receivers expect (the attacks of the table in docs/secoc.md, security off).
 from __future__ import annotations
 
 from bms_node.node import MAX_XI_LIMIT
-from bus_sim.faults import FaultSpec, _window, fault_rows
+from bus_sim.faults.kinds import FaultSpec, _window, fault_rows
 
 ATTACK_PARAMS: dict[str, tuple[str, ...]] = {
     "forge": ("messages", "power", "soc", "offset", "count", "seed", "max_xi_power", "max_xi_soc"),

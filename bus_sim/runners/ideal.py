@@ -27,9 +27,9 @@ from bms_node.codec import get_codec
 from bms_node.group import NodeGroup
 from bms_node.node import BmsNode, NodeConfig
 from bus_sim.core.engine import plant_frames
-from bus_sim.loads import LoadSet
-from bus_sim.plant import PlantParams, step_held
-from bus_sim.reference import loss_times
+from bus_sim.plant.loads import LoadSet
+from bus_sim.plant.soc import PlantParams, step_held
+from bus_sim.reference.runner import loss_times
 
 #: How the nodes are run: one BmsNode object per node, or one NodeGroup.
 STYLES = ("single", "group")

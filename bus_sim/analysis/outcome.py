@@ -2,9 +2,9 @@
 
 Every command that judges a run (``run``, ``sim``, ``simulate``, ``report``, ``sweep``, the
 benchmarks) goes through here, so the same log gives the same figures everywhere. A log is read
-once (:func:`bus_sim.log_trace.load_run` collects ``/sim/events`` in the same pass).
+once (:func:`bus_sim.logs.log_trace.load_run` collects ``/sim/events`` in the same pass).
 
-The verdict cannot lie. Besides the paper's bounds (:attr:`bus_sim.metrics.Metrics.checks`),
+The verdict cannot lie. Besides the paper's bounds (:attr:`bus_sim.analysis.metrics.Metrics.checks`),
 the run itself is judged (each a *problem*, which makes the verdict "outside"):
 
 - **coverage**: the metrics are taken over the nodes live at the end. A scenario node they do
@@ -33,7 +33,7 @@ import math
 from collections import Counter
 from dataclasses import dataclass, field
 
-from bus_sim.metrics import Metrics, compute, subtrace
+from bus_sim.analysis.metrics import Metrics, compute, subtrace
 
 EXIT_OK = 0
 EXIT_OUTSIDE = 1
@@ -101,7 +101,7 @@ class Outcome:
     node_side_drops: dict[int, Counter] | None = None  # the nodes' checkers (None: n/a)
     node_side_source: str = ""
     trace: object = None
-    logged: object = None  # bus_sim.log_trace.LoggedRun when read from a log
+    logged: object = None  # bus_sim.logs.log_trace.LoggedRun when read from a log
     #: the scenario the metrics were taken against: detected losses added as node_loss
     #: faults (:func:`bus_sim.core.liveness.with_detected_losses`)
     judged_scenario: object = None
@@ -110,7 +110,7 @@ class Outcome:
     @property
     def failed(self) -> list[str]:
         """What makes the verdict "outside": metric checks that failed, then the problems."""
-        from bus_sim.metrics import SHORT_NAMES
+        from bus_sim.analysis.metrics import SHORT_NAMES
 
         out = []
         if self.metrics is not None:
@@ -138,7 +138,7 @@ class Outcome:
 
     @property
     def not_applicable(self) -> list[str]:
-        from bus_sim.metrics import SHORT_NAMES
+        from bus_sim.analysis.metrics import SHORT_NAMES
 
         if self.metrics is None:
             return []
@@ -449,7 +449,7 @@ def drop_partial_ticks(trace):
     A killed run stops in the middle of a tick: some nodes' frames of that tick are in the log,
     others not, which would read as nodes dying at the very end.
     """
-    from bus_sim.trace import clip_trace
+    from bus_sim.logs.trace import clip_trace
 
     live = trace.alive.sum(axis=1)
     k = live.size - 1
@@ -515,7 +515,7 @@ def evaluate_log(path: str, run=None, *, trust_diag: bool | None = None) -> Outc
     """The outcome of the run logged at ``path`` (read once); ``run``: its
     :class:`bus_sim.runners.result.RunResult` when the run happened in this process (what only
     the run knows: interruption, the simulator's drops per node, the nodes' own state)."""
-    from bus_sim.log_trace import NoCompleteTick, load_run
+    from bus_sim.logs.log_trace import NoCompleteTick, load_run
 
     result = getattr(run, "result", None)
     try:
@@ -543,7 +543,7 @@ def evaluate_log(path: str, run=None, *, trust_diag: bool | None = None) -> Outc
     logged.trace = trace
     realtime = "realtime" in str(logged.run_info.get("mode", ""))
     if realtime:
-        from bus_sim.realtime_metrics import fill_missed
+        from bus_sim.analysis.realtime_metrics import fill_missed
 
         trace = fill_missed(trace, logged.events)
         logged.trace = trace

@@ -8,7 +8,7 @@ usually its periodic counterpart beside it:
                   simulated bus's ``/sim/bus``), with the mean and the worst tick
 ``funnel.png``    the SoC consensus errors per edge inside +-rho(t), and max |xi| per channel
 
-:func:`event_figures` returns them for :func:`bus_sim.report.write_report` to save.
+:func:`event_figures` returns them for :func:`bus_sim.report.figures.write_report` to save.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from bus_sim.trace import Trace
+from bus_sim.logs.trace import Trace
 
 #: File names of the event-triggered figures (with the report's own).
 EVENT_FIGURES = {"frames": "frames.png", "bus_load": "bus_load.png", "funnel": "funnel.png"}

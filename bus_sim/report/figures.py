@@ -50,8 +50,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
-from bus_sim.metrics import Metrics, compute, format_table, paper_verdict  # noqa: E402
-from bus_sim.trace import (
+from bus_sim.analysis.metrics import Metrics, compute, format_table, paper_verdict  # noqa: E402
+from bus_sim.logs.trace import (
     Trace,  # noqa: E402
     clip_trace,  # noqa: E402,F401 - re-exported
 )
@@ -624,7 +624,7 @@ def write_report(
     ``traces`` maps a label (the estimator kind, or e.g. "ppc (bus)", "linear (reference)") to
     its trace; the first one is the main run (figures 1-4), all of them go into the metrics table
     and, with more than one, into ``comparison.png``. ``judged``: label -> (metrics, verdict)
-    already taken for a trace (:mod:`bus_sim.outcome`: a run log's, so that the report shows
+    already taken for a trace (:mod:`bus_sim.analysis.outcome`: a run log's, so that the report shows
     the figures and verdict ``run`` printed); the other traces are computed here.
     """
     if not traces:
@@ -647,7 +647,7 @@ def write_report(
         for label, tr in traces.items()
     }
 
-    from bus_sim.report_event import event_figures  # it uses this module's backend
+    from bus_sim.report.event import event_figures  # it uses this module's backend
 
     run_words = describe_run(main)
     figures: list[tuple[list[str], str]] = []  # (file names, shown one first; caption)

@@ -7,11 +7,11 @@ import math
 
 import numpy as np
 
+from bus_sim.analysis.metrics import compute
 from bus_sim.core.liveness import HEARTBEAT_LOSS, with_detected_losses
-from bus_sim.log_trace import load_run
+from bus_sim.logs.log_trace import load_run
+from bus_sim.logs.runlog import EVENTS_TOPIC
 from bus_sim.mcaplog import iter_json
-from bus_sim.metrics import compute
-from bus_sim.runlog import EVENTS_TOPIC
 
 
 def fill_missed(trace, events) -> object:

@@ -6,7 +6,7 @@ discharge). Time in hours (T = 1, the paper's hourly scale)::
     dE_i/dt = -P_i / T
 
 :func:`update` is the model in the python-control style ``update(t, x, u, params)``; solvers and
-loops live elsewhere (``bus_sim.reference`` runs it under scipy and under a fixed-step loop, the
+loops live elsewhere (``bus_sim.reference.runner`` runs it under scipy and under a fixed-step loop, the
 bus simulator under its tick loop).
 """
 

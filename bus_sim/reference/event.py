@@ -1,7 +1,7 @@
 """The reference runner's event-triggered Est (:mod:`bms_node.trigger`), for the whole network.
 
 Per node the values it last sent (as its neighbours decode them), the tick it sent them and
-the tick it was last heard (Est or Heartbeat); :func:`bus_sim.reference.simulate` in fixed
+the tick it was last heard (Est or Heartbeat); :func:`bus_sim.reference.runner.simulate` in fixed
 mode asks it which edges are live, what the neighbours hold and what each node's own side is,
 and hands it every tick's estimates. The rule and the decoded values are those of
 :class:`bms_node.node.BmsNode` (the same functions), so a bus run and the reference agree bit
