@@ -20,7 +20,7 @@ from bms_node.sync_watch import JUMP, SILENCE, SyncWatch, on_watch
 from bus_sim.cli import main
 from bus_sim.core.engine import TickEngine
 from bus_sim.core.liveness import LostNode, SilenceMonitor
-from bus_sim.runlog import RunLog
+from bus_sim.logs.runlog import RunLog
 from bus_sim.runners.echoing import refuse_echoing
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario
@@ -218,7 +218,7 @@ def test_nmt_master_stops_a_lost_node_resets_it_when_heard_and_restarts_it(tmp_p
         engine.finish()
         log.close()
         bus.shutdown()
-    from bus_sim.mcap_can import iter_json
+    from bus_sim.mcaplog import iter_json
 
     events = [
         (r["kind"], r["node"]) for _, _, r in iter_json(str(tmp_path / "m.mcap"), "/sim/events")
