@@ -6,11 +6,11 @@ hil_scenarios.loader.check_estimator_override), and ``--key-file`` for a scenari
 from __future__ import annotations
 
 import pytest
+from runstop import RunStarted as _Started
+from runstop import block_runs
 
-import bus_sim.reference.runner
-import bus_sim.runners
 from bms_node.errors import ScenarioError
-from bus_sim.cli import main, node_cmd
+from bus_sim.cli import main
 from hil_scenarios import shipped
 from hil_scenarios.loader import loads_scenario
 
@@ -18,19 +18,9 @@ EVENT = str(shipped("case1_event"))
 CASE1 = str(shipped("case1"))
 
 
-class _Started(Exception):
-    """A run (a node's bus, the reference runner) was started: the option was not refused."""
-
-
 @pytest.fixture
 def no_run(monkeypatch):
-    def started(*_a, **_k):
-        raise _Started
-
-    monkeypatch.setattr(bus_sim.runners, "run", started)
-    monkeypatch.setattr(node_cmd, "open_bus_from_args", started)
-    monkeypatch.setattr(bus_sim.reference.runner, "simulate", started)
-    monkeypatch.setattr(bus_sim.reference.runner, "simulate_all", started)
+    block_runs(monkeypatch, reference=True)
 
 
 def _one_error_line(capsys, *needles: str) -> str:

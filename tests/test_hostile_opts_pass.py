@@ -21,15 +21,12 @@ from __future__ import annotations
 import os
 
 import pytest
+from runstop import RunStarted as _Started
+from runstop import block_runs
 from scenario_files import shortened
 
-import bus_sim.runners
-from bus_sim.cli import main, node_cmd
+from bus_sim.cli import main
 from hil_scenarios import shipped
-
-
-class _Started(Exception):
-    """The run, or a node's bus, was reached: every option check passed."""
 
 
 @pytest.fixture(scope="module")
@@ -91,11 +88,7 @@ REAL_RUNNER = {"run-processes-simbus", "run-realtime-simbus", "run-bus-kwargs-si
 
 @pytest.fixture
 def no_run(monkeypatch):
-    def started(*_a, **_k):
-        raise _Started
-
-    monkeypatch.setattr(bus_sim.runners, "run", started)
-    monkeypatch.setattr(node_cmd, "open_bus_from_args", started)
+    block_runs(monkeypatch)
 
 
 def refuse(needle: str):

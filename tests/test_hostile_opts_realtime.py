@@ -9,10 +9,11 @@ reached): one line, exit 2."""
 from __future__ import annotations
 
 import pytest
+from runstop import RunStarted as _Started
+from runstop import block_runs
 
-import bus_sim.runners
 from bms_node.errors import BessHilError
-from bus_sim.cli import main, node_cmd
+from bus_sim.cli import main
 from bus_sim.core.realtime import RealtimeOptions
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario
@@ -20,17 +21,9 @@ from hil_scenarios.loader import load_scenario
 CASE1 = str(shipped("case1"))  # period_s = 10
 
 
-class _Started(Exception):
-    """A run (or a node's bus) was started: the options were not refused first."""
-
-
 @pytest.fixture
 def no_run(monkeypatch):
-    def started(*_a, **_k):
-        raise _Started
-
-    monkeypatch.setattr(bus_sim.runners, "run", started)
-    monkeypatch.setattr(node_cmd, "open_bus_from_args", started)
+    block_runs(monkeypatch)
 
 
 def _one_error_line(capsys, *needles: str) -> str:
