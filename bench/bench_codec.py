@@ -17,7 +17,7 @@ import timeit
 
 import cantools
 
-from bms_node.codec import Mode, NodeState, get_codec
+from dbc.codec import Mode, NodeState, get_codec
 
 PAYLOADS = {
     "Est": {"PowerEstimate": 0.06, "SocEstimate": 0.65},

@@ -201,7 +201,7 @@ def tick_frames(nodes: int, tick: int) -> tuple[list[can.Message], list[can.Mess
     """One tick's frames as the simulator and the nodes offer them (codec-encoded): the
     master's Meas per node and Sync; per node Est and Cmd, and a Heartbeat every tenth tick
     (staggered by node-ID, the DBC's 1000 ms against the 100 ms tick)."""
-    from bms_node.codec import Mode, NodeState, get_codec
+    from dbc.codec import Mode, NodeState, get_codec
 
     codec = get_codec()
     rng = random.Random(tick)

@@ -24,12 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
-from bms_node.codec import get_codec
-from bms_node.secoc.cmac import Authenticator, mac_input
-from bms_node.secoc.endpoint import SecocEndpoint
-from bms_node.secoc.keys import all_keys, node_keys, simulation_keys
 from bus_sim.logs.log_trace import load_run
 from bus_sim.runners.wire import run_simbus
+from dbc.codec import get_codec
+from dbc.secoc.cmac import Authenticator, mac_input
+from dbc.secoc.endpoint import SecocEndpoint
+from dbc.secoc.keys import all_keys, node_keys, simulation_keys
 from hil_scenarios.loader import loads_scenario
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -5,7 +5,7 @@ started and stopped by whoever runs it (the in-process runner, or ``bess-hil nod
 :meth:`NodeAgent.stop` joins the thread, so a stopped agent leaves no thread behind. The bus is
 closed by its owner.
 
-NMT (:mod:`bms_node.nmt`): the frames the node queues on an NMT command (its boot-up after a
+NMT (:mod:`dbc.nmt`): the frames the node queues on an NMT command (its boot-up after a
 reset, its heartbeat on a state change) go out with its answers. With a ``sync_timeout_s`` the
 agent stops the node by itself when no Sync came for that long, and after a pause of the process
 longer than that discards what queued meanwhile (:mod:`bms_node.sync_watch`).

@@ -39,9 +39,9 @@ import numpy as np
 
 from bms_node.allocation import allocate
 from bms_node.batch import SyncBatch, SyncStep
-from bms_node.codec import Codec, Decoded, FrameChecker, get_codec
-from bms_node.errors import DecodeError
 from bms_node.node import BmsNode, NodeConfig
+from dbc.codec import Codec, Decoded, FrameChecker, get_codec
+from dbc.errors import DecodeError
 
 
 class SharedDecode:

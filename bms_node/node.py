@@ -16,7 +16,7 @@ xhat_i(t_k) = z_i(t_k) + x_i(t_k), computes its set-point with :func:`bms_node.a
 and answers ``Est(k)``, every ``heartbeat_ticks`` ticks its ``Diag`` (max |xi| per channel since
 the last one, funnel violations, dropped frames, live neighbours) and its CiA 301 ``Heartbeat``
 (the NMT state), and ``Cmd(k)`` last (the bus simulator waits for the ``Cmd`` frames). The alive
-counter numbers the node's transmission slots of each message (:mod:`bms_node.e2e`): Est and
+counter numbers the node's transmission slots of each message (:mod:`dbc.e2e`): Est and
 Cmd carry the tick (mod 16), Diag the tick // heartbeat_ticks, an event-triggered Est the
 number of Est frames sent.
 
@@ -27,14 +27,14 @@ reference runner's fixed-step mode applies, so both see the same information pat
 
 Every frame addressed to the node (own Meas, neighbours' Est, Sync) goes through the E2E
 checker; a bad frame is dropped and counted by reason (:attr:`BmsNode.drops`); Sync frames
-also through the Sync acceptance rule (:mod:`bms_node.syncrule`: a repeated Sync is never
+also through the Sync acceptance rule (:mod:`dbc.syncrule`: a repeated Sync is never
 answered twice, a jump ahead is adopted only when the next Sync confirms it, the first Sync is
 answered at once but given up when two Syncs in a row agree on another timeline: the node then
 starts again there, :meth:`BmsNode.restart_clock`). Estimates never
 leave the node as NaN or inf: a non-finite result (which the bounded coupling should make
 impossible) is counted as a funnel violation and replaced by the last finite value.
 
-NMT (CiA 301, :mod:`bms_node.nmt`): the node obeys the NMT commands on id 0x000 (start, stop,
+NMT (CiA 301, :mod:`dbc.nmt`): the node obeys the NMT commands on id 0x000 (start, stop,
 enter pre-operational, reset node, reset communication; data ``[command, node id or 0]``).
 Only an operational node steps and sends Est, Diag and Cmd; a stopped or pre-operational one
 answers a Sync of a heartbeat tick with its heartbeat only (its NMT state). A reset clears the
@@ -63,13 +63,13 @@ import can
 
 from bms_node.allocation import allocate, mode_of
 from bms_node.batch import SyncBatch, SyncStep
-from bms_node.codec import Codec, DropReason, get_codec
 from bms_node.config import make_pair
-from bms_node.errors import DecodeError
 from bms_node.kernel import MS_PER_HOUR, step_times
-from bms_node.nmt import NMT_ID, Nmt, NmtState, parse_command
-from bms_node.syncrule import SyncRule
 from bms_node.trigger import PERIODIC, as_sent, heartbeat_due, liveness_ticks, should_send
+from dbc.codec import Codec, DropReason, get_codec
+from dbc.errors import DecodeError
+from dbc.nmt import NMT_ID, Nmt, NmtState, parse_command
+from dbc.syncrule import SyncRule
 
 #: Signal ranges the node saturates to before encoding (the codec refuses out-of-range values).
 ESTIMATE_LIMIT = 5.0
@@ -231,7 +231,7 @@ class BmsNode:
 
     def _guard_syncs(self) -> None:
         """Sync frames are judged by the Sync acceptance rule with the scenario's period
-        (bms_node/syncrule.py): a repeated, older or unconfirmed jump-ahead Sync is dropped
+        (dbc/syncrule.py): a repeated, older or unconfirmed jump-ahead Sync is dropped
         and counted by reason, so the node never answers a Sync twice and no single forged
         Sync moves its clock for good (a forged first Sync is answered once, then given up
         for the real timeline: :meth:`restart_clock`)."""
@@ -240,7 +240,7 @@ class BmsNode:
     def restart_clock(self, tick: int) -> None:
         """The Sync rule gave up the node's provisional timeline (that of its first Sync, not
         yet confirmed by a second one: a forged first Sync) for the one Sync ``tick`` has just
-        confirmed (bms_node/syncrule.py, ``SyncRule.restarted``): the node answers ``tick`` as
+        confirmed (dbc/syncrule.py, ``SyncRule.restarted``): the node answers ``tick`` as
         its first Sync, integrating nothing over the gap from the dropped timeline's last tick;
         the ticks it heard its neighbours (and, event mode, sent its Est) at keep their age on
         the new timeline (the dropped timeline's last tick counts as ``tick - 1``)."""
@@ -358,7 +358,7 @@ class BmsNode:
         self._beat_ids = {self.codec.frame_id("Heartbeat", j): j for j in self.config.neighbours}
 
     def _on_nmt(self, msg: can.Message) -> None:
-        """CANopen NMT command addressed to this node (or to all): see :mod:`bms_node.nmt`."""
+        """CANopen NMT command addressed to this node (or to all): see :mod:`dbc.nmt`."""
         cmd = parse_command(bytes(msg.data), self.node_id)
         if cmd is None:
             return

@@ -11,7 +11,7 @@ next Sync). At each firing it reads its clock,
 tick advanced, steps the node (estimators over the elapsed ticks with its latest Meas and its
 neighbours' latest Est) and sends what the node answers (Est, Diag and Heartbeat every 10 ticks, Cmd).
 Between firings it receives: Meas and Est frames go to the node, Sync frames set the clock
-(those the node's Sync acceptance rule takes, bms_node/syncrule.py; when the rule gives up the
+(those the node's Sync acceptance rule takes, dbc/syncrule.py; when the rule gives up the
 provisional timeline of the first Sync, a forged one, for another, the epoch is learnt anew
 from the Sync that replaced it, the node starts again there and the timer restarts).
 
@@ -35,9 +35,9 @@ from dataclasses import dataclass, field
 import can
 
 from bms_node.agent import AgentThread
-from bms_node.errors import DecodeError
 from bms_node.node import BmsNode
 from bms_node.sync_watch import JUMP, SyncWatch, on_watch, send_watched
+from dbc.errors import DecodeError
 
 
 def percentiles_ms(values_s: list[float]) -> dict[str, float]:
@@ -130,7 +130,7 @@ class RealtimeAgent(AgentThread):
         estimate = now - tick * tick_wall
         if node.checker.sync_rule.restarted:
             # the Sync rule gave up the provisional timeline of the node's first Sync (a
-            # forged one) for this one (bms_node/syncrule.py): the epoch learnt from it is
+            # forged one) for this one (dbc/syncrule.py): the epoch learnt from it is
             # dropped, the node starts again here and the timer restarts from this schedule
             node.restart_clock(tick)
             self.epoch = estimate

@@ -38,9 +38,9 @@ from pathlib import Path
 
 import can
 
-from bms_node.codec import get_codec
 from bus_sim.runners import run_in_loop
 from bus_sim.runners.wire import run_simbus
+from dbc.codec import get_codec
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario, loads_scenario
 

@@ -42,7 +42,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
-from bms_node.errors import BessHilError
+from dbc.errors import BessHilError
 
 Stuffing = Literal["worst", "canbusload", "none"]
 
@@ -240,7 +240,7 @@ def mix_bits_per_s(mix: Mapping[str, float], stuffing: Stuffing = "worst") -> fl
     ``mix`` maps a message kind (``"Sync"``, ``"Est"``, ...) to the total frames per second
     of that kind on the bus (all nodes together), e.g. as a runner counts them.
     """
-    from bms_node.codec import get_codec
+    from dbc.codec import get_codec
 
     codec = get_codec()
     total = 0.0
@@ -274,7 +274,7 @@ def dbc_traffic(
     ``off``: the plain DBC). NMT commands are not periodic and not counted.
     """
     layouts = _profile_layouts(profile)
-    from bms_node.codec import NODE_ID_MAX, NODE_ID_MIN, get_codec
+    from dbc.codec import NODE_ID_MAX, NODE_ID_MIN, get_codec
     from dbc.layout import HEARTBEAT_KINDS
 
     ids = sorted(set(node_ids))

@@ -10,7 +10,7 @@ from __future__ import annotations
 import importlib
 import os
 
-from bms_node.errors import BessHilError
+from dbc.errors import BessHilError
 
 #: Log suffix -> (module python-can imports for it, what ``pip install`` takes).
 FORMAT_PACKAGES = {".mf4": ("asammdf", "asammdf")}

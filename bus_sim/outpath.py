@@ -14,7 +14,7 @@ import contextlib
 import os
 from collections.abc import Iterable, Iterator
 
-from bms_node.errors import BessHilError, LogFileError
+from dbc.errors import BessHilError, LogFileError
 
 
 def partial_path(path: str) -> str:

@@ -1,14 +1,26 @@
-"""The DBC file of bess-hil: every frame on the bus, for every node-ID 1..127.
+"""The bus contract of bess-hil: the DBC file and the CAN protocol layer, at the bottom of the tree.
+
+- ``bess_hil.dbc`` (and its SecOC variants): every frame on the bus, for every node-ID 1..127;
+- :mod:`dbc.layout`, :mod:`dbc.secoc_layout`: the messages and signals the files are made from;
+- :mod:`dbc.codec`: encode, decode and check every frame (``FrameChecker``);
+- :mod:`dbc.e2e`: CRC-8 and alive counter; :mod:`dbc.secoc`: authenticated frames;
+- :mod:`dbc.nmt`: the NMT state machine and frames; :mod:`dbc.syncrule`: the Sync acceptance rule;
+- :mod:`dbc.errors`: the exception hierarchy of the whole product; :mod:`dbc.textfile`: bounded
+  reading of every input text file.
+
+What it may import: the standard library, python-can, cantools, cryptography, and itself. The
+node logic (``bms_node``), the scenario model (``hil_scenarios``) and the simulator
+(``bus_sim``) build on it; ``tests/test_layers.py`` holds the rule.
 
 ``bess_hil.dbc`` is generated from the layout in :mod:`dbc.layout` by :mod:`dbc.generate`
 (``python -m dbc.generate``); edit the layout, not the file.
 
 ``BESS_HIL_DBC``: when this environment variable is set (and not empty), :func:`dbc_path`
 returns it instead of the installed file, so every command (and the codec,
-:func:`bms_node.codec.get_codec`) loads that DBC. It must define the same messages and signals
+:func:`dbc.codec.get_codec`) loads that DBC. It must define the same messages and signals
 as the installed one (e.g. an edited copy with other comments or cycle times); a file that
 does not match what the code expects is refused with one line naming the problem
-(:class:`bms_node.errors.DbcError`).
+(:class:`dbc.errors.DbcError`).
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 The plain layout (:mod:`dbc.layout`, ``dbc/bess_hil.dbc``) protects Est, Meas, Cmd and Diag
 with a CRC-8 and a 4-bit alive counter that anyone on the bus can compute. A secured layout
-puts an authenticator (a truncated AES-CMAC, :mod:`bms_node.secoc.cmac`) and the truncated part
+puts an authenticator (a truncated AES-CMAC, :mod:`dbc.secoc.cmac`) and the truncated part
 of a freshness value in its place. The payload signals keep their names; what a layout gives up
 is said per message in :data:`GIVEN_UP` and in the DBC comments.
 
@@ -31,13 +31,13 @@ The freshness value (FV) of a frame is (epoch, tick, seq): the epoch counts simu
 the tick is the Sync tick the frame belongs to, seq numbers frames of one data ID within a tick
 (NMT only; 0 elsewhere). ``Freshness`` carries the tick's low bits (Sync: the tick itself,
 truncated to 24 bits in ``classic``); receivers rebuild the full value from their last
-authenticated Sync (:mod:`bms_node.secoc.freshness`).
+authenticated Sync (:mod:`dbc.secoc.freshness`).
 
 The alive counter keeps the one rule of the plain layout (:data:`dbc.layout.E2E_COMMENTS`: it
 numbers the sender's transmission slots). ``fd`` carries it, authenticated. ``classic`` gives it
 up in Est, Meas and Cmd; the receiving endpoint rebuilds the plain frame's counter: the tick of
 the freshness value for a per-tick message, the count of that data ID's authenticated frames
-for an event-triggered Est (:mod:`bms_node.secoc.endpoint`).
+for an event-triggered Est (:mod:`dbc.secoc.endpoint`).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Load and validate scenario files (TOML): :func:`load_scenario`, :func:`loads_scenario`.
 
 The format is described in ``hil_scenarios/FORMAT.md``. Every problem raises
-:class:`bms_node.errors.ScenarioError` naming the file, the field and the reason on one line,
+:class:`dbc.errors.ScenarioError` naming the file, the field and the reason on one line,
 e.g. ``case1.toml: nodes[2].soc0: 1.2 is outside [0, 1]``. Field paths use the TOML names; array
 entries are numbered from 0 in file order (``nodes[0]`` is the first ``[[nodes]]`` table).
 The first problem found is reported. Problems that do not stop a run (a step load, a coarse
@@ -24,8 +24,9 @@ else:  # pragma: no cover - python 3.10
     import tomli as tomllib
 
 from bms_node import graph as g
-from bms_node.errors import ScenarioError
-from hil_scenarios import limits, textfile
+from dbc import textfile
+from dbc.errors import ScenarioError
+from hil_scenarios import limits
 from hil_scenarios.communication import communication
 from hil_scenarios.model import (
     MIN_RHO_INF,
@@ -1153,9 +1154,9 @@ def check_estimator_override(
     scenario: Scenario, kind: str | None, option: str = "--estimator"
 ) -> None:
     """``--estimator KIND`` of run, node and simulate against the scenario's communication:
-    one-line :class:`bms_node.errors.BessHilError` naming the option when the loader would
+    one-line :class:`dbc.errors.BessHilError` naming the option when the loader would
     have refused KIND as the scenario's ``[estimator] kind``."""
-    from bms_node.errors import BessHilError
+    from dbc.errors import BessHilError
 
     comm = getattr(scenario, "communication", None)
     if kind is None or comm is None or not comm.event:

@@ -7,7 +7,7 @@ import dataclasses
 import math
 import re
 
-from bms_node.errors import BessHilError
+from dbc.errors import BessHilError
 from hil_scenarios.loader import loads_scenario
 from hil_scenarios.model import Scenario
 

@@ -25,7 +25,7 @@ def _open_virtual_channels() -> dict[object, int]:
 
 @pytest.fixture(autouse=True)
 def private_state_dir(tmp_path_factory, monkeypatch):
-    """SecOC epochs (bms_node/secoc/freshness.py) go to a directory of the test session, never
+    """SecOC epochs (dbc/secoc/freshness.py) go to a directory of the test session, never
     to the user's ~/.local/state/bess-hil; child processes inherit it through the environment."""
     monkeypatch.setenv("BESS_HIL_STATE_DIR", str(tmp_path_factory.getbasetemp() / "state"))
 

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from bms_node.codec import Codec
-from bms_node.errors import DbcError
 from dbc import DBC_PATH
+from dbc.codec import Codec
+from dbc.errors import DbcError
 
 MISMATCHES = {
     "renamed_signal": (

@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 from test_bad_input import _one_error_line as one_error_line
 
-from bms_node.errors import ResourceError, ScenarioError
 from bus_sim.cli import main
+from dbc.errors import ResourceError, ScenarioError
 from hil_scenarios import shipped
 from hil_scenarios.limits import MAX_SUBSTEPS, period_range_s, power_range
 from hil_scenarios.loader import load_scenario, loads_scenario
@@ -303,7 +303,7 @@ def _fail_at(monkeypatch, tick: int, exc: BaseException) -> None:
 
 
 def test_failure_at_tick_0_does_not_truncate_the_log(tmp_path, capsys, short, monkeypatch):
-    from bms_node.errors import RunError
+    from dbc.errors import RunError
 
     log = tmp_path / "run.mcap"
     assert _main(["run", str(short), "-o", str(log), "-q"]) == 0
@@ -318,8 +318,8 @@ def test_failure_at_tick_0_does_not_truncate_the_log(tmp_path, capsys, short, mo
 
 
 def test_crash_mid_run_keeps_what_was_logged(tmp_path, capsys, short, monkeypatch):
-    from bms_node.errors import RunError
     from bus_sim.logs.log_trace import load_run
+    from dbc.errors import RunError
 
     log = tmp_path / "run.mcap"
     log.write_bytes(b"an earlier log")

@@ -37,7 +37,6 @@ import cantools
 import numpy as np
 import pytest
 
-from bms_node.codec import SIGNALS, get_codec
 from bms_node.graph import diameter
 from bus_sim.analysis.metrics import SUPPLY_MARGIN_H, compute, format_table
 from bus_sim.logs.log_trace import load_run
@@ -46,6 +45,7 @@ from bus_sim.reference.runner import simulate
 from bus_sim.runners import run as run_scenario
 from bus_sim.runners import run_in_loop
 from dbc import dbc_path
+from dbc.codec import SIGNALS, get_codec
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario
 

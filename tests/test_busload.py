@@ -8,8 +8,6 @@ from types import SimpleNamespace
 
 import pytest
 
-from bms_node.codec import get_codec
-from bms_node.errors import BessHilError
 from bus_sim import busload
 from bus_sim.busload import (
     BusLoadError,
@@ -23,6 +21,8 @@ from bus_sim.busload import (
     stuffed_bit_count,
 )
 from bus_sim.cli import main
+from dbc.codec import get_codec
+from dbc.errors import BessHilError
 
 CASE4 = Path(__file__).resolve().parents[1] / "hil_scenarios" / "case4.toml"
 

@@ -8,8 +8,8 @@ import can
 import cantools
 import pytest
 
-from bms_node import e2e
-from bms_node.codec import (
+from dbc import dbc_path, e2e
+from dbc.codec import (
     KINDS,
     SIGNALS,
     Codec,
@@ -20,8 +20,7 @@ from bms_node.codec import (
     NodeState,
     get_codec,
 )
-from bms_node.errors import BessHilError, DbcError, DecodeError, EncodeError
-from dbc import dbc_path
+from dbc.errors import BessHilError, DbcError, DecodeError, EncodeError
 
 NODES = (1, 2, 127)
 
@@ -397,7 +396,7 @@ def test_checker_counts_every_reason(codec):
     assert rx.receive(bad) is None
     assert rx.receive(_frame(0x181, bytes(est(1).data[:6]))) is None
     assert rx.receive(_frame(0x123, bytes(8))) is None
-    # Sync has no counter: the same tick twice is a repeated Sync (bms_node/syncrule.py)
+    # Sync has no counter: the same tick twice is a repeated Sync (dbc/syncrule.py)
     sync = codec.encode("Sync", None, _typical("Sync"))
     assert rx.receive(sync) is not None and rx.receive(sync) is None
     assert rx.drops == {

@@ -217,7 +217,7 @@ def test_cantools_dump_reads_the_file():
 
 @pytest.mark.parametrize("node", [1, 2, 77, 127])
 def test_plain_cantools_decodes_every_node_and_reports_sna(db, node):
-    from bms_node.codec import get_codec
+    from dbc.codec import get_codec
 
     codec = get_codec()
     msg = codec.encode("Est", node, {"PowerEstimate": 0.25, "SocEstimate": None}, counter=3)
@@ -282,7 +282,7 @@ def test_non_editable_install_finds_the_dbc(tmp_path):
     )
     assert "bus_sim.runners" in packages and "bus_sim.core" in packages
     code = (
-        "import importlib, dbc, bms_node.codec as c; p = dbc.dbc_path(); "
+        "import importlib, dbc, dbc.codec as c; p = dbc.dbc_path(); "
         f"t = {str(target)!r}; "
         f"bad = [m for m in {packages!r} if not importlib.import_module(m).__file__.startswith(t)]; "
         "assert not bad, f'not installed: {bad}'; "

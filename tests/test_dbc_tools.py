@@ -13,8 +13,8 @@ from pathlib import Path
 import cantools
 import pytest
 
-from bms_node.codec import KINDS, get_codec
 from dbc import dbc_path
+from dbc.codec import KINDS, get_codec
 from hil_scenarios import shipped
 
 VENV_BIN = Path(sys.executable).parent

@@ -16,14 +16,14 @@ import re
 import numpy as np
 import pytest
 
-from bms_node.codec import get_codec
-from bms_node.errors import BessHilError, ScenarioError
 from bms_node.node import BmsNode, NodeConfig
 from bms_node.trigger import Communication, sigma_bound
 from bus_sim.analysis.metrics import compute
 from bus_sim.logs.log_trace import load_run
 from bus_sim.reference.runner import simulate
 from bus_sim.runners import run, run_simbus
+from dbc.codec import get_codec
+from dbc.errors import BessHilError, ScenarioError
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario, loads_scenario
 

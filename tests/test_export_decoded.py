@@ -7,10 +7,10 @@ import csv
 import can
 import pytest
 
-from bms_node.codec import get_codec
 from bus_sim.cli import main
 from bus_sim.mcaplog import McapWriter
 from bus_sim.tools.decoded_csv import COLUMNS
+from dbc.codec import get_codec
 
 
 def two_ticks() -> list[can.Message]:

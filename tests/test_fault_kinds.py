@@ -9,14 +9,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bms_node.codec import get_codec
-from bms_node.e2e import e2e_crc
-from bms_node.errors import ScenarioError
 from bus_sim.analysis.metrics import compute
 from bus_sim.analysis.rerun import rerun_log
 from bus_sim.logs.log_trace import load_run
 from bus_sim.mcaplog import iter_json
 from bus_sim.runners import run_in_loop
+from dbc.codec import get_codec
+from dbc.e2e import e2e_crc
+from dbc.errors import ScenarioError
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario
 

@@ -10,12 +10,12 @@ from collections import Counter
 import can
 import pytest
 
-from bms_node.codec import get_codec
 from bus_sim.core.faultbus import FaultBus, NodeFaultLayer, nmt_reset
 from bus_sim.core.realtime import RealtimeOptions
 from bus_sim.logs.log_trace import load_run
 from bus_sim.mcaplog import iter_json
 from bus_sim.runners import run_in_loop, run_inprocess, run_processes, run_realtime_inprocess
+from dbc.codec import get_codec
 from hil_scenarios import shipped
 from hil_scenarios.loader import loads_scenario
 

@@ -7,12 +7,12 @@ from pathlib import Path
 import can
 import numpy as np
 
-from bms_node.codec import get_codec
-from bms_node.errors import DecodeError
 from bus_sim.analysis.metrics import compute
 from bus_sim.logs.log_trace import load_run
 from bus_sim.mcaplog import iter_json
 from bus_sim.runners import run_in_loop
+from dbc.codec import get_codec
+from dbc.errors import DecodeError
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario
 
@@ -141,7 +141,7 @@ def test_garbage_frames_are_dropped_and_case1_holds(tmp_path):
 
 
 def test_sync_sequence_rule():
-    """bms_node/syncrule.py: one step ahead is taken; a repeat, an older tick, another period
+    """dbc/syncrule.py: one step ahead is taken; a repeat, an older tick, another period
     and a jump not confirmed by the next Sync are dropped by reason."""
     codec = get_codec()
     rx = codec.checker(period_ms=10_000)

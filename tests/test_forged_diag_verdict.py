@@ -40,8 +40,9 @@ def test_a_forged_diag_does_not_decide_the_verdict(tmp_path, capsys):
         outs[name] = capsys.readouterr().out
         assert code == 0, outs[name]
     assert _summary(outs["forged"]) == _summary(outs["clean"])
-    assert "nodes' own state" in outs["forged"] and "funnel held (violations)     yes" in (
-        outs["forged"]
+    assert (
+        "nodes' own state" in outs["forged"]
+        and "funnel held (violations)     yes" in (outs["forged"])
     )
     # the forgeries are in the log: a reader that trusted Diag would have failed the run
     trusting = evaluate_log(str(tmp_path / "forged.mcap"), trust_diag=True)

@@ -25,14 +25,14 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from bms_node.codec import FUNCTION_CODES, SYNC_ID, get_codec
-from bms_node.errors import LogFileError
 from bms_node.node import BmsNode, NodeConfig
 from bus_sim.core.engine import TickEngine
 from bus_sim.faults.hostile import random_values
 from bus_sim.logs.log_trace import load_run
 from bus_sim.mcaplog.reader import McapFile
 from bus_sim.runners import run_in_loop
+from dbc.codec import FUNCTION_CODES, SYNC_ID, get_codec
+from dbc.errors import LogFileError
 from hil_scenarios import shipped
 from hil_scenarios.loader import loads_scenario
 

@@ -3,7 +3,7 @@ shipped scenarios and the loader's key tables) with mutated types, values and ke
 fault tables, and random text, through the loader and then through what a run builds before
 its first tick (fault layers, nodes, loads, a few ticks of the reference runner; a handful also
 run a few ticks on the simulated bus). Every case must end in a result or in one
-:class:`bms_node.errors.BessHilError` whose message is one line naming the file and the field,
+:class:`dbc.errors.BessHilError` whose message is one line naming the file and the field,
 within a time bound: never another exception, never a hang.
 
 In CI the examples are fixed: ``derandomize`` (a seed derived from the test), a fixed number.
@@ -36,8 +36,8 @@ hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from bms_node.errors import BessHilError, ScenarioError  # noqa: E402
 from bus_sim.campaign.tomlw import dumps  # noqa: E402
+from dbc.errors import BessHilError, ScenarioError  # noqa: E402
 from hil_scenarios import loader  # noqa: E402
 from hil_scenarios.loader import loads_scenario  # noqa: E402
 

@@ -13,13 +13,13 @@ import can
 import numpy as np
 import pytest
 
-from bms_node.codec import get_codec
 from bms_node.group import NodeGroup
 from bms_node.node import BmsNode, NodeConfig
 from bus_sim.core.engine import plant_frames
 from bus_sim.plant.loads import LoadSet
 from bus_sim.plant.soc import PlantParams, step_held
 from bus_sim.runners.ideal import run_ideal
+from dbc.codec import get_codec
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario, loads_scenario
 

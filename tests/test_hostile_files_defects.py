@@ -2,7 +2,7 @@
 fixed, one test (or a few) each.
 
 1. inputs read without limit: a scenario, a load CSV, the DBC or a campaign file that is
-   /dev/zero, a FIFO or larger than its limit (hil_scenarios/textfile.py);
+   /dev/zero, a FIFO or larger than its limit (dbc/textfile.py);
 2. TOML nested 100,000 deep (a RecursionError traceback before);
 3. campaigns of 1e9 points (a grid, samples, replicates: a MemoryError before);
 4. a damaged campaign table given to ``report`` or to a resumed ``sweep``, and an ``integers``
@@ -28,11 +28,11 @@ from pathlib import Path
 
 import pytest
 
-from bms_node.errors import BessHilError, ScenarioError
 from bus_sim.campaign import build_points, load_spec, run_campaign
 from bus_sim.campaign import table as table_mod
 from bus_sim.cli import main
-from hil_scenarios import textfile
+from dbc import textfile
+from dbc.errors import BessHilError, ScenarioError
 from hil_scenarios.loader import load_scenario, loads_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -46,7 +46,7 @@ import contextlib, io, json, os, resource, signal, sys, traceback
 limit = int(sys.argv[1])
 resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
 from bus_sim.cli import main
-from bms_node import codec
+from dbc import codec
 
 class Alarm(Exception):
     pass

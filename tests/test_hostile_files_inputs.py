@@ -22,8 +22,8 @@ import pytest
 from test_hostile_files_defects import FILES, one_error_line, run_guarded
 
 from bus_sim.cli import main
-from dbc import DBC_PATH
-from hil_scenarios import shipped, textfile
+from dbc import DBC_PATH, textfile
+from hil_scenarios import shipped
 
 CASE1 = shipped("case1")
 OK = None  # expectation: accepted (exit 0)

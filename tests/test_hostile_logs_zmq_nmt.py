@@ -24,11 +24,11 @@ import pytest
 import zmq
 from waiting import DEADLINE_S, wait_until
 
-from bms_node.codec import get_codec
-from bms_node.errors import BessHilError, RunError
-from bms_node.nmt import NMT_ID, NmtState
 from bus_sim.core.bootup import wait_for_boot_ups
 from bus_sim.zmqbus import Broker, BrokerError, ZmqBus, endpoints, wire
+from dbc.codec import get_codec
+from dbc.errors import BessHilError, RunError
+from dbc.nmt import NMT_ID, NmtState
 
 # -- defect 1: a second broker on the same ipc:// sockets ----------------------------------------
 

@@ -9,8 +9,8 @@ import pytest
 from runstop import RunStarted as _Started
 from runstop import block_runs
 
-from bms_node.errors import ScenarioError
 from bus_sim.cli import main
+from dbc.errors import ScenarioError
 from hil_scenarios import shipped
 from hil_scenarios.loader import loads_scenario
 

@@ -12,9 +12,9 @@ import pytest
 from runstop import RunStarted as _Started
 from runstop import block_runs
 
-from bms_node.errors import BessHilError
 from bus_sim.cli import main
 from bus_sim.core.realtime import RealtimeOptions
+from dbc.errors import BessHilError
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario
 

@@ -9,12 +9,12 @@ import re
 import numpy as np
 import pytest
 
-from bms_node.errors import ScenarioError
 from bus_sim.cli.summary import guard_lines
 from bus_sim.faults import hostile
 from bus_sim.mcaplog import iter_json
 from bus_sim.plant.soc import PlantParams, clamp_setpoints, step_held, step_limited
 from bus_sim.runners import run_in_loop
+from dbc.errors import ScenarioError
 from hil_scenarios import shipped
 from hil_scenarios.loader import loads_scenario
 

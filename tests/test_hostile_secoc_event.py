@@ -1,6 +1,6 @@
 """Event-triggered Est with SecOC on (docs/event_triggered.md section 4, docs/secoc.md section 2).
 
-- The alive counter follows one rule in every profile and mode (bms_node/e2e.py): it numbers the
+- The alive counter follows one rule in every profile and mode (dbc/e2e.py): it numbers the
   sender's transmission slots, so an event-triggered Est counts frames sent. The classic layout
   does not carry it; its receivers rebuild it by counting, and no genuine frame is dropped
   (before: the tick was rebuilt, and every Est after a silence was a stale counter).
@@ -17,14 +17,14 @@ from pathlib import Path
 import can
 import pytest
 
-from bms_node.codec import get_codec
-from bms_node.secoc import keys as K
-from bms_node.secoc.endpoint import SecocEndpoint
 from bms_node.trigger import Communication, liveness_ticks
 from bus_sim.analysis.outcome import evaluate_log
 from bus_sim.analysis.rerun import rerun_log
 from bus_sim.logs.log_trace import load_run
 from bus_sim.runners.wire import run_simbus
+from dbc.codec import get_codec
+from dbc.secoc import keys as K
+from dbc.secoc.endpoint import SecocEndpoint
 from hil_scenarios.loader import loads_scenario
 
 ROOT = Path(__file__).resolve().parents[1]

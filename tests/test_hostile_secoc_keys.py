@@ -22,19 +22,19 @@ from pathlib import Path
 
 import pytest
 
-from bms_node.codec import get_codec
-from bms_node.errors import KeyFileError
-from bms_node.secoc import keys as K
-from bms_node.secoc.freshness import (
+from bus_sim.core.secured import SecurityContext
+from bus_sim.logs.log_trace import load_run
+from bus_sim.runners.wire import run_simbus
+from dbc.codec import get_codec
+from dbc.errors import KeyFileError
+from dbc.secoc import keys as K
+from dbc.secoc.freshness import (
     SIMULATION_EPOCH,
     STATE_DIR_ENV,
     fingerprint,
     key_stores,
     next_epoch,
 )
-from bus_sim.core.secured import SecurityContext
-from bus_sim.logs.log_trace import load_run
-from bus_sim.runners.wire import run_simbus
 from hil_scenarios.loader import loads_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -129,7 +129,7 @@ def test_simulation_keys_keep_their_fixed_epoch(state):
 
 
 def test_default_state_dir_follows_xdg(monkeypatch, tmp_path):
-    from bms_node.secoc.freshness import state_dir
+    from dbc.secoc.freshness import state_dir
 
     monkeypatch.delenv(STATE_DIR_ENV, raising=False)
     monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "xdg"))

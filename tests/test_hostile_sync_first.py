@@ -1,4 +1,4 @@
-"""A forged Sync before the first real one (bms_node/syncrule.py: the first Sync is provisional).
+"""A forged Sync before the first real one (dbc/syncrule.py: the first Sync is provisional).
 
 Sync carries no CRC and no counter. The rule used to take the first Sync a receiver heard on its
 own word: a forged Sync(5000) before the simulator's Sync(0) became every node's clock, and the
@@ -18,11 +18,15 @@ import can
 import numpy as np
 import pytest
 
-from bms_node.codec import get_codec
 from bms_node.group import NodeGroup
 from bms_node.node import BmsNode, NodeConfig
 from bms_node.realtime_agent import RealtimeAgent
-from bms_node.syncrule import (
+from bus_sim.analysis.metrics import compute
+from bus_sim.core.engine import plant_frames
+from bus_sim.logs.log_trace import load_run
+from bus_sim.runners import run_in_loop
+from dbc.codec import get_codec
+from dbc.syncrule import (
     SYNC_AHEAD,
     SYNC_BEHIND,
     SYNC_PERIOD,
@@ -30,10 +34,6 @@ from bms_node.syncrule import (
     TICK_MODULUS,
     SyncRule,
 )
-from bus_sim.analysis.metrics import compute
-from bus_sim.core.engine import plant_frames
-from bus_sim.logs.log_trace import load_run
-from bus_sim.runners import run_in_loop
 from hil_scenarios import shipped
 from hil_scenarios.loader import loads_scenario
 

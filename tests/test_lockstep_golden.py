@@ -17,10 +17,10 @@ from pathlib import Path
 import can
 import pytest
 
-from bms_node.codec import get_codec
 from bus_sim.logs.log_trace import load_run
 from bus_sim.mcaplog import iter_json
 from bus_sim.runners import run_in_loop
+from dbc.codec import get_codec
 from hil_scenarios import shipped
 from hil_scenarios.loader import loads_scenario
 

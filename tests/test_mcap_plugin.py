@@ -17,7 +17,6 @@ import pytest
 from childproc import default_sigint
 from waiting import process_sleeping, wait_until
 
-from bms_node.errors import LogFileError
 from bus_sim.mcaplog import (
     CAN_FRAME_SCHEMA,
     CAN_FRAME_SCHEMA_NAME,
@@ -26,6 +25,7 @@ from bus_sim.mcaplog import (
     McapWriter,
     iter_json,
 )
+from dbc.errors import LogFileError
 
 mcap_reader = pytest.importorskip("mcap.reader")
 

@@ -13,8 +13,6 @@ import can
 import numpy as np
 import pytest
 
-from bms_node.codec import get_codec
-from bms_node.nmt import Nmt, NmtCommand, NmtState, nmt_frame, parse_command
 from bms_node.node import BmsNode, NodeConfig
 from bms_node.sync_watch import JUMP, SILENCE, SyncWatch, on_watch
 from bus_sim.cli import main
@@ -22,6 +20,8 @@ from bus_sim.core.engine import TickEngine
 from bus_sim.core.liveness import LostNode, SilenceMonitor
 from bus_sim.logs.runlog import RunLog
 from bus_sim.runners.echoing import refuse_echoing
+from dbc.codec import get_codec
+from dbc.nmt import Nmt, NmtCommand, NmtState, nmt_frame, parse_command
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario
 

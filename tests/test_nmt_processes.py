@@ -22,11 +22,11 @@ import pytest
 from childproc import wait_for_partial_log
 from scenario_files import shortened
 
-from bms_node.codec import get_codec
 from bus_sim.logs.log_trace import load_run
 from bus_sim.mcaplog import iter_json
 from bus_sim.runners import run_processes
 from bus_sim.runners.processes import free_port
+from dbc.codec import get_codec
 from hil_scenarios.loader import loads_scenario
 
 pytestmark = pytest.mark.wallclock
@@ -95,6 +95,14 @@ STOP_TICK = 30
 PAUSE_S = 4.0
 
 
+def ns(frame) -> int:
+    """A logged frame's time in ns, as the log's times are (events: ``round(t_h * 3.6e12)``).
+
+    Its ``timestamp`` is ``k * period_h * 3600.0`` s (plus wire time), which float rounding
+    puts a few ulps off ``k * period_s``: 1950.0000000000002 for the event at 1950 s."""
+    return round(frame.timestamp * 1e9)
+
+
 def test_a_paused_node_sends_nothing_after_its_nmt_stop_and_rejoins_through_boot_up(tmp_path):
     path, scenario = _case1(tmp_path, 4.0, "ghost")
     log = tmp_path / "ghost.mcap"
@@ -140,12 +148,11 @@ def test_a_paused_node_sends_nothing_after_its_nmt_stop_and_rejoins_through_boot
     codec = get_codec()
     frames = load_run(str(log), keep_frames=True).frames
     stop = next(f for f in frames if f.arbitration_id == 0 and bytes(f.data) == b"\x02\x03")
+    stop_ns = ns(stop)
     own = {codec.frame_id(k, 3): k for k in ("Est", "Cmd", "Diag", "Heartbeat")}
-    between = [
-        f
-        for f in frames
-        if f.arbitration_id in own and stop.timestamp <= f.timestamp <= boot_t_ns / 1e9
-    ]
+    # the master hears the stopped heartbeat, resets the node and hears its boot-up often in
+    # one tick: heartbeat and boot-up then carry the same instant, compared in the log's ns
+    between = [f for f in frames if f.arbitration_id in own and stop_ns <= ns(f) <= boot_t_ns]
     # after the stop, until its boot-up: no Est, Cmd or Diag; its stopped heartbeat only
     assert [own[f.arbitration_id] for f in between if own[f.arbitration_id] != "Heartbeat"] == [], (
         stop.timestamp,
@@ -153,13 +160,14 @@ def test_a_paused_node_sends_nothing_after_its_nmt_stop_and_rejoins_through_boot
         [(own[f.arbitration_id], f.timestamp, bytes(f.data).hex()) for f in between],
         run.nodes[2].stderr_text(),
     )
-    assert between and all(bytes(f.data) == b"\x04" for f in between), between
+    assert between and all(bytes(f.data) == b"\x04" for f in between), (
+        stop_ns,
+        boot_t_ns,
+        [f.timestamp for f in frames if f.arbitration_id in own and bytes(f.data) == b"\x04"],
+    )
     # rejoined: its Cmd frames again after the boot-up, to the end
-    after = [
-        f
-        for f in frames
-        if f.arbitration_id == codec.frame_id("Cmd", 3) and f.timestamp > boot_t_ns / 1e9
-    ]
+    cmd3 = codec.frame_id("Cmd", 3)
+    after = [f for f in frames if f.arbitration_id == cmd3 and ns(f) > boot_t_ns]
     last_tick = scenario.timing.n_ticks
     assert after and after[-1].timestamp >= last_tick * scenario.timing.period_s
     trace = load_run(str(log)).trace

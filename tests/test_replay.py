@@ -8,10 +8,10 @@ import time
 import can
 import pytest
 
-from bms_node.errors import BusError, LogFileError
 from bus_sim.cli import main
 from bus_sim.mcaplog import McapWriter
 from bus_sim.tools.replay import ReplayOptionError, replay
+from dbc.errors import BusError, LogFileError
 
 _channel_numbers = itertools.count()
 

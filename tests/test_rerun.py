@@ -12,11 +12,11 @@ import can
 import pytest
 
 import bms_node.node
-from bms_node.codec import get_codec
 from bus_sim.analysis.rerun import rerun_log
 from bus_sim.cli import main
 from bus_sim.mcaplog import McapLog, McapReader
 from bus_sim.runners import run_in_loop
+from dbc.codec import get_codec
 from hil_scenarios import shipped
 from hil_scenarios.loader import loads_scenario
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from bms_node.errors import ScenarioError
+from dbc.errors import ScenarioError
 from hil_scenarios import SCENARIO_DIR
 from hil_scenarios.loader import load_scenario, loads_scenario
 from hil_scenarios.model import MIN_RHO_INF

@@ -11,12 +11,12 @@ import pytest
 from cryptography.hazmat.primitives.ciphers import algorithms
 from cryptography.hazmat.primitives.cmac import CMAC
 
-from bms_node.codec import get_codec
-from bms_node.errors import KeyFileError
-from bms_node.secoc.cmac import Authenticator, mac_input
-from bms_node.secoc.endpoint import SecocEndpoint
-from bms_node.secoc.freshness import EpochStore, rebuild
-from bms_node.secoc.keys import (
+from dbc.codec import get_codec
+from dbc.errors import KeyFileError
+from dbc.secoc.cmac import Authenticator, mac_input
+from dbc.secoc.endpoint import SecocEndpoint
+from dbc.secoc.freshness import EpochStore, rebuild
+from dbc.secoc.keys import (
     all_keys,
     key_id,
     load_key_file,

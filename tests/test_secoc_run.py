@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 
-from bms_node.errors import ScenarioError
 from bus_sim.analysis.outcome import evaluate_log
 from bus_sim.logs.log_trace import load_run
 from bus_sim.runners.wire import run_simbus
+from dbc.errors import ScenarioError
 from hil_scenarios.loader import load_scenario, loads_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -75,7 +75,7 @@ def test_security_profile_is_checked():
 
 
 def test_key_file_run_records_key_ids_and_a_new_epoch(tmp_path):
-    from bms_node.secoc.keys import all_keys, write_key_file
+    from dbc.secoc.keys import all_keys, write_key_file
 
     sc = _attack("classic", 0.1, 1)
     keys = write_key_file(tmp_path / "keys", all_keys(sc.node_ids))

@@ -12,10 +12,10 @@ from pathlib import Path
 import cantools
 import pytest
 
-from bms_node.codec import get_codec
 from bus_sim.cli import main
 from bus_sim.logs.logformat import LOG_FORMAT_VERSION, LOG_RECORD
 from bus_sim.mcaplog import McapLog, McapReader
+from dbc.codec import get_codec
 from dbc.generate import render
 from hil_scenarios import shipped
 

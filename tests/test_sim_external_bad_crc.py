@@ -25,10 +25,10 @@ from pathlib import Path
 import pytest
 from scenario_files import shortened
 
-from bms_node import e2e
-from bms_node.codec import get_codec
-from bms_node.errors import DecodeError
 from bus_sim.logs.log_trace import LoggedRun, load_run
+from dbc import e2e
+from dbc.codec import get_codec
+from dbc.errors import DecodeError
 from hil_scenarios.loader import load_scenario
 
 BESS_HIL = [sys.executable, "-m", "bus_sim"]

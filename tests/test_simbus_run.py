@@ -7,14 +7,14 @@ import re
 
 import pytest
 
-from bms_node.codec import get_codec
-from bms_node.errors import BessHilError, ScenarioError
 from bus_sim.analysis.metrics import compute
 from bus_sim.analysis.rerun import rerun_log
 from bus_sim.logs.log_trace import load_run
 from bus_sim.logs.runlog import BUS_TOPIC, TRUTH_TOPIC
 from bus_sim.mcaplog import iter_json
 from bus_sim.runners import run
+from dbc.codec import get_codec
+from dbc.errors import BessHilError, ScenarioError
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario, loads_scenario
 

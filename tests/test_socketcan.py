@@ -59,7 +59,7 @@ def test_case1_lockstep_on_vcan_equals_the_virtual_bus(tmp_path):
 def test_socketcan_frames_round_trip_with_the_codec():
     import can
 
-    from bms_node.codec import get_codec
+    from dbc.codec import get_codec
 
     codec = get_codec()
     frame = codec.encode("Est", 3, {"PowerEstimate": 0.0625, "SocEstimate": 0.5}, counter=7)

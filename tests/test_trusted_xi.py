@@ -14,14 +14,14 @@ from pathlib import Path
 import pytest
 from scenario_files import shortened
 
-from bms_node.codec import get_codec
-from bms_node.errors import ScenarioError
 from bms_node.node import BmsNode, NodeConfig
 from bus_sim.core.realtime import RealtimeOptions
 from bus_sim.faults.attacks import attack_specs
 from bus_sim.mcaplog import McapReader
 from bus_sim.runners import run, run_realtime_inprocess
 from bus_sim.runners.wire import run_simbus
+from dbc.codec import get_codec
+from dbc.errors import ScenarioError
 from hil_scenarios.loader import load_scenario, loads_scenario
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from bms_node import graph as g
-from bms_node.errors import ScenarioError
 from bms_node.wmsr import keep_mask
 from bus_sim.logs.log_trace import load_run
 from bus_sim.runners.wire import run_simbus
+from dbc.errors import ScenarioError
 from hil_scenarios.loader import load_scenario, loads_scenario
 
 ROOT = Path(__file__).resolve().parents[1]

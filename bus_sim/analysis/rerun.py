@@ -38,14 +38,14 @@ from dataclasses import dataclass, field
 
 import can
 
-from bms_node.codec import get_codec
-from bms_node.errors import BessHilError, DecodeError, LogFileError
 from bms_node.node import BmsNode, NodeConfig
-from bms_node.syncrule import SyncRule
 from bus_sim.faults.kinds import NodeFaults, RxLoss
 from bus_sim.logs.log_trace import load_run
 from bus_sim.progress import Progress
 from bus_sim.reference.runner import loss_times
+from dbc.codec import get_codec
+from dbc.errors import BessHilError, DecodeError, LogFileError
+from dbc.syncrule import SyncRule
 
 #: The message kinds a node sends, compared by the re-run.
 COMPARED_KINDS = ("Est", "Cmd", "Diag", "Heartbeat")
@@ -138,7 +138,7 @@ def _ticks(frames: list[can.Message], period_ms: int) -> list[_Tick]:
     sync_id = codec.frame_id("Sync")
     out: list[_Tick] = []
     cur: _Tick | None = None
-    rule = SyncRule(period_ms)  # the receivers' Sync acceptance rule (bms_node/syncrule.py)
+    rule = SyncRule(period_ms)  # the receivers' Sync acceptance rule (dbc/syncrule.py)
     for msg in frames:
         if msg.is_rx:
             if cur is None:

@@ -14,9 +14,9 @@ from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
-from bms_node.errors import BessHilError
 from bus_sim.campaign.points import Task
 from bus_sim.campaign.task import run_point
+from dbc.errors import BessHilError
 
 Result = tuple[Task, dict[str, Any]]
 

@@ -19,9 +19,9 @@ from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any
 
-from bms_node.errors import BessHilError
 from bus_sim.campaign.columns import METRICS, split
 from bus_sim.campaign.table import read_table
+from dbc.errors import BessHilError
 
 #: metric -> (label, bound column or None for |xi| = 1, bound's name)
 MAPPED = {

@@ -31,9 +31,9 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - python 3.10
     import tomli as tomllib
 
-from bms_node.errors import ScenarioError
 from bus_sim.campaign.spec import CampaignSpec, fault_params
 from bus_sim.campaign.tomlw import dumps
+from dbc.errors import ScenarioError
 
 #: Field roots each estimator kind ignores (a campaign varying one is an error).
 IGNORED_BY_KIND = {

@@ -17,7 +17,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from bms_node.errors import BessHilError, LogFileError
 from bus_sim.campaign.columns import columns as table_columns
 from bus_sim.campaign.executors import execute
 from bus_sim.campaign.points import Task, build_points
@@ -30,7 +29,8 @@ from bus_sim.campaign.table import (
     write_table,
 )
 from bus_sim.outpath import check_output_path
-from hil_scenarios.textfile import shown
+from dbc.errors import BessHilError, LogFileError
+from dbc.textfile import shown
 
 #: Rewrite the table at most this often while points complete, s.
 WRITE_EVERY_S = 1.0

@@ -1,7 +1,7 @@
 """Load and validate a campaign file (TOML): :func:`load_spec`.
 
 The format is in docs/campaigns.md. Every problem raises
-:class:`bms_node.errors.ScenarioError` naming the campaign file, the field and the reason on
+:class:`dbc.errors.ScenarioError` naming the campaign file, the field and the reason on
 one line, as the scenario loader does (``loss.toml: grid."faults.loss.rate"[2]: expected a
 number, got string 'x'``). Each point's scenario is then validated by the scenario loader
 itself (:func:`bus_sim.campaign.points.build_points`).
@@ -23,11 +23,11 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - python 3.10
     import tomli as tomllib
 
-from bms_node.errors import ScenarioError
 from bus_sim.campaign.columns import DEFAULT_METRICS, METRICS
 from bus_sim.faults.attacks import ATTACK_PARAMS
 from bus_sim.faults.kinds import FAULT_PARAMS
-from hil_scenarios import textfile
+from dbc import textfile
+from dbc.errors import ScenarioError
 
 MODES = ("reference", "bus")
 TOP_KEYS = (

@@ -8,7 +8,7 @@ truncated table under its name, and the partial file is removed. CSV cells: floa
 
 Reading checks the table before anything uses it (``bess-hil report TABLE``, a resumed
 ``sweep``): a regular file of at most ``LIMITS["campaign table"]`` bytes
-(hil_scenarios/textfile.py), every row with a cell per column, the fixed columns present and
+(dbc/textfile.py), every row with a cell per column, the fixed columns present and
 of their types (``point`` a distinct integer >= 0, ``key`` a distinct text, ``verdict`` a text,
 metrics numbers or booleans), every cell a plain value; a damaged table is one line naming
 the row and the column.
@@ -24,10 +24,10 @@ import re
 from pathlib import Path
 from typing import Any
 
-from bms_node.errors import BessHilError, LogFileError
 from bus_sim.campaign.columns import AFTER_PARAMS, HEAD, METRICS, TAIL
 from bus_sim.outpath import atomic_output, check_output_path, partial_path
-from hil_scenarios import textfile
+from dbc import textfile
+from dbc.errors import BessHilError, LogFileError
 
 SUFFIXES = (".parquet", ".csv")
 _INT = re.compile(r"^-?\d+$")

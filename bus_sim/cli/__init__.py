@@ -4,7 +4,7 @@ One module per subcommand (``bus_sim/cli/<name>_cmd.py``), each exposing
 ``add_subparser(subparsers)`` which registers the subcommand and sets ``func`` to a callable
 taking the parsed namespace and returning an exit code.
 
-Errors: any :class:`bms_node.errors.BessHilError` becomes one line on stderr
+Errors: any :class:`dbc.errors.BessHilError` becomes one line on stderr
 (``bess-hil: error: ...``) and its exit code (2 for bad input); ``--debug`` shows the traceback.
 """
 
@@ -12,12 +12,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import importlib.util
 import os
 import sys
 from collections.abc import Sequence
 
-from bms_node.errors import BessHilError
+from dbc.errors import BessHilError
 
 #: Subcommand modules in the order ``--help`` lists them.
 SUBCOMMANDS: tuple[str, ...] = (
@@ -51,10 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=_version())
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in SUBCOMMANDS:
-        module_name = f"bus_sim.cli.{name}_cmd"
-        if importlib.util.find_spec(module_name) is None:
-            continue  # subcommand not built yet
-        importlib.import_module(module_name).add_subparser(subparsers)
+        importlib.import_module(f"bus_sim.cli.{name}_cmd").add_subparser(subparsers)
     return parser
 
 

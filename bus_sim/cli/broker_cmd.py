@@ -12,7 +12,7 @@ import signal
 import sys
 import threading
 
-from bms_node.errors import BessHilError, BusError
+from dbc.errors import BessHilError, BusError
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:

@@ -23,8 +23,8 @@ from typing import Any
 import can
 import can.cli
 
-from bms_node.errors import BusError
 from bus_sim.runners.buses import config_cli_args
+from dbc.errors import BusError
 
 #: The options that give a bus config back (for the ``bess-hil node`` processes of a run).
 bus_cli_args = config_cli_args

@@ -17,10 +17,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-from bms_node.codec import NODE_ID_MAX, NODE_ID_MIN
-from bms_node.errors import DbcError
 from bus_sim import busload
 from bus_sim.cli.argtypes import finite_float
+from dbc.codec import NODE_ID_MAX, NODE_ID_MIN
+from dbc.errors import DbcError
 
 
 def add_subparser(subparsers) -> None:
@@ -163,7 +163,7 @@ def load_table(report, title: str, marked: int | None = None) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bms_node.codec import get_codec
+    from dbc.codec import get_codec
 
     profile = getattr(args, "profile", None)
     if args.write:

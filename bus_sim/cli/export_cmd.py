@@ -28,10 +28,10 @@ import sys
 
 import can
 
-from bms_node.errors import LogFileError
 from bus_sim.cli.logopts import add_selection_arguments
 from bus_sim.optional import require_for_log
 from bus_sim.tools import replay as rp
+from dbc.errors import LogFileError
 
 
 def add_subparser(subparsers) -> None:

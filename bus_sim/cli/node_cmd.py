@@ -1,7 +1,7 @@
 """``bess-hil node --node-id N SCENARIO``: one BESS management node as its own process.
 
 The node takes only its own part of the scenario (its id, its neighbours, its gains and
-limits), announces itself with a boot-up heartbeat (CANopen NMT, :mod:`bms_node.nmt`) until the
+limits), announces itself with a boot-up heartbeat (CANopen NMT, :mod:`dbc.nmt`) until the
 simulator starts it (NMT "start"), and answers every Sync until SIGINT or SIGTERM, then closes
 its bus and exits 0. It obeys the simulator's NMT commands (a stopped node sends its heartbeat
 only; after a reset it announces its boot-up again), stops by itself after ``--sync-timeout``
@@ -20,9 +20,9 @@ import signal
 import sys
 import threading
 
-from bms_node.errors import BessHilError
 from bus_sim.cli.argtypes import CYCLE_MS, TIME_SCALE, bounded_int
 from bus_sim.cli.busopts import add_bus_arguments, open_bus_from_args
+from dbc.errors import BessHilError
 from dbc.layout import NODE_ID_MAX, NODE_ID_MIN
 
 #: Seconds without Sync (or of a pause) after which a node stops by itself.

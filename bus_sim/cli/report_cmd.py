@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-from bms_node.errors import BessHilError, LogFileError
+from dbc.errors import BessHilError, LogFileError
 
 #: File suffixes read as scenario files; anything else is read as a log.
 SCENARIO_SUFFIXES = (".toml",)

@@ -10,10 +10,10 @@ import sys
 import threading
 from pathlib import Path
 
-from bms_node.errors import BessHilError
 from bus_sim.cli.argtypes import CYCLE_MS, TIME_SCALE, TIMEOUT_S, port
 from bus_sim.cli.busopts import add_bus_arguments, bus_kwargs
 from bus_sim.cli.resultopts import add_result_arguments, check_summary_path, write_summary_json
+from dbc.errors import BessHilError
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:

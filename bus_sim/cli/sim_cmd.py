@@ -40,7 +40,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bms_node.codec import get_codec
     from bus_sim.analysis.outcome import evaluate_log
     from bus_sim.cli.summary import guard_lines, load_line, outcome_lines
     from bus_sim.core.bootup import wait_for_boot_ups
@@ -49,6 +48,7 @@ def run(args: argparse.Namespace) -> int:
     from bus_sim.logs.runlog import RunLog
     from bus_sim.progress import Progress
     from bus_sim.runners.result import RunResult
+    from dbc.codec import get_codec
     from hil_scenarios.loader import load_scenario
     from hil_scenarios.variants import cut_duration
 

@@ -7,8 +7,8 @@ import sys
 import time
 from pathlib import Path
 
-from bms_node.errors import BessHilError
 from bus_sim.cli.resultopts import add_result_arguments, check_summary_path, write_summary_json
+from dbc.errors import BessHilError
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:

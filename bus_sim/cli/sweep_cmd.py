@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     from bus_sim.campaign.executors import default_workers
     from bus_sim.campaign.table import check_suffix
     from bus_sim.progress import CountProgress
-    from hil_scenarios.textfile import shown
+    from dbc.textfile import shown
 
     check_suffix(args.output)
     spec = load_spec(args.spec)

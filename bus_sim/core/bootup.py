@@ -28,9 +28,9 @@ from collections.abc import Callable, Iterable
 
 import can
 
-from bms_node.codec import Codec, get_codec
-from bms_node.errors import BessHilError, DecodeError, RunError
-from bms_node.nmt import NmtCommand, nmt_frame
+from dbc.codec import Codec, get_codec
+from dbc.errors import BessHilError, DecodeError, RunError
+from dbc.nmt import NmtCommand, nmt_frame
 
 #: NodeState of a boot-up Heartbeat (CANopen: boot-up).
 BOOT_UP_STATE = 0

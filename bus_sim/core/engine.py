@@ -36,8 +36,6 @@ from collections.abc import Callable
 import can
 import numpy as np
 
-from bms_node.codec import Codec, Decoded, DropReason, get_codec
-from bms_node.errors import DecodeError
 from bus_sim.core.bootup import is_boot_up
 from bus_sim.core.faultbus import FaultBus, SimFaultLayer
 from bus_sim.core.liveness import HEARTBEAT_LOSS, LostNode
@@ -48,6 +46,8 @@ from bus_sim.logs.runlog import RunLog
 from bus_sim.plant.loads import LoadSet
 from bus_sim.plant.soc import PlantParams
 from bus_sim.reference.runner import loss_times
+from dbc.codec import Codec, Decoded, DropReason, get_codec
+from dbc.errors import DecodeError
 
 #: Event kind of a frame on the Sync id the simulator did not send.
 FOREIGN_SYNC = "foreign_sync"

@@ -40,11 +40,11 @@ from collections import Counter, deque
 
 import can
 
-from bms_node.codec import get_codec
-from bms_node.errors import DecodeError
-from bms_node.nmt import NmtCommand, nmt_frame
 from bus_sim.faults.kinds import MeasLoss, NodeFaults, RxLoss, SimFaults
 from bus_sim.reference.runner import loss_times
+from dbc.codec import get_codec
+from dbc.errors import DecodeError
+from dbc.nmt import NmtCommand, nmt_frame
 
 
 def nmt_reset(node_id: int) -> can.Message:

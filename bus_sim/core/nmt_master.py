@@ -40,8 +40,8 @@ from collections import Counter
 
 import can
 
-from bms_node.codec import get_codec
-from bms_node.nmt import NmtCommand, NmtState, nmt_frame
+from dbc.codec import get_codec
+from dbc.nmt import NmtCommand, NmtState, nmt_frame
 
 #: Ticks before a reset is sent again to a stopped node that did not boot up.
 RESET_RETRY_TICKS = 10

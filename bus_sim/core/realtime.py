@@ -38,12 +38,12 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
-from bms_node.errors import BessHilError
 from bms_node.realtime_agent import percentiles_ms
 from bus_sim.core.drive import drive
 from bus_sim.core.engine import TickEngine
 from bus_sim.core.liveness import LostNode, SilenceMonitor
 from bus_sim.core.result import BusRunResult
+from dbc.errors import BessHilError
 
 #: First word of the JSON line a real-time node process prints on stderr at exit.
 STATS_PREFIX = "realtime-stats "
@@ -53,7 +53,7 @@ REALTIME_SWITCH_S = 5e-4
 
 def dbc_cycle_ms() -> float:
     """GenMsgCycleTime of the Sync message in the DBC (100 ms)."""
-    from bms_node.codec import get_codec
+    from dbc.codec import get_codec
 
     return float(get_codec().messages["Sync"].cycle_time_ms or 100)
 

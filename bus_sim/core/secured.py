@@ -10,9 +10,9 @@ of a tick, past its endpoint, as a device on the bus would; every attack frame i
 and a receiver that accepts one counts it in :attr:`SecurityContext.forged_accepted`.
 
 Keys: from ``key_file`` (the simulator's epoch then from the keys' epoch state,
-:func:`bms_node.secoc.freshness.next_epoch`, incremented per start whatever path the keys came
+:func:`dbc.secoc.freshness.next_epoch`, incremented per start whatever path the keys came
 through), else simulation keys from ``[security] seed`` (epoch
-:data:`bms_node.secoc.freshness.SIMULATION_EPOCH`), recorded in the log as simulation-only.
+:data:`dbc.secoc.freshness.SIMULATION_EPOCH`), recorded in the log as simulation-only.
 """
 
 from __future__ import annotations
@@ -24,16 +24,16 @@ from collections import Counter, defaultdict
 import can
 import numpy as np
 
-from bms_node.codec import get_codec
-from bms_node.e2e import e2e_crc
-from bms_node.errors import DecodeError
 from bms_node.node import NodeConfig
-from bms_node.secoc import keys as K
-from bms_node.secoc.endpoint import SecocEndpoint
-from bms_node.secoc.freshness import SIMULATION_EPOCH, next_epoch
 from bms_node.trigger import heartbeat_due
 from bus_sim.core.faultbus import FaultLayer
 from bus_sim.faults.attacks import attack_specs
+from dbc.codec import get_codec
+from dbc.e2e import e2e_crc
+from dbc.errors import DecodeError
+from dbc.secoc import keys as K
+from dbc.secoc.endpoint import SecocEndpoint
+from dbc.secoc.freshness import SIMULATION_EPOCH, next_epoch
 
 #: Ticks of wire frames the attacker keeps (the largest useful ``ticks_back``).
 HISTORY_TICKS = 1000
@@ -54,7 +54,7 @@ class SecurityContext:
         self.sent: Counter[str] = Counter()  # attack frames sent, by kind
         self.forged_accepted = 0
         self.lies = 0  # Est frames a compromised node sent with its lie
-        # event-triggered Est: its alive counter counts the frames sent (bms_node.e2e), which
+        # event-triggered Est: its alive counter counts the frames sent (dbc.e2e), which
         # the classic layout does not carry: the receivers' endpoints rebuild it by counting
         comm = getattr(scenario, "communication", None)
         self.counted = ("Est",) if comm is not None and comm.event else ()
@@ -339,7 +339,7 @@ class _Attacker:
         return tick // every if heartbeat_due(comm, tick, node, every) else None
 
     def _forge(self, spec, kind, node, fid, tick) -> list[can.Message]:
-        counter = tick  # the alive counter the victim will use (bms_node.e2e)
+        counter = tick  # the alive counter the victim will use (dbc.e2e)
         if kind in self.ctx.counted:  # event-triggered Est: one step per frame sent
             counter = self.counter.get(fid, -1) + 1
         if kind == "Diag":

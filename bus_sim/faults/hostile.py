@@ -28,7 +28,7 @@ from collections.abc import Callable
 import can
 import numpy as np
 
-from bms_node.codec import FUNCTION_CODES, Codec, get_codec
+from dbc.codec import FUNCTION_CODES, Codec, get_codec
 
 Inject = Callable[[int], list[can.Message]]
 

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
-from bms_node.codec import get_codec
+from dbc.codec import get_codec
 
 
 @dataclass(frozen=True)
@@ -212,7 +212,7 @@ def _window(f, period_h: float) -> tuple[int, float]:
 class FaultRow:
     """The parameters of one ``[[faults]]`` row, checked against its kind's ``allowed`` keys
     (an unknown key is an error with a suggestion); :meth:`number` and :meth:`messages` read
-    one value or raise :class:`bms_node.errors.ScenarioError` naming ``faults[i].<key>``."""
+    one value or raise :class:`dbc.errors.ScenarioError` naming ``faults[i].<key>``."""
 
     def __init__(self, scenario, index: int, fault, allowed: tuple[str, ...]) -> None:
         self.source = scenario.source
@@ -228,7 +228,7 @@ class FaultRow:
                 self.fail(key, f"{fault.kind} takes no parameter {key!r}; {hint or f'it takes: {takes}'}")  # fmt: skip
 
     def fail(self, key: str, reason: str):
-        from bms_node.errors import ScenarioError
+        from dbc.errors import ScenarioError
 
         raise ScenarioError(self.source, f"{self.where}.{key}", reason)
 
@@ -264,7 +264,7 @@ def fault_rows(scenario, table: dict[str, tuple[str, ...]]):
 def fault_specs(scenario, kinds=None) -> list[FaultSpec]:
     """The scenario's faults of ``kinds`` (default all of FAULT_PARAMS), parameters checked.
 
-    A bad parameter raises :class:`bms_node.errors.ScenarioError` naming
+    A bad parameter raises :class:`dbc.errors.ScenarioError` naming
     ``faults[i].<param>``.
     """
     table = (
@@ -348,7 +348,7 @@ class NodeFaults:
     """
 
     def __init__(self, scenario, node_id: int) -> None:
-        from bms_node.e2e import e2e_crc
+        from dbc.e2e import e2e_crc
 
         self._crc = e2e_crc
         self.codec = get_codec()
@@ -519,7 +519,7 @@ class SimFaults:
     """
 
     def __init__(self, scenario) -> None:
-        from bms_node.e2e import e2e_crc
+        from dbc.e2e import e2e_crc
 
         self._crc = e2e_crc
         self.codec = get_codec()

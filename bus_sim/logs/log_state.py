@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from bms_node.errors import LogFileError
 from bus_sim.logs.runlog import BUS_TOPIC, STATE_TOPIC
 from bus_sim.mcaplog import iter_json
+from dbc.errors import LogFileError
 
 
 def read_node_state(path: str, ticks: list[int], pos: dict[int, int], arrays: dict,

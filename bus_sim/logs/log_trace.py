@@ -28,15 +28,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bms_node.codec import DropReason, get_codec
 from bms_node.config import ESTIMATOR_KINDS, make_pair
-from bms_node.errors import DecodeError, LogFileError, ScenarioError
-from bms_node.syncrule import SyncRule
 from bus_sim.logs.log_state import read_node_state
 from bus_sim.logs.logformat import scenario_from_log
 from bus_sim.logs.runlog import EVENTS_TOPIC, STATE_TOPIC
 from bus_sim.logs.trace import Trace, Violation
 from bus_sim.mcaplog import McapReader
+from dbc.codec import DropReason, get_codec
+from dbc.errors import DecodeError, LogFileError, ScenarioError
+from dbc.syncrule import SyncRule
 
 
 @dataclass
@@ -183,7 +183,7 @@ def load_run(path: str, keep_frames: bool = False, trust_diag: bool | None = Non
                 node_drops.setdefault(named[1], Counter())[exc.kind] += 1
             continue
         if d.kind == "Sync":
-            # the receivers' Sync acceptance rule (bms_node/syncrule.py): a frame on the
+            # the receivers' Sync acceptance rule (dbc/syncrule.py): a frame on the
             # Sync id that is repeated, behind, of another period or an unconfirmed jump is
             # not a tick; after a skipped damaged part of the log the next Sync starts again
             new = int(d.signals["Tick"])

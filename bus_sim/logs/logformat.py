@@ -17,7 +17,7 @@ Written by :class:`bus_sim.logs.runlog.RunLog` (:func:`embed_run_files`), read b
 
 A log without the record is format 1 (before files were embedded): its scenario is rebuilt from
 the ``scenario`` metadata text, with CSV files looked up beside its recorded source path. A log of
-a newer format is refused in one line (:class:`~bms_node.errors.LogFileError`, exit 2).
+a newer format is refused in one line (:class:`~dbc.errors.LogFileError`, exit 2).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from bms_node.errors import BessHilError, LogFileError
+from dbc.errors import BessHilError, LogFileError
 
 #: The format of the run logs this bess-hil writes, and the newest it reads.
 LOG_FORMAT_VERSION = 2
@@ -49,7 +49,7 @@ def embed_run_files(log: Any, scenario: Any, dbc_path: str | Path | None = None)
     ``bess_hil.log`` record. ``dbc_path``: the DBC the run used (default: the codec's)."""
     dbc_text: bytes | None = None
     if dbc_path is None:
-        from bms_node.codec import get_codec
+        from dbc.codec import get_codec
 
         codec = get_codec()
         dbc_path = codec.path

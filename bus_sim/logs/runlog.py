@@ -42,11 +42,11 @@ from typing import Any
 
 import can
 
-from bms_node.codec import SIGNALS, Decoded
 from bus_sim.logs.logformat import embed_run_files
 from bus_sim.logs.signals_json import signals_json
 from bus_sim.mcaplog import McapLog
 from bus_sim.mcaplog.writer import DEFAULT_CHUNK_SECONDS
+from dbc.codec import SIGNALS, Decoded
 
 TRUTH_TOPIC = "/sim/truth"
 EVENTS_TOPIC = "/sim/events"

@@ -309,6 +309,9 @@ class FrameSkip(ValueError):
         self.detail = detail
         super().__init__(f"{reason} ({detail})" if detail else reason)
 
+    def __reduce__(self):
+        return (type(self), (self.reason, self.detail))
+
 
 class Skips:
     """What a reader of ``name`` skipped, counted by ``(topic, what, reason)``; the first of

@@ -55,7 +55,7 @@ class McapReader(MessageReader):
     Yields :class:`can.Message` in log-time order with their channel restored. A file without
     summary or footer (writer killed) is read up to its last finished chunk; then ``truncated``
     is ``True`` and ``problem`` says why. A file that is not MCAP raises
-    :class:`~bms_node.errors.LogFileError`. ``metadata`` holds the metadata records and
+    :class:`~dbc.errors.LogFileError`. ``metadata`` holds the metadata records and
     ``attachments`` the attachment records (name -> :class:`mcap.records.Attachment`).
 
     :param file: path or binary file object.

@@ -33,8 +33,8 @@ from mcap.reader import SeekingReader
 from mcap.records import Attachment, Channel, Chunk, Message, MessageIndex, Metadata, Schema
 from mcap.stream_reader import breakup_chunk
 
-from bms_node.errors import LogFileError
 from bus_sim.mcaplog.salvage import Damage, walk
+from dbc.errors import LogFileError
 
 LOG = logging.getLogger("bus_sim.mcap_can")
 _WARNED: set[tuple[str, int]] = set()  # (file, offset) already warned about in this process

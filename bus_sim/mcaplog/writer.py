@@ -21,7 +21,6 @@ from typing import IO, Any, BinaryIO
 import can
 from mcap.writer import CompressionType, IndexType, Writer
 
-from bms_node.errors import LogFileError
 from bus_sim.mcaplog.codec import channel_json, dumps, encode_batch, encode_frame, frame_flags
 from bus_sim.mcaplog.schema import (
     CAN_FRAME_BATCH_SCHEMA,
@@ -31,6 +30,7 @@ from bus_sim.mcaplog.schema import (
     frame_topic,
 )
 from bus_sim.outpath import check_output_path, partial_path
+from dbc.errors import LogFileError
 
 #: A chunk is closed once its uncompressed records reach this many bytes (about 2000 classic
 #: frames): large enough for zstd to compress well, small enough that a killed run loses little.
@@ -72,7 +72,7 @@ class McapLog:
     Every file has message indexes (Foxglove's indexed reader needs them). Thread-safe.
     :meth:`close` always finishes the file (summary, footer, magic), also after an exception or
     Ctrl-C when used as ``with McapLog(path) as log: ...``. A failed write (a full disk) raises
-    :class:`bms_node.errors.LogFileError` naming the file and the reason.
+    :class:`dbc.errors.LogFileError` naming the file and the reason.
     """
 
     def __init__(

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from bms_node.codec import get_codec
 from bms_node.node import ESTIMATE_LIMIT
 from bms_node.trigger import (
     HEARTBEAT_TICKS,
@@ -22,6 +21,7 @@ from bms_node.trigger import (
     liveness_ticks,
     should_send,
 )
+from dbc.codec import get_codec
 
 
 class EventComm:

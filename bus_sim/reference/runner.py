@@ -40,7 +40,6 @@ import numpy as np
 
 from bms_node.allocation import allocate
 from bms_node.config import make_pair
-from bms_node.errors import ResourceError
 from bms_node.estimators import ConsensusEstimator
 from bms_node.graph import directed_edge_arrays
 from bms_node.kernel import integrate, step_times
@@ -50,6 +49,7 @@ from bus_sim.logs.trace import Trace, Violation
 from bus_sim.plant.loads import LoadSet
 from bus_sim.plant.soc import PlantParams, step_held
 from bus_sim.reference.event import EventComm
+from dbc.errors import ResourceError
 from hil_scenarios.model import Scenario
 
 MODES = ("fixed", "continuous")
@@ -155,7 +155,7 @@ def _size(n: float) -> str:
 def simulate(scenario: Scenario, mode: str = "fixed", kind: str | None = None) -> Trace:
     """Run ``scenario`` with estimator ``kind`` (default: the scenario's) in ``mode``.
 
-    Raises :class:`bms_node.errors.ResourceError` if the horizon does not fit in memory.
+    Raises :class:`dbc.errors.ResourceError` if the horizon does not fit in memory.
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, not {mode!r}")

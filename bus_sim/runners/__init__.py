@@ -14,13 +14,13 @@ from __future__ import annotations
 
 from contextlib import ExitStack
 
-from bms_node.errors import BessHilError
 from bus_sim.runners.echoing import refuse_echoing
 from bus_sim.runners.inprocess import run_in_loop, run_inprocess, run_realtime_inprocess
 from bus_sim.runners.processes import run_processes, zmq_broker
 from bus_sim.runners.result import RunResult
 from bus_sim.runners.wire import run_simbus
 from bus_sim.runners.wire_faults import refuse as refuse_wire_faults
+from dbc.errors import BessHilError
 
 
 def refuse_secured(scenario, key_file: str | None, where: str | None = None) -> None:
@@ -31,8 +31,7 @@ def refuse_secured(scenario, key_file: str | None, where: str | None = None) -> 
     if scenario.security.on or key_file is not None or attack_specs(scenario):
         raise BessHilError(
             "[security], attack faults and --key-file run on the simulated bus in lockstep "
-            "(-i simbus, the default of bess-hil run) only"
-            + (f", not in {where}" if where else "")
+            "(-i simbus, the default of bess-hil run) only" + (f", not in {where}" if where else "")
         )
 
 

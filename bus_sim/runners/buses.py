@@ -8,7 +8,7 @@ from typing import Any
 import can
 from can.typechecking import BitTimingDict, BitTimingFdDict
 
-from bms_node.errors import BusError
+from dbc.errors import BusError
 
 
 def open_bus(interface: str, channel: str, **kwargs: Any) -> can.BusABC:

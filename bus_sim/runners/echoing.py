@@ -8,7 +8,7 @@ the log). Such an interface is refused in one line, before any bus is opened.
 
 from __future__ import annotations
 
-from bms_node.errors import BusError
+from dbc.errors import BusError
 
 #: python-can interfaces whose buses receive their own frames.
 ECHOING_INTERFACES = frozenset({"udp_multicast"})

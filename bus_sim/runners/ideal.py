@@ -23,13 +23,13 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
-from bms_node.codec import get_codec
 from bms_node.group import NodeGroup
 from bms_node.node import BmsNode, NodeConfig
 from bus_sim.core.engine import plant_frames
 from bus_sim.plant.loads import LoadSet
 from bus_sim.plant.soc import PlantParams, step_held
 from bus_sim.reference.runner import loss_times
+from dbc.codec import get_codec
 
 #: How the nodes are run: one BmsNode object per node, or one NodeGroup.
 STYLES = ("single", "group")

@@ -18,7 +18,6 @@ from contextlib import ExitStack
 from typing import Any
 
 from bms_node.agent import NodeAgent
-from bms_node.errors import RunError
 from bms_node.group import run_max_xi
 from bms_node.node import BmsNode, NodeConfig
 from bms_node.realtime_agent import RealtimeAgent
@@ -31,6 +30,7 @@ from bus_sim.logs.runlog import RunLog
 from bus_sim.runners.buses import open_bus, progress_bar, run_info
 from bus_sim.runners.channels import run_channels
 from bus_sim.runners.result import RunResult
+from dbc.errors import RunError
 
 
 def run_inprocess(

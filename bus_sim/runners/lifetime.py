@@ -10,7 +10,7 @@ Both check :func:`os.getppid` after arming: a parent that died before the reques
 does not trigger the signal, so the child ends itself at once. Off Linux the request is not
 available (:func:`die_with_parent` returns False); ``bess-hil node`` then polls its parent id
 (:class:`ParentWatch`) and the nodes' Sync-silence rule stops their transmissions
-(:mod:`bms_node.nmt`).
+(:mod:`dbc.nmt`).
 
 The kernel sends the signal when the *thread* that forked the child ends; the runners start
 their children from the main thread.

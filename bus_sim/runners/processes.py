@@ -45,7 +45,6 @@ from contextlib import ExitStack
 from dataclasses import dataclass
 from typing import Any
 
-from bms_node.errors import BusError, RunError
 from bus_sim.core.bootup import wait_for_boot_ups
 from bus_sim.core.engine import TickEngine
 from bus_sim.core.liveness import LostNode
@@ -55,6 +54,7 @@ from bus_sim.logs.runlog import RunLog
 from bus_sim.runners.buses import bus_cli_args, open_bus, progress_bar, run_info
 from bus_sim.runners.lifetime import pdeathsig_preexec, run_tmpdir
 from bus_sim.runners.result import RunResult
+from dbc.errors import BusError, RunError
 
 BESS_HIL = [sys.executable, "-m", "bus_sim"]
 #: Seconds a node process gets to exit after SIGTERM before it is killed.

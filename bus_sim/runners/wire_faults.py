@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import math
 
-from bms_node.codec import get_codec
-from bms_node.errors import BessHilError, ScenarioError
 from bus_sim.faults.kinds import fault_specs
+from dbc.codec import get_codec
+from dbc.errors import BessHilError, ScenarioError
 
 KIND = "wire_error"
 _NODE_KINDS = ("Est", "Cmd", "Diag", "Heartbeat")

@@ -13,7 +13,7 @@ from collections.abc import Callable
 
 from can import Message
 
-from bms_node.errors import BessHilError
+from dbc.errors import BessHilError
 
 
 class WireFaultError(BessHilError, ValueError):

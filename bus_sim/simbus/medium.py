@@ -48,7 +48,7 @@ from typing import TYPE_CHECKING, Literal
 
 from can import Message
 
-from bms_node.errors import BessHilError
+from dbc.errors import BessHilError
 
 from .arbitration import arbitration_key
 from .controller import RECOVERY_SEQUENCES, ErrorState

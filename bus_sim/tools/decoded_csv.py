@@ -17,7 +17,7 @@ the others are empty. An empty signal of the row's own message is SNA (not avail
 Values are physical (DBC units: 1/h, fractions, ms), enums as their numbers.
 
 Frames that do not decode (unknown id, wrong length, bad CRC) and Sync frames out of sequence
-(the receivers' rule, bms_node/syncrule.py: another period, a repeated or older Tick, an
+(the receivers' rule, dbc/syncrule.py: another period, a repeated or older Tick, an
 unconfirmed jump ahead) are not written;
 they are counted by reason in :attr:`DecodedExport.skipped`.
 
@@ -32,10 +32,10 @@ import csv
 from collections import Counter
 from dataclasses import dataclass, field
 
-from bms_node.codec import KINDS, SIGNALS, get_codec
-from bms_node.errors import DecodeError
-from bms_node.syncrule import SyncRule
 from bus_sim.tools import replay as rp
+from dbc.codec import KINDS, SIGNALS, get_codec
+from dbc.errors import DecodeError
+from dbc.syncrule import SyncRule
 
 SIGNAL_COLUMNS: tuple[str, ...] = tuple(name for kind in KINDS for name in SIGNALS[kind])
 COLUMNS: tuple[str, ...] = ("time_s", "tick", "message", "node", "counter", *SIGNAL_COLUMNS)
@@ -96,7 +96,7 @@ def _write(codec, writer, first, frames, result, id_filters, start, stop) -> Non
         return
     t0 = first.timestamp
     tick: int | None = None
-    sync_rule = SyncRule()  # the receivers' Sync acceptance rule (bms_node/syncrule.py)
+    sync_rule = SyncRule()  # the receivers' Sync acceptance rule (dbc/syncrule.py)
     pending: list[tuple[str, list]] = []  # (message, row) since the last Sync
 
     def flush(new_tick: int | None) -> None:

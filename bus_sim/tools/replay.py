@@ -31,8 +31,8 @@ from typing import Any
 
 import can
 
-from bms_node.errors import BessHilError, BusError, LogFileError
 from bus_sim.optional import require_for_log
+from dbc.errors import BessHilError, BusError, LogFileError
 
 #: Bounds of the speed factor.
 MIN_SPEED = 0.1

@@ -27,10 +27,10 @@ import threading
 import can
 import can.cli
 
-from bms_node import e2e
 from bms_node.agent import NodeAgent
-from bms_node.codec import E2E_KINDS, get_codec
 from bms_node.node import BmsNode, NodeConfig
+from dbc import e2e
+from dbc.codec import E2E_KINDS, get_codec
 from hil_scenarios.loader import load_scenario
 
 #: seconds without Sync after which the node stops by itself (as ``bess-hil node``'s default)

@@ -22,7 +22,7 @@ the message, node, signal, value and the allowed range; nothing is ever clipped.
 with a value table (``Mode``, ``NodeState``) take the table's numbers (or the
 :class:`Mode` / :class:`NodeState` members, or their names) and decode to plain ints.
 
-The E2E fields (``Crc``, ``AliveCounter``; see :mod:`bms_node.e2e`) of Est, Meas, Cmd and
+The E2E fields (``Crc``, ``AliveCounter``; see :mod:`dbc.e2e`) of Est, Meas, Cmd and
 Diag are not part of the signal dict: :meth:`Codec.encode` takes the counter (any int, used
 modulo 16) and computes the CRC; :meth:`Codec.decode` verifies length and CRC and returns the
 counter. ``Sync`` and the CiA 301 ``Heartbeat`` (DLC 1: the NMT state) carry neither; their
@@ -54,11 +54,9 @@ from typing import Any, NamedTuple, NoReturn
 
 import can
 
-from bms_node import e2e
-from bms_node.errors import DbcError, DecodeError, EncodeError
-from bms_node.syncrule import SYNC_AHEAD, SYNC_BEHIND, SYNC_PERIOD, SYNC_REPEATED, SyncRule
-from dbc import layout
-from hil_scenarios import textfile
+from dbc import e2e, layout, textfile
+from dbc.errors import DbcError, DecodeError, EncodeError
+from dbc.syncrule import SYNC_AHEAD, SYNC_BEHIND, SYNC_PERIOD, SYNC_REPEATED, SyncRule
 
 #: Message kinds, in the order of their identifiers.
 KINDS: tuple[str, ...] = layout.KINDS
@@ -89,7 +87,7 @@ class DropReason(str, enum.Enum):
     REPEATED_COUNTER = "repeated_counter"  # same alive counter as the last accepted frame
     STALE_COUNTER = "stale_counter"  # counter jumped by more than max_delta (mod 16)
     BAD_VALUE = "bad_value"  # a raw value outside its value table (a byte that is no NMT state)
-    # Sync frames the sequence rule drops (bms_node/syncrule.py)
+    # Sync frames the sequence rule drops (dbc/syncrule.py)
     SYNC_PERIOD = SYNC_PERIOD  # a period other than the scenario's
     SYNC_REPEATED = SYNC_REPEATED  # the tick of the last accepted Sync again
     SYNC_BEHIND = SYNC_BEHIND  # a tick behind the last accepted one
@@ -483,7 +481,7 @@ class FrameChecker:
     the sender is accepted again from its next frame on (in the manner of the AUTOSAR E2E
     resynchronisation; a rebooted node costs one dropped frame). The first frame of a
     sender is always accepted. Sync frames carry no counter or CRC; they are checked for id and
-    length and by the Sync acceptance rule (:class:`bms_node.syncrule.SyncRule`: the period
+    length and by the Sync acceptance rule (:class:`dbc.syncrule.SyncRule`: the period
     ``period_ms`` when given, else the first Sync's; the tick one ahead of the last accepted
     one; a repeated or older tick is dropped, a jump is adopted only when the next Sync
     confirms it). Without this, any 8-byte frame on id 0x080 would move a node's clock. Every
@@ -545,7 +543,7 @@ class FrameChecker:
         return d
 
     def _check_sync(self, d: Decoded) -> None:
-        """The Sync acceptance rule (bms_node/syncrule.py); raises on a drop (counted)."""
+        """The Sync acceptance rule (dbc/syncrule.py); raises on a drop (counted)."""
         rule = self.sync_rule
         last, period = rule.last, rule.period_ms
         tick = int(d.signals["Tick"])

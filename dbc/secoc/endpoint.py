@@ -14,7 +14,7 @@ in :attr:`drops`:
   the freshness value is not above the last one accepted from that data ID (a repeated frame);
 - ``wrong_length``: not the secured frame's length or frame format.
 
-The alive counter (one rule in every profile and mode, :mod:`bms_node.e2e`): it numbers the
+The alive counter (one rule in every profile and mode, :mod:`dbc.e2e`): it numbers the
 sender's transmission slots of that data ID, mod 16. A message sent every tick (Meas, Cmd,
 periodic Est) has a slot per tick, so its counter is the tick mod 16; an event-triggered Est
 has a slot per frame it sends, so its counter is the number of Est frames sent before it. Where
@@ -38,12 +38,12 @@ from collections.abc import Iterable
 
 import can
 
-from bms_node.codec import Codec, get_codec
-from bms_node.e2e import e2e_crc
-from bms_node.errors import DecodeError
-from bms_node.secoc import keys as K
-from bms_node.secoc.cmac import Authenticator, mac_input
-from bms_node.secoc.freshness import rebuild, rebuild_wide
+from dbc.codec import Codec, get_codec
+from dbc.e2e import e2e_crc
+from dbc.errors import DecodeError
+from dbc.secoc import keys as K
+from dbc.secoc.cmac import Authenticator, mac_input
+from dbc.secoc.freshness import rebuild, rebuild_wide
 from dbc.secoc_layout import NMT_ID, Secured, secured
 
 #: Windows of ticks probed behind the current one to tell a replayed frame from a forged one.
@@ -77,7 +77,7 @@ class _Field:
 class SecocEndpoint:
     """The SecOC layer of node ``node_id`` (``None``: the simulator); see the module docstring.
 
-    ``keys``: the party's key ring (:mod:`bms_node.secoc.keys`); ``node_ids``: the run's nodes;
+    ``keys``: the party's key ring (:mod:`dbc.secoc.keys`); ``node_ids``: the run's nodes;
     ``neighbours``: the node's neighbours (whose Est it verifies); ``epoch``: the simulator's
     epoch (a node starts from its stored epoch and adopts a newer one from an authenticated
     Sync); ``counted``: message kinds whose alive counter counts the frames sent (``("Est",)``

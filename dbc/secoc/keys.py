@@ -33,9 +33,9 @@ import stat
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
-from bms_node.errors import KeyFileError
-from bms_node.secoc.cmac import KEY_BYTES, Authenticator
-from bms_node.secoc.freshness import fingerprint
+from dbc.errors import KeyFileError
+from dbc.secoc.cmac import KEY_BYTES, Authenticator
+from dbc.secoc.freshness import fingerprint
 
 SYNC_KEY = "sync"
 
@@ -88,7 +88,7 @@ class KeyRing:
         return KeyRing({n: self._keys[n] for n in wanted}, self.source, self.seed)
 
     def fingerprints(self) -> list[str]:
-        """The keys' fingerprints (:func:`bms_node.secoc.freshness.fingerprint`: they name the
+        """The keys' fingerprints (:func:`dbc.secoc.freshness.fingerprint`: they name the
         keys' epoch state; never the keys)."""
         return sorted({fingerprint(k) for k in self._keys.values()})
 

@@ -26,7 +26,7 @@ import stat
 from collections.abc import Iterable
 from pathlib import Path
 
-from bms_node.errors import KeyFileError
+from dbc.errors import KeyFileError
 
 #: The epoch of a run with simulation keys (an earlier run is modelled as epoch 0).
 SIMULATION_EPOCH = 1
@@ -164,7 +164,7 @@ def next_epoch(
     legacy: str | Path | None = None,
 ) -> int:
     """The epoch of a simulator start with the keys of fingerprints ``prints``
-    (:meth:`bms_node.secoc.keys.KeyRing.fingerprints`): one above the largest epoch any of them
+    (:meth:`dbc.secoc.keys.KeyRing.fingerprints`): one above the largest epoch any of them
     was used with (so no key ever sees an epoch twice, whatever file, copy, link or scenario it
     came through), written to each key's store before it is returned. ``legacy``: the
     ``<key file>.epoch`` of earlier versions, counted in when it exists (no longer written).

@@ -33,7 +33,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - python 3.10
     import tomli as tomllib
 
-from bms_node.errors import BessHilError
+from dbc.errors import BessHilError
 
 KiB = 1 << 10
 MiB = 1 << 20
@@ -88,6 +88,9 @@ class TomlDepthError(ValueError):
         self.field = field
         self.reason = reason
         super().__init__(f"{field}: {reason}")
+
+    def __reduce__(self):
+        return (type(self), (self.field, self.reason))
 
 
 def shown(path: str | os.PathLike[str]) -> str:

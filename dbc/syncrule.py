@@ -1,7 +1,7 @@
 """Which Sync frames a receiver adopts as its clock: the Sync acceptance rule.
 
 Sync (id 0x080) carries no CRC and no alive counter, so any 8-byte frame on its id decodes.
-Every receiver (each node's :class:`bms_node.codec.FrameChecker`, a node's fault layer, the log
+Every receiver (each node's :class:`dbc.codec.FrameChecker`, a node's fault layer, the log
 readers) judges a decoded Sync(tick, period) with :class:`SyncRule` against the last Sync it
 accepted (``last``). Its timeline is *provisional* from its first Sync until a second Sync
 agrees with it (``confirmed``):

@@ -13,12 +13,12 @@ Est) has one slot per tick, so its counter is the tick mod 16 (a slot the sender
 while it booted, shows as a step, as a lost frame would); Diag has one per heartbeat period,
 so ``tick // heartbeat_ticks``; an event-triggered Est (:mod:`bms_node.trigger`) has one per
 frame sent, so its counter is the number of Est frames its node sent before it and silent ticks
-do not advance it. A receiver (:class:`bms_node.codec.FrameChecker`) drops a repeated counter,
+do not advance it. A receiver (:class:`dbc.codec.FrameChecker`) drops a repeated counter,
 accepts steps of 1..3 (up to two lost frames) and drops a larger step as stale,
 resynchronising on it; freshness in time is the Heartbeat's (docs/event_triggered.md section
 4). With SecOC (docs/secoc.md section 2) the ``fd`` layout carries the counter, authenticated;
 ``classic`` has no room for it in Est, Meas and Cmd, and the receiving endpoint
-(:mod:`bms_node.secoc.endpoint`) rebuilds it by this rule: the tick of the frame's freshness
+(:mod:`dbc.secoc.endpoint`) rebuilds it by this rule: the tick of the frame's freshness
 value, or, for an event-triggered Est, the count of that sender's frames it authenticated.
 
 The data ID is the frame's actual identifier (function code + node-ID) as two bytes,
