@@ -13,7 +13,7 @@ frames; ``simbus listeners``: lockstep, delivery to listener callbacks (no queue
 frame was copied into every receiver's queue). Best of R repeats; ratios from this run.
 
 Wire time: CPU microseconds per frame for random 8-byte frames of our identifiers: the
-table-driven count (``wire.classic_bits``), the medium's cached path on a miss and on a hit,
+table-driven count (``bitcount.classic_bits``), the medium's cached path on a miss and on a hit,
 and ``busload.exact_frame_bits`` (bit by bit). Both counts are checked equal.
 
 Load: the nodes' codec-encoded traffic of ``--ticks`` 100 ms ticks on one lockstep channel
@@ -186,7 +186,7 @@ def wire_cost(number: int, repeat: int) -> dict[str, float]:
 
     out = {}
     for name, fn in (
-        ("table-driven (wire.classic_bits)", table),
+        ("table-driven (bitcount.classic_bits)", table),
         ("medium cache, miss (message in)", cached_miss),
         ("medium cache, hit", cached_hit),
         ("busload.exact_frame_bits", exact),

@@ -54,7 +54,7 @@ def raw_ready(ctx, channel: str, pub=None, sub=None) -> None:
     import zmq
 
     from bus_sim.zmqbus import endpoints
-    from bus_sim.zmqbus.wire import PROBE_TOPIC, probe
+    from bus_sim.zmqbus.framing import PROBE_TOPIC, probe
 
     ep = endpoints(channel)
     own_pub, own_sub = pub is None, sub is None
@@ -81,8 +81,8 @@ def receiver(channel: str, frames: int, mode: str) -> None:
     import zmq
 
     from bus_sim.zmqbus import endpoints
+    from bus_sim.zmqbus.framing import HEADER, KEY_LEN, PROBE_TOPIC
     from bus_sim.zmqbus.sequence import GapCounter
-    from bus_sim.zmqbus.wire import HEADER, KEY_LEN, PROBE_TOPIC
 
     got = 0
     if mode == "bus":
@@ -134,7 +134,7 @@ def sender(channel: str, frames: int, mode: str) -> None:
     import can
     import zmq
 
-    from bus_sim.zmqbus import endpoints, wire
+    from bus_sim.zmqbus import endpoints, framing
 
     msg = can.Message(arbitration_id=0x181, data=bytes(range(8)), is_extended_id=False)
     if mode == "bus":
@@ -157,7 +157,7 @@ def sender(channel: str, frames: int, mode: str) -> None:
         sender_id = os.urandom(8)
         c0, t0 = cpu_s(), time.time()
         for seq in range(frames):
-            pub.send(wire.encode(msg, sender_id, seq, t0, b""))
+            pub.send(framing.encode(msg, sender_id, seq, t0, b""))
         t1 = time.time()
         pub.close(linger=10_000)
         ctx.term()

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from bus_sim.logs.log_trace import load_run
-from bus_sim.runners.wire import run_simbus
+from bus_sim.runners.simbus_lockstep import run_simbus
 from dbc.codec import get_codec
 from dbc.secoc.cmac import Authenticator, mac_input
 from dbc.secoc.endpoint import SecocEndpoint

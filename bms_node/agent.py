@@ -87,8 +87,8 @@ class NodeAgent(AgentThread):
                 now = time.monotonic()
                 event = watch.check(now)
                 if event is not None:
-                    for out in on_watch(event, watch, node, bus):
-                        bus.send(out)
+                    for frame in on_watch(event, watch, node, bus):
+                        bus.send(frame)
                         self.sent += 1
                     if event == JUMP:
                         continue  # ``msg`` queued while the process slept: stale

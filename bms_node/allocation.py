@@ -24,15 +24,14 @@ DENOMINATOR_GUARD = 1e-4
 MODE_IDLE = 0
 MODE_DISCHARGE = 1
 MODE_CHARGE = 2
-MODE_FAULT = 3
 
 
 def allocate(
     phat: np.ndarray | float,
     ehat: np.ndarray | float,
     soc: np.ndarray | float,
-    a1: float,
-    a2: float,
+    a1: np.ndarray | float,
+    a2: np.ndarray | float,
     rating: np.ndarray | float,
     guard: float = DENOMINATOR_GUARD,
 ) -> np.ndarray:

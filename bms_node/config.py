@@ -36,7 +36,7 @@ def make_estimator(spec: Any, kind: str, channel: str) -> ConsensusEstimator:
             t_p=pt.t_p,
             h=pt.h,
             mu_max=pt.mu_max,
-            substeps=getattr(pt, "substeps", 0),
+            substeps=pt.substeps,
         )
     raise ValueError(f"unknown estimator kind {kind!r}; expected one of {ESTIMATOR_KINDS}")
 

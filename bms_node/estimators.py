@@ -34,6 +34,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -73,9 +74,13 @@ class ConsensusEstimator(ABC):
     def edge_params(self) -> dict[str, float]:
         """The constant gains :meth:`flow` takes as keywords (per channel)."""
 
+    # ``*args: Any, **kwargs: Any`` in the two signatures below: each estimator names its own
+    # gains and coefficients (PPC's rho and k / rho, the linear k, ...), so an override's own
+    # parameters are compatible with them
+
     @staticmethod
     @abstractmethod
-    def prepare(factor: np.ndarray, **params) -> tuple[np.ndarray, ...]:
+    def prepare(factor: np.ndarray, *args: Any, **params: Any) -> tuple[np.ndarray, ...]:
         """The coupling's coefficients that do not depend on the state, elementwise.
 
         factor  :meth:`time_factor` per edge (any shape; the kernel passes all sub-steps of
@@ -85,7 +90,7 @@ class ConsensusEstimator(ABC):
 
     @staticmethod
     @abstractmethod
-    def flow(diff: np.ndarray, *coefficients: np.ndarray) -> np.ndarray:
+    def flow(diff: np.ndarray, *coefficients: Any, **kwargs: Any) -> np.ndarray:
         """Edge term ``c`` elementwise, in estimate units per hour, from ``diff`` =
         ``xhat_i - xhat_j`` and :meth:`prepare`'s coefficients (same shape as diff).
 

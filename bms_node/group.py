@@ -33,13 +33,14 @@ API (everything else is internal)::
 from __future__ import annotations
 
 from collections.abc import Collection, Iterable, Mapping
+from typing import Any
 
 import can
 import numpy as np
 
 from bms_node.allocation import allocate
 from bms_node.batch import SyncBatch, SyncStep
-from bms_node.node import BmsNode, NodeConfig
+from bms_node.node import BmsNode, NodeConfig, ScenarioView
 from dbc.codec import Codec, Decoded, FrameChecker, get_codec
 from dbc.errors import DecodeError
 
@@ -54,7 +55,7 @@ class SharedDecode:
         self._size = size
         self._memo: dict[tuple, Decoded | tuple[int | None, str, str]] = {}
 
-    def __getattr__(self, name: str):
+    def __getattr__(self, name: str) -> Any:
         return getattr(self._codec, name)
 
     def checker(self, max_delta: int = 3) -> FrameChecker:
@@ -105,7 +106,7 @@ class NodeGroup:
 
     @classmethod
     def from_scenario(
-        cls, scenario, kind: str | None = None, node_ids: Iterable[int] | None = None
+        cls, scenario: ScenarioView, kind: str | None = None, node_ids: Iterable[int] | None = None
     ) -> NodeGroup:
         """A group of the scenario's nodes (or of ``node_ids``), estimator ``kind``."""
         ids = scenario.node_ids if node_ids is None else list(node_ids)
@@ -210,14 +211,14 @@ class NodeGroup:
             if step.integrate:
                 batch = batches.get(node.kernel_key)
                 if batch is None:
-                    batch = batches[node.kernel_key] = SyncBatch()
-                batch.add(node, step)
+                    batch = batches[node.kernel_key] = SyncBatch(node.kernel)
+                batch.add(step)
         for batch in batches.values():
             batch.run()
         if not steps:
             return {}
         for node, step in steps:
-            node.estimate(step)
+            node.estimate(step)  # takes in its part of its batch's result
         nodes = [node for node, _ in steps]
         power = allocate(
             np.array([n.phat for n in nodes]),

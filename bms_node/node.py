@@ -56,16 +56,24 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import can
 
 from bms_node.allocation import allocate, mode_of
-from bms_node.batch import SyncBatch, SyncStep
+from bms_node.batch import KernelSpec, NeighbourState, SyncBatch, SyncStep
 from bms_node.config import make_pair
 from bms_node.kernel import MS_PER_HOUR, step_times
-from bms_node.trigger import PERIODIC, as_sent, heartbeat_due, liveness_ticks, should_send
+from bms_node.trigger import (
+    PERIODIC,
+    Communication,
+    as_sent,
+    heartbeat_due,
+    liveness_ticks,
+    should_send,
+)
 from dbc.codec import Codec, DropReason, get_codec
 from dbc.errors import DecodeError
 from dbc.nmt import NMT_ID, Nmt, NmtState, parse_command
@@ -80,6 +88,66 @@ NMT_BOOT_UP = int(NmtState.BOOT_UP)
 SNA_VALUE = "sna_value"
 
 
+class EstimatorSection(Protocol):
+    """A scenario's estimator section as the node reads it (:func:`bms_node.config.make_pair`
+    reads the gains; an ``on_escape`` attribute, if any, chooses ``"reopen"`` or ``"saturate"``):
+    :class:`hil_scenarios.model.EstimatorSpec` is one."""
+
+    @property
+    def kind(self) -> str: ...
+
+
+class RatedNode(Protocol):
+    """One node of a scenario: its id and rating (1/h)."""
+
+    @property
+    def id(self) -> int: ...
+    @property
+    def rating(self) -> float: ...
+
+
+class TimingSection(Protocol):
+    """A scenario's timing: sub-steps per tick, silence limit (ticks), Sync period (s)."""
+
+    @property
+    def substeps(self) -> int: ...
+    @property
+    def silence_ticks(self) -> int: ...
+    @property
+    def period_s(self) -> float: ...
+
+
+class SecuritySection(Protocol):
+    """A scenario's security section: the resilient rule's trim per side (an ``on`` attribute,
+    if any, says a SecOC profile is on)."""
+
+    @property
+    def resilient_f(self) -> int: ...
+
+
+class ScenarioView(Protocol):
+    """What :meth:`NodeConfig.from_scenario` and :meth:`bms_node.group.NodeGroup.from_scenario`
+    read of a scenario, so that the node package needs no scenario model:
+    :class:`hil_scenarios.model.Scenario` is one (a ``communication`` attribute, if any, is the
+    :class:`bms_node.trigger.Communication`; default periodic)."""
+
+    @property
+    def nodes(self) -> Sequence[RatedNode]: ...
+    @property
+    def node_ids(self) -> list[int]: ...
+    @property
+    def estimator(self) -> EstimatorSection: ...
+    @property
+    def a1(self) -> float: ...
+    @property
+    def a2(self) -> float: ...
+    @property
+    def timing(self) -> TimingSection: ...
+    @property
+    def security(self) -> SecuritySection: ...
+    def neighbours(self, node_id: int) -> list[int]: ...
+
+
 @dataclass
 class NodeConfig:
     """What a node needs of the scenario: its id, neighbours, gains and limits.
@@ -89,7 +157,7 @@ class NodeConfig:
 
     node_id: int
     neighbours: tuple[int, ...]
-    estimator: object  # hil_scenarios.model.EstimatorSpec (duck-typed)
+    estimator: EstimatorSection  # e.g. hil_scenarios.model.EstimatorSpec
     kind: str
     a1: float
     a2: float
@@ -98,14 +166,16 @@ class NodeConfig:
     silence_ticks: int = 3
     heartbeat_ticks: int = 10
     trim_f: int = 0  # W-MSR-style resilient rule: neighbour values trimmed per side (wmsr.py)
-    communication: object = PERIODIC  # bms_node.trigger.Communication: periodic or event Est
+    communication: Communication = PERIODIC  # periodic or event-triggered Est
     #: a SecOC profile is on: neighbour liveness rests on authenticated frames only (event
     #: mode: the Est, not the Heartbeat, which has no MAC; bms_node.trigger.liveness_ticks)
     authenticated: bool = False
     period_ms: float | None = None  # the scenario's Sync period (None: the first Sync's)
 
     @classmethod
-    def from_scenario(cls, scenario, node_id: int, kind: str | None = None) -> NodeConfig:
+    def from_scenario(
+        cls, scenario: ScenarioView, node_id: int, kind: str | None = None
+    ) -> NodeConfig:
         spec = next(n for n in scenario.nodes if n.id == node_id)
         return cls(
             node_id=node_id,
@@ -125,16 +195,15 @@ class NodeConfig:
 
 
 @dataclass
-class _Neighbour:
-    power: float = 0.0
-    soc: float = 0.0
+class _Neighbour(NeighbourState):
+    """A neighbour as the node knows it: what its integration holds of it
+    (:class:`bms_node.batch.NeighbourState`: last received estimates, the edge's funnel) and
+    its liveness."""
+
     tick: int | None = None  # tick during which its last Est frame arrived
     live: bool = False
     ever_live: bool = False
     valued: bool = False  # an Est of it was taken in (event mode: a Heartbeat alone is not)
-    # re-opened funnel of the edge to this neighbour, per channel: (extra, t_open)
-    widen_power: tuple[float, float] = (0.0, 0.0)
-    widen_soc: tuple[float, float] = (0.0, 0.0)
 
 
 @dataclass
@@ -184,13 +253,22 @@ class BmsNode:
         # ascending id: the kernel's summation order
         self.neighbours: dict[int, _Neighbour] = {j: _Neighbour() for j in sorted(cfg.neighbours)}
         self.reopen = getattr(cfg.estimator, "on_escape", "reopen") == "reopen"
-        # nodes whose kernel_key is equal may be integrated in one kernel call
+        #: what the node's integration shares with the others of a batch (bms_node.batch)
+        self.kernel = KernelSpec(
+            (self.est_power, self.est_soc),
+            (self.sub_power, self.sub_soc),
+            self.reopen,
+            cfg.trim_f,
+            self.event,
+        )
+        # nodes whose kernel_key is equal may be integrated in one kernel call (same kernel)
         self.kernel_key = (
             repr(self.est_power),
             repr(self.est_soc),
             self.sub_power,
             self.sub_soc,
             self.reopen,
+            cfg.trim_f,
             self.event,
         )
         self.reset()
@@ -439,8 +517,8 @@ class BmsNode:
         if resume and self.last_tick is not None:
             self.last_tick = tick - 1
 
-    def _active_neighbours(self, tick: int) -> list[tuple[int, _Neighbour]]:
-        active = []
+    def _active_neighbours(self, tick: int) -> list[tuple[int, NeighbourState]]:
+        active: list[tuple[int, NeighbourState]] = []
         for j, nb in self.neighbours.items():
             fresh = nb.tick is not None and (tick - 1) - nb.tick < self.silence_limit
             if fresh and not nb.live:
@@ -459,8 +537,8 @@ class BmsNode:
         if step is None:
             return []
         if step.integrate:
-            batch = SyncBatch()
-            batch.add(self, step)
+            batch = SyncBatch(self.kernel)
+            batch.add(step)
             batch.run()
         self.estimate(step)
         power = float(
@@ -471,36 +549,41 @@ class BmsNode:
         return self.end_sync(step, power)
 
     # The three phases of a Sync, public for NodeGroup (which runs the kernel and the
-    # allocation once for all its nodes between them): begin_sync, [SyncBatch], estimate,
-    # allocation, end_sync. BmsNode._on_sync is the batch of one.
+    # allocation once for all its nodes between them): begin_sync, [SyncBatch of the steps
+    # with ``integrate``], estimate, allocation, end_sync. BmsNode._on_sync is the batch of one.
     def begin_sync(self, tick: int, period_ms: float) -> SyncStep | None:
-        """Neighbour liveness for ``tick`` and the step to integrate; ``None``: the node
-        stays silent (nothing measured yet)."""
+        """Neighbour liveness for ``tick`` and the step to integrate (with ``integrate``: to
+        run in a :class:`bms_node.batch.SyncBatch` of :attr:`kernel` before :meth:`estimate`);
+        ``None``: the node stays silent (nothing measured yet)."""
         if self.soc is None or self.load is None:
             return None  # nothing measured yet: stay silent until the plant has spoken
         active = self._active_neighbours(tick)
-        step = SyncStep(tick, active)
         self._period_ms = period_ms
         self.step_xi = (0.0, 0.0)
-        if self.last_tick is not None and tick > self.last_tick:
-            step.integrate = True
-            step.t0, step.dt = step_times(self.last_tick, tick, period_ms)
-        return step
+        last = self.last_tick
+        if last is None or tick <= last:
+            return SyncStep(tick, active)
+        t0, dt = step_times(last, tick, period_ms)
+        return SyncStep(
+            tick,
+            active,
+            True,
+            t0,
+            dt,
+            self.z_power,
+            self.z_soc,
+            self.x_prev_power,
+            self.x_prev_soc,
+            self.sent,
+        )
 
-    def apply_kernel(
-        self,
-        step: SyncStep,
-        z: tuple[float, float],
-        max_xi: tuple[float, float],
-        escapes: list[tuple[str, int, float]],
-        nonfinite: tuple[bool, bool],
-    ) -> None:
-        """Take in the kernel's result for this node (:class:`bms_node.batch.SyncBatch`): the
-        new z per channel, the largest |xi| over its edges per channel (power, soc), the edges that left
-        the funnel as (channel, neighbour id, |xi|) in channel then neighbour order, and per
-        channel whether the integration was not finite (z kept)."""
+    def apply_kernel(self, step: SyncStep) -> None:
+        """Take in the result of an integrated step (:meth:`bms_node.batch.SyncBatch.run`):
+        the new z per channel, the largest |xi| over its edges per channel (power, soc), the
+        edges that left the funnel, and per channel whether the integration was not finite
+        (z kept). :meth:`estimate` calls it."""
         tick = step.tick
-        self.step_xi = max_xi
+        self.step_xi = max_xi = step.max_xi
         xi_p, xi_e = max_xi
         peak, run = self.max_xi_since_heartbeat, self.run_max_xi
         if xi_p > peak["power"]:
@@ -511,15 +594,18 @@ class BmsNode:
             peak["soc"] = xi_e
             if xi_e > run[1]:
                 run[1] = xi_e
-        for channel, j, value in escapes:
+        for channel, j, value in step.escapes:
             self.violations.append(Violation(tick, channel, j, value))
-        for channel, bad in zip(("power", "soc"), nonfinite):
+        for channel, bad in zip(("power", "soc"), step.nonfinite):
             if bad:  # pragma: no cover - the bounded coupling keeps z finite
                 self.violations.append(Violation(tick, channel, -1, math.inf))
-        self.z_power, self.z_soc = z
+        self.z_power, self.z_soc = step.z_power, step.z_soc
 
     def estimate(self, step: SyncStep) -> None:
-        """xhat(t_k) = z(t_k) + x(t_k) from the new measurement; the tick is done."""
+        """The integrated step's result taken in (:meth:`apply_kernel`), xhat(t_k) = z(t_k) +
+        x(t_k) from the new measurement; the tick is done."""
+        if step.integrate:
+            self.apply_kernel(step)
         self.last_tick = step.tick
         self.phat = self.z_power + self.load
         self.ehat = self.z_soc + self.soc

@@ -39,10 +39,11 @@ from pathlib import Path
 import can
 
 from bus_sim.runners import run_in_loop
-from bus_sim.runners.wire import run_simbus
+from bus_sim.runners.simbus_lockstep import run_simbus
 from dbc.codec import get_codec
 from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario, loads_scenario
+from hil_scenarios.model import Scenario
 
 
 def _bare(n_nodes: int, n_ticks: int, heartbeat_ticks: int = 10) -> tuple[float, int]:
@@ -210,7 +211,7 @@ def cases(hours: float | None) -> None:
         )
 
 
-def fleet_text_plant(sc):
+def fleet_text_plant(sc: Scenario) -> Scenario:
     text = sc.text.replace("[timing]\n", "[timing]\nplant_channel = true\n", 1)
     return loads_scenario(text, str(sc.source), base_dir=Path(sc.source).parent, name=sc.name)
 

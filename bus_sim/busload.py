@@ -29,7 +29,7 @@ what ``canbusload -e`` can report for the same frames: 135 bits for a standard 8
 A SecOC profile (``[security] profile``, docs/secoc.md) changes the frames: ``classic`` keeps
 8-byte classic frames (the MAC replaces CRC and counter: the same bits on the wire), ``fd``
 sends CAN FD frames of 24 data bytes with bit-rate switch. An FD frame is counted as the
-simulated bus counts it (:mod:`bus_sim.simbus.wire`): its arbitration phase (SOF .. BRS and
+simulated bus counts it (:mod:`bus_sim.simbus.bitcount`): its arbitration phase (SOF .. BRS and
 the 13 trailer bits) at the nominal bitrate, its data phase (ESI, DLC, data, stuff count and
 CRC with their fixed stuff bits) at :data:`FD_DATA_BITRATE`; the worst case puts every dynamic
 stuff bit the Davis bound allows over SOF .. data, as many as fit into the arbitration phase
@@ -40,9 +40,12 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from dbc.errors import BessHilError
+
+if TYPE_CHECKING:
+    from hil_scenarios.model import Scenario
 
 Stuffing = Literal["worst", "canbusload", "none"]
 
@@ -94,7 +97,7 @@ def fd_frame_bits(
     n_bytes: int, extended: bool = False, stuffing: Stuffing = "worst"
 ) -> tuple[int, int]:
     """(arbitration-phase bits, data-phase bits) of one CAN FD data frame with bit-rate switch,
-    interframe space included, as :func:`bus_sim.simbus.wire.fd_bits` counts a real one.
+    interframe space included, as :func:`bus_sim.simbus.bitcount.fd_bits` counts a real one.
 
     ``stuffing="worst"``: the dynamic stuff bits over SOF .. end of data at the Davis bound
     ``(g - 1) // 4`` (g = the bits of that region), as many in the arbitration phase as its
@@ -376,7 +379,7 @@ def node_load(
 
 
 def scenario_load(
-    scenario,
+    scenario: Scenario,
     bitrates: Iterable[int] = BITRATES,
     stuffing: Stuffing = "worst",
     tick_period_s: float | None = None,
@@ -389,6 +392,5 @@ def scenario_load(
     the DBC cycle time (100 ms) unless ``tick_period_s`` says otherwise.
     """
     if profile is None:
-        security = getattr(scenario, "security", None)
-        profile = getattr(security, "profile", "off") or "off"
+        profile = scenario.security.profile
     return node_load(scenario.node_ids, bitrates, stuffing, tick_period_s, profile)

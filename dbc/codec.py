@@ -50,7 +50,7 @@ from collections import Counter
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NamedTuple, NoReturn
+from typing import Any, NamedTuple, NoReturn, Protocol
 
 import can
 
@@ -68,8 +68,6 @@ SYNC_ID = layout.SYNC_ID
 FUNCTION_CODES: dict[str, int] = {m.kind: m.function_code for m in layout.MESSAGES if m.per_node}
 NODE_ID_MIN = layout.NODE_ID_MIN
 NODE_ID_MAX = layout.NODE_ID_MAX
-#: Data length of every message but the Heartbeat (:attr:`MessageSpec.length` per message).
-FRAME_LENGTH = 8
 E2E_SIGNALS = tuple(s.name for s in layout.E2E_SIGNALS)
 
 #: Payload signals of each message, fixed: other code uses these names.
@@ -438,7 +436,7 @@ class Codec:
             counter = (acc >> 8) & 0xF
         else:
             counter = None
-        values = {}
+        values: dict[str, Any] = {}
         for name, shift, mask, mode, a, b, _lo, _hi, sna, choices in plan.fields:
             raw = (acc >> shift) & mask
             if raw == sna:
@@ -471,6 +469,13 @@ class Codec:
         raise KeyError(f"{kind} has no signal {name}")
 
 
+class Decoder(Protocol):
+    """What a :class:`FrameChecker` decodes with: a :class:`Codec`, or a wrapper of one (a node
+    group's shared decoder)."""
+
+    def decode(self, msg: can.Message) -> Decoded: ...
+
+
 class FrameChecker:
     """Receiver side of the E2E check: decode, verify, and track alive counters.
 
@@ -488,14 +493,14 @@ class FrameChecker:
     drop is counted by reason in :attr:`drops`.
     """
 
-    def __init__(self, codec: Codec, max_delta: int = 3, period_ms: float | None = None) -> None:
+    def __init__(self, codec: Decoder, max_delta: int = 3, period_ms: float | None = None) -> None:
         if not 1 <= max_delta <= 15:
             raise ValueError(f"max_delta must be in 1..15, not {max_delta}")
         self.codec = codec
         self.max_delta = max_delta
         self.drops: Counter[str] = Counter()
         self.accepted = 0
-        self._last: dict[tuple[str, int], int] = {}
+        self._last: dict[tuple[str, int | None], int] = {}  # (kind, node) -> counter
         self.sync_rule = SyncRule(period_ms)
 
     def reset(self, kind: str | None = None, node_id: int | None = None) -> None:
@@ -729,6 +734,8 @@ def _make_plan(spec: MessageSpec) -> _Plan:
     fields = []
     for s in spec.signals:
         mask = (1 << s.length) - 1
+        a: float
+        b: float
         if s.is_integer:
             mode, a, b = _INT, 1, 0
         else:
@@ -739,9 +746,9 @@ def _make_plan(spec: MessageSpec) -> _Plan:
             ob = s.offset / s.scale
             b = round(ob) if math.isclose(ob, round(ob), rel_tol=1e-12, abs_tol=1e-9) else ob
             mode = _SCALED
-        choices = None
+        choices: dict[int | str, int | str] | None = None
         if s.choices is not None:
-            choices = dict(s.choices)
+            choices = {raw: label for raw, label in s.choices.items()}
             for raw, label in s.choices.items():
                 choices[label] = raw  # names accepted on encode too
         fields.append((s.name, s.start, mask, mode, a, b, s.minimum, s.maximum, s.sna, choices))

@@ -1,6 +1,7 @@
 """End-to-end protection of node frames, in the manner of AUTOSAR E2E profiles 1 and 2.
 
-Every node frame (Est, Meas, Cmd, Heartbeat) carries
+Every Est, Meas, Cmd and Diag frame (the kinds with ``e2e=True`` in :mod:`dbc.layout`; not the
+Sync, and not the Heartbeat, which is the 1-byte CiA 301 one with the NMT state only) carries
 
 - ``Crc`` in byte 0: CRC-8 SAE J1850 (polynomial 0x1D, initial value 0xFF, final XOR 0xFF,
   not reflected; check value of ``b"123456789"`` is 0x4B) computed over the 16-bit *data ID*
@@ -35,7 +36,6 @@ from collections.abc import Iterable
 CRC8_POLY = 0x1D
 CRC8_INIT = 0xFF
 CRC8_XOR_OUT = 0xFF
-COUNTER_MODULO = 16
 
 
 def _make_table(poly: int) -> tuple[int, ...]:
@@ -75,8 +75,3 @@ def data_id_register(data_id: int) -> int:
 def e2e_crc(data_id: int, payload: bytes | bytearray) -> int:
     """CRC of a frame: data ID (2 bytes little-endian) then ``payload[1:]`` (byte 0 is the CRC)."""
     return crc8_update(data_id_register(data_id), payload[1:]) ^ CRC8_XOR_OUT
-
-
-def counter_delta(previous: int, current: int) -> int:
-    """Steps from ``previous`` to ``current`` alive counter, modulo 16 (0 = repeated)."""
-    return (current - previous) % COUNTER_MODULO

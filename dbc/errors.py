@@ -56,9 +56,11 @@ _HEAP_TYPE = 1 << 9  # Py_TPFLAGS_HEAPTYPE: a class made by a class statement
 def _rebuild(cls: type[BaseException], args: tuple[Any, ...], state: dict[str, Any]):
     """An exception from its ``args`` and attributes without calling its ``__init__`` (whose
     parameters are not its ``args``): what :meth:`BessHilError.__reduce__` pickles."""
-    base = cls
+    base: type = cls
     while base.__flags__ & _HEAP_TYPE:  # the builtin whose __new__ lays the object out
-        base = base.__base__
+        parent = base.__base__
+        assert parent is not None  # only ``object`` has none, and it is no heap type
+        base = parent
     exc = base.__new__(cls, *args)
     exc.args = args
     exc.__dict__.update(state)

@@ -1,4 +1,5 @@
-"""Write ``dbc/bess_hil.dbc`` from the layout in :mod:`dbc.layout`.
+"""Write ``dbc/bess_hil.dbc`` from the layout in :mod:`dbc.layout` (:data:`dbc.layout.DBC_MESSAGES`:
+the CiA 301 NMT command, Sync, and every per-node message).
 
 Usage::
 
@@ -15,13 +16,13 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 from dbc.layout import (
     BAUDRATE,
+    DBC_MESSAGES,
     E2E_SIGNALS,
-    MESSAGES,
     NODE_ID_MAX,
     NODE_ID_MIN,
     Message,
@@ -48,12 +49,16 @@ NETWORK_COMMENT = (
     "1/2: Crc (byte 0) is CRC-8 SAE J1850 (polynomial 0x1D, initial value 0xFF, final XOR "
     "0xFF) over the 16-bit data ID, which is the frame id as two bytes little-endian, "
     "followed by payload bytes 1..7; AliveCounter (low nibble of byte 1) counts 0..15 and "
-    "wraps. The Heartbeat is the CiA 301 one: DLC 1, the NMT state, no E2E fields. "
+    "wraps; it numbers the sender's transmission slots of the message. The Heartbeat is the "
+    "CiA 301 one: DLC 1, the NMT state, no E2E fields. Nmt (id 0x000) is the CiA 301 NMT "
+    "command: DLC 2, command specifier and node-ID (0 = every node), no E2E fields. The "
+    "node's contract (every byte, the order and deadline of a tick's frames, the information "
+    "pattern): docs/PROTOCOL.md. "
     "Generated from dbc/layout.py by python -m dbc.generate: edit the layout, not this file."
 )
 NODE_COMMENTS = {
-    "BusSim": "Bus master and plant simulator: sends SYNC and the measurement frames, "
-    "receives commands, diagnostics and heartbeats.",
+    "BusSim": "Bus master, NMT master and plant simulator: sends SYNC, the NMT commands and "
+    "the measurement frames, receives estimates, commands, diagnostics and heartbeats.",
     "Node": "BESS management node (one per node-ID 1..127): sends estimates, commands, "
     "diagnostics and heartbeats.",
 }
@@ -84,7 +89,7 @@ def _all_signals(m: Message) -> list[Signal]:
     return sorted(sigs, key=lambda s: s.start)
 
 
-def _nodes(m: Message, node_ids: list[int] | None = None) -> list[int | None]:
+def _nodes(m: Message, node_ids: list[int] | None = None) -> Sequence[int | None]:
     if not m.per_node:
         return [None]
     return list(range(NODE_ID_MIN, NODE_ID_MAX + 1)) if node_ids is None else node_ids
@@ -101,7 +106,7 @@ def render(node_ids: Iterable[int] | None = None, profile: str | None = None) ->
     scenario, as a run log embeds it); ``profile``: a SecOC profile's secured layout
     (:mod:`dbc.secoc_layout`) instead of the plain one."""
     ids = None if node_ids is None else sorted(set(node_ids))
-    messages, fd = MESSAGES, set()
+    messages, fd = DBC_MESSAGES, set()
     network_comment = NETWORK_COMMENT
     if profile is not None:
         from dbc import secoc_layout

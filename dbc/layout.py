@@ -6,18 +6,26 @@ node: the DBC defines it for each node-ID as a message of its own, named ``<kind
 (``Est_3`` is node 3's Est at 0x183), with the message attributes ``NodeId`` (n) and
 ``FunctionCode`` (the kind's code), so frame id = FunctionCode + NodeId for every message.
 
+The NMT command frame of CiA 301 (:data:`NMT`, id 0x000, DLC 2: command specifier, node-ID)
+is in the DBC too, so DBC tools decode it; it is not one of the codec's kinds (:data:`MESSAGES`,
+:data:`KINDS`): a node handles it before its E2E checker (:mod:`dbc.nmt`), and the codec drops
+id 0x000 as ``unknown_id`` as it always did.
+
 ``python -m dbc.generate`` (or ``bess-hil dbc --write PATH``) writes the DBC from
-:data:`MESSAGES`; ``tests/test_dbc_file.py`` checks that the shipped file is that text.
-Byte order Intel (little-endian), unsigned raw values, classic CAN; unused bits are 0.
+:data:`DBC_MESSAGES`; ``tests/test_dbc_file.py`` checks that the shipped file is that text.
+Byte order Intel (little-endian), unsigned raw values, classic CAN; unused bits are 0. The
+node's whole contract (bytes, timing, information pattern): ``docs/PROTOCOL.md``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 NODE_ID_MIN = 1
 NODE_ID_MAX = 127
 SYNC_ID = 0x080
+#: CANopen NMT command frame id (CiA 301): the NMT master's commands, node-ID in the data.
+NMT_ID = 0x000
 #: Bitrate the DBC declares (``Baudrate`` attribute), bit/s.
 BAUDRATE = 500_000
 
@@ -25,6 +33,14 @@ BAUDRATE = 500_000
 MODES: dict[int, str] = {0: "Idle", 1: "Discharge", 2: "Charge", 3: "Fault"}
 #: Value table of ``Heartbeat.NodeState``: the CANopen NMT states (CiA 301).
 NMT_STATES: dict[int, str] = {0: "BootUp", 4: "Stopped", 5: "Operational", 127: "PreOperational"}
+#: Value table of ``Nmt.Command``: the CiA 301 NMT command specifiers (:class:`dbc.nmt.NmtCommand`).
+NMT_COMMANDS: dict[int, str] = {
+    0x01: "Start",
+    0x02: "Stop",
+    0x80: "EnterPreOperational",
+    0x81: "ResetNode",
+    0x82: "ResetCommunication",
+}
 
 
 @dataclass(frozen=True)
@@ -60,7 +76,10 @@ class Message:
     signals: tuple[Signal, ...]  # payload signals (E2E fields not included), in API order
 
     def frame_id(self, node_id: int | None = None) -> int:
-        return self.function_code + (node_id if self.per_node else 0)
+        if not self.per_node:
+            return self.function_code
+        assert node_id is not None, f"{self.kind} exists once per node: it needs a node-ID"
+        return self.function_code + node_id
 
     def name(self, node_id: int | None = None) -> str:
         """DBC message name: ``Sync``, or ``<kind>_<n>`` for a per-node message."""
@@ -68,10 +87,13 @@ class Message:
 
 
 E2E_COMMENTS = {
-    "Crc": "CRC-8 SAE J1850 over the data ID (frame id, 2 bytes little-endian) and payload "
-    "bytes 1..7.",
+    "Crc": "CRC-8 SAE J1850 (polynomial 0x1D, initial value 0xFF, final XOR 0xFF, not "
+    "reflected) over the data ID (frame id, 2 bytes little-endian) followed by payload bytes "
+    "1..7.",
     "AliveCounter": "Alive counter mod 16, the sender's slot number: the tick (Meas, Cmd, "
-    "periodic Est), tick / heartbeat_ticks (Diag), Est frames sent (event-triggered Est).",
+    "periodic Est), tick // heartbeat_ticks (Diag), Est frames sent before it "
+    "(event-triggered Est). Receivers drop a repeated counter and a step above 3 "
+    "(resynchronising on it).",
 }
 E2E_SIGNALS: tuple[Signal, ...] = (
     Signal("Crc", 0, 8, 1, 0, 0, 255, "1", E2E_COMMENTS["Crc"]),
@@ -79,9 +101,10 @@ E2E_SIGNALS: tuple[Signal, ...] = (
 )
 
 
-def _power(name: str, start: int, comment: str) -> Signal:
-    """A proportional power or estimate: 20 bits, 1e-5 resolution, -5 .. 5.48574, SNA."""
-    return Signal(name, start, 20, 1e-05, -5, -5, 5.48574, "1/h", comment, sna=True)
+def _power(name: str, start: int, comment: str, unit: str = "1/h") -> Signal:
+    """A proportional power or estimate: 20 bits, 1e-5 resolution, -5 .. 5.48574, SNA;
+    ``unit`` 1/h (a power), "1" for the SoC estimate (a fraction coded the same way)."""
+    return Signal(name, start, 20, 1e-05, -5, -5, 5.48574, unit, comment, sna=True)
 
 
 def _max_xi(name: str, start: int, channel: str) -> Signal:
@@ -158,8 +181,9 @@ MESSAGES: tuple[Message, ...] = (
             _power(
                 "SocEstimate",
                 36,
-                "Ehat: estimate of the mean SoC E_a (coded like the power signals to allow "
-                "estimator overshoot).",
+                "Ehat: estimate of the mean SoC E_a, a fraction of capacity (coded like the "
+                "power signals to allow estimator overshoot).",
+                unit="1",
             ),
         ),
     ),
@@ -230,8 +254,8 @@ MESSAGES: tuple[Message, ...] = (
                 0,
                 255,
                 "events",
-                "Funnel escapes (|xi_ij| >= 1, both channels) since start; the sender "
-                "saturates the count at 255.",
+                "Funnel escapes (|xi_ij| >= 1, both channels) since the node's last reset; "
+                "the sender saturates the count at 255.",
             ),
             Signal(
                 "DroppedFrames",
@@ -242,8 +266,8 @@ MESSAGES: tuple[Message, ...] = (
                 0,
                 65535,
                 "frames",
-                "Received frames dropped by the E2E check since start; the sender saturates "
-                "the count at 65535.",
+                "Received frames the node dropped (E2E check, Sync rule, SNA) since it "
+                "started (a reset does not clear the count); the sender saturates it at 65535.",
             ),
             Signal(
                 "Neighbours",
@@ -278,9 +302,60 @@ MESSAGES: tuple[Message, ...] = (
     ),
 )
 
-#: The messages by kind, in the order of their identifiers.
+#: The CiA 301 NMT command (id 0x000), the NMT master's (the bus simulator's): the plain
+#: two-byte form. The SecOC profiles secure it in a longer frame (:mod:`dbc.secoc_layout`).
+NMT_BASE = Message(
+    "Nmt",
+    NMT_ID,
+    2,
+    0,
+    "BusSim",
+    ("Node",),
+    per_node=False,
+    e2e=False,
+    comment="CANopen NMT command (CiA 301) of the NMT master (the bus simulator): the command "
+    "specifier and the addressed node-ID (0 = every node).",
+    signals=(
+        Signal(
+            "Command",
+            0,
+            8,
+            1,
+            0,
+            0,
+            255,
+            "",
+            "NMT command specifier (0x01 start, 0x02 stop, 0x80 enter pre-operational, 0x81 "
+            "reset node, 0x82 reset communication); a node ignores any other value.",
+            NMT_COMMANDS,
+        ),
+        Signal(
+            "NodeId",
+            8,
+            8,
+            1,
+            0,
+            0,
+            127,
+            "",
+            "Addressed node-ID; 0 = every node.",
+            {0: "AllNodes"},
+        ),
+    ),
+)
+#: The plain NMT message as ``dbc/bess_hil.dbc`` carries it.
+NMT = replace(
+    NMT_BASE,
+    comment=NMT_BASE.comment + " DLC 2, no E2E fields and no authentication: any sender on "
+    "the bus can send one; a frame of another length is ignored.",
+)
+
+#: The codec's messages by kind, in the order of their identifiers (NMT is not one of them).
 BY_KIND: dict[str, Message] = {m.kind: m for m in MESSAGES}
 KINDS: tuple[str, ...] = tuple(BY_KIND)
+#: Every message of ``dbc/bess_hil.dbc``, in the order of their identifiers: NMT, then
+#: :data:`MESSAGES`.
+DBC_MESSAGES: tuple[Message, ...] = (NMT, *MESSAGES)
 #: Kinds a node sends once per heartbeat period (their own cycle time, not the tick's).
 HEARTBEAT_KINDS: tuple[str, ...] = ("Diag", "Heartbeat")
 
@@ -288,7 +363,7 @@ HEARTBEAT_KINDS: tuple[str, ...] = ("Diag", "Heartbeat")
 def check_layout() -> None:
     """Every message fits its DLC, signals do not overlap, ids are unique (raises ValueError)."""
     ids: dict[int, str] = {}
-    for m in MESSAGES:
+    for m in DBC_MESSAGES:
         used = 0
         sigs = (*E2E_SIGNALS, *m.signals) if m.e2e else m.signals
         for s in sigs:

@@ -44,11 +44,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from dbc.layout import BY_KIND, E2E_SIGNALS, Message, Signal
+from dbc.layout import BY_KIND, E2E_SIGNALS, NMT_BASE, Message, Signal
 
 PROFILES: tuple[str, ...] = ("classic", "fd")
 #: The NMT command frame (CiA 301, id 0x000): plain form DLC 2 (command specifier, node-ID).
-NMT_ID = 0x000
+NMT_ID = NMT_BASE.function_code
 #: CAN FD data length of the secured FD frames, bytes.
 FD_LENGTH = 24
 
@@ -115,32 +115,8 @@ def _moved(sig: Signal, start: int, length: int | None = None, offset: float | N
     return replace(sig, start=start, length=length, offset=off, minimum=off, maximum=maximum)
 
 
-_NMT_PLAIN = Message(
-    "Nmt",
-    NMT_ID,
-    2,
-    0,
-    "BusSim",
-    ("Node",),
-    per_node=False,
-    e2e=False,
-    comment="CANopen NMT command (CiA 301): command specifier and node-ID (0 = every node).",
-    signals=(
-        Signal(
-            "Command",
-            0,
-            8,
-            1,
-            0,
-            0,
-            255,
-            "",
-            "NMT command specifier (0x01 start, 0x02 stop, 0x80 pre-operational, 0x81 reset "
-            "node, 0x82 reset communication).",
-        ),
-        Signal("NodeId", 8, 8, 1, 0, 0, 127, "", "Addressed node-ID; 0 = every node."),
-    ),
-)
+#: The plain NMT command (CiA 301, DLC 2), as ``dbc/bess_hil.dbc`` defines it.
+_NMT_PLAIN = NMT_BASE
 
 
 def _sig(kind: str, name: str) -> Signal:

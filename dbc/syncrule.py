@@ -59,8 +59,6 @@ SYNC_REPEATED = "sync_repeated"
 SYNC_BEHIND = "sync_behind"
 SYNC_AHEAD = "sync_ahead"
 SYNC_PERIOD = "sync_period"
-#: Every reason a Sync is dropped for, in the order of the table above.
-SYNC_DROP_REASONS = (SYNC_PERIOD, SYNC_REPEATED, SYNC_BEHIND, SYNC_AHEAD)
 
 
 class SyncRule:

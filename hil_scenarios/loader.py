@@ -28,10 +28,11 @@ from dbc import textfile
 from dbc.errors import ScenarioError
 from hil_scenarios import limits
 from hil_scenarios.communication import communication
+from hil_scenarios.faults import FAULT_KINDS, ROW_KEYS, parse_faults
+from hil_scenarios.loads import evaluate
 from hil_scenarios.model import (
     MIN_RHO_INF,
     EstimatorSpec,
-    Fault,
     GainSet,
     LoadProfile,
     NodeSpec,
@@ -39,7 +40,7 @@ from hil_scenarios.model import (
     Scenario,
     Timing,
 )
-from hil_scenarios.security import ATTACK_KINDS, check_resilience, parse_security
+from hil_scenarios.security import check_resilience, parse_security
 
 __all__ = [
     "load_scenario",
@@ -55,23 +56,7 @@ UNITS = ("proportional", "kwh")
 ESTIMATOR_KINDS = ("ppc", "linear", "prescribed_time")
 GRAPH_KINDS = ("ring", "line", "star", "complete", "random", "edges")
 LOAD_KINDS = ("constant", "sine", "steps", "piecewise_linear", "csv")
-FAULT_KINDS = (
-    "node_loss",
-    "frame_loss",
-    "delay",
-    "corrupt",
-    "wrong_dlc",
-    "frozen_counter",
-    "bad_crc",
-    "babble",
-    "stuck_estimate",
-    "reboot",
-    "spoof",
-    "wire_error",
-    *ATTACK_KINDS,
-)
-#: Fault kinds that must name a node.
-FAULTS_NEEDING_NODE = ("node_loss", "stuck_estimate", "reboot", "spoof", "forge", "compromised")
+# FAULT_KINDS: the fault kinds of the one table, hil_scenarios/faults.py (KINDS)
 
 #: Estimator gains used when the scenario leaves them out (checked on Case 1, docs/DESIGN.md section 1).
 DEFAULT_GAINS: dict[str, float] = {"k": 3e-3, "k_r": 5.0, "rho_inf": 0.005, "lambda": 2.0}
@@ -133,7 +118,7 @@ LOAD_KEYS_BY_KIND: dict[str, tuple[str, ...]] = {
     "piecewise_linear": ("points",),
     "csv": ("file",),
 }
-FAULT_KEYS = ("kind", "node", "t_h", "t_start_h", "t_end_h")
+FAULT_KEYS = ROW_KEYS  # the keys of a [[faults]] row besides its kind's parameters
 
 STEP_WARNING = (
     "breaks Assumption 1 (bounded dD/dt); expect funnel escapes at the steps; "
@@ -204,6 +189,10 @@ class _Ctx:
             if elsewhere and key in elsewhere:
                 self.fail(_join(path, key), elsewhere[key])
             self.fail(_join(path, key), _unknown(key, allowed, "key"))
+
+    def unknown(self, value: str, known: Iterable[str], what: str) -> str:
+        """The reason for an unknown ``value`` of ``what``, with the nearest known one."""
+        return _unknown(value, known, what)
 
     def choice(self, value: str, choices: Iterable[str], field: str, what: str) -> str:
         choices = tuple(choices)
@@ -373,7 +362,7 @@ def _build(ctx: _Ctx, data: dict[str, Any], text: str, default_name: str) -> Sce
     ids = [n.id for n in nodes]
     edges = _graph(ctx, ctx.table(ctx.get(data, "graph", ""), "graph"), ids)
     estimator = _estimator(ctx, ctx.table(data.get("estimator", {}), "estimator"), nodes, edges)
-    faults = _faults(ctx, data, ids, timing)
+    faults, fault_specs = parse_faults(ctx, data.get("faults", []), ids, edges, timing)
     security = parse_security(ctx, ctx.table(data.get("security", {}), "security"))
     check_resilience(ctx, security, ids, edges)
     _stability_warnings(ctx, estimator, timing, ids, edges)
@@ -402,13 +391,13 @@ def _build(ctx: _Ctx, data: dict[str, Any], text: str, default_name: str) -> Sce
         timing=timing,
         a1=a1,
         a2=a2,
-        faults=tuple(faults),
+        faults=faults,
+        fault_specs=fault_specs,
         files=tuple(ctx.files.items()),
         warnings=tuple(ctx.warnings),
         security=security,
         communication=comm,
     )
-    _check_fault_params(scenario)
     return scenario
 
 
@@ -955,8 +944,6 @@ def _gains(
 def _estimator(
     ctx: _Ctx, est: dict[str, Any], nodes: list[NodeSpec], edges: list[tuple[int, int]]
 ) -> EstimatorSpec:
-    from bus_sim.plant.loads import evaluate  # lazy: bus_sim imports the model, not the loader
-
     p = "estimator"
     ctx.check_keys(est, p, ESTIMATOR_KEYS)
     kind = ctx.choice(
@@ -1064,75 +1051,6 @@ def _stability_warnings(
                 f"{dt_h * 3600:.3g} s exceeds the stability estimate {limit * 3600:.3g} s "
                 f"of the {channel} channel; expect funnel violations"
             )
-
-
-# ---- faults --------------------------------------------------------------------------------
-
-
-def _fault_params(kind: str) -> tuple[str, ...] | None:
-    """The parameters fault ``kind`` takes (bus_sim/faults/kinds.py), None if it does not say."""
-    from bus_sim.faults.kinds import FAULT_PARAMS  # lazy: bus_sim imports the model, not the loader
-
-    return FAULT_PARAMS.get(kind)
-
-
-def _check_fault_params(scenario: Scenario) -> None:
-    """Every fault parameter in its range, as the run reads them (raises ScenarioError)."""
-    from bus_sim.faults.kinds import fault_specs
-
-    fault_specs(scenario)
-
-
-def _faults(ctx: _Ctx, data: dict[str, Any], ids: list[int], timing: Timing) -> list[Fault]:
-    raw = ctx.array(data.get("faults", []), "faults")
-    known = set(ids)
-    out: list[Fault] = []
-    dur = timing.duration_h
-    for i, row in enumerate(raw):
-        path = f"faults[{i}]"
-        tbl = ctx.table(row, path)
-        kind = ctx.choice(ctx.str_(tbl, "kind", path), FAULT_KINDS, f"{path}.kind", "fault kind")
-        params: dict[str, object] = {}
-        takes = _fault_params(kind)
-        for key in tbl:
-            if key in FAULT_KEYS:
-                continue
-            if takes is not None and key not in takes:
-                reason = _unknown(key, (*FAULT_KEYS, *takes), f"{kind} parameter")
-                ctx.fail(_join(path, key), reason)
-            close = difflib.get_close_matches(key, FAULT_KEYS, n=1, cutoff=0.75)
-            if close:
-                ctx.fail(_join(path, key), f"unknown key {key!r}; did you mean {close[0]!r}?")
-            params[key] = tbl[key]
-        node = None
-        if "node" in tbl:
-            node = ctx.int_(tbl, "node", path)
-            if node not in known:
-                ctx.fail(f"{path}.node", f"node {node} is not one of the nodes")
-        elif kind in FAULTS_NEEDING_NODE:
-            ctx.fail(f"{path}.node", f"missing required key: a {kind} fault names a node")
-        if "t_h" in tbl and "t_start_h" in tbl:
-            ctx.fail(f"{path}.t_start_h", "give t_h or t_start_h, not both")
-        if "t_h" not in tbl and "t_start_h" not in tbl:
-            ctx.fail(f"{path}.t_start_h", "missing required key (or t_h)")
-        t_key = "t_h" if "t_h" in tbl else "t_start_h"
-        t0 = ctx.num(tbl, t_key, path)
-        if not 0.0 <= t0 < dur:
-            ctx.fail(
-                f"{path}.{t_key}",
-                f"{t_key} = {_fmt(t0)} h is outside the run [0, {_fmt(dur)}) h",
-            )
-        t1 = None
-        if "t_end_h" in tbl:
-            t1 = ctx.num(tbl, "t_end_h", path)
-            if not t0 < t1 <= dur:
-                ctx.fail(
-                    f"{path}.t_end_h",
-                    f"t_end_h = {_fmt(t1)} h must be after the start {_fmt(t0)} h "
-                    f"and within the run (<= {_fmt(dur)} h)",
-                )
-        out.append(Fault(kind=kind, t_start_h=t0, t_end_h=t1, node=node, params=params))
-    return out
 
 
 # ---- the estimator under event-triggered Est (hil_scenarios/communication.py) ---------------

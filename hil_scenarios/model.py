@@ -8,8 +8,10 @@ SoC per hour ("1/h"). A scenario written in kWh and kW is converted on load
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 from bms_node.trigger import PERIODIC, Communication
 from hil_scenarios.security import SecuritySpec
@@ -134,14 +136,18 @@ class Timing:
     def n_ticks(self) -> int:
         return int(round(self.duration_h / self.period_h))
 
+    def tick_at(self, t_h: float) -> int:
+        """The first tick at or after ``t_h`` hours (tick k is at k * period_h; a time within
+        1e-9 of a period below a tick counts as that tick, so 0.1 h at 10 s is tick 36). The
+        one hours-to-ticks rounding of a run: fault windows, node losses, scripted losses."""
+        return math.ceil(t_h / self.period_h - 1e-9)
+
 
 @dataclass(frozen=True)
 class Fault:
-    """One row of the faults table.
-
-    kind: node_loss (node stops communicating and supplying power from t_start_h on), and
-    the kinds later work adds (frame_loss, delay, corrupt, wrong_dlc, frozen_counter, bad_crc,
-    babble, stuck_estimate, reboot, spoof). ``params`` keeps the row's other keys.
+    """One row of the faults table as written (kind, window, node; ``params`` the row's other
+    keys, unparsed). What a run applies is its :class:`FaultSpec` in
+    :attr:`Scenario.fault_specs`; the kinds and their parameters are in hil_scenarios/faults.py.
     """
 
     kind: str
@@ -149,6 +155,32 @@ class Fault:
     t_end_h: float | None = None  # None: until the end of the run
     node: int | None = None
     params: dict[str, object] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    """One row of the faults table parsed, once, by the loader (hil_scenarios/faults.py): its
+    kind's parameters typed and range-checked in :attr:`params` (a dataclass of the kind's
+    table entry, e.g. ``FrameLoss(rate, seed)``), its window in hours and in ticks
+    [k0, k1) from :meth:`Timing.tick_at`. Every consumer (the fault layers, the attacks, the
+    engine's events, the losses of the verdict) takes these; none parses a row again."""
+
+    index: int  # position in the scenario's faults table: faults[index]
+    kind: str
+    node: int | None
+    t_start_h: float
+    t_end_h: float | None  # None: until the end of the run
+    k0: int  # first tick of the window: timing.tick_at(t_start_h)
+    k1: float  # first tick after it: timing.tick_at(t_end_h); math.inf: to the end
+    params: Any  # the kind's parameters, typed (hil_scenarios.faults.KINDS[kind].params)
+    #: the row's parameters as written (unparsed: the ``/sim/events`` records carry them)
+    raw: Mapping[str, object] = field(default_factory=dict, hash=False)
+
+    def active(self, tick: int | None) -> bool:
+        return tick is not None and self.k0 <= tick < self.k1
+
+    def hits(self, node_id: int) -> bool:
+        return self.node is None or self.node == node_id
 
 
 @dataclass(frozen=True)
@@ -163,7 +195,7 @@ class Scenario:
     timing: Timing
     a1: float  # maximum SoC (charging stops there)
     a2: float  # minimum SoC (discharging stops there)
-    faults: tuple[Fault, ...] = ()
+    faults: tuple[Fault, ...] = ()  # the rows as written (see fault_specs)
     warnings: tuple[str, ...] = ()  # e.g. discontinuous load profiles
     # the files the scenario read besides itself (load CSVs): (name as written in it, text),
     # embedded in run logs so that a log rebuilds its scenario anywhere
@@ -174,6 +206,19 @@ class Scenario:
     #: ``--duration-h``: the run cut to this horizon (h) without editing the file (None: the
     #: file's ``timing.duration_h``); recorded in the run log's ``run`` metadata
     cut_h: float | None = None
+    #: the faults table parsed (one :class:`FaultSpec` per row of :attr:`faults`, in order)
+    fault_specs: tuple[FaultSpec, ...] = ()
+
+    @property
+    def loss_ticks(self) -> dict[int, float]:
+        """Node -> the first tick it is lost from (its earliest ``node_loss``; math.inf:
+        never): from that tick on it gets no Meas, supplies no power and nothing it sends
+        or is sent passes its bus."""
+        out: dict[int, float] = {nid: math.inf for nid in self.node_ids}
+        for spec in self.fault_specs:
+            if spec.kind == "node_loss" and spec.node in out:
+                out[spec.node] = min(out[spec.node], spec.k0)
+        return out
 
     @property
     def node_ids(self) -> list[int]:

@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 PROFILES = ("off", "classic", "fd")
 SECURITY_KEYS = ("profile", "seed", "resilient_f")
-#: The attack fault kinds (bus_sim/faults/attacks.py); they need a profile other than "off" to be
-#: told from genuine frames, but run with security off too (the attack table's "off" rows).
-ATTACK_KINDS = ("forge", "replay", "compromised")
+# The attack fault kinds (forge, replay, compromised) are rows of the one fault table
+# (hil_scenarios/faults.py, ``attack=True``); they need a profile other than "off" to be told
+# from genuine frames, but run with security off too (the attack table's "off" rows).
 
 
 @dataclass(frozen=True)

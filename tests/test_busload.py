@@ -99,7 +99,7 @@ def test_our_frames_stay_within_the_worst_case():
 
 
 def test_twelve_node_scenario_at_the_dbc_cycle_times():
-    scenario = SimpleNamespace(node_ids=list(range(1, 13)))
+    scenario = SimpleNamespace(node_ids=list(range(1, 13)), security=SimpleNamespace(profile="off"))
     report = scenario_load(scenario)
     # per 100 ms: 1 Sync + 12 x (Est + Meas + Cmd) = 37 frames -> 370 frames/s x 135 bits,
     # plus per second 12 Diag (8 bytes, 135 bits) and 12 heartbeats (CiA 301, 1 byte:

@@ -1,5 +1,5 @@
-"""The DBC file itself: generated from dbc/layout.py, every message of every node-ID 1..127,
-loads in plain cantools, is installed."""
+"""The DBC file itself: generated from dbc/layout.py, every message of every node-ID 1..127
+and the CiA 301 NMT command, loads in plain cantools, is installed."""
 
 from __future__ import annotations
 
@@ -14,7 +14,8 @@ import pytest
 
 from dbc import DBC_PATH, dbc_path
 from dbc.generate import render
-from dbc.layout import MESSAGES, check_layout
+from dbc.layout import DBC_MESSAGES, MESSAGES, NMT_COMMANDS, check_layout
+from dbc.nmt import NmtCommand, nmt_frame
 from hil_scenarios.model import MIN_RHO_INF
 
 VENV_BIN = Path(sys.executable).parent
@@ -82,10 +83,13 @@ def test_layout_fits_and_ids_are_unique():
     # every id the bus can carry is in the DBC exactly once
     ids = [m.frame_id(n) for m in MESSAGES for n in (NODES if m.per_node else [None])]
     assert len(ids) == len(set(ids)) == 1 + 5 * 127
+    # the DBC also has the NMT command (id 0x000), which is not one of the codec's kinds
+    every = [m.frame_id(n) for m in DBC_MESSAGES for n in (NODES if m.per_node else [None])]
+    assert sorted(every) == sorted([0x000, *ids])
 
 
 def test_every_message_of_every_node_with_its_attributes(db):
-    assert len(db.messages) == 1 + 5 * 127
+    assert len(db.messages) == 1 + 1 + 5 * 127  # Nmt, Sync, 5 kinds x 127 node-IDs
     assert {n.name for n in db.nodes} == {"BusSim", "Node"}
     for kind, (code, dlc, cycle, sender) in EXPECTED.items():
         for name in _names(kind):
@@ -173,6 +177,57 @@ def test_estimates_and_power_resolve_100_times_finer_than_min_rho_inf(db, messag
     assert s.scale <= MIN_RHO_INF / 100
     # charging (negative power) and estimator overshoot fit
     assert s.minimum <= -1.0 and s.maximum >= 1.31
+
+
+def test_nmt_is_the_plain_cia_301_two_byte_frame(db):
+    """Nmt at 0x000, DLC 2: byte 0 the command specifier, byte 1 the node-ID (0 = every node);
+    DBC tools decode the frames the NMT master sends. The codec still drops id 0x000
+    (``unknown_id``): the node reads NMT before its E2E checker (dbc/nmt.py)."""
+    from dbc.codec import get_codec
+    from dbc.errors import DecodeError
+
+    m = db.get_message_by_frame_id(0x000)
+    assert (m.name, m.length, m.senders, m.is_extended_frame, m.is_fd) == (
+        "Nmt",
+        2,
+        ["BusSim"],
+        False,
+        False,
+    )
+    assert [(s.name, s.start, s.length) for s in m.signals] == [
+        ("Command", 0, 8),
+        ("NodeId", 8, 8),
+    ]
+    assert m.dbc.attributes["FunctionCode"].value == 0 and "NodeId" not in m.dbc.attributes
+    assert NMT_COMMANDS == {int(c): c.name.title().replace("_", "") for c in NmtCommand}
+    for cmd in NmtCommand:
+        for node in (0, 3, 127):
+            frame = nmt_frame(cmd, node)
+            plain = db.decode_message(frame.arbitration_id, bytes(frame.data))
+            assert str(plain["Command"]) == NMT_COMMANDS[int(cmd)]
+            assert (str(plain["NodeId"]) == "AllNodes") if node == 0 else plain["NodeId"] == node
+    codec = get_codec()
+    assert codec.parse_id(0x000) is None and "Nmt" not in codec.messages
+    with pytest.raises(DecodeError) as err:
+        codec.decode(nmt_frame(NmtCommand.START, 0))
+    assert err.value.kind == "unknown_id"
+
+
+def test_units(db):
+    """Powers in 1/h, SoC and its estimate as fractions (unit "1"), times in tick and ms."""
+    units = {
+        (m.name.split("_")[0], s.name): s.unit or ""
+        for m in db.messages
+        if m.name in ("Sync", "Nmt") or m.name.endswith("_1")
+        for s in m.signals
+    }
+    assert units[("Est", "PowerEstimate")] == units[("Meas", "Load")] == "1/h"
+    assert units[("Cmd", "PowerSetpoint")] == "1/h"
+    assert units[("Est", "SocEstimate")] == units[("Meas", "SoC")] == "1"
+    assert units[("Sync", "Tick")] == "tick" and units[("Sync", "PeriodMs")] == "ms"
+    assert not any(
+        "1/h" in u for (kind, name), u in units.items() if "Soc" in name or "SoC" in name
+    )
 
 
 def test_value_tables(db):

@@ -350,7 +350,7 @@ def test_random_text():
 def test_accepted_documents_run_a_few_ticks():
     """Accepted documents also run a few lockstep ticks on the simulated bus: every tick of
     them, or a one-line error (measured with the CI seed: 4 of 24 accepted and ran)."""
-    from bus_sim.runners.wire import run_simbus
+    from bus_sim.runners.simbus_lockstep import run_simbus
 
     tally: Counter[str] = Counter()
 

@@ -175,7 +175,7 @@ def _skipped(reader, reason):
 
 def test_a_batch_whose_dt_ns_take_a_frame_before_time_zero_is_skipped_and_counted(tmp_path, caplog):
     path = craft(tmp_path / "negdt.mcap", [(2 * S, batch([0, -5 * S, 1000]))], batch=True)
-    caplog.set_level(logging.WARNING, logger="bus_sim.mcap_can")
+    caplog.set_level(logging.WARNING, logger="bus_sim.mcaplog")
     reader = McapReader(str(path))
     frames = list(reader)
     # before: three frames, the second at -3 s and the third 1 us later, without a word
@@ -194,7 +194,7 @@ def test_a_negative_dt_ns_inside_the_log_is_a_frame_written_out_of_order_and_kep
 
 def test_a_can_topic_in_another_message_encoding_is_counted_not_passed_over(tmp_path, caplog):
     path = craft(tmp_path / "cbor.mcap", [(S, frame()), (2 * S, frame(t=2.0))], encoding="cbor")
-    caplog.set_level(logging.WARNING, logger="bus_sim.mcap_can")
+    caplog.set_level(logging.WARNING, logger="bus_sim.mcaplog")
     reader = McapReader(str(path))
     assert list(reader) == []
     assert reader.skips.total() == 2
@@ -223,7 +223,7 @@ def test_an_arbitration_id_no_bus_carries_is_skipped_and_export_writes_the_rest(
         body = batch([0, S // 2], ids=[0x181, aid], flags=[64, 65 if ext else 64], dlcs=[1, 1],
                      data="AQI=")  # fmt: skip
         path = craft(tmp_path / "ids.mcap", [(S, body)], batch=True)
-    caplog.set_level(logging.WARNING, logger="bus_sim.mcap_can")
+    caplog.set_level(logging.WARNING, logger="bus_sim.mcaplog")
     # before: 2**40 and -1 crashed python-can's BLF writer (struct.error), 0x800 and
     # 0x20000000 were written as they were
     assert main(["export", str(path), str(tmp_path / "out.blf")]) == 0
@@ -237,7 +237,7 @@ def test_an_arbitration_id_no_bus_carries_is_skipped_and_export_writes_the_rest(
 def test_many_bad_frames_cost_two_lines_not_one_each(tmp_path, caplog):
     messages = [(S + i, frame(0x900 + i, t=1.0 + i * 1e-3)) for i in range(50)]
     path = craft(tmp_path / "many.mcap", messages)
-    caplog.set_level(logging.WARNING, logger="bus_sim.mcap_can")
+    caplog.set_level(logging.WARNING, logger="bus_sim.mcaplog")
     assert list(McapReader(str(path))) == []
     lines = [r.getMessage() for r in caplog.records]
     assert len(lines) == 2 and "50 frames skipped in all" in lines[1]

@@ -25,7 +25,7 @@ import zmq
 from waiting import DEADLINE_S, wait_until
 
 from bus_sim.core.bootup import wait_for_boot_ups
-from bus_sim.zmqbus import Broker, BrokerError, ZmqBus, endpoints, wire
+from bus_sim.zmqbus import Broker, BrokerError, ZmqBus, endpoints, framing
 from dbc.codec import get_codec
 from dbc.errors import BessHilError, RunError
 from dbc.nmt import NMT_ID, NmtState
@@ -320,13 +320,13 @@ def test_scripted_reboots_are_not_duplicates():
 
 
 def _header(topic=0x123, dlc=1, n=0, ts=1.0, flags=0) -> bytes:
-    return wire.HEADER.pack(topic, b"\x01" * 8, 0, ts, flags, dlc, n)
+    return framing.HEADER.pack(topic, b"\x01" * 8, 0, ts, flags, dlc, n)
 
 
 ZMQ_GARBAGE = {
     "empty": [b""],
     "one-byte": [b"\x00"],
-    "short-header": [b"\x00" * (wire.HEADER.size - 1)],
+    "short-header": [b"\x00" * (framing.HEADER.size - 1)],
     "channel-length-past-the-end": [_header(n=255) + b"ab"],
     "dlc-200": [_header(dlc=200) + b"\x00" * 8],
     "data-100-bytes": [_header(dlc=8) + b"\x00" * 100],
@@ -387,7 +387,7 @@ def test_a_probe_of_another_bus_with_garbage_after_it_is_dropped_quietly(tmp_pat
     with Broker(channel):
         bus = _bus(channel)
         try:
-            body = wire.PROBE_TOPIC + random.Random(2).randbytes(40)
+            body = framing.PROBE_TOPIC + random.Random(2).randbytes(40)
             assert bus._take(body) is None and bus.frames_malformed == 0
         finally:
             bus.shutdown()
@@ -491,5 +491,5 @@ def test_the_adversarial_pass_has_at_least_thirty_zmq_and_nmt_inputs():
 
 
 def test_wire_header_size_is_what_the_garbage_assumes():
-    assert wire.HEADER.size == struct.calcsize(">I8sIdBBB") == 27
+    assert framing.HEADER.size == struct.calcsize(">I8sIdBBB") == 27
     assert get_codec().frame_id("Heartbeat", 2) == 0x702

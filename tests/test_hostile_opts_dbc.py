@@ -95,7 +95,7 @@ def test_profile_combinations_that_cannot_apply_are_refused(tmp_path, capsys, ar
 
 def test_fd_worst_case_bounds_the_simulated_bus():
     """The planning bound is never below the wire time the simulated bus gives a real frame."""
-    from bus_sim.simbus.wire import fd_bits
+    from bus_sim.simbus.bitcount import fd_bits
 
     rng = random.Random(7)
     for length in (8, 24, 64):
@@ -112,5 +112,5 @@ def test_run_summary_load_uses_the_scenarios_profile():
     from types import SimpleNamespace
 
     fd = SimpleNamespace(node_ids=[1, 2, 3, 4], security=SimpleNamespace(profile="fd"))
-    plain = SimpleNamespace(node_ids=[1, 2, 3, 4])
+    plain = SimpleNamespace(node_ids=[1, 2, 3, 4], security=SimpleNamespace(profile="off"))
     assert busload.scenario_load(fd).loads != busload.scenario_load(plain).loads

@@ -21,7 +21,7 @@ from bms_node.trigger import Communication, liveness_ticks
 from bus_sim.analysis.outcome import evaluate_log
 from bus_sim.analysis.rerun import rerun_log
 from bus_sim.logs.log_trace import load_run
-from bus_sim.runners.wire import run_simbus
+from bus_sim.runners.simbus_lockstep import run_simbus
 from dbc.codec import get_codec
 from dbc.secoc import keys as K
 from dbc.secoc.endpoint import SecocEndpoint

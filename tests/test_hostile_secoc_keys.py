@@ -24,7 +24,7 @@ import pytest
 
 from bus_sim.core.secured import SecurityContext
 from bus_sim.logs.log_trace import load_run
-from bus_sim.runners.wire import run_simbus
+from bus_sim.runners.simbus_lockstep import run_simbus
 from dbc.codec import get_codec
 from dbc.errors import KeyFileError
 from dbc.secoc import keys as K

@@ -1,5 +1,6 @@
-"""The package's import graph (read with ast, every import, also those inside functions) has no
-cycle, and the layers (bus_sim's folders, :data:`LAYERS`) import downwards only."""
+"""The package's import graph (read with ast: every import, also those inside functions and
+under ``if TYPE_CHECKING:``) has no cycle, the packages import downwards only (:data:`PACKAGE_ORDER`),
+and so do bus_sim's folders (:data:`LAYERS`)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,10 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("bus_sim", "bms_node", "hil_scenarios", "dbc")
+#: The product's packages, bottom first: each imports only itself and those before it. ``dbc``
+#: is the bus contract (protocol layer and the exception hierarchy), ``bms_node`` the node
+#: logic, ``hil_scenarios`` the scenario model and its schema, ``bus_sim`` the simulator.
+PACKAGE_ORDER = ("dbc", "bms_node", "hil_scenarios", "bus_sim")
 
 
 def _module_name(path: Path) -> str:
@@ -27,16 +32,7 @@ def import_graph() -> dict[str, set[str]]:
         package = name if path.name == "__init__.py" else name.rpartition(".")[0]
         deps: set[str] = set()
         tree = ast.parse(path.read_text(), str(path))
-        typing_only = {
-            id(inner)
-            for block in ast.walk(tree)
-            if isinstance(block, ast.If) and "TYPE_CHECKING" in ast.unparse(block.test)
-            for stmt in block.body
-            for inner in ast.walk(stmt)
-        }  # imports for type checkers only: not executed, no runtime dependency
         for node in ast.walk(tree):
-            if id(node) in typing_only:
-                continue
             targets: list[str] = []
             if isinstance(node, ast.Import):
                 targets = [a.name for a in node.names]
@@ -147,13 +143,58 @@ def test_layers_import_downwards_only():
     assert wrong == []
 
 
-def test_the_nodes_know_nothing_of_the_simulator():
+def upward_package_imports(graph: dict[str, set[str]]) -> list[tuple[str, str]]:
+    rank = {pkg: i for i, pkg in enumerate(PACKAGE_ORDER)}
+    return sorted(
+        (mod, dep)
+        for mod, deps in graph.items()
+        for dep in deps
+        if rank[dep.split(".")[0]] > rank[mod.split(".")[0]]
+    )
+
+
+def test_the_packages_import_downwards_only():
+    """The protocol layer knows no node, the node no scenario model, the scenario model no
+    simulator."""
+    assert upward_package_imports(import_graph()) == []
+
+
+def test_an_upward_import_is_found():
+    graph = {"dbc.codec": {"bms_node.node"}, "bms_node.node": {"dbc.codec"}}
+    assert upward_package_imports(graph) == [("dbc.codec", "bms_node.node")]
+
+
+def test_the_bus_interfaces_import_only_the_protocol_layer():
+    """The simulated bus and the ZeroMQ bus are python-can interfaces: their own package, the
+    protocol layer ``dbc`` and the helpers at bus_sim's top (bus load arithmetic) only."""
     graph = import_graph()
     wrong = [
         (mod, dep)
         for mod, deps in graph.items()
-        if mod.split(".")[0] in ("bms_node", "dbc")
+        for iface in ("bus_sim.simbus", "bus_sim.zmqbus")
+        if mod == iface or mod.startswith(iface + ".")
         for dep in deps
-        if dep.split(".")[0] == "bus_sim"
+        if not (dep.startswith(iface) or dep.split(".")[0] == "dbc" or dep in LAYERS[0])
     ]
     assert wrong == []
+
+
+def test_the_core_imports_no_analysis_or_reference():
+    graph = import_graph()
+    wrong = [
+        (mod, dep)
+        for mod, deps in graph.items()
+        if mod.startswith("bus_sim.core")
+        for dep in deps
+        if dep.startswith(("bus_sim.analysis", "bus_sim.reference", "bus_sim.report"))
+    ]
+    assert wrong == []
+
+
+def test_at_most_six_modules_at_the_top_of_bus_sim():
+    top = [
+        p.name
+        for p in (ROOT / "bus_sim").glob("*.py")
+        if p.name not in ("__init__.py", "__main__.py")
+    ]
+    assert len(top) <= 6, sorted(top)

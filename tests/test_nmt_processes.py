@@ -119,9 +119,10 @@ def test_a_paused_node_sends_nothing_after_its_nmt_stop_and_rejoins_through_boot
             os.kill(nodes[3].pid, signal.SIGCONT)
             marks["cont"] = (tick, now)
 
-    # python-can-remote: a SIGSTOPped node's frames wait at the server, so on SIGCONT they are all
-    # in its queue to discard at once; over zmq the proxy's I/O thread may hand the queued NMT
-    # stop over after the discard (the node is then stopped by it instead of by itself)
+    # python-can-remote: a SIGSTOPped node's frames wait at the server and in its socket, to
+    # discard at once on SIGCONT; but an NMT stop sent just before SIGCONT (when the loss took
+    # a tick longer to detect) may reach the node after the discard, as over zmq the proxy's
+    # I/O thread may hand it over late: the node, stopped by itself, then obeys it too (stop=1)
     run = run_processes(
         scenario, str(log), interface="remote", reply_timeout_s=1.0, on_tick=pause_node3
     )
@@ -174,9 +175,8 @@ def test_a_paused_node_sends_nothing_after_its_nmt_stop_and_rejoins_through_boot
     assert trace.alive[-1].all()
     # the node: paused (its clock jumped), discarded its stale queue, reset and started again
     err3 = run.nodes[2].stderr_text()
-    assert re.search(r"nmt state=operational reset_node=1 start=2 self_stops=1 jumps=1 ", err3), (
-        err3
-    )
+    nmt3 = r"nmt state=operational reset_node=1 start=2 (stop=1 )?self_stops=1 jumps=1 "
+    assert re.search(nmt3, err3), err3
     discarded = int(re.search(r"discarded=(\d+)", err3).group(1))
     assert discarded > 0
     for nid in scenario.neighbours(3):  # the neighbours saw the boot-up

@@ -60,7 +60,7 @@ def test_a_damaged_chunk_is_skipped_and_counted(tmp_path, clean, caplog, which):
     every other chunk is read, and a warning names the chunk's offset, messages and time."""
     total, _ = _messages(clean[0])
     path, ci = _damaged(tmp_path, clean, which)
-    with caplog.at_level(logging.WARNING, logger="bus_sim.mcap_can"):
+    with caplog.at_level(logging.WARNING, logger="bus_sim.mcaplog"):
         n, mf = _messages(path)
     [damage] = mf.damaged
     assert damage.offset == ci.chunk_start_offset and damage.what == "chunk"
@@ -125,7 +125,7 @@ def _lost(clean, which: int) -> int:
 
 def test_every_command_reads_the_rest_with_a_warning(tmp_path, clean, capsys, caplog):
     path, _ = _damaged(tmp_path, clean, 1)
-    caplog.set_level(logging.WARNING, logger="bus_sim.mcap_can")
+    caplog.set_level(logging.WARNING, logger="bus_sim.mcaplog")
     # export: every frame of the other chunks (one chunk of four holds about a quarter)
     out = tmp_path / "frames.csv"
     assert main(["export", str(clean[0]), str(out)]) == 0

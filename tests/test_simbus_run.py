@@ -1,4 +1,4 @@
-"""Lockstep on the simulated CAN bus (bus_sim/runners/wire.py): the paper's cases, equality with
+"""Lockstep on the simulated CAN bus (bus_sim/runners/simbus_lockstep.py): the paper's cases, equality with
 python-can's virtual bus, byte-identical logs, overload, CAN errors and bus-off, rerun."""
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ import pytest
 
 from bus_sim import busload
 from bus_sim.simbus import BitCache, Medium, classic_bits, fd_bits, frame_bits
-from bus_sim.simbus.wire import crc15
+from bus_sim.simbus.bitcount import crc15
 
 
 def test_all_zero_frames_by_hand():

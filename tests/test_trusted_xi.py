@@ -19,7 +19,7 @@ from bus_sim.core.realtime import RealtimeOptions
 from bus_sim.faults.attacks import attack_specs
 from bus_sim.mcaplog import McapReader
 from bus_sim.runners import run, run_realtime_inprocess
-from bus_sim.runners.wire import run_simbus
+from bus_sim.runners.simbus_lockstep import run_simbus
 from dbc.codec import get_codec
 from dbc.errors import ScenarioError
 from hil_scenarios.loader import load_scenario, loads_scenario

@@ -12,7 +12,7 @@ import pytest
 from bms_node import graph as g
 from bms_node.wmsr import keep_mask
 from bus_sim.logs.log_trace import load_run
-from bus_sim.runners.wire import run_simbus
+from bus_sim.runners.simbus_lockstep import run_simbus
 from dbc.errors import ScenarioError
 from hil_scenarios.loader import load_scenario, loads_scenario
 

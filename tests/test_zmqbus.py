@@ -17,7 +17,7 @@ import zmq
 from waiting import DEADLINE_S
 
 from bus_sim.cli import main
-from bus_sim.zmqbus import Broker, ChannelError, ZmqBus, endpoints, topics, wire
+from bus_sim.zmqbus import Broker, ChannelError, ZmqBus, endpoints, framing, topics
 from bus_sim.zmqbus.sequence import GapCounter
 
 
@@ -118,7 +118,7 @@ def test_timestamp_of_a_message_without_one_is_the_send_time(channel):
 
 def test_filters_are_subscriptions_and_a_bus_gets_only_what_it_subscribed(channel):
     exact = [{"can_id": 0x181, "can_mask": 0x7FF, "extended": False}]
-    assert topics(exact) == {wire.topic(0x181, False)}
+    assert topics(exact) == {framing.topic(0x181, False)}
     assert len(topics([{"can_id": 0x180, "can_mask": 0x7F0, "extended": False}])) == 16
     # no "extended" key: 0x7FF leaves 18 extended bits free -> everything, python-can filters
     assert topics([{"can_id": 0x181, "can_mask": 0x7FF}]) == {b""}
@@ -126,7 +126,7 @@ def test_filters_are_subscriptions_and_a_bus_gets_only_what_it_subscribed(channe
     assert topics(None) == {b""}
     # no "extended" key, bits above 11 wanted: no standard id matches, one extended does
     ext_only = [{"can_id": 0x18FF0123, "can_mask": 0x1FFFFFFF}]
-    assert topics(ext_only) == {wire.topic(0x18FF0123, True)}
+    assert topics(ext_only) == {framing.topic(0x18FF0123, True)}
     tx = _bus(channel)
     # each bus also takes the end marker (its own exact filter)
     only = _bus(channel, can_filters=[*exact, END_FILTER])
@@ -203,20 +203,20 @@ def test_sequence_gaps_are_counted(channel):
         sender = b"rawsend1"
         probe_sub = ctx.socket(zmq.SUB)  # wait until the raw socket reaches the proxy
         probe_sub.connect(endpoints(channel).sub)
-        probe_sub.subscribe(wire.PROBE_TOPIC + sender)
+        probe_sub.subscribe(framing.PROBE_TOPIC + sender)
         while not probe_sub.poll(20):
-            pub.send(wire.probe(sender))
+            pub.send(framing.probe(sender))
         probe_sub.close(0)
         msg = can.Message(arbitration_id=0x181, data=b"\x01", is_extended_id=False)
         other = can.Message(arbitration_id=0x182, data=b"\x02", is_extended_id=False)
         for seq in (0, 1, 4, 5, 9):  # 2, 3 and 6..8 lost: 5 frames
-            pub.send(wire.encode(msg, sender, seq, 1.0, b""))
+            pub.send(framing.encode(msg, sender, seq, 1.0, b""))
         for seq in (0, 1, 2):  # another identifier: its own sequence, no gap
-            pub.send(wire.encode(other, sender, seq, 1.0, b""))
+            pub.send(framing.encode(other, sender, seq, 1.0, b""))
         pub.send(b"\x00\x00\x01\x81 too short")  # not frames: skipped and counted
-        pub.send(wire.encode(other, sender, 3, 1.0, b"") + bytes(70))
+        pub.send(framing.encode(other, sender, 3, 1.0, b"") + bytes(70))
         end = can.Message(arbitration_id=END, data=b"end", is_extended_id=False)
-        pub.send(wire.encode(end, sender, 0, 1.0, b""))  # its own identifier: no gap
+        pub.send(framing.encode(end, sender, 0, 1.0, b""))  # its own identifier: no gap
         got = _drain(rx)
     finally:
         pub.close(0)

@@ -34,6 +34,8 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 from bus_sim.analysis.metrics import Metrics, compute, subtrace
+from hil_scenarios.faults import with_node_losses
+from hil_scenarios.model import FaultSpec
 
 EXIT_OK = 0
 EXIT_OUTSIDE = 1
@@ -103,7 +105,7 @@ class Outcome:
     trace: object = None
     logged: object = None  # bus_sim.logs.log_trace.LoggedRun when read from a log
     #: the scenario the metrics were taken against: detected losses added as node_loss
-    #: faults (:func:`bus_sim.core.liveness.with_detected_losses`)
+    #: faults (:func:`hil_scenarios.faults.with_node_losses`)
     judged_scenario: object = None
 
     # ---------------------------------------------------------------- the verdict
@@ -265,12 +267,12 @@ def grouped_by_reason(items: list[tuple[int, str]]) -> list[str]:
 
 
 # -------------------------------------------------------------------- building it
-def _scripted_losses(scenario) -> dict[int, float]:
-    """Node -> time (h) of the scenario's ``node_loss`` faults (the first per node)."""
-    out: dict[int, float] = {}
-    for f in scenario.faults:
-        if f.kind == "node_loss" and f.node is not None:
-            out.setdefault(int(f.node), float(f.t_start_h))
+def _scripted_losses(scenario) -> dict[int, FaultSpec]:
+    """Node -> the spec of its first ``node_loss`` fault (in table order)."""
+    out: dict[int, FaultSpec] = {}
+    for spec in scenario.fault_specs:
+        if spec.kind == "node_loss" and spec.node is not None:
+            out.setdefault(int(spec.node), spec)
     return out
 
 
@@ -279,9 +281,9 @@ def _losses(scenario, events) -> list[Loss]:
     dt_h = scenario.timing.period_h
     scripted = _scripted_losses(scenario)
     out = [
-        Loss(node=nid, scripted=True, tick=math.ceil(t / dt_h - 1e-9), t_h=t)
-        for nid, t in scripted.items()
-        if t <= scenario.timing.duration_h
+        Loss(node=nid, scripted=True, tick=spec.k0, t_h=float(spec.t_start_h))
+        for nid, spec in scripted.items()
+        if spec.t_start_h <= scenario.timing.duration_h
     ]
     detected: list[Loss] = []
     for rec in sorted(events, key=lambda r: float(r.get("t_h", 0.0))):
@@ -324,14 +326,9 @@ def _judge(
     every_tick: bool = False,
 ) -> Outcome:
     """Metrics, coverage and problems of ``trace`` (the shared core of both entry points)."""
-    from bus_sim.core.liveness import with_detected_losses
-
-    detected = [
-        {"node": x.node, "t_h": x.t_h, "detail": {"t_silent_h": x.t_h}}
-        for x in losses
-        if not x.scripted
-    ]
-    judged = with_detected_losses(scenario, detected)
+    # each detected loss a node_loss from when the node fell silent: the metrics' settled
+    # window then leaves out its re-convergence, as for a scripted (Case 3) loss
+    judged = with_node_losses(scenario, [(x.node, x.t_h) for x in losses if not x.scripted])
     planned = scenario.timing.n_ticks + 1
     out = Outcome(
         name=scenario.name,

@@ -11,10 +11,11 @@ from bus_sim.analysis.metrics import compute
 from bus_sim.core.liveness import HEARTBEAT_LOSS, with_detected_losses
 from bus_sim.logs.log_trace import load_run
 from bus_sim.logs.runlog import EVENTS_TOPIC
+from bus_sim.logs.trace import Trace
 from bus_sim.mcaplog import iter_json
 
 
-def fill_missed(trace, events) -> object:
+def fill_missed(trace: Trace, events: list[dict]) -> Trace:
     """A real-time log's trace with the liveness of the simulator's rule, not of one window.
 
     In lockstep a node is live at tick k when its Cmd(k) is in the log. In real time a Cmd

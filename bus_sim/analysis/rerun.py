@@ -31,7 +31,6 @@ of timing, not of the nodes.
 
 from __future__ import annotations
 
-import math
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -42,7 +41,6 @@ from bms_node.node import BmsNode, NodeConfig
 from bus_sim.faults.kinds import NodeFaults, RxLoss
 from bus_sim.logs.log_trace import load_run
 from bus_sim.progress import Progress
-from bus_sim.reference.runner import loss_times
 from dbc.codec import get_codec
 from dbc.errors import BessHilError, DecodeError, LogFileError
 from dbc.syncrule import SyncRule
@@ -208,10 +206,7 @@ def rerun_log(
     for nid in ids:
         faults = NodeFaults(sc, nid)
         node_faults[nid] = faults if faults else None
-    dead_from = {
-        nid: (math.inf if math.isinf(t) else math.ceil(t / dt_h - 1e-9))
-        for nid, t in zip(ids, loss_times(sc))
-    }
+    dead_from = sc.loss_ticks  # node -> first tick lost (math.inf: never)
     sender: dict[int, tuple[str, int]] = {}
     for nid in ids:
         for k in COMPARED_KINDS:

@@ -114,7 +114,7 @@ def dask(tasks: Sequence[Task], address: str) -> Iterator[Result]:
     # before): made in two steps, so that one is at hand to close at once
     client = Client.__new__(Client)
     try:
-        client.__init__(address, timeout=f"{CONNECT_TIMEOUT_S:g}s", set_as_default=False)
+        Client.__init__(client, address, timeout=f"{CONNECT_TIMEOUT_S:g}s", set_as_default=False)
     except Exception as exc:  # noqa: BLE001 - anything at that address but a scheduler
         with contextlib.suppress(Exception):
             client.close(timeout=1)

@@ -24,10 +24,9 @@ else:  # pragma: no cover - python 3.10
     import tomli as tomllib
 
 from bus_sim.campaign.columns import DEFAULT_METRICS, METRICS
-from bus_sim.faults.attacks import ATTACK_PARAMS
-from bus_sim.faults.kinds import FAULT_PARAMS
 from dbc import textfile
 from dbc.errors import ScenarioError
+from hil_scenarios.faults import ROW_KEYS, kind_names, params_of
 
 MODES = ("reference", "bus")
 TOP_KEYS = (
@@ -45,8 +44,8 @@ TOP_KEYS = (
 )
 #: Roots of a scenario field path a campaign may set or vary.
 SCENARIO_ROOTS = ("a1", "a2", "timing", "estimator", "graph", "nodes", "defaults")
-#: Keys of a fault row besides its kind's parameters.
-FAULT_ROW_KEYS = ("node", "t_h", "t_start_h", "t_end_h")
+#: Keys of a fault row besides its kind and its kind's parameters.
+FAULT_ROW_KEYS = tuple(k for k in ROW_KEYS if k != "kind")
 #: The most points a campaign may have (grid x samples x replicates): every point is built and
 #: validated before any runs (about 5 ms and 2 KB each), so 100,000 points are some 10 minutes
 #: of validation and 200 MB; a larger campaign is refused up front, before building any point.
@@ -62,12 +61,10 @@ RANGES = ("linspace", "geomspace")
 
 
 def fault_params(kind: str) -> tuple[str, ...]:
-    """The parameters a fault kind takes, from the tables the run checks them with:
-    ``FAULT_PARAMS`` (bus_sim/faults/kinds.py: every plain fault kind, node_loss and frame_loss
-    included) and ``ATTACK_PARAMS`` (bus_sim/faults/attacks.py: forge, replay, compromised)."""
-    if kind in FAULT_PARAMS:
-        return FAULT_PARAMS[kind]
-    return ATTACK_PARAMS.get(kind, ())
+    """The parameters a fault kind takes (attacks included), from the scenario's one fault
+    table, the one the loader checks them with (hil_scenarios/faults.py, ``KINDS``); () for an
+    unknown kind."""
+    return params_of(kind)
 
 
 @dataclass(frozen=True)
@@ -278,7 +275,7 @@ def _check_size(chk: _Check, grid: list[tuple[str, tuple]], samples: int, replic
 
 def load_spec(path: str | Path) -> CampaignSpec:
     """Read and validate a campaign file. Raises :class:`ScenarioError` (one line)."""
-    from hil_scenarios.loader import FAULT_KINDS, load_scenario
+    from hil_scenarios.loader import load_scenario
 
     p = Path(path)
     file = textfile.shown(path)  # one line in messages, whatever the name holds
@@ -311,10 +308,10 @@ def load_spec(path: str | Path) -> CampaignSpec:
     if mode not in MODES:
         chk.fail("mode", f"{mode!r} is not one of {', '.join(repr(m) for m in MODES)}")
     if mode == "reference":
-        for i, f in enumerate(base.faults):
-            if f.kind not in REFERENCE_FAULTS:
-                chk.fail("mode", f"the base scenario's faults[{i}] ({f.kind}) is not modelled by "
-                         "the reference runner (node_loss only); use mode = \"bus\"")  # fmt: skip
+        for spec in base.fault_specs:
+            if spec.kind not in REFERENCE_FAULTS:
+                chk.fail("mode", f"the base scenario's faults[{spec.index}] ({spec.kind}) is not "
+                         "modelled by the reference runner (node_loss only); use mode = \"bus\"")  # fmt: skip
     name = data.get("name", p.stem)
     if not isinstance(name, str) or not name:
         chk.fail("name", f"expected a non-empty string, got {_describe(name)}")
@@ -349,8 +346,10 @@ def load_spec(path: str | Path) -> CampaignSpec:
         kind = row.get("kind")
         if kind is None:
             chk.fail(f"{f}.kind", "missing required key")
-        if kind not in FAULT_KINDS:
-            chk.fail(f"{f}.kind", f"unknown fault kind {kind!r}{_hint(str(kind), FAULT_KINDS, '')}")
+        if kind not in kind_names():
+            chk.fail(
+                f"{f}.kind", f"unknown fault kind {kind!r}{_hint(str(kind), kind_names(), '')}"
+            )
         if mode == "reference" and kind not in REFERENCE_FAULTS:
             chk.fail(f"{f}.kind", f"{kind!r} is not modelled by the reference runner "
                      "(node_loss only) and would be ignored; use mode = \"bus\"")  # fmt: skip

@@ -17,9 +17,12 @@ import socket
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from bus_sim.campaign.points import Task
+
+if TYPE_CHECKING:
+    from hil_scenarios.model import Scenario
 
 SHORT = {
     "funnel held": "funnel",
@@ -55,7 +58,7 @@ def verdict(outcome) -> str:
     return text
 
 
-def stability_period_s(scenario) -> float:
+def stability_period_s(scenario: Scenario) -> float:
     """Longest period (s) whose sub-step is within the loader's explicit-integration estimate."""
     from hil_scenarios.loader import explicit_step_limits
 
@@ -68,7 +71,7 @@ def stability_period_s(scenario) -> float:
     return min(limits) * 3600.0 * scenario.timing.substeps if limits else math.nan
 
 
-def _figures(m, scenario) -> dict[str, Any]:
+def _figures(m, scenario: Scenario) -> dict[str, Any]:
     finite = [x for x in m.reach_times_h if math.isfinite(x)]
     return {
         "max_xi": max(m.max_xi_power, m.max_xi_soc),
@@ -89,14 +92,14 @@ def _figures(m, scenario) -> dict[str, Any]:
     }
 
 
-def _reference(scenario) -> tuple[Any, dict[str, Any]]:
+def _reference(scenario: Scenario) -> tuple[Any, dict[str, Any]]:
     from bus_sim.analysis.outcome import evaluate_trace
     from bus_sim.reference.runner import simulate
 
     return evaluate_trace(simulate(scenario, "fixed"), scenario), {}
 
 
-def _bus(scenario) -> tuple[Any, dict[str, Any]]:
+def _bus(scenario: Scenario) -> tuple[Any, dict[str, Any]]:
     from bus_sim.analysis.outcome import evaluate_log
     from bus_sim.runners import run
 
@@ -108,7 +111,7 @@ def _bus(scenario) -> tuple[Any, dict[str, Any]]:
     extra = {
         "meas_lost": int(result.meas_lost),
         "rx_lost": int(sum(result.node_lost.values())),
-        "delay_held": int(sum(getattr(f, "held", 0) for f in result.node_faults.values())),
+        "delay_held": int(sum(f.held for f in result.node_faults.values())),
         "late_setpoints": int(result.timeouts),
         "frames": int(result.frames),
     }

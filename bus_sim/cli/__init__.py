@@ -15,6 +15,7 @@ import importlib
 import os
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from dbc.errors import BessHilError
 
@@ -37,7 +38,7 @@ SUBCOMMANDS: tuple[str, ...] = (
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors: the problem and where to look, no usage block."""
 
-    def error(self, message: str):  # type: ignore[override]
+    def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 

@@ -95,6 +95,22 @@ def bus_kwargs(args: argparse.Namespace) -> dict[str, Any]:
     return config
 
 
+def resolved_bus(args: argparse.Namespace) -> tuple[str | None, str | None]:
+    """``(interface, channel)`` of the bus the options open: the options, else python-can's
+    configuration file and environment (as ``can.Bus`` resolves them); what cannot be
+    resolved (an unknown interface, no interface anywhere) stays as the options give it, for
+    the bus opening to report."""
+    import can.util
+
+    config = bus_config(args)
+    try:
+        resolved = can.util.load_config(config=config)
+    except Exception:  # noqa: BLE001 -- reported in one line when the bus is opened
+        resolved = config
+    channel = resolved.get("channel")
+    return resolved.get("interface"), None if channel is None else str(channel)
+
+
 def open_bus(config: dict[str, Any]) -> can.BusABC:
     """``can.Bus(**config)`` with python-can's errors as one-line :class:`BusError`."""
     try:

@@ -165,7 +165,7 @@ def load_table(report, title: str, marked: int | None = None) -> str:
 def run(args: argparse.Namespace) -> int:
     from dbc.codec import get_codec
 
-    profile = getattr(args, "profile", None)
+    profile = args.profile
     if args.write:
         from dbc.generate import write
 

@@ -25,6 +25,7 @@ import contextlib
 import os
 import struct
 import sys
+from dataclasses import dataclass, field
 
 import can
 
@@ -55,6 +56,14 @@ def add_subparser(subparsers) -> None:
         help="OUT.mcap in the compact form (bess_hil.CanFrameBatch, 256 frames per message)",
     )
     p.set_defaults(func=run)
+
+
+@dataclass
+class ExportStatus(rp.ReplayResult):
+    """The read status of an export (:class:`bus_sim.tools.replay.ReplayResult`) and the
+    channel number each log channel got in a numbered output (:class:`ChannelNumbers`)."""
+
+    channel_numbers: dict[object, int] = field(default_factory=dict)
 
 
 #: Output formats that number their channels (see :class:`ChannelNumbers`).
@@ -102,21 +111,22 @@ def export(
     start: float | None = None,
     stop: float | None = None,
     writer_kwargs: dict | None = None,
-) -> tuple[int, rp.ReplayResult]:
+) -> tuple[int, ExportStatus]:
     """Copy the frames of ``log`` into ``out`` (format by suffix); returns (frames written,
     read status).
 
     ``out`` is written as its partial file (:func:`bus_sim.outpath.partial_path`) and renamed
     when complete: a failed export (a bad input, a full disk) leaves an earlier ``out`` as it
     was. ``out`` must not be ``log`` under any name (symlink, hard link)."""
+    from bus_sim.mcaplog.frames import quiet_truncation
     from bus_sim.outpath import atomic_output, check_not_input
 
     check_not_input(out, [log], "OUT")
     check_writable(out)
-    status = rp.ReplayResult()
+    status = ExportStatus()
     frames = rp.iter_log(log, status)  # opens (and checks) the input first
     try:
-        with rp.quiet_truncation():
+        with quiet_truncation():
             first = next(frames, None)
         if first is None and status.truncated:
             raise rp.no_frames_error(log, status.problem)
@@ -178,8 +188,10 @@ class ChannelNumbers:
     def __init__(self, log: str) -> None:
         from can.util import channel2int
 
-        seen: list[object] = []
-        with rp.quiet_truncation():
+        from bus_sim.mcaplog.frames import quiet_truncation
+
+        seen: list[str | int | None] = []
+        with quiet_truncation():
             for msg in rp.iter_log(log):
                 key = self._key(msg.channel)
                 if key not in seen:
@@ -196,7 +208,7 @@ class ChannelNumbers:
                 self._map[key] = self.renamed[key] = next(free)
 
     @staticmethod
-    def _key(channel):
+    def _key(channel: object) -> str | int | None:
         return channel if isinstance(channel, (str, int, type(None))) else str(channel)
 
     def __call__(self, channel):
@@ -250,7 +262,7 @@ def run(args: argparse.Namespace) -> int:
         )
         print(f"export: {count} frames written to {args.out}", file=sys.stderr)
         kind = suffix.lstrip(".").upper()
-        for name, number in getattr(status, "channel_numbers", {}).items():
+        for name, number in status.channel_numbers.items():
             print(f"export: channel {name!r} is {kind} channel {number + 1}", file=sys.stderr)
     if status.truncated:
         print(

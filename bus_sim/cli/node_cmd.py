@@ -9,7 +9,10 @@ seconds without Sync or a pause of its process longer than that (it then discard
 meanwhile), and with ``--die-with-parent`` ends when the process that started it dies
 (:mod:`bus_sim.runners.lifetime`). The scenario's faults at this node (node_loss,
 frame_loss, reboot, delay, stuck_estimate, frozen_counter, bad_crc, corrupt, wrong_dlc) apply in
-its bus layer (:class:`bus_sim.core.faultbus.NodeFaultLayer`), as in an in-process run.
+its bus layer (:class:`bus_sim.core.faultbus.NodeFaultLayer`), as in an in-process run. What a
+node process cannot run (event-triggered Est, SecOC, attack and ``wire_error`` faults, the
+plant channel) is refused in one line by the capability table
+(:mod:`bus_sim.runners.capabilities`) before the bus is opened.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import sys
 import threading
 
 from bus_sim.cli.argtypes import CYCLE_MS, TIME_SCALE, bounded_int
-from bus_sim.cli.busopts import add_bus_arguments, open_bus_from_args
+from bus_sim.cli.busopts import add_bus_arguments, open_bus_from_args, resolved_bus
 from dbc.errors import BessHilError
 from dbc.layout import NODE_ID_MAX, NODE_ID_MIN
 
@@ -74,6 +77,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         f"(default {DEFAULT_SYNC_TIMEOUT_S:g})",
     )
     parser.add_argument(
+        "--print-config",
+        action="store_true",
+        help="print everything this node needs as JSON (neighbours, gains, period, resolved "
+        "rho0, allocation, communication, key ids; docs/PROTOCOL.md) and exit, without a bus",
+    )
+    parser.add_argument(
         "--die-with-parent",
         action="store_true",
         help="end when the process that started this one dies (bess-hil run --processes)",
@@ -90,16 +99,22 @@ def run(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     check_estimator_override(scenario, args.estimator)
-    from bus_sim.runners import refuse_secured
-
-    refuse_secured(scenario, None, "a node process (bess-hil node)")
-    if scenario.communication.event:
-        raise BessHilError(f"{scenario.source}: event-triggered Est runs on the simulated bus in lockstep only (bess-hil run -i simbus), not in a node process")  # fmt: skip
     if args.node_id not in scenario.node_ids:
         raise BessHilError(
             f"--node-id {args.node_id}: not a node of {scenario.source} "
             f"(nodes {', '.join(map(str, scenario.node_ids))})"
         )
+    if args.print_config:  # any scenario: a device under test may run what a process cannot
+        import json
+
+        from hil_scenarios.node_params import node_params
+
+        params = node_params(scenario, args.node_id, estimator=args.estimator)
+        print(json.dumps(params, indent=2, sort_keys=True))
+        return 0
+    from bus_sim.runners.capabilities import check
+
+    check("node", resolved_bus(args)[0], scenario)  # what a node process cannot run: one line
     sync_timeout = check_sync_timeout(args.sync_timeout)
     if not args.realtime:
         for option, value in (("--time-scale", args.time_scale), ("--cycle-ms", args.cycle_ms)):
@@ -139,8 +154,11 @@ def run(args: argparse.Namespace) -> int:
     try:
         agent.start()
         # announce until the simulator starts the node (it may connect later); a late
-        # boot-up is ignored by the simulator
-        while not node.nmt.operational and not stop.is_set() and agent.running and not gone():
+        # boot-up is ignored by the simulator. Until its first NMT command (the "start"), not
+        # while it is not operational: a node paused right after its start (before this
+        # loop looked again) is stopped when it resumes and must not announce a boot-up it
+        # never went through (the master would take it for a rejoin, without a reset)
+        while not node.nmt.commands and not stop.is_set() and agent.running and not gone():
             bus.send(node.boot_frame())
             stop.wait(0.5)
         while not stop.wait(0.2):

@@ -14,6 +14,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+import can
+
 from bus_sim.cli.busopts import add_bus_arguments, bus_config, open_bus
 from bus_sim.cli.logopts import add_selection_arguments
 from bus_sim.tools import replay as rp
@@ -54,6 +56,8 @@ def add_subparser(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from bus_sim.mcaplog.frames import quiet_truncation
+
     speed = None if args.max else rp.parse_speed(args.speed)
     loops = rp.parse_loops(args.loop)
     filters = rp.parse_id_filters(args.id_filter)
@@ -73,8 +77,9 @@ def run(args: argparse.Namespace) -> int:
     config = bus_config(args)
     buses = []
     try:
+        target: can.BusABC | dict[str, can.BusABC]
         if mapping:
-            target: object = {}
+            target = {}
             for log_channel, bus_channel in mapping.items():
                 bus = open_bus({**config, "channel": bus_channel})
                 buses.append(bus)
@@ -83,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
             bus = open_bus(config)
             buses.append(bus)
             target = bus
-        with rp.quiet_truncation():
+        with quiet_truncation():
             result = rp.replay(
                 target,
                 args.log,

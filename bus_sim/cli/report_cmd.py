@@ -18,13 +18,16 @@ that was written; a warning on stderr and a note in the summary say so.
 from __future__ import annotations
 
 import argparse
-import contextlib
-import logging
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from dbc.errors import BessHilError, LogFileError
+
+if TYPE_CHECKING:
+    from bus_sim.analysis.outcome import Outcome
+    from hil_scenarios.model import Scenario
 
 #: File suffixes read as scenario files; anything else is read as a log.
 SCENARIO_SUFFIXES = (".toml",)
@@ -67,7 +70,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def _reference(scenario, mode: str, kind: str | None = None):
+def _reference(scenario: Scenario, mode: str, kind: str | None = None):
     from bus_sim.reference.runner import DISCONTINUOUS_KINDS, simulate, simulate_all
 
     try:
@@ -78,7 +81,7 @@ def _reference(scenario, mode: str, kind: str | None = None):
         raise BessHilError(f"{scenario.source}: {exc}") from exc
 
 
-def _from_scenario(path: str, mode: str) -> tuple[object, dict, list[str]]:
+def _from_scenario(path: str, mode: str) -> tuple[Scenario, dict, list[str]]:
     from hil_scenarios.loader import load_scenario
 
     scenario = load_scenario(path)
@@ -95,36 +98,22 @@ def _from_scenario(path: str, mode: str) -> tuple[object, dict, list[str]]:
     return scenario, traces, notes
 
 
-class _DropTruncation(logging.Filter):
-    def filter(self, record: logging.LogRecord) -> bool:
-        return "truncated" not in record.getMessage()
-
-
-@contextlib.contextmanager
-def _quiet_truncation_warning():
-    """Hold back the MCAP reader's own "truncated" log line: the report prints its own one."""
-    logger = logging.getLogger("bus_sim.mcap_can")
-    flt = _DropTruncation()
-    logger.addFilter(flt)
-    try:
-        yield
-    finally:
-        logger.removeFilter(flt)
-
-
-def _from_log(path: str, mode: str) -> tuple[object, dict, list[str], object]:
-    """The log's scenario, traces and notes, and its outcome (bus_sim/analysis/outcome.py: the metrics
-    and verdict ``run`` and ``sim`` print for it)."""
+def _from_log(path: str, mode: str) -> tuple[Scenario, dict, list[str], Outcome]:
+    """The log's scenario, traces and notes, and its outcome (bus_sim/analysis/outcome.py: the
+    metrics and verdict ``run`` and ``sim`` print for it)."""
     try:
         from bus_sim.analysis.outcome import evaluate_log
     except ImportError as exc:
         raise LogFileError(f"{path}: reading run logs is not available ({exc})") from exc
-    from bus_sim.logs.trace import clip_trace
+    from bus_sim.logs.log_trace import LoggedRun
+    from bus_sim.logs.trace import Trace, clip_trace
+    from bus_sim.mcaplog.frames import quiet_truncation
+    from hil_scenarios.model import Scenario
 
     if not Path(path).is_file():
         raise LogFileError(f"{path}: no such file")
     try:
-        with _quiet_truncation_warning():
+        with quiet_truncation():  # the report prints its own line
             outcome = evaluate_log(path)
     except BessHilError:
         raise
@@ -134,13 +123,16 @@ def _from_log(path: str, mode: str) -> tuple[object, dict, list[str], object]:
     if logged is None:
         raise LogFileError(f"{path}: nothing to report: {outcome.verdict()}")
     scenario, trace = outcome.judged_scenario, outcome.trace
+    # what evaluate_log gives with the log it read
+    assert isinstance(logged, LoggedRun) and isinstance(trace, Trace)
+    assert isinstance(scenario, Scenario)
     if trace.t.size < 2:
         raise LogFileError(f"{path}: the log holds {trace.t.size} tick(s), nothing to report")
     label = f"{trace.kind} (bus)"
     traces = {label: trace}
     notes = [f"{label}: CAN-in-the-loop run read from {path}"]
     if logged.truncated:
-        why = f" ({logged.problem})" if getattr(logged, "problem", None) else ""
+        why = f" ({logged.problem})" if logged.problem else ""
         note = f"log truncated{why}: figures cover the run up to t = {float(trace.t[-1]):.4g} h"
         print(f"bess-hil: warning: {path}: {note}", file=sys.stderr)
         notes.append(note)
@@ -168,7 +160,9 @@ def _from_log(path: str, mode: str) -> tuple[object, dict, list[str], object]:
     return scenario, traces, notes, outcome
 
 
-def event_with_periodic(path: str, scenario, traces: dict, label: str) -> tuple[dict, list[str]]:
+def event_with_periodic(
+    path: str, scenario: Scenario, traces: dict, label: str
+) -> tuple[dict, list[str]]:
     """An event-triggered log's trace with its bus load, and the same scenario with periodic
     Est run here on the simulated bus (in a temporary log) beside it, up to the log's horizon
     (its last tick: a run cut with ``--duration-h`` or killed early gets as many ticks)."""
@@ -243,6 +237,7 @@ def run(args: argparse.Namespace) -> int:
         judged = None
         if outcome is not None:
             main = next(iter(traces))
+            assert outcome.metrics is not None  # a log with ticks (_from_log) has its metrics
             judged = {main: (outcome.metrics, outcome.verdict())}
         index = write_report(
             scenario, traces, out_dir, title=args.title, notes=notes, formats=formats,

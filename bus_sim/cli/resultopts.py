@@ -35,7 +35,7 @@ def add_result_arguments(parser: argparse.ArgumentParser, check: bool = True) ->
 
 def check_summary_path(args: argparse.Namespace) -> None:
     """Refuse a ``--summary-json`` path that cannot be written, before the run."""
-    path = getattr(args, "summary_json", None)
+    path = args.summary_json
     if path:
         from bus_sim.outpath import check_output_path
 
@@ -44,7 +44,7 @@ def check_summary_path(args: argparse.Namespace) -> None:
 
 def write_summary_json(args: argparse.Namespace, document: dict) -> None:
     """Write ``document`` to ``--summary-json`` (atomically), when given."""
-    path = getattr(args, "summary_json", None)
+    path = args.summary_json
     if not path:
         return
     from bus_sim.outpath import atomic_output

@@ -115,8 +115,8 @@ def run(args: argparse.Namespace) -> int:
     sync_timeout = check_sync_timeout(getattr(args, "sync_timeout", None))
     realtime = RealtimeOptions.from_args(args, scenario) if args.realtime else None
     interface = args.interface
-    if interface is None:  # the simulated bus in lockstep; python-can's virtual bus otherwise
-        interface = "virtual" if processes or realtime is not None else "simbus"
+    if interface is None:  # the simulated bus in lockstep; zmq across processes; virtual
+        interface = "zmq" if processes else "virtual" if realtime is not None else "simbus"
     with sigterm_as_interrupt():
         run = run_scenario(
             scenario,

@@ -6,9 +6,13 @@ import argparse
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from bus_sim.cli.resultopts import add_result_arguments, check_summary_path, write_summary_json
 from dbc.errors import BessHilError
+
+if TYPE_CHECKING:
+    from hil_scenarios.model import Scenario
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -44,7 +48,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 MODELLED_FAULTS = ("node_loss",)
 
 
-def ignored_lines(scenario) -> list[str]:
+def ignored_lines(scenario: Scenario) -> list[str]:
     """One warning per fault kind (and SecOC profile) the reference runner ignores, naming
     the scenario's entries of that kind."""
     by_kind: dict[str, list[int]] = {}
@@ -77,7 +81,7 @@ def _check_outputs_apart(args: argparse.Namespace, kinds: set[str], main_kind: s
         series = [str(_output_path(base, kind, main)) for kind in sorted(kinds)]
         for path in series:
             check_not_input(path, [args.scenario], "-o", "the scenario")
-    summary = getattr(args, "summary_json", None)
+    summary = args.summary_json
     if summary:
         check_not_input(summary, [args.scenario], "--summary-json", "the scenario")
         written = [p for path in series for p in (path, partial_path(path))]
@@ -124,7 +128,8 @@ def run(args: argparse.Namespace) -> int:
         raise BessHilError(f"{scenario.source}: {exc}") from exc
     elapsed = time.perf_counter() - started
     outcomes = [evaluate_trace(trace, scenario) for trace in traces.values()]
-    metrics = [o.metrics for o in outcomes]
+    metrics = [o.metrics for o in outcomes if o.metrics is not None]
+    assert len(metrics) == len(outcomes)  # a reference trace always has its metrics
     modes = sorted({t.mode for t in traces.values()})
     print(
         f"{scenario.name}: {scenario.n} nodes, {scenario.timing.duration_h:g} h at "
@@ -144,8 +149,8 @@ def run(args: argparse.Namespace) -> int:
     main = outcomes[0]  # the scenario's estimator (or --estimator); comparators are shown
     document = main.as_json(args.check)
     document["comparators"] = {
-        o.metrics.kind: {"verdict": o.verdict(), "metrics": o.as_json()["metrics"]}
-        for o in outcomes[1:]
+        m.kind: {"verdict": o.verdict(), "metrics": o.as_json()["metrics"]}
+        for o, m in zip(outcomes[1:], metrics[1:])
     }
     write_summary_json(args, document)
     return main.exit_code(args.check)

@@ -11,6 +11,10 @@ from __future__ import annotations
 import math
 from collections import Counter
 from collections.abc import Mapping
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from hil_scenarios.model import Scenario
 
 #: Up to this many nodes the per-node tables are printed in full.
 PER_NODE_MAX = 8
@@ -117,7 +121,7 @@ def realtime_lines(report, per_node: bool = False) -> str:
     return "\n".join(lines)
 
 
-def load_line(scenario) -> str:
+def load_line(scenario: Scenario) -> str:
     """Bus load of the run's traffic at the scenario's bitrate, at the DBC's 100 ms tick."""
     from bus_sim.busload import scenario_load
 
@@ -131,10 +135,10 @@ def load_line(scenario) -> str:
     )
 
 
-def wire_lines(report, scenario) -> str:
-    """The simulated bus of a run (a :class:`bus_sim.runners.wire.WireReport`): offered load
-    per tick with exact stuffing, late frames, CAN errors and the controllers in trouble; a
-    warning line when the bus was overloaded."""
+def wire_lines(report, scenario: Scenario) -> str:
+    """The simulated bus of a run (a :class:`bus_sim.runners.simbus_lockstep.WireReport`):
+    offered load per tick with exact stuffing, late frames, CAN errors and the controllers in
+    trouble; a warning line when the bus was overloaded."""
     stats = report.stats
     slot_ms = report.cycle_s * 1e3
     lines = [

@@ -45,7 +45,6 @@ from bus_sim.core.result import BusRunResult
 from bus_sim.logs.runlog import RunLog
 from bus_sim.plant.loads import LoadSet
 from bus_sim.plant.soc import PlantParams
-from bus_sim.reference.runner import loss_times
 from dbc.codec import Codec, Decoded, DropReason, get_codec
 from dbc.errors import DecodeError
 
@@ -106,10 +105,7 @@ class TickEngine:
         self.pos = {nid: i for i, nid in enumerate(self.ids)}
         self.loads = LoadSet(scenario.nodes)
         self.params = PlantParams()
-        self.dead_from = {
-            nid: (math.inf if math.isinf(t) else math.ceil(t / self.dt_h - 1e-9))
-            for nid, t in zip(self.ids, loss_times(scenario))
-        }
+        self.dead_from = scenario.loss_ticks  # node -> first tick lost (math.inf: never)
         self.scripted_loss = {nid for nid, k in self.dead_from.items() if not math.isinf(k)}
         self.soc = np.array([node.soc0 for node in scenario.nodes], dtype=float)
         self.power = np.zeros(len(self.ids))
@@ -121,12 +117,8 @@ class TickEngine:
             for kind in ("Cmd", "Est", "Diag", "Heartbeat")
         }
         self._loss_logged: set[int] = set()
-        self._windows = [
-            (f, math.ceil(f.t_start_h / self.dt_h - 1e-9),
-             None if f.t_end_h is None else math.ceil(f.t_end_h / self.dt_h - 1e-9))
-            for f in scenario.faults
-            if f.kind != "node_loss"
-        ]  # fmt: skip
+        # every fault window but node_loss's (logged as the loss): ticks [k0, k1) of its spec
+        self._windows = [s for s in scenario.fault_specs if s.kind != "node_loss"]
         self.sync_id = self.codec.frame_id("Sync")
         self._own_sync: bytes | None = None  # data of this tick's Sync, until it is accounted
         self._t_h = 0.0  # time of the tick under way (events of the plant guard)
@@ -160,11 +152,13 @@ class TickEngine:
                 if self.log is not None:
                     self.log.event(t_h, "node_loss", nid)
         if self.log is not None:
-            for f, k0, k1 in self._windows:
-                detail = {str(key): value for key, value in f.params.items()}
-                if tick == k0:
+            for f in self._windows:
+                if tick != f.k0 and tick != f.k1:
+                    continue
+                detail = {str(key): value for key, value in f.raw.items()}  # as written
+                if tick == f.k0:
                     self.log.event(t_h, f.kind, f.node, phase="start", t_end_h=f.t_end_h, **detail)
-                if tick == k1:
+                if tick == f.k1:
                     self.log.event(t_h, f.kind, f.node, phase="end", **detail)
         return alive
 

@@ -41,7 +41,6 @@ from collections import Counter, deque
 import can
 
 from bus_sim.faults.kinds import MeasLoss, NodeFaults, RxLoss, SimFaults
-from bus_sim.reference.runner import loss_times
 from dbc.codec import get_codec
 from dbc.errors import DecodeError
 from dbc.nmt import NmtCommand, nmt_frame
@@ -176,9 +175,7 @@ class NodeFaultLayer(FaultLayer):
         self.node_id = node_id
         self.faults = NodeFaults(scenario, node_id)
         self.rx_loss = RxLoss(scenario, node_id)
-        lost_h = dict(zip(scenario.node_ids, loss_times(scenario)))[node_id]
-        dt_h = scenario.timing.period_h
-        self.dead_from = math.inf if math.isinf(lost_h) else math.ceil(lost_h / dt_h - 1e-9)
+        self.dead_from = scenario.loss_ticks[node_id]  # math.inf: never lost
         self.dead = False
         self.sync_id = codec.frame_id("Sync")
         self._sync_checker = codec.checker(period_ms=round(scenario.timing.period_s * 1000))
@@ -266,20 +263,19 @@ class SimFaultLayer(FaultLayer):
         codec = get_codec()
         self.meas_loss = MeasLoss(scenario)
         self.sim_faults = SimFaults(scenario)
-        self.period_h = scenario.timing.period_h
         self._meas = {codec.frame_id("Meas", nid): nid for nid in scenario.node_ids}
-        self._t_h = 0.0
+        self._tick = 0
         self._observe = bool(self.sim_faults)
         self._loss = bool(self.meas_loss.specs)
 
     def start_tick(self, tick: int) -> list[can.Message]:
-        self._t_h = tick * self.period_h
+        self._tick = tick
         return self.sim_faults.frames(tick) if self.sim_faults else []
 
     def tx(self, msg: can.Message) -> list[can.Message]:
         if self._loss:
             nid = self._meas.get(msg.arbitration_id)
-            if nid is not None and self.meas_loss.drop(self._t_h, nid):
+            if nid is not None and self.meas_loss.drop(self._tick, nid):
                 return []
         return [msg]
 

@@ -21,9 +21,13 @@ Metrics over the remaining nodes use :func:`with_detected_losses`: the detected 
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 from bus_sim.logs.runlog import EVENTS_TOPIC
 from bus_sim.mcaplog import iter_json
+
+if TYPE_CHECKING:
+    from hil_scenarios.model import Scenario
 
 HEARTBEAT_LOSS = "heartbeat_loss"
 
@@ -87,23 +91,16 @@ def logged_boot_ups(path: str) -> list[dict]:
     ]
 
 
-def with_detected_losses(scenario, losses) -> object:
+def with_detected_losses(scenario: Scenario, losses) -> Scenario:
     """``scenario`` with each detected loss (``heartbeat_loss`` records) as a node_loss fault.
 
     Only for computing metrics: the settled window then excludes each re-convergence, as for a
     scripted Case 3 loss. The fault starts when the node fell silent (``t_silent_h``: the tick
     after it was last heard), not when the silence was detected.
     """
-    from hil_scenarios.model import Fault
+    from hil_scenarios.faults import with_node_losses
 
     def start(rec) -> float:
         return float(rec.get("detail", {}).get("t_silent_h", rec["t_h"]))
 
-    extra = tuple(
-        Fault(kind="node_loss", t_start_h=start(rec), node=int(rec["node"]))
-        for rec in losses
-        if not any(f.kind == "node_loss" and f.node == rec["node"] for f in scenario.faults)
-    )
-    if not extra:
-        return scenario
-    return dataclasses.replace(scenario, faults=tuple(scenario.faults) + extra)
+    return with_node_losses(scenario, [(int(rec["node"]), start(rec)) for rec in losses])

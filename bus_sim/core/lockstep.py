@@ -11,9 +11,17 @@ Per tick k (t_k = k * period, hours), driving a :class:`bus_sim.core.engine.Tick
 Determinism: every frame of a tick is logged in a canonical order, whatever the thread or
 process scheduling: the simulator's own frames in the order it sent them, then the nodes'
 frames by arbitration id (the order CAN arbitration gives frames queued at once), each node's
-frames in the order it sent them. Frame timestamps are simulated time: t_k plus the wire time
-of the frames before it in the tick (worst-case bit stuffing at the scenario's bitrate). Two runs
-of a scenario therefore give identical logs.
+frames in the order it sent them. Two runs of a scenario therefore give identical logs.
+
+Frame timestamps are simulated time, a fixed spacing, not a bus model: the i-th frame of tick k
+in that order (i from 0) is stamped t_k + i * T, where T is the wire time of one classic 8-byte
+data frame with an 11-bit identifier and worst-case bit stuffing at the scenario's bitrate
+(:func:`bus_sim.busload.frame_bits`: 135 bits, 270 us at 500 kbit/s), whatever the frame's real
+length or content (a 1-byte Heartbeat, a SecOC frame). Nothing is charged against the tick: no
+arbitration wait, no error frames, and tick k + 1 starts at t_(k+1) however many frames tick k
+had (a tick with more than period / T frames is stamped past t_(k+1)). Wire time, bus load and
+late frames are the simulated bus's (:mod:`bus_sim.runners.simbus_lockstep` with
+:class:`bus_sim.core.wireclock.WireLockstepClock`).
 
 With ``detect`` (node processes, which may die), a node silent for ``silence_ticks`` ticks is
 declared lost (:class:`bus_sim.core.liveness.SilenceMonitor`, a ``heartbeat_loss`` event) and
@@ -107,11 +115,17 @@ class LockstepClock:
             if nid is not None:
                 pending.discard(nid)
         if self.monitor is not None:
-            self._detect(engine, tick, replies, watched)
+            self._detect(self.monitor, engine, tick, replies, watched)
         return replies
 
-    def _detect(self, engine: TickEngine, tick: int, replies, watched: list[int]) -> None:
-        monitor = self.monitor
+    def _detect(
+        self,
+        monitor: SilenceMonitor,
+        engine: TickEngine,
+        tick: int,
+        replies: list[can.Message],
+        watched: list[int],
+    ) -> None:
         for msg in replies:
             nid = engine.node_of.get(msg.arbitration_id)
             if nid is not None:

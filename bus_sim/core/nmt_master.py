@@ -37,11 +37,15 @@ from __future__ import annotations
 import math
 import sys
 from collections import Counter
+from typing import TYPE_CHECKING
 
 import can
 
 from dbc.codec import get_codec
 from dbc.nmt import NmtCommand, NmtState, nmt_frame
+
+if TYPE_CHECKING:
+    from bus_sim.core.liveness import SilenceMonitor
 
 #: Ticks before a reset is sent again to a stopped node that did not boot up.
 RESET_RETRY_TICKS = 10
@@ -54,7 +58,7 @@ class NmtMaster:
         self.engine = engine
         codec = get_codec()
         self._beat = {codec.frame_id("Heartbeat", nid): nid for nid in engine.ids}
-        self.monitor = None  # the clock's SilenceMonitor, when it detects losses
+        self.monitor: SilenceMonitor | None = None  # the clock's, when it detects losses
         # stop lost nodes (node processes, which a pause can turn into ghosts); in the
         # simulator's own process a loss is a stalled thread and is only reported
         self.stop_lost = False
@@ -68,7 +72,7 @@ class NmtMaster:
         # boot-ups a node may send during the run unasked (module docstring): one late
         # announcement, one per scripted reboot; each reset sent adds one
         self._boot_allowance: Counter[int] = Counter({nid: 1 for nid in engine.ids})
-        for fault in getattr(engine.scenario, "faults", ()):
+        for fault in engine.scenario.faults:
             if fault.kind == "reboot" and fault.node in self._boot_allowance:
                 self._boot_allowance[fault.node] += 1
         self.duplicates: dict[int, int] = {}  # node -> boot-ups beyond its allowance

@@ -22,10 +22,14 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from bus_sim.plant.soc import PlantParams, step_limited
+
+if TYPE_CHECKING:
+    from hil_scenarios.model import Scenario
 
 CLAMP = "plant_clamp"
 WATCHDOG = "watchdog"
@@ -37,7 +41,7 @@ Emit = Callable[..., None]
 class PlantGuard:
     """Limits and watchdog of the converters of ``scenario`` (see the module docstring)."""
 
-    def __init__(self, scenario, emit: Emit) -> None:
+    def __init__(self, scenario: Scenario, emit: Emit) -> None:
         self.ids = list(scenario.node_ids)
         self.rating = np.array([float(n.rating) for n in scenario.nodes])
         self.a1, self.a2 = float(scenario.a1), float(scenario.a2)

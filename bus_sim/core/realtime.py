@@ -37,6 +37,7 @@ import math
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from bms_node.realtime_agent import percentiles_ms
 from bus_sim.core.drive import drive
@@ -44,6 +45,9 @@ from bus_sim.core.engine import TickEngine
 from bus_sim.core.liveness import LostNode, SilenceMonitor
 from bus_sim.core.result import BusRunResult
 from dbc.errors import BessHilError
+
+if TYPE_CHECKING:
+    from hil_scenarios.model import Scenario
 
 #: First word of the JSON line a real-time node process prints on stderr at exit.
 STATS_PREFIX = "realtime-stats "
@@ -77,7 +81,9 @@ class RealtimeOptions:
     time_scale: float  # simulated s per wall s
 
     @classmethod
-    def make(cls, scenario, cycle_ms: float | None = None, time_scale: float | None = None):
+    def make(
+        cls, scenario: Scenario, cycle_ms: float | None = None, time_scale: float | None = None
+    ) -> RealtimeOptions:
         """The options of a real-time run: one tick per node cycle.
 
         The simulator fires every ``period_s / time_scale`` wall seconds, a node every
@@ -120,12 +126,10 @@ class RealtimeOptions:
         return cls(cycle_s=cycle_s, time_scale=time_scale)
 
     @classmethod
-    def from_args(cls, args, scenario) -> RealtimeOptions:
-        return cls.make(
-            scenario, getattr(args, "cycle_ms", None), getattr(args, "time_scale", None)
-        )
+    def from_args(cls, args, scenario: Scenario) -> RealtimeOptions:
+        return cls.make(scenario, args.cycle_ms, args.time_scale)
 
-    def tick_wall_s(self, scenario) -> float:
+    def tick_wall_s(self, scenario: Scenario) -> float:
         """Wall seconds of one simulated period: the simulator's timer."""
         return scenario.timing.period_s / self.time_scale
 
@@ -242,7 +246,7 @@ class RealtimeClock:
         self.report = RealtimeReport(
             tick_wall, self.options.time_scale, {nid: NodeRealtime(nid) for nid in ids}
         )
-        self.monitor = SilenceMonitor(ids, sc.timing.silence_ticks)
+        self.monitor: SilenceMonitor = SilenceMonitor(ids, sc.timing.silence_ticks)
         engine.nmt.monitor = self.monitor  # a rejoin (boot-up) is watched again
         self._window = 0  # windows listened through on time (the monitor's clock)
         self._heard_tick: dict[int, int | None] = {nid: None for nid in ids}
@@ -250,6 +254,8 @@ class RealtimeClock:
         return drive(engine, self.progress, self._ticks(engine))
 
     def _ticks(self, engine: TickEngine) -> Iterator[float]:
+        report = self.report
+        assert report is not None  # made by run()
         ids = engine.ids
         tick_wall = self.tick_wall
         drain_max = 8 * len(ids) + 8  # frames taken in past a firing's due time
@@ -291,11 +297,11 @@ class RealtimeClock:
                     if nid in self.monitor.declared and decoded is not None:
                         self._rejoin(nid, k)
                 nid = engine.command(decoded)
-                if nid is None:
+                if nid is None or decoded is None:  # (a commanding frame is a decoded one)
                     continue
                 got_cmd[nid].add(decoded.counter)
                 if nid in last_cmd_at:
-                    self.report.nodes[nid].arrivals.append(arrived - last_cmd_at[nid])
+                    report.nodes[nid].arrivals.append(arrived - last_cmd_at[nid])
                 last_cmd_at[nid] = arrived
             if k == n_ticks + 1:
                 self._account(k - 1, got_cmd, final=True)
@@ -304,14 +310,14 @@ class RealtimeClock:
             fire = time.monotonic()
             late = fire - due > tick_wall / 2
             if late:
-                self.report.sim_late += 1
+                report.sim_late += 1
             # silence is counted in windows the simulator listened through on time
             # (a stalled simulator, or a stalled machine, does not make nodes lost)
             if k > 0 and not late and not prev_late:
                 self._window += 1
             prev_late = late
             if last_fire is not None:
-                self.report.sim_intervals.append(fire - last_fire)
+                report.sim_intervals.append(fire - last_fire)
                 # the plant advances over the measured wall interval
                 engine.advance((fire - last_fire) * scale / 3600.0, engine.alive(k - 1))
             last_fire = fire
@@ -340,10 +346,12 @@ class RealtimeClock:
         Missed: in neither.
         """
         pending = self._pending
+        report = self.report
+        assert report is not None  # made by run()
         for nid in self.engine.ids:
             seen = got_cmd[nid]
             got_cmd[nid] = set()
-            rec = self.report.nodes[nid]
+            rec = report.nodes[nid]
             if nid in pending:  # the previous tick's Cmd, looked for in this window
                 if pending.pop(nid) in seen:
                     rec.late += 1

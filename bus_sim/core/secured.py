@@ -34,9 +34,10 @@ from dbc.errors import DecodeError
 from dbc.secoc import keys as K
 from dbc.secoc.endpoint import SecocEndpoint
 from dbc.secoc.freshness import SIMULATION_EPOCH, next_epoch
+from hil_scenarios.faults import MAX_TICKS_BACK
 
-#: Ticks of wire frames the attacker keeps (the largest useful ``ticks_back``).
-HISTORY_TICKS = 1000
+#: Ticks of wire frames the attacker keeps (the largest ``ticks_back`` a replay may give).
+HISTORY_TICKS = MAX_TICKS_BACK
 
 
 class SecurityContext:
@@ -229,13 +230,13 @@ class SecuredLayer(FaultLayer):
             return m, []
         p = spec.params
         values = dict(d.signals)
-        for name, key in (("PowerEstimate", "power_offset"), ("SocEstimate", "soc_offset")):
+        for name, offset in (("PowerEstimate", p.power_offset), ("SocEstimate", p.soc_offset)):
             if values[name] is not None:
-                values[name] = min(max(values[name] + p[key], -5.0), 5.0)
+                values[name] = min(max(values[name] + offset, -5.0), 5.0)
         self.ctx.lies += 1
         lie = self.codec.encode("Est", self.nid, values, counter=d.counter)
         extra = []
-        victim = p.get("as_node")
+        victim = p.as_node
         if victim is not None:
             fid = self.codec.frame_id("Est", victim)
             key = self.endpoint.keys_auth(K.est_key(victim))
@@ -252,7 +253,8 @@ class _Attacker:
         self.ep = ep
         self.codec = get_codec()
         self.specs = [s for s in ctx.attacks if s.kind in ("forge", "replay")]
-        self.rng = {s.index: np.random.default_rng([s.params.get("seed", 0), s.index])
+        # one generator per forge (a replay draws nothing: seed 0)
+        self.rng = {s.index: np.random.default_rng([getattr(s.params, "seed", 0), s.index])
                     for s in self.specs}  # fmt: skip
         self.tick = -1
         # frame id -> {tick: secured frame}, and the last plain values per frame id
@@ -288,7 +290,7 @@ class _Attacker:
     def _ids(self, spec) -> list[tuple[str, int | None, int]]:
         nodes = [spec.node] if spec.node is not None else self.ctx.ids
         out = []
-        for kind in spec.params["messages"]:
+        for kind in spec.params.messages:
             if kind == "Sync":
                 out.append((kind, None, self.codec.frame_id("Sync")))
             else:
@@ -318,13 +320,13 @@ class _Attacker:
         p = spec.params
         for name in values:
             if name in ("PowerEstimate", "PowerSetpoint", "Load") and values[name] is not None:
-                values[name] = p.get("power", values[name]) + p["offset"]
+                values[name] = (values[name] if p.power is None else p.power) + p.offset
             elif name in ("SocEstimate", "SoC") and values[name] is not None:
-                values[name] = p.get("soc", values[name]) + p["offset"]
+                values[name] = (values[name] if p.soc is None else p.soc) + p.offset
         if kind == "Diag":  # the node's reported max |xi| per channel, as chosen
-            for name, key in (("MaxXiPower", "max_xi_power"), ("MaxXiSoc", "max_xi_soc")):
-                if key in p:
-                    values[name] = p[key]
+            for name, chosen in (("MaxXiPower", p.max_xi_power), ("MaxXiSoc", p.max_xi_soc)):
+                if chosen is not None:
+                    values[name] = chosen
         return values
 
     def _diag_counter(self, node: int, tick: int) -> int | None:
@@ -353,7 +355,7 @@ class _Attacker:
             return []
         rng = self.rng[spec.index]
         out = []
-        for _ in range(spec.params["count"]):
+        for _ in range(spec.params.count):
             self.ctx.sent["forge"] += 1
             if not self.ep.mac_bits(kind):  # security off / unsecured kind: a valid CRC
                 out.append(self._plain_forgery(kind, node, values, counter))
@@ -373,10 +375,10 @@ class _Attacker:
         return msg
 
     def _replay(self, spec, kind, node, fid, tick) -> list[can.Message]:
-        if spec.params["earlier_run"] and not self.ep.mac_bits(kind):
+        if spec.params.earlier_run and not self.ep.mac_bits(kind):
             # no MAC: the old log's frame of ``ticks_back`` before, with the counter (Sync:
             # the tick) of now, as a log replayed from the matching point in its time
-            old = self.history.get(fid, {}).get(tick - spec.params["ticks_back"])
+            old = self.history.get(fid, {}).get(tick - spec.params.ticks_back)
             if old is None:
                 return []
             values = dict(old)
@@ -384,7 +386,7 @@ class _Attacker:
                 values["Tick"] = tick
             self.ctx.sent["replay_earlier_run"] += 1
             return [self._plain_forgery(kind, node, values, tick)]
-        if spec.params["earlier_run"]:
+        if spec.params.earlier_run:
             values = self.plain.get(fid)
             if values is None:
                 return []
@@ -394,7 +396,7 @@ class _Attacker:
             key = self.ep.keys_auth(_key_of(kind, node))
             self.ctx.sent["replay_earlier_run"] += 1
             return [self.ep.sign(kind, fid, _clip(values), fv, key)]
-        old = self.wire.get(fid, {}).get(tick - spec.params["ticks_back"])
+        old = self.wire.get(fid, {}).get(tick - spec.params.ticks_back)
         if old is None:
             return []
         self.ctx.sent["replay"] += 1

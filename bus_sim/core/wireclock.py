@@ -6,7 +6,7 @@ bus is a :class:`bus_sim.simbus.SimBus` on a lockstep :class:`bus_sim.simbus.Med
 1. the tick's frames are offered (as :class:`bus_sim.core.lockstep.LockstepClock` does);
 2. ``medium.run_until((k + 1) * cycle_s)``: the slot ``[k * cycle_s, (k + 1) * cycle_s)`` of
    bus time. The frames go out in arbitration order while they fit; the nodes are listeners
-   (:class:`bus_sim.runners.wire.WireNodes`) whose answers to the Sync join the same slot. A
+   (:class:`bus_sim.runners.simbus_lockstep.WireNodes`) whose answers to the Sync join the same slot. A
    frame that does not fit goes out in a later slot and arrives late; a node whose ``Cmd(k)``
    did not arrive in the slot is counted in ``late_cmds`` and its converter holds its last
    set-point (no wall-time wait, ever);
@@ -34,11 +34,11 @@ class WireLockstepClock:
     ``media``: the run's lockstep media (the first carries the Sync; a second one the plant
     I/O, Meas and Cmd); ``wire``: the list the simulator buses' listeners append delivered
     frames to, in wire order (taken and cleared every slot); ``cycle_s``: the slot length,
-    bus seconds; ``nodes``: the :class:`bus_sim.runners.wire.WireNodes` (the offered wire
+    bus seconds; ``nodes``: the :class:`bus_sim.runners.simbus_lockstep.WireNodes` (the offered wire
     time of the tick, ``take_offered()``; the congestion flag); ``reports``: a
-    :class:`bus_sim.runners.wire.WireReport` per medium (offered load per tick appended; needs
+    :class:`bus_sim.runners.simbus_lockstep.WireReport` per medium (offered load per tick appended; needs
     ``nodes``); ``split``: with a plant channel, the
-    simulator's :class:`bus_sim.runners.wire.PlantSplit`.
+    simulator's :class:`bus_sim.runners.simbus_lockstep.PlantSplit`.
 
     With a plant channel a tick's slot has two phases: the plant wire carries the Meas
     frames first (for their wire time, at most the slot), while the main wire carries what
@@ -131,7 +131,12 @@ class WireLockstepClock:
                 channel = msg.channel if two else None
                 decoded = engine.account(msg, k, t_s + msg.timestamp, msg.is_rx, channel)
                 nid = engine.command(decoded)
-                if nid is not None and decoded.counter == counter and msg.arbitration_id in cmd_ids:
+                if (
+                    nid is not None
+                    and decoded is not None  # (a commanding frame is a decoded one)
+                    and decoded.counter == counter
+                    and msg.arbitration_id in cmd_ids
+                ):
                     pending.discard(nid)
             self.late_cmds += len(pending)
             engine.hold_lost(alive)

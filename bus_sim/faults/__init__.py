@@ -2,8 +2,10 @@
 (:mod:`.kinds`), attacks on the estimators' frames (:mod:`.attacks`) and hostile frames as
 ``inject`` hooks of the tick engine (:mod:`.hostile`).
 
-The parameters, windows and per-frame rules; the tick engine (:mod:`bus_sim.core`) applies them.
-May import: ``bms_node``, ``dbc``; of ``bus_sim`` the helpers at its top only
+The per-frame rules, from the specs the scenario loader parsed (``scenario.fault_specs``: kinds,
+typed parameters and windows are the scenario layer's, hil_scenarios/faults.py); the tick engine
+(:mod:`bus_sim.core`) applies them.
+May import: ``bms_node``, ``dbc``, ``hil_scenarios``; of ``bus_sim`` the helpers at its top only
 (:mod:`bus_sim.busload`, :mod:`bus_sim.optional`, :mod:`bus_sim.outpath`,
 :mod:`bus_sim.progress`).
 """

@@ -1,4 +1,9 @@
-"""Attacks on the estimators' frames as fault kinds (docs/secoc.md), parameters checked.
+"""Attacks on the estimators' frames as fault kinds (docs/secoc.md).
+
+Their parameters are rows of the scenario's one fault table (hil_scenarios/faults.py:
+:class:`~hil_scenarios.faults.Forge`, :class:`~hil_scenarios.faults.Replay`,
+:class:`~hil_scenarios.faults.Compromised`), parsed and range-checked when the scenario is
+loaded; :mod:`bus_sim.core.secured` sends them from the specs.
 
 =============  =================================================================================
 forge          an outsider (no key) sends ``count`` frames per tick (default 1) of ``messages``
@@ -34,55 +39,13 @@ receivers expect (the attacks of the table in docs/secoc.md, security off).
 
 from __future__ import annotations
 
-from bms_node.node import MAX_XI_LIMIT
-from bus_sim.faults.kinds import FaultSpec, _window, fault_rows
+from hil_scenarios.faults import ATTACK_MESSAGES, REPLAY_MESSAGES, attack_kinds, of_kinds
+from hil_scenarios.model import FaultSpec
 
-ATTACK_PARAMS: dict[str, tuple[str, ...]] = {
-    "forge": ("messages", "power", "soc", "offset", "count", "seed", "max_xi_power", "max_xi_soc"),
-    "replay": ("messages", "ticks_back", "earlier_run"),
-    "compromised": ("power_offset", "soc_offset", "as_node"),
-}
-#: The messages ``forge`` may forge; ``replay`` takes the same but Diag and Heartbeat.
-ATTACK_MESSAGES = ("Est", "Cmd", "Meas", "Sync", "Diag", "Heartbeat")
-REPLAY_MESSAGES = ("Est", "Cmd", "Meas", "Sync")
-MAX_COUNT = 100
+__all__ = ["ATTACK_MESSAGES", "REPLAY_MESSAGES", "attack_specs"]
 
 
 def attack_specs(scenario) -> list[FaultSpec]:
-    """The scenario's attack faults, parameters checked (:class:`ScenarioError` in one line)."""
-    out = []
-    for i, f, row in fault_rows(scenario, ATTACK_PARAMS):
-        fail, number, p = row.fail, row.number, row.params
-        params: dict = {}
-        if "messages" in row.allowed:
-            choices = ATTACK_MESSAGES if f.kind == "forge" else REPLAY_MESSAGES
-            params["messages"] = row.messages(choices)
-        if f.kind == "forge":
-            for key in ("power", "soc"):
-                if key in p:
-                    params[key] = float(number(key, 0.0, -5.0, 5.0))
-            for key in ("max_xi_power", "max_xi_soc"):
-                if key in p:
-                    params[key] = float(number(key, 0.0, 0.0, MAX_XI_LIMIT))
-                    if "Diag" not in params["messages"]:
-                        fail(key, 'the MaxXi of a forged Diag: add "Diag" to messages')
-            params["offset"] = float(number("offset", 0.0, -5.0, 5.0))
-            params["count"] = number("count", 1, 1, MAX_COUNT, integer=True)
-            params["seed"] = number("seed", 0, 0, 2**63 - 1, integer=True)
-        elif f.kind == "replay":
-            params["ticks_back"] = number("ticks_back", 1, 1, 1000, integer=True)  # HISTORY_TICKS
-            early = p.get("earlier_run", False)
-            if not isinstance(early, bool):
-                fail("earlier_run", f"expected true or false, got {early!r}")
-            params["earlier_run"] = early
-        else:
-            params["power_offset"] = float(number("power_offset", 0.0, -5.0, 5.0))
-            params["soc_offset"] = float(number("soc_offset", 0.0, -5.0, 5.0))
-            if "as_node" in p:
-                victim = number("as_node", 0, 1, 127, integer=True)
-                if victim not in scenario.neighbours(f.node):
-                    fail("as_node", f"node {victim} is not a neighbour of node {f.node}")
-                params["as_node"] = victim
-        k0, k1 = _window(f, scenario.timing.period_h)
-        out.append(FaultSpec(i, f.kind, f.node, k0, k1, params))
-    return out
+    """The scenario's attack faults (forge, replay, compromised) as the loader parsed and
+    checked them (``scenario.fault_specs``; nothing is parsed here)."""
+    return of_kinds(scenario, attack_kinds())

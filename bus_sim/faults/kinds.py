@@ -1,7 +1,12 @@
 """Faults the bus simulator applies: random frame loss, deterministic by construction.
 
+The kinds, their parameters and windows are the scenario's (hil_scenarios/faults.py): the
+loader parses every ``[[faults]]`` row once into a :class:`hil_scenarios.model.FaultSpec` on
+``scenario.fault_specs`` (typed parameters, window in ticks [k0, k1)); the classes here take
+those specs and parse nothing.
+
 ``frame_loss`` (params ``rate`` in [0, 1), ``seed`` int, optional ``node``; window
-``t_start_h`` .. ``t_end_h``) is applied on both sides of the bus:
+``t_start_h`` .. ``t_end_h``, in ticks) is applied on both sides of the bus:
 
 * the simulator does not send a ``Meas`` frame with probability ``rate``
   (:class:`MeasLoss`, one numpy Generator per fault seeded from ``(seed, 0)``, one draw per
@@ -21,39 +26,40 @@ node's Meas frames and receptions are hit; without, every node's.
 
 from __future__ import annotations
 
-import difflib
 from collections import Counter
-from dataclasses import dataclass
+from collections.abc import Iterable
 
 import can
 import numpy as np
 
 from dbc.codec import get_codec
+from hil_scenarios.faults import FAULT_PARAMS, MESSAGES, of_kinds
+from hil_scenarios.model import FaultSpec
+
+__all__ = [
+    "FAULT_PARAMS",
+    "MESSAGES",
+    "NODE_TX_KINDS",
+    "SIM_KINDS",
+    "FaultSpec",
+    "MeasLoss",
+    "NodeFaults",
+    "RxLoss",
+    "SimFaults",
+    "fault_specs",
+    "loss_specs",
+]
 
 
-@dataclass(frozen=True)
-class LossSpec:
-    rate: float
-    seed: int
-    t0_h: float
-    t1_h: float
-    node: int | None
-
-    def active(self, t_h: float) -> bool:
-        return self.t0_h <= t_h < self.t1_h
-
-    def hits(self, node_id: int) -> bool:
-        return self.node is None or self.node == node_id
+def fault_specs(scenario, kinds: Iterable[str] | None = None) -> list[FaultSpec]:
+    """The scenario's faults of ``kinds`` (default all), as the loader parsed and checked
+    them (``scenario.fault_specs``; nothing is parsed here)."""
+    return of_kinds(scenario, kinds)
 
 
-def loss_specs(scenario) -> list[LossSpec]:
-    """The scenario's frame_loss faults, parameters checked by :func:`fault_specs`."""
-    out = []
-    for spec in fault_specs(scenario, ("frame_loss",)):
-        f = scenario.faults[spec.index]
-        end = f.t_end_h if f.t_end_h is not None else float("inf")
-        out.append(LossSpec(spec.params["rate"], spec.params["seed"], f.t_start_h, end, f.node))
-    return out
+def loss_specs(scenario) -> list[FaultSpec]:
+    """The scenario's frame_loss faults (``params``: :class:`hil_scenarios.faults.FrameLoss`)."""
+    return of_kinds(scenario, ("frame_loss",))
 
 
 class MeasLoss:
@@ -61,13 +67,14 @@ class MeasLoss:
 
     def __init__(self, scenario) -> None:
         self.specs = loss_specs(scenario)
-        self.rngs = [np.random.default_rng([s.seed, 0]) for s in self.specs]
+        self.rngs = [np.random.default_rng([s.params.seed, 0]) for s in self.specs]
         self.lost = 0
 
-    def drop(self, t_h: float, node_id: int) -> bool:
+    def drop(self, tick: int, node_id: int) -> bool:
+        """Whether ``node_id``'s Meas frame of ``tick`` is lost."""
         out = False
         for spec, rng in zip(self.specs, self.rngs):
-            if spec.active(t_h) and spec.hits(node_id) and rng.random() < spec.rate:
+            if spec.active(tick) and spec.hits(node_id) and rng.random() < spec.params.rate:
                 out = True
         self.lost += out
         return out
@@ -79,7 +86,6 @@ class RxLoss:
     def __init__(self, scenario, node_id: int) -> None:
         self.specs = [s for s in loss_specs(scenario) if s.hits(node_id)]
         self.node_id = node_id
-        self.period_h = scenario.timing.period_h
         self.sync_id = get_codec().frame_id("Sync")
         self._rngs: dict[tuple[int, int], np.random.Generator] = {}
         self.lost: Counter[int] = Counter()  # by frame id
@@ -91,13 +97,14 @@ class RxLoss:
         fid = msg.arbitration_id
         if fid == self.sync_id:
             return True
-        t_h = (node.last_tick if node.last_tick is not None else 0) * self.period_h
+        tick = node.last_tick if node.last_tick is not None else 0
         keep = True
         for i, spec in enumerate(self.specs):
             rng = self._rngs.get((i, fid))
             if rng is None:
-                rng = self._rngs[(i, fid)] = np.random.default_rng([spec.seed, self.node_id, fid])
-            if rng.random() < spec.rate and spec.active(t_h):
+                seed = [spec.params.seed, self.node_id, fid]
+                rng = self._rngs[(i, fid)] = np.random.default_rng(seed)
+            if rng.random() < spec.params.rate and spec.active(tick):
                 keep = False
         if not keep:
             self.lost[fid] += 1
@@ -151,182 +158,6 @@ class RxLoss:
 
 NODE_TX_KINDS = ("stuck_estimate", "frozen_counter", "bad_crc", "corrupt", "wrong_dlc")
 SIM_KINDS = ("babble", "spoof")
-MESSAGES = ("Est", "Cmd", "Diag")
-MAX_DELAY_TICKS = 14
-MAX_BABBLE = 1000
-#: Seeds: non-negative, as numpy's SeedSequence takes them, and at most 2^63 - 1.
-MAX_SEED = 2**63 - 1
-
-
-def estimate_range(name: str) -> tuple[float, float]:
-    """(lowest, highest) value the DBC's Est signal ``name`` carries (dbc/layout.py)."""
-    from dbc.layout import MESSAGES
-
-    sig = next(s for m in MESSAGES if m.kind == "Est" for s in m.signals if s.name == name)
-    return sig.minimum, sig.maximum
-
-
-#: Parameters each fault kind takes (besides kind, node, t_h/t_start_h, t_end_h).
-FAULT_PARAMS: dict[str, tuple[str, ...]] = {
-    "node_loss": (),
-    "frame_loss": ("rate", "seed"),
-    "reboot": (),
-    "stuck_estimate": ("power", "soc"),
-    "frozen_counter": ("messages",),
-    "bad_crc": ("messages", "rate", "seed", "mask"),
-    "corrupt": ("messages", "rate", "seed", "bits"),
-    "wrong_dlc": ("messages", "rate", "seed", "dlc"),
-    "delay": ("ticks", "jitter", "seed"),
-    "babble": ("id", "count", "data"),
-    "spoof": ("as_node", "crc"),
-    "wire_error": ("rate", "seed", "messages"),
-}
-
-
-@dataclass(frozen=True)
-class FaultSpec:
-    """One fault of the kinds above, its parameters checked; ticks [k0, k1)."""
-
-    index: int  # position in the scenario's faults table
-    kind: str
-    node: int | None
-    k0: int
-    k1: float  # inf: to the end
-    params: dict
-
-    def active(self, tick: int | None) -> bool:
-        return tick is not None and self.k0 <= tick < self.k1
-
-    def hits(self, node_id: int) -> bool:
-        return self.node is None or self.node == node_id
-
-
-def _window(f, period_h: float) -> tuple[int, float]:
-    import math
-
-    k0 = math.ceil(f.t_start_h / period_h - 1e-9)
-    k1 = math.inf if f.t_end_h is None else math.ceil(f.t_end_h / period_h - 1e-9)
-    return k0, k1
-
-
-class FaultRow:
-    """The parameters of one ``[[faults]]`` row, checked against its kind's ``allowed`` keys
-    (an unknown key is an error with a suggestion); :meth:`number` and :meth:`messages` read
-    one value or raise :class:`dbc.errors.ScenarioError` naming ``faults[i].<key>``."""
-
-    def __init__(self, scenario, index: int, fault, allowed: tuple[str, ...]) -> None:
-        self.source = scenario.source
-        self.where = f"faults[{index}]"
-        self.kind = fault.kind
-        self.allowed = allowed
-        self.params = dict(fault.params)
-        for key in self.params:
-            if key not in allowed:
-                close = difflib.get_close_matches(key, allowed, n=1, cutoff=0.6)
-                hint = f"did you mean {close[0]!r}?" if close else ""
-                takes = ", ".join(allowed) if allowed else "none"
-                self.fail(key, f"{fault.kind} takes no parameter {key!r}; {hint or f'it takes: {takes}'}")  # fmt: skip
-
-    def fail(self, key: str, reason: str):
-        from dbc.errors import ScenarioError
-
-        raise ScenarioError(self.source, f"{self.where}.{key}", reason)
-
-    def number(self, key: str, default, lo, hi, integer: bool = False):
-        """The value of ``key`` (``default`` when absent), a number (an integer) in [lo, hi]."""
-        v = self.params.get(key, default)
-        ok = isinstance(v, int) if integer else isinstance(v, (int, float))
-        if isinstance(v, bool) or not ok:
-            self.fail(key, f"expected {'an integer' if integer else 'a number'}, got {v!r}")
-        if not lo <= v <= hi:
-            show = str if integer else "{:g}".format
-            self.fail(key, f"{show(v)} is outside [{show(lo)}, {show(hi)}]")
-        return v
-
-    def messages(self, choices: tuple[str, ...]) -> tuple[str, ...]:
-        """``messages``: a name or a non-empty list of ``choices`` (default ["Est"])."""
-        msgs = self.params.get("messages", ["Est"])
-        if isinstance(msgs, str):
-            msgs = [msgs]
-        if not isinstance(msgs, list) or not msgs or any(m not in choices for m in msgs):
-            self.fail("messages", f"expected a list of {', '.join(choices)}, got {msgs!r}")
-        return tuple(msgs)
-
-
-def fault_rows(scenario, table: dict[str, tuple[str, ...]]):
-    """``(index, fault, FaultRow)`` for every fault of the scenario whose kind is in ``table``
-    (kind -> its parameter names)."""
-    for i, f in enumerate(scenario.faults):
-        if f.kind in table:
-            yield i, f, FaultRow(scenario, i, f, table[f.kind])
-
-
-def fault_specs(scenario, kinds=None) -> list[FaultSpec]:
-    """The scenario's faults of ``kinds`` (default all of FAULT_PARAMS), parameters checked.
-
-    A bad parameter raises :class:`dbc.errors.ScenarioError` naming
-    ``faults[i].<param>``.
-    """
-    table = (
-        FAULT_PARAMS if kinds is None else {k: FAULT_PARAMS[k] for k in FAULT_PARAMS if k in kinds}
-    )
-    out = []
-    for i, f, row in fault_rows(scenario, table):
-        fail, number, p, allowed = row.fail, row.number, row.params, row.allowed
-        params: dict = {}
-        if "messages" in allowed:
-            params["messages"] = row.messages(MESSAGES)
-        if f.kind == "frame_loss":
-            if "rate" not in p:
-                fail("rate", "missing required key: the probability that a frame is lost")
-            params["rate"] = float(number("rate", 0.0, 0.0, 1.0))
-            if params["rate"] == 1.0:
-                fail("rate", "1 loses every frame but Sync: use node_loss, or a rate below 1")
-        elif "rate" in allowed:
-            params["rate"] = float(number("rate", 1.0, 0.0, 1.0))
-        if "seed" in allowed:
-            params["seed"] = number("seed", 0, 0, MAX_SEED, integer=True)
-        if f.kind == "stuck_estimate":
-            for key, name in (("power", "PowerEstimate"), ("soc", "SocEstimate")):
-                if key in p:
-                    lo, hi = estimate_range(name)
-                    params[key] = float(number(key, 0.0, lo, hi))
-        elif f.kind == "bad_crc":
-            params["mask"] = number("mask", 0xFF, 1, 0xFF, integer=True)
-        elif f.kind == "corrupt":
-            params["bits"] = number("bits", 1, 1, 64, integer=True)
-        elif f.kind == "wrong_dlc":
-            params["dlc"] = number("dlc", 6, 0, 7, integer=True)
-        elif f.kind == "delay":
-            params["ticks"] = number("ticks", 1, 0, MAX_DELAY_TICKS, integer=True)
-            params["jitter"] = number(
-                "jitter", 0, 0, MAX_DELAY_TICKS - params["ticks"], integer=True
-            )
-        elif f.kind == "babble":
-            params["id"] = number("id", 0x080, 0, 0x7FF, integer=True)
-            params["count"] = number("count", 20, 1, MAX_BABBLE, integer=True)
-            data = p.get("data", "FF" * 8)
-            try:
-                params["data"] = bytes.fromhex(str(data))
-            except ValueError:
-                fail("data", f"expected hex bytes, got {data!r}")
-            if len(params["data"]) > 8:
-                fail("data", f"{len(params['data'])} bytes; a classic CAN frame holds 8")
-        elif f.kind == "spoof":
-            ids = scenario.node_ids
-            if "as_node" not in p:
-                fail("as_node", "missing required key: the node whose id the spoof carries")
-            victim = number("as_node", 0, 1, 127, integer=True)
-            if victim not in ids or victim == f.node:
-                fail("as_node", f"node {victim} must be another node of the scenario")
-            params["as_node"] = victim
-            crc = p.get("crc", "own")
-            if crc not in ("own", "valid"):
-                fail("crc", f"expected 'own' or 'valid', got {crc!r}")
-            params["crc"] = crc
-        k0, k1 = _window(f, scenario.timing.period_h)
-        out.append(FaultSpec(i, f.kind, f.node, k0, k1, params))
-    return out
 
 
 def _with_data(msg: can.Message, data: bytes | bytearray) -> can.Message:
@@ -364,12 +195,12 @@ class NodeFaults:
                     if s.hits(j):
                         self.delays.setdefault(self.codec.frame_id("Est", j), s)
         self._kind_of = {self.codec.frame_id(k, node_id): k for k in MESSAGES}
-        self._rngs = {
-            s.index: np.random.default_rng([s.params.get("seed", 0), node_id, s.index])
+        self._rngs = {  # stuck_estimate and frozen_counter draw nothing: seed 0
+            s.index: np.random.default_rng([getattr(s.params, "seed", 0), node_id, s.index])
             for s in self.tx_specs
         }
         self._delay_rngs = {
-            fid: np.random.default_rng([s.params["seed"], fid]) for fid, s in self.delays.items()
+            fid: np.random.default_rng([s.params.seed, fid]) for fid, s in self.delays.items()
         }
         self._stuck: dict[int, tuple[float, float]] = {}
         self._frozen: dict[tuple[int, str], int] = {}
@@ -414,9 +245,9 @@ class NodeFaults:
         k = last + 1 if c == (last + 1) & 0xF else last  # the tick it was sent in
         d = 0
         if spec.active(k):
-            d = spec.params["ticks"]
-            if spec.params["jitter"]:
-                d += int(self._delay_rngs[fid].integers(0, spec.params["jitter"] + 1))
+            d = spec.params.ticks
+            if spec.params.jitter:
+                d += int(self._delay_rngs[fid].integers(0, spec.params.jitter + 1))
         release = max(k + d, self._last_release.get(fid, k + d))
         if release <= last or (d == 0 and release == k and not self._pending(fid)):
             yield msg  # on time (the node's own early/late rule applies)
@@ -480,7 +311,10 @@ class NodeFaults:
             if s.index not in self._stuck:
                 sig = self.codec.decode(msg).signals
                 last = self._last_est or (sig["PowerEstimate"], sig["SocEstimate"])
-                self._stuck[s.index] = (p.get("power", last[0]), p.get("soc", last[1]))
+                self._stuck[s.index] = (
+                    last[0] if p.power is None else p.power,
+                    last[1] if p.soc is None else p.soc,
+                )
                 if self._last_est is None:
                     return msg  # the first frame of the window is the value it sticks at
             power, soc = self._stuck[s.index]
@@ -488,7 +322,7 @@ class NodeFaults:
             return self.codec.encode(
                 "Est", self.node_id, {"PowerEstimate": power, "SocEstimate": soc}, counter=counter
             )
-        if kind not in p["messages"]:
+        if kind not in p.messages:
             return msg
         if s.kind == "frozen_counter":
             key = (s.index, kind)
@@ -499,16 +333,16 @@ class NodeFaults:
             data[0] = self._crc(fid, data)
             return _with_data(msg, data)  # counted even where the tick's counter matches
         rng = self._rngs[s.index]
-        if p["rate"] < 1.0 and rng.random() >= p["rate"]:
+        if p.rate < 1.0 and rng.random() >= p.rate:
             return msg
         data = bytearray(msg.data)
         if s.kind == "bad_crc":
-            data[0] ^= p["mask"]
+            data[0] ^= p.mask
         elif s.kind == "corrupt":
-            for bit in rng.choice(64, size=p["bits"], replace=False):
+            for bit in rng.choice(64, size=p.bits, replace=False):
                 data[int(bit) // 8] ^= 1 << (int(bit) % 8)
         elif s.kind == "wrong_dlc":
-            data = data[: p["dlc"]]
+            data = data[: p.dlc]
         return _with_data(msg, data)
 
 
@@ -541,17 +375,17 @@ class SimFaults:
             p = s.params
             if s.kind == "babble":
                 out += [
-                    can.Message(arbitration_id=p["id"], data=p["data"], is_extended_id=False)
-                    for _ in range(p["count"])
+                    can.Message(arbitration_id=p.id, data=p.data, is_extended_id=False)
+                    for _ in range(p.count)
                 ]
-                self.sent["babble"] += p["count"]
+                self.sent["babble"] += p.count
             else:
                 src = self._last.get(self._est_ids[s.index])
                 if src is None:
                     continue
-                victim = self.codec.frame_id("Est", p["as_node"])
+                victim = self.codec.frame_id("Est", p.as_node)
                 data = bytearray(src.data)
-                if p["crc"] == "valid" and len(data) == 8:
+                if p.crc == "valid" and len(data) == 8:
                     data[0] = self._crc(victim, data)
                 out.append(can.Message(arbitration_id=victim, data=data, is_extended_id=False))
                 self.sent["spoof"] += 1

@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -32,16 +33,19 @@ from bms_node.config import ESTIMATOR_KINDS, make_pair
 from bus_sim.logs.log_state import read_node_state
 from bus_sim.logs.logformat import scenario_from_log
 from bus_sim.logs.runlog import EVENTS_TOPIC, STATE_TOPIC
-from bus_sim.logs.trace import Trace, Violation
+from bus_sim.logs.trace import FunnelEscape, Trace
 from bus_sim.mcaplog import McapReader
 from dbc.codec import DropReason, get_codec
 from dbc.errors import DecodeError, LogFileError, ScenarioError
 from dbc.syncrule import SyncRule
 
+if TYPE_CHECKING:
+    from hil_scenarios.model import Scenario
+
 
 @dataclass
 class LoggedRun:
-    scenario: object
+    scenario: Scenario
     trace: Trace
     truncated: bool = False
     problem: str | None = None
@@ -111,12 +115,12 @@ class _Gaps:
         return False
 
 
-def diag_is_forgeable(scenario) -> bool:
+def diag_is_forgeable(scenario: Scenario) -> bool:
     """True when anyone on the bus can send a Diag the receivers accept: a secured run whose
     profile gives Diag no MAC (``classic``: docs/secoc.md). Security off is not a claim that
     frames are genuine; the fd profile authenticates Diag."""
-    security = getattr(scenario, "security", None)
-    return bool(security is not None and security.on and security.profile == "classic")
+    security = scenario.security
+    return bool(security.on and security.profile == "classic")
 
 
 def load_run(path: str, keep_frames: bool = False, trust_diag: bool | None = None) -> LoggedRun:
@@ -159,12 +163,12 @@ def load_run(path: str, keep_frames: bool = False, trust_diag: bool | None = Non
     node_drops: dict[int, Counter] = {}
     last_sync: int | None = None
     tick = None
-    est_counter: dict[int, int] = {}
+    est_counter: dict[int, int | None] = {}  # node position -> its last Est counter
     meas: dict = {}  # Meas values waiting for the Sync of their tick
     diagnostics: dict[int, dict] = {}
     period_ms = int(round(scenario.timing.period_s * 1000))
     sync_rule = SyncRule(period_ms)
-    gaps = _Gaps(getattr(reader, "damaged", None))
+    gaps = _Gaps(reader.damaged)
     for msg in frames:
         if gaps.crossed(msg.timestamp):
             # a damaged part of the file was skipped before this frame: the tick under way is
@@ -205,12 +209,14 @@ def load_run(path: str, keep_frames: bool = False, trust_diag: bool | None = Non
             rows.setdefault(tick, {}).update(meas)
             meas.clear()
             continue
-        if d.node_id is not None and d.node_id not in pos:
+        nid = d.node_id
+        if nid is not None and nid not in pos:
             drops[DropReason.UNKNOWN_NODE.value] += 1  # as the simulator: not of this run
             continue
+        assert nid is not None  # every kind but the Sync (above) is a node's
         counts[d.kind] += 1
         s = d.signals
-        i = pos[d.node_id]
+        i = pos[nid]
         if d.kind == "Meas":
             # sent before the Sync of its tick: it belongs to the tick that Sync starts
             meas[("soc", i)], meas[("load", i)] = s["SoC"], s["Load"]
@@ -223,7 +229,7 @@ def load_run(path: str, keep_frames: bool = False, trust_diag: bool | None = Non
                 # the receivers' E2E rule: a repeated alive counter is not a new estimate
                 # (a frozen counter, or a forged frame re-using the sender's counter)
                 drops["repeated_counter"] += 1
-                node_drops.setdefault(d.node_id, Counter())["repeated_counter"] += 1
+                node_drops.setdefault(nid, Counter())["repeated_counter"] += 1
                 continue
             est_counter[i] = d.counter
             row[("phat", i)], row[("ehat", i)] = s["PowerEstimate"], s["SocEstimate"]
@@ -232,7 +238,7 @@ def load_run(path: str, keep_frames: bool = False, trust_diag: bool | None = Non
             row[("power", i)] = s["PowerSetpoint"]
             row[("alive", i)] = True
         elif d.kind == "Diag" and trust_diag:
-            diagnostics[d.node_id] = dict(s)
+            diagnostics[nid] = dict(s)
             # SNA (not available) counts as 0: the sampled values still cover the interval
             row[("diag", i)] = True
             row[("maxxi_p", i)] = s["MaxXiPower"] or 0.0
@@ -289,7 +295,7 @@ def load_run(path: str, keep_frames: bool = False, trust_diag: bool | None = Non
                 break
             arrays[name][r] = np.where(cum, arrays[name][r], first)
     est_sent = None
-    if getattr(scenario, "communication", None) is not None and scenario.communication.event:
+    if scenario.communication.event:
         # event-triggered Est: every node's estimate at every tick, as the node logged it
         est_sent = read_node_state(path, ticks, pos, arrays, fresh, records=states)
     period_h = scenario.timing.period_h
@@ -297,7 +303,7 @@ def load_run(path: str, keep_frames: bool = False, trust_diag: bool | None = Non
     est_p, est_e = make_pair(scenario.estimator, kind)
     rho_p = np.array([est_p.funnel(x) for x in t])
     rho_e = np.array([est_e.funnel(x) for x in t])
-    edges = [tuple(e) for e in scenario.edges]
+    edges = [(a, b) for a, b in scenario.edges]
     m = len(edges)
     xi_p = np.zeros((K, m))
     xi_e = np.zeros((K, m))
@@ -310,7 +316,7 @@ def load_run(path: str, keep_frames: bool = False, trust_diag: bool | None = Non
             beat = diag[r]
             carry[beat] = arrays[key][r, beat]
             cover[name][r] = carry
-    violations: list[Violation] = []
+    violations: list[FunnelEscape] = []
     for e, (a, b) in enumerate(edges):
         ia, ib = pos[a], pos[b]
         on = alive[:, ia] & alive[:, ib]
@@ -323,8 +329,8 @@ def load_run(path: str, keep_frames: bool = False, trust_diag: bool | None = Non
             arr[:, e] = np.where(on, np.maximum(sampled, reported), 0.0)
     for r in range(K):
         for channel, arr in (("power", xi_p), ("soc", xi_e)):
-            for e in np.flatnonzero(arr[r] >= 1.0):
-                violations.append(Violation(float(t[r]), channel, edges[e], float(arr[r, e])))
+            for j in np.flatnonzero(arr[r] >= 1.0):
+                violations.append(FunnelEscape(float(t[r]), channel, edges[j], float(arr[r, j])))
     trace = Trace(
         kind=kind,
         node_ids=list(ids),
@@ -352,9 +358,9 @@ def load_run(path: str, keep_frames: bool = False, trust_diag: bool | None = Non
         frame_counts=counts,
         drops=drops,
         run_info=run_info,
-        frames=frames if keep_frames else None,
+        frames=frames if keep_frames and isinstance(frames, list) else None,
         diagnostics=diagnostics,
-        damaged=list(getattr(reader, "damaged", ())),
+        damaged=list(reader.damaged),
         events=events,
         node_drops=node_drops,
         last_sync_tick=last_sync,

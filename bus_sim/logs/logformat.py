@@ -25,9 +25,12 @@ from __future__ import annotations
 import json
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from dbc.errors import BessHilError, LogFileError
+
+if TYPE_CHECKING:
+    from hil_scenarios.model import Scenario
 
 #: The format of the run logs this bess-hil writes, and the newest it reads.
 LOG_FORMAT_VERSION = 2
@@ -44,7 +47,7 @@ def _safe(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_" else "_" for c in name) or "run"
 
 
-def embed_run_files(log: Any, scenario: Any, dbc_path: str | Path | None = None) -> None:
+def embed_run_files(log: Any, scenario: Scenario, dbc_path: str | Path | None = None) -> None:
     """Attach the scenario, its files and the DBC to ``log`` (a :class:`McapLog`) and write the
     ``bess_hil.log`` record. ``dbc_path``: the DBC the run used (default: the codec's)."""
     dbc_text: bytes | None = None
@@ -66,7 +69,7 @@ def embed_run_files(log: Any, scenario: Any, dbc_path: str | Path | None = None)
         scenario_name = f"{SCENARIO_PREFIX}{scenario.name}.toml"
     log.add_attachment(scenario_name, scenario.text.encode("utf-8"), "application/toml")
     files: dict[str, str] = {}
-    for name, text in getattr(scenario, "files", ()):
+    for name, text in scenario.files:
         files[name] = SCENARIO_PREFIX + name
         media = "text/csv" if name.lower().endswith(".csv") else "text/plain"
         log.add_attachment(files[name], text.encode("utf-8"), media)
@@ -113,7 +116,7 @@ def scenario_from_log(
     path: str,
     metadata: Mapping[str, Mapping[str, str]],
     attachments: Mapping[str, Any],
-) -> Any:
+) -> Scenario:
     """The scenario of a run log, rebuilt from the embedded texts alone (format 2) or, for a
     format 1 log, from its ``scenario`` metadata text and the files beside its source."""
     from hil_scenarios.loader import loads_scenario
@@ -142,12 +145,14 @@ def scenario_from_log(
     embedded = attachments.get(record.get("scenario", ""))
     if embedded is not None:
         text = bytes(embedded.data).decode("utf-8", errors="replace")
-    name = Path(str(source)).stem or None
-    scenario = loads_scenario(text, source=source, name=name, files=files)
+    stem = Path(str(source)).stem or None
+    scenario = loads_scenario(text, source=source, name=stem, files=files)
     return _cut_as_run(path, metadata, scenario)
 
 
-def _cut_as_run(path: str, metadata: Mapping[str, Mapping[str, str]], scenario: Any) -> Any:
+def _cut_as_run(
+    path: str, metadata: Mapping[str, Mapping[str, str]], scenario: Scenario
+) -> Scenario:
     """The scenario at the horizon the run used (``--duration-h``, in the ``run`` record)."""
     from hil_scenarios.variants import cut_duration
 

@@ -38,7 +38,7 @@ import platform
 import sys
 from collections.abc import Sequence
 from importlib import metadata as importlib_metadata
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 
@@ -47,6 +47,11 @@ from bus_sim.logs.signals_json import signals_json
 from bus_sim.mcaplog import McapLog
 from bus_sim.mcaplog.writer import DEFAULT_CHUNK_SECONDS
 from dbc.codec import SIGNALS, Decoded
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from hil_scenarios.model import Scenario
 
 TRUTH_TOPIC = "/sim/truth"
 EVENTS_TOPIC = "/sim/events"
@@ -150,8 +155,8 @@ class RunLog:
     def __init__(
         self,
         path: str,
-        scenario,
-        run_info: dict[str, str],
+        scenario: Scenario,
+        run_info: dict[str, Any],
         *,
         frames_per_message: int = 1,
         signals: bool = True,
@@ -171,7 +176,7 @@ class RunLog:
                 {"name": scenario.name, "source": str(scenario.source), "text": scenario.text},
             )
             self.log.add_metadata("versions", versions())
-            if getattr(scenario, "cut_h", None) is not None:  # --duration-h
+            if scenario.cut_h is not None:  # --duration-h
                 run_info = {**run_info, "duration_h": scenario.cut_h}
             self.log.add_metadata("run", {k: str(v) for k, v in run_info.items()})
             embed_run_files(self.log, scenario)
@@ -212,10 +217,10 @@ class RunLog:
         tick: int,
         t_h: float,
         node_ids: Sequence[int],
-        soc: Sequence[float],
-        power: Sequence[float],
-        load: Sequence[float],
-        alive: Sequence[bool],
+        soc: Sequence[float] | np.ndarray,
+        power: Sequence[float] | np.ndarray,
+        load: Sequence[float] | np.ndarray,
+        alive: Sequence[bool] | np.ndarray,
     ) -> None:
         record = {
             "tick": tick,

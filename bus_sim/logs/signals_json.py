@@ -32,7 +32,7 @@ def signals_json(tick: int, counter: int | None, signals: Mapping[str, Any]) -> 
     template = _TEMPLATES.get(names, "")
     if template == "":
         template = _TEMPLATES[names] = _template(names)
-    values = (tick, counter, *signals.values())
+    values: tuple[Any, ...] = (tick, counter, *signals.values())  # checked one by one below
     if template is not None:
         texts = []
         for value in values:

@@ -13,7 +13,7 @@ import numpy as np
 
 
 @dataclass(frozen=True)
-class Violation:
+class FunnelEscape:
     """A funnel escape: |xi| >= 1 on ``edge`` (node ids) of ``channel`` ("power"/"soc") at t (h)."""
 
     t: float
@@ -38,7 +38,7 @@ class Trace:
     rho_soc: np.ndarray  # (K,)
     xi_power: np.ndarray  # (K, m) max |xi| per edge over the tick (0 where the edge is down)
     xi_soc: np.ndarray  # (K, m)
-    violations: list[Violation] = field(default_factory=list)
+    violations: list[FunnelEscape] = field(default_factory=list)
     mode: str = "fixed"  # "fixed" (sample-and-hold), "continuous" or "bus"
     #: event-triggered Est: (K, n) bool, the node sent its Est at the tick (None: periodic)
     est_sent: np.ndarray | None = None

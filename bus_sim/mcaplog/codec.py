@@ -14,6 +14,7 @@ import inspect
 import json
 import logging
 import math
+import sys
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -22,18 +23,17 @@ import can
 
 from bus_sim.mcaplog.schema import FLAG_BITS
 
-LOG = logging.getLogger("bus_sim.mcap_can")
+LOG = logging.getLogger(__name__)
 
 _NS = 1_000_000_000
 _MAX_U64 = 2**64 - 1
 
-try:  # Python >= 3.11: reject anything that is not base64 (the fast path relies on it)
-    binascii.a2b_base64(b"", strict_mode=True)
+if sys.version_info >= (3, 11):  # reject anything that is not base64 (the fast path relies on it)
 
     def b64decode(data: bytes) -> bytes:
         return binascii.a2b_base64(data, strict_mode=True)
 
-except TypeError:  # pragma: no cover - Python 3.10
+else:  # pragma: no cover - Python 3.10
     import base64
 
     def b64decode(data: bytes) -> bytes:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -11,16 +12,37 @@ from typing import IO, Any
 import can
 from mcap.records import Channel, Schema
 
+from bus_sim.mcaplog import codec, reader
 from bus_sim.mcaplog.codec import Skips, decode_batch, decode_frame
 from bus_sim.mcaplog.reader import McapFile
 from bus_sim.mcaplog.schema import CAN_FRAME_BATCH_SCHEMA_NAME, CAN_TOPIC_PREFIX, topic_channel
 
-LOG = logging.getLogger("bus_sim.mcap_can")
+LOG = logging.getLogger(__name__)
 
 
 def warn_if_truncated(mf: McapFile) -> None:
     if mf.truncated:
         LOG.warning("%s: MCAP file is truncated (%s)", mf.name, mf.problem)
+
+
+class _DropTruncation(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "truncated" not in record.getMessage()
+
+
+@contextlib.contextmanager
+def quiet_truncation() -> Iterator[None]:
+    """Hold back the MCAP modules' own "truncated" log lines while a command that prints its
+    own one reads a log (the other warnings of the reader pass)."""
+    loggers = (codec.LOG, reader.LOG, LOG)
+    flt = _DropTruncation()
+    for logger in loggers:
+        logger.addFilter(flt)
+    try:
+        yield
+    finally:
+        for logger in loggers:
+            logger.removeFilter(flt)
 
 
 def iter_frames(

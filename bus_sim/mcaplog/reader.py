@@ -32,11 +32,12 @@ from mcap.data_stream import ReadDataStream
 from mcap.reader import SeekingReader
 from mcap.records import Attachment, Channel, Chunk, Message, MessageIndex, Metadata, Schema
 from mcap.stream_reader import breakup_chunk
+from mcap.summary import Summary
 
 from bus_sim.mcaplog.salvage import Damage, walk
 from dbc.errors import LogFileError
 
-LOG = logging.getLogger("bus_sim.mcap_can")
+LOG = logging.getLogger(__name__)
 _WARNED: set[tuple[str, int]] = set()  # (file, offset) already warned about in this process
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -89,7 +90,7 @@ class McapFile:
             what = "empty file" if not magic else "bad magic bytes"
             raise LogFileError(f"{self.name}: not an MCAP file ({what})")
         self._reader: SeekingReader | None = None
-        self._summary = None
+        self._summary: Summary | None = None
         if self.stream.seekable():  # else: read as a stream (truncated if it ends early)
             self._open_indexed()
 
@@ -118,7 +119,7 @@ class McapFile:
             self._mark_truncated(f"no readable summary ({type(exc).__name__})")
             return
         stats = summary.statistics if summary is not None else None
-        if stats is None or (stats.message_count and not summary.chunk_indexes):
+        if summary is None or stats is None or (stats.message_count and not summary.chunk_indexes):
             return  # finished, but without the indexes to seek by: read front to back
         self._reader, self._summary = reader, summary
         try:  # both are small and wanted after the messages were read (and the file closed)

@@ -398,20 +398,20 @@ class McapLog:
                     with contextlib.suppress(OSError):
                         self._file.close()
                 if self.target is not None:
-                    self._settle(failed or not self._ok)
+                    self._settle(self.target, failed or not self._ok)
 
-    def _settle(self, failed: bool) -> None:
-        """Atomic log: rename the good file to its target, or keep / remove a failed one."""
+    def _settle(self, target: str, failed: bool) -> None:
+        """Atomic log: rename the good file to ``target``, or keep / remove a failed one."""
         if not failed:
             try:
-                os.replace(self.name, self.target)
+                os.replace(self.name, target)
             except OSError as exc:
                 self.kept = self.name
                 raise LogFileError(
-                    f"{self.target}: cannot write: {exc.strerror or exc} "
+                    f"{target}: cannot write: {exc.strerror or exc} "
                     f"(the log is kept in {self.name})"
                 ) from exc
-            self.name = self.target
+            self.name = target
         elif self._message_count:
             self.kept = self.name
         else:

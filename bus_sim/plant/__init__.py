@@ -1,6 +1,7 @@
 """The plant: the BESSs' SoC dynamics (:mod:`.soc`) and the nodes' load profiles (:mod:`.loads`).
 
 Pure models of what the nodes control, no bus and no log. May import: numpy, ``bms_node``,
-``hil_scenarios.model``; nothing of ``bus_sim`` (the scenario loader evaluates a load profile
-through :mod:`.loads`, the tick engine and the reference runner step :mod:`.soc`).
+``hil_scenarios.model`` and ``hil_scenarios.loads`` (a profile's semantics, which the scenario
+loader evaluates without bus_sim); nothing of ``bus_sim`` (the tick engine and the reference
+runner evaluate every node's load through :class:`.loads.LoadSet` and step :mod:`.soc`).
 """

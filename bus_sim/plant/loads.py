@@ -11,8 +11,9 @@ piecewise_linear  linear interpolation between the ``points`` (t_h, value), the 
                   before the first point and the last held after the last (``np.interp``).
 csv               as piecewise_linear, with the points read from the file by the loader.
 
-:func:`evaluate` takes a scalar t (returns a float) or an array (returns an array of its shape).
-:class:`LoadSet` evaluates every node at once for a scalar t, as the plant does every tick.
+:func:`evaluate` (of one profile, in the scenario layer: :mod:`hil_scenarios.loads`) takes a
+scalar t (returns a float) or an array (returns an array of its shape). :class:`LoadSet`
+evaluates every node at once for a scalar t, as the plant does every tick.
 """
 
 from __future__ import annotations
@@ -21,48 +22,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from hil_scenarios.loads import check_finite, evaluate, piecewise
 from hil_scenarios.model import LoadProfile, NodeSpec
 
-
-def _piecewise(points: Sequence[tuple[float, float]]) -> tuple[np.ndarray, np.ndarray]:
-    arr = np.asarray(points, dtype=float).reshape(-1, 2)
-    return arr[:, 0], arr[:, 1]
-
-
-def _steps_at(times: np.ndarray, values: np.ndarray, t: np.ndarray | float) -> np.ndarray:
-    idx = np.searchsorted(times, t, side="right") - 1
-    return values[np.clip(idx, 0, len(values) - 1)]
-
-
-def check_finite(profile: LoadProfile, what: str = "load") -> None:
-    """Raise ValueError if a number of ``profile`` is NaN or infinite (the loader refuses
-    those in one line; a profile built in code is checked here, before any tick)."""
-    numbers = [profile.value, profile.offset, profile.amplitude, profile.omega, profile.phase]
-    numbers += [*profile.times, *profile.values, *(x for pt in profile.points for x in pt)]
-    bad = [x for x in numbers if not np.isfinite(x)]
-    if bad:
-        raise ValueError(f"{what}: {profile.kind} profile holds {bad[0]}; numbers must be finite")
-
-
-def evaluate(profile: LoadProfile, t: float | np.ndarray) -> float | np.ndarray:
-    """D(t) of one profile; float for a scalar ``t``, an array of t's shape otherwise."""
-    scalar = np.ndim(t) == 0
-    tt = np.asarray(t, dtype=float)
-    kind = profile.kind
-    if kind == "constant":
-        out = np.full(tt.shape, float(profile.value))
-    elif kind == "sine":
-        out = profile.offset + profile.amplitude * np.sin(profile.omega * tt + profile.phase)
-    elif kind == "steps":
-        out = _steps_at(
-            np.asarray(profile.times, dtype=float), np.asarray(profile.values, dtype=float), tt
-        )
-    elif kind in ("piecewise_linear", "csv"):
-        xs, ys = _piecewise(profile.points)
-        out = np.interp(tt, xs, ys)
-    else:
-        raise ValueError(f"unknown load kind {kind!r}")
-    return float(out) if scalar else np.asarray(out, dtype=float)
+__all__ = ["LoadSet", "check_finite", "evaluate"]
 
 
 class LoadSet:
@@ -101,7 +64,7 @@ class LoadSet:
                     (k, np.asarray(p.times, dtype=float), np.asarray(p.values, dtype=float))
                 )
             elif p.kind in ("piecewise_linear", "csv"):
-                self._interp.append((k, *_piecewise(p.points)))
+                self._interp.append((k, *piecewise(p.points)))
             elif p.kind not in ("constant", "sine"):
                 raise ValueError(f"unknown load kind {p.kind!r}")
 

@@ -45,7 +45,8 @@ from bms_node.graph import directed_edge_arrays
 from bms_node.kernel import integrate, step_times
 from bms_node.trigger import PERIODIC
 from bms_node.wmsr import keep_mask
-from bus_sim.logs.trace import Trace, Violation
+from bus_sim.logs.trace import FunnelEscape as Violation
+from bus_sim.logs.trace import Trace
 from bus_sim.plant.loads import LoadSet
 from bus_sim.plant.soc import PlantParams, step_held
 from bus_sim.reference.event import EventComm
@@ -81,12 +82,13 @@ def _topology(scenario: Scenario) -> _Topology:
 
 
 def loss_times(scenario: Scenario) -> np.ndarray:
-    """Per node, the time (h) it is lost (``inf`` if never)."""
+    """Per node, the time (h) it is lost (``inf`` if never): the continuous mode's breaks.
+    The ticks of the losses are :attr:`hil_scenarios.model.Scenario.loss_ticks`."""
     out = np.full(scenario.n, math.inf)
     pos = {i: p for p, i in enumerate(scenario.node_ids)}
-    for fault in scenario.faults:
-        if fault.kind == "node_loss" and fault.node in pos:
-            out[pos[fault.node]] = min(out[pos[fault.node]], fault.t_start_h)
+    for spec in scenario.fault_specs:
+        if spec.kind == "node_loss" and spec.node in pos:
+            out[pos[spec.node]] = min(out[pos[spec.node]], spec.t_start_h)
     return out
 
 
@@ -197,9 +199,12 @@ def _simulate_fixed(
     loads = LoadSet(scenario.nodes)
     rating = np.array([node.rating for node in scenario.nodes])
     params = PlantParams()
-    lost_at = loss_times(scenario)
     # a node lost at t_loss sends nothing from the first tick at or after t_loss
-    dead_from = np.where(np.isinf(lost_at), n_ticks + 1, np.ceil(lost_at / dt - 1e-9)).astype(int)
+    lost = scenario.loss_ticks
+    dead_from = np.array(
+        [n_ticks + 1 if math.isinf(lost[nid]) else lost[nid] for nid in scenario.node_ids],
+        dtype=int,
+    )
 
     reopen = getattr(scenario.estimator, "on_escape", "reopen") == "reopen"
     n_dir = topo.src.shape[0]

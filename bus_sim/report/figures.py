@@ -446,7 +446,7 @@ def _escape_spans(t: np.ndarray, times: Sequence[float]) -> list[tuple[float, fl
     return spans
 
 
-def _mark_death_lines(axes: Sequence, trace: Trace) -> None:
+def _mark_death_lines(axes: Iterable, trace: Trace) -> None:
     for _, t_dead, _ in _deaths(trace):
         for ax in axes:
             ax.axvline(t_dead, color="0.4", ls=":", lw=1)
@@ -511,7 +511,7 @@ def figure_comparison(
     lo, hi, _ = _power_limits(traces.values())
     z0, z1 = _zoom_window(first.t)
     zoom_span: dict[str, list[float]] = {"power": [], "soc": []}
-    zoom_series: dict[str, list] = {}
+    zoom_series: dict[str, tuple] = {}
     for label, tr in traces.items():
         w = (tr.t >= z0) & (tr.t <= z1)
         p_a = _live_mean(tr.load, tr.alive)

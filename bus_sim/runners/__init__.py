@@ -3,36 +3,25 @@
 :func:`run` starts the nodes (threads of this process, :mod:`bus_sim.runners.inprocess`, or
 ``bess-hil node`` processes, :mod:`bus_sim.runners.processes`), drives the tick engine
 (:mod:`bus_sim.core`) with the clock of the mode and returns a
-:class:`bus_sim.runners.result.RunResult`. Runners print nothing (the command line does);
-the process runner hands its messages about its children to ``notify``. Also here: the
-channel a run logs and travels on (:mod:`.channels`) and lockstep with ideal delivery, no bus
-(:mod:`.ideal`). May import :mod:`bus_sim.core` and the layers below it; not
-:mod:`bus_sim.analysis` (beside it), the campaigns or the command line.
+:class:`bus_sim.runners.result.RunResult`; :func:`run_sim` is the simulator alone against
+nodes that run elsewhere (``bess-hil sim``). Both ask the capability table
+(:mod:`.capabilities`) first: a mode, interface or feature it refuses is one line before any
+bus is opened. Runners print nothing (the command line does); the process runner hands its
+messages about its children to ``notify``. Also here: the channel a run logs and travels on
+(:mod:`.channels`) and lockstep with ideal delivery, no bus (:mod:`.ideal`). May import
+:mod:`bus_sim.core` and the layers below it; not :mod:`bus_sim.analysis` (beside it), the
+campaigns or the command line.
 """
 
 from __future__ import annotations
 
 from contextlib import ExitStack
 
-from bus_sim.runners.echoing import refuse_echoing
+from bus_sim.runners import capabilities
 from bus_sim.runners.inprocess import run_in_loop, run_inprocess, run_realtime_inprocess
-from bus_sim.runners.processes import run_processes, zmq_broker
+from bus_sim.runners.processes import run_external, run_processes, zmq_broker
 from bus_sim.runners.result import RunResult
-from bus_sim.runners.wire import run_simbus
-from bus_sim.runners.wire_faults import refuse as refuse_wire_faults
-from dbc.errors import BessHilError
-
-
-def refuse_secured(scenario, key_file: str | None, where: str | None = None) -> None:
-    """SecOC profiles, attack faults and key files run on the simulated bus only (for now):
-    refused in one line for ``where`` (default: the composition bess-hil run was asked for)."""
-    from bus_sim.faults.attacks import attack_specs
-
-    if scenario.security.on or key_file is not None or attack_specs(scenario):
-        raise BessHilError(
-            "[security], attack faults and --key-file run on the simulated bus in lockstep "
-            "(-i simbus, the default of bess-hil run) only" + (f", not in {where}" if where else "")
-        )
+from bus_sim.runners.simbus_lockstep import run_simbus
 
 
 def run(
@@ -41,7 +30,7 @@ def run(
     *,
     processes: bool = False,
     realtime=None,
-    interface: str = "virtual",
+    interface: str | None = None,
     channel: str | None = None,
     estimator: str | None = None,
     reply_timeout_s: float = 5.0,
@@ -57,42 +46,26 @@ def run(
     (a :class:`bus_sim.core.realtime.RealtimeOptions`) or lockstep (None). ``sync_timeout_s``:
     the node processes' Sync-silence time (:func:`bus_sim.runners.processes.run_processes`).
 
-    ``interface="simbus"``: the simulated CAN bus (:mod:`bus_sim.runners.wire`), in-process
-    lockstep only; the other compositions refuse it in one line, and refuse the
-    ``wire_error`` fault, which needs it.
+    ``interface="simbus"``: the simulated CAN bus (:mod:`bus_sim.runners.simbus_lockstep`),
+    in-process lockstep only. What the composition cannot run
+    (:mod:`bus_sim.runners.capabilities`) is refused in one line before anything starts. No
+    ``interface``: ``zmq`` (a ZeroMQ proxy of the run's own) with ``processes``, python-can's
+    ``virtual`` bus otherwise.
     """
-    refuse_echoing(interface, "--processes" if processes else "bess-hil run")
+    if interface is None:
+        interface = "zmq" if processes else "virtual"
+    capabilities.check(
+        capabilities.run_mode(processes, realtime is not None),
+        interface,
+        scenario,
+        key_file=key_file,
+        bus_options=bus_kwargs or (),
+        channel=channel,
+    )
     if interface == "simbus":
-        if processes:
-            raise BessHilError(
-                "-i simbus with --processes: the simulated bus is in-process; "
-                "use -i zmq (the default with --processes) or drop --processes"
-            )
-        if bus_kwargs:
-            raise BessHilError(
-                f"-i simbus: python-can bus options ({', '.join(sorted(bus_kwargs))}) are for "
-                "other interfaces; the simulated bus takes [timing] bitrate from the scenario"
-            )
-        if realtime is not None:
-            raise BessHilError(
-                "-i simbus with --realtime: the simulated bus runs in lockstep; "
-                "use -i virtual for real time"
-            )
         return run_simbus(scenario, log_path, estimator=estimator, progress=progress,
                           channel=channel, key_file=key_file)  # fmt: skip
-    refuse_secured(scenario, key_file)
-    mode = "node processes" if processes else "in-process"
-    if getattr(scenario, "communication", None) is not None and scenario.communication.event:
-        raise BessHilError(
-            f"[communication] est = 'event' runs on the simulated bus in lockstep only "
-            f"(-i simbus, the default of bess-hil run), not {mode} on {interface}"
-        )
-    refuse_wire_faults(
-        scenario, f"{mode} {'real time' if realtime is not None else 'lockstep'} on {interface}"
-    )
     if processes:
-        if interface == "virtual":
-            interface = "zmq"  # the default bus across processes: a ZeroMQ proxy of ours
         return run_processes(
             scenario,
             log_path,
@@ -125,9 +98,40 @@ def run(
         )
 
 
+def run_sim(
+    scenario,
+    log_path: str,
+    *,
+    interface: str | None,
+    channel: str | None,
+    bus_factory=None,
+    reply_timeout_s: float = 5.0,
+    startup_timeout_s: float = 30.0,
+    progress=False,
+    notify=None,
+) -> RunResult:
+    """The simulator alone against nodes started elsewhere (``bess-hil sim``), in lockstep:
+    what the capability table refuses there is one line before the bus is opened
+    (``bus_factory()``, see :func:`bus_sim.runners.processes.run_external`)."""
+    capabilities.check("sim", interface, scenario)
+    return run_external(
+        scenario,
+        log_path,
+        interface=interface,
+        channel=channel,
+        bus_factory=bus_factory,
+        reply_timeout_s=reply_timeout_s,
+        startup_timeout_s=startup_timeout_s,
+        progress=progress,
+        notify=notify,
+    )
+
+
 __all__ = [
     "RunResult",
     "run",
+    "run_external",
+    "run_sim",
     "run_in_loop",
     "run_inprocess",
     "run_processes",

@@ -15,7 +15,6 @@ nothing from its loss on and supplies no power).
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -28,7 +27,6 @@ from bms_node.node import BmsNode, NodeConfig
 from bus_sim.core.engine import plant_frames
 from bus_sim.plant.loads import LoadSet
 from bus_sim.plant.soc import PlantParams, step_held
-from bus_sim.reference.runner import loss_times
 from dbc.codec import get_codec
 
 #: How the nodes are run: one BmsNode object per node, or one NodeGroup.
@@ -112,9 +110,8 @@ def run_ideal(
     pos = {nid: i for i, nid in enumerate(ids)}
     loads = LoadSet(scenario.nodes)
     params = PlantParams()
-    dead_from = [
-        math.inf if math.isinf(t) else math.ceil(t / dt_h - 1e-9) for t in loss_times(scenario)
-    ]
+    lost = scenario.loss_ticks  # node -> first tick lost (math.inf: never)
+    dead_from = [lost[nid] for nid in ids]
     soc = np.array([node.soc0 for node in scenario.nodes], dtype=float)
     power = np.zeros(len(ids))
     cmd_ids = {codec.frame_id("Cmd", nid): nid for nid in ids}

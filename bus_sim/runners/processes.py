@@ -30,6 +30,9 @@ portable fallback).
 Messages about node processes (an early exit, a detected loss) are lines handed to
 ``notify`` as they happen and kept in :attr:`RunResult.messages`; the runner prints nothing
 (the command line prints them on stderr).
+
+:func:`run_external` is steps 3 and 5 alone, for ``bess-hil sim``: the simulator against
+nodes someone else started (``bess-hil node`` processes, or any program on the bus).
 """
 
 from __future__ import annotations
@@ -52,6 +55,8 @@ from bus_sim.core.lockstep import LockstepClock
 from bus_sim.core.realtime import RealtimeClock, parse_node_stats
 from bus_sim.logs.runlog import RunLog
 from bus_sim.runners.buses import bus_cli_args, open_bus, progress_bar, run_info
+from bus_sim.runners.capabilities import refusal, run_mode
+from bus_sim.runners.channels import DEFAULT_HARDWARE_CHANNEL
 from bus_sim.runners.lifetime import pdeathsig_preexec, run_tmpdir
 from bus_sim.runners.result import RunResult
 from dbc.errors import BusError, RunError
@@ -299,13 +304,11 @@ def run_processes(
         if interface == "remote" and not channel:
             server = stack.enter_context(RemoteServer(remote_port))
             channel = server_url = server.url
-        if interface == "virtual":
-            raise BusError(
-                "--processes: the virtual interface does not cross processes; use -i remote "
-                "(python-can-remote on 127.0.0.1), socketcan or another interface"
-            )
-        if not channel:
-            raise BusError(f"--processes with interface {interface}: give the channel with -c")
+        refused = refusal(  # the capability table: virtual, or no channel the run can make
+            run_mode(True, realtime is not None), interface, () if channel else ("no_channel",)
+        )
+        if refused is not None:
+            raise BusError(refused)
         bus_args = bus_cli_args(interface, channel, bus_kwargs)
         extra = realtime.node_args() if realtime is not None else []
         if sync_timeout_s is None:
@@ -383,3 +386,55 @@ def run_processes(
             processes=True,
             messages=messages,
         )
+
+
+def run_external(
+    scenario,
+    log_path: str,
+    *,
+    interface: str | None,
+    channel: str | None,
+    bus_factory=None,
+    bus_kwargs: dict[str, Any] | None = None,
+    reply_timeout_s: float = 5.0,
+    startup_timeout_s: float = 30.0,
+    progress=False,
+    notify=None,
+) -> RunResult:
+    """The simulator in this process, lockstep, against nodes started elsewhere (``bess-hil
+    sim``): waits for every node's boot-up announcement (not logged, so the log equals an
+    in-process run's), then drives the tick engine with the lockstep clock and the MCAP log;
+    the bus is closed however the run ends.
+
+    ``bus_factory()`` opens the simulator's bus (default: :func:`open_bus` of ``interface``,
+    ``channel`` and ``bus_kwargs``; the command line's takes python-can's configuration too).
+    The log records ``interface`` and ``channel`` (default ``can0``) in its ``run`` metadata
+    and logs the frames on that same channel. A zmq bus's sequence gaps are a message
+    (``notify`` and :attr:`RunResult.messages`).
+    """
+    channel = str(channel) if channel is not None else DEFAULT_HARDWARE_CHANNEL
+    kind = scenario.estimator.kind
+    messages: list[str] = []
+    if bus_factory is None:
+
+        def bus_factory():
+            return open_bus(str(interface), channel, **dict(bus_kwargs or {}))
+
+    with ExitStack() as stack:
+        bus = bus_factory()
+        stack.callback(bus.shutdown)
+        wait_for_boot_ups(bus, scenario.node_ids, startup_timeout_s)
+        info = run_info(scenario, interface or "", channel, "lockstep, processes", kind)
+        log = stack.enter_context(RunLog(log_path, scenario, info))
+        engine = TickEngine(scenario, bus, log=log, channel=channel)
+        clock = LockstepClock(reply_timeout_s, progress=progress_bar(progress, scenario))
+        result = clock.run(engine)
+    result.log_path = log_path
+    if hasattr(bus, "frames_lost"):  # zmq: the sequence gaps this bus saw
+        messages.append(f"zmq bus: {bus.summary()}")
+        if notify is not None:
+            notify(messages[-1])
+    return RunResult(
+        result=result, interface=interface or "", channel=channel, processes=True,
+        messages=messages,
+    )  # fmt: skip

@@ -21,7 +21,3 @@ class RunResult:
     processes: bool = False  # nodes as bess-hil node processes (else threads of this process)
     messages: list[str] = field(default_factory=list)  # about node processes, as they came
     bus: list = field(default_factory=list)  # bus_sim.simbus.ChannelStats per simulated channel
-
-
-#: The name the process runner used for it.
-ProcessRunResult = RunResult

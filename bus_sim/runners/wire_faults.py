@@ -24,12 +24,12 @@ _NODE_KINDS = ("Est", "Cmd", "Diag", "Heartbeat")
 
 def refuse(scenario, mode: str) -> None:
     """One line naming the first ``wire_error`` fault when the run's ``mode`` has no wire."""
-    for i, f in enumerate(scenario.faults):
-        if f.kind == KIND:
-            raise BessHilError(
-                f"faults[{i}] wire_error: CAN errors on the wire need the simulated bus "
-                f"(in-process lockstep, -i simbus); not available in {mode}"
-            )
+    specs = fault_specs(scenario, (KIND,))
+    if specs:
+        raise BessHilError(
+            f"faults[{specs[0].index}] wire_error: CAN errors on the wire need the simulated "
+            f"bus (in-process lockstep, -i simbus); not available in {mode}"
+        )
 
 
 def apply(medium, scenario, cycle_s: float) -> list:
@@ -39,15 +39,15 @@ def apply(medium, scenario, cycle_s: float) -> list:
     codec = get_codec()
     out = []
     for spec in fault_specs(scenario, (KIND,)):
-        rate = spec.params["rate"]
+        p = spec.params  # hil_scenarios.faults.WireError
+        rate = p.rate
         if rate >= 1.0:
             raise ScenarioError(
                 scenario.source,
                 f"faults[{spec.index}].rate",
                 f"{rate} must be below 1 (a wire that destroys every frame carries nothing)",
             )
-        raw = scenario.faults[spec.index].params
-        kinds = spec.params["messages"] if "messages" in raw else None
+        kinds = p.messages  # None: every kind
         ids: set[int] | None = None
         if spec.node is not None or kinds is not None:
             nodes = [spec.node] if spec.node is not None else list(scenario.node_ids)
@@ -58,5 +58,5 @@ def apply(medium, scenario, cycle_s: float) -> list:
         def hits(msg, ids=ids, t0=t0, t1=t1) -> bool:
             return t0 <= medium.now < t1 and (ids is None or msg.arbitration_id in ids)
 
-        out.append(medium.error_rate(rate, seed=int(spec.params["seed"]), predicate=hits))
+        out.append(medium.error_rate(rate, seed=int(p.seed), predicate=hits))
     return out

@@ -1,5 +1,14 @@
 """A simulated CAN bus as a python-can interface: arbitration, wire time, load, CAN errors.
 
+Its job: carry CAN frames between python-can buses in one process as a real channel would,
+frame by frame with the wire time, arbitration order, error handling and statistics of one
+CAN channel (the ``can.interface`` entry point ``simbus``). It is a transport layer: it may
+import python-can, the protocol layer :mod:`dbc` (its error base class) and its own modules,
+nothing else of ``bus_sim`` (no runner, node or scenario code). Its modules import one
+another without a cycle, type-only imports included: each imports only modules before it
+in ``arbitration``, ``bitcount``, ``controller``, ``faults``, ``stats``, ``port``,
+``routes``, ``medium``, ``registry``, ``bus`` (and this ``__init__`` imports them all).
+
 Open it like any python-can bus (the ``can.interface`` entry point ``simbus``)::
 
     bus = can.Bus(interface="simbus", channel="bess0")            # shared medium "bess0"
@@ -23,8 +32,12 @@ The pieces (one job per module):
   (a receiver gets only what its filters accept; routes are cached per identifier),
   ``receive_own_messages``, ``receive_error_frames``, ``state`` (ACTIVE / PASSIVE / ERROR =
   bus-off), ``restart()``, ``controller`` (TEC, REC, counts), ``tx_fifo``.
-- Wire time (:mod:`.wire`): classic frames bit-exact as :func:`bus_sim.busload.exact_frame_bits`
-  (CRC-15 and stuffing through byte tables, cached by content); CAN FD with the documented
+- :class:`~.port.Port` (:mod:`.port`): a controller's place on a medium, made and held by its
+  bus: its counters, delivery sink and options, and the transmit state the medium owns. The
+  medium and the routes see buses only through ports (and python-can's public ``filters``).
+- Bits of a frame on the wire, hence its wire time (:mod:`.bitcount`): classic frames
+  bit-exact as :func:`bus_sim.busload.exact_frame_bits` (CRC-15 and stuffing through byte
+  tables, cached by content); CAN FD with the documented
   model (arbitration phase at ``bitrate``, data phase at ``data_bitrate``, fixed-stuffed
   CRC-17/21). Arbitration order (:mod:`.arbitration`): ISO 11898-1, standard before extended
   at equal base id, data before remote.
@@ -56,13 +69,14 @@ message, so the caller may reuse its own.
 from __future__ import annotations
 
 from .arbitration import accepts, arbitration_key
+from .bitcount import BitCache, classic_bits, fd_bits, frame_bits
 from .bus import SimBus
 from .controller import Controller, ErrorState
 from .faults import Corrupt, ErrorRate, WireFaultError
 from .medium import CLOCKS, Medium, MediumError
+from .port import Port
 from .registry import shared_channels, shared_medium
 from .stats import ChannelStats, LateFrame, SimBusOverloadWarning, SlotStats
-from .wire import BitCache, classic_bits, fd_bits, frame_bits
 
 __all__ = [
     "CLOCKS",
@@ -75,6 +89,7 @@ __all__ = [
     "LateFrame",
     "Medium",
     "MediumError",
+    "Port",
     "SimBus",
     "SimBusOverloadWarning",
     "SlotStats",

@@ -1,10 +1,14 @@
-"""``SimBus``: a python-can bus (one CAN controller) on a simulated :class:`Medium`."""
+"""``SimBus``: a python-can bus (one CAN controller) on a simulated :class:`Medium`.
+
+The bus makes its controller's :class:`~bus_sim.simbus.port.Port`, attaches it to the medium
+(a private one or the registry's shared one) and holds it: the medium keeps the transmit
+state in it, the bus's options (``receive_own_messages``, ``receive_error_frames``,
+``tx_fifo``, the listener) and ``offered_s`` read and write it.
+"""
 
 from __future__ import annotations
 
 import queue
-from collections import deque
-from collections.abc import Callable
 from typing import Any
 
 import can
@@ -13,8 +17,9 @@ from can import BusABC, BusState, CanProtocol, Message
 from . import registry
 from .controller import Controller, ErrorState
 from .medium import Medium, MediumError
+from .port import Port, Sink
 
-Listener = Callable[[Message], Any]
+Listener = Sink
 
 
 class SimBus(BusABC):
@@ -54,20 +59,18 @@ class SimBus(BusABC):
         **kwargs: object,
     ) -> None:
         self._medium: Medium | None = None
-        self._filters = None
         self._queue: queue.SimpleQueue[Message | None] = queue.SimpleQueue()
-        self._sink: Listener = self._queue.put
-        self._txq: deque = deque()
-        self._fifo_busy = False
-        self.receive_own_messages = bool(receive_own_messages)
-        self.receive_error_frames = bool(receive_error_frames)
-        self.tx_fifo = bool(tx_fifo)
-        #: Wire time (s) of the frames this bus offered (a driver may read and reset it).
-        self.offered_s = 0.0
+        self._port = Port(
+            self,
+            Controller(name or f"{channel}:{id(self):x}", auto_recover),
+            self._queue.put,
+            receive_own_messages=bool(receive_own_messages),
+            receive_error_frames=bool(receive_error_frames),
+            tx_fifo=bool(tx_fifo),
+        )
         self._can_protocol = CanProtocol.CAN_FD if fd else CanProtocol.CAN_20
         self.channel = channel
         super().__init__(channel, can_filters=can_filters, **kwargs)
-        self._ctrl = Controller(name or f"{channel}:{id(self):x}", auto_recover)
         settings = {
             k: v
             for k, v in (("bitrate", bitrate), ("data_bitrate", data_bitrate), ("clock", clock))
@@ -75,7 +78,7 @@ class SimBus(BusABC):
         }
         try:
             if medium is None:
-                self._medium = registry.open_shared(channel, self, **settings)
+                self._medium = registry.open_shared(channel, self._port, **settings)
                 self._shared = True
             else:
                 if medium.channel != channel:
@@ -85,7 +88,7 @@ class SimBus(BusABC):
                 for k, v in settings.items():
                     if getattr(medium, k) != v:
                         raise MediumError(f"medium has {k}={getattr(medium, k)!r}, not {v!r}")
-                medium.attach(self)
+                medium.attach(self._port)
                 self._medium = medium
                 self._shared = False
         except MediumError as exc:
@@ -94,6 +97,43 @@ class SimBus(BusABC):
         self.channel_info = f"simulated CAN channel {channel!r} ({self._medium.bitrate} bit/s)"
         if listener is not None:
             self.set_listener(listener)
+
+    # ------------------------------------------------------------------ options (in the port)
+    @property
+    def receive_own_messages(self) -> bool:
+        """Own frames come back (``is_rx`` False) when they leave the wire."""
+        return self._port.receive_own_messages
+
+    @receive_own_messages.setter
+    def receive_own_messages(self, value: bool) -> None:
+        self._port.receive_own_messages = value
+
+    @property
+    def receive_error_frames(self) -> bool:
+        """Error frames on the wire are delivered as ``is_error_frame`` messages."""
+        return self._port.receive_error_frames
+
+    @receive_error_frames.setter
+    def receive_error_frames(self, value: bool) -> None:
+        self._port.receive_error_frames = value
+
+    @property
+    def tx_fifo(self) -> bool:
+        """This controller transmits its frames in send order (one transmit buffer)."""
+        return self._port.tx_fifo
+
+    @tx_fifo.setter
+    def tx_fifo(self, value: bool) -> None:
+        self._port.tx_fifo = value
+
+    @property
+    def offered_s(self) -> float:
+        """Wire time (s) of the frames this bus offered (a driver may read and reset it)."""
+        return self._port.offered_s
+
+    @offered_s.setter
+    def offered_s(self, value: float) -> None:
+        self._port.offered_s = value
 
     # ------------------------------------------------------------------ python-can hooks
     @property
@@ -114,7 +154,7 @@ class SimBus(BusABC):
         A bus-off controller discards it (counted in its ``dropped``), as a controller
         that takes no part in the bus.
         """
-        self._check_open().offer(self, msg)
+        self._check_open().offer(self._port, msg)
 
     def _recv_internal(self, timeout: float | None) -> tuple[Message | None, bool]:
         self._check_open()
@@ -134,29 +174,29 @@ class SimBus(BusABC):
         arbitration order, in the thread that drives the medium) instead of queueing them
         for :meth:`recv`; ``None`` goes back to the queue. Receivers must not mutate the
         delivered message: one object is shared by all receivers of a frame."""
-        self._sink = self._queue.put if listener is None else listener
+        self._port.sink = self._queue.put if listener is None else listener
 
     def flush_tx_buffer(self) -> None:
         """Discard this bus's frames that are not on the wire yet."""
-        self._check_open().flush(self)
+        self._check_open().flush(self._port)
 
     def restart(self) -> None:
         """Host restart of the controller (e.g. after bus-off): error-active, TEC = REC = 0."""
-        self._check_open().restart(self)
+        self._check_open().restart(self._port)
 
     @property
     def controller(self) -> Controller:
         """This bus's error counters and frame counts."""
-        return self._ctrl
+        return self._port.ctrl
 
     @property
     def error_state(self) -> ErrorState:
-        return self._ctrl.state
+        return self._port.ctrl.state
 
     @property
     def state(self) -> BusState:
         """ACTIVE (error-active), PASSIVE (error-passive) or ERROR (bus-off)."""
-        return self._ctrl.state.bus_state
+        return self._port.ctrl.state.bus_state
 
     @state.setter
     def state(self, new_state: BusState) -> None:
@@ -172,9 +212,9 @@ class SimBus(BusABC):
         medium, self._medium = self._medium, None
         if medium is not None:
             if self._shared:
-                registry.release(medium, self)
+                registry.release(medium, self._port)
             else:
-                medium.detach(self)
+                medium.detach(self._port)
         self._queue.put(None)  # wake a recv() blocked in another thread
 
     @staticmethod

@@ -1,13 +1,15 @@
 """The wire of one simulated CAN channel: arbitration, wire time, delivery, error handling.
 
 A :class:`Medium` is shared by the :class:`~bus_sim.simbus.SimBus` instances (controllers)
-on one channel. Frames that buses ``send()`` are *offered*; the medium transmits them one
-at a time, the lowest :func:`~bus_sim.simbus.arbitration.arbitration_key` first among those
-offered when the wire becomes free, each for its wire time at the bitrate
-(:mod:`bus_sim.simbus.wire`). A frame is delivered (queued or handed to the listener of each
-receiving bus) when it has left the wire, with the end of its EOF as ``timestamp``; the
-3-bit interframe space that follows keeps the wire busy (it counts in the load) but is
-not part of the frame's travel time.
+on one channel; it sees each of them through its :class:`~bus_sim.simbus.port.Port` (the
+controller's counters, its delivery sink and its transmit state, which the medium owns).
+Frames that buses ``send()`` are *offered*; the medium transmits them one at a time, the
+lowest :func:`~bus_sim.simbus.arbitration.arbitration_key` first among those offered when
+the wire becomes free, each for its wire time at the bitrate
+(:mod:`bus_sim.simbus.bitcount`). A frame is delivered (queued or handed to the listener of
+each receiving bus) when it has left the wire, with the end of its EOF as ``timestamp``; the
+3-bit interframe space that follows keeps the wire busy (it counts in the load) but is not
+part of the frame's travel time.
 
 Clocks (``clock=``):
 
@@ -44,21 +46,19 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Literal
+from typing import Literal
 
 from can import Message
 
 from dbc.errors import BessHilError
 
 from .arbitration import arbitration_key
+from .bitcount import ERROR_FRAME_BITS, IFS_BITS, BitCache
 from .controller import RECOVERY_SEQUENCES, ErrorState
 from .faults import Corrupt, ErrorRate
+from .port import Port
 from .routes import RouteTable
 from .stats import ChannelStats, SlotStats
-from .wire import ERROR_FRAME_BITS, IFS_BITS, BitCache
-
-if TYPE_CHECKING:
-    from .bus import SimBus
 
 Clock = Literal["lockstep", "sim", "wall"]
 CLOCKS: tuple[str, ...] = ("lockstep", "sim", "wall")
@@ -73,13 +73,13 @@ class MediumError(BessHilError, ValueError):
 
 
 class _Frame:
-    """A frame offered to the medium: its snapshot, sender and wire bits."""
+    """A frame offered to the medium: its snapshot, sender's port and wire bits."""
 
-    __slots__ = ("msg", "bus", "key", "seq", "deadline", "attempts", "nominal", "data")
+    __slots__ = ("msg", "port", "key", "seq", "deadline", "attempts", "nominal", "data")
 
-    def __init__(self, msg: Message, bus: SimBus, key: int, seq: int, bits: tuple[int, int]):
+    def __init__(self, msg: Message, port: Port, key: int, seq: int, bits: tuple[int, int]):
         self.msg = msg
-        self.bus = bus
+        self.port = port
         self.key = key
         self.seq = seq
         self.deadline: float | None = None
@@ -124,8 +124,8 @@ class Medium:
         self._lockstep = clock == "lockstep"
         self._wall = clock == "wall"
         self._lock = threading.RLock()
-        self._buses: list[SimBus] = []
-        self._routes = RouteTable(self._buses)
+        self._ports: list[Port] = []
+        self._routes = RouteTable(self._ports)
         self._heap: list[tuple[int, int, _Frame]] = []
         self._seq = itertools.count()
         self._bit_cache = BitCache()
@@ -137,7 +137,7 @@ class Medium:
         self._running = False
         # sequences of 11 recessive bits seen so far: one per frame end, idle bits / 11
         self._recessive = 0.0
-        self._bus_off: list[SimBus] = []
+        self._bus_off: list[Port] = []
         self._rec_nonzero: set = set()  # controllers whose REC > 0
         self._undated: list[_Frame] = []  # lockstep frames offered outside run_until
         self._deadline: float | None = None
@@ -149,7 +149,7 @@ class Medium:
         #: Live statistics of this channel.
         self.stats = ChannelStats(channel, bitrate, data_bitrate)
         #: Wire time (s) of the last frame offered, as :meth:`wire_time` gives it (for the
-        #: thread that offered it; each bus also adds it up in its ``offered_s``).
+        #: thread that offered it; each port also adds it up in its ``offered_s``).
         self.last_offer_s = 0.0
 
     # ------------------------------------------------------------------ properties
@@ -162,7 +162,7 @@ class Medium:
     def pending(self) -> int:
         """Frames offered and not yet delivered (incl. one in flight)."""
         with self._lock:
-            n = len(self._heap) + sum(len(b._txq) for b in self._buses)
+            n = len(self._heap) + sum(len(p.txq) for p in self._ports)
             if self._flight is not None:
                 n += len(self._flight[0]) + len(self._flight[1])
             return n
@@ -173,8 +173,9 @@ class Medium:
         return len(self._heap)
 
     @property
-    def buses(self) -> tuple[SimBus, ...]:
-        return tuple(self._buses)
+    def buses(self) -> tuple:
+        """The buses attached, in the order they joined (the owners of their ports)."""
+        return tuple(p.owner for p in self._ports)
 
     def wire_time(self, msg: Message) -> float:
         """Seconds the frame ``msg`` occupies the wire, EOF and IFS included."""
@@ -209,25 +210,25 @@ class Medium:
             self._faults.clear()
 
     # ------------------------------------------------------------------ controllers
-    def attach(self, bus: SimBus) -> None:
-        """Connect a bus's controller (called by :class:`SimBus`)."""
+    def attach(self, port: Port) -> None:
+        """Connect a bus's controller through its ``port`` (called by :class:`SimBus`)."""
         with self._lock:
-            self._buses.append(bus)
-            self.stats.controllers.append(bus._ctrl)
+            self._ports.append(port)
+            self.stats.controllers.append(port.ctrl)
             self._invalidate_routes()
 
-    def detach(self, bus: SimBus) -> int:
-        """Disconnect a bus, dropping its pending frames; returns the buses left."""
+    def detach(self, port: Port) -> int:
+        """Disconnect a port, dropping its pending frames; returns the ports left."""
         with self._lock:
-            if bus in self._buses:
-                self._drop_pending(bus)
-                self._buses.remove(bus)
-                if bus in self._bus_off:
-                    self._bus_off.remove(bus)
-                self._rec_nonzero.discard(bus._ctrl)
-                bus._ctrl.attached = False
+            if port in self._ports:
+                self._drop_pending(port)
+                self._ports.remove(port)
+                if port in self._bus_off:
+                    self._bus_off.remove(port)
+                self._rec_nonzero.discard(port.ctrl)
+                port.ctrl.attached = False
                 self._invalidate_routes()
-            return len(self._buses)
+            return len(self._ports)
 
     def _invalidate_routes(self) -> None:
         self._routes.invalidate()
@@ -236,43 +237,53 @@ class Medium:
         with self._lock:
             self._invalidate_routes()
 
-    def restart(self, bus: SimBus) -> None:
+    def restart(self, port: Port) -> None:
         """Host restart of a controller: error-active with TEC = REC = 0 at once."""
         with self._lock:
-            if bus in self._bus_off:
-                self._bus_off.remove(bus)
-            bus._ctrl.restart()
-            self._rec_nonzero.discard(bus._ctrl)
+            if port in self._bus_off:
+                self._bus_off.remove(port)
+            port.ctrl.restart()
+            self._rec_nonzero.discard(port.ctrl)
             self._invalidate_routes()
 
-    def pending_of(self, bus: SimBus) -> list[Message]:
-        """The frames of ``bus`` not yet on the wire (waiting for arbitration or FIFO-held)."""
+    def pending_of(self, bus: object) -> list[Message]:
+        """The frames of ``bus`` (a bus on this medium or its port) not yet on the wire
+        (waiting for arbitration or FIFO-held)."""
         with self._lock:
-            return [e[2].msg for e in self._heap if e[2].bus is bus] + [f.msg for f in bus._txq]
+            port = bus if isinstance(bus, Port) else self._port_of(bus)
+            if port is None:
+                return []
+            return [e[2].msg for e in self._heap if e[2].port is port] + [f.msg for f in port.txq]
 
-    def flush(self, bus: SimBus) -> None:
-        """Discard the bus's frames not yet on the wire."""
+    def _port_of(self, bus: object) -> Port | None:
+        for port in self._ports:
+            if port.owner is bus:
+                return port
+        return None
+
+    def flush(self, port: Port) -> None:
+        """Discard the port's frames not yet on the wire."""
         with self._lock:
-            self._drop_pending(bus, count=False)
+            self._drop_pending(port, count=False)
 
-    def _drop_pending(self, bus: SimBus, count: bool = True) -> None:
-        kept = [e for e in self._heap if e[2].bus is not bus]
-        dropped = len(self._heap) - len(kept) + len(bus._txq)
+    def _drop_pending(self, port: Port, count: bool = True) -> None:
+        kept = [e for e in self._heap if e[2].port is not port]
+        dropped = len(self._heap) - len(kept) + len(port.txq)
         if dropped:
             heapq.heapify(kept)
             self._heap = kept
-            bus._txq.clear()
+            port.txq.clear()
             if count:
-                bus._ctrl.dropped += dropped
+                port.ctrl.dropped += dropped
                 self.stats.dropped += dropped
-        bus._fifo_busy = False
+        port.fifo_busy = False
 
     # ------------------------------------------------------------------ offering
-    def offer(self, bus: SimBus, msg: Message) -> None:
-        """Queue ``msg`` from ``bus`` for transmission (a snapshot; the caller keeps ``msg``).
+    def offer(self, port: Port, msg: Message) -> None:
+        """Queue ``msg`` from ``port`` for transmission (a snapshot; the caller keeps ``msg``).
 
-        Its wire time counts in :attr:`last_offer_s` and the bus's ``offered_s`` even when
-        the bus is off (the frame was offered)."""
+        Its wire time counts in :attr:`last_offer_s` and the port's ``offered_s`` even when
+        the controller is bus-off (the frame was offered)."""
         snap = Message(
             arbitration_id=msg.arbitration_id,
             is_extended_id=msg.is_extended_id,
@@ -288,36 +299,36 @@ class Medium:
             bits = self._bit_cache.bits(snap)
             wire_s = bits[0] * self._tbit + bits[1] * self._tbit_data  # as wire_time()
             self.last_offer_s = wire_s
-            bus.offered_s += wire_s
-            ctrl = bus._ctrl
+            port.offered_s += wire_s
+            ctrl = port.ctrl
             if ctrl.bus_off:
                 ctrl.dropped += 1
                 self.stats.dropped += 1
                 return
             key = arbitration_key(snap.arbitration_id, snap.is_extended_id, snap.is_remote_frame)
-            f = _Frame(snap, bus, key, next(self._seq), bits)
+            f = _Frame(snap, port, key, next(self._seq), bits)
             if self._lockstep:
                 if self._running:
                     f.deadline = self._deadline
                 else:
                     self._undated.append(f)
-            if bus.tx_fifo:
-                if bus._fifo_busy:
-                    bus._txq.append(f)
+            if port.tx_fifo:
+                if port.fifo_busy:
+                    port.txq.append(f)
                 else:
-                    bus._fifo_busy = True
+                    port.fifo_busy = True
                     heapq.heappush(self._heap, (key, f.seq, f))
             else:
                 heapq.heappush(self._heap, (key, f.seq, f))
             if not self._lockstep and not self._draining:
                 self._drain()
 
-    def _fifo_next(self, bus: SimBus) -> None:
-        if bus._txq:
-            f = bus._txq.popleft()
+    def _fifo_next(self, port: Port) -> None:
+        if port.txq:
+            f = port.txq.popleft()
             heapq.heappush(self._heap, (f.key, f.seq, f))
         else:
-            bus._fifo_busy = False
+            port.fifo_busy = False
 
     def _drain(self) -> None:
         self._draining = True
@@ -383,13 +394,13 @@ class Medium:
             self._recover()
 
     def _recover(self) -> None:
-        for bus in list(self._bus_off):
-            ctrl = bus._ctrl
+        for port in list(self._bus_off):
+            ctrl = port.ctrl
             if (
                 ctrl.auto_recover
                 and self._recessive - ctrl.recovery_mark >= RECOVERY_SEQUENCES - 1e-9
             ):
-                self._bus_off.remove(bus)
+                self._bus_off.remove(port)
                 ctrl.restart()
                 self._invalidate_routes()
 
@@ -400,13 +411,13 @@ class Medium:
         while heap and heap[0][0] == f.key:
             same.append(heapq.heappop(heap))
         group = [f]
-        seen = {f.bus}
+        seen = {f.port}
         for entry in same:
             g = entry[2]
-            if g.bus in seen:
+            if g.port in seen:
                 heapq.heappush(heap, entry)  # the same controller's next frame: not a collision
             else:
-                seen.add(g.bus)
+                seen.add(g.port)
                 group.append(g)
         return group
 
@@ -438,7 +449,7 @@ class Medium:
             best = min(contents)
             winners = [g for g, c in zip(group, contents) if c == best]
             losers = [g for g, c in zip(group, contents) if c != best]
-            if any(g.bus._ctrl.state is ErrorState.ERROR_ACTIVE for g in losers):
+            if any(g.port.ctrl.state is ErrorState.ERROR_ACTIVE for g in losers):
                 destroyed = True  # an error-active loser's bit error flags the frame
             if destroyed:
                 failed, winners = group, []
@@ -480,12 +491,13 @@ class Medium:
         self._recessive += 1
         stats = self.stats
         for g in failed:
-            if g.bus._ctrl.transmit_error():
-                self._go_bus_off(g.bus)
+            port = g.port
+            if port.ctrl.transmit_error():
+                self._go_bus_off(port)
                 stats.dropped += 1
-                g.bus._ctrl.dropped += 1
-                if g.bus.tx_fifo:
-                    g.bus._fifo_busy = False
+                port.ctrl.dropped += 1
+                if port.tx_fifo:
+                    port.fifo_busy = False
             else:
                 g.attempts += 1
                 stats.retransmissions += 1
@@ -506,11 +518,12 @@ class Medium:
             stats.record_late(msg.arbitration_id, w.deadline, end)
             self._slot_late += 1
         for g in winners:
-            g.bus._ctrl.transmit_ok()
-            if g.bus.tx_fifo:
-                self._fifo_next(g.bus)
+            port = g.port
+            port.ctrl.transmit_ok()
+            if port.tx_fifo:
+                self._fifo_next(port)
         if self._rec_nonzero:
-            senders = {g.bus._ctrl for g in winners}
+            senders = {g.port.ctrl for g in winners}
             for c in list(self._rec_nonzero):
                 if c not in senders:
                     c.receive_ok()
@@ -518,51 +531,52 @@ class Medium:
                         self._rec_nonzero.discard(c)
         route = self._routes.get(msg.arbitration_id, msg.is_extended_id)
         if len(winners) == 1:
-            sender = w.bus
-            for b in route:
-                if b is not sender:
-                    b._ctrl.rx_frames += 1
-                    b._sink(msg)
+            sender = w.port
+            for p in route:
+                if p is not sender:
+                    p.ctrl.rx_frames += 1
+                    p.sink(msg)
         else:
-            sending = {g.bus for g in winners}
-            for b in route:
-                if b not in sending:
-                    b._ctrl.rx_frames += 1
-                    b._sink(msg)
+            sending = {g.port for g in winners}
+            for p in route:
+                if p not in sending:
+                    p.ctrl.rx_frames += 1
+                    p.sink(msg)
         for g in winners:
-            if g.bus.receive_own_messages and not g.bus._ctrl.bus_off:
+            port = g.port
+            if port.receive_own_messages and not port.ctrl.bus_off:
                 echo = g.msg if g is not w else _copy(msg)
                 echo.timestamp = end
                 echo.is_rx = False
-                g.bus._sink(echo)
+                port.sink(echo)
 
     def _error_frame(self, failed: list[_Frame], end: float) -> None:
         self.stats.error_frames += 1
-        transmitters = {g.bus for g in failed}
-        for b in self._buses:
-            if b not in transmitters and not b._ctrl.bus_off:
-                b._ctrl.receive_error()
-                self._rec_nonzero.add(b._ctrl)
+        transmitters = {g.port for g in failed}
+        for p in self._ports:
+            if p not in transmitters and not p.ctrl.bus_off:
+                p.ctrl.receive_error()
+                self._rec_nonzero.add(p.ctrl)
         first = failed[0].msg
-        for b in self._buses:
-            if b.receive_error_frames and not b._ctrl.bus_off:
-                b._sink(
+        for p in self._ports:
+            if p.receive_error_frames and not p.ctrl.bus_off:
+                p.sink(
                     Message(
                         timestamp=end,
                         arbitration_id=first.arbitration_id,
                         is_extended_id=first.is_extended_id,
                         is_error_frame=True,
                         channel=self.channel,
-                        is_rx=b not in transmitters,
+                        is_rx=p not in transmitters,
                         dlc=0,
                     )
                 )
 
-    def _go_bus_off(self, bus: SimBus) -> None:
-        bus._ctrl.recovery_mark = self._recessive
-        self._bus_off.append(bus)
-        self._drop_pending(bus)
-        self._rec_nonzero.discard(bus._ctrl)
+    def _go_bus_off(self, port: Port) -> None:
+        port.ctrl.recovery_mark = self._recessive
+        self._bus_off.append(port)
+        self._drop_pending(port)
+        self._rec_nonzero.discard(port.ctrl)
         self._invalidate_routes()
 
 

@@ -11,13 +11,14 @@ from __future__ import annotations
 import threading
 
 from .medium import Medium, MediumError
+from .port import Port
 
 _media: dict[object, Medium] = {}
 _lock = threading.Lock()
 
 
-def open_shared(channel: object, bus, **settings) -> Medium:
-    """Attach ``bus`` to the shared medium of ``channel``, created with ``settings`` if it
+def open_shared(channel: object, port: Port, **settings) -> Medium:
+    """Attach a bus's ``port`` to the shared medium of ``channel``, created with ``settings`` if it
     is not open (default ``clock="sim"``: free-running, no driver needed); settings given
     for a medium that is already open must agree with it."""
     with _lock:
@@ -32,14 +33,14 @@ def open_shared(channel: object, bus, **settings) -> Medium:
                         f"simbus channel {channel!r} is open with "
                         f"{name}={getattr(medium, name)!r}, not {value!r}"
                     )
-        medium.attach(bus)
+        medium.attach(port)
         return medium
 
 
-def release(medium: Medium, bus) -> None:
-    """Detach ``bus``; remove ``medium`` from the registry when no bus is left on it."""
+def release(medium: Medium, port: Port) -> None:
+    """Detach a bus's ``port``; remove ``medium`` from the registry when no bus is left on it."""
     with _lock:
-        if medium.detach(bus) == 0 and _media.get(medium.channel) is medium:
+        if medium.detach(port) == 0 and _media.get(medium.channel) is medium:
             del _media[medium.channel]
 
 

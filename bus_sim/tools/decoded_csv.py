@@ -71,6 +71,7 @@ def export_decoded(
     when complete, so a failed export (a bad input, a full disk: one-line
     :class:`LogFileError`) leaves an earlier ``out`` as it was; ``out`` must not be ``log``
     under any name (symlink, hard link)."""
+    from bus_sim.mcaplog.frames import quiet_truncation
     from bus_sim.outpath import atomic_output, check_not_input
 
     check_not_input(out, [log], "OUT")
@@ -78,7 +79,7 @@ def export_decoded(
     result = DecodedExport()
     frames = rp.iter_log(log, result.status)
     try:
-        with rp.quiet_truncation():
+        with quiet_truncation():
             first = next(frames, None)  # opens (and checks) the input first
         if first is None and result.status.truncated:
             raise rp.no_frames_error(log, result.status.problem)

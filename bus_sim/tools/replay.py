@@ -19,13 +19,11 @@ Choices (documented for the command line too):
 
 from __future__ import annotations
 
-import contextlib
 import copy
-import logging
 import os
 import sys
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Generator, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -97,23 +95,6 @@ def open_log(path: str | os.PathLike[str]) -> Any:
         raise LogFileError(f"{name}: cannot read: {_one_line(exc)}") from None
 
 
-class _DropTruncation(logging.Filter):
-    def filter(self, record: logging.LogRecord) -> bool:
-        return "truncated" not in record.getMessage()
-
-
-@contextlib.contextmanager
-def quiet_truncation() -> Iterator[None]:
-    """Hold back the MCAP reader's own "truncated" log line (the commands print their own)."""
-    logger = logging.getLogger("bus_sim.mcap_can")
-    flt = _DropTruncation()
-    logger.addFilter(flt)
-    try:
-        yield
-    finally:
-        logger.removeFilter(flt)
-
-
 def no_frames_error(path: str, problem: str | None) -> LogFileError:
     """The one-line error for a log cut before its first frame."""
     return LogFileError(f"{path}: truncated ({problem or 'no footer'}) before its first frame")
@@ -126,7 +107,7 @@ def _one_line(exc: BaseException) -> str:
 
 def iter_log(
     path: str | os.PathLike[str], status: ReplayResult | None = None
-) -> Iterator[can.Message]:
+) -> Generator[can.Message, None, None]:
     """The frames of a log file; read errors become :class:`LogFileError`.
 
     A truncated MCAP file ends early; ``status.truncated``/``status.problem`` tell (when given).
@@ -261,8 +242,9 @@ def replay(
     if start is not None and stop is not None and stop < start:
         raise ReplayOptionError(f"--stop {stop:g} is before --start {start:g}")
     filters = list(id_filters or [])
+    routes: dict[str, can.BusABC] | None
     if isinstance(bus, Mapping):
-        routes: dict[str, can.BusABC] | None = dict(bus)
+        routes = dict(bus)
         names = {key: _bus_channel_name(b, key) for key, b in routes.items()}
         single = None
     else:
@@ -350,6 +332,7 @@ class _Player:
                 continue
             if self.routes is None:
                 target = self.single
+                assert target is not None  # replay() gives the player one bus or a table
             else:
                 key = _channel_key(msg)
                 target = self.routes.get(key)

@@ -9,7 +9,7 @@ running (:class:`Broker` in a process of the run, or ``bess-hil broker CHANNEL``
 
 One module per job:
 
-- :mod:`.wire`: one ZeroMQ message per frame; the fixed-width topic (the arbitration id)
+- :mod:`.framing`: one ZeroMQ message per frame; the fixed-width topic (the arbitration id)
   first, then sender, sequence number, timestamp, flags, DLC, channel, data: every python-can
   field survives the trip.
 - :mod:`.endpoints`: how one channel string names the proxy's two endpoints (``ipc://PATH``

@@ -203,7 +203,7 @@ class Broker:
         self._client.rcvtimeo = 5000
         self._client.connect(self._control_addr)
         self._lock = threading.Lock()
-        self.native_id: int | None = None
+        self.native_id = 0  # the proxy thread's, set before it sets ``started``
         started = threading.Event()
 
         def serve() -> None:

@@ -7,12 +7,12 @@ import os
 import struct
 import threading
 import time
-from typing import Any
+from typing import Any, cast
 
 import can
 import zmq
 
-from . import wire
+from . import framing
 from .endpoints import ChannelError, endpoints
 from .sequence import GapCounter
 from .subscriptions import ALL, topics
@@ -45,7 +45,7 @@ class ZmqBus(can.BusABC):
 
     Counters: :attr:`frames_sent`, :attr:`frames_received` (frames that reached this bus,
     own frames excluded), :attr:`frames_lost` (sequence gaps), :attr:`frames_reordered`,
-    :attr:`frames_malformed` (ZeroMQ messages that are no frame of :mod:`.wire`, skipped);
+    :attr:`frames_malformed` (ZeroMQ messages that are no frame of :mod:`.framing`, skipped);
     :meth:`stats` gives them as a dict. Options passed by python-can's tools that do not
     apply to a proxy (``bitrate``, ``fd``, ``data_bitrate``, ...) are accepted and ignored.
     """
@@ -71,7 +71,7 @@ class ZmqBus(can.BusABC):
         self.ready_timeout = float(ready_timeout)
         self._can_protocol = can.CanProtocol.CAN_FD if _flag(fd) else can.CanProtocol.CAN_20
         self.sender = os.urandom(8)
-        self._probe_prefix = wire.PROBE_TOPIC + self.sender
+        self._probe_prefix = framing.PROBE_TOPIC + self.sender
         self._seq: dict[int, int] = {}  # topic -> next sequence number of our frames
         self._gaps = GapCounter()
         self._pending: collections.deque[can.Message] = collections.deque()
@@ -165,7 +165,7 @@ class ZmqBus(can.BusABC):
         it from now on are delivered (ZeroMQ subscribes asynchronously). Frames received
         meanwhile are kept for :meth:`recv`. :class:`can.CanOperationError` after ``timeout``."""
         deadline = time.monotonic() + timeout
-        body = wire.probe(self.sender)
+        body = framing.probe(self.sender)
         with self._recv_lock:
             while not self._ready:
                 now = time.monotonic()
@@ -179,7 +179,8 @@ class ZmqBus(can.BusABC):
                 end = min(deadline, now + PROBE_INTERVAL_S)
                 while not self._ready:
                     left = end - time.monotonic()
-                    if left <= 0 or not self._sub.poll(left * 1e3):
+                    # poll takes whole ms: truncated here as pyzmq would truncate a float
+                    if left <= 0 or not self._sub.poll(int(left * 1e3)):
                         break
                     msg = self._take(self._sub.recv())
                     if msg is not None:
@@ -187,13 +188,13 @@ class ZmqBus(can.BusABC):
 
     # ------------------------------------------------------------------ frames
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        t = wire.topic_int(msg.arbitration_id, msg.is_extended_id)
+        t = framing.topic_int(msg.arbitration_id, msg.is_extended_id)
         ts = msg.timestamp or time.time()
         channel = b"" if msg.channel is None else str(msg.channel).encode("utf-8")[:255]
         with self._send_lock:
             seq = self._seq.get(t, 0)
             self._seq[t] = (seq + 1) & 0xFFFF_FFFF
-            body = wire.encode(msg, self.sender, seq, ts, channel)
+            body = framing.encode(msg, self.sender, seq, ts, channel)
             try:
                 self._pub.send(body)
             except zmq.ZMQError as exc:
@@ -202,7 +203,7 @@ class ZmqBus(can.BusABC):
 
     def _take(self, body: bytes) -> can.Message | None:
         """One received ZeroMQ message: the frame to deliver, or None (probe, own frame)."""
-        if body[:4] == wire.PROBE_TOPIC:
+        if body[:4] == framing.PROBE_TOPIC:
             if body[:12] == self._probe_prefix:
                 self._ready = True
             return None
@@ -210,12 +211,12 @@ class ZmqBus(can.BusABC):
         if own and not self.receive_own_messages:
             return None
         try:
-            msg, seq = wire.decode(body, is_rx=not own)
+            msg, seq = framing.decode(body, is_rx=not own)
         except (struct.error, ValueError):
             self.frames_malformed += 1  # not a frame of this format: skipped, counted
             return None
         if not own:
-            self._gaps.see(body[: wire.KEY_LEN], seq)
+            self._gaps.see(body[: framing.KEY_LEN], seq)
         if msg.channel is None:
             msg.channel = self.channel
         return msg
@@ -256,7 +257,7 @@ class ZmqBus(can.BusABC):
         of catching ``zmq.Again`` on every look: pyzmq builds that exception, with an import
         inside, which cost a waiting node process more than the frames it receives."""
         sub = self._sub
-        if not (readable or self._flowing) and not sub.get(zmq.EVENTS) & zmq.POLLIN:
+        if not (readable or self._flowing) and not cast(int, sub.get(zmq.EVENTS)) & zmq.POLLIN:
             return None
         try:
             body = sub.recv(zmq.NOBLOCK)

@@ -3,7 +3,7 @@
 A filter ``{"can_id", "can_mask", "extended"?}`` passes ``id & mask == can_id & mask``. Its
 identifiers are enumerated when few enough (at most :data:`MAX_TOPICS_PER_FILTER`, i.e. the
 mask leaves at most 8 of the id bits free; an exact-id filter is one topic): each is a 4-byte
-prefix subscription (:func:`bus_sim.zmqbus.wire.topic`), so the proxy forwards only them.
+prefix subscription (:func:`bus_sim.zmqbus.framing.topic`), so the proxy forwards only them.
 A filter without ``extended`` covers standard and extended ids; a mask that leaves more bits
 free (e.g. 0x7FF on extended ids) or an inverted filter falls back to one subscription to all
 (``b""``). The bus keeps python-can's software filter on top, so the result is exact either way.
@@ -11,9 +11,10 @@ free (e.g. 0x7FF on extended ids) or an inverted filter falls back to one subscr
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
+from typing import Any
 
-from .wire import topic
+from .framing import topic
 
 #: Most identifiers one filter may expand to before it subscribes to everything.
 MAX_TOPICS_PER_FILTER = 256
@@ -42,7 +43,7 @@ def _ids(can_id: int, mask: int, width: int) -> list[int] | None:
     return out
 
 
-def topics(can_filters: Iterable[dict] | None) -> set[bytes]:
+def topics(can_filters: Iterable[Mapping[str, Any]] | None) -> set[bytes]:
     """The prefix subscriptions of ``can_filters`` (None or empty: everything, ``{b""}``)."""
     if not can_filters:
         return {ALL}

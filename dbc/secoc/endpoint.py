@@ -35,6 +35,7 @@ from __future__ import annotations
 import hmac
 from collections import Counter
 from collections.abc import Iterable
+from typing import Any
 
 import can
 
@@ -53,7 +54,6 @@ EPOCH_PROBES = 3
 BAD_MAC = "bad_mac"
 STALE = "stale_freshness"
 WRONG_LENGTH = "wrong_length"
-_SYNC_BITS_CLASSIC = 24
 
 
 class _Field:
@@ -179,6 +179,7 @@ class SecocEndpoint:
         plan = self._plans[kind]
         damaged = False
         seq = 0
+        values: dict[str, Any]
         if kind == "Nmt":
             if len(msg.data) != 2:
                 return msg
@@ -398,8 +399,8 @@ class SecocEndpoint:
         return _restamp(plain, msg)
 
     @staticmethod
-    def _values(plan: _Field, acc: int) -> dict:
-        values = {}
+    def _values(plan: _Field, acc: int) -> dict[str, Any]:
+        values: dict[str, Any] = {}
         for name, shift, mask, a, b, _top, sna, integer in plan.fields:
             raw = (acc >> shift) & mask
             if raw == sna:

@@ -21,8 +21,10 @@ is not overloaded.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from contextlib import ExitStack
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import can
 
@@ -37,7 +39,10 @@ from bus_sim.runners.buses import progress_bar, run_info
 from bus_sim.runners.node_state import log_node_state
 from bus_sim.runners.result import RunResult
 from bus_sim.runners.wire_faults import apply as apply_wire_faults
-from bus_sim.simbus import Medium, SimBus
+from bus_sim.simbus import ChannelStats, Medium, SimBus
+
+if TYPE_CHECKING:
+    from hil_scenarios.model import Scenario
 
 #: The logged channel of the simulated bus (and the medium's name).
 WIRE_CHANNEL = "bess0"
@@ -52,7 +57,7 @@ FRAMES_PER_MESSAGE = 512
 SIGNALS_MAX_NODES = 32
 
 
-def cycle_s(scenario) -> float:
+def cycle_s(scenario: Scenario) -> float:
     """A tick's wire budget, s: ``timing.cycle_ms`` or the DBC's Sync cycle time."""
     ms = scenario.timing.cycle_ms
     return (ms if ms is not None else dbc_cycle_ms()) / 1000.0
@@ -64,7 +69,7 @@ class WireReport:
     (wire time of the frames offered for the tick's slot / slot length; above 1.0 the tick's
     frames cannot fit, whereas the carried load per slot, ``stats.slots``, stops at 1.0)."""
 
-    stats: object  # bus_sim.simbus.ChannelStats
+    stats: ChannelStats
     cycle_s: float
     offered: list[float] = field(default_factory=list)
     overwritten: int = 0  # unsent node frames replaced by the node's next ones (congestion)
@@ -236,7 +241,7 @@ class WireNodes:
             bus.shutdown()
 
 
-def _exact(ids) -> list[dict]:
+def _exact(ids: Iterable[int]) -> list[can.typechecking.CanFilter]:
     return [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in ids]
 
 
@@ -268,7 +273,7 @@ class PlantSplit(can.BusABC):
 
 
 def run_simbus(
-    scenario,
+    scenario: Scenario,
     log_path: str | None = None,
     *,
     estimator: str | None = None,
