@@ -17,7 +17,7 @@ table-driven count (``bitcount.classic_bits``), the medium's cached path on a mi
 and ``busload.exact_frame_bits`` (bit by bit). Both counts are checked equal.
 
 Load: the nodes' codec-encoded traffic of ``--ticks`` 100 ms ticks on one lockstep channel
-(the master's Meas and Sync in send order, each node's Est and Cmd, Heartbeats at 1 s) at
+(the master's Meas and Sync in send order, each node's Est and Cmd, Diag and Heartbeat at 1 s) at
 250 k, 500 k and 1 Mbit/s: mean and worst load per tick, late frames, max lateness.
 """
 
@@ -226,14 +226,15 @@ def tick_frames(nodes: int, tick: int) -> tuple[list[can.Message], list[can.Mess
             )
         )
         if (tick + n) % 10 == 0:
-            hb = {
-                "NodeState": NodeState.Operational,
-                "MaxXi": 0.5,
+            diag = {
+                "MaxXiPower": 0.5,
+                "MaxXiSoc": 0.5,
                 "FunnelViolations": 0,
                 "DroppedFrames": 0,
                 "Neighbours": 2,
             }
-            node.append(codec.encode("Heartbeat", n, hb, tick))
+            node.append(codec.encode("Diag", n, diag, tick // 10))
+            node.append(codec.encode("Heartbeat", n, {"NodeState": NodeState.Operational}))
     return master, node
 
 

@@ -114,6 +114,7 @@ class SyncBatch:
         self._funnels: list[float] = []  # per edge, 4 floats: extra_p, t_p, extra_e, t_e
 
     def add(self, step: SyncStep) -> None:
+        """Gather one integrating step (its node runs this batch's :attr:`spec`)."""
         idx = len(self.steps)
         self.steps.append(step)
         own = step.own
@@ -133,17 +134,23 @@ class SyncBatch:
                     funnels.extend(nb.widen_power + nb.widen_soc)
 
     def run(self) -> None:
+        """One kernel call for every step added: each step gets its result (see
+        :class:`SyncStep`), each re-opened funnel goes back to its :class:`NeighbourState`."""
         if not self.steps:
             return
         spec = self.spec
         est = spec.estimators
         n, m = len(self.steps), len(self._owner)
-        rows = np.array(self._rows, dtype=float).reshape(n, 8).T  # t0, dt, z, x, own
-        z, x = rows[2:4].copy(), rows[4:6].copy()
+        # one C-ordered (8, n) array: rows t0, dt, z (2), x (2), own (2)
+        rows = np.array(self._rows, dtype=float).reshape(n, 8).T.copy()
+        z, x = rows[2:4], rows[4:6]
         widening = None
         if self._reopen:
-            funnels = np.array(self._funnels, dtype=float).reshape(m, 4).T
-            widening = (funnels[0::2].copy(), funnels[1::2].copy())  # (extra, t_open) per channel
+            # (extra, t_open), each (channel, edge), C-ordered: the kernel updates them in place
+            funnels = (
+                np.array(self._funnels, dtype=float).reshape(m, 2, 2).transpose(2, 1, 0).copy()
+            )
+            widening = (funnels[0], funnels[1])
         owner = np.array(self._owner, dtype=np.intp)
         nbr = np.array(self._nbr, dtype=float).reshape(2, m)
         keep = None
@@ -152,15 +159,15 @@ class SyncBatch:
         res = integrate(
             est,
             spec.substeps,
-            rows[0].copy(),
-            rows[1].copy(),
+            rows[0],
+            rows[1],
             z,
             x,
             nbr,
             owner,
             widening,
             keep,
-            own=rows[6:8].copy() if spec.event else None,
+            own=rows[6:8] if spec.event else None,
         )
         new_z = res.z.tolist()
         bad = res.nonfinite.tolist()

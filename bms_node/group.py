@@ -52,6 +52,8 @@ class SharedDecode:
 
     def __init__(self, codec: Codec, size: int = 256) -> None:
         self._codec = codec
+        self.frame_id = codec.frame_id  # the wrapped codec's (bound here: no __getattr__ call)
+        self.encode = codec.encode
         self._size = size
         self._memo: dict[tuple, Decoded | tuple[int | None, str, str]] = {}
 
@@ -79,9 +81,9 @@ class SharedDecode:
             if len(self._memo) >= self._size:
                 self._memo.clear()
             self._memo[key] = found
-        if type(found) is tuple:  # a DecodeError (Decoded is a NamedTuple)
-            raise DecodeError(*found)  # a fresh exception per receiver
-        return found
+        if isinstance(found, Decoded):
+            return found
+        raise DecodeError(*found)  # a DecodeError's arguments: a fresh exception per receiver
 
 
 class NodeGroup:
@@ -102,7 +104,7 @@ class NodeGroup:
             for fid in sorted(node.frame_ids):
                 routes.setdefault(fid, []).append(node)
         self._routes = {fid: tuple(nodes) for fid, nodes in routes.items()}
-        self._limit_arrays: dict[tuple[int, ...], tuple[np.ndarray, ...]] = {}
+        self._limit_arrays: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     @classmethod
     def from_scenario(
@@ -187,16 +189,17 @@ class NodeGroup:
         from its own state (:attr:`BmsNode.run_max_xi`: never reset, a reboot included)."""
         return run_max_xi(self.nodes.values())
 
-    def _limits(self, nodes: list[BmsNode]) -> tuple[np.ndarray, ...]:
+    def _limits(self, nodes: list[BmsNode]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(a1, a2, rating) of ``nodes`` as arrays, kept per set of nodes (configs are fixed)."""
         key = tuple(n.node_id for n in nodes)
         found = self._limit_arrays.get(key)
         if found is None:
             if len(self._limit_arrays) >= 64:
                 self._limit_arrays.clear()
-            found = self._limit_arrays[key] = tuple(
-                np.array([getattr(n.config, name) for n in nodes])
-                for name in ("a1", "a2", "rating")
+            found = self._limit_arrays[key] = (
+                np.array([n.config.a1 for n in nodes]),
+                np.array([n.config.a2 for n in nodes]),
+                np.array([n.config.rating for n in nodes]),
             )
         return found
 

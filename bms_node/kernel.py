@@ -134,12 +134,12 @@ def integrate(
             )
             for ch in range(c)
         ]
-        reopened = [p.reopened for p in parts]
+        reopened = [p.reopened for p in parts if p.reopened is not None]
         return KernelResult(
             np.concatenate([p.z for p in parts]),
             np.concatenate([p.worst for p in parts]),
             np.concatenate([p.nonfinite for p in parts]),
-            None if any(r is None for r in reopened) else np.concatenate(reopened),
+            np.concatenate(reopened) if len(reopened) == len(parts) else None,
         )
     if own is not None:
         own = np.asarray(own, dtype=float).reshape(c, n)

@@ -56,9 +56,9 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 import can
 
@@ -74,7 +74,7 @@ from bms_node.trigger import (
     liveness_ticks,
     should_send,
 )
-from dbc.codec import Codec, DropReason, get_codec
+from dbc.codec import Decoded, DropReason, FrameChecker, get_codec
 from dbc.errors import DecodeError
 from dbc.nmt import NMT_ID, Nmt, NmtState, parse_command
 from dbc.syncrule import SyncRule
@@ -214,10 +214,27 @@ class Violation:
     value: float
 
 
+class NodeCodec(Protocol):
+    """What a node needs of its codec: a :class:`dbc.codec.Codec`, or a wrapper of one (a node
+    group's shared decoder, :class:`bms_node.group.SharedDecode`)."""
+
+    def frame_id(self, kind: str, node_id: int | None = None) -> int: ...
+    def encode(
+        self,
+        kind: str,
+        node_id: int | None,
+        signals: Mapping[str, Any],
+        counter: int = 0,
+        timestamp: float = 0.0,
+    ) -> can.Message: ...
+    def decode(self, msg: can.Message) -> Decoded: ...
+    def checker(self, max_delta: int = 3) -> FrameChecker: ...
+
+
 @dataclass
 class BmsNode:
     config: NodeConfig
-    codec: Codec = field(default_factory=get_codec)
+    codec: NodeCodec = field(default_factory=get_codec)
 
     def __post_init__(self) -> None:
         cfg = self.config
@@ -231,7 +248,8 @@ class BmsNode:
         self.run_max_xi = [0.0, 0.0]
         self._guard_syncs()
         self.node_id = cfg.node_id
-        self._ids = {
+        #: frame id -> what it is: "nmt", "sync", "meas", "heartbeat" or a neighbour's id (Est)
+        self._ids: dict[int, str | int] = {
             NMT_ID: "nmt",
             self.codec.frame_id("Sync"): "sync",
             self.codec.frame_id("Meas", cfg.node_id): "meas",
@@ -393,7 +411,7 @@ class BmsNode:
                 return None
             self.soc, self.load = float(sig["SoC"]), float(sig["Load"])
             return None
-        nb = self.neighbours[who]
+        nb = self.neighbours[who]  # type: ignore[index]  # the rest: a neighbour's Est
         if sig["PowerEstimate"] is None or sig["SocEstimate"] is None:
             self.checker.drops[SNA_VALUE] += 1
             return None
@@ -407,7 +425,7 @@ class BmsNode:
             # the receivers one after another lets a fast neighbour's answer overtake it), or
             # heard before the node's first Sync: taken in after that Sync, so the node's
             # answers do not depend on the delivery order.
-            self._early[who] = (power, soc)
+            self._early[who] = (power, soc)  # type: ignore[index]  # (who: its id)
             return None
         nb.power, nb.soc = power, soc
         nb.tick = self.last_tick
@@ -541,11 +559,9 @@ class BmsNode:
             batch.add(step)
             batch.run()
         self.estimate(step)
-        power = float(
-            allocate(
-                self.phat, self.ehat, self.soc, self.config.a1, self.config.a2, self.config.rating
-            )
-        )
+        cfg, soc = self.config, self.soc
+        assert soc is not None  # measured: begin_sync made the step
+        power = float(allocate(self.phat, self.ehat, soc, cfg.a1, cfg.a2, cfg.rating))
         return self.end_sync(step, power)
 
     # The three phases of a Sync, public for NodeGroup (which runs the kernel and the
@@ -606,10 +622,12 @@ class BmsNode:
         x(t_k) from the new measurement; the tick is done."""
         if step.integrate:
             self.apply_kernel(step)
+        load, soc = self.load, self.soc
+        assert load is not None and soc is not None  # measured: begin_sync made the step
         self.last_tick = step.tick
-        self.phat = self.z_power + self.load
-        self.ehat = self.z_soc + self.soc
-        self.x_prev_power, self.x_prev_soc = self.load, self.soc
+        self.phat = self.z_power + load
+        self.ehat = self.z_soc + soc
+        self.x_prev_power, self.x_prev_soc = load, soc
 
     def end_sync(self, step: SyncStep, power: float) -> list[can.Message]:
         """The set-point ``power`` (from :func:`allocate`) and the answer frames."""
@@ -693,4 +711,15 @@ class BmsNode:
         return out
 
 
-__all__ = ["BmsNode", "NodeConfig", "Violation", "DropReason"]
+__all__ = [
+    "BmsNode",
+    "DropReason",
+    "EstimatorSection",
+    "NodeCodec",
+    "NodeConfig",
+    "RatedNode",
+    "ScenarioView",
+    "SecuritySection",
+    "TimingSection",
+    "Violation",
+]

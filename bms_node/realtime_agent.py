@@ -141,7 +141,9 @@ class RealtimeAgent(AgentThread):
     def _fire(self, slot: int) -> None:
         """Step the node for timer slot ``slot`` (its tick: the simulated time of the slot)."""
         node = self.node
-        period_s = self._period_ms / 1e3
+        period_ms = self._period_ms
+        assert period_ms is not None  # the timer runs from a Sync's epoch and period
+        period_s = period_ms / 1e3
         t_sim = (slot + self.phase) * self.cycle_s * self.time_scale
         tick = math.floor(t_sim / period_s + 1e-9)
         last = node.last_tick
@@ -154,7 +156,7 @@ class RealtimeAgent(AgentThread):
             self.stats.stalls.append((tick, gap))
         # neighbours heard since the last step count as heard at tick - 1; a stalled node
         # resumes with one period's step (see BmsNode.step)
-        out = node.step(tick, self._period_ms, heard=self._heard, resume=gap > 1)
+        out = node.step(tick, period_ms, heard=self._heard, resume=gap > 1)
         self._heard.clear()
         if out:
             self.stats.steps += 1

@@ -979,8 +979,8 @@ def _estimator(
     ctx.check_keys(pt_tbl, pt_path, PT_KEYS + PT_INT_KEYS)
     base = PrescribedTimeGains()
     pt_vals = {key: ctx.num(pt_tbl, key, pt_path, getattr(base, key)) for key in PT_KEYS}
-    pt_vals["substeps"] = ctx.int_(pt_tbl, "substeps", pt_path, base.substeps)
-    if not 0 <= pt_vals["substeps"] <= limits.MAX_SUBSTEPS:
+    pt_substeps = ctx.int_(pt_tbl, "substeps", pt_path, base.substeps)
+    if not 0 <= pt_substeps <= limits.MAX_SUBSTEPS:
         ctx.fail(
             f"{pt_path}.substeps",
             f"substeps must be 0 (the timing's) or at least 1 and at most {limits.MAX_SUBSTEPS:,}",
@@ -1010,7 +1010,7 @@ def _estimator(
         power=power,
         soc=soc,
         linear_k=linear_k,
-        prescribed_time=PrescribedTimeGains(**pt_vals),
+        prescribed_time=PrescribedTimeGains(**pt_vals, substeps=pt_substeps),
         compare=tuple(compare),  # type: ignore[arg-type]
     )
 

@@ -132,3 +132,13 @@ def test_the_documented_tree_is_the_code():
         if issubclass(c, BessHilError) and c is not BessHilError
     }
     assert documented == actual
+
+
+def test_the_old_errors_module_warns_and_is_the_same_hierarchy():
+    import sys
+
+    sys.modules.pop("bms_node.errors", None)
+    with pytest.warns(DeprecationWarning, match="dbc.errors"):
+        old = importlib.import_module("bms_node.errors")
+    assert old.ScenarioError is dbc.errors.ScenarioError
+    assert set(old.__all__) == set(dbc.errors.__all__)

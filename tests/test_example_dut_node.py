@@ -177,14 +177,6 @@ def _wait_for(paths: list[Path], proc: subprocess.Popen, timeout_s: float) -> No
 def _print_config(scenario: Path, node_id: int, out: Path, env: dict) -> None:
     """``bess-hil node --node-id N SCENARIO --print-config > out``."""
     cmd = [*BESS_HIL, "node", "--node-id", str(node_id), str(scenario), "--print-config"]
-    node_help = subprocess.run([*BESS_HIL, "node", "--help"], capture_output=True, text=True)
-    if "--print-config" not in node_help.stdout:  # TEMPORARY, until the option exists
-        code = (
-            "import json, sys; from hil_scenarios.loader import load_scenario; "
-            "from hil_scenarios.node_params import node_params; "
-            "print(json.dumps(node_params(load_scenario(sys.argv[1]), int(sys.argv[2]))))"
-        )
-        cmd = [sys.executable, "-c", code, str(scenario), str(node_id)]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=60, env=env)
     assert done.returncode == 0, done.stderr
     out.write_text(done.stdout, encoding="utf-8")

@@ -32,10 +32,16 @@ import dataclasses
 import math
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from bus_sim.analysis.metrics import Metrics, compute, subtrace
 from hil_scenarios.faults import with_node_losses
 from hil_scenarios.model import FaultSpec
+
+if TYPE_CHECKING:
+    from bus_sim.logs.log_trace import LoggedRun
+    from bus_sim.logs.trace import Trace
+    from hil_scenarios.model import Scenario
 
 EXIT_OK = 0
 EXIT_OUTSIDE = 1
@@ -102,11 +108,11 @@ class Outcome:
     sim_drops: dict[int, Counter] = field(default_factory=dict)  # the simulator's, per node
     node_side_drops: dict[int, Counter] | None = None  # the nodes' checkers (None: n/a)
     node_side_source: str = ""
-    trace: object = None
-    logged: object = None  # bus_sim.logs.log_trace.LoggedRun when read from a log
+    trace: Trace | None = None
+    logged: LoggedRun | None = None  # when read from a log
     #: the scenario the metrics were taken against: detected losses added as node_loss
     #: faults (:func:`hil_scenarios.faults.with_node_losses`)
-    judged_scenario: object = None
+    judged_scenario: Scenario | None = None
 
     # ---------------------------------------------------------------- the verdict
     @property
@@ -239,7 +245,8 @@ NAMED_NODES_MAX = 8
 
 def id_ranges(ids: list[int]) -> str:
     """``[1, 2, 3, 5, 7, 8]`` -> ``1-3, 5, 7-8``."""
-    out, run = [], []
+    out: list[str] = []
+    run: list[int] = []
     for nid in sorted(ids):
         if run and nid == run[-1] + 1:
             run.append(nid)

@@ -64,7 +64,8 @@ class Difference:
         """Several lines: where, which message, the signal values recorded vs now."""
         codec = get_codec()
         ref = self.recorded if self.recorded is not None else self.now
-        parsed = codec.parse_id(ref.arbitration_id) if ref is not None else None
+        assert ref is not None  # a difference has a recorded frame, a frame now, or both
+        parsed = codec.parse_id(ref.arbitration_id)
         message = parsed[0] if parsed else f"0x{ref.arbitration_id:03X}"
         tick = "?" if self.tick is None else str(self.tick)
         lines = [

@@ -238,6 +238,8 @@ def _sampled(chk: _Check, path: str, raw: Any, field: str) -> Sampled:
         return Sampled(path, dist, tuple(args))
     if len(args) != 2:
         chk.fail(f, "expected [low, high]")
+    lo: float  # an int for "integers"
+    hi: float
     if dist == "integers":
         lo, hi = (chk.integer(a, f"{f}[{i}]", *INT64) for i, a in enumerate(args))
     else:

@@ -39,7 +39,7 @@ class _OneLineAction(argparse.Action):
     def __call__(self, parser, namespace, values, option_string=None):
         try:
             with contextlib.redirect_stdout(io.StringIO()):
-                super().__call__(parser, namespace, values, option_string)  # type: ignore[misc]
+                super().__call__(parser, namespace, values, option_string)
         except ValueError as exc:
             shown = " ".join(values) if isinstance(values, list) else values
             raise argparse.ArgumentError(self, f"{shown!r}: {exc}") from None
@@ -103,8 +103,9 @@ def resolved_bus(args: argparse.Namespace) -> tuple[str | None, str | None]:
     import can.util
 
     config = bus_config(args)
+    resolved: dict[str, Any]
     try:
-        resolved = can.util.load_config(config=config)
+        resolved = dict(can.util.load_config(config=config))
     except Exception:  # noqa: BLE001 -- reported in one line when the bus is opened
         resolved = config
     channel = resolved.get("channel")

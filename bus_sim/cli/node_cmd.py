@@ -22,11 +22,16 @@ import math
 import signal
 import sys
 import threading
+from typing import TYPE_CHECKING
 
 from bus_sim.cli.argtypes import CYCLE_MS, TIME_SCALE, bounded_int
 from bus_sim.cli.busopts import add_bus_arguments, open_bus_from_args, resolved_bus
 from dbc.errors import BessHilError
 from dbc.layout import NODE_ID_MAX, NODE_ID_MIN
+
+if TYPE_CHECKING:
+    from bms_node.agent import NodeAgent
+    from bms_node.realtime_agent import RealtimeAgent
 
 #: Seconds without Sync (or of a pause) after which a node stops by itself.
 DEFAULT_SYNC_TIMEOUT_S = 10.0
@@ -144,6 +149,7 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    agent: NodeAgent | RealtimeAgent
     if opts is not None:
         from bms_node.realtime_agent import RealtimeAgent
 
@@ -177,7 +183,9 @@ def run(args: argparse.Namespace) -> int:
         f"{node.neighbour_drops} neighbour drops, {node.neighbour_rejoins} rejoins",
         file=sys.stderr,
     )
-    if hasattr(raw, "frames_lost"):
+    from bus_sim.runners.buses import LossCountingBus
+
+    if isinstance(raw, LossCountingBus):
         print(f"node {args.node_id}: zmq bus: {raw.summary()}", file=sys.stderr)
     print(f"node {args.node_id}: nmt {nmt_counts(node, agent.watch)}", file=sys.stderr)
     if layer:
@@ -187,6 +195,7 @@ def run(args: argparse.Namespace) -> int:
 
         from bus_sim.core.realtime import STATS_PREFIX
 
+        assert isinstance(agent, RealtimeAgent)  # --realtime: opts, a real-time agent
         stats = dict(agent.stats.as_dict(), max_xi=node.max_xi, node=args.node_id)
         print(STATS_PREFIX + json.dumps(stats), file=sys.stderr)
     return 0

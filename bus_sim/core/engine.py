@@ -32,6 +32,7 @@ import math
 import time
 from collections import Counter
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import can
 import numpy as np
@@ -45,8 +46,11 @@ from bus_sim.core.result import BusRunResult
 from bus_sim.logs.runlog import RunLog
 from bus_sim.plant.loads import LoadSet
 from bus_sim.plant.soc import PlantParams
-from dbc.codec import Codec, Decoded, DropReason, get_codec
+from dbc.codec import Codec, Decoded, Decoder, DropReason, FrameChecker, get_codec
 from dbc.errors import DecodeError
+
+if TYPE_CHECKING:
+    from bus_sim.core.secured import SecuredLayer
 
 #: Event kind of a frame on the Sync id the simulator did not send.
 FOREIGN_SYNC = "foreign_sync"
@@ -82,20 +86,24 @@ class TickEngine:
         bus: can.BusABC,
         *,
         log: RunLog | None = None,
-        codec: Codec | None = None,
+        codec: Decoder | None = None,
         channel: str = "can0",
         inject: Callable[[int], list[can.Message]] | None = None,
         security=None,
     ) -> None:
         self.scenario = scenario
-        self.layer = SimFaultLayer(scenario)
+        self.layer: SimFaultLayer | SecuredLayer = SimFaultLayer(scenario)
         self.security = security  # a bus_sim.core.secured.SecurityContext, or None
+        self.secured: SecuredLayer | None = None  # the simulator's SecOC layer (security on)
         if security is not None:
-            self.layer = security.sim_layer(self.layer)
+            self.layer = self.secured = security.sim_layer(self.layer)
         self.bus = FaultBus(bus, self.layer, record=True, owns_bus=False)
         self.log = log
-        self.codec = codec or get_codec()
-        self.checker = self.codec.checker()
+        self.codec: Codec = get_codec()  # encodes the plant's frames, knows the frame ids
+        # decodes and checks the frames received (default the codec; a node group's shared
+        # decoder: a frame the nodes took is not decoded again)
+        self.decoder: Decoder = self.codec if codec is None else codec
+        self.checker = FrameChecker(self.decoder)
         self.channel = channel
         self.inject = inject
         timing = scenario.timing
@@ -191,9 +199,11 @@ class TickEngine:
         """Check, count and log one frame at simulated time ``t_s`` (s) on ``channel`` (default
         the engine's); returns it decoded."""
         if self.security is not None and not is_rx:
-            msg = self.layer.own(msg)  # the plain frame; an attack frame as the plant checks it
-            if msg is None:
+            assert self.secured is not None  # set with security in __init__
+            plain = self.secured.own(msg)  # the plain frame; an attack frame as the plant checks it
+            if plain is None:
                 return None  # dropped by the simulator's SecOC endpoint (counted there)
+            msg = plain
         msg.timestamp = t_s
         msg.channel = self.channel if channel is None else channel
         msg.is_rx = is_rx
@@ -237,7 +247,7 @@ class TickEngine:
         self.result.foreign_syncs += 1
         detail: dict = {"tick_now": tick, "data": bytes(msg.data).hex()}
         try:
-            sig = self.codec.decode(msg).signals
+            sig = self.decoder.decode(msg).signals
             detail.update(tick=int(sig["Tick"]), period_ms=sig["PeriodMs"])
         except DecodeError as exc:
             detail["reason"] = exc.kind

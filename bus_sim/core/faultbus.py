@@ -89,7 +89,9 @@ class FaultBus(can.BusABC):
         self.transmitted: list[can.Message] = []
         self._ready: deque[can.Message] = deque()
         self.channel_info = f"faults over {getattr(bus, 'channel_info', bus)}"
-        super().__init__(channel=getattr(bus, "channel", None))
+        # python-can annotates channel as required, but BusABC.__init__ ignores it (its own
+        # virtual bus passes None as well)
+        super().__init__(channel=getattr(bus, "channel", None))  # type: ignore[arg-type]
 
     # ------------------------------------------------------------------ python-can hooks
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
@@ -133,6 +135,10 @@ class FaultBus(can.BusABC):
     @property
     def state(self) -> can.BusState:
         return self.bus.state
+
+    @state.setter
+    def state(self, new_state: can.BusState) -> None:
+        self.bus.state = new_state
 
     def fileno(self) -> int:
         return self.bus.fileno()

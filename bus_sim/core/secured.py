@@ -43,13 +43,13 @@ HISTORY_TICKS = MAX_TICKS_BACK
 class SecurityContext:
     """The SecOC state of one run: keys, endpoints, attacks and their counts."""
 
-    def __init__(self, scenario, keys: K.KeyRing, epoch: int) -> None:
+    def __init__(self, scenario, keys: K.KeyRing | None, epoch: int) -> None:
         self.scenario = scenario
         self.profile = scenario.security.profile
         self.keys = keys
         self.epoch = epoch
         self.ids = list(scenario.node_ids)
-        self.endpoints: dict[int | None, SecocEndpoint] = {}
+        self.endpoints: dict[int | None, SecocEndpoint | _Open] = {}
         self.attacks = attack_specs(scenario)
         self.injected: set[tuple[int, bytes]] = set()
         self.sent: Counter[str] = Counter()  # attack frames sent, by kind
@@ -77,7 +77,7 @@ class SecurityContext:
         return cls(scenario, keys, epoch)
 
     # ------------------------------------------------------------------ parties
-    def endpoint(self, nid: int | None) -> SecocEndpoint:
+    def endpoint(self, nid: int | None) -> SecocEndpoint | _Open:
         ep = self.endpoints.get(nid)
         if ep is None:
             if self.keys is None:
@@ -100,7 +100,7 @@ class SecurityContext:
     def sim_layer(self, inner: FaultLayer) -> SecuredLayer:
         return SecuredLayer(inner, self, None)
 
-    def verify(self, ep: SecocEndpoint, msg: can.Message) -> can.Message | None:
+    def verify(self, ep: SecocEndpoint | _Open, msg: can.Message) -> can.Message | None:
         plain = ep.verify(msg)
         if plain is not None and self.injected:
             if (msg.arbitration_id, bytes(msg.data)) in self.injected:
@@ -187,7 +187,7 @@ class SecuredLayer(FaultLayer):
     def tx(self, msg: can.Message) -> list[can.Message]:
         out = []
         for m in self.inner.tx(msg):
-            extra = []
+            extra: list[can.Message] = []
             if self.liar is not None:
                 m, extra = self._lie(m)
             s = self.endpoint.protect(m)
@@ -219,6 +219,7 @@ class SecuredLayer(FaultLayer):
 
     def _lie(self, m: can.Message) -> tuple[can.Message, list[can.Message]]:
         spec = self.liar
+        assert spec is not None  # tx() calls _lie only with a liar
         tick = self.endpoint.sync_tick
         if not spec.active(tick):
             return m, []
@@ -233,11 +234,14 @@ class SecuredLayer(FaultLayer):
         for name, offset in (("PowerEstimate", p.power_offset), ("SocEstimate", p.soc_offset)):
             if values[name] is not None:
                 values[name] = min(max(values[name] + offset, -5.0), 5.0)
+        assert d.counter is not None  # Est carries an alive counter
         self.ctx.lies += 1
         lie = self.codec.encode("Est", self.nid, values, counter=d.counter)
         extra = []
         victim = p.as_node
         if victim is not None:
+            # sending under the victim's key needs keys: security on (the _Open endpoint has none)
+            assert isinstance(self.endpoint, SecocEndpoint), "compromised as_node needs keys"
             fid = self.codec.frame_id("Est", victim)
             key = self.endpoint.keys_auth(K.est_key(victim))
             sec = self.endpoint.sign("Est", fid, values, (self.endpoint.epoch, tick, 0), key)
@@ -248,7 +252,7 @@ class SecuredLayer(FaultLayer):
 class _Attacker:
     """The attack faults' frames, built from what crosses the simulator's layer (the wire)."""
 
-    def __init__(self, ctx: SecurityContext, ep: SecocEndpoint) -> None:
+    def __init__(self, ctx: SecurityContext, ep: SecocEndpoint | _Open) -> None:
         self.ctx = ctx
         self.ep = ep
         self.codec = get_codec()
@@ -289,7 +293,7 @@ class _Attacker:
 
     def _ids(self, spec) -> list[tuple[str, int | None, int]]:
         nodes = [spec.node] if spec.node is not None else self.ctx.ids
-        out = []
+        out: list[tuple[str, int | None, int]] = []
         for kind in spec.params.messages:
             if kind == "Sync":
                 out.append((kind, None, self.codec.frame_id("Sync")))
@@ -360,6 +364,7 @@ class _Attacker:
             if not self.ep.mac_bits(kind):  # security off / unsecured kind: a valid CRC
                 out.append(self._plain_forgery(kind, node, values, counter))
                 continue
+            assert isinstance(self.ep, SecocEndpoint)  # a MAC: security on
             if kind == "Diag" or kind in self.ctx.counted:  # FD: an authenticated signal
                 values["AliveCounter"] = counter & 0xF
             msg, _ = self.ep.pack_unsigned(kind, fid, _clip(values), (self.ep.epoch, tick, 0))
@@ -387,22 +392,23 @@ class _Attacker:
             self.ctx.sent["replay_earlier_run"] += 1
             return [self._plain_forgery(kind, node, values, tick)]
         if spec.params.earlier_run:
-            values = self.plain.get(fid)
-            if values is None:
+            assert isinstance(self.ep, SecocEndpoint)  # a MAC (returned above if none)
+            last = self.plain.get(fid)
+            if last is None:
                 return []
             if kind == "Sync":  # the old run's Sync of this tick
-                values = {**values, "Tick": tick % (1 << 24)}
+                last = {**last, "Tick": tick % (1 << 24)}
             fv = (self.ep.epoch - 1, tick, 0)
             key = self.ep.keys_auth(_key_of(kind, node))
             self.ctx.sent["replay_earlier_run"] += 1
-            return [self.ep.sign(kind, fid, _clip(values), fv, key)]
-        old = self.wire.get(fid, {}).get(tick - spec.params.ticks_back)
-        if old is None:
+            return [self.ep.sign(kind, fid, _clip(last), fv, key)]
+        frame = self.wire.get(fid, {}).get(tick - spec.params.ticks_back)
+        if frame is None:
             return []
         self.ctx.sent["replay"] += 1
         return [
-            can.Message(arbitration_id=fid, data=bytes(old.data), is_extended_id=False,
-                        is_fd=old.is_fd, bitrate_switch=old.bitrate_switch)
+            can.Message(arbitration_id=fid, data=bytes(frame.data), is_extended_id=False,
+                        is_fd=frame.is_fd, bitrate_switch=frame.bitrate_switch)
         ]  # fmt: skip
 
 
@@ -442,6 +448,7 @@ class _Open:
 def _key_of(kind: str, node: int | None) -> str:
     if kind == "Sync":
         return K.SYNC_KEY
+    assert node is not None  # Est and the link kinds are per node
     return K.est_key(node) if kind == "Est" else K.link_key(node)
 
 

@@ -121,7 +121,7 @@ def _random_frames(sc, rng, on, start) -> Inject:
 
 def random_values(codec: Codec, kind: str, rng: np.random.Generator) -> dict:
     """Random in-range physical values for every signal of ``kind`` (SNA sometimes)."""
-    out = {}
+    out: dict[str, float | None] = {}
     for sig in codec.messages[kind].signals:
         if sig.sna is not None and rng.random() < 0.1:
             out[sig.name] = None
@@ -129,8 +129,8 @@ def random_values(codec: Codec, kind: str, rng: np.random.Generator) -> dict:
             out[sig.name] = int(rng.choice(list(sig.choices)))
         else:
             raw = int(rng.integers(sig.raw_min, sig.raw_max + 1))
-            out[sig.name] = raw * sig.scale + sig.offset
-            out[sig.name] = min(max(out[sig.name], sig.minimum), sig.maximum)
+            value = raw * sig.scale + sig.offset
+            out[sig.name] = min(max(value, sig.minimum), sig.maximum)
     return out
 
 

@@ -69,7 +69,7 @@ class _Topology:
 
 def _topology(scenario: Scenario) -> _Topology:
     ids = scenario.node_ids
-    edges = [tuple(e) for e in scenario.edges]
+    edges = [(a, b) for a, b in scenario.edges]
     src, dst = directed_edge_arrays(ids, edges)
     # by owner, then ascending neighbour id: the kernel's summation order (as in the node)
     order = np.lexsort((np.asarray(ids)[dst], src))

@@ -3,12 +3,24 @@ log's run record, the progress bar."""
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import can
 from can.typechecking import BitTimingDict, BitTimingFdDict
 
 from dbc.errors import BusError
+
+
+@runtime_checkable
+class LossCountingBus(Protocol):
+    """A bus that counts the frames it lost (the zmq bus, :class:`bus_sim.zmqbus.bus.ZmqBus`):
+    ``isinstance(bus, LossCountingBus)`` is true for a bus with ``frames_lost`` and
+    ``summary``."""
+
+    @property
+    def frames_lost(self) -> int: ...
+
+    def summary(self) -> str: ...
 
 
 def open_bus(interface: str, channel: str, **kwargs: Any) -> can.BusABC:

@@ -196,7 +196,9 @@ def refusal(
             rule.scenario_line(scenario, f"{MODES[mode]} on {_shown(interface)}")
         except BessHilError as exc:
             return str(exc)
-    detail = features.get(rule.feature, "") if isinstance(features, Mapping) else ""
+    detail = ""
+    if isinstance(features, Mapping) and rule.feature is not None:  # None: the interface
+        detail = features.get(rule.feature, "")
     return _fill(rule, mode, interface, str(detail))
 
 

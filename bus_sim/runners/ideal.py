@@ -142,11 +142,11 @@ def run_ideal(
         if on_tick is not None:
             on_tick(k, answers)
         for msg in replies:
-            nid = cmd_ids.get(msg.arbitration_id)
-            if nid is not None:
+            cmd_node = cmd_ids.get(msg.arbitration_id)
+            if cmd_node is not None:
                 sig = codec.decode(msg).signals
                 if sig["PowerSetpoint"] is not None:
-                    power[pos[nid]] = float(sig["PowerSetpoint"])
+                    power[pos[cmd_node]] = float(sig["PowerSetpoint"])
         power = np.where(alive, power, 0.0)
         soc = step_held(soc, power, dt_h, params)
         run.ticks = k + 1

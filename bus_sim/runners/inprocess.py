@@ -94,6 +94,7 @@ def run_inprocess(
             agent.start()
         bar = progress_bar(progress, scenario)
         engine = TickEngine(scenario, sim_bus, log=log, channel=channel, inject=inject)
+        clock: LockstepClock | RealtimeClock
         if realtime is None:
             clock = LockstepClock(reply_timeout_s, progress=bar)
         else:
@@ -107,9 +108,12 @@ def run_inprocess(
             result.node_lost[nid] = layers[nid].rx_lost
             result.node_faults[nid] = layers[nid].faults
         result.node_max_xi = run_max_xi(a.node for a in agents.values())  # own state, no frame
-        if realtime is not None:
+        # real time: the clock's report, made by run()
+        report = clock.report if isinstance(clock, RealtimeClock) else None
+        if report is not None:
             for nid, agent in agents.items():
-                clock.report.nodes[nid].timer = agent.stats.as_dict()
+                assert isinstance(agent, RealtimeAgent)  # real time: every agent is one
+                report.nodes[nid].timer = agent.stats.as_dict()
         failed = {nid: a.error for nid, a in agents.items() if a.error is not None}
         if failed:
             nid, exc = next(iter(failed.items()))
@@ -119,7 +123,7 @@ def run_inprocess(
             lost=clock.lost_nodes,
             interface=interface,
             channel=channel,
-            realtime=clock.report if realtime is not None else None,
+            realtime=report,
         )
 
 

@@ -97,7 +97,7 @@ def remove_stale_tmpdirs(prefix: str, root: str | None = None) -> list[str]:
     """Remove the ``<prefix><pid>-*`` directories under ``root`` (default: the temporary
     directory) of processes that no longer run; returns their paths."""
     root = tempfile.gettempdir() if root is None else root
-    removed = []
+    removed: list[str] = []
     try:
         names = os.listdir(root)
     except OSError:

@@ -54,7 +54,13 @@ from bus_sim.core.liveness import LostNode
 from bus_sim.core.lockstep import LockstepClock
 from bus_sim.core.realtime import RealtimeClock, parse_node_stats
 from bus_sim.logs.runlog import RunLog
-from bus_sim.runners.buses import bus_cli_args, open_bus, progress_bar, run_info
+from bus_sim.runners.buses import (
+    LossCountingBus,
+    bus_cli_args,
+    open_bus,
+    progress_bar,
+    run_info,
+)
 from bus_sim.runners.capabilities import refusal, run_mode
 from bus_sim.runners.channels import DEFAULT_HARDWARE_CHANNEL
 from bus_sim.runners.lifetime import pdeathsig_preexec, run_tmpdir
@@ -309,6 +315,8 @@ def run_processes(
         )
         if refused is not None:
             raise BusError(refused)
+        # zmq and remote made their channel above; the table refuses the others without one
+        assert channel is not None
         bus_args = bus_cli_args(interface, channel, bus_kwargs)
         extra = realtime.node_args() if realtime is not None else []
         if sync_timeout_s is None:
@@ -359,6 +367,7 @@ def run_processes(
         bar = progress_bar(progress, scenario)
         engine = TickEngine(scenario, bus, log=log, channel=channel)
         engine.nmt.stop_lost = True  # a lost node process is sent NMT stop (no ghosts)
+        clock: LockstepClock | RealtimeClock
         if realtime is None:
             clock = LockstepClock(
                 reply_timeout_s, detect=True, on_tick=tick_hook, on_lost=on_lost, progress=bar
@@ -367,13 +376,15 @@ def run_processes(
             clock = RealtimeClock(realtime, on_tick=tick_hook, on_lost=on_lost, progress=bar)
         result = clock.run(engine)
         result.log_path = log_path
-        if hasattr(bus, "frames_lost"):  # zmq: the sequence gaps seen by the simulator's bus
+        # real time: the clock's report, made by run()
+        rt_report = clock.report if isinstance(clock, RealtimeClock) else None
+        if isinstance(bus, LossCountingBus):  # zmq: the sequence gaps seen by the simulator's bus
             say(f"bess-hil: simulator bus: {bus.summary()}")
         log.close()
         stop_nodes(nodes)
-        if realtime is not None:
+        if rt_report is not None:
             for node in nodes:
-                clock.report.nodes[node.node_id].timer = parse_node_stats(node.stderr_text())
+                rt_report.nodes[node.node_id].timer = parse_node_stats(node.stderr_text())
         return RunResult(
             result=result,
             nodes=nodes,
@@ -382,7 +393,7 @@ def run_processes(
             channel=channel,
             server_url=server_url,
             early_exits=early,
-            realtime=clock.report if realtime is not None else None,
+            realtime=rt_report,
             processes=True,
             messages=messages,
         )

@@ -135,7 +135,12 @@ def _head(arbitration_id: int, extended: bool, remote: bool, dlc: int) -> tuple[
         first = head >> 32
         crc = _CRC_HEAD7[first]
         p = _ST7[first]
-        rest = ((head >> 24) & 0xFF, (head >> 16) & 0xFF, (head >> 8) & 0xFF, head & 0xFF)
+        rest: tuple[int, ...] = (
+            (head >> 24) & 0xFF,
+            (head >> 16) & 0xFF,
+            (head >> 8) & 0xFF,
+            head & 0xFF,
+        )
         fixed = 54
     else:
         head = (arbitration_id << 7) | (int(remote) << 6) | dlc  # SOF(0) id(11) RTR IDE r0 DLC

@@ -81,7 +81,7 @@ class Controller:
         self.rec = 0
         self.state = ErrorState.ERROR_ACTIVE
         self.auto_recover = auto_recover
-        self.recovery_mark = 0  # recessive-sequence count of the medium at bus-off
+        self.recovery_mark = 0.0  # recessive-sequence count of the medium at bus-off
         self.tx_frames = 0  # frames transmitted successfully
         self.rx_frames = 0  # frames delivered to this controller (after its filters)
         self.tx_errors = 0  # own frames destroyed on the wire

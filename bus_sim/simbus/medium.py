@@ -101,7 +101,7 @@ class Medium:
 
     def __init__(
         self,
-        channel: object = "simbus",
+        channel: str | int = "simbus",
         *,
         bitrate: int = 500_000,
         data_bitrate: int = 2_000_000,
@@ -185,7 +185,7 @@ class Medium:
     def __repr__(self) -> str:
         return (
             f"Medium({self.channel!r}, bitrate={self.bitrate}, clock={self.clock!r}, "
-            f"buses={len(self._buses)})"
+            f"buses={len(self._ports)})"
         )
 
     # ------------------------------------------------------------------ faults

@@ -13,11 +13,11 @@ import threading
 from .medium import Medium, MediumError
 from .port import Port
 
-_media: dict[object, Medium] = {}
+_media: dict[str | int, Medium] = {}
 _lock = threading.Lock()
 
 
-def open_shared(channel: object, port: Port, **settings) -> Medium:
+def open_shared(channel: str | int, port: Port, **settings) -> Medium:
     """Attach a bus's ``port`` to the shared medium of ``channel``, created with ``settings`` if it
     is not open (default ``clock="sim"``: free-running, no driver needed); settings given
     for a medium that is already open must agree with it."""
@@ -44,13 +44,13 @@ def release(medium: Medium, port: Port) -> None:
             del _media[medium.channel]
 
 
-def shared_channels() -> dict[object, int]:
+def shared_channels() -> dict[str | int, int]:
     """Open shared channels and the number of buses on each (for leak checks)."""
     with _lock:
         return {name: len(m.buses) for name, m in _media.items()}
 
 
-def shared_medium(channel: object) -> Medium | None:
+def shared_medium(channel: str | int) -> Medium | None:
     """The shared medium of ``channel`` if some bus has it open."""
     with _lock:
         return _media.get(channel)

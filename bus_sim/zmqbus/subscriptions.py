@@ -12,9 +12,12 @@ free (e.g. 0x7FF on extended ids) or an inverted filter falls back to one subscr
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .framing import topic
+
+if TYPE_CHECKING:
+    from can.typechecking import CanFilter
 
 #: Most identifiers one filter may expand to before it subscribes to everything.
 MAX_TOPICS_PER_FILTER = 256
@@ -61,6 +64,6 @@ def topics(can_filters: Iterable[Mapping[str, Any]] | None) -> set[bytes]:
     return out
 
 
-def exact_filters(ids: Iterable[int]) -> list[dict]:
+def exact_filters(ids: Iterable[int]) -> list[CanFilter]:
     """python-can filters passing exactly these standard (11-bit) identifiers."""
     return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(set(ids))]
