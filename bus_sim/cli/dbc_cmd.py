@@ -19,6 +19,7 @@ import sys
 
 from bus_sim import busload
 from bus_sim.cli.argtypes import finite_float
+from dbc import layout
 from dbc.codec import NODE_ID_MAX, NODE_ID_MIN
 from dbc.errors import DbcError
 
@@ -85,12 +86,24 @@ def message_table(codec) -> str:
         "",
         f"{'ids':<13} {'kind':<10} {'DBC names':<27} {'DLC':>3}  {'cycle':<8} {'from':<7} E2E",
     ]
+    nmt = layout.NMT  # not a codec kind (dbc/nmt.py reads it), in the DBC for DBC tools
+    lines.append(
+        f"0x{layout.NMT_ID:03X}{'':<8} {nmt.kind:<10} {nmt.kind:<27} {nmt.length:>3}  "
+        f"{'-':<8} {nmt.sender:<7} no"
+    )
     for kind, spec in codec.messages.items():
         cycle = f"{spec.cycle_time_ms} ms" if spec.cycle_time_ms else "-"
         lines.append(
             f"{_ids(spec):<13} {kind:<10} {_names(kind, spec):<27} {spec.length:>3}  "
             f"{cycle:<8} {','.join(spec.senders):<7} {'yes' if spec.e2e else 'no'}"
         )
+    lines.append("")
+    lines.append(f"{nmt.kind} (0x{layout.NMT_ID:03X}): {nmt.comment}".rstrip())
+    lines.append(f"    {'bits':<7} {'signal':<17} notes")
+    for sig in nmt.signals:
+        table = ", ".join(f"{k} {v}" for k, v in (sig.choices or {}).items())
+        bits = f"{sig.start}..{sig.start + sig.length - 1}"
+        lines.append(f"    {bits:<7} {sig.name:<17} {table}".rstrip())
     lines.append("")
     for kind, spec in codec.messages.items():
         lines.append(f"{kind} ({_ids(spec)}): {spec.comment}".rstrip())

@@ -45,8 +45,7 @@ from bms_node.graph import directed_edge_arrays
 from bms_node.kernel import integrate, step_times
 from bms_node.trigger import PERIODIC
 from bms_node.wmsr import keep_mask
-from bus_sim.logs.trace import FunnelEscape as Violation
-from bus_sim.logs.trace import Trace
+from bus_sim.logs.trace import FunnelEscape, Trace
 from bus_sim.plant.loads import LoadSet
 from bus_sim.plant.soc import PlantParams, step_held
 from bus_sim.reference.event import EventComm
@@ -100,8 +99,8 @@ def _edge_max(values: np.ndarray, undirected: np.ndarray, m: int) -> np.ndarray:
 
 def _violations(
     t: float, channel: str, xi: np.ndarray, edges: list[tuple[int, int]]
-) -> list[Violation]:
-    return [Violation(t, channel, edges[e], float(xi[e])) for e in np.flatnonzero(xi >= 1.0)]
+) -> list[FunnelEscape]:
+    return [FunnelEscape(t, channel, edges[e], float(xi[e])) for e in np.flatnonzero(xi >= 1.0)]
 
 
 def trace_bytes(scenario: Scenario) -> int:
@@ -217,7 +216,7 @@ def _simulate_fixed(
     alive_out = np.zeros((K, n), dtype=bool)
     xi_p_out = np.zeros((K, m))
     xi_e_out = np.zeros((K, m))
-    violations: list[Violation] = []
+    violations: list[FunnelEscape] = []
 
     soc = np.array([node.soc0 for node in scenario.nodes], dtype=float)
     z_p = np.zeros(n)
@@ -388,7 +387,7 @@ def _simulate_continuous(
     power = np.where(alive, allocate(phat, ehat, soc, scenario.a1, scenario.a2, rating), 0.0)
     xi_p = np.zeros((t_grid.size, m))
     xi_e = np.zeros((t_grid.size, m))
-    violations: list[Violation] = []
+    violations: list[FunnelEscape] = []
     for e, (a_id, b_id) in enumerate(topo.edges):
         ia, ib = topo.ids.index(a_id), topo.ids.index(b_id)
         on = alive[:, ia] & alive[:, ib]
