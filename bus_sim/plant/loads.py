@@ -1,15 +1,7 @@
 """Evaluation of the nodes' load profiles D_i(t) (proportional power, 1/h; t in hours).
 
-Semantics of each :class:`hil_scenarios.model.LoadProfile` kind:
-
-constant          ``value`` at every t.
-sine              ``offset + amplitude * sin(omega * t + phase)`` (omega in rad/h, phase in rad).
-steps             ``values[k]`` applies from ``times[k]`` on (t >= times[k]), up to the next time;
-                  before ``times[0]`` the first value ``values[0]`` applies. So ``times[0]``
-                  may be 0 (or anything: it only marks the first change if later than 0).
-piecewise_linear  linear interpolation between the ``points`` (t_h, value), the first value held
-                  before the first point and the last held after the last (``np.interp``).
-csv               as piecewise_linear, with the points read from the file by the loader.
+The semantics of each :class:`hil_scenarios.model.LoadProfile` kind are written once, in
+:mod:`hil_scenarios.loads`.
 
 :func:`evaluate` (of one profile, in the scenario layer: :mod:`hil_scenarios.loads`) takes a
 scalar t (returns a float) or an array (returns an array of its shape). :class:`LoadSet`
