@@ -8,7 +8,9 @@ closed by its owner.
 NMT (:mod:`dbc.nmt`): the frames the node queues on an NMT command (its boot-up after a
 reset, its heartbeat on a state change) go out with its answers. With a ``sync_timeout_s`` the
 agent stops the node by itself when no Sync came for that long, and after a pause of the process
-longer than that discards what queued meanwhile (:mod:`bms_node.sync_watch`).
+longer than that discards what queued meanwhile (:mod:`bms_node.sync_watch`). After the end of
+a run (``RunEnd``, :attr:`bms_node.node.BmsNode.run_ends`) no Sync is due: the watch is re-armed
+(a node that stays waits for the next run without stopping itself).
 
 Faults are not the agent's business: they sit in the bus it is given
 (:class:`bus_sim.core.faultbus.FaultBus`), so the agent is the same in every mode.
@@ -81,6 +83,7 @@ class NodeAgent(AgentThread):
     def _run(self) -> None:
         node, bus, wants, watch = self.node, self.bus, self.node.wants, self.watch
         sync_id = node.codec.frame_id("Sync")
+        ends = node.run_ends
         try:
             while not self._stop.is_set():
                 msg = bus.recv(self.poll_s)
@@ -100,6 +103,9 @@ class NodeAgent(AgentThread):
                 if msg.arbitration_id == sync_id:
                     watch.synced(now)
                 out = node.on_frame(msg)
+                if node.run_ends != ends:  # the run ended: no Sync is due any more
+                    ends = node.run_ends
+                    watch.rearm()
                 if out:
                     self.sent += send_watched(bus, out, watch, node)
         except BaseException as exc:  # reported by the runner, never swallowed

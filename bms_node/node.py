@@ -41,7 +41,10 @@ answers a Sync of a heartbeat tick with its heartbeat only (its NMT state). A re
 node (:meth:`BmsNode.reset`) and, for a node that announces itself (:attr:`BmsNode.announce`, a
 ``bess-hil node`` process), queues its boot-up heartbeat; the ``reboot`` fault is delivered as a
 reset node command by the node's bus layer. A neighbour's boot-up heartbeat is counted
-(:attr:`BmsNode.neighbour_boot_ups`).
+(:attr:`BmsNode.neighbour_boot_ups`). The simulator's end of the run (``RunEnd``, id 0x6A0,
+:data:`dbc.layout.RUN_END`) is recorded (:attr:`BmsNode.run_end`, :attr:`BmsNode.run_ends`:
+a ``bess-hil node`` process exits on it); a node that stays for the next run
+(:attr:`BmsNode.stay`) is reset and held pre-operational, its boot-up announced.
 
 Event-triggered Est (``[communication] est = "event"``, :mod:`bms_node.trigger`,
 docs/event_triggered.md): the Est goes out only when the trigger fires, its alive counter
@@ -76,6 +79,7 @@ from bms_node.trigger import (
 )
 from dbc.codec import Decoded, DropReason, FrameChecker, get_codec
 from dbc.errors import DecodeError
+from dbc.layout import RUN_END_ID
 from dbc.nmt import NMT_ID, Nmt, NmtState, parse_command
 from dbc.syncrule import SyncRule
 
@@ -362,13 +366,14 @@ class BmsNode:
     @property
     def listen_ids(self) -> frozenset[int]:
         """Every frame id a node of its own (a ``bess-hil node`` process) subscribes to: its
-        :attr:`frame_ids` and its neighbours' heartbeats (their boot-ups are counted)."""
-        return self.frame_ids | frozenset(self._beat_ids)
+        :attr:`frame_ids`, its neighbours' heartbeats (their boot-ups are counted) and the
+        simulator's end of the run."""
+        return self.frame_ids | frozenset(self._beat_ids) | {RUN_END_ID}
 
     def wants(self, frame_id: int) -> bool:
-        """True for the frames this node listens to (cheap pre-filter before decoding), and
-        its neighbours' heartbeats (their boot-ups are counted)."""
-        return frame_id in self._ids or frame_id in self._beat_ids
+        """True for the frames this node listens to (cheap pre-filter before decoding), its
+        neighbours' heartbeats (their boot-ups are counted) and the end of the run."""
+        return frame_id in self._ids or frame_id in self._beat_ids or frame_id == RUN_END_ID
 
     # ----------------------------------------------------------------------------- frames
     def on_frame(self, msg: can.Message) -> list[can.Message]:
@@ -385,6 +390,8 @@ class BmsNode:
         if who is None or msg.is_error_frame or msg.is_remote_frame:
             if who is None and msg.arbitration_id in self._beat_ids:
                 self._on_neighbour_beat(msg)
+            elif who is None and msg.arbitration_id == RUN_END_ID:
+                self._on_run_end(msg)
             return None
         if who == "nmt":
             self._on_nmt(msg)  # an NMT command: state change or reset; nothing to step
@@ -448,6 +455,9 @@ class BmsNode:
         the simulator's process is started by it), the neighbours' heartbeat ids."""
         self.nmt = Nmt(auto_start=True)
         self.announce = False
+        self.stay = False  # on the end of the run: wait for the next one (reset, held)
+        self.run_end: tuple[int, int] | None = None  # (Tick, Reason) of the last RunEnd
+        self.run_ends = 0  # RunEnd frames taken
         self.neighbour_boot_ups = 0
         self._nmt_out: list[can.Message] = []  # NMT frames to send with the next answer
         self._idle_tick: int | None = None  # last tick answered with a heartbeat only
@@ -467,6 +477,23 @@ class BmsNode:
                 self._nmt_out.append(self.boot_frame())
         elif self.nmt.state != before and not self.nmt.operational:
             self._nmt_out.append(self.heartbeat())  # the master sees the new state at once
+
+    def _on_run_end(self, msg: can.Message) -> None:
+        """The simulator's end of the run (plain layout, DLC 8; with SecOC on, what the node's
+        endpoint verified): recorded; a node that stays is reset and held for the next run's
+        "start", its boot-up queued (then pre-operational heartbeats, bus_sim/cli/node_cmd.py)."""
+        data = bytes(msg.data)
+        if len(data) != 8 or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
+            return
+        self.run_end = (int.from_bytes(data[:4], "little"), data[4])
+        self.run_ends += 1
+        if not self.stay:
+            return  # the process ends: its counts stay as they were for its report
+        self.reset()
+        self.nmt.hold_for_start()
+        self._idle_tick = None
+        if self.announce:
+            self._nmt_out.append(self.boot_frame())
 
     def _not_operational(self, who: object, msg: can.Message) -> None:
         """Stopped or pre-operational: only a Sync of a heartbeat tick is answered (with the

@@ -18,7 +18,8 @@ from the Sync that replaced it, the node starts again there and the timer restar
 NMT as in :class:`bms_node.agent.NodeAgent`: the node's NMT frames go out as it queues them; with
 a ``sync_timeout_s`` the node stops by itself on Sync silence, and after a pause (the loop's
 clock jumped by more than that) the queue is discarded first (stale Syncs and all) and the node
-waits, stopped, for the simulator's reset (:mod:`bms_node.sync_watch`).
+waits, stopped, for the simulator's reset (:mod:`bms_node.sync_watch`). The end of a run
+(``RunEnd``) forgets the epoch and stops the timer: the next run's Syncs set them anew.
 
 Timing figures (:class:`TimerStats`): the firing intervals (period jitter = |interval - cycle|),
 steps, and ticks skipped (the timer came more than one tick late: the node resumes with a
@@ -115,6 +116,7 @@ class RealtimeAgent(AgentThread):
         self._sync_id = node.codec.frame_id("Sync")
         self._heard: set[int] = set()  # neighbours whose Est arrived since the last step
         self._restart = False  # the epoch restarted on a new timeline: the timer restarts
+        self._ends = node.run_ends  # RunEnd frames the node took (a new one: the run is over)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -176,6 +178,13 @@ class RealtimeAgent(AgentThread):
             self._on_sync(msg, now)
         elif node.wants(msg.arbitration_id):
             self._send(node.on_frame(msg))  # NMT frames (boot-up, heartbeat) when any
+            if node.run_ends != self._ends:  # the run is over: no epoch, no timer, no Sync due
+                self._ends = node.run_ends
+                self.epoch = self._period_ms = None
+                self._restart = True
+                self._heard.clear()
+                self.watch.rearm()
+                return
             j = self._est_ids.get(msg.arbitration_id)
             if j is not None and node.neighbours[j].tick is not None:
                 self._heard.add(j)  # accepted (a dropped frame leaves tick alone)

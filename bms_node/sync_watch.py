@@ -45,6 +45,10 @@ class SyncWatch:
         """A Sync arrived at ``now`` (monotonic s)."""
         self.last_sync = now
 
+    def rearm(self) -> None:
+        """The run ended (the node waits for the next one): no Sync is due until it starts."""
+        self.last_sync = None
+
     def check(self, now: float) -> str | None:
         """One pass of the agent's loop at ``now``: :data:`JUMP`, :data:`SILENCE` or None."""
         timeout = self.timeout_s

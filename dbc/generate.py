@@ -1,5 +1,5 @@
 """Write ``dbc/bess_hil.dbc`` from the layout in :mod:`dbc.layout` (:data:`dbc.layout.DBC_MESSAGES`:
-the CiA 301 NMT command, Sync, and every per-node message).
+the CiA 301 NMT command, Sync, every per-node message and the simulator's end of run).
 
 Usage::
 
@@ -51,14 +51,16 @@ NETWORK_COMMENT = (
     "followed by payload bytes 1..7; AliveCounter (low nibble of byte 1) counts 0..15 and "
     "wraps; it numbers the sender's transmission slots of the message. The Heartbeat is the "
     "CiA 301 one: DLC 1, the NMT state, no E2E fields. Nmt (id 0x000) is the CiA 301 NMT "
-    "command: DLC 2, command specifier and node-ID (0 = every node), no E2E fields. The "
+    "command: DLC 2, command specifier and node-ID (0 = every node), no E2E fields. RunEnd "
+    "(id 0x6A0) is the simulator's end of the run, once after its last tick: the last tick "
+    "and the reason, no E2E fields; node processes exit on it. The "
     "node's contract (every byte, the order and deadline of a tick's frames, the information "
     "pattern): docs/PROTOCOL.md. "
     "Generated from dbc/layout.py by python -m dbc.generate: edit the layout, not this file."
 )
 NODE_COMMENTS = {
-    "BusSim": "Bus master, NMT master and plant simulator: sends SYNC, the NMT commands and "
-    "the measurement frames, receives estimates, commands, diagnostics and heartbeats.",
+    "BusSim": "Bus master, NMT master and plant simulator: sends SYNC, the NMT commands, "
+    "the measurement frames and the end of the run, receives estimates, commands, diagnostics and heartbeats.",
     "Node": "BESS management node (one per node-ID 1..127): sends estimates, commands, "
     "diagnostics and heartbeats.",
 }

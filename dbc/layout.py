@@ -7,9 +7,10 @@ node: the DBC defines it for each node-ID as a message of its own, named ``<kind
 ``FunctionCode`` (the kind's code), so frame id = FunctionCode + NodeId for every message.
 
 The NMT command frame of CiA 301 (:data:`NMT`, id 0x000, DLC 2: command specifier, node-ID)
-is in the DBC too, so DBC tools decode it; it is not one of the codec's kinds (:data:`MESSAGES`,
-:data:`KINDS`): a node handles it before its E2E checker (:mod:`dbc.nmt`), and the codec drops
-id 0x000 as ``unknown_id`` as it always did.
+and the simulator's end of run (:data:`RUN_END`, id 0x6A0) are in the DBC too, so DBC tools
+decode them; they are not codec kinds (:data:`MESSAGES`, :data:`KINDS`): a node handles them
+before its E2E checker (:mod:`dbc.nmt`, :mod:`bms_node.node`), and the codec drops their ids
+as ``unknown_id``.
 
 ``python -m dbc.generate`` (or ``bess-hil dbc --write PATH``) writes the DBC from
 :data:`DBC_MESSAGES`; ``tests/test_dbc_file.py`` checks that the shipped file is that text.
@@ -26,6 +27,10 @@ NODE_ID_MAX = 127
 SYNC_ID = 0x080
 #: CANopen NMT command frame id (CiA 301): the NMT master's commands, node-ID in the data.
 NMT_ID = 0x000
+#: The simulator's end-of-run frame (:data:`RUN_END`): no node-ID, outside every per-node
+#: range of the layout and outside the ids CiA 301 restricts or predefines (0x680..0x6DF is
+#: free in its predefined connection set).
+RUN_END_ID = 0x6A0
 #: Bitrate the DBC declares (``Baudrate`` attribute), bit/s.
 BAUDRATE = 500_000
 
@@ -41,6 +46,8 @@ NMT_COMMANDS: dict[int, str] = {
     0x81: "ResetNode",
     0x82: "ResetCommunication",
 }
+#: Value table of ``RunEnd.Reason``: why the simulator ended the run.
+RUN_END_REASONS: dict[int, str] = {0: "Completed", 1: "Interrupted", 2: "Error", 3: "NotStarted"}
 
 
 @dataclass(frozen=True)
@@ -350,12 +357,59 @@ NMT = replace(
     "the bus can send one; a frame of another length is ignored.",
 )
 
+#: The end of a run (id :data:`RUN_END_ID`), sent by the simulator once after its last tick,
+#: also when the run was interrupted or failed, and when its boot-up wait failed: node
+#: processes exit on it (``bess-hil node --stay`` waits for the next run). Like NMT it is not one
+#: of the codec's kinds: the node reads it before its E2E checker (:mod:`bms_node.node`), and the
+#: run log does not hold it (it goes out after the last tick's frames were logged).
+RUN_END = Message(
+    "RunEnd",
+    RUN_END_ID,
+    8,
+    0,
+    "BusSim",
+    ("Node",),
+    per_node=False,
+    e2e=False,
+    comment="End of the run, from the bus simulator, once after its last tick (also when it "
+    "was interrupted or failed, and when the start-up failed): a node process exits, or "
+    "waits for the next run (reset, boot-up, pre-operational). Not an NMT command; no E2E "
+    "fields (plain: any sender can send one).",
+    signals=(
+        Signal(
+            "Tick",
+            0,
+            32,
+            1,
+            0,
+            0,
+            4294967295,
+            "tick",
+            "The last tick the simulator started (0 when the run did not start).",
+        ),
+        Signal(
+            "Reason",
+            32,
+            8,
+            1,
+            0,
+            0,
+            255,
+            "",
+            "Why the run ended; a node ends (or waits) whatever the value.",
+            RUN_END_REASONS,
+        ),
+    ),
+)
+
 #: The codec's messages by kind, in the order of their identifiers (NMT is not one of them).
 BY_KIND: dict[str, Message] = {m.kind: m for m in MESSAGES}
 KINDS: tuple[str, ...] = tuple(BY_KIND)
-#: Every message of ``dbc/bess_hil.dbc``, in the order of their identifiers: NMT, then
-#: :data:`MESSAGES`.
-DBC_MESSAGES: tuple[Message, ...] = (NMT, *MESSAGES)
+#: Every message of ``dbc/bess_hil.dbc``, in the order of their identifiers: NMT,
+#: :data:`MESSAGES` and :data:`RUN_END`.
+DBC_MESSAGES: tuple[Message, ...] = tuple(
+    sorted((NMT, *MESSAGES, RUN_END), key=lambda m: m.function_code)
+)
 #: Kinds a node sends once per heartbeat period (their own cycle time, not the tick's).
 HEARTBEAT_KINDS: tuple[str, ...] = ("Diag", "Heartbeat")
 

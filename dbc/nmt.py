@@ -22,11 +22,15 @@ NMT commands (id 0x000, data ``[command specifier, node id or 0 for every node]`
 After a reset a node passes through boot-up (it announces itself with a boot-up heartbeat when
 it is a process of its own, ``bess-hil node``) into pre-operational; a *self-starting* node
 (``auto_start``, every bess-hil node) goes on to operational at once, the others wait for the
-NMT master's "start". A ``bess-hil node`` process holds its first boot in pre-operational
-(:meth:`Nmt.hold_for_start`) until the simulator's "start" (sent once every node announced
-itself); after a later reset (the ``reboot`` fault, or the simulator's reset of a stopped node)
-it starts by itself, so a reboot costs no more ticks than in the simulator's own process. The node also stops by itself (:meth:`Nmt.stop_self`)
-when it hears no Sync for its configured time or its clock jumped (it was paused).
+NMT master's "start". A ``bess-hil node`` process is *held* (:meth:`Nmt.hold_for_start`) until
+its first "start": held, it boots into pre-operational after every reset (the simulator's
+reset communication at its start included: one boot-up, then pre-operational heartbeats,
+bus_sim/cli/node_cmd.py) and does not stop by itself; once started, a later reset (the
+``reboot`` fault, or the simulator's reset of a stopped node) starts it by itself, so a reboot
+costs no more ticks than in the simulator's own process. The end of a run (``RunEnd``,
+:mod:`dbc.layout`) holds it again when it stays for the next run. The node also stops by itself
+(:meth:`Nmt.stop_self`) when it hears no Sync for its configured time or its clock jumped (it
+was paused).
 
 An NMT command is an unauthenticated frame on id 0x000: any sender on the bus can stop or reset
 any node (README: NMT).
@@ -85,23 +89,29 @@ class Nmt:
     """One node's NMT state; :meth:`command` applies a received command.
 
     ``auto_start``: after a reset the node enters operational by itself (else pre-operational,
-    waiting for "start"). Counters: :attr:`commands` (commands obeyed, by name),
+    waiting for "start"), unless it is :attr:`held` (never started since
+    :meth:`hold_for_start`). Counters: :attr:`commands` (commands obeyed, by name),
     :attr:`self_stops` (stops by the node's own Sync-silence rule).
     """
 
     def __init__(self, auto_start: bool = True) -> None:
         self.auto_start = auto_start
+        self.held = False  # waiting for its first "start" (hold_for_start)
         self.state = NmtState.BOOT_UP
         self.commands: dict[str, int] = {}
         self.self_stops = 0
         self.boot()
 
     def boot(self) -> None:
-        """The end of a reset: boot-up, then pre-operational (operational if self-starting)."""
-        self.state = NmtState.OPERATIONAL if self.auto_start else NmtState.PRE_OPERATIONAL
+        """The end of a reset: boot-up, then pre-operational (operational if self-starting and
+        not held)."""
+        start = self.auto_start and not self.held
+        self.state = NmtState.OPERATIONAL if start else NmtState.PRE_OPERATIONAL
 
     def hold_for_start(self) -> None:
-        """Wait in pre-operational for the master's "start" (the first boot of a process)."""
+        """Wait in pre-operational for the master's "start" (the first boot of a process, and
+        a process that stays for the next run): resets boot into pre-operational until then."""
+        self.held = True
         self.state = NmtState.PRE_OPERATIONAL
 
     @property
@@ -115,6 +125,7 @@ class Nmt:
         self.commands[name] = self.commands.get(name, 0) + 1
         if cmd == NmtCommand.START:
             self.state = NmtState.OPERATIONAL
+            self.held = False
         elif cmd == NmtCommand.STOP:
             self.state = NmtState.STOPPED
         elif cmd == NmtCommand.ENTER_PRE_OPERATIONAL:
@@ -123,8 +134,9 @@ class Nmt:
 
     def stop_self(self) -> bool:
         """The node stops by itself (no Sync heard for its time, or its clock jumped); True
-        when this changed the state."""
-        if self.state == NmtState.STOPPED:
+        when this changed the state. A held node (not started yet, or waiting for the next
+        run) has no run to stop from: it stays pre-operational."""
+        if self.state == NmtState.STOPPED or self.held:
             return False
         self.state = NmtState.STOPPED
         self.self_stops += 1

@@ -13,6 +13,7 @@ message    bytes    bits (Intel start|length)                                   
 =========  =======  ===========================================================  ==========
 Sync       8        Tick 0|24, PeriodMs 24|16, Mac 40|24                         24
 Nmt        8        Command 0|8, NodeId 8|8, Freshness 16|12, Seq 28|4, Mac 32|32  32
+RunEnd     8        Freshness 0|24 (its Tick), Reason 24|8, Mac 32|32            32
 Est_n      8        Freshness 0|4, PowerEstimate 4|18, SocEstimate 22|18, Mac 40|24  24
 Meas_n     8        Freshness 0|3, SoC 3|17, Load 20|20, Mac 40|24               24
 Cmd_n      8        Freshness 0|8, Mode 8|2, PowerSetpoint 10|20, Mac 32|32      32
@@ -24,14 +25,15 @@ Profile ``fd`` (CAN FD, 24 data bytes; the payload keeps its plain positions, th
 becomes 8 bits of truncated freshness, the alive counter stays (authenticated), bytes 8..23
 hold the full 128-bit CMAC):
 Sync carries Tick 0|32, PeriodMs 32|16, Epoch 48|16; Nmt Command, NodeId, Freshness 16|16,
-Seq 32|8; Est, Meas, Cmd, Diag: Freshness 0|8, AliveCounter 8|4 and their plain signals; MacLo 64|64 and
+Seq 32|8; RunEnd Freshness 0|32 (its Tick, at the plain position), Reason 32|8; Est, Meas, Cmd, Diag: Freshness 0|8, AliveCounter 8|4 and their plain signals; MacLo 64|64 and
 MacHi 128|64 in every secured message. Heartbeat unchanged (CiA 301).
 
 The freshness value (FV) of a frame is (epoch, tick, seq): the epoch counts simulator starts,
 the tick is the Sync tick the frame belongs to, seq numbers frames of one data ID within a tick
 (NMT only; 0 elsewhere). ``Freshness`` carries the tick's low bits (Sync: the tick itself,
-truncated to 24 bits in ``classic``); receivers rebuild the full value from their last
-authenticated Sync (:mod:`dbc.secoc.freshness`).
+truncated to 24 bits in ``classic``; RunEnd: its ``Tick`` signal, the last tick of the run);
+receivers rebuild the full value from their last authenticated Sync
+(:mod:`dbc.secoc.freshness`). Sync, Nmt and RunEnd are the simulator's, under the network key.
 
 The alive counter keeps the one rule of the plain layout (:data:`dbc.layout.E2E_COMMENTS`: it
 numbers the sender's transmission slots). ``fd`` carries it, authenticated. ``classic`` gives it
@@ -44,7 +46,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from dbc.layout import BY_KIND, E2E_SIGNALS, NMT_BASE, Message, Signal
+from dbc.layout import BY_KIND, E2E_SIGNALS, NMT_BASE, RUN_END, Message, Signal
 
 PROFILES: tuple[str, ...] = ("classic", "fd")
 #: The NMT command frame (CiA 301, id 0x000): plain form DLC 2 (command specifier, node-ID).
@@ -123,6 +125,10 @@ def _sig(kind: str, name: str) -> Signal:
     return next(s for s in BY_KIND[kind].signals if s.name == name)
 
 
+def _run_end_sig(name: str) -> Signal:
+    return next(s for s in RUN_END.signals if s.name == name)
+
+
 def _secured(
     base: Message,
     payload: tuple[Signal, ...],
@@ -174,6 +180,8 @@ GIVEN_UP: dict[str, str] = {
     "Sync": "Tick is sent as its low 24 bits (receivers extend it from the last Sync; a run "
     "may not jump 2^23 ticks); nothing else.",
     "Nmt": "nothing (the plain NMT frame has DLC 2; the secured one DLC 8).",
+    "RunEnd": "Tick is sent as its low 24 bits, the frame's freshness (receivers rebuild it "
+    "from their last authenticated Sync); nothing else.",
     "Est": "PowerEstimate and SocEstimate keep their 1e-5 resolution but shrink from 20 to 18 "
     "bits: PowerEstimate -1.31071 .. 1.31071 1/h (plain -5 .. 5.48574), SocEstimate -0.5 .. "
     "2.12142 (plain -5 .. 5.48574); the sender saturates a value outside (counted).",
@@ -202,12 +210,14 @@ def _classic() -> tuple[Secured, ...]:
     meas = (_moved(_sig("Meas", "SoC"), 3), _moved(_sig("Meas", "Load"), 20))
     cmd = (_moved(_sig("Cmd", "PowerSetpoint"), 10), _moved(_sig("Cmd", "Mode"), 8))
     nmt = _NMT_PLAIN.signals
+    reason = _moved(_run_end_sig("Reason"), 24)
     return (
         _secured(
             sync, (tick, _moved(_sig("Sync", "PeriodMs"), 24)), 8, False, (40, 24), None,
             note=GIVEN_UP["Sync"],
         ),
         _secured(_NMT_PLAIN, nmt, 8, False, (32, 32), (16, 12), seq=(28, 4)),
+        _secured(RUN_END, (reason,), 8, False, (32, 32), (0, 24), note=GIVEN_UP["RunEnd"]),
         _secured(BY_KIND["Est"], est, 8, False, (40, 24), (0, 4), note=GIVEN_UP["Est"]),
         _secured(BY_KIND["Meas"], meas, 8, False, (40, 24), (0, 3)),
         _secured(BY_KIND["Cmd"], cmd, 8, False, (32, 32), (0, 8)),
@@ -222,6 +232,7 @@ def _fd() -> tuple[Secured, ...]:
     out = [
         _secured(sync, sync.signals, FD_LENGTH, True, mac, None, epoch=(48, 16)),
         _secured(_NMT_PLAIN, _NMT_PLAIN.signals, FD_LENGTH, True, mac, (16, 16), seq=(32, 8)),
+        _secured(RUN_END, (_run_end_sig("Reason"),), FD_LENGTH, True, mac, (0, 32)),
     ]
     counter = next(s for s in E2E_SIGNALS if s.name == "AliveCounter")
     for kind in ("Est", "Meas", "Cmd", "Diag"):
@@ -235,7 +246,8 @@ _PROFILES: dict[str, tuple[Secured, ...]] = {"classic": _classic(), "fd": _fd()}
 
 
 def secured(profile: str) -> dict[str, Secured]:
-    """The secured messages of ``profile`` by kind (Sync, Nmt, Est, Meas, Cmd, Diag, Heartbeat)."""
+    """The secured messages of ``profile`` by kind (Sync, Nmt, RunEnd, Est, Meas, Cmd, Diag,
+    Heartbeat)."""
     try:
         return {s.kind: s for s in _PROFILES[profile]}
     except KeyError:
@@ -284,7 +296,7 @@ def network_comment(profile: str) -> str:
         "AliveCounter the receiver rebuilds the plain one by the rule of bess_hil.dbc (per-tick "
         "messages: the tick of the freshness value; event-triggered Est: the Est frames of that "
         "data ID it authenticated). Keys: per-link for Meas, "
-        "Cmd and (CAN FD) Diag, per-sender for Est, one network key for Sync and NMT "
+        "Cmd and (CAN FD) Diag, per-sender for Est, one network key for Sync, NMT and RunEnd "
         "(docs/secoc.md). "
         "Identifiers, byte order and SNA as in bess_hil.dbc. Generated from dbc/secoc_layout.py "
         "by python -m dbc.generate: edit the layout, not this file."

@@ -3,8 +3,8 @@
 
 It imports nothing of bess-hil: python-can for the bus (its options: --interface, --channel,
 --bus-kwargs, ...), cantools for the layouts of dbc/bess_hil.dbc, numpy for arctanh and exp,
-and the JSON of ``bess-hil node --print-config`` for its parameters. It runs the ppc estimator
-with periodic Est and security off (it refuses anything else); SIGINT or SIGTERM ends it.
+and the JSON of ``bess-hil node --print-config`` for its parameters. It runs ppc, periodic Est,
+security off (it refuses anything else); the simulator's RunEnd, SIGINT or SIGTERM ends it.
 
     bess-hil node --node-id 3 hil_scenarios/case1.toml --print-config > node3.json
     python examples/dut_node.py node3.json --interface zmq --channel bess0
@@ -66,10 +66,8 @@ class Frames:
         """The signals (None where SNA) or the reason to drop the frame (§2, §3)."""
         fid, data = frame.arbitration_id, bytes(frame.data)
         msg = self.db.get_message_by_frame_id(fid)
-        if frame.is_extended_id or frame.is_fd:
-            return "unknown_id"
-        if len(data) != msg.length:
-            return "wrong_length"
+        if frame.is_extended_id or frame.is_fd or len(data) != msg.length:
+            return "unknown_id" if frame.is_extended_id or frame.is_fd else "wrong_length"
         if e2e and data[0] != crc8(fid, data):
             return "bad_crc"
         raw, out = msg.decode(data, decode_choices=False, scaling=False), {}
@@ -88,9 +86,10 @@ class Node:
         self.id, self.est, self.t = p["node_id"], p["estimator"], p["timing"]
         self.send, listen = p["frames"]["send"], p["frames"]["listen"]
         self.sync_id, self.meas_id, self.nmt_id = listen["Sync"], listen["Meas"], listen["Nmt"]
-        self.est_of = dict(zip(listen["Est"], p["neighbours"]))  # Est frame id -> neighbour
+        self.end_id, self.est_of = listen["RunEnd"], dict(zip(listen["Est"], p["neighbours"]))
         self.listen = {self.nmt_id, self.sync_id, self.meas_id, *self.est_of}
-        self.state, self.commanded = PRE_OPERATIONAL, False  # waits for the master's Start
+        self.hears = self.listen | {self.end_id}  # what the bus filters pass: RunEnd too
+        self.state, self.started, self.ended = PRE_OPERATIONAL, False, False  # held until Start
         self.drops: dict[str, int] = {}  # by reason, never cleared (Diag.DroppedFrames)
         self.reset()
 
@@ -117,6 +116,7 @@ class Node:
     def on_frame(self, msg: can.Message) -> list[can.Message]:
         """Take in one frame; returns the frames to send now."""
         fid, data = msg.arbitration_id, bytes(msg.data)
+        self.ended |= fid == self.end_id and len(data) == 8  # §7: RunEnd, the run is over
         if fid not in self.listen or msg.is_error_frame or msg.is_remote_frame:
             return []
         if fid == self.nmt_id:
@@ -152,10 +152,10 @@ class Node:
         """§7: obey Start, Stop, EnterPreOperational or a reset addressed to us (or all)."""
         if len(data) != 2 or data[1] not in (0, self.id) or data[0] not in COMMANDS:
             return []
-        self.commanded, before = True, self.state
-        if data[0] in RESETS:
+        before, self.started = self.state, self.started or data[0] == START
+        if data[0] in RESETS:  # boot-up; self-starting once started, as the stock node
             self.reset()
-            self.state = OPERATIONAL  # self-starting after a reset, as the stock node
+            self.state = OPERATIONAL if self.started else PRE_OPERATIONAL
             return [self.heartbeat(BOOT_UP)]
         self.state = {START: OPERATIONAL, STOP: STOPPED}.get(data[0], PRE_OPERATIONAL)
         return [self.heartbeat(self.state)] if self.state not in (before, OPERATIONAL) else []
@@ -203,8 +203,7 @@ class Node:
         phat, ehat = self.z["power"] + meas["Load"], self.z["soc"] + meas["SoC"]
         power = self.allocate(phat, ehat, meas["SoC"])
         est = {"PowerEstimate": min(max(phat, -5.0), 5.0), "SocEstimate": min(max(ehat, -5.0), 5.0)}
-        out = [self.f.encode(self.send["Est"], tick, **est)]
-        hb = self.t["heartbeat_ticks"]
+        out, hb = [self.f.encode(self.send["Est"], tick, **est)], self.t["heartbeat_ticks"]
         if tick % hb == 0:  # §5: Diag, then Heartbeat
             diag = {
                 "MaxXiPower": min(self.peak["power"], 4.094),
@@ -276,17 +275,18 @@ def main(argv: list[str] | None = None) -> int:
     if runs != (1, "ppc", "periodic", {"profile": "off", "resilient_f": 0}):
         parser.error(f"{args.config}: this example runs format 1, ppc, periodic, security off")
     node = Node(p, Frames(args.dbc))
-    filters = [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in node.listen]
+    filters = [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in node.hears]
     bus = can.cli.create_bus_from_namespace(args, can_filters=filters)
     stop: list[int] = []
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda number, _: stop.append(number))
-    announce = 0.0
+    beat = 0.0
     try:
-        while not stop:
-            if not node.commanded and time.monotonic() >= announce:
-                bus.send(node.heartbeat(BOOT_UP))  # §7: every 0.5 s until the first command
-                announce = time.monotonic() + 0.5
+        bus.send(node.heartbeat(BOOT_UP))  # §7: one boot-up, then pre-operational heartbeats
+        while not stop and not node.ended:  # §7: until RunEnd (or SIGINT, SIGTERM)
+            if not node.started and node.state == PRE_OPERATIONAL and time.monotonic() >= beat:
+                bus.send(node.heartbeat(PRE_OPERATIONAL))  # every 0.5 s until Start
+                beat = time.monotonic() + 0.5
             msg = bus.recv(timeout=0.1)
             for out in node.on_frame(msg) if msg is not None else ():
                 bus.send(out)

@@ -30,7 +30,8 @@ Format (:data:`FORMAT`, the ``format`` key; a change of meaning increments it)::
     communication     est ("periodic" or "event"), sigma, max_silence; heartbeat_offset (the
                       node sends Diag and Heartbeat at ticks with (tick + offset) % 10 == 0)
     frames            ids it sends (Est, Cmd, Diag, Heartbeat) and listens to (Nmt, Sync, its
-                      Meas, its neighbours' Est and, event mode without SecOC, Heartbeats)
+                      Meas, its neighbours' Est and, event mode without SecOC, Heartbeats;
+                      RunEnd, the simulator's end of the run)
     security          profile, resilient_f, and with a profile: the key names the node holds,
                       their IDs when the run uses simulation keys (no --key-file), the epoch
 
@@ -156,6 +157,7 @@ def node_params(scenario: Any, node_id: int, *, estimator: str | None = None) ->
             "send": {kind_: _fid(kind_, node_id) for kind_ in ("Est", "Cmd", "Diag", "Heartbeat")},
             "listen": {
                 "Nmt": layout.NMT_ID,
+                "RunEnd": layout.RUN_END_ID,
                 "Sync": _fid("Sync"),
                 "Meas": _fid("Meas", node_id),
                 "Est": [_fid("Est", j) for j in neighbours],

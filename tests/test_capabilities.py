@@ -19,6 +19,7 @@ from scenario_files import shortened
 import bus_sim.runners
 from bus_sim.cli import main, node_cmd
 from bus_sim.runners import capabilities as cap
+from dbc.secoc import keys as K
 from hil_scenarios.loader import load_scenario
 
 README = Path(__file__).resolve().parents[1] / "README.md"
@@ -108,8 +109,9 @@ def _argv(mode: str, cls: str, feature: str | None, scenario: Path, tmp: Path) -
         bus += ["--key-file", str(tmp / "keys.txt")]
     if mode == "node":
         return ["node", "--node-id", "1", str(scenario), *bus]
-    if mode == "sim":
-        return ["sim", str(scenario), "-o", str(tmp / "s.mcap"), "-q", *bus]
+    if mode in ("sim", "sim_realtime"):
+        rt = ["--realtime", "--cycle-ms", "10"] if mode == "sim_realtime" else []
+        return ["sim", str(scenario), "-o", str(tmp / "s.mcap"), "-q", *bus, *rt]
     return ["run", str(scenario), "-q", "-o", str(tmp / "r.mcap"), *bus, *MODE_ARGS[mode]]
 
 
@@ -131,6 +133,8 @@ def test_every_cell_of_the_table_through_the_command_line(
 ):
     path = scenarios[feature]
     scenario = load_scenario(path)
+    if feature == "key_file":  # a real one: a node reads its share before its bus opens
+        K.write_key_file(tmp_path / "keys.txt", K.all_keys(scenario.node_ids))
     walked = {"refused": 0, "allowed": 0}
     for mode in cap.MODES:
         for cls in cap.INTERFACES:
@@ -138,12 +142,6 @@ def test_every_cell_of_the_table_through_the_command_line(
             table = cap.refusal(mode, name, [feature] if feature else [])
             rc, err = _cli(_argv(mode, cls, feature, path, tmp_path), capsys)
             cell = f"{mode} x {cls} x {feature}: {rc} {err}"
-            if feature == "key_file" and mode in ("node", "sim"):
-                # no such option there: argparse refuses it (the table does too)
-                assert table is not None and rc == 2 and len(err) == 1, cell
-                assert "unrecognized arguments: --key-file" in err[0], cell
-                walked["refused"] += 1
-                continue
             asked = cap.features(
                 scenario,
                 key_file=str(tmp_path / "keys.txt") if feature == "key_file" else None,
@@ -162,9 +160,10 @@ def test_every_cell_of_the_table_through_the_command_line(
 
 
 def test_each_refusal_names_its_feature_and_a_reason():
-    """One line each, naming the feature (or the interface); every feature but W-MSR is
-    refused somewhere, and everything but python-can's bus options runs on the simulated bus
-    in lockstep."""
+    """One line each, naming the feature (or the interface); W-MSR, SecOC, attacks and key
+    files run wherever the nodes run (no row of their own), every other feature is refused
+    somewhere for a reason, and everything but python-can's bus options runs on the simulated
+    bus in lockstep."""
     names = {
         None: "-i", "no_channel": "-c", "bus_options": "bus options", "security": "[security]",
         "attacks": "attack faults", "key_file": "--key-file", "event": "est = 'event'",
@@ -177,8 +176,8 @@ def test_each_refusal_names_its_feature_and_a_reason():
             for cls in cap.INTERFACES
             if feature is None or cap.refusal(mode, NAMES[cls]) is None
         } - {None}
-        if feature == "wmsr":
-            assert not lines  # node-side: it runs wherever the nodes run
+        if feature in ("wmsr", "security", "attacks", "key_file"):
+            assert not lines, (feature, lines)  # they run wherever the nodes run
             continue
         assert lines, feature
         own = [line for line in lines if names[feature] in line]

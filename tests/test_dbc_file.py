@@ -1,5 +1,5 @@
-"""The DBC file itself: generated from dbc/layout.py, every message of every node-ID 1..127
-and the CiA 301 NMT command, loads in plain cantools, is installed."""
+"""The DBC file itself: generated from dbc/layout.py, every message of every node-ID 1..127,
+the CiA 301 NMT command and the simulator's end of run, loads in plain cantools, is installed."""
 
 from __future__ import annotations
 
@@ -9,12 +9,20 @@ import subprocess
 import sys
 from pathlib import Path
 
+import can
 import cantools
 import pytest
 
 from dbc import DBC_PATH, dbc_path
 from dbc.generate import render
-from dbc.layout import DBC_MESSAGES, MESSAGES, NMT_COMMANDS, check_layout
+from dbc.layout import (
+    DBC_MESSAGES,
+    MESSAGES,
+    NMT_COMMANDS,
+    RUN_END_ID,
+    RUN_END_REASONS,
+    check_layout,
+)
 from dbc.nmt import NmtCommand, nmt_frame
 from hil_scenarios.model import MIN_RHO_INF
 
@@ -83,13 +91,14 @@ def test_layout_fits_and_ids_are_unique():
     # every id the bus can carry is in the DBC exactly once
     ids = [m.frame_id(n) for m in MESSAGES for n in (NODES if m.per_node else [None])]
     assert len(ids) == len(set(ids)) == 1 + 5 * 127
-    # the DBC also has the NMT command (id 0x000), which is not one of the codec's kinds
+    # the DBC also has the NMT command (id 0x000) and the end of run (0x6A0), which are not
+    # codec kinds
     every = [m.frame_id(n) for m in DBC_MESSAGES for n in (NODES if m.per_node else [None])]
-    assert sorted(every) == sorted([0x000, *ids])
+    assert sorted(every) == sorted([0x000, RUN_END_ID, *ids])
 
 
 def test_every_message_of_every_node_with_its_attributes(db):
-    assert len(db.messages) == 1 + 1 + 5 * 127  # Nmt, Sync, 5 kinds x 127 node-IDs
+    assert len(db.messages) == 1 + 1 + 1 + 5 * 127  # Nmt, Sync, RunEnd, 5 kinds x 127 node-IDs
     assert {n.name for n in db.nodes} == {"BusSim", "Node"}
     for kind, (code, dlc, cycle, sender) in EXPECTED.items():
         for name in _names(kind):
@@ -355,3 +364,30 @@ def test_non_editable_install_finds_the_dbc(tmp_path):
     path_line, count_line = out.stdout.split()
     assert Path(path_line).is_relative_to(target)
     assert count_line == "6"
+
+
+def test_run_end_is_the_simulators_plain_frame_no_codec_kind(db):
+    """RunEnd at 0x6A0, DLC 8: Tick (the run's last tick) and Reason; DBC tools decode it, the
+    codec drops it (``unknown_id``: the node reads it before its E2E checker)."""
+    from dbc.codec import get_codec
+    from dbc.errors import DecodeError
+
+    m = db.get_message_by_frame_id(RUN_END_ID)
+    assert (m.name, m.length, m.senders, m.is_extended_frame, m.is_fd) == (
+        "RunEnd",
+        8,
+        ["BusSim"],
+        False,
+        False,
+    )
+    assert [(s.name, s.start, s.length) for s in m.signals] == [("Tick", 0, 32), ("Reason", 32, 8)]
+    reason = m.get_signal_by_name("Reason")
+    assert {k: str(v) for k, v in reason.choices.items()} == RUN_END_REASONS
+    plain = db.decode_message(RUN_END_ID, (720).to_bytes(4, "little") + bytes([1, 0, 0, 0]))
+    assert plain["Tick"] == 720 and str(plain["Reason"]) == "Interrupted"
+    codec = get_codec()
+    assert codec.parse_id(RUN_END_ID) is None and "RunEnd" not in codec.messages
+    frame = can.Message(arbitration_id=RUN_END_ID, data=bytes(8), is_extended_id=False)
+    with pytest.raises(DecodeError) as err:
+        codec.decode(frame)
+    assert err.value.kind == "unknown_id"

@@ -93,11 +93,12 @@ def test_canmatrix_loads_the_dbc_and_sees_every_message(case4_candump):
     codec = get_codec()
     names = {f.name for f in matrix.frames}
     expected = {"Sync"} | {f"{k}_{n}" for k in KINDS if k != "Sync" for n in range(1, 128)}
-    assert names == expected | {"Nmt"}  # the CiA 301 NMT command, not one of the codec's kinds
+    # the CiA 301 NMT command and the end of run, not codec kinds
+    assert names == expected | {"Nmt", "RunEnd"}
     nmt = matrix.frame_by_id(canmatrix.ArbitrationId(0x000))
     assert nmt.name == "Nmt" and nmt.size == 2
     for frame in matrix.frames:
-        if frame.name == "Nmt":
+        if frame.name in ("Nmt", "RunEnd"):
             continue
         kind, node = codec.parse_id(frame.arbitration_id.id)
         assert frame.name == (kind if node is None else f"{kind}_{node}")

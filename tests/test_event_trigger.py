@@ -181,7 +181,7 @@ def test_event_needs_ppc_and_the_simulated_bus(tmp_path):
     with pytest.raises(ScenarioError, match="communication.est"):
         loads_scenario(text, source="lin.toml")
     sc = _event_case(hours=0.1)
-    with pytest.raises(BessHilError, match="simulated bus in lockstep only"):
+    with pytest.raises(BessHilError, match="est = .event. in lockstep on virtual"):
         run(sc, str(tmp_path / "x.mcap"), interface="virtual")
 
 

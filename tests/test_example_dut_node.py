@@ -153,8 +153,13 @@ def test_the_comparison_sees_a_gain_off_by_one():
 
 
 # ---------------------------------------------------------------------------- over ZeroMQ
-def _stop(proc: subprocess.Popen) -> None:
-    """SIGTERM, then kill after STOP_S; always reaped."""
+def _stop(proc: subprocess.Popen, wait_s: float = 0.0) -> None:
+    """After ``wait_s`` for it to end by itself (a node ends on the simulator's RunEnd),
+    SIGTERM, then kill after STOP_S; always reaped."""
+    try:
+        proc.wait(wait_s)
+    except subprocess.TimeoutExpired:
+        pass
     if proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
         try:
@@ -220,8 +225,8 @@ def dut_run(tmp_path_factory) -> dict:
              "--startup-timeout", str(STARTUP_S)],
             capture_output=True, text=True, timeout=SIM_TIMEOUT_S, env=env,
         )  # fmt: skip
-        for proc in nodes.values():
-            _stop(proc)
+        for proc in nodes.values():  # they end on RunEnd, within 2 s
+            _stop(proc, wait_s=5.0)
     finally:
         for proc in reversed(procs):  # nodes first, the broker last
             _stop(proc)

@@ -190,18 +190,38 @@ def _started(feed) -> bool:
     return False
 
 
+def _pre_op(node: int, t: float) -> can.Message:
+    return can.Message(
+        arbitration_id=0x700 + node,
+        data=[NmtState.PRE_OPERATIONAL],
+        is_extended_id=False,
+        timestamp=t,
+    )
+
+
 def test_two_boot_ups_of_node_2_refuse_the_run_before_it_starts(virtual):
     sim, feed = virtual
     t0 = time.time()
-    for msg in (_boot(1, t0), _boot(2, t0 + 0.001), _boot(3, t0 + 0.002), _boot(2, t0 + 0.012)):
+    # one node sends one boot-up per reset (CiA 301): two 0.4 s apart are two senders
+    for msg in (_boot(1, t0), _boot(2, t0 + 0.001), _boot(3, t0 + 0.002), _boot(2, t0 + 0.401)):
         feed.send(msg)
     # before: the second announcement of node 2 was taken as node 2's and the run started
     with pytest.raises(BessHilError) as info:
         wait_for_boot_ups(sim, [1, 2, 3], timeout_s=5.0, settle_s=0.2)
     text = str(info.value)
     assert info.value.exit_code == 2 and "\n" not in text
-    assert text.startswith("node 2: two boot-up announcements 0.011 s apart")
+    assert text.startswith("node 2: two boot-up announcements 0.400 s apart")
     assert "--node-id 2" in text
+    assert not _started(feed)
+
+
+def test_two_pre_operational_trains_of_node_2_refuse_the_run(virtual):
+    sim, feed = virtual
+    t0 = time.time()
+    for msg in (_boot(1, t0), _pre_op(2, t0), _pre_op(2, t0 + 0.1)):  # 0.5 s apart from one
+        feed.send(msg)
+    with pytest.raises(BessHilError, match="node 2: two pre-operational heartbeat announcements"):
+        wait_for_boot_ups(sim, [1, 2], timeout_s=5.0, settle_s=0.2)
     assert not _started(feed)
 
 
@@ -211,19 +231,31 @@ def test_a_second_sender_heard_while_settling_refuses_the_run(virtual):
     feed.send(_boot(1, t0))
     feed.send(_boot(2, t0))
     feed.send(can.Message(arbitration_id=0x123, data=b"x", is_extended_id=False))
-    feed.send(_boot(2, t0 + 0.25))  # arrives after every node was heard: in the settling
+    feed.send(_boot(2, t0 + 0.5))  # arrives after every node was heard: in the settling
     with pytest.raises(BessHilError, match="node 2: two boot-up"):
         wait_for_boot_ups(sim, [1, 2], timeout_s=5.0, settle_s=0.3)
 
 
-def test_one_node_repeating_its_announcement_is_not_a_duplicate(virtual):
+def test_one_node_announcing_itself_is_not_a_duplicate(virtual):
     sim, feed = virtual
     t0 = time.time()
-    for k in range(4):  # bess-hil node repeats it every 0.5 s until started
-        feed.send(_boot(2, t0 + 0.5 * k))
+    feed.send(_boot(2, t0))  # bess-hil node: one boot-up, then its heartbeat every 0.5 s
+    feed.send(_boot(2, t0 + 0.01))  # the wait's reset came right after it: boots again
+    for k in range(1, 4):
+        feed.send(_pre_op(2, t0 + 0.01 + 0.5 * k))
     feed.send(_boot(1, t0 + 1.6))
     wait_for_boot_ups(sim, [1, 2], timeout_s=5.0, settle_s=0.1)
     assert _started(feed)
+
+
+def test_the_wait_resets_every_node_first_and_a_failed_one_ends_the_run(virtual):
+    """CiA 302-2: reset communication to all at the start; a wait that fails tells the nodes
+    the run is over (RunEnd, reason NotStarted)."""
+    sim, feed = virtual
+    with pytest.raises(RunError):
+        wait_for_boot_ups(sim, [1], timeout_s=0.2, settle_s=0.0)
+    got = [(m.arbitration_id, bytes(m.data)) for m in iter(lambda: feed.recv(0.05), None)]
+    assert got == [(NMT_ID, b"\x82\x00"), (0x6A0, bytes([0, 0, 0, 0, 3, 0, 0, 0]))]
 
 
 def test_the_sim_command_refuses_two_senders_of_one_node_id_in_one_line(tmp_path, capsys):
@@ -235,12 +267,14 @@ def test_the_sim_command_refuses_two_senders_of_one_node_id_in_one_line(tmp_path
     channel = f"hostile-sim-{os.getpid()}"
     stop = threading.Event()
 
-    def announce() -> None:  # nodes 1..4, node 2 twice (two trains 0.05 s apart)
+    def announce() -> None:  # nodes 1..4 every 0.5 s, node 2 twice (two trains 0.05 s apart)
         with can.Bus(interface="virtual", channel=channel) as bus:
             while not stop.is_set():
-                for node in (1, 2, 3, 4, 2):
-                    bus.send(_boot(node, 0.0))
-                    stop.wait(0.05)
+                for node in (1, 2, 3, 4):
+                    bus.send(_pre_op(node, 0.0))
+                stop.wait(0.05)
+                bus.send(_pre_op(2, 0.0))
+                stop.wait(0.45)
 
     sender = threading.Thread(target=announce)
     sender.start()
@@ -254,7 +288,8 @@ def test_the_sim_command_refuses_two_senders_of_one_node_id_in_one_line(tmp_path
     err = capsys.readouterr().err
     assert code == 2
     lines = [line for line in err.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("bess-hil: error: node 2: two boot-up"), err
+    assert len(lines) == 1, err
+    assert lines[0].startswith("bess-hil: error: node 2: two pre-operational heartbeat"), err
     assert not (tmp_path / "dup.mcap").exists()
 
 
@@ -417,7 +452,7 @@ NOT_A_BOOT_UP_OF_NODE_2 = {
     "dlc-2": dict(arbitration_id=0x702, data=[0, 0]),
     "fd-0x702": dict(arbitration_id=0x702, data=[0], is_fd=True),
     "operational-heartbeat": dict(arbitration_id=0x702, data=[NmtState.OPERATIONAL]),
-    "pre-operational-heartbeat": dict(arbitration_id=0x702, data=[NmtState.PRE_OPERATIONAL]),
+    "stopped-heartbeat": dict(arbitration_id=0x702, data=[NmtState.STOPPED]),
     "unknown-state-0x42": dict(arbitration_id=0x702, data=[0x42]),
     "node-0-heartbeat": dict(arbitration_id=0x700, data=[0]),
     "node-9-not-in-the-run": dict(arbitration_id=0x709, data=[0]),
@@ -437,7 +472,9 @@ def test_a_malformed_announcement_neither_boots_node_2_nor_makes_it_a_duplicate(
     for i in range(3):
         fields = {"is_extended_id": False, **NOT_A_BOOT_UP_OF_NODE_2[key]}
         feed.send(can.Message(timestamp=t0 + 0.001 * i, **fields))
-    with pytest.raises(RunError, match=r"no boot-up heartbeat from node\(s\) 2 within"):
+    with pytest.raises(
+        RunError, match=r"no boot-up or pre-operational heartbeat from node\(s\) 2 "
+    ):
         wait_for_boot_ups(sim, [1, 2], timeout_s=0.5, settle_s=0.0)
     # and a real boot-up of node 2 right after it is the first one, not a second sender's
     feed.send(_boot(1, t0 + 0.003))
@@ -454,11 +491,11 @@ def test_one_boot_up_delivered_twice_is_not_a_second_sender(virtual):
     assert _started(feed)
 
 
-def test_a_boot_up_without_a_timestamp_is_timed_at_its_receipt(virtual):
+def test_an_announcement_without_a_timestamp_is_timed_at_its_receipt(virtual):
     sim, feed = virtual
-    for t in (0.0, math.nan):  # two announcements of node 2 at once, without usable times
-        feed.send(_boot(2, t))
-    with pytest.raises(BessHilError, match="node 2: two boot-up"):
+    for t in (0.0, math.nan):  # two heartbeats of node 2 at once, without usable times
+        feed.send(_pre_op(2, t))
+    with pytest.raises(BessHilError, match="node 2: two pre-operational heartbeat"):
         wait_for_boot_ups(sim, [2], timeout_s=5.0, settle_s=0.1)
 
 

@@ -118,8 +118,7 @@ def test_key_file_with_a_security_profile_reaches_the_run(tmp_path, no_run):
 
 
 @pytest.mark.parametrize("command", [["sim", CASE1], ["node", "--node-id", "1", CASE1]])
-def test_sim_and_node_take_no_key_file(tmp_path, capsys, command):
-    with pytest.raises(SystemExit) as exc:
-        main([*command, "--key-file", str(tmp_path / "k.txt")])
-    assert exc.value.code == 2
-    _one_error_line(capsys, "unrecognized arguments: --key-file")
+def test_sim_and_node_refuse_a_key_file_without_security(tmp_path, capsys, command):
+    keys = tmp_path / "k.txt"  # missing: it would never be read
+    assert main([*command, "--key-file", str(keys), "-i", "virtual", "-c", "kf"]) == 2
+    _one_error_line(capsys, f"--key-file {keys}: the scenario has no [security] profile")

@@ -144,7 +144,8 @@ CASES = [
      refuse("no [security] profile")),  # fixed
     ("run-event-linear", "run {event} -q --estimator linear -o {t}/r.mcap", refuse("needs the ppc")),  # fixed
     ("run-event-virtual", "run {event} -q -i virtual -o {t}/r.mcap", refuse("est = 'event'")),
-    ("run-attack-virtual", "run {attack} -q -i virtual -o {t}/r.mcap", refuse("[security]")),
+    ("run-attack-virtual", "run {attack} -q -i virtual --key-file {t}/none.keys -o {t}/r.mcap",
+     refuse("no such key file")),  # SecOC runs on virtual: the missing key file is refused
     ("run-realtime-cycle", "run {s} -q -o {t}/rt.mcap --realtime --cycle-ms 10", STARTS),
     ("run-realtime-both-agree", "run {s} -q -o {t}/rt.mcap --realtime --cycle-ms 10 "
      "--time-scale 1000", STARTS),
@@ -155,7 +156,7 @@ CASES = [
     ("sim-o-partial-dir", "sim {s} -o {t}/xp.mcap", refuse("xp.partial.mcap is a directory")),  # improved
     ("sim-echoing", "sim {s} -o {t}/u.mcap -i udp_multicast", refuse("udp_multicast")),
     ("sim-startup-0", "sim {s} --startup-timeout 0", refuse("--startup-timeout")),
-    ("sim-key-file", "sim {s} --key-file k", refuse("unrecognized arguments: --key-file")),
+    ("sim-key-file", "sim {s} --key-file k", refuse("no [security] profile")),
     ("sim-estimator", "sim {s} --estimator linear", refuse("unrecognized arguments")),
     # ---- node
     ("node-not-a-node", "node --node-id 9 {s}", refuse("--node-id 9")),

@@ -25,7 +25,8 @@ from hil_scenarios.loader import load_scenario
 
 class AnnouncingNodes:
     """Every node of ``scenario`` a :class:`NodeAgent` on its own virtual bus, held
-    pre-operational and announcing its boot-up until the simulator starts it."""
+    pre-operational, announcing itself (one boot-up, then its pre-operational heartbeat) until
+    the simulator starts it."""
 
     def __init__(self, scenario, channel: str) -> None:
         self.nodes, self.buses, self.agents = [], [], []
@@ -41,11 +42,12 @@ class AnnouncingNodes:
         self.announcer = threading.Thread(target=self._announce)
 
     def _announce(self) -> None:
-        while not self.stop.is_set() and not all(n.nmt.operational for n in self.nodes):
-            for node, bus in zip(self.nodes, self.buses):
-                if not node.nmt.operational:
-                    bus.send(node.boot_frame())
-            self.stop.wait(0.5)  # as bess-hil node: a faster train reads as two senders
+        for node, bus in zip(self.nodes, self.buses):  # as bess-hil node: one boot-up, ...
+            bus.send(node.boot_frame())
+        while not self.stop.wait(0.5) and not all(n.nmt.operational for n in self.nodes):
+            for node, bus in zip(self.nodes, self.buses):  # ... then its pre-operational
+                if node.nmt.held:  # heartbeat every 0.5 s (faster reads as two senders)
+                    bus.send(node.heartbeat())
 
     def __enter__(self) -> AnnouncingNodes:
         for agent in self.agents:

@@ -62,7 +62,7 @@ class Metrics:
     kind: str
     max_xi_power: float
     max_xi_soc: float
-    funnel_held: bool
+    funnel_held: bool | None  # None: n/a (an event-triggered run without the nodes' state)
     violations: int
     t_settle_h: float
     err_power: float  # max |Phat_i - P_a| after settling, 1/h
@@ -267,11 +267,15 @@ def compute(trace: Trace, scenario: Scenario) -> Metrics:
     max_xi_p = float(trace.xi_power.max()) if trace.xi_power.size else 0.0
     max_xi_e = float(trace.xi_soc.max()) if trace.xi_soc.size else 0.0
     has_funnel = np.isfinite(trace.rho_power).all()
+    held: bool | None = bool(max(max_xi_p, max_xi_e) < 1.0) if has_funnel else True
+    if trace.state_missing:  # event-triggered, no node state: the estimates are unknown
+        err_p = err_e = max_xi_p = max_xi_e = math.nan
+        held = None
     return Metrics(
         kind=trace.kind,
         max_xi_power=max_xi_p,
         max_xi_soc=max_xi_e,
-        funnel_held=bool(max(max_xi_p, max_xi_e) < 1.0) if has_funnel else True,
+        funnel_held=held,
         violations=len(trace.violations),
         t_settle_h=t_settle,
         err_power=err_p,
@@ -309,7 +313,11 @@ def format_table(metrics: list[Metrics], verdicts: list[str] | None = None) -> s
         (
             "funnel held (violations)",
             [
-                f"{'yes' if m.funnel_held else 'NO'} ({m.violations})" if m.has_funnel else "-"
+                "n/a"
+                if m.funnel_held is None
+                else f"{'yes' if m.funnel_held else 'NO'} ({m.violations})"
+                if m.has_funnel
+                else "-"
                 for m in metrics
             ],
         ),

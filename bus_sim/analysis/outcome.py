@@ -361,14 +361,20 @@ def _judge(
             out.excluded[nid] = "no Cmd accepted"
         return out
     m = compute(trace, judged)
-    if node_max_xi:  # the nodes' own state: a source no forged frame reaches
+    if trace.state_missing:
+        out.source = (
+            "n/a for the estimates: an event-triggered run whose nodes reported no state "
+            "(/node/state; nodes started elsewhere report none), so only their sparse Est "
+            "frames are known"
+        )
+    elif node_max_xi:  # the nodes' own state: a source no forged frame reaches
         own_p = max((v[0] for v in node_max_xi.values()), default=0.0)
         own_e = max((v[1] for v in node_max_xi.values()), default=0.0)
         m.max_xi_power = max(own_p, m.max_xi_power)
         m.max_xi_soc = max(own_e, m.max_xi_soc)
         if m.has_funnel:
             m.funnel_held = bool(max(m.max_xi_power, m.max_xi_soc) < 1.0)
-        out.source = "the nodes' own state (in this process) and the Est frames"
+        out.source = "the nodes' own state (as the nodes hold or report it) and the Est frames"
     elif not diag_trusted:
         out.source = (
             "authenticated Est frames, sampled at the ticks (a Diag carries no MAC in the "
@@ -575,13 +581,13 @@ def evaluate_log(path: str, run=None, *, trust_diag: bool | None = None) -> Outc
     out.logged = logged
     sim = getattr(result, "sim_node_drops", None)
     out.sim_drops = dict(sim) if sim is not None else dict(logged.node_drops)
-    if (
-        result is not None
-        and getattr(result, "node_drops", None)
-        and not getattr(run, "processes", False)
-    ):
+    if result is not None and getattr(result, "node_drops", None):
         out.node_side_drops = {k: Counter(v) for k, v in result.node_drops.items()}
-        out.node_side_source = "the nodes' checkers (in this process)"
+        out.node_side_source = (
+            "the node processes' reports at exit"
+            if getattr(run, "processes", False)
+            else "the nodes' checkers (in this process)"
+        )
     elif logged.diag_trusted:
         out.node_side_drops = {
             nid: Counter({"reported": int(d.get("DroppedFrames") or 0)})

@@ -77,7 +77,7 @@ def _figures(m, scenario: Scenario) -> dict[str, Any]:
         "max_xi": max(m.max_xi_power, m.max_xi_soc),
         "max_xi_power": m.max_xi_power,
         "max_xi_soc": m.max_xi_soc,
-        "funnel_held": bool(m.funnel_held),
+        "funnel_held": None if m.funnel_held is None else bool(m.funnel_held),
         "escapes": int(m.violations),
         "err_power": m.err_power,
         "err_soc": m.err_soc,

@@ -5,6 +5,7 @@ Each helper returns a callable that argparse calls with the option's text; a bad
 (``bess-hil: error: argument --timeout: inf is not a finite number``) and exit code 2.
 ``float("nan")`` and ``float("inf")`` parse, so a plain ``type=float`` lets them through: a
 NaN compares false with every bound and once made a real-time run wait for ever.
+Also here: :func:`check_key_file`, the one check of ``--key-file`` against the scenario.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ from __future__ import annotations
 import argparse
 import math
 from collections.abc import Callable
+
+from dbc.errors import BessHilError
 
 #: TCP/UDP ports a server may listen on (0 would ask the OS for any port).
 PORT_MIN, PORT_MAX = 1, 65535
@@ -90,3 +93,11 @@ TIME_SCALE = positive_float(1e6)
 CYCLE_MS = finite_float(1.0, 3_600_000.0)
 #: A time in a log, s from its first frame.
 LOG_TIME_S = finite_float(0.0)
+
+
+def check_key_file(scenario, key_file: str | None) -> None:
+    """``--key-file PATH`` (``run``, ``sim``, ``node``) needs a scenario with a ``[security]``
+    profile: without one no frame is authenticated and the keys would be ignored (a missing
+    file too): one line."""
+    if key_file is not None and not scenario.security.on:
+        raise BessHilError(f"--key-file {key_file}: the scenario has no [security] profile")

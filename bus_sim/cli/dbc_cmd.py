@@ -86,25 +86,37 @@ def message_table(codec) -> str:
         "",
         f"{'ids':<13} {'kind':<10} {'DBC names':<27} {'DLC':>3}  {'cycle':<8} {'from':<7} E2E",
     ]
-    nmt = layout.NMT  # not a codec kind (dbc/nmt.py reads it), in the DBC for DBC tools
-    lines.append(
-        f"0x{layout.NMT_ID:03X}{'':<8} {nmt.kind:<10} {nmt.kind:<27} {nmt.length:>3}  "
-        f"{'-':<8} {nmt.sender:<7} no"
-    )
+    # not codec kinds (dbc/nmt.py and the node read them), in the DBC for DBC tools
+    extra = (layout.NMT, layout.RUN_END)
+    table: list[tuple[int, str]] = [
+        (
+            m.function_code,
+            f"0x{m.function_code:03X}{'':<8} {m.kind:<10} {m.kind:<27} {m.length:>3}  "
+            f"{'-':<8} {m.sender:<7} no",
+        )
+        for m in extra
+    ]
     for kind, spec in codec.messages.items():
         cycle = f"{spec.cycle_time_ms} ms" if spec.cycle_time_ms else "-"
-        lines.append(
-            f"{_ids(spec):<13} {kind:<10} {_names(kind, spec):<27} {spec.length:>3}  "
-            f"{cycle:<8} {','.join(spec.senders):<7} {'yes' if spec.e2e else 'no'}"
+        first = spec.frame_id(NODE_ID_MIN) if spec.function_code is not None else spec.dbc_frame_id
+        table.append(
+            (
+                first,
+                f"{_ids(spec):<13} {kind:<10} {_names(kind, spec):<27} {spec.length:>3}  "
+                f"{cycle:<8} {','.join(spec.senders):<7} {'yes' if spec.e2e else 'no'}",
+            )
         )
+    lines += [text for _, text in sorted(table, key=lambda r: r[0])]
     lines.append("")
-    lines.append(f"{nmt.kind} (0x{layout.NMT_ID:03X}): {nmt.comment}".rstrip())
-    lines.append(f"    {'bits':<7} {'signal':<17} notes")
-    for sig in nmt.signals:
-        table = ", ".join(f"{k} {v}" for k, v in (sig.choices or {}).items())
-        bits = f"{sig.start}..{sig.start + sig.length - 1}"
-        lines.append(f"    {bits:<7} {sig.name:<17} {table}".rstrip())
-    lines.append("")
+    for m in extra:
+        lines.append(f"{m.kind} (0x{m.function_code:03X}): {m.comment}".rstrip())
+        lines.append(f"    {'bits':<7} {'signal':<17} notes")
+        for sig in m.signals:
+            values = ", ".join(f"{k} {v}" for k, v in (sig.choices or {}).items())
+            bits = f"{sig.start}..{sig.start + sig.length - 1}"
+            note = values or f"unit {sig.unit}"
+            lines.append(f"    {bits:<7} {sig.name:<17} {note}".rstrip())
+        lines.append("")
     for kind, spec in codec.messages.items():
         lines.append(f"{kind} ({_ids(spec)}): {spec.comment}".rstrip())
         lines.append(

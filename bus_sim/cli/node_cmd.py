@@ -1,18 +1,26 @@
 """``bess-hil node --node-id N SCENARIO``: one BESS management node as its own process.
 
 The node takes only its own part of the scenario (its id, its neighbours, its gains and
-limits), announces itself with a boot-up heartbeat (CANopen NMT, :mod:`dbc.nmt`) until the
-simulator starts it (NMT "start"), and answers every Sync until SIGINT or SIGTERM, then closes
-its bus and exits 0. It obeys the simulator's NMT commands (a stopped node sends its heartbeat
+limits), announces itself as a CiA 301 node (:mod:`dbc.nmt`): one boot-up heartbeat, then
+its pre-operational heartbeat every :data:`PRE_OP_HEARTBEAT_S` until the simulator starts it
+(NMT "start"; a reset before that, e.g. the simulator's reset communication at its start,
+boots it again: one boot-up, then the heartbeats), and answers every Sync until the
+simulator's end of the run (``RunEnd``, :data:`dbc.layout.RUN_END`), SIGINT or SIGTERM, then
+closes its bus and exits 0 (``--stay``: on ``RunEnd`` it waits for the next run instead,
+booting again). It obeys the simulator's NMT commands (a stopped node sends its heartbeat
 only; after a reset it announces its boot-up again), stops by itself after ``--sync-timeout``
 seconds without Sync or a pause of its process longer than that (it then discards what queued
 meanwhile), and with ``--die-with-parent`` ends when the process that started it dies
 (:mod:`bus_sim.runners.lifetime`). The scenario's faults at this node (node_loss,
 frame_loss, reboot, delay, stuck_estimate, frozen_counter, bad_crc, corrupt, wrong_dlc) apply in
-its bus layer (:class:`bus_sim.core.faultbus.NodeFaultLayer`), as in an in-process run. What a
-node process cannot run (event-triggered Est, SecOC, attack and ``wire_error`` faults, the
-plant channel) is refused in one line by the capability table
-(:mod:`bus_sim.runners.capabilities`) before the bus is opened.
+its bus layer (:class:`bus_sim.core.faultbus.NodeFaultLayer`), as in an in-process run. With a
+``[security]`` profile the node's SecOC endpoint sits outside that layer with the node's own
+key share only (``--key-file``, or simulation keys it derives from the seed;
+:meth:`bus_sim.core.secured.SecurityContext.for_node`); a ``compromised`` fault of this node
+lies there. ``--report PATH`` writes, at exit, its estimates per tick, its drops by reason and
+its SecOC counts (bus_sim/runners/node_report.py; ``run --processes`` merges them). What a
+node process cannot run (``wire_error`` faults, the plant channel) is refused in one line by
+the capability table (:mod:`bus_sim.runners.capabilities`) before the bus is opened.
 """
 
 from __future__ import annotations
@@ -35,6 +43,12 @@ if TYPE_CHECKING:
 
 #: Seconds without Sync (or of a pause) after which a node stops by itself.
 DEFAULT_SYNC_TIMEOUT_S = 10.0
+#: Producer heartbeat time of a node waiting for its first "start" (CiA 301), s: its
+#: pre-operational heartbeat goes out this often until it is started (the simulator's boot-up
+#: wait takes two closer than bus_sim.core.bootup.DUPLICATE_GAP_S for two senders).
+PRE_OP_HEARTBEAT_S = 0.5
+#: How often the life-cycle loop looks at the node (its start, the end of the run), s.
+LOOP_POLL_S = 0.05
 
 
 def check_sync_timeout(value: float | None) -> float | None:
@@ -88,6 +102,24 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "rho0, allocation, communication, key ids; docs/PROTOCOL.md) and exit, without a bus",
     )
     parser.add_argument(
+        "--key-file",
+        metavar="PATH",
+        help="SecOC keys of a [security] run (docs/secoc.md): the node takes its own share "
+        "(default: simulation keys derived from [security] seed)",
+    )
+    parser.add_argument(
+        "--report",
+        metavar="PATH",
+        help="write the node's report at exit (JSON: its state per tick, drops by reason, "
+        "SecOC counts; bus_sim/runners/node_report.py)",
+    )
+    parser.add_argument(
+        "--stay",
+        action="store_true",
+        help="on the simulator's end of the run (RunEnd) wait for the next run (boot-up, "
+        "pre-operational heartbeats) instead of exiting",
+    )
+    parser.add_argument(
         "--die-with-parent",
         action="store_true",
         help="end when the process that started this one dies (bess-hil run --processes)",
@@ -99,7 +131,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from bms_node.agent import NodeAgent
     from bms_node.node import BmsNode, NodeConfig
-    from bus_sim.core.faultbus import FaultBus, NodeFaultLayer
+    from bus_sim.core.faultbus import FaultBus, FaultLayer, NodeFaultLayer
     from hil_scenarios.loader import check_estimator_override, load_scenario
 
     scenario = load_scenario(args.scenario)
@@ -119,7 +151,12 @@ def run(args: argparse.Namespace) -> int:
         return 0
     from bus_sim.runners.capabilities import check
 
-    check("node", resolved_bus(args)[0], scenario)  # what a node process cannot run: one line
+    key_file = getattr(args, "key_file", None)
+    # what a node process cannot run: one line
+    check("node", resolved_bus(args)[0], scenario, key_file=key_file)
+    from bus_sim.cli.argtypes import check_key_file
+
+    check_key_file(scenario, key_file)
     sync_timeout = check_sync_timeout(args.sync_timeout)
     if not args.realtime:
         for option, value in (("--time-scale", args.time_scale), ("--cycle-ms", args.cycle_ms)):
@@ -139,13 +176,25 @@ def run(args: argparse.Namespace) -> int:
     node.nmt.hold_for_start()  # a process of its own waits for the simulator's "start"
     node.announce = True
     layer = NodeFaultLayer(scenario, args.node_id)  # checks the fault parameters first
+    from bus_sim.core.secured import SecurityContext
+    from bus_sim.runners.node_report import StateTap, node_report, write_report
+
+    # its own key share only (bus_sim/core/secured.py); read before the bus is opened
+    security = SecurityContext.for_node(scenario, args.node_id, key_file)
+    outer: FaultLayer = layer
+    if security is not None:
+        outer = secured = security.node_layer(layer, args.node_id)
+        secured.renew_on_run_end = args.stay  # the next run's freshness starts again
+    tap = StateTap(outer, node) if args.report or scenario.communication.event else None
+    if tap is not None:
+        outer = tap
     raw = open_bus_from_args(args)
     if hasattr(raw, "frames_lost") and not getattr(args, "can_filters", None):
         # zmq: subscribe to the node's frames (and NMT, id 0), so only they reach this process
         from bus_sim.zmqbus.subscriptions import NMT_ID, exact_filters
 
         raw.set_filters(exact_filters(node.listen_ids | {NMT_ID}))
-    bus = FaultBus(raw, layer)
+    bus = FaultBus(raw, outer)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -158,25 +207,29 @@ def run(args: argparse.Namespace) -> int:
         agent = NodeAgent(node, bus, sync_timeout_s=sync_timeout)
     gone = parent.parent_gone if parent is not None else (lambda: False)
     try:
+        node.stay = args.stay
         agent.start()
-        # announce until the simulator starts the node (it may connect later); a late
-        # boot-up is ignored by the simulator. Until its first NMT command (the "start"), not
-        # while it is not operational: a node paused right after its start (before this
-        # loop looked again) is stopped when it resumes and must not announce a boot-up it
-        # never went through (the master would take it for a rejoin, without a reset)
-        while not node.nmt.commands and not stop.is_set() and agent.running and not gone():
-            bus.send(node.boot_frame())
-            stop.wait(0.5)
-        while not stop.wait(0.2):
-            if not agent.running or gone():
-                break
+        life_cycle(node, bus, agent, stop, gone, args.stay)
     finally:
         agent.stop()
         close_bus(bus, args.node_id)
+        if args.report:  # also after an error: what the node did until then
+            write_report(args.report, node_report(node, tap, security))
     if agent.error is not None:
         print(f"bess-hil: node {args.node_id}: {agent.error}", file=sys.stderr)
         return 1
-    drops = sum(node.drops.values())
+    if node.run_end is not None:
+        from dbc.layout import RUN_END_REASONS
+
+        tick, reason = node.run_end
+        print(
+            f"node {args.node_id}: run ended at tick {tick} "
+            f"({RUN_END_REASONS.get(reason, reason)}; {node.run_ends} RunEnd frames)",
+            file=sys.stderr,
+        )
+    drops = sum(node.drops.values()) + (
+        sum(security.drops(args.node_id).values()) if security else 0
+    )
     print(
         f"node {args.node_id}: {agent.received} frames received, {agent.sent} sent, "
         f"{drops} dropped, {len(node.violations)} funnel violations, "
@@ -199,6 +252,41 @@ def run(args: argparse.Namespace) -> int:
         stats = dict(agent.stats.as_dict(), max_xi=node.max_xi, node=args.node_id)
         print(STATS_PREFIX + json.dumps(stats), file=sys.stderr)
     return 0
+
+
+def life_cycle(node, bus, agent, stop: threading.Event, gone, stay: bool) -> None:
+    """The node process's NMT life until it ends (its agent answers the frames meanwhile).
+
+    CiA 301: one boot-up, then, while the node is held for its first "start" (pre-operational,
+    also after a reset and after the end of a run it stays for), its pre-operational heartbeat
+    every :data:`PRE_OP_HEARTBEAT_S`; once started its heartbeat follows the Syncs (the node's
+    own rule). Returns on SIGINT/SIGTERM (``stop``), the agent's end, the parent's death
+    (``gone``) or the simulator's end of the run (``RunEnd``) unless ``stay``.
+    """
+    import time
+
+    from dbc.nmt import NmtState
+
+    pre_op = node.codec.encode("Heartbeat", node.node_id, {"NodeState": NmtState.PRE_OPERATIONAL})
+    bus.send(node.boot_frame())  # later boot-ups (after a reset) are the agent's
+    beat = time.monotonic() + PRE_OP_HEARTBEAT_S
+    ends = node.run_ends
+    while not stop.is_set() and agent.running and not gone():
+        if node.run_ends != ends:
+            ends = node.run_ends
+            if not stay:
+                # the run is over: the process ends (exit 0); a SIGTERM sent meanwhile (the
+                # run's own fallback) must not kill it while Python shuts down
+                for sig in (signal.SIGINT, signal.SIGTERM):
+                    signal.signal(sig, signal.SIG_IGN)
+                return
+        now = time.monotonic()
+        if now >= beat:
+            # held and pre-operational, read once: a "start" taken meanwhile ends the train
+            if node.nmt.held and node.nmt.state == NmtState.PRE_OPERATIONAL:
+                bus.send(pre_op)
+            beat = now + PRE_OP_HEARTBEAT_S  # never two closer (a late loop sends one)
+        stop.wait(LOOP_POLL_S)
 
 
 def close_bus(bus, node_id: int) -> None:

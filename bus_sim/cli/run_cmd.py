@@ -10,7 +10,7 @@ import sys
 import threading
 from pathlib import Path
 
-from bus_sim.cli.argtypes import CYCLE_MS, TIME_SCALE, TIMEOUT_S, port
+from bus_sim.cli.argtypes import CYCLE_MS, TIME_SCALE, TIMEOUT_S, check_key_file, port
 from bus_sim.cli.busopts import add_bus_arguments, bus_kwargs
 from bus_sim.cli.resultopts import add_result_arguments, check_summary_path, write_summary_json
 from dbc.errors import BessHilError
@@ -136,13 +136,6 @@ def run(args: argparse.Namespace) -> int:
             sync_timeout_s=sync_timeout,
         )
     return print_summary(run, scenario, out, args)
-
-
-def check_key_file(scenario, key_file: str | None) -> None:
-    """``--key-file PATH`` needs a scenario with a ``[security]`` profile: without one no frame
-    is authenticated and the keys would be ignored (a missing file too): one line."""
-    if key_file is not None and not scenario.security.on:
-        raise BessHilError(f"--key-file {key_file}: the scenario has no [security] profile")
 
 
 def check_outputs_apart(args: argparse.Namespace, out: Path) -> None:

@@ -27,6 +27,12 @@ def security_lines(sec: dict | None) -> list[str]:
                 f"forgery bound N * 2^-m: {sec['forgery_bound']:.2e} (N = forged and spoofed "
                 f"frames x receivers, m = {sec['min_mac_bits']} MAC bits)"
             )
+    if sec.get("unreported_nodes"):
+        ids = ", ".join(map(str, sec["unreported_nodes"]))
+        lines.append(
+            f"node-side SecOC counts: n/a for node(s) {ids} (no report reached the simulator: "
+            "nodes started elsewhere; the counts above are the simulator's own checks)"
+        )
     if sec.get("compromised_lies"):
         lines.append(
             f"compromised node: {sec['compromised_lies']} Est frames with a valid MAC and a lie"

@@ -175,12 +175,24 @@ def wire_lines(report, scenario: Scenario) -> str:
 
 def guard_lines(result) -> list[str]:
     """What the simulator's own checks caught (a :class:`bus_sim.core.result.BusRunResult`):
-    Sync frames it did not send, converter limits that acted and watchdog trips."""
+    Sync frames it did not send, answers to stale Syncs it dropped, converter limits that acted
+    and watchdog trips."""
     lines = []
     if result.foreign_syncs:
         lines.append(
             f"Sync frames not sent by the simulator: {result.foreign_syncs} (never taken as a "
             "tick; each a foreign_sync event in the log)"
+        )
+    stale = getattr(result, "stale_answers", 0)
+    if stale:
+        nodes = ", ".join(
+            f"node {nid} {c['stale_answer']}"
+            for nid, c in sorted(result.sim_node_drops.items())
+            if c.get("stale_answer")
+        )
+        lines.append(
+            f"answers to stale Syncs dropped: {stale} ({nodes}; frames a paused or stopped "
+            "node computed before; never logged, each a stale_answer event in the log)"
         )
     plant, ticks = result.plant, result.plant_ticks
     if plant:

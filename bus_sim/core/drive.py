@@ -5,7 +5,8 @@ A clock (:mod:`bus_sim.core.lockstep`, :mod:`bus_sim.core.wireclock`,
 item and yields the tick's simulated time ``t_h`` (hours); :func:`drive` runs it. The end of a
 run is here and nowhere else: a ``KeyboardInterrupt`` raised anywhere inside a tick (Ctrl-C,
 or a signal the caller turns into one) ends the run as *interrupted*, the engine is finished
-(:meth:`bus_sim.core.engine.TickEngine.finish`: counts, wall time, fault layer closed) whatever
+(:meth:`bus_sim.core.engine.TickEngine.finish`: counts, wall time, the end of the run sent to
+node processes with its reason, completed, interrupted or an error, fault layer closed) whatever
 happened, and the progress line is closed at the last finished tick.
 """
 
@@ -15,6 +16,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from bus_sim.core.bootup import RUN_COMPLETED, RUN_ERROR, RUN_INTERRUPTED
 from bus_sim.core.engine import TickEngine
 from bus_sim.core.result import BusRunResult
 from bus_sim.progress import Progress
@@ -27,14 +29,17 @@ def drive(engine: TickEngine, progress: Progress | None, ticks: Iterable[float])
     """
     result = engine.result
     engine.start()
+    ended = RUN_ERROR  # what the end of the run (RunEnd, node processes) tells the nodes
     try:
         for t_h in ticks:
             if progress is not None:
                 progress.update(t_h, result.frames)
+        ended = RUN_COMPLETED
     except KeyboardInterrupt:
         result.interrupted = True
+        ended = RUN_INTERRUPTED
     finally:
-        engine.finish()
+        engine.finish(ended)
     if progress is not None:
         progress.close(max(result.ticks - 1, 0) * engine.dt_h, result.frames)
     return result

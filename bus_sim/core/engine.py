@@ -20,6 +20,16 @@ tick ``k`` (``t_k = k * period``, hours) the clock asks the engine to
 4. :meth:`TickEngine.truth` and :meth:`TickEngine.advance`: log the ground truth, advance the plant
    with the zero-order hold and the converters' SoC limits (:func:`bus_sim.plant.soc.step_limited`).
 
+Stale answers (node processes only, :attr:`bus_sim.core.nmt_master.NmtMaster.stop_lost`): a node
+process paused while its Syncs queued answers them when it resumes. An answer (Est, Cmd, Diag,
+operational Heartbeat) of a node the NMT master stopped or reset and that has not booted since,
+and, in lockstep (:attr:`TickEngine.answer_ticks`), an Est (periodic) or Cmd whose alive counter
+is not the tick's, is an answer to a stale Sync: dropped before it is logged or used, counted
+(:attr:`bus_sim.core.result.BusRunResult.stale_answers`, and per node as the simulator's drop
+reason ``stale_answer``) and a ``stale_answer`` event in ``/sim/events``. At the end
+(:meth:`TickEngine.finish`) node processes are sent ``RunEnd`` (the NMT master's
+:meth:`~bus_sim.core.nmt_master.NmtMaster.end_run`), not logged.
+
 ``node_loss``: from the first tick at or after its time the node gets no Meas frames, supplies no
 power and its load leaves the network (its own bus, :class:`bus_sim.core.faultbus.NodeFaultLayer`,
 stops passing its frames). The bus the engine is given is any python-can bus; the engine sends
@@ -37,7 +47,7 @@ from typing import TYPE_CHECKING
 import can
 import numpy as np
 
-from bus_sim.core.bootup import is_boot_up
+from bus_sim.core.bootup import RUN_COMPLETED, is_boot_up
 from bus_sim.core.faultbus import FaultBus, SimFaultLayer
 from bus_sim.core.liveness import HEARTBEAT_LOSS, LostNode
 from bus_sim.core.nmt_master import NmtMaster
@@ -48,12 +58,18 @@ from bus_sim.plant.loads import LoadSet
 from bus_sim.plant.soc import PlantParams
 from dbc.codec import Codec, Decoded, Decoder, DropReason, FrameChecker, get_codec
 from dbc.errors import DecodeError
+from dbc.nmt import NmtState
 
 if TYPE_CHECKING:
     from bus_sim.core.secured import SecuredLayer
 
+NMT_OPERATIONAL = int(NmtState.OPERATIONAL)
 #: Event kind of a frame on the Sync id the simulator did not send.
 FOREIGN_SYNC = "foreign_sync"
+#: Event kind and drop reason of an answer to a stale Sync (module docstring).
+STALE_ANSWER = "stale_answer"
+#: The frames a node sends in answer to a Sync.
+ANSWER_KINDS = ("Est", "Cmd", "Diag", "Heartbeat")
 
 
 def plant_frames(
@@ -136,6 +152,11 @@ class TickEngine:
         self.tick_now = 0
         self.tick_t_s = 0.0
         self.nmt = NmtMaster(self)
+        # lockstep with node processes: an answer carries its Sync's tick (stale answers)
+        self.answer_ticks = False
+        self._stale_rx: set[int] = set()  # id() of received frames judged stale (recv)
+        periodic = not getattr(getattr(scenario, "communication", None), "event", False)
+        self._tick_kinds = ("Est", "Cmd") if periodic else ("Cmd",)
 
     # ------------------------------------------------------------------ tick phases
     def start(self) -> None:
@@ -152,6 +173,7 @@ class TickEngine:
     def begin(self, tick: int, t_h: float) -> np.ndarray:
         """Events of the tick's start (node losses, fault windows); returns the live mask."""
         self.tick_now, self.tick_t_s = tick, t_h * 3600.0
+        self._stale_rx.clear()  # (every frame received was accounted in its tick)
         alive = self.alive(tick)
         self._t_h = t_h
         for nid in () if alive.all() else self.ids:
@@ -191,7 +213,17 @@ class TickEngine:
         msg = self.bus.recv(timeout)
         if msg is not None and (self.nmt.take(msg) or is_boot_up(self.codec, msg)):
             return None
+        if msg is not None and self.nmt.stop_lost:
+            # judged as it arrives: a boot-up later in the tick does not make it fresh
+            nid = self.node_of.get(msg.arbitration_id)
+            if nid is not None and (nid in self.nmt.stopped or nid in self.nmt.resetting):
+                self._stale_rx.add(id(msg))
         return msg
+
+    def stale_at_receipt(self, msg: can.Message) -> bool:
+        """``msg`` came from a node the master had stopped or reset (not booted since): an
+        answer to a stale Sync, no sign of life (the clocks' silence monitors skip it)."""
+        return id(msg) in self._stale_rx
 
     def account(
         self, msg: can.Message, tick: int, t_s: float, is_rx: bool, channel: str | None = None
@@ -209,6 +241,11 @@ class TickEngine:
         msg.is_rx = is_rx
         result = self.result
         decoded = self._check(msg, tick, t_s)
+        if is_rx and self.nmt.stop_lost:
+            stopped = id(msg) in self._stale_rx
+            self._stale_rx.discard(id(msg))
+            if decoded is not None and self._stale(decoded, tick, stopped):
+                return None  # not logged, not used
         if decoded is not None:
             result.frame_counts[decoded.kind] += 1
         result.frames += 1
@@ -240,6 +277,31 @@ class TickEngine:
             result.drops[DropReason.UNKNOWN_NODE.value] += 1
             return None
         return decoded
+
+    def _stale(self, decoded: Decoded, tick: int, stopped: bool) -> bool:
+        """An answer to a stale Sync (module docstring; ``stopped``: it came from a node the
+        master had stopped or reset): counted and an event; True to drop it."""
+        nid = decoded.node_id
+        if nid is None or decoded.kind not in ANSWER_KINDS:
+            return False
+        if decoded.kind == "Heartbeat" and decoded.signals.get("NodeState") != NMT_OPERATIONAL:
+            return False  # NMT news (stopped, pre-operational): the master's
+        if stopped:
+            why = "stopped"  # computed before the master stopped or reset it
+        elif (
+            self.answer_ticks and decoded.kind in self._tick_kinds and decoded.counter != tick & 0xF
+        ):
+            why = "tick"  # the answer to an older Sync than this tick's
+        else:
+            return False
+        result = self.result
+        result.stale_answers += 1
+        result.sim_node_drops.setdefault(nid, Counter())[STALE_ANSWER] += 1
+        self.event(
+            tick * self.dt_h, STALE_ANSWER, nid, frame=decoded.kind, counter=decoded.counter,
+            tick=tick, why=why,
+        )  # fmt: skip
+        return True
 
     def _foreign_sync(self, msg: can.Message, tick: int, t_s: float) -> None:
         """A frame on the Sync id the simulator did not send: counted and logged as an event
@@ -305,8 +367,11 @@ class TickEngine:
         if self.log is not None:
             self.log.event(t_h, kind, node, **detail)
 
-    def finish(self) -> BusRunResult:
-        """The run's counts (Meas lost, fault frames, wall time); closes the fault layer."""
+    def finish(self, ended: int | None = None) -> BusRunResult:
+        """The run's counts (Meas lost, fault frames, wall time); node processes are sent the
+        end of the run (``RunEnd`` with reason ``ended``, bus_sim/core/bootup.py, default
+        completed; not logged); closes the fault layer."""
+        self.nmt.end_run(self.tick_now, RUN_COMPLETED if ended is None else ended)
         result = self.result
         result.meas_lost = self.layer.meas_loss.lost
         result.fault_frames = self.layer.sim_faults.sent.copy()

@@ -30,7 +30,8 @@ tick (:class:`bus_sim.faults.kinds.SimFaults`; the simulator marks the start wit
 :meth:`FaultBus.start_tick`); the spoofer's Est frames are observed as they are received.
 
 A wrapper without faults passes frames through unchanged, so a run without faults is the same
-with or without it.
+with or without it. The simulator's end of the run (``RunEnd``) is no frame of the scenario: a
+node's layer always passes it (a node lost by a ``node_loss`` fault still ends with the run).
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ import can
 from bus_sim.faults.kinds import MeasLoss, NodeFaults, RxLoss, SimFaults
 from dbc.codec import get_codec
 from dbc.errors import DecodeError
+from dbc.layout import RUN_END_ID
 from dbc.nmt import NmtCommand, nmt_frame
 
 
@@ -213,10 +215,12 @@ class NodeFaultLayer(FaultLayer):
             return None  # a bad Sync: the node's checker drops it too
 
     def rx(self, msg: can.Message) -> list[can.Message]:
+        fid = msg.arbitration_id
+        if fid == RUN_END_ID:
+            return [msg]  # the end of the run is no frame of the scenario: never lost
         if self.dead:
             self.blocked["rx"] += 1
             return []
-        fid = msg.arbitration_id
         sync_tick = None
         if fid == self.sync_id:
             sync_tick = self._sync_tick(msg)

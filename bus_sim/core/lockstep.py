@@ -23,12 +23,24 @@ had (a tick with more than period / T frames is stamped past t_(k+1)). Wire time
 late frames are the simulated bus's (:mod:`bus_sim.runners.simbus_lockstep` with
 :class:`bus_sim.core.wireclock.WireLockstepClock`).
 
-With ``detect`` (node processes, which may die), a node silent for ``silence_ticks`` ticks is
-declared lost (:class:`bus_sim.core.liveness.SilenceMonitor`, a ``heartbeat_loss`` event) and
-treated as a ``node_loss`` from the next tick on, so a dead node costs at most
-``silence_ticks`` reply timeouts. ``on_tick(tick)`` is called at the start of every tick's reply
-collection (the process runner polls its node processes there), ``on_lost(LostNode)`` once per
-detected loss.
+With ``detect`` (node processes, which may die or pause), a node silent for ``silence_ticks``
+ticks is declared lost (:class:`bus_sim.core.liveness.SilenceMonitor`, a ``heartbeat_loss``
+event; the answers of a node the NMT master stopped are no sign of life) and treated as a
+``node_loss`` from the next tick on, so a dead node costs at most ``silence_ticks`` reply
+timeouts. ``on_tick(tick)`` is called at the start of every tick's reply collection (the process
+runner polls its node processes there), ``on_lost(LostNode)`` once per detected loss. With node
+processes (the engine's NMT master stops lost nodes, ``stop_lost``) an answer carries its Sync's
+tick (:attr:`bus_sim.core.engine.TickEngine.answer_ticks`):
+
+* a Cmd whose alive counter is not the tick's (an answer to an older Sync, after a pause or a
+  reply timeout) does not end the wait for the node: its Cmd of this tick is waited for
+  :data:`STALE_GRACE_S` longer (the older one is then dropped as a stale answer, not counted as
+  a timeout), so a node once late does not stay one tick behind;
+* when no node is waited for (every node lost or stopped), the clock still listens: what is
+  queued every tick, and in heartbeat ticks (``tick % 10 == 0``) up to the reply timeout for
+  the heartbeat of every node the NMT master stopped or reset (their stopped heartbeats are
+  answered with a reset, their boot-ups with "start"): a fleet stopped as a whole comes back
+  (bus_sim/core/nmt_master.py, its recovery bound).
 """
 
 from __future__ import annotations
@@ -38,12 +50,16 @@ from collections.abc import Callable, Iterator
 
 import can
 
+from bms_node.trigger import HEARTBEAT_TICKS
 from bus_sim.busload import frame_bits
 from bus_sim.core.drive import drive, end_tick
 from bus_sim.core.engine import TickEngine
 from bus_sim.core.liveness import LostNode, SilenceMonitor
 from bus_sim.core.result import BusRunResult
 from bus_sim.progress import Progress
+
+#: After a Cmd of an older tick, how long the node's Cmd of this tick is still waited for, s.
+STALE_GRACE_S = 0.1
 
 
 class LockstepClock:
@@ -71,6 +87,7 @@ class LockstepClock:
         if self.detect:
             self.monitor = SilenceMonitor(engine.ids, sc.timing.silence_ticks)
             engine.nmt.monitor = self.monitor  # a rejoin (boot-up) is watched again
+            engine.answer_ticks = engine.nmt.stop_lost  # node processes: stale answers
         return drive(engine, self.progress, self._ticks(engine))
 
     def _ticks(self, engine: TickEngine) -> Iterator[float]:
@@ -102,21 +119,58 @@ class LockstepClock:
         replies: list[can.Message] = []
         deadline = time.monotonic() + self.reply_timeout_s
         cmd_ids = engine.cmd_ids
+        ticked = engine.answer_ticks  # node processes: a Cmd carries its Sync's tick
+        graced: dict[int, float] = {}  # node -> until when, after an older Cmd of it
         while pending:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                engine.result.timeouts += len(pending)
+            now = time.monotonic()
+            for late in [n for n, until in graced.items() if now >= until]:
+                pending.discard(late)  # (its older Cmd answered the wait, as before)
+                del graced[late]
+            if not pending:
                 break
-            msg = engine.recv(remaining)
+            remaining = deadline - now
+            if remaining <= 0:
+                engine.result.timeouts += len(pending) - len(graced)
+                break
+            wait = min(remaining, min(graced.values()) - now) if graced else remaining
+            msg = engine.recv(max(wait, 0.0))
             if msg is None:
                 continue
             replies.append(msg)
             nid = cmd_ids.get(msg.arbitration_id)
-            if nid is not None:
+            if nid is None or nid not in pending:
+                continue
+            if ticked and (len(msg.data) < 2 or msg.data[1] & 0xF != tick & 0xF):
+                graced.setdefault(nid, time.monotonic() + STALE_GRACE_S)
+            else:
                 pending.discard(nid)
+                graced.pop(nid, None)
+        if self.monitor is not None and not watched and engine.nmt.stop_lost:
+            replies += self._listen_stopped(engine, tick)
         if self.monitor is not None:
             self._detect(self.monitor, engine, tick, replies, watched)
         return replies
+
+    def _listen_stopped(self, engine: TickEngine, tick: int) -> list[can.Message]:
+        """No node is waited for: take what is queued and, in a heartbeat tick, wait up to the
+        reply timeout until every node the NMT master stopped or reset was heard (its stopped
+        heartbeat or its boot-up, taken by the master; module docstring)."""
+        nmt = engine.nmt
+        awaited = nmt.awaiting()
+        if not awaited:
+            return []  # scripted losses only: nobody to hear
+        due = tick % HEARTBEAT_TICKS == 0
+        deadline = time.monotonic() + (self.reply_timeout_s if due else 0.0)
+        out: list[can.Message] = []
+        while True:
+            news = nmt.news
+            if due and all(nmt.heard_at.get(n, -1) >= tick for n in awaited):
+                deadline = 0.0  # every one heard: what is queued, then the next tick
+            msg = engine.recv(max(deadline - time.monotonic(), 0.0))
+            if msg is not None:
+                out.append(msg)
+            elif nmt.news == news:
+                return out  # nothing came within the time left
 
     def _detect(
         self,
@@ -128,7 +182,7 @@ class LockstepClock:
     ) -> None:
         for msg in replies:
             nid = engine.node_of.get(msg.arbitration_id)
-            if nid is not None:
+            if nid is not None and not engine.stale_at_receipt(msg):
                 monitor.heard(nid, tick)
         for nid in monitor.lost(tick, watched):
             lost = LostNode(nid, tick, tick * engine.dt_h, monitor.last_heard[nid])

@@ -289,9 +289,11 @@ class RealtimeClock:
                 arrived = time.monotonic()
                 t_s = max((arrived - t0) * scale, last_t_s)
                 last_t_s = t_s
+                stale = engine.stale_at_receipt(msg)  # (account forgets it)
                 decoded = engine.account(msg, k - 1, t_s, True)
                 nid = engine.node_of.get(msg.arbitration_id)
-                if nid is not None:
+                # an answer of a node the NMT master stopped (stale) is no sign of life
+                if nid is not None and not stale:
                     self.monitor.heard(nid, self._window)
                     self._heard_tick[nid] = max(k - 1, 0)
                     if nid in self.monitor.declared and decoded is not None:

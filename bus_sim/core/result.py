@@ -26,6 +26,9 @@ class BusRunResult:
     fault_frames: Counter = field(default_factory=Counter)  # babble/spoof frames sent, by kind
     security: dict | None = None  # SecOC counts (bus_sim.core.secured.SecurityContext.summary)
     foreign_syncs: int = 0  # frames on the Sync id the simulator did not send
+    #: answers to stale Syncs dropped (node processes: bus_sim/core/engine.py), also per node
+    #: in ``sim_node_drops`` as ``stale_answer``
+    stale_answers: int = 0
     plant: Counter = field(default_factory=Counter)  # converter limit / watchdog onsets, by kind
     plant_ticks: Counter = field(default_factory=Counter)  # (BESS, tick) pairs they acted on
     #: node id -> (max |xi| power, max |xi| soc) over every sub-step of the run, from the

@@ -13,10 +13,23 @@ Keys: from ``key_file`` (the simulator's epoch then from the keys' epoch state,
 :func:`dbc.secoc.freshness.next_epoch`, incremented per start whatever path the keys came
 through), else simulation keys from ``[security] seed`` (epoch
 :data:`dbc.secoc.freshness.SIMULATION_EPOCH`), recorded in the log as simulation-only.
+
+Parties in other processes (``bess-hil node``, :meth:`SecurityContext.for_node`): a node
+process holds only its own key share (from the key file, or derived from the seed: a
+simulation key depends on the seed and its name only, :func:`dbc.secoc.keys.simulation_keys`)
+and starts from its keys' stored epoch (:func:`dbc.secoc.freshness.current_epoch`; it adopts
+the simulator's newer one from the first authenticated Sync). It cannot know which frames an
+attacker sent, so it records a digest of every frame it accepted with the tick it accepted it
+in (:attr:`SecurityContext.accepted_log`, only in a run with attack faults) and reports them
+at exit (bus_sim/runners/node_report.py); the simulator, which sent the attacks, counts a
+node's acceptance of an attack frame at or after the tick it was sent as a forged frame
+accepted (:meth:`SecurityContext.merge_node`). A replayed frame is bit for bit a genuine
+earlier one: its genuine acceptance, ticks before the replay, is not counted.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from collections import Counter, defaultdict
@@ -31,9 +44,11 @@ from bus_sim.faults.attacks import attack_specs
 from dbc.codec import get_codec
 from dbc.e2e import e2e_crc
 from dbc.errors import DecodeError
+from dbc.layout import RUN_END_ID
+from dbc.nmt import NMT_ID
 from dbc.secoc import keys as K
 from dbc.secoc.endpoint import SecocEndpoint
-from dbc.secoc.freshness import SIMULATION_EPOCH, next_epoch
+from dbc.secoc.freshness import SIMULATION_EPOCH, current_epoch, next_epoch
 from hil_scenarios.faults import MAX_TICKS_BACK
 
 #: Ticks of wire frames the attacker keeps (the largest ``ticks_back`` a replay may give).
@@ -52,6 +67,18 @@ class SecurityContext:
         self.endpoints: dict[int | None, SecocEndpoint | _Open] = {}
         self.attacks = attack_specs(scenario)
         self.injected: set[tuple[int, bytes]] = set()
+        #: digest of an attack frame -> the first tick it was sent in (merge_node)
+        self.injected_at: dict[str, int] = {}
+        #: simulator-side, with attacks: digest -> ticks the genuine sender sent that frame
+        self.genuine: dict[str, list[int]] = {}
+        #: node-side: (tick, digest) of every frame accepted, in a run with attacks (for_node)
+        self.accepted_log: list[tuple[int, str]] | None = None
+        #: what node processes reported (merge_node): SecOC drops, frames checked, lies
+        self.remote_drops: Counter[str] = Counter()
+        self.remote_checked = 0
+        self.remote_lies = 0
+        self.remote_nodes = 0
+        self.retired: list = []  # endpoints of runs a staying node has ended (renew)
         self.sent: Counter[str] = Counter()  # attack frames sent, by kind
         self.forged_accepted = 0
         self.lies = 0  # Est frames a compromised node sent with its lie
@@ -76,6 +103,30 @@ class SecurityContext:
             epoch = SIMULATION_EPOCH
         return cls(scenario, keys, epoch)
 
+    @classmethod
+    def for_node(cls, scenario, nid: int, key_file: str | None = None) -> SecurityContext | None:
+        """The context of node ``nid`` alone (a ``bess-hil node`` process): its key share
+        only, its keys' stored epoch; ``None`` with security off and no attack fault (see the
+        module docstring)."""
+        spec = scenario.security
+        attacks = bool(attack_specs(scenario))
+        if not spec.on:
+            if not attacks:
+                return None
+            ctx = cls(scenario, None, 0)
+        else:
+            names = K.node_keys(nid, scenario.neighbours(nid))
+            if key_file is not None:
+                keys = K.load_key_file(key_file).subset(names, f"node {nid}")
+                epoch = current_epoch(keys.fingerprints())
+            else:
+                keys = K.simulation_keys(spec.seed, names)
+                epoch = SIMULATION_EPOCH
+            ctx = cls(scenario, keys, epoch)
+        if attacks:
+            ctx.accepted_log = []
+        return ctx
+
     # ------------------------------------------------------------------ parties
     def endpoint(self, nid: int | None) -> SecocEndpoint | _Open:
         ep = self.endpoints.get(nid)
@@ -94,18 +145,78 @@ class SecurityContext:
             self.endpoints[nid] = ep
         return ep
 
+    def protect_control(self, msg: can.Message) -> can.Message | None:
+        """An NMT command of the simulator (the master) as it goes on the wire: authenticated
+        under its endpoint (before the first tick with the freshness of tick 0, which a node
+        that has heard no Sync yet rebuilds); past the simulator's fault layer."""
+        ep = self.endpoint(None)
+        if isinstance(ep, SecocEndpoint) and ep.tick is None:
+            ep.start_tick(0)
+        return ep.protect(msg)
+
+    def control_layer(self) -> FaultLayer:
+        """A bus layer for the simulator before its engine runs (the boot-up wait): what it
+        sends is :meth:`protect_control`'s, what it receives passes unchanged."""
+        return _ControlLayer(self)
+
     def node_layer(self, inner: FaultLayer, nid: int) -> SecuredLayer:
         return SecuredLayer(inner, self, nid)
 
     def sim_layer(self, inner: FaultLayer) -> SecuredLayer:
         return SecuredLayer(inner, self, None)
 
-    def verify(self, ep: SecocEndpoint | _Open, msg: can.Message) -> can.Message | None:
+    def verify(
+        self, ep: SecocEndpoint | _Open, msg: can.Message, takes: frozenset[int] | None = None
+    ) -> can.Message | None:
+        """``msg`` through endpoint ``ep``; an accepted attack frame is counted when the
+        receiver takes its id (``takes``, None: every id, the simulator)."""
         plain = ep.verify(msg)
+        if plain is not None and takes is not None and msg.arbitration_id not in takes:
+            return plain  # a frame this node ignores: neither accepted nor forged for it
         if plain is not None and self.injected:
             if (msg.arbitration_id, bytes(msg.data)) in self.injected:
                 self.forged_accepted += 1
+        if plain is not None and self.accepted_log is not None:
+            tick = ep.sync_tick if ep.sync_tick is not None else -1
+            self.accepted_log.append((tick, frame_digest(msg)))
         return plain
+
+    def mark_injected(self, msg: can.Message, tick: int) -> None:
+        """``msg`` is an attack frame sent at ``tick`` (receivers that accept it count it)."""
+        self.injected.add((msg.arbitration_id, bytes(msg.data)))
+        self.injected_at.setdefault(frame_digest(msg), tick)
+
+    def merge_node(self, report: dict) -> None:
+        """Take in what a node process reported of its SecOC layer at exit
+        (bus_sim/runners/node_report.py): its drops by reason, the frames it checked, the
+        lies it sent (compromised), and the attack frames it accepted, found by digest among
+        those this simulator sent (an acceptance at or after the tick the frame was sent)."""
+        self.remote_nodes += 1
+        self.remote_drops.update(report.get("drops", {}))
+        self.remote_checked += int(report.get("checked", 0))
+        self.remote_lies += int(report.get("lies", 0))
+        at = self.injected_at
+        seen: Counter[str] = Counter()
+        for tick, digest in report.get("accepted", ()):
+            sent = at.get(digest)
+            # attack frames go out at a tick's start, before its Sync: the node is still in
+            # the tick before
+            if sent is not None and tick >= sent - 1:
+                seen[digest] += 1
+        for digest, n in seen.items():
+            sent = at[digest]
+            genuine = sum(1 for k in self.genuine.get(digest, ()) if k >= sent - 1)
+            self.forged_accepted += max(n - genuine, 0)  # a genuine copy is no forgery
+
+    def node_report(self, nid: int) -> dict:
+        """What a node process reports of its SecOC layer (:meth:`merge_node` reads it)."""
+        ep = self.endpoints.get(nid)
+        drops = {} if ep is None else dict(ep.drops)
+        checked = 0 if ep is None else ep.accepted + sum(ep.drops.values())
+        out: dict = {"drops": drops, "checked": checked, "lies": self.lies}
+        if self.accepted_log is not None:
+            out["accepted"] = [list(x) for x in self.accepted_log]
+        return out
 
     # ------------------------------------------------------------------ reporting
     def drops(self, nid: int | None) -> Counter[str]:
@@ -122,8 +233,8 @@ class SecurityContext:
 
     def summary(self) -> dict:
         """Counts of the run: attack frames sent and accepted, drops by reason, forgery bound."""
-        drops: Counter[str] = Counter()
-        checked = 0
+        drops: Counter[str] = Counter(self.remote_drops)
+        checked = self.remote_checked
         bits = []
         for ep in self.endpoints.values():
             drops.update(ep.drops)
@@ -145,8 +256,14 @@ class SecurityContext:
             # chance that any forgery of the run passed, N * 2^-m, N = frames with a guessed MAC
             # x receivers (replays carry a genuine MAC: their freshness refuses them)
             "forgery_bound": (guessed * len(self.ids)) * 2.0**-m if m else None,
-            "compromised_lies": self.lies,
+            "compromised_lies": self.lies + self.remote_lies,
         }
+
+
+def frame_digest(msg: can.Message) -> str:
+    """A short digest of a frame as it crossed the wire (id and data), hex."""
+    raw = msg.arbitration_id.to_bytes(4, "big") + bytes(msg.data)
+    return hashlib.blake2b(raw, digest_size=8).hexdigest()
 
 
 class JsonRecord(dict):
@@ -154,6 +271,17 @@ class JsonRecord(dict):
 
     def __str__(self) -> str:
         return json.dumps(self, separators=(", ", ": "))
+
+
+class _ControlLayer(FaultLayer):
+    """See :meth:`SecurityContext.control_layer`."""
+
+    def __init__(self, ctx: SecurityContext) -> None:
+        self.ctx = ctx
+
+    def tx(self, msg: can.Message) -> list[can.Message]:
+        out = self.ctx.protect_control(msg)
+        return [] if out is None else [out]
 
 
 class SecuredLayer(FaultLayer):
@@ -166,6 +294,19 @@ class SecuredLayer(FaultLayer):
         self.endpoint = ctx.endpoint(nid)
         self.codec = get_codec()
         self.attacker = _Attacker(ctx, self.endpoint) if nid is None else None
+        #: the frame ids a node takes in (NMT, Sync, its Meas, its neighbours' Est and
+        #: Heartbeat): an attack frame on another id is not one it accepted
+        self.takes: frozenset[int] | None = None
+        if nid is not None:
+            c = self.codec
+            nbrs = ctx.scenario.neighbours(nid)
+            self.takes = frozenset(
+                {NMT_ID, RUN_END_ID, c.frame_id("Sync"), c.frame_id("Meas", nid)}
+                | {c.frame_id(k, j) for j in nbrs for k in ("Est", "Heartbeat")}
+            )
+        #: a node that stays for the next run (``bess-hil node --stay``): its SecOC endpoint
+        #: starts afresh after an authenticated RunEnd (the next run's ticks start at 0 again)
+        self.renew_on_run_end = False
         self.liar = None
         if nid is not None:
             for spec in ctx.attacks:
@@ -179,9 +320,14 @@ class SecuredLayer(FaultLayer):
         return True
 
     def rx(self, msg: can.Message) -> list[can.Message]:
-        plain = self.ctx.verify(self.endpoint, msg)
+        plain = self.ctx.verify(self.endpoint, msg, self.takes)
+        if plain is not None and self.renew_on_run_end and msg.arbitration_id == RUN_END_ID:
+            self.renew()
         if self.attacker is not None and plain is not None:
             self.attacker.observe(msg, plain)
+            if self.ctx.attacks and (msg.arbitration_id, bytes(msg.data)) not in self.ctx.injected:
+                tick = self.attacker.tick
+                self.ctx.genuine.setdefault(frame_digest(msg), []).append(tick)
         return [] if plain is None else self.inner.rx(plain)
 
     def tx(self, msg: can.Message) -> list[can.Message]:
@@ -196,6 +342,16 @@ class SecuredLayer(FaultLayer):
             out.extend(extra)
         return out
 
+    def renew(self) -> None:
+        """A fresh endpoint for this party (its keys and current epoch; no freshness state):
+        the run it belonged to ended (an authenticated RunEnd), the next starts at tick 0. The
+        counts of the old one stay in the context's totals."""
+        old = self.endpoint
+        self.ctx.retired.append(old)
+        self.ctx.endpoints.pop(self.nid, None)
+        self.endpoint = self.ctx.endpoint(self.nid)
+        self.endpoint.epoch = old.epoch
+
     def start_tick(self, tick: int) -> list[can.Message]:
         self.endpoint.start_tick(tick)
         frames = list(self.inner.start_tick(tick))  # babble / spoof: no key, no MAC
@@ -204,12 +360,15 @@ class SecuredLayer(FaultLayer):
         if self.attacker is not None:
             frames += self.attacker.frames(tick)
         for f in frames:
-            self.ctx.injected.add((f.arbitration_id, bytes(f.data)))
+            self.ctx.mark_injected(f, tick)
         return frames
 
     def own(self, msg: can.Message) -> can.Message | None:
         """The plain frame of a frame this party put on the wire; an attack frame sent through
         this layer is checked as the simulator receives it (None: dropped)."""
+        if self.attacker is not None and self.ctx.attacks:
+            if (msg.arbitration_id, bytes(msg.data)) not in self.ctx.injected:
+                self.ctx.genuine.setdefault(frame_digest(msg), []).append(self.attacker.tick)
         plain = self.endpoint.own(msg)
         if plain is not None:
             if self.attacker is not None:

@@ -295,9 +295,14 @@ def load_run(path: str, keep_frames: bool = False, trust_diag: bool | None = Non
                 break
             arrays[name][r] = np.where(cum, arrays[name][r], first)
     est_sent = None
+    state_missing = False
     if scenario.communication.event:
-        # event-triggered Est: every node's estimate at every tick, as the node logged it
-        est_sent = read_node_state(path, ticks, pos, arrays, fresh, records=states)
+        # event-triggered Est: every node's estimate at every tick, as the node logged it;
+        # a log without them (bess-hil sim: nodes started elsewhere) has them n/a
+        try:
+            est_sent = read_node_state(path, ticks, pos, arrays, fresh, records=states)
+        except LogFileError:
+            state_missing = True
     period_h = scenario.timing.period_h
     t = np.array(ticks, dtype=float) * period_h
     est_p, est_e = make_pair(scenario.estimator, kind)
@@ -349,6 +354,7 @@ def load_run(path: str, keep_frames: bool = False, trust_diag: bool | None = Non
         violations=violations,
         mode="bus",
         est_sent=est_sent,
+        state_missing=state_missing,
     )
     return LoggedRun(
         scenario=scenario,

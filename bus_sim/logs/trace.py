@@ -42,6 +42,10 @@ class Trace:
     mode: str = "fixed"  # "fixed" (sample-and-hold), "continuous" or "bus"
     #: event-triggered Est: (K, n) bool, the node sent its Est at the tick (None: periodic)
     est_sent: np.ndarray | None = None
+    #: event-triggered Est whose log has no ``/node/state`` (nodes started elsewhere report
+    #: none): the estimates between a node's events are unknown, the figures resting on
+    #: them n/a (never computed from the held values)
+    state_missing: bool = False
     #: simulated bus: offered load of the inter-node channel per tick (wire time / slot)
     bus_offered: np.ndarray | None = None
 

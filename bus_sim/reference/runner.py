@@ -310,7 +310,11 @@ def _simulate_fixed(
         xi_soc=xi_e_out,
         violations=violations,
         mode="fixed",
-        **out,
+        soc=out["soc"],
+        power=out["power"],
+        load=out["load"],
+        phat=out["phat"],
+        ehat=out["ehat"],
     )
     if event is not None:
         trace.est_sent = np.array(event.sent_log)

@@ -80,6 +80,7 @@ def run(
             realtime=realtime,
             notify=notify,
             sync_timeout_s=sync_timeout_s,
+            key_file=key_file,
         )
     with ExitStack() as stack:
         if interface == "zmq" and (not channel or start_broker):
@@ -95,6 +96,7 @@ def run(
             progress=progress,
             bus_kwargs=bus_kwargs,
             reply_timeout_s=reply_timeout_s,
+            key_file=key_file,
         )
 
 
@@ -109,11 +111,17 @@ def run_sim(
     startup_timeout_s: float = 30.0,
     progress=False,
     notify=None,
+    key_file: str | None = None,
+    realtime=None,
 ) -> RunResult:
-    """The simulator alone against nodes started elsewhere (``bess-hil sim``), in lockstep:
-    what the capability table refuses there is one line before the bus is opened
-    (``bus_factory()``, see :func:`bus_sim.runners.processes.run_external`)."""
-    capabilities.check("sim", interface, scenario)
+    """The simulator alone against nodes started elsewhere (``bess-hil sim``), in lockstep or
+    ``realtime`` (a :class:`bus_sim.core.realtime.RealtimeOptions`, ``sim --realtime``): what
+    the capability table refuses there is one line before the bus is opened (``bus_factory()``,
+    see :func:`bus_sim.runners.processes.run_external`)."""
+    mode = "sim"
+    if realtime is not None and SIM_REALTIME in capabilities.MODES:
+        mode = SIM_REALTIME
+    capabilities.check(mode, interface, scenario, key_file=key_file)
     return run_external(
         scenario,
         log_path,
@@ -124,8 +132,14 @@ def run_sim(
         startup_timeout_s=startup_timeout_s,
         progress=progress,
         notify=notify,
+        key_file=key_file,
+        realtime=realtime,
     )
 
+
+#: The capability table's mode of ``bess-hil sim --realtime`` (until the table has it, the
+#: lockstep ``sim`` mode's rules apply).
+SIM_REALTIME = "sim_realtime"
 
 __all__ = [
     "RunResult",

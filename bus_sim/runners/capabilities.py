@@ -34,6 +34,7 @@ MODES: dict[str, str] = {
     "processes_realtime": "node processes, real time",
     "node": "bess-hil node",
     "sim": "bess-hil sim",
+    "sim_realtime": "bess-hil sim --realtime",
 }
 #: How a refusal names the mode after "in" / "with".
 _WHERE: dict[str, str] = {
@@ -43,6 +44,7 @@ _WHERE: dict[str, str] = {
     "processes_realtime": "--processes --realtime",
     "node": "a node process (bess-hil node)",
     "sim": "the simulator against node processes (bess-hil sim)",
+    "sim_realtime": "the simulator in real time against node processes (bess-hil sim --realtime)",
 }
 RUN_MODES = ("lockstep", "realtime", "processes", "processes_realtime")
 PROCESS_MODES = ("processes", "processes_realtime")
@@ -69,11 +71,14 @@ FEATURES: dict[str | None, str] = {
 }
 
 _SIMBUS_LOCKSTEP = (("lockstep", "simbus"),)
+#: Modes whose simulator waits for every node's answer to a Sync before the next one.
+_LOCKSTEP_SIMULATORS = ("lockstep", "processes", "sim")
 
-_SECURED = (
-    "[security], attack faults and --key-file run on the simulated bus in lockstep (-i simbus, "
-    "the default of bess-hil run) only, the one run that holds every node's SecOC keys and "
-    "freshness; not in {where} on {interface}"
+_EVENT_ORDER = (
+    "est = 'event' in lockstep on {interface}: it hands a frame to its receivers one by one "
+    "(python-can's virtual bus, also behind python-can-remote), so an Est may overtake the "
+    "Sync it answers, and an event Est carries no tick; use -i simbus, zmq, socketcan or "
+    "--realtime"
 )
 
 
@@ -103,14 +108,14 @@ class Rule:
 
 #: The table, in the order a run is checked: the first row that refuses a cell gives its line.
 RULES: tuple[Rule, ...] = (
-    Rule(None, (*RUN_MODES, "sim"), ("udp_multicast",),
+    Rule(None, (*RUN_MODES, "sim", "sim_realtime"), ("udp_multicast",),
          "-i {interface} with {where}: that interface hands a bus its own frames back, so every "
          "Meas and Sync would be logged twice; use -i remote (one host), socketcan or another "
          "interface", BusError),
     Rule(None, PROCESS_MODES, ("simbus",),
          "-i simbus with --processes: the simulated bus is in-process; use -i zmq (the default "
          "with --processes) or drop --processes"),
-    Rule(None, ("realtime",), ("simbus",),
+    Rule(None, ("realtime", "sim_realtime"), ("simbus",),
          "-i simbus with --realtime: the simulated bus runs in lockstep; use -i virtual for real "
          "time"),
     Rule(None, PROCESS_MODES, ("virtual",),
@@ -122,21 +127,19 @@ RULES: tuple[Rule, ...] = (
     Rule("bus_options", ("lockstep",), ("simbus",),
          "-i simbus: python-can bus options ({detail}) are for other interfaces; the simulated "
          "bus takes [timing] bitrate from the scenario"),
-    Rule("security", None, None, _SECURED, unless=_SIMBUS_LOCKSTEP),
-    Rule("attacks", None, None, _SECURED, unless=_SIMBUS_LOCKSTEP),
-    Rule("key_file", None, None, _SECURED, unless=_SIMBUS_LOCKSTEP),
-    Rule("event", None, None,
-         "[communication] est = 'event' runs on the simulated bus in lockstep only (-i simbus, "
-         "the default of bess-hil run), where every node steps on a Sync before any answer and "
-         "its estimates are logged every tick; not in {where} on {interface}",
-         unless=_SIMBUS_LOCKSTEP),
+    Rule("event", _LOCKSTEP_SIMULATORS, ("virtual", "remote"), _EVENT_ORDER),
     Rule("plant_channel", None, None,
          "[timing] plant_channel = true puts Meas and Cmd on a second wire (bess1), which only "
          "the simulated bus in lockstep has (-i simbus, the default of bess-hil run); not in "
          "{where} on {interface} (one channel)", unless=_SIMBUS_LOCKSTEP),
+    Rule("wire_faults", None, ("socketcan",),
+         "wire_error faults: a real interface has its own wire, whose errors its controllers "
+         "make and count; the simulated bus (-i simbus, in-process lockstep) makes them; not "
+         "in {mode} on {interface}"),
     Rule("wire_faults", None, None,
          "wire_error faults: CAN errors on the wire need the simulated bus (in-process lockstep, "
-         "-i simbus); not available in {mode} on {interface}",
+         "-i simbus), whose frames are bits on a wire; {interface} hands frames over whole; "
+         "not available in {mode} on {interface}",
          unless=_SIMBUS_LOCKSTEP, scenario_line=wire_faults.refuse),
 )  # fmt: skip
 

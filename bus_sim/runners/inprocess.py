@@ -8,6 +8,12 @@ faults, starts a :class:`bms_node.agent.NodeAgent` (lockstep) or
 :class:`bus_sim.core.engine.TickEngine` with the clock of the mode and an MCAP
 :class:`bus_sim.logs.runlog.RunLog`, and always stops every thread and closes every bus and the log,
 also on an error or Ctrl-C.
+
+A ``[security]`` profile or attack faults: one :class:`bus_sim.core.secured.SecurityContext`
+for the run (this process holds every party), each node's SecOC endpoint outside its fault
+layer and the simulator's in the engine, as on the simulated bus. Event-triggered Est: each
+node's bus layer records its state per tick (:class:`bus_sim.runners.node_report.StateTap`),
+written to ``/node/state`` when the run ends.
 """
 
 from __future__ import annotations
@@ -26,9 +32,11 @@ from bus_sim.core.faultbus import FaultBus, NodeFaultLayer
 from bus_sim.core.lockstep import LockstepClock
 from bus_sim.core.realtime import REALTIME_SWITCH_S, RealtimeClock, RealtimeOptions
 from bus_sim.core.result import BusRunResult
+from bus_sim.core.secured import SecurityContext
 from bus_sim.logs.runlog import RunLog
 from bus_sim.runners.buses import open_bus, progress_bar, run_info
 from bus_sim.runners.channels import run_channels
+from bus_sim.runners.node_report import StateTap, write_node_state
 from bus_sim.runners.result import RunResult
 from dbc.errors import RunError
 
@@ -48,6 +56,7 @@ def run_inprocess(
     settle_s: float = 0.2,
     node_layer=NodeFaultLayer,
     bus_factory=None,
+    key_file: str | None = None,
 ) -> RunResult:
     """Run ``scenario`` with every node a thread of this process; see the module docstring.
 
@@ -64,16 +73,22 @@ def run_inprocess(
         def bus_factory(_who):
             return open_bus(interface, transport, **bus_kwargs)
 
+    security = SecurityContext.for_run(scenario, key_file)
+    event = scenario.communication.event
     with ExitStack() as stack:
         sim_bus = bus_factory(None)
         stack.callback(sim_bus.shutdown)
         agents: dict[int, NodeAgent | RealtimeAgent] = {}
         layers: dict[int, NodeFaultLayer] = {}
+        taps: dict[int, StateTap] = {}
         for nid in scenario.node_ids:
-            layer = layers[nid] = node_layer(scenario, nid)
-            bus = FaultBus(bus_factory(nid), layer)
-            stack.callback(bus.shutdown)
             node = BmsNode(NodeConfig.from_scenario(scenario, nid, kind))
+            layer = layers[nid] = node_layer(scenario, nid)
+            outer = layer if security is None else security.node_layer(layer, nid)
+            if event:
+                outer = taps[nid] = StateTap(outer, node)
+            bus = FaultBus(bus_factory(nid), outer)
+            stack.callback(bus.shutdown)
             if realtime is None:
                 agents[nid] = NodeAgent(node, bus)
             else:
@@ -82,9 +97,10 @@ def run_inprocess(
         log = None
         if log_path is not None:
             mode = "lockstep" if realtime is None else "realtime"
-            log = RunLog(
-                log_path, scenario, run_info(scenario, interface, channel, mode, kind, realtime)
-            )
+            info = run_info(scenario, interface, channel, mode, kind, realtime)
+            if security is not None:
+                info["security"] = security.record()
+            log = RunLog(log_path, scenario, info)
             stack.callback(log.close)
         if realtime is not None:
             switch = sys.getswitchinterval()
@@ -93,7 +109,9 @@ def run_inprocess(
         for agent in agents.values():
             agent.start()
         bar = progress_bar(progress, scenario)
-        engine = TickEngine(scenario, sim_bus, log=log, channel=channel, inject=inject)
+        engine = TickEngine(
+            scenario, sim_bus, log=log, channel=channel, inject=inject, security=security
+        )
         clock: LockstepClock | RealtimeClock
         if realtime is None:
             clock = LockstepClock(reply_timeout_s, progress=bar)
@@ -105,9 +123,13 @@ def run_inprocess(
         for nid, agent in agents.items():
             agent.stop()  # joined before its counters are read
             result.node_drops[nid] = agent.node.drops.copy()
+            if security is not None:
+                result.node_drops[nid].update(security.drops(nid))
             result.node_lost[nid] = layers[nid].rx_lost
             result.node_faults[nid] = layers[nid].faults
         result.node_max_xi = run_max_xi(a.node for a in agents.values())  # own state, no frame
+        if log is not None and taps:
+            write_node_state(log, scenario, {n: {"state": t.state()} for n, t in taps.items()})
         # real time: the clock's report, made by run()
         report = clock.report if isinstance(clock, RealtimeClock) else None
         if report is not None:

@@ -18,8 +18,10 @@
 4. polls the node processes every tick: a process that exits is reported with its exit code
    (``process_exit`` event in the log) and the run carries on with the others (the simulator
    declares the node lost after ``silence_ticks`` silent ticks);
-5. always, also on an error or Ctrl-C: SIGTERM to every node process still running (SIGKILL
-   after a grace period), the server stopped, the log finished.
+5. always, also on an error or Ctrl-C: the nodes are sent the end of the run (``RunEnd``,
+   bus_sim/core/nmt_master.py: they exit by themselves), a node process still running after
+   :data:`SELF_EXIT_S` gets SIGTERM (SIGKILL after a grace period), the server stopped, the log
+   finished.
 
 No child outlives this process, however it ends (SIGKILL included): every child is started
 with the Linux parent-death signal SIGKILL (:mod:`bus_sim.runners.lifetime`: a node whose bus
@@ -50,9 +52,11 @@ from typing import Any
 
 from bus_sim.core.bootup import wait_for_boot_ups
 from bus_sim.core.engine import TickEngine
+from bus_sim.core.faultbus import FaultBus
 from bus_sim.core.liveness import LostNode
 from bus_sim.core.lockstep import LockstepClock
 from bus_sim.core.realtime import RealtimeClock, parse_node_stats
+from bus_sim.core.secured import SecurityContext
 from bus_sim.logs.runlog import RunLog
 from bus_sim.runners.buses import (
     LossCountingBus,
@@ -64,12 +68,15 @@ from bus_sim.runners.buses import (
 from bus_sim.runners.capabilities import refusal, run_mode
 from bus_sim.runners.channels import DEFAULT_HARDWARE_CHANNEL
 from bus_sim.runners.lifetime import pdeathsig_preexec, run_tmpdir
+from bus_sim.runners.node_report import merge_reports, read_report
 from bus_sim.runners.result import RunResult
 from dbc.errors import BusError, RunError
 
 BESS_HIL = [sys.executable, "-m", "bus_sim"]
 #: Seconds a node process gets to exit after SIGTERM before it is killed.
 TERM_GRACE_S = 10.0
+#: Seconds a node process gets to exit by itself at the end of a run (on RunEnd) before SIGTERM.
+SELF_EXIT_S = 2.0
 
 
 def free_port() -> int:
@@ -144,6 +151,7 @@ class NodeProcess:
     stderr_path: str
     exited_at_tick: int | None = None  # tick during which it was seen to have exited early
     stderr: str | None = None  # its whole stderr, kept once it has exited
+    report_path: str | None = None  # where it writes its report at exit (node_report.py)
 
     @property
     def pid(self) -> int:
@@ -180,7 +188,10 @@ def start_nodes(
     stack: ExitStack,
     estimator: str | None = None,
     extra_args: list[str] | None = None,
+    reports_dir: str | None = None,
 ) -> list[NodeProcess]:
+    """One ``bess-hil node`` process per id of ``node_ids``, each writing its report
+    (bus_sim/runners/node_report.py) into ``reports_dir`` at exit when one is given."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     tmpdir = stack.enter_context(run_tmpdir("bess-hil-nodes-"))
     nodes: list[NodeProcess] = []
@@ -191,6 +202,10 @@ def start_nodes(
         if estimator:
             cmd += ["--estimator", estimator]
         cmd += list(extra_args or [])
+        report_path = None
+        if reports_dir is not None:
+            report_path = os.path.join(reports_dir, f"node{nid}.json")
+            cmd += ["--report", report_path]
         err_path = os.path.join(tmpdir, f"node{nid}.err")
         with open(err_path, "wb") as err:
             proc = subprocess.Popen(
@@ -200,12 +215,22 @@ def start_nodes(
                 env=env,
                 preexec_fn=pdeathsig_preexec(signal.SIGKILL),  # ends with us, at once
             )
-        nodes.append(NodeProcess(nid, proc, err_path))
+        nodes.append(NodeProcess(nid, proc, err_path, report_path=report_path))
     return nodes
 
 
-def stop_nodes(nodes: list[NodeProcess], grace_s: float = TERM_GRACE_S) -> None:
-    """SIGTERM every running node process, SIGKILL those still running after ``grace_s``."""
+def stop_nodes(
+    nodes: list[NodeProcess], grace_s: float = TERM_GRACE_S, exit_s: float = SELF_EXIT_S
+) -> None:
+    """Wait up to ``exit_s`` for the node processes to exit by themselves (they do on the
+    simulator's end of the run, ``RunEnd``, within :data:`SELF_EXIT_S`), then SIGTERM those still
+    running and SIGKILL those running ``grace_s`` after that."""
+    deadline = time.monotonic() + exit_s
+    for node in nodes:
+        try:
+            node.proc.wait(max(deadline - time.monotonic(), 0.0))
+        except subprocess.TimeoutExpired:
+            pass
     for node in nodes:
         if node.proc.poll() is None:
             node.proc.send_signal(signal.SIGTERM)
@@ -279,6 +304,7 @@ def run_processes(
     stream=None,
     notify=None,
     sync_timeout_s: float | None = None,
+    key_file: str | None = None,
 ) -> RunResult:
     """Run ``scenario`` with one process per node; see the module docstring.
 
@@ -286,7 +312,9 @@ def run_processes(
     is a :class:`bus_sim.core.realtime.RealtimeOptions` for the real-time mode (default:
     lockstep). ``sync_timeout_s``: the nodes' ``--sync-timeout`` (default
     :func:`default_sync_timeout`). Messages about node processes go to ``notify(line)`` as they happen (or, given
-    a ``stream``, are written to it) and into the result's ``messages``.
+    a ``stream``, are written to it) and into the result's ``messages``. ``key_file``: the
+    SecOC keys of a ``[security]`` run; each node process is given the same file and takes
+    its own share of it (default: simulation keys, each node deriving its own).
     """
     messages: list[str] = []
 
@@ -322,7 +350,16 @@ def run_processes(
         if sync_timeout_s is None:
             sync_timeout_s = default_sync_timeout(scenario, reply_timeout_s, realtime)
         extra += ["--sync-timeout", repr(sync_timeout_s)]
-        nodes = start_nodes(str(scenario.source), scenario.node_ids, bus_args, stack, kind, extra)
+        if key_file is not None:
+            extra += ["--key-file", str(key_file)]
+        # the simulator's epoch is taken before the nodes start: they read it from the keys'
+        # state (bus_sim/core/secured.py)
+        security = SecurityContext.for_run(scenario, key_file)
+        reports_dir = stack.enter_context(run_tmpdir("bess-hil-reports-"))
+        nodes = start_nodes(
+            str(scenario.source), scenario.node_ids, bus_args, stack, kind, extra,
+            reports_dir=reports_dir,
+        )  # fmt: skip
         by_id = {n.node_id: n for n in nodes}
         early: dict[int, int] = {}
         log: RunLog | None = None
@@ -344,11 +381,18 @@ def run_processes(
 
         bus = open_bus(interface, channel, **bus_kwargs)
         stack.callback(bus.shutdown)
-        wait_for_boot(bus, nodes, startup_timeout_s, report)
-        mode = ("realtime" if realtime is not None else "lockstep") + ", processes"
-        log = RunLog(
-            log_path, scenario, run_info(scenario, interface, channel, mode, kind, realtime)
+        # the master's NMT commands are authenticated when a SecOC profile is on
+        boot_bus = (
+            bus if security is None else FaultBus(bus, security.control_layer(), owns_bus=False)
         )
+        if boot_bus is not bus:
+            stack.callback(boot_bus.shutdown)  # the wrapper only (owns_bus false)
+        wait_for_boot(boot_bus, nodes, startup_timeout_s, report)
+        mode = ("realtime" if realtime is not None else "lockstep") + ", processes"
+        info = run_info(scenario, interface, channel, mode, kind, realtime)
+        if security is not None:
+            info["security"] = security.record()
+        log = RunLog(log_path, scenario, info)
         stack.callback(log.close)
 
         def tick_hook(tick: int) -> None:
@@ -365,7 +409,7 @@ def run_processes(
             )
 
         bar = progress_bar(progress, scenario)
-        engine = TickEngine(scenario, bus, log=log, channel=channel)
+        engine = TickEngine(scenario, bus, log=log, channel=channel, security=security)
         engine.nmt.stop_lost = True  # a lost node process is sent NMT stop (no ghosts)
         clock: LockstepClock | RealtimeClock
         if realtime is None:
@@ -380,8 +424,19 @@ def run_processes(
         rt_report = clock.report if isinstance(clock, RealtimeClock) else None
         if isinstance(bus, LossCountingBus):  # zmq: the sequence gaps seen by the simulator's bus
             say(f"bess-hil: simulator bus: {bus.summary()}")
+        stop_nodes(nodes)  # their reports are written as they exit
+        reports = {}
+        for node in nodes:
+            rep = read_report(node.report_path) if node.report_path else None
+            if rep is not None:
+                reports[node.node_id] = rep
+        merge_reports(reports, result, scenario, log=log, security=security)
+        if security is not None:
+            result.security = security.summary()
+            missing = sorted(set(scenario.node_ids) - set(reports))
+            if missing:
+                result.security["unreported_nodes"] = missing
         log.close()
-        stop_nodes(nodes)
         if rt_report is not None:
             for node in nodes:
                 rt_report.nodes[node.node_id].timer = parse_node_stats(node.stderr_text())
@@ -411,11 +466,21 @@ def run_external(
     startup_timeout_s: float = 30.0,
     progress=False,
     notify=None,
+    key_file: str | None = None,
+    realtime=None,
 ) -> RunResult:
-    """The simulator in this process, lockstep, against nodes started elsewhere (``bess-hil
-    sim``): waits for every node's boot-up announcement (not logged, so the log equals an
-    in-process run's), then drives the tick engine with the lockstep clock and the MCAP log;
-    the bus is closed however the run ends.
+    """The simulator in this process against nodes started elsewhere (``bess-hil sim``): the
+    boot-up wait (bus_sim/core/bootup.py: reset communication, the nodes' boot-ups or
+    pre-operational heartbeats, "start"; none logged, so the log equals an in-process run's),
+    then the tick engine with the MCAP log, in lockstep (``realtime`` None) or real time (a
+    :class:`bus_sim.core.realtime.RealtimeOptions`: the nodes must run ``bess-hil node
+    --realtime`` with the same cycle); the bus is closed however the run ends.
+
+    The nodes' life, as with ``run --processes``: a node silent for ``silence_ticks`` is
+    declared lost (``heartbeat_loss``; a message to ``notify``) and sent NMT stop, reset when
+    heard stopped and started on its boot-up (bus_sim/core/nmt_master.py); answers to stale
+    Syncs are dropped and counted (``stale_answer``, bus_sim/core/engine.py); after the last
+    tick (or on Ctrl-C or an error) the nodes are sent the end of the run (``RunEnd``).
 
     ``bus_factory()`` opens the simulator's bus (default: :func:`open_bus` of ``interface``,
     ``channel`` and ``bus_kwargs``; the command line's takes python-can's configuration too).
@@ -426,26 +491,54 @@ def run_external(
     channel = str(channel) if channel is not None else DEFAULT_HARDWARE_CHANNEL
     kind = scenario.estimator.kind
     messages: list[str] = []
+
+    def say(line: str) -> None:
+        messages.append(line)
+        if notify is not None:
+            notify(line)
+
     if bus_factory is None:
 
         def bus_factory():
             return open_bus(str(interface), channel, **dict(bus_kwargs or {}))
 
+    security = SecurityContext.for_run(scenario, key_file)
     with ExitStack() as stack:
         bus = bus_factory()
         stack.callback(bus.shutdown)
-        wait_for_boot_ups(bus, scenario.node_ids, startup_timeout_s)
-        info = run_info(scenario, interface or "", channel, "lockstep, processes", kind)
+        boot_bus = bus
+        if security is not None:  # the master's NMT commands authenticated
+            boot_bus = FaultBus(bus, security.control_layer(), owns_bus=False)
+            stack.callback(boot_bus.shutdown)  # the wrapper only
+        wait_for_boot_ups(boot_bus, scenario.node_ids, startup_timeout_s)
+        mode = ("realtime" if realtime is not None else "lockstep") + ", processes"
+        info = run_info(scenario, interface or "", channel, mode, kind, realtime)
+        if security is not None:
+            info["security"] = security.record()
         log = stack.enter_context(RunLog(log_path, scenario, info))
-        engine = TickEngine(scenario, bus, log=log, channel=channel)
-        clock = LockstepClock(reply_timeout_s, progress=progress_bar(progress, scenario))
+        engine = TickEngine(scenario, bus, log=log, channel=channel, security=security)
+        engine.nmt.stop_lost = True  # nodes of their own: lost ones stopped, told the end
+
+        def on_lost(lost: LostNode) -> None:
+            say(
+                f"bess-hil: node {lost.node} lost at tick {lost.tick} "
+                f"(t = {lost.t_h:.4f} h): last heard at tick {lost.last_heard}"
+            )
+
+        clock: LockstepClock | RealtimeClock
+        bar = progress_bar(progress, scenario)
+        if realtime is None:
+            clock = LockstepClock(reply_timeout_s, detect=True, on_lost=on_lost, progress=bar)
+        else:
+            clock = RealtimeClock(realtime, on_lost=on_lost, progress=bar)
         result = clock.run(engine)
     result.log_path = log_path
+    if result.security is not None:  # nodes started elsewhere report to nobody
+        result.security["unreported_nodes"] = list(scenario.node_ids)
     if hasattr(bus, "frames_lost"):  # zmq: the sequence gaps this bus saw
-        messages.append(f"zmq bus: {bus.summary()}")
-        if notify is not None:
-            notify(messages[-1])
+        say(f"zmq bus: {bus.summary()}")
     return RunResult(
         result=result, interface=interface or "", channel=channel, processes=True,
-        messages=messages,
+        messages=messages, lost=clock.lost_nodes,
+        realtime=clock.report if isinstance(clock, RealtimeClock) else None,
     )  # fmt: skip

@@ -42,6 +42,7 @@ import can
 from dbc.codec import Codec, get_codec
 from dbc.e2e import e2e_crc
 from dbc.errors import DecodeError
+from dbc.layout import RUN_END_ID
 from dbc.secoc import keys as K
 from dbc.secoc.cmac import Authenticator, mac_input
 from dbc.secoc.freshness import rebuild, rebuild_wide
@@ -126,10 +127,11 @@ class SecocEndpoint:
         tx: dict[int, tuple[str, int | None, str]] = {}
         rx: dict[int, tuple[str, int | None, str]] = {}
         sim = node_id is None
+        # the simulator's own frames, under the network key: Sync, NMT and the end of the run
+        own = {"Sync": c.frame_id("Sync"), "Nmt": NMT_ID, "RunEnd": RUN_END_ID}
         for kind in self._plans:
-            if kind in ("Sync", "Nmt"):
-                fid = NMT_ID if kind == "Nmt" else c.frame_id("Sync")
-                (tx if sim else rx)[fid] = (kind, None, K.SYNC_KEY)
+            if kind in own:
+                (tx if sim else rx)[own[kind]] = (kind, None, K.SYNC_KEY)
                 continue
             for n in ids:
                 fid = c.frame_id(kind, n)
@@ -150,8 +152,8 @@ class SecocEndpoint:
                     tx[fid] = (kind, n, K.link_key(n))
         self._tx = {f: (k, n, keys.auth(name)) for f, (k, n, name) in tx.items()}
         self._rx = {f: (k, n, keys.auth(name)) for f, (k, n, name) in rx.items()}
-        self._secured_ids = {c.frame_id(k, n) for k in self._plans if k not in ("Sync", "Nmt")
-                             for n in range(1, 128)} | {NMT_ID, c.frame_id("Sync")}  # fmt: skip
+        self._secured_ids = {c.frame_id(k, n) for k in self._plans if k not in own
+                             for n in range(1, 128)} | set(own.values())  # fmt: skip
         self._own: dict[tuple[int, bytes], can.Message] = {}
 
     # ------------------------------------------------------------------ state
@@ -185,6 +187,11 @@ class SecocEndpoint:
                 return msg
             values = {"Command": msg.data[0], "NodeId": msg.data[1]}
             tick = self._ref()
+        elif kind == "RunEnd":  # its Tick is its freshness (the last tick of the run)
+            if len(msg.data) != 8:  # not the plain frame: out as it is, receivers drop it
+                return msg
+            values = {"Reason": msg.data[4]}
+            tick = int.from_bytes(bytes(msg.data[0:4]), "little")
         else:
             data = bytearray(msg.data)
             if len(data) != self.codec.messages[kind].length:
@@ -326,6 +333,8 @@ class SecocEndpoint:
         bits = sec.fresh_bits
         trunc = (acc >> sec.fresh_start) & ((1 << bits) - 1)
         tick = rebuild(trunc, bits, self._ref())
+        if not ok(self.epoch, tick) and kind == "Nmt" and self._newer_epoch(trunc, bits, ok):
+            tick = rebuild(trunc, bits, -1)  # the master of a new start, before its Sync
         if not ok(self.epoch, tick):
             old = [(self.epoch, tick - j * (1 << bits)) for j in range(1, REPLAY_PROBES + 1)]
             old.append((self.epoch - 1, tick))
@@ -343,6 +352,9 @@ class SecocEndpoint:
                 arbitration_id=NMT_ID, data=bytes([values["Command"], values["NodeId"]]),
                 is_extended_id=False,
             )  # fmt: skip
+        elif kind == "RunEnd":
+            data = (tick % 2**32).to_bytes(4, "little") + bytes([values["Reason"], 0, 0, 0])
+            plain = can.Message(arbitration_id=RUN_END_ID, data=data, is_extended_id=False)
         else:
             counter = values.pop("AliveCounter", None)
             if counter is None:  # not carried (classic): rebuilt, see the module docstring
@@ -353,6 +365,21 @@ class SecocEndpoint:
             self._rx_count[fid] = counter
             plain = self.codec.encode(kind, node, values, counter=counter)
         return _restamp(plain, msg)
+
+    def _newer_epoch(self, trunc: int, bits: int, ok) -> bool:
+        """An NMT command of a master that started again (a newer epoch, up to
+        :data:`EPOCH_PROBES` ahead) before the node heard its first Sync: it sends it with the
+        freshness of its first ticks. Authentic under one: that epoch is adopted (everything
+        earlier is stale from now on), True."""
+        tick = rebuild(trunc, bits, -1)
+        for j in range(1, EPOCH_PROBES + 1):
+            if ok(self.epoch + j, tick):
+                self.epoch += j
+                self._last.clear()
+                self._floor = (self.epoch, -1, -1)
+                self.sync_tick = None
+                return True
+        return False
 
     def _verify_sync(self, msg, plan: _Field, acc: int, ok) -> can.Message | None:
         sec = plan.sec

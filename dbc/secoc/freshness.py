@@ -185,6 +185,14 @@ def next_epoch(
     return epoch
 
 
+def current_epoch(prints: Iterable[str], directory: str | Path | None = None) -> int:
+    """The largest epoch the keys of fingerprints ``prints`` were used with (0: never), read
+    without changing it: where a node starts (it adopts a newer one from an authenticated
+    Sync, :data:`dbc.secoc.endpoint.EPOCH_PROBES` epochs ahead at most)."""
+    root = Path(directory) if directory is not None else state_dir()
+    return max((s.current() for s in key_stores(prints, root)), default=0)
+
+
 def _make_dir(root: Path) -> None:
     try:
         os.makedirs(root, mode=0o700, exist_ok=True)

@@ -5,8 +5,8 @@ Usage::
     python tests/external_nodes/bad_crc_node.py --node-id 3 SCENARIO -i zmq -c CHANNEL
 
 It is bess-hil's own node logic (:class:`bms_node.node.BmsNode` run by
-:class:`bms_node.agent.NodeAgent`, as ``bess-hil node`` runs it): a boot-up heartbeat until the
-simulator starts it, then per Sync its Est and Cmd, every 10 ticks its Heartbeat and Diag, in
+:class:`bms_node.agent.NodeAgent`, as ``bess-hil node`` runs it): one boot-up heartbeat, then its
+pre-operational heartbeat every 0.5 s until the simulator starts it, then per Sync its Est and Cmd, every 10 ticks its Heartbeat and Diag, in
 bess-hil's order, computed from the Syncs, its Meas and its neighbours' Est it receives. The one
 difference is on the way out: the bus it sends on (:class:`SwappedCrcBus`, a python-can bus
 wrapper) replaces byte 0 (``Crc``) of every Est, Cmd and Diag frame with the CRC-8 computed
@@ -112,9 +112,9 @@ def main(argv: list[str] | None = None) -> int:
     agent = NodeAgent(node, bus, sync_timeout_s=SYNC_TIMEOUT_S)
     try:
         agent.start()
-        while not node.nmt.operational and not stop.is_set() and agent.running:
-            bus.send(node.boot_frame())  # announce until started
-            stop.wait(0.5)
+        bus.send(node.boot_frame())  # one boot-up, then pre-operational heartbeats until started
+        while not stop.wait(0.5) and agent.running and node.nmt.held:
+            bus.send(node.heartbeat())
         while not stop.wait(0.2) and agent.running:
             pass
     finally:
