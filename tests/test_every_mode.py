@@ -32,8 +32,10 @@ from dbc.secoc import keys as K
 from hil_scenarios.loader import load_scenario
 
 HOURS = 0.1  # 37 ticks of case1's 10 s period
-#: real-time cycle, ms: node processes on 2 loaded cores need room for their first steps
-CYCLE_MS = {"realtime": 50, "processes_realtime": 50}
+#: real-time cycle, ms: node processes on 2 cores need room for their first steps (the
+#: real-time cells run alone, marked wallclock, after the parallel part of .ci/run)
+CYCLE_MS = {"realtime": 50, "processes_realtime": 100}
+REALTIME = {"realtime", "processes_realtime"}
 RUN_MODES = ("lockstep", "realtime", "processes", "processes_realtime", "sim")
 FEATURES = ("secured_attacks", "key_file", "event", "wmsr")
 
@@ -95,7 +97,10 @@ def _check_ran(scenario, result, log) -> None:
 
 
 @pytest.mark.parametrize("feature", FEATURES)
-@pytest.mark.parametrize("mode", RUN_MODES)
+@pytest.mark.parametrize(
+    "mode",
+    [pytest.param(m, marks=pytest.mark.wallclock) if m in REALTIME else m for m in RUN_MODES],
+)
 def test_feature_runs_in_mode(mode, feature, tmp_path):
     path = _scenario(feature, tmp_path)
     key_file = None

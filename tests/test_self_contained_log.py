@@ -52,8 +52,8 @@ def test_the_log_embeds_the_scenario_its_csv_files_and_the_dbc(csv_run):
     assert attachments["scenario/load1.csv"].data == CSV_LOADS[1].encode()
     assert attachments["scenario/loads/load2.csv"].data == CSV_LOADS[2].encode()
     assert attachments["scenario/load1.csv"].media_type == "text/csv"
-    # the generated DBC is embedded for the scenario's node IDs: the same layout, 2 + 5 x 4 messages
-    # (Nmt and Sync, then each kind per node)
+    # the generated DBC is embedded for the scenario's node IDs: the same layout, 3 + 5 x 4 messages
+    # (Nmt, Sync and RunEnd, then each kind per node)
     assert get_codec().generated
     dbc_name = reader.metadata[LOG_RECORD]["dbc"]
     assert dbc_name == "dbc/bess_hil_case1.dbc"  # named after the scenario
@@ -61,7 +61,7 @@ def test_the_log_embeds_the_scenario_its_csv_files_and_the_dbc(csv_run):
     assert embedded == render([1, 2, 3, 4])
     db = cantools.database.load_string(embedded, database_format="dbc")
     assert sorted(m.name for m in db.messages) == sorted(
-        ["Nmt", "Sync"]
+        ["Nmt", "RunEnd", "Sync"]
         + [
             f"{kind}_{n}"
             for kind in ("Est", "Meas", "Cmd", "Diag", "Heartbeat")
