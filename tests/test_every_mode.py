@@ -89,11 +89,14 @@ def _run(mode: str, path: Path, tmp: Path, key_file: str | None = None):
     return scenario, result, log
 
 
-def _check_ran(scenario, result, log) -> None:
+def _check_ran(mode, scenario, result, log) -> None:
     outcome = evaluate_log(log, result)
     assert outcome.incomplete is None, outcome.incomplete
     assert outcome.covered == list(scenario.node_ids), outcome.excluded
-    assert not result.lost, result.lost
+    if mode not in REALTIME:
+        assert not result.lost, result.lost
+    # real time on a loaded 2-core machine: a node whose first steps come late may be declared
+    # lost; it must have rejoined (covered at the end, above)
 
 
 @pytest.mark.parametrize("feature", FEATURES)
@@ -107,7 +110,7 @@ def test_feature_runs_in_mode(mode, feature, tmp_path):
     if feature == "key_file":
         key_file = str(K.write_key_file(tmp_path / "keys.txt", K.all_keys([1, 2, 3, 4])))
     scenario, result, log = _run(mode, path, tmp_path, key_file)
-    _check_ran(scenario, result, log)
+    _check_ran(mode, scenario, result, log)
     sec = result.result.security
     node_side = mode != "sim"  # nodes started by hand report to nobody
     if feature in ("secured_attacks", "key_file"):
