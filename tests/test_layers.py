@@ -109,7 +109,7 @@ LAYERS = (
     ("bus_sim.reference",),
     ("bus_sim.core",),
     ("bus_sim.runners", "bus_sim.analysis"),
-    ("bus_sim.report",),
+    ("bus_sim.report", "bus_sim.live", "bus_sim.conformance"),
     ("bus_sim.campaign", "bus_sim.bench"),
     ("bus_sim.cli",),
 )

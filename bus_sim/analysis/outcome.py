@@ -53,7 +53,8 @@ EXIT_INTERRUPTED = 130
 EXIT_CODES = {
     EXIT_OK: "the run completed (with --check: and every computed metric is within its bound)",
     EXIT_OUTSIDE: "--check: a metric outside its bound, or the run judged outside (no live "
-    "node, no Cmd, an unscripted loss, a split graph); rerun: the logs differ",
+    "node, no Cmd, an unscripted loss, a split graph); sim --check --dut N: a DUT failed a "
+    "check; rerun: the logs differ",
     EXIT_BAD_INPUT: "bad input (a scenario field, an option, a file, a missing package)",
     EXIT_INCOMPLETE: "the run could not complete or ended before its last planned tick",
     EXIT_INTERRUPTED: "interrupted (Ctrl-C, SIGTERM)",

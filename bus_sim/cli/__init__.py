@@ -28,6 +28,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "sim",
     "broker",
     "replay",
+    "monitor",
     "rerun",
     "report",
     "export",

@@ -17,6 +17,7 @@ import sys
 import can
 
 from bus_sim.cli.busopts import add_bus_arguments, bus_config, open_bus
+from bus_sim.cli.live_opts import add_live_arguments, replay_view
 from bus_sim.cli.logopts import add_selection_arguments
 from bus_sim.tools import replay as rp
 
@@ -52,6 +53,7 @@ def add_subparser(subparsers) -> None:
     )
     p.add_argument("--error-frames", action="store_true", help="also send error frames")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress or summary on stderr")
+    add_live_arguments(p, "the log (every topic of a run log; its playback range)")
     p.set_defaults(func=run)
 
 
@@ -88,12 +90,13 @@ def run(args: argparse.Namespace) -> int:
             bus = open_bus(config)
             buses.append(bus)
             target = bus
-        with quiet_truncation():
+        with quiet_truncation(), replay_view(args, speed) as feed:
+            # --live: the feed reads and paces the log (bus_sim/live/replay_feed.py)
             result = rp.replay(
                 target,
-                args.log,
+                args.log if feed is None else feed.frames,
                 speed=speed if speed is not None else 1.0,
-                max_speed=speed is None,
+                max_speed=speed is None or feed is not None,
                 loops=loops,
                 id_filters=filters,
                 start=args.start,
@@ -102,6 +105,8 @@ def run(args: argparse.Namespace) -> int:
                 progress=progress,
                 progress_interval=1.0,
             )
+            if feed is not None and feed.truncated:
+                result.truncated, result.problem = True, feed.problem
     finally:
         for bus in buses:
             bus.shutdown()

@@ -233,6 +233,12 @@ def run(args: argparse.Namespace) -> int:
     out_dir = Path(args.output)
     if out_dir.exists() and not out_dir.is_dir():
         raise BessHilError(f"-o {out_dir}: exists and is not a directory")
+    extra: list = []
+    if outcome is not None:  # a sim --dut log: the DUTs against their reference
+        from bus_sim.conformance.figure import dut_figures
+
+        extra, dut_notes = dut_figures(source, scenario)
+        notes += dut_notes
     try:
         judged = None
         if outcome is not None:
@@ -241,7 +247,7 @@ def run(args: argparse.Namespace) -> int:
             judged = {main: (outcome.metrics, outcome.verdict())}
         index = write_report(
             scenario, traces, out_dir, title=args.title, notes=notes, formats=formats,
-            judged=judged,
+            judged=judged, extra=extra,
         )  # fmt: skip
     except OSError as exc:
         raise BessHilError(f"-o {out_dir}: cannot write the report: {exc}") from exc

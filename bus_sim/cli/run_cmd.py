@@ -12,6 +12,7 @@ from pathlib import Path
 
 from bus_sim.cli.argtypes import CYCLE_MS, TIME_SCALE, TIMEOUT_S, check_key_file, port
 from bus_sim.cli.busopts import add_bus_arguments, bus_kwargs
+from bus_sim.cli.live_opts import add_live_arguments, check_wall_clock_options, live_view
 from bus_sim.cli.resultopts import add_result_arguments, check_summary_path, write_summary_json
 from dbc.errors import BessHilError
 
@@ -66,7 +67,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         type=TIME_SCALE,
         help="real time: simulated s per wall s (default: period / cycle); alone, it sets the "
         "cycle to period / S. One tick per cycle: the simulator's period, period / S, must be "
-        "1 ms .. 1 h of wall time, and equal --cycle-ms when both are given",
+        "1 ms .. 1 h of wall time, and equal --cycle-ms when both are given. In lockstep with "
+        "--live: the run is paced to S (a tick every period / S of wall time, the log unchanged)",
     )
     multi.add_argument(
         "--cycle-ms",
@@ -86,6 +88,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="print every node's figures (default beyond 8 nodes: min / median / max)",
     )
+    add_live_arguments(parser)
     parser.set_defaults(func=run)
 
 
@@ -104,10 +107,7 @@ def run(args: argparse.Namespace) -> int:
     out = output_path(args.output, scenario.name)
     check_summary_path(args)
     check_outputs_apart(args, out)
-    if not args.realtime:
-        for option, value in (("--time-scale", args.time_scale), ("--cycle-ms", args.cycle_ms)):
-            if value is not None:
-                raise BessHilError(f"{option} {value:g}: only a --realtime run has a wall clock")
+    check_wall_clock_options(args)  # --time-scale in lockstep: only a --live run, paced
     processes = getattr(args, "processes", False)
     check_process_options(args, processes)
     from bus_sim.cli.node_cmd import check_sync_timeout
@@ -117,7 +117,15 @@ def run(args: argparse.Namespace) -> int:
     interface = args.interface
     if interface is None:  # the simulated bus in lockstep; zmq across processes; virtual
         interface = "zmq" if processes else "virtual" if realtime is not None else "simbus"
-    with sigterm_as_interrupt():
+    live_sync = None  # node processes stop after this long without Sync (a paced --live run)
+    if processes:
+        from bus_sim.runners.processes import default_sync_timeout
+
+        live_sync = sync_timeout or default_sync_timeout(scenario, args.timeout, realtime)
+    with (
+        sigterm_as_interrupt(),
+        live_view(args, scenario, realtime=realtime, sync_timeout_s=live_sync) as live,
+    ):
         run = run_scenario(
             scenario,
             str(out),
@@ -127,7 +135,9 @@ def run(args: argparse.Namespace) -> int:
             channel=args.channel,
             estimator=args.estimator,
             reply_timeout_s=args.timeout,
-            progress=None if args.quiet else Progress(scenario.timing.duration_h, scenario.name),
+            progress=live.progress(
+                None if args.quiet else Progress(scenario.timing.duration_h, scenario.name)
+            ),
             remote_port=args.remote_port,
             start_broker=getattr(args, "broker", False),
             bus_kwargs=bus_kwargs(args),

@@ -10,7 +10,9 @@ python-can's configuration give, which the log's ``run`` metadata records. A nod
 ``silence_ticks`` is declared lost, stopped, reset when heard and started again on its boot-up;
 answers to stale Syncs are dropped and counted; at the end the nodes are sent ``RunEnd`` (they
 exit). This command prints the metrics computed from the log. SIGINT/SIGTERM end the run with
-a finished log.
+a finished log. ``--dut N`` (bus_sim/cli/dut_opts.py, bus_sim/conformance/): each device
+under test is judged against the reference node run in shadow, its verdict table printed
+after the summary (``--check``: exit 1 when one fails).
 """
 
 from __future__ import annotations
@@ -20,9 +22,10 @@ import sys
 
 from bus_sim.cli.argtypes import CYCLE_MS, TIME_SCALE, TIMEOUT_S
 from bus_sim.cli.busopts import add_bus_arguments, open_bus_from_args, resolved_bus
+from bus_sim.cli.dut_opts import add_dut_arguments, conformance_from_args
+from bus_sim.cli.live_opts import add_live_arguments, check_wall_clock_options, live_view
 from bus_sim.cli.resultopts import add_result_arguments, check_summary_path, write_summary_json
 from bus_sim.cli.run_cmd import output_path, sigterm_as_interrupt
-from dbc.errors import BessHilError
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -46,7 +49,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--time-scale",
         type=TIME_SCALE,
         help="real time: simulated s per wall s (default: period / cycle; alone: the cycle is "
-        "period / S, 1 ms .. 1 h)",
+        "period / S, 1 ms .. 1 h); in lockstep with --live: the run paced to S (log unchanged)",
     )
     parser.add_argument(
         "--cycle-ms",
@@ -67,7 +70,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="SecOC keys of a [security] run (docs/secoc.md): the simulator's (default: "
         "simulation keys from [security] seed)",
     )
+    add_dut_arguments(parser)
     add_bus_arguments(parser)
+    add_live_arguments(parser)
     parser.set_defaults(func=run)
 
 
@@ -86,16 +91,17 @@ def run(args: argparse.Namespace) -> int:
     from bus_sim.cli.argtypes import check_key_file
 
     check_key_file(scenario, args.key_file)
+    dut = conformance_from_args(args, scenario, str(out))  # --dut: devices under test
     realtime = None
     if args.realtime:
         from bus_sim.core.realtime import RealtimeOptions
 
         realtime = RealtimeOptions.from_args(args, scenario)
-    else:
-        for option, value in (("--time-scale", args.time_scale), ("--cycle-ms", args.cycle_ms)):
-            if value is not None:
-                raise BessHilError(f"{option} {value:g}: only a --realtime run has a wall clock")
-    with sigterm_as_interrupt():
+    check_wall_clock_options(args)  # --time-scale in lockstep: only a --live run, paced
+    with (
+        sigterm_as_interrupt(),
+        live_view(args, scenario, realtime=realtime, nodes_elsewhere=True) as live,
+    ):
         run = run_sim(
             scenario,
             str(out),
@@ -105,8 +111,11 @@ def run(args: argparse.Namespace) -> int:
             reply_timeout_s=args.timeout,
             startup_timeout_s=args.startup_timeout,
             key_file=args.key_file,
-            progress=None if args.quiet else Progress(scenario.timing.duration_h, scenario.name),
+            progress=live.progress(
+                None if args.quiet else Progress(scenario.timing.duration_h, scenario.name)
+            ),
             realtime=realtime,
+            dut=dut,
         )
     result = run.result
     outcome = evaluate_log(str(out), run)
@@ -140,6 +149,9 @@ def run(args: argparse.Namespace) -> int:
     for line in run.messages:  # lost nodes; zmq: the sequence gaps the simulator's bus saw
         print(line, file=sys.stderr)
     print(f"log: {out}")
-    code = outcome.exit_code(args.check)
-    write_summary_json(args, outcome.as_json(args.check))
+    from bus_sim.cli.dut_opts import dut_exit_code, dut_json, report_duts
+
+    report_duts(args, dut, scenario)  # each DUT's verdict table, --junit
+    code = dut_exit_code(outcome.exit_code(args.check), args.check, dut)
+    write_summary_json(args, dut_json(outcome.as_json(args.check), dut, code))
     return code

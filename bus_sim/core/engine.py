@@ -155,6 +155,10 @@ class TickEngine:
         # lockstep with node processes: an answer carries its Sync's tick (stale answers)
         self.answer_ticks = False
         self._stale_rx: set[int] = set()  # id() of received frames judged stale (recv)
+        # ``watch(msg, tick, decoded, reason)``: told of every received frame accounted, with
+        # its drop reason (None: taken); ``bess-hil sim --dut`` (bus_sim/conformance/)
+        self.watch: Callable[[can.Message, int, Decoded | None, str | None], None] | None = None
+        self._reason: str | None = None  # why _check dropped the last frame
         periodic = not getattr(getattr(scenario, "communication", None), "event", False)
         self._tick_kinds = ("Est", "Cmd") if periodic else ("Cmd",)
 
@@ -240,12 +244,17 @@ class TickEngine:
         msg.channel = self.channel if channel is None else channel
         msg.is_rx = is_rx
         result = self.result
+        self._reason = None
         decoded = self._check(msg, tick, t_s)
         if is_rx and self.nmt.stop_lost:
             stopped = id(msg) in self._stale_rx
             self._stale_rx.discard(id(msg))
             if decoded is not None and self._stale(decoded, tick, stopped):
+                if self.watch is not None:
+                    self.watch(msg, tick, None, STALE_ANSWER)
                 return None  # not logged, not used
+        if is_rx and self.watch is not None:
+            self.watch(msg, tick, decoded, self._reason if decoded is None else None)
         if decoded is not None:
             result.frame_counts[decoded.kind] += 1
         result.frames += 1
@@ -264,16 +273,19 @@ class TickEngine:
                 self._own_sync = None  # one per tick: a later copy is foreign
             else:
                 self._foreign_sync(msg, tick, t_s)
+                self._reason = FOREIGN_SYNC
                 return None
         try:
             decoded = self.checker.check(msg)
         except DecodeError as exc:
+            self._reason = exc.kind
             result.drops[exc.kind] += 1
             nid = None if msg.is_extended_id else self.node_of.get(msg.arbitration_id)
             if nid is not None:
                 result.sim_node_drops.setdefault(nid, Counter())[exc.kind] += 1
             return None
         if decoded.node_id is not None and decoded.node_id not in self.pos:
+            self._reason = DropReason.UNKNOWN_NODE.value
             result.drops[DropReason.UNKNOWN_NODE.value] += 1
             return None
         return decoded

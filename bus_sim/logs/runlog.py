@@ -28,6 +28,9 @@ Metadata records, written first so that even a killed run's log names its scenar
 python), ``run`` (interface, channel, mode, estimator, period_s), ``bess_hil.log`` (format
 version and the embedded files). Attachments, also written first: the scenario file, every file
 it uses (load CSVs) and the DBC (:mod:`bus_sim.logs.logformat`).
+
+A live view (``--live``, :mod:`bus_sim.live`) taps the log: it is handed every channel and
+message as written (:mod:`bus_sim.mcaplog.tap`); the file is the same with or without one.
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ import can
 from bus_sim.logs.logformat import embed_run_files
 from bus_sim.logs.signals_json import signals_json
 from bus_sim.mcaplog import McapLog
+from bus_sim.mcaplog.tap import take as live_tap
 from bus_sim.mcaplog.writer import DEFAULT_CHUNK_SECONDS
 from dbc.codec import SIGNALS, Decoded
 
@@ -168,6 +172,7 @@ class RunLog:
             chunk_seconds=None if lockstep else DEFAULT_CHUNK_SECONDS,
             frames_per_message=frames_per_message,
             atomic=True,
+            tap=live_tap(),  # bess-hil run/sim --live (bus_sim/mcaplog/tap.py); None: none
         )
         self.signals = signals
         try:

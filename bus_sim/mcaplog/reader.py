@@ -130,6 +130,11 @@ class McapFile:
             self._reader = self._summary = None
             self._metadata = self._attachments = None
 
+    @property
+    def summary(self) -> Summary | None:
+        """The summary of a finished file (channels, schemas, statistics); None for a cut one."""
+        return self._summary
+
     # -- metadata and attachments --------------------------------------------------------------
 
     @property

@@ -29,6 +29,7 @@ from bus_sim.mcaplog.schema import (
     CAN_FRAME_SCHEMA_NAME,
     frame_topic,
 )
+from bus_sim.mcaplog.tap import Tap
 from bus_sim.outpath import check_output_path, partial_path
 from dbc.errors import LogFileError
 
@@ -68,6 +69,8 @@ class McapLog:
         left untouched until then. A log closed with ``failed=True`` (or while an exception is
         raised) is not renamed: what it holds is kept at :attr:`kept` (``None`` when it holds
         no message, then the partial file is removed).
+    :param tap: a :class:`bus_sim.mcaplog.tap.Tap` handed every channel and message as written
+        (a live view); ``None`` (default): none.
 
     Every file has message indexes (Foxglove's indexed reader needs them). Thread-safe.
     :meth:`close` always finishes the file (summary, footer, magic), also after an exception or
@@ -86,7 +89,9 @@ class McapLog:
         library: str | None = None,
         frames_per_message: int = 1,
         atomic: bool = False,
+        tap: Tap | None = None,
     ) -> None:
+        self._tap = tap
         if int(frames_per_message) < 1:
             raise ValueError(f"frames_per_message {frames_per_message}: must be at least 1")
         self._per_message = int(frames_per_message)
@@ -207,6 +212,7 @@ class McapLog:
             return known
         self._check_open()
         schema_id = 0
+        name, data = "", b""
         if json_schema is not None:
             data = json.dumps(json_schema, separators=(",", ":"), sort_keys=True).encode()
             name = schema_name or str(json_schema.get("title", topic))
@@ -219,6 +225,9 @@ class McapLog:
         channel_id = self._writer.register_channel(topic, "json", schema_id, dict(metadata or {}))
         self._channels[topic] = channel_id
         self._channel_ids.add(channel_id)
+        if self._tap is not None:
+            encoding = "jsonschema" if schema_id else ""
+            self._tap.channel(channel_id, topic, "json", name, encoding, data, dict(metadata or {}))
         return channel_id
 
     def _frame_channel(self, channel: Any) -> tuple[int, bytes]:
@@ -319,6 +328,8 @@ class McapLog:
             raise ValueError(f"{self.name}: MCAP log is closed")
         with self._io():
             self._writer.add_message(channel_id, log_time, payload, publish_time)
+        if self._tap is not None:
+            self._tap.message(channel_id, log_time, payload)
         self._message_count += 1
         self._chunk_bytes += _MESSAGE_OVERHEAD + len(payload)
         if self._chunk_bytes >= self._chunk_size or (

@@ -615,6 +615,7 @@ def write_report(
     notes: Sequence[str] = (),
     formats: Sequence[str] = ("png",),
     judged: Mapping[str, tuple[Metrics, str]] | None = None,
+    extra: Sequence[tuple[str, Figure, str]] = (),
 ) -> Path:
     """Write the figures and ``index.md`` / ``index.html`` to ``out_dir``; return index.md.
 
@@ -625,7 +626,9 @@ def write_report(
     its trace; the first one is the main run (figures 1-4), all of them go into the metrics table
     and, with more than one, into ``comparison.png``. ``judged``: label -> (metrics, verdict)
     already taken for a trace (:mod:`bus_sim.analysis.outcome`: a run log's, so that the report shows
-    the figures and verdict ``run`` printed); the other traces are computed here.
+    the figures and verdict ``run`` printed); the other traces are computed here. ``extra``:
+    more figures, ``(name, figure, caption)``, after these (a DUT against its reference,
+    bus_sim/conformance/figure.py).
     """
     if not traces:
         raise ValueError("write_report needs at least one trace")
@@ -685,6 +688,8 @@ def write_report(
         )
 
     for key, fig, caption in event_figures(traces):  # event-triggered Est: frames, load, funnel
+        emit(key, fig, caption)
+    for key, fig, caption in extra:
         emit(key, fig, caption)
     verdicts = None
     if judged:

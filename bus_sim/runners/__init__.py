@@ -113,11 +113,13 @@ def run_sim(
     notify=None,
     key_file: str | None = None,
     realtime=None,
+    dut=None,
 ) -> RunResult:
     """The simulator alone against nodes started elsewhere (``bess-hil sim``), in lockstep or
     ``realtime`` (a :class:`bus_sim.core.realtime.RealtimeOptions`, ``sim --realtime``): what
     the capability table refuses there is one line before the bus is opened (``bus_factory()``,
-    see :func:`bus_sim.runners.processes.run_external`)."""
+    see :func:`bus_sim.runners.processes.run_external`; ``dut``: ``sim --dut``'s
+    :class:`bus_sim.conformance.Conformance`)."""
     mode = "sim"
     if realtime is not None and SIM_REALTIME in capabilities.MODES:
         mode = SIM_REALTIME
@@ -134,6 +136,7 @@ def run_sim(
         notify=notify,
         key_file=key_file,
         realtime=realtime,
+        dut=dut,
     )
 
 

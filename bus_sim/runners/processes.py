@@ -468,6 +468,7 @@ def run_external(
     notify=None,
     key_file: str | None = None,
     realtime=None,
+    dut=None,
 ) -> RunResult:
     """The simulator in this process against nodes started elsewhere (``bess-hil sim``): the
     boot-up wait (bus_sim/core/bootup.py: reset communication, the nodes' boot-ups or
@@ -487,6 +488,10 @@ def run_external(
     The log records ``interface`` and ``channel`` (default ``can0``) in its ``run`` metadata
     and logs the frames on that same channel. A zmq bus's sequence gaps are a message
     (``notify`` and :attr:`RunResult.messages`).
+
+    ``dut``: a :class:`bus_sim.conformance.Conformance` (``sim --dut``): it taps the
+    simulator's bus from the start-up on, watches the engine's accounting, and judges its DUTs
+    into the log before the log is finished (its ``verdicts``).
     """
     channel = str(channel) if channel is not None else DEFAULT_HARDWARE_CHANNEL
     kind = scenario.estimator.kind
@@ -506,9 +511,12 @@ def run_external(
     with ExitStack() as stack:
         bus = bus_factory()
         stack.callback(bus.shutdown)
-        boot_bus = bus
+        wire = bus if dut is None else dut.tap(bus)  # sim --dut: every frame watched
+        if wire is not bus:
+            stack.callback(wire.shutdown)  # the tap only
+        boot_bus = wire
         if security is not None:  # the master's NMT commands authenticated
-            boot_bus = FaultBus(bus, security.control_layer(), owns_bus=False)
+            boot_bus = FaultBus(wire, security.control_layer(), owns_bus=False)
             stack.callback(boot_bus.shutdown)  # the wrapper only
         wait_for_boot_ups(boot_bus, scenario.node_ids, startup_timeout_s)
         mode = ("realtime" if realtime is not None else "lockstep") + ", processes"
@@ -516,8 +524,10 @@ def run_external(
         if security is not None:
             info["security"] = security.record()
         log = stack.enter_context(RunLog(log_path, scenario, info))
-        engine = TickEngine(scenario, bus, log=log, channel=channel, security=security)
+        engine = TickEngine(scenario, wire, log=log, channel=channel, security=security)
         engine.nmt.stop_lost = True  # nodes of their own: lost ones stopped, told the end
+        if dut is not None:
+            dut.attach(engine, realtime is not None)
 
         def on_lost(lost: LostNode) -> None:
             say(
@@ -532,6 +542,8 @@ def run_external(
         else:
             clock = RealtimeClock(realtime, on_lost=on_lost, progress=bar)
         result = clock.run(engine)
+        if dut is not None:  # judged into the log while it is open
+            dut.finish(log, clock.lost_nodes)
     result.log_path = log_path
     if result.security is not None:  # nodes started elsewhere report to nobody
         result.security["unreported_nodes"] = list(scenario.node_ids)
