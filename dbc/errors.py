@@ -29,6 +29,7 @@ holds this tree to the code)::
      +-- bus_sim.core.bootup.DuplicateNodeError (RuntimeError)
      +-- bus_sim.tools.replay.ReplayOptionError (ValueError)
      +-- bus_sim.campaign.table.TableError (ValueError)
+     +-- bus_sim.live.server.LiveServerError           the live view's server cannot start
 """
 
 from __future__ import annotations
