@@ -260,6 +260,18 @@ def wait_for_boot(bus, nodes: list[NodeProcess], timeout_s: float, report) -> No
     wait_for_boot_ups(bus, [n.node_id for n in nodes], timeout_s, gone)
 
 
+def master_bus(bus, security, stack: ExitStack):
+    """The simulator's bus for the boot-up wait: ``bus`` itself, or with a SecOC profile on,
+    ``bus`` behind the control layer that authenticates the master's NMT commands
+    (:meth:`bus_sim.core.secured.SecurityContext.control_layer`); the wrapper is closed with
+    ``stack``, the bus by its owner."""
+    if security is None:
+        return bus
+    wrapped = FaultBus(bus, security.control_layer(), owns_bus=False)
+    stack.callback(wrapped.shutdown)
+    return wrapped
+
+
 def zmq_broker(channel: str | None, start: bool | None, stack: ExitStack) -> tuple[str, bool]:
     """The channel of the run's ZeroMQ proxy and whether we started it: in a private
     temporary directory (no ``channel``), on ``channel`` (``start``), or one running already."""
@@ -381,13 +393,7 @@ def run_processes(
 
         bus = open_bus(interface, channel, **bus_kwargs)
         stack.callback(bus.shutdown)
-        # the master's NMT commands are authenticated when a SecOC profile is on
-        boot_bus = (
-            bus if security is None else FaultBus(bus, security.control_layer(), owns_bus=False)
-        )
-        if boot_bus is not bus:
-            stack.callback(boot_bus.shutdown)  # the wrapper only (owns_bus false)
-        wait_for_boot(boot_bus, nodes, startup_timeout_s, report)
+        wait_for_boot(master_bus(bus, security, stack), nodes, startup_timeout_s, report)
         mode = ("realtime" if realtime is not None else "lockstep") + ", processes"
         info = run_info(scenario, interface, channel, mode, kind, realtime)
         if security is not None:
@@ -514,11 +520,7 @@ def run_external(
         wire = bus if dut is None else dut.tap(bus)  # sim --dut: every frame watched
         if wire is not bus:
             stack.callback(wire.shutdown)  # the tap only
-        boot_bus = wire
-        if security is not None:  # the master's NMT commands authenticated
-            boot_bus = FaultBus(wire, security.control_layer(), owns_bus=False)
-            stack.callback(boot_bus.shutdown)  # the wrapper only
-        wait_for_boot_ups(boot_bus, scenario.node_ids, startup_timeout_s)
+        wait_for_boot_ups(master_bus(wire, security, stack), scenario.node_ids, startup_timeout_s)
         mode = ("realtime" if realtime is not None else "lockstep") + ", processes"
         info = run_info(scenario, interface or "", channel, mode, kind, realtime)
         if security is not None:
