@@ -1,4 +1,6 @@
-"""CAN in the loop on the python-can virtual bus: Cases 1, 3, 4 from the MCAP log alone.
+"""CAN in the loop on the simulated bus (python-can's virtual bus gives the same frames,
+tests/test_simbus_run.py::test_simbus_equals_virtual): Cases 1, 3, 4 from the MCAP log alone;
+Case 2 on the simulated bus: tests/test_simbus_run.py.
 
 Parity with the fixed-step reference runner (same information pattern, no CAN). Every value
 crossing the bus (SoC, Load, estimates, set-points) is rounded to its DBC grid q = 1e-5, an
@@ -62,8 +64,15 @@ XI_TOL = 5e-4  # Diag.MaxXi* is on a 1e-3 grid
 @pytest.fixture(scope="module")
 def case1_log(tmp_path_factory):
     path = tmp_path_factory.mktemp("bus") / "case1.mcap"
-    result = run_in_loop(load_scenario(shipped("case1")), str(path))
-    return path, result
+    done = run_scenario(load_scenario(shipped("case1")), str(path), interface="simbus")
+    _assert_on_time(done)
+    return path, done.result
+
+
+def _assert_on_time(done) -> None:
+    """No Cmd waited for, no frame late on the simulated bus, no slot overloaded."""
+    assert done.result.timeouts == 0
+    assert done.bus[0].stats.late_frames == 0 and not done.bus[0].stats.overloaded
 
 
 def _assert_properties(m, live_diameter, rho_inf):
@@ -164,7 +173,7 @@ def test_case1_bus_max_xi_per_channel_matches_the_reference(case1_log):
 def test_case3_through_the_bus(tmp_path):
     sc = load_scenario(shipped("case3"))
     path = tmp_path / "case3.mcap"
-    run_in_loop(sc, str(path))
+    _assert_on_time(run_scenario(sc, str(path), interface="simbus"))
     run = load_run(str(path))
     m = compute(run.trace, run.scenario)
     print(format_table([m]))
@@ -178,11 +187,9 @@ def test_case3_through_the_bus(tmp_path):
 
 
 def test_case4_through_the_bus(tmp_path):
-    # on the simulated bus: python-can's virtual bus gives the same frames
-    # (tests/test_simbus_run.py::test_simbus_equals_virtual) at several times the cost
     sc = load_scenario(shipped("case4"))
     path = tmp_path / "case4.mcap"
-    run_scenario(sc, str(path), interface="simbus")
+    _assert_on_time(run_scenario(sc, str(path), interface="simbus"))
     run = load_run(str(path))
     m = compute(run.trace, run.scenario)
     print(format_table([m]))
@@ -228,17 +235,8 @@ def test_log_opens_with_mcap_reader_and_raw_frames_decode_with_plain_cantools(ca
     assert checked == len(decoded_topic) > 3000
 
 
-def test_two_runs_give_identical_raw_frame_streams(case1_log, tmp_path):
-    path, _ = case1_log
-    again = tmp_path / "again.mcap"
-    run_in_loop(load_scenario(shipped("case1")), str(again))
-
-    def stream(p):
-        return [(m.timestamp, m.arbitration_id, bytes(m.data), m.is_rx) for m in McapReader(str(p))]
-
-    a, b = stream(path), stream(again)
-    assert len(a) == len(b) > 40000
-    assert a == b
+# Two runs, the same frames: tests/test_default_channel.py (the whole of Case 1, byte for byte)
+# and tests/test_lockstep_golden.py (every record, against recorded digests).
 
 
 def test_reopened_funnel_on_the_bus_matches_the_reference(tmp_path):

@@ -306,7 +306,9 @@ def test_non_editable_install_finds_the_dbc(tmp_path):
     shutil.copytree(
         repo,
         src,
-        ignore=shutil.ignore_patterns(".git", "*.egg-info", "__pycache__", "build", ".*cache"),
+        ignore=shutil.ignore_patterns(
+            ".git", ".venv", "node_modules", "*.egg-info", "__pycache__", "build", ".*cache"
+        ),
     )
     target = tmp_path / "site"
     base = [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target"]

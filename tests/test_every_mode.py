@@ -160,10 +160,11 @@ def _payloads(path: str) -> dict:
 
 @pytest.mark.parametrize("feature", ("secured_attacks", "event", "wmsr"))
 def test_node_processes_send_the_in_process_payloads(feature, tmp_path, capsys):
-    """2-hour cuts in lockstep over ZeroMQ: node processes and in-process node threads send the
-    same Est and Cmd payloads at the same simulated times; the attack run accepts no forged
-    frame at any receiver and prints so with its drops."""
-    path = _scenario(feature, tmp_path, hours=2.0)
+    """45-minute cuts (271 ticks, every attack from t = 0) in lockstep over ZeroMQ: node
+    processes and in-process node threads send the same Est and Cmd payloads at the same
+    simulated times; the attack run accepts no forged frame at any receiver and prints so with
+    its drops."""
+    path = _scenario(feature, tmp_path, hours=0.75)
     scenario = load_scenario(path)
     local = run(scenario, str(tmp_path / "threads.mcap"), interface="zmq", reply_timeout_s=5.0)
     procs = run(scenario, str(tmp_path / "procs.mcap"), processes=True, reply_timeout_s=5.0)

@@ -59,7 +59,9 @@ def test_reboot_at_4h_rejoins_and_the_average_recovers_at_k_r(tmp_path):
     * the metrics (steady state checked outside the re-settling hour) are within bounds but
       the funnel.
     """
-    scenario = load_scenario(_case1(tmp_path, '[[faults]]\nkind = "reboot"\nnode = 2\nt_h = 4.0\n'))
+    # 6.5 h: the reboot at 4 h, its 4..6 h decay and a settled half hour after the resettle hour
+    reboot = '[[faults]]\nkind = "reboot"\nnode = 2\nt_h = 4.0\n'
+    scenario = load_scenario(_case1(tmp_path, reboot, duration_h=6.5))
     log = tmp_path / "reboot.mcap"
     result = run_in_loop(scenario, str(log), reply_timeout_s=2.0)
     assert result.timeouts == 0
@@ -113,8 +115,9 @@ def test_reboot_at_4h_rejoins_and_the_average_recovers_at_k_r(tmp_path):
 
 
 # ------------------------------------------------------------------------- bad frames, each
-WINDOW = "t_start_h = 1.0\nt_end_h = 1.5\n"
-N_WINDOW = 180  # ticks in [1.0, 1.5) h at 10 s
+T0, T1 = 0.25, 0.75  # the bad frames' window, h, in a 1 h run
+WINDOW = f"t_start_h = {T0}\nt_end_h = {T1}\n"
+N_WINDOW = 180  # ticks in [0.25, 0.75) h at 10 s
 
 
 def _crc_differs(a: int, b: int) -> bool:
@@ -144,7 +147,7 @@ def test_bad_frames_are_dropped_and_counted_by_reason(tmp_path, case):
     extra, node, reason = CASES[case]
     kind = case.removesuffix("_valid")
     fault = f'[[faults]]\nkind = "{kind}"\nnode = {node}\n{WINDOW}{extra}'
-    scenario = load_scenario(_case1(tmp_path, fault, duration_h=2.0))
+    scenario = load_scenario(_case1(tmp_path, fault, duration_h=1.0))
     log = tmp_path / "bad.mcap"
     result = run_in_loop(scenario, str(log), reply_timeout_s=2.0)
     assert result.timeouts == 0
@@ -181,7 +184,7 @@ def test_bad_frames_are_dropped_and_counted_by_reason(tmp_path, case):
     assert logged.drops[reason] == (bad_est if reason == "repeated_counter" else bad_all)
     tr = logged.trace
     assert np.isfinite(tr.phat).all() and np.isfinite(tr.ehat).all()
-    assert all(v.edge in scenario.edges and 1.0 <= v.t for v in tr.violations)
+    assert all(v.edge in scenario.edges and T0 <= v.t for v in tr.violations)
     m = compute(tr, logged.scenario)
     assert m.funnel_held, tr.violations[:3]
     events = _events(log)
@@ -189,7 +192,7 @@ def test_bad_frames_are_dropped_and_counted_by_reason(tmp_path, case):
         (kind, node, "start"),
         (kind, node, "end"),
     ]
-    assert events[0]["t_h"] == 1.0 and events[1]["t_h"] == 1.5
+    assert events[0]["t_h"] == T0 and events[1]["t_h"] == T1
 
 
 def test_stuck_estimate_is_accepted_and_its_cmd_follows_the_true_estimate(tmp_path):

@@ -129,12 +129,8 @@ def test_garbage_frames_are_dropped_and_case1_holds(tmp_path):
         assert sum(result.node_drops[nid].values()) == reaching[nid], (nid, result.node_drops)
     logged = load_run(str(log), keep_frames=True)
     assert sum(logged.drops.values()) == N_GARBAGE - len(known)
-    # lockstep determinism holds with the garbage: a second run logs the same frames
-    again = tmp_path / "garbage2.mcap"
-    run_in_loop(scenario, str(again), inject=lambda k: schedule.get(k, []))
-    frames2 = load_run(str(again), keep_frames=True).frames
-    key = [(f.timestamp, f.arbitration_id, bytes(f.data)) for f in logged.frames]
-    assert key == [(f.timestamp, f.arbitration_id, bytes(f.data)) for f in frames2]
+    # (lockstep determinism with garbage frames: tests/test_lockstep_golden.py's "garbage"
+    # digest and tests/test_rerun.py's garbage rerun)
     m = compute(logged.trace, logged.scenario)
     assert m.funnel_held and m.violations == 0
     assert all(m.within_bounds.values()), m.within_bounds

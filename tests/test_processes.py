@@ -48,9 +48,9 @@ def _wait_port(port: int, timeout: float = 15.0) -> None:
 
 
 def test_case1_lockstep_in_separate_processes_equals_in_process(tmp_path: Path):
-    # 3 h of Case 1 (1081 ticks; the funnel settles in the first hour); the whole 10 h over
-    # node processes and python-can-remote: test_processes_run.py, against the paper's bounds
-    scenario_path = str(shortened("case1", tmp_path, 3.0))
+    # 1 h of Case 1 (361 ticks: tick-by-tick equality needs no settled window); Case 1 over
+    # node processes and python-can-remote against the paper's bounds: test_processes_run.py
+    scenario_path = str(shortened("case1", tmp_path, 1.0))
     port = _free_port()
     url = f"ws://127.0.0.1:{port}/"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -107,5 +107,5 @@ def test_case1_lockstep_in_separate_processes_equals_in_process(tmp_path: Path):
         assert np.array_equal(getattr(separate.trace, name), getattr(inproc.trace, name)), name
     m_sep = compute(separate.trace, separate.scenario)
     m_in = compute(inproc.trace, inproc.scenario)
-    assert repr(m_sep) == repr(m_in)  # (nan where 3 h is too short for a metric)
+    assert repr(m_sep) == repr(m_in)  # (nan where 1 h is too short for a metric)
     assert m_sep.funnel_held

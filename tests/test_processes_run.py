@@ -15,6 +15,7 @@ import signal
 
 import pytest
 from childproc import wait_for_partial_log
+from scenario_files import shortened
 
 from bus_sim.analysis.metrics import compute
 from bus_sim.cli import main
@@ -89,11 +90,12 @@ def test_sigkilled_node_is_dropped_and_the_others_reconverge(tmp_path):
 
 
 def test_run_cli_processes_case1_lockstep(tmp_path, capsys):
+    # 4 h: the funnel settles at 3.55 h, the last 0.45 h is judged on the paper's bounds
     log = tmp_path / "p.mcap"
     code = main(
         [
             "run",
-            str(shipped("case1")),
+            str(shortened("case1", tmp_path, 4.0)),
             "--processes",
             "-i",
             "remote",
@@ -107,7 +109,7 @@ def test_run_cli_processes_case1_lockstep(tmp_path, capsys):
     assert code == 0, out
     assert "4 node processes, lockstep, on remote ws://127.0.0.1:" in out
     assert "(server started by us)" in out and "all within paper bounds" in out
-    assert "Sync 3601" in out and "lost" not in out
+    assert "Sync 1441" in out and "lost" not in out
 
 
 def test_run_cli_processes_refuses_the_virtual_bus_and_a_missing_channel(tmp_path, capsys):

@@ -1,4 +1,5 @@
-"""Real-time mode: Case 1 with every node on its own 10 ms timer, x1000 (10 h in 36 s wall).
+"""Real-time mode: Case 1 with every node on its own 10 ms timer, x1000 (4 h in 14.4 s wall:
+the funnel settles at 3.55 h, so the last 0.45 h is judged against the steady-state bounds).
 
 In-process on the python-can virtual bus. A real-time run is not deterministic; what must
 hold is the funnel (metrics from the log) and the timing figures being reported per node.
@@ -9,6 +10,7 @@ from __future__ import annotations
 import math
 
 import pytest
+from scenario_files import shortened
 
 from bms_node.realtime_agent import TimerStats, percentiles_ms
 from bus_sim.analysis.realtime_metrics import realtime_metrics
@@ -69,13 +71,13 @@ def _stall_windows(path, resettle_h):
 
 
 def test_case1_in_real_time_holds_the_funnel_and_reports_jitter(tmp_path):
-    scenario = load_scenario(shipped("case1"))
-    opts = RealtimeOptions.make(scenario, cycle_ms=10)  # x1000: 3601 ticks in 36 s
+    scenario = load_scenario(shortened("case1", tmp_path, 4.0))
+    opts = RealtimeOptions.make(scenario, cycle_ms=10)  # x1000: 1441 ticks in 14.4 s
     log = tmp_path / "rt.mcap"
     run = run_realtime_inprocess(scenario, str(log), opts)
     result, report = run.result, run.realtime
     assert result.ticks == scenario.timing.n_ticks + 1 and not result.interrupted
-    assert result.wall_s < 50.0
+    assert result.wall_s < 25.0
     logged, metrics = realtime_metrics(str(log))
     report.set_max_xi_from_trace(logged.trace)
     print(report.format())

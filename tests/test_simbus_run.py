@@ -35,7 +35,9 @@ def _frames(path):
     return [(m.arbitration_id, bytes(m.data), m.is_rx) for m in load_run(path, True).frames]
 
 
-@pytest.mark.parametrize("name", CASES)
+# Cases 1, 3 and 4 on the simulated bus, whole runs against the paper's bounds and the
+# reference runner: tests/test_bus_run.py
+@pytest.mark.parametrize("name", ["case2"])
 def test_paper_cases_within_bounds_on_simbus(name, tmp_path):
     log = tmp_path / f"{name}.mcap"
     result = run(load_scenario(shipped(name)), str(log), interface="simbus")

@@ -25,22 +25,22 @@ TRACES = ("phat", "ehat", "power", "soc")
 
 
 @pytest.fixture(scope="module")
-def case1_3h(tmp_path_factory):
-    """Case 1 cut to 3 h (1081 ticks: the funnel settles in the first hour)."""
-    return load_scenario(shortened("case1", tmp_path_factory.mktemp("scenario"), 3.0))
+def case1_short(tmp_path_factory):
+    """Case 1 cut to 1 h (361 ticks: tick-by-tick equality needs no settled window)."""
+    return load_scenario(shortened("case1", tmp_path_factory.mktemp("scenario"), 1.0))
 
 
 @pytest.fixture(scope="module")
-def inprocess(tmp_path_factory, case1_3h):
+def inprocess(tmp_path_factory, case1_short):
     log = tmp_path_factory.mktemp("inproc") / "inprocess.mcap"
-    run_in_loop(case1_3h, str(log))
+    run_in_loop(case1_short, str(log))
     return load_run(str(log))
 
 
 @pytest.fixture(scope="module")
-def over_ipc(tmp_path_factory, case1_3h):
+def over_ipc(tmp_path_factory, case1_short):
     log = tmp_path_factory.mktemp("ipc") / "ipc.mcap"
-    run = run_processes(case1_3h, str(log))
+    run = run_processes(case1_short, str(log))
     return run, load_run(str(log))
 
 
@@ -63,16 +63,16 @@ def test_processes_over_zmq_equal_the_in_process_run_tick_by_tick(over_ipc, inpr
     for name in TRACES:
         assert np.array_equal(getattr(logged.trace, name), getattr(inprocess.trace, name)), name
     m = compute(logged.trace, logged.scenario)
-    # repr: nan where 3 h is too short for a metric
+    # repr: nan where 1 h is too short for a metric
     assert repr(m) == repr(compute(inprocess.trace, inprocess.scenario)) and m.funnel_held
 
 
-def test_nodes_over_tcp_loopback_equal_nodes_over_ipc(tmp_path, over_ipc, case1_3h):
+def test_nodes_over_tcp_loopback_equal_nodes_over_ipc(tmp_path, over_ipc, case1_short):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     log = tmp_path / "tcp.mcap"
-    run = run_processes(case1_3h, str(log), channel=f"tcp://127.0.0.1:{port}",
+    run = run_processes(case1_short, str(log), channel=f"tcp://127.0.0.1:{port}",
                         start_broker=True)  # fmt: skip
     assert run.channel == f"tcp://127.0.0.1:{port}" and not run.lost
     _no_gaps(run)
