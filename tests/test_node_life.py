@@ -474,10 +474,15 @@ def test_stay_keeps_a_node_for_the_next_run(tmp_path, channel, secured):
         beats.shutdown()
         if stay.poll() is None:
             stay.send_signal(signal.SIGTERM)
-        stay.wait(20)
-        _reap(*others)
-    assert stay.returncode == 0
-    assert "(Completed; 2 RunEnd frames)" in (tmp_path / "n3.err").read_text()
+        try:
+            stay.wait(20)  # a node bounds its own shutdown (node_cmd.SHUTDOWN_BOUND_S)
+        finally:
+            if stay.poll() is None:
+                stay.kill()
+            _reap(*others)
+    err = (tmp_path / "n3.err").read_text()
+    assert stay.returncode == 0, err[-4000:]
+    assert "(Completed; 2 RunEnd frames)" in err
 
 
 @pytest.mark.wallclock

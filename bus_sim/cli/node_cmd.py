@@ -17,7 +17,9 @@ its bus layer (:class:`bus_sim.core.faultbus.NodeFaultLayer`), as in an in-proce
 ``[security]`` profile the node's SecOC endpoint sits outside that layer with the node's own
 key share only (``--key-file``, or simulation keys it derives from the seed;
 :meth:`bus_sim.core.secured.SecurityContext.for_node`); a ``compromised`` fault of this node
-lies there. ``--report PATH`` writes, at exit, its estimates per tick, its drops by reason and
+lies there; ``--dut`` (a stock node run as the device under test of ``bess-hil sim --dut
+N``) applies no fault row at all: the simulator applies those at a DUT, so the node is fed and
+answers as a third-party DUT is and does. ``--report PATH`` writes, at exit, its estimates per tick, its drops by reason and
 its SecOC counts (bus_sim/runners/node_report.py; ``run --processes`` merges them). What a
 node process cannot run (``wire_error`` faults, the plant channel) is refused in one line by
 the capability table (:mod:`bus_sim.runners.capabilities`) before the bus is opened.
@@ -26,6 +28,7 @@ the capability table (:mod:`bus_sim.runners.capabilities`) before the bus is ope
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import math
 import signal
 import sys
@@ -36,6 +39,9 @@ from bus_sim.cli.argtypes import CYCLE_MS, TIME_SCALE, bounded_int
 from bus_sim.cli.busopts import add_bus_arguments, open_bus_from_args, resolved_bus
 from dbc.errors import BessHilError
 from dbc.layout import NODE_ID_MAX, NODE_ID_MIN
+
+#: ``--step`` choices (bms_node.node.STEPS, not imported here: the parser is built at start-up)
+STEPS = ("scalar", "kernel")
 
 if TYPE_CHECKING:
     from bms_node.agent import NodeAgent
@@ -49,6 +55,10 @@ DEFAULT_SYNC_TIMEOUT_S = 10.0
 PRE_OP_HEARTBEAT_S = 0.5
 #: How often the life-cycle loop looks at the node (its start, the end of the run), s.
 LOOP_POLL_S = 0.05
+#: Once the node is told to end, its shutdown (agent thread joined, bus closed, report written)
+#: must be over within this many seconds; past it every thread's stack goes to stderr and the
+#: process exits with code 1 (a node process never outlives its end silently).
+SHUTDOWN_BOUND_S = 15.0
 
 
 def check_sync_timeout(value: float | None) -> float | None:
@@ -72,6 +82,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="CANopen node id of this node",
     )
     parser.add_argument("--estimator", choices=("ppc", "linear", "prescribed_time"))
+    parser.add_argument(
+        "--step",
+        choices=STEPS,
+        default="scalar",
+        help="the estimator step: scalar (plain floats, default) or kernel (the batched "
+        "kernel as a batch of one); both give the same frames, bit for bit",
+    )
     parser.add_argument(
         "--realtime", action="store_true", help="step on its own timer, not on each Sync"
     )
@@ -120,6 +137,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "pre-operational heartbeats) instead of exiting",
     )
     parser.add_argument(
+        "--dut",
+        action="store_true",
+        help="a device under test of bess-hil sim --dut N: apply none of the scenario's fault "
+        "rows (the simulator applies those at a DUT; README 'Conformance of a DUT')",
+    )
+    parser.add_argument(
         "--die-with-parent",
         action="store_true",
         help="end when the process that started this one dies (bess-hil run --processes)",
@@ -135,6 +158,10 @@ def run(args: argparse.Namespace) -> int:
     from hil_scenarios.loader import check_estimator_override, load_scenario
 
     scenario = load_scenario(args.scenario)
+    if args.dut:  # the simulator owns the fault rows at a device under test
+        from bus_sim.runners.dut_faults import without_faults
+
+        scenario = without_faults(scenario)
     check_estimator_override(scenario, args.estimator)
     if args.node_id not in scenario.node_ids:
         raise BessHilError(
@@ -172,7 +199,9 @@ def run(args: argparse.Namespace) -> int:
         from bus_sim.runners.lifetime import ParentWatch
 
         parent = ParentWatch()
-    node = BmsNode(NodeConfig.from_scenario(scenario, args.node_id, args.estimator))
+    config = NodeConfig.from_scenario(scenario, args.node_id, args.estimator)
+    config.step = getattr(args, "step", "scalar")
+    node = BmsNode(config)
     node.nmt.hold_for_start()  # a process of its own waits for the simulator's "start"
     node.announce = True
     layer = NodeFaultLayer(scenario, args.node_id)  # checks the fault parameters first
@@ -211,10 +240,12 @@ def run(args: argparse.Namespace) -> int:
         agent.start()
         life_cycle(node, bus, agent, stop, gone, args.stay)
     finally:
+        faulthandler.dump_traceback_later(SHUTDOWN_BOUND_S, exit=True, file=sys.stderr)
         agent.stop()
         close_bus(bus, args.node_id)
         if args.report:  # also after an error: what the node did until then
             write_report(args.report, node_report(node, tap, security))
+        faulthandler.cancel_dump_traceback_later()
     if agent.error is not None:
         print(f"bess-hil: node {args.node_id}: {agent.error}", file=sys.stderr)
         return 1
