@@ -17,9 +17,7 @@ its bus layer (:class:`bus_sim.core.faultbus.NodeFaultLayer`), as in an in-proce
 ``[security]`` profile the node's SecOC endpoint sits outside that layer with the node's own
 key share only (``--key-file``, or simulation keys it derives from the seed;
 :meth:`bus_sim.core.secured.SecurityContext.for_node`); a ``compromised`` fault of this node
-lies there; ``--dut`` (a stock node run as the device under test of ``bess-hil sim --dut
-N``) applies no fault row at all: the simulator applies those at a DUT, so the node is fed and
-answers as a third-party DUT is and does. ``--report PATH`` writes, at exit, its estimates per tick, its drops by reason and
+lies there. ``--report PATH`` writes, at exit, its estimates per tick, its drops by reason and
 its SecOC counts (bus_sim/runners/node_report.py; ``run --processes`` merges them). What a
 node process cannot run (``wire_error`` faults, the plant channel) is refused in one line by
 the capability table (:mod:`bus_sim.runners.capabilities`) before the bus is opened.
@@ -39,9 +37,6 @@ from bus_sim.cli.argtypes import CYCLE_MS, TIME_SCALE, bounded_int
 from bus_sim.cli.busopts import add_bus_arguments, open_bus_from_args, resolved_bus
 from dbc.errors import BessHilError
 from dbc.layout import NODE_ID_MAX, NODE_ID_MIN
-
-#: ``--step`` choices (bms_node.node.STEPS, not imported here: the parser is built at start-up)
-STEPS = ("scalar", "kernel")
 
 if TYPE_CHECKING:
     from bms_node.agent import NodeAgent
@@ -82,13 +77,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="CANopen node id of this node",
     )
     parser.add_argument("--estimator", choices=("ppc", "linear", "prescribed_time"))
-    parser.add_argument(
-        "--step",
-        choices=STEPS,
-        default="scalar",
-        help="the estimator step: scalar (plain floats, default) or kernel (the batched "
-        "kernel as a batch of one); both give the same frames, bit for bit",
-    )
     parser.add_argument(
         "--realtime", action="store_true", help="step on its own timer, not on each Sync"
     )
@@ -137,12 +125,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "pre-operational heartbeats) instead of exiting",
     )
     parser.add_argument(
-        "--dut",
-        action="store_true",
-        help="a device under test of bess-hil sim --dut N: apply none of the scenario's fault "
-        "rows (the simulator applies those at a DUT; README 'Conformance of a DUT')",
-    )
-    parser.add_argument(
         "--die-with-parent",
         action="store_true",
         help="end when the process that started this one dies (bess-hil run --processes)",
@@ -158,10 +140,6 @@ def run(args: argparse.Namespace) -> int:
     from hil_scenarios.loader import check_estimator_override, load_scenario
 
     scenario = load_scenario(args.scenario)
-    if args.dut:  # the simulator owns the fault rows at a device under test
-        from bus_sim.runners.dut_faults import without_faults
-
-        scenario = without_faults(scenario)
     check_estimator_override(scenario, args.estimator)
     if args.node_id not in scenario.node_ids:
         raise BessHilError(
@@ -199,9 +177,7 @@ def run(args: argparse.Namespace) -> int:
         from bus_sim.runners.lifetime import ParentWatch
 
         parent = ParentWatch()
-    config = NodeConfig.from_scenario(scenario, args.node_id, args.estimator)
-    config.step = getattr(args, "step", "scalar")
-    node = BmsNode(config)
+    node = BmsNode(NodeConfig.from_scenario(scenario, args.node_id, args.estimator))
     node.nmt.hold_for_start()  # a process of its own waits for the simulator's "start"
     node.announce = True
     layer = NodeFaultLayer(scenario, args.node_id)  # checks the fault parameters first
