@@ -81,7 +81,23 @@ def scenarios(tmp_path_factory) -> dict[str | None, Path]:
             lambda t: t + '\n[[faults]]\nkind = "wire_error"\nt_start_h = 0.0\nrate = 0.1\n',
         ),  # fmt: skip
         "wmsr": _variant(d, "case1_wmsr", "wmsr", _security_off),
+        # rows at node 3, the DUT of the sim cells (--dut 3), the simulator cannot apply
+        "dut_own_faults": _variant(
+            d, "case1", "dut_own", lambda t: t + _row("stuck_estimate", DUT_ID)
+        ),
+        "dut_rx_delay": _variant(
+            d, "case1", "dut_delay", lambda t: t + _row("delay", 2) + "ticks = 2\n"
+        ),
     }
+
+
+#: The DUT of the sim cells of the features that name one.
+DUT_ID = 3
+DUT_FEATURES = ("dut_own_faults", "dut_rx_delay")
+
+
+def _row(kind: str, node: int) -> str:
+    return f'\n[[faults]]\nkind = "{kind}"\nnode = {node}\nt_start_h = 0.0\n'
 
 
 @pytest.fixture
@@ -111,6 +127,8 @@ def _argv(mode: str, cls: str, feature: str | None, scenario: Path, tmp: Path) -
         return ["node", "--node-id", "1", str(scenario), *bus]
     if mode in ("sim", "sim_realtime"):
         rt = ["--realtime", "--cycle-ms", "10"] if mode == "sim_realtime" else []
+        if feature in DUT_FEATURES:
+            rt += ["--dut", str(DUT_ID)]
         return ["sim", str(scenario), "-o", str(tmp / "s.mcap"), "-q", *bus, *rt]
     return ["run", str(scenario), "-q", "-o", str(tmp / "r.mcap"), *bus, *MODE_ARGS[mode]]
 
@@ -147,6 +165,7 @@ def test_every_cell_of_the_table_through_the_command_line(
                 key_file=str(tmp_path / "keys.txt") if feature == "key_file" else None,
                 bus_options=["bitrate"] if feature == "bus_options" else (),
                 channel=None if feature == "no_channel" else "given",
+                duts=[DUT_ID] if feature in DUT_FEATURES and mode.startswith("sim") else (),
             )
             expected = cap.refusal(mode, name, asked, scenario)
             assert (expected is None) == (table is None), cell  # the scenario asks for the cell
@@ -168,6 +187,7 @@ def test_each_refusal_names_its_feature_and_a_reason():
         None: "-i", "no_channel": "-c", "bus_options": "bus options", "security": "[security]",
         "attacks": "attack faults", "key_file": "--key-file", "event": "est = 'event'",
         "plant_channel": "plant_channel", "wire_faults": "wire_error", "wmsr": "",
+        "dut_own_faults": "own behaviour", "dut_rx_delay": "neighbours' Est",
     }  # fmt: skip
     for feature in cap.FEATURES:
         lines = {  # the feature's own refusals (not those of the interface in the mode)

@@ -19,6 +19,14 @@ node 3 against the reference node run in shadow:
 * ``--bounds-only``: the Est 1e-3 off passes on the bounds (its funnel row equals the log's
   metrics for node 3); the bounds rows pass the reference runner's trace of Case 1 and fail
   an estimate 4x the bound off, at its first tick;
+* SecOC (classic): the example behind node 3's own SecOC endpoint
+  (tests/external_nodes/secoc_dut.py) passes with deviation 0; with its Est MACs broken it
+  fails ``rejected: mac`` at tick 0;
+* the fault rows at a DUT, the simulator's: ``bad_crc`` on its Est and a ``reboot`` (the
+  example passes, the damaged frames counted and not judged); ``frame_loss`` at it (its Meas
+  lost before sent, the shadow fed alike: a stock ``bess-hil node --dut`` passes the deviation
+  rows); rows it cannot apply (``stuck_estimate`` at the DUT, ``delay`` of a neighbour's Est)
+  refused in one line;
 * unit checks of the pieces: the JUnit file, the default tolerance against the codec's grid,
   the option refusals.
 
@@ -54,6 +62,7 @@ BESS_HIL = [sys.executable, "-m", "bus_sim"]
 EXAMPLE = ROOT / "examples" / "dut_node.py"
 FAULTY = Path(__file__).parent / "external_nodes" / "faulty_dut.py"
 BAD_CRC = Path(__file__).parent / "external_nodes" / "bad_crc_node.py"
+SECOC = Path(__file__).parent / "external_nodes" / "secoc_dut.py"
 DUT = 3
 ENV = dict(os.environ, PYTHONUNBUFFERED="1")
 ROW = re.compile(r"^(\S+(?: \S+)*?)\s{2,}(pass|fail|n/a)\s{2,}(\S+)\s{2,}(.*)$")
@@ -122,18 +131,28 @@ def _reap(proc: subprocess.Popen, wait_s: float = 5.0) -> None:
 
 def _dut_run(tmp_path: Path, channel: str, hours: float, dut: str, *extra: str,
              timeout_s: float = 10.0, stall_s: float | None = None,
-             node_args: tuple[str, ...] = ()) -> DutRun:  # fmt: skip
-    """Case 1 cut to ``hours``, stock nodes 1, 2, 4 and ``dut`` as node 3 (``example``,
-    ``bad_crc`` or ``faulty:OPTIONS``), judged by ``sim --dut 3`` (``extra``: more options);
-    ``stall_s``: node 3 is stopped (SIGSTOP) that long once the run has started."""
+             node_args: tuple[str, ...] = (), edit: str = "") -> DutRun:  # fmt: skip
+    """Case 1 cut to ``hours`` (``edit``: TOML appended, e.g. ``[security]`` or fault rows),
+    stock nodes 1, 2, 4 and ``dut`` as node 3 (``example``, ``bad_crc``, ``faulty:OPTIONS``,
+    ``secoc[:OPTIONS]``: the example behind a SecOC endpoint, or ``stock[:OPTIONS]``: ``bess-hil
+    node``), judged by ``sim --dut 3`` (``extra``: more options); ``stall_s``: node 3 is
+    stopped (SIGSTOP) that long once the run has started."""
     path = shortened("case1", tmp_path, hours, "case1")
+    if edit:
+        path.write_text(path.read_text(encoding="utf-8") + edit, encoding="utf-8")
     config = tmp_path / "node3.json"
     config.write_text(json.dumps(node_params(load_scenario(path), DUT)), encoding="utf-8")
     bus = ["-i", "zmq", "-c", channel]
+    options = dut.split(":")[1:]
     if dut == "bad_crc":
         argv = [sys.executable, str(BAD_CRC), "--node-id", str(DUT), str(path), *bus]
+    elif dut.startswith("secoc"):
+        argv = [sys.executable, str(SECOC), *options, str(path), str(config), "--interface",
+                "zmq", "--channel", channel]  # fmt: skip
+    elif dut.startswith("stock"):
+        argv = [*BESS_HIL, "node", "--node-id", str(DUT), str(path), *bus, *options]
     else:
-        program = [str(EXAMPLE)] if dut == "example" else [str(FAULTY), *dut.split(":")[1:]]
+        program = [str(EXAMPLE)] if dut == "example" else [str(FAULTY), *options]
         argv = [sys.executable, *program, str(config), "--interface", "zmq", "--channel", channel]
     log, junit, summary = tmp_path / "run.mcap", tmp_path / "dut.xml", tmp_path / "summary.json"
     procs: list[subprocess.Popen] = []
@@ -446,12 +465,102 @@ def test_bad_dut_options_are_one_line_before_the_run(tmp_path, argv, message):
     assert message in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr
 
 
-def test_a_secured_scenario_is_refused_with_dut(tmp_path):
+# ------------------------------------------------------------------------------ SecOC
+CLASSIC = '\n[security]\nprofile = "classic"\n'
+
+
+def test_the_example_behind_a_secoc_endpoint_passes_every_check(tmp_path, channel):
+    """The shadow reads the wire through node 3's own endpoint (its key share), the
+    simulator verifies node 3's frames: the example under the classic profile is the reference
+    on the decoded signals (deviation 0) and no frame of it is refused."""
+    run = _dut_run(tmp_path, channel, 0.05, "secoc", edit=CLASSIC)
+    print(run.headline)
+    print("\n".join(f"{k:<18} {v[0]:<5} {v[1]:<5} {v[2]}" for k, v in run.rows.items()))
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert not run.failed() and run.headline.endswith(": PASS"), run.rows
+    assert run.rows["rejected: mac"] == ("pass", "-", "none"), run.rows["rejected: mac"]
+    n = load_scenario(tmp_path / "case1.toml").timing.n_ticks + 1
+    for name in ("Est.PowerEstimate", "Est.SocEstimate", "Cmd.PowerSetpoint"):
+        assert run.rows[name][2].startswith(f"max 0 at tick 0 over {n} ticks"), run.rows[name]
+
+
+def test_a_wrong_mac_fails_rejected_mac_at_tick_0(tmp_path, channel):
+    run = _dut_run(tmp_path, channel, 0.05, "secoc:--bad-mac", edit=CLASSIC)
+    print(run.headline)
+    assert run.returncode == 1, run.stdout + run.stderr
+    assert run.failed() == {"rejected: mac": "0"}, run.rows
+    detail = run.rows["rejected: mac"][2]
+    assert detail.startswith("bad_mac ") and "(Est " in detail, detail
+    assert "first: Est answering tick 0" in detail, detail
+    assert run.rows["Est.PowerEstimate"][0] == "n/a"  # no Est of it taken
+    assert run.rows["Cmd.PowerSetpoint"][0] == "pass"  # its Cmd is verified and the reference's
+    assert _findings(run.log) == {"rejected: mac": 0}
+
+
+# ------------------------------------------------------------------------------ faults
+def _fault_row(kind: str, t_start_h: float = 0.0, **params) -> str:
+    rows = "".join(f"{k} = {json.dumps(v)}\n" for k, v in params.items())
+    return f'\n[[faults]]\nkind = "{kind}"\nnode = {DUT}\nt_start_h = {t_start_h}\n{rows}'
+
+
+def test_the_simulator_damages_the_duts_est_and_the_example_still_passes(tmp_path, channel):
+    """bad_crc on node 3's Est (half of them) and a reboot at 0.02 h, applied by the
+    simulator: the damaged frames are counted and not held against the DUT; the reset is
+    the simulator's NMT command, fed to the shadow alike."""
+    edit = _fault_row("bad_crc", rate=0.5, seed=7, messages=["Est"])
+    edit += f'\n[[faults]]\nkind = "reboot"\nnode = {DUT}\nt_start_h = 0.02\n'
+    run = _dut_run(tmp_path, channel, 0.05, "example", edit=edit)
+    print(run.headline)
+    print("\n".join(f"{k:<18} {v[0]:<5} {v[1]:<5} {v[2]}" for k, v in run.rows.items()))
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert not run.failed(), run.rows
+    counts = run.summary["dut_faults"][str(DUT)]
+    n = load_scenario(tmp_path / "case1.toml").timing.n_ticks + 1
+    assert 0.3 * n < counts["bad_crc/Est"] < 0.7 * n and counts["reboot/Nmt"] == 1, counts
+    assert f"faults the simulator applied at DUT {DUT}: bad_crc/Est " in run.stdout
+    crc = run.rows["rejected: crc"]
+    assert crc[0] == "pass" and f"{counts['bad_crc/Est']} damaged by the simulator" in crc[2], crc
+    assert run.rows["rejected: counter"][0] == "pass", run.rows["rejected: counter"]
+    assert run.rows["reset"][0] == "pass" and run.rows["boot-up"][2].endswith("(1 resets sent)")
+    ticks = int(run.rows["Est.PowerEstimate"][2].split(" over ")[1].split()[0])
+    # every Est the simulator took is compared: all but the damaged ones and those the
+    # receivers' rule drops right after a damaged one
+    assert n - counts["bad_crc/Est"] - 3 <= ticks <= n - counts["bad_crc/Est"], ticks
+    assert run.rows["Est.PowerEstimate"][2].startswith("max 0 ")
+
+
+def test_a_loss_of_the_simulators_meas_to_the_dut_is_fed_to_the_shadow_alike(tmp_path, channel):
+    """frame_loss at node 3 (30 %), a stock node as DUT started with --dut (it applies none of
+    the rows): the simulator loses Meas frames to it before they are sent, the shadow misses
+    the same ones, so the DUT is the reference (deviation 0)."""
+    edit = _fault_row("frame_loss", t_start_h=0.01, rate=0.3, seed=3)
+    run = _dut_run(tmp_path, channel, 0.05, "stock:--dut", edit=edit)
+    print(run.headline)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert not run.failed(), run.rows
+    counts = run.summary["dut_faults"][str(DUT)]
+    assert counts["frame_loss/Meas"] > 0, counts
+    assert "warning: faults[0] frame_loss at DUT 3: the simulator loses its Meas" in run.stderr
+    for name in ("Est.PowerEstimate", "Est.SocEstimate", "Cmd.PowerSetpoint"):
+        assert run.rows[name][0] == "pass" and run.rows[name][2].startswith("max 0 "), name
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (_fault_row("stuck_estimate"), "--dut with faults[0] stuck_estimate at DUT 3: a fault "
+         "of the node's own behaviour"),
+        ('\n[[faults]]\nkind = "delay"\nnode = 2\nt_start_h = 0.0\nticks = 2\n',
+         "--dut with faults[0] delay at DUT 3: a device under test takes its neighbours' Est"),
+    ],
+)  # fmt: skip
+def test_rows_the_simulator_cannot_apply_at_a_dut_are_refused(tmp_path, edit, message):
     path = shortened("case1", tmp_path, 0.05)
-    path.write_text(path.read_text() + '\n[security]\nprofile = "classic"\n')
+    path.write_text(path.read_text() + edit)
     done = subprocess.run(
         [*BESS_HIL, "sim", str(path), "-o", str(tmp_path / "x.mcap"), "-i", "zmq", "-c",
          f"ipc://{tmp_path}/none", "--dut", "3"],
         capture_output=True, text=True, timeout=60, env=ENV,
     )  # fmt: skip
-    assert done.returncode == 2 and "--dut with [security] profile 'classic'" in done.stderr
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert message in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr

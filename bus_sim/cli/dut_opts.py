@@ -2,7 +2,9 @@
 ``--tolerance X``, ``--bounds-only``, ``--junit FILE`` (bus_sim/conformance/).
 
 :func:`add_dut_arguments` adds them; :func:`conformance_from_args` checks them against the
-scenario before the run (one line, exit code 2) and makes the run's watcher;
+scenario before the run (one line, exit code 2; the fault rows at a DUT the simulator cannot
+apply are the capability table's lines, bus_sim/runners/dut_faults.py, those it applies in part
+one warning line each) and makes the run's watcher;
 :func:`report_duts` prints each DUT's verdict table after the run summary and writes the
 JUnit file; :func:`dut_exit_code` makes ``--check`` exit 1 when a DUT failed.
 """
@@ -10,6 +12,7 @@ JUnit file; :func:`dut_exit_code` makes ``--check`` exit 1 when a DUT failed.
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import TYPE_CHECKING
 
 from bus_sim.cli.argtypes import positive_float
@@ -67,12 +70,6 @@ def conformance_from_args(args: argparse.Namespace, scenario, log_path: str) -> 
             raise BessHilError(
                 f"--dut {nid}: not a node of {scenario.name} (nodes {', '.join(map(str, ids))})"
             )
-    security = getattr(scenario, "security", None)
-    if security is not None and security.on:
-        raise BessHilError(
-            f"--dut with [security] profile {security.profile!r}: the reference node in shadow "
-            "would need the DUT's keys to read its frames; judge a DUT without a SecOC profile"
-        )
     if args.junit:
         from bus_sim.outpath import check_output_path, same_file
 
@@ -82,7 +79,20 @@ def conformance_from_args(args: argparse.Namespace, scenario, log_path: str) -> 
     from bus_sim.conformance import DEFAULT_TOLERANCE, Conformance
 
     tolerance = DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance
-    return Conformance(scenario, duts, tolerance=tolerance, bounds_only=args.bounds_only)
+    from bus_sim.cli.busopts import resolved_bus
+    from bus_sim.runners import capabilities
+    from bus_sim.runners.dut_faults import dut_warnings
+
+    # the rows at a DUT the simulator cannot apply: the table's line, before any warning
+    mode = "sim_realtime" if getattr(args, "realtime", False) else "sim"
+    capabilities.check(
+        mode, resolved_bus(args)[0], scenario, key_file=getattr(args, "key_file", None), duts=duts
+    )
+    conf = Conformance(scenario, duts, tolerance=tolerance, bounds_only=args.bounds_only)
+
+    for line in dut_warnings(scenario, duts):  # rows the simulator applies in part
+        print(f"bess-hil: warning: {line}", file=sys.stderr)
+    return conf
 
 
 def report_duts(args: argparse.Namespace, conf: Conformance | None, scenario) -> None:
@@ -91,6 +101,9 @@ def report_duts(args: argparse.Namespace, conf: Conformance | None, scenario) ->
         return
     if not conf.verdicts:
         print("DUT verdicts: none (the run did not get to judge them)")
+    for nid, counts in conf.fault_counts().items():
+        shown = ", ".join(f"{k} {v}" for k, v in counts.items())
+        print(f"faults the simulator applied at DUT {nid}: {shown}")
     for verdict in conf.verdicts:
         print(verdict.table())
     if args.junit and conf.verdicts:
@@ -113,4 +126,6 @@ def dut_json(document: dict, conf: Conformance | None, code: int) -> dict:
     """``--summary-json``'s document with the DUT verdicts (``dut``) and the exit code."""
     if conf is None:
         return document
-    return {**document, "dut": [v.as_json() for v in conf.verdicts], "exit_code": code}
+    faults = {str(n): c for n, c in conf.fault_counts().items()}
+    return {**document, "dut": [v.as_json() for v in conf.verdicts], "dut_faults": faults,
+            "exit_code": code}  # fmt: skip

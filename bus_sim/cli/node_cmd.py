@@ -17,7 +17,10 @@ its bus layer (:class:`bus_sim.core.faultbus.NodeFaultLayer`), as in an in-proce
 ``[security]`` profile the node's SecOC endpoint sits outside that layer with the node's own
 key share only (``--key-file``, or simulation keys it derives from the seed;
 :meth:`bus_sim.core.secured.SecurityContext.for_node`); a ``compromised`` fault of this node
-lies there. ``--report PATH`` writes, at exit, its estimates per tick, its drops by reason and
+lies there; ``--dut`` (a stock node run as the device under test of ``bess-hil sim --dut
+N``) applies no fault row at all: the simulator applies those at a DUT, so the node is fed and
+answers as a third-party DUT is and does. ``--report PATH`` writes, at exit, its estimates per
+tick, its drops by reason and
 its SecOC counts (bus_sim/runners/node_report.py; ``run --processes`` merges them). What a
 node process cannot run (``wire_error`` faults, the plant channel) is refused in one line by
 the capability table (:mod:`bus_sim.runners.capabilities`) before the bus is opened.
@@ -125,6 +128,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "pre-operational heartbeats) instead of exiting",
     )
     parser.add_argument(
+        "--dut",
+        action="store_true",
+        help="a device under test of bess-hil sim --dut N: apply none of the scenario's fault "
+        "rows (the simulator applies those at a DUT; README 'Conformance of a DUT')",
+    )
+    parser.add_argument(
         "--die-with-parent",
         action="store_true",
         help="end when the process that started this one dies (bess-hil run --processes)",
@@ -140,6 +149,10 @@ def run(args: argparse.Namespace) -> int:
     from hil_scenarios.loader import check_estimator_override, load_scenario
 
     scenario = load_scenario(args.scenario)
+    if args.dut:  # the simulator owns the fault rows at a device under test
+        from bus_sim.runners.dut_faults import without_faults
+
+        scenario = without_faults(scenario)
     check_estimator_override(scenario, args.estimator)
     if args.node_id not in scenario.node_ids:
         raise BessHilError(

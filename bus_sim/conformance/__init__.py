@@ -6,7 +6,10 @@ bus (Sync, its Meas, its neighbours' Est, NMT), and judges the DUT tick by tick.
 are judged each on its own. One job per module:
 
 :mod:`.bustap`   the bus wrapper that shows the watcher every frame the simulator's bus carries
-:mod:`.monitor`  the watcher: the shadow, the DUT's frames, the NMT commands sent to it
+:mod:`.secview`  with SecOC: the simulator's own frames read back, each DUT's own endpoint
+:mod:`.dutfaults` the fault rows at a DUT, applied by the simulator on its bus
+:mod:`.watcher`  the run's one watcher (the tap's and the fault layer's listener)
+:mod:`.monitor`  per DUT: the shadow, the DUT's frames, the NMT commands sent to it
 :mod:`.checks`   the protocol and deviation checks
 :mod:`.series`   the network's figures per tick (a trace, as the log gives) for the bounds
 :mod:`.bounds`   ``--bounds-only``: the paper's bounds for the DUT's own estimates
@@ -34,9 +37,10 @@ missing            no Est or Cmd the reference sent for a tick is absent (never 
 late               no Est or Cmd after its tick's reply window
 order              Cmd(k) is the DUT's last frame of tick k (docs/PROTOCOL.md section 4: a rule,
                    the lockstep simulator stops collecting the tick at the last Cmd)
-rejected: <class>  frames the simulator dropped, by reason: crc, counter (repeated, stale),
-                   mac (SecOC), range (a value outside its table), length, stale (an answer
-                   to a stale Sync), other
+rejected: <class>  frames the simulator dropped, by reason: crc, counter (repeated, stale;
+                   SecOC: a stale freshness value), mac (SecOC: a MAC that does not match),
+                   range (a value outside its table), length, stale (an answer to a stale
+                   Sync), other; a frame the simulator's own fault damaged is said, not judged
 Est.PowerEstimate, the largest |DUT - reference| of the values the simulator took, and the
 Est.SocEstimate,   first tick over the tolerance (``--tolerance``, default
 Cmd.PowerSetpoint  :data:`DEFAULT_TOLERANCE`)
@@ -66,9 +70,15 @@ value one step away when it lies at a half-step tie; it cannot put it two steps 
 deviation of one step is rounding, two or more is a different computation. The example node
 (examples/dut_node.py) agrees with the reference bit for bit (deviation 0).
 
-Not made: faults on the DUT's frames from the simulator's side (the scenario's frame_loss,
-delay and corrupt applied to what the DUT sends); a scenario with a ``[security]`` profile
-(the shadow would need the DUT's keys; refused in one line).
+**SecOC.** The simulator is the master and holds every key: the shadow reads the wire through
+an endpoint of the DUT's own key share, the DUT's frames are verified by the simulator's
+endpoint before they are compared, on their decoded signals (:mod:`.secview`).
+
+**Faults.** A DUT applies no fault row (a stock node run as DUT: ``bess-hil node --dut``); the
+simulator applies those at a DUT that a simulator can (damage to what the DUT sends, as the
+simulator receives it; loss of its own Meas to the DUT, the NMT reset of a ``reboot``) and
+refuses the others (bus_sim/runners/dut_faults.py). The shadow is fed what the DUT was fed.
+Both are made in lockstep and in real time.
 """
 
 from __future__ import annotations

@@ -25,11 +25,13 @@ START_SLACK_TICKS = 1
 #: An NMT command sent this close to the run's last tick may find no answer before the run
 #: ends: a Stop or reset without one there is not judged.
 END_SLACK_TICKS = 2
-#: The simulator's drop reasons, by the class of the verdict table's rows.
+#: The simulator's drop reasons, by the class of the verdict table's rows (SecOC's: a MAC that
+#: does not match is ``mac``; a stale freshness value, a frame repeated or replayed, is the
+#: counter's row, as a repeated alive counter is on a plain bus).
 REJECTED: dict[str, tuple[str, ...]] = {
     "crc": ("bad_crc",),
-    "counter": ("repeated_counter", "stale_counter"),
-    "mac": ("bad_mac", "stale_freshness"),
+    "counter": ("repeated_counter", "stale_counter", "stale_freshness"),
+    "mac": ("bad_mac",),
     "range": ("bad_value",),
     "length": ("wrong_length",),
     "stale": ("stale_answer",),
@@ -292,11 +294,34 @@ def heartbeat(w: DutWatch) -> Check:
 
 
 # ---------------------------------------------------------------------------------- ticks
+def _silent_from(x) -> int:
+    return 0 if x.last_heard is None else x.last_heard + 1
+
+
+def _silenced(w: DutWatch, x) -> bool:
+    """The DUT sent frames in the ticks it was silent for before loss ``x``, and the
+    simulator's own faults damaged every one: the simulator did not hear it, it spoke."""
+    sent = [a for a in _run(w) if _silent_from(x) <= _at(a) <= x.tick]
+    return bool(sent) and all(a.faulted is not None for a in sent)
+
+
 def liveness(w: DutWatch, lost: list) -> Check:
     """The simulator never declared the DUT lost (silent for ``silence_ticks``)."""
     name = "liveness"
     mine = [x for x in lost if x.node == w.node]
+    ours = [x for x in mine if _silenced(w, x)]
+    mine = [x for x in mine if x not in ours]
     if not mine:
+        if ours:  # it sent, the simulator's own faults damaged every frame of it
+            x = ours[0]
+            return Check(
+                name,
+                PASS,
+                None,
+                f"declared lost at tick {x.tick} only because the simulator's own faults damaged "
+                f"every frame it sent from tick {_silent_from(x)} ({len(ours)} such loss(es)): "
+                "not judged",
+            )
         return Check(name, PASS, None, "never declared lost")
     x = mine[0]
     silent = 0 if x.last_heard is None else x.last_heard + 1
@@ -405,12 +430,23 @@ def _after_silence(w: DutWatch, a: Arrival) -> int | None:
     return slots if slots >= 4 else None
 
 
+def _after_damage(w: DutWatch, a: Arrival) -> bool:
+    """The DUT's previous frame of ``a``'s kind was damaged by the simulator's own fault: the
+    receivers' rule may then drop ``a`` (``stale_counter``: its counter steps over the frames
+    the simulator could not take), a frame whose counter is right."""
+    before = [b for b in w.arrivals if b.kind == a.kind and b.wall_s < a.wall_s]
+    return bool(before) and before[-1].faulted is not None
+
+
 def rejected(w: DutWatch, secured: bool) -> list[Check]:
     """The DUT's frames the simulator dropped, one row per class of drop reason; a frame the
     receivers' rule drops after a silence of the DUT (a stopped node's first Diag after its
-    rejoin) is no fault of the DUT's and is only said."""
+    rejoin) is no fault of the DUT's and is only said, nor is a frame the simulator's own
+    fault damaged (:mod:`bus_sim.conformance.dutfaults`: said in the row of its reason)."""
     out = []
     dropped = [a for a in _run(w) if a.verdict not in (None, "ok")]
+    ours = [a for a in dropped if a.faulted is not None]
+    dropped = [a for a in dropped if a.faulted is None]
     known = {r for reasons in REJECTED.values() for r in reasons}
     classes = {**REJECTED, "other": ()}
     for cls, reasons in classes.items():
@@ -425,15 +461,32 @@ def rejected(w: DutWatch, secured: bool) -> list[Check]:
         ]
         excused = [a for a in hit if a.verdict == "stale_counter" and _after_silence(w, a)]
         hit = [a for a in hit if a not in excused]
-        note = ""
+        notes = []
         if excused:
             which = ", ".join(
                 f"{k} {n}" for k, n in sorted(Counter(a.kind for a in excused).items())
             )
-            note = (
+            notes.append(
                 f"stale_counter after a silence of 4 or more slots ({which}, first at tick "
                 f"{_answers(excused[0])}): the receivers' rule, not the DUT's fault"
             )
+        after = [a for a in hit if a.verdict == "stale_counter" and _after_damage(w, a)]
+        hit = [a for a in hit if a not in after]
+        mine = [
+            a for a in ours if (a.verdict in reasons) or (cls == "other" and a.verdict not in known)
+        ] + after
+        if mine:
+            which = ", ".join(
+                f"{k} {n}"
+                for k, n in sorted(
+                    Counter(f"{a.faulted or a.verdict} {a.kind}" for a in mine).items()
+                )
+            )
+            notes.append(
+                f"{len(mine)} damaged by the simulator's own faults, or dropped by the "
+                f"receivers' rule right after such a frame ({which}): not judged"
+            )
+        note = "; ".join(notes)
         if not hit:
             out.append(Check(name, PASS, None, f"none; {note}" if note else "none"))
             continue
@@ -458,6 +511,8 @@ def deviation(w: DutWatch, tolerance: float, realtime: bool, bounds_only: bool) 
             ref = w.ref.get(a.answers) if a.answers is not None else None
             if a.kind != kind or a.verdict != "ok" or ref is None or kind not in ref.signals:
                 continue
+            if a.faulted is not None:
+                continue  # the simulator's own fault changed it
             mine, theirs = (a.signals or {}).get(signal), ref.signals[kind].get(signal)
             if mine is None or theirs is None:
                 dev = 0.0 if mine is theirs else math.inf  # SNA on one side only

@@ -9,12 +9,20 @@ it received, taken or dropped and why). Per DUT a :class:`DutWatch` keeps
 * the **shadow**: a :class:`bms_node.node.BmsNode` of the scenario for the DUT's node-ID (held
   pre-operational until its first Start, announcing its boot-ups, as a ``bess-hil node``
   process), fed exactly the frames the DUT receives on the bus, in the order the simulator's
-  bus carried them: the simulator's Sync, the DUT's Meas and the NMT commands as sent, the
-  neighbours' Est (and Heartbeat) frames as received. Its answer to each Sync is the
-  reference of that tick (:class:`RefAnswer`);
+  bus carried them: the simulator's Sync, the DUT's Meas and the NMT commands as sent (after
+  the simulator's faults on them: :mod:`bus_sim.conformance.dutfaults`), the neighbours' Est
+  (and Heartbeat) frames as received. With a ``[security]`` profile each wire frame goes
+  through the DUT's own SecOC endpoint first (its key share,
+  :meth:`bus_sim.core.secured.SecurityContext.for_node`: what it drops the DUT's endpoint
+  drops), so the shadow takes the plain frames the DUT's endpoint hands its node. Its answer
+  to each Sync is the reference of that tick (:class:`RefAnswer`: decoded signals, never the
+  secured bytes);
 * every frame the DUT sent (:class:`Arrival`): the simulator's tick when it arrived, the tick
   it answers (its alive counter unwrapped along the DUT's answers, so a backlog answered
-  after a stall is placed at the ticks it answers), and the simulator's verdict on it;
+  after a stall is placed at the ticks it answers; with SecOC the counter of the plain frame
+  the simulator's endpoint verified), the simulator's verdict on it (a frame its endpoint
+  refused: ``bad_mac``, ``stale_freshness``, ``wrong_length``), and the simulator's own fault
+  on it, if one damaged it (such a frame is not judged);
 * the NMT commands addressed to it (:class:`NmtSent`) and the ticks of its Meas frames.
 
 The tick of a frame is the tick of the last Sync the simulator sent before it crossed (None
@@ -54,6 +62,7 @@ class Arrival:
     state: int | None  # a Heartbeat's NodeState byte
     verdict: str | None = None  # None: not accounted; "ok": taken; else the drop reason
     signals: dict | None = None  # the decoded signals of a frame taken
+    faulted: str | None = None  # the simulator's fault kind that damaged it (not judged)
 
 
 @dataclass
@@ -77,8 +86,10 @@ class RefAnswer:
 class DutWatch:
     """One DUT: its shadow and what it sent (see the module docstring)."""
 
-    def __init__(self, scenario, node_id: int) -> None:
+    def __init__(self, scenario, node_id: int, endpoint=None) -> None:
         self.node = node_id
+        #: the DUT's SecOC endpoint (None: a plain bus), the shadow's view of the wire
+        self.endpoint = endpoint
         self.codec = get_codec()
         self.shadow = BmsNode(NodeConfig.from_scenario(scenario, node_id))
         self.shadow.nmt.hold_for_start()  # as a node process: pre-operational until Start
@@ -108,8 +119,35 @@ class DutWatch:
         self._last[kind] = k
         return k
 
-    def arrive(self, msg: can.Message, kind: str, tick: int | None, wall_s: float) -> Arrival:
-        data = bytes(msg.data)
+    def arrive(
+        self,
+        msg: can.Message,
+        kind: str,
+        tick: int | None,
+        wall_s: float,
+        plain: can.Message | None = None,
+    ) -> Arrival:
+        """One frame ``msg`` of the DUT as it came off the wire; ``plain``: the same frame in
+        the plain layout, as the simulator's SecOC endpoint verified it (default ``msg``)."""
+        view = msg if plain is None else plain
+        return self._arrive(view, msg, kind, tick, wall_s)
+
+    def arrive_unread(
+        self, msg: can.Message, kind: str, tick: int | None, wall_s: float
+    ) -> Arrival:
+        """A secured frame of the DUT the simulator could not read (its endpoint refused it,
+        or a fault of the simulator damaged it): no counter, it answers its arrival tick."""
+        return self._arrive(None, msg, kind, tick, wall_s)
+
+    def _arrive(
+        self,
+        view: can.Message | None,
+        msg: can.Message,
+        kind: str,
+        tick: int | None,
+        wall_s: float,
+    ) -> Arrival:
+        data = bytes(view.data) if view is not None else b""
         state = data[0] if kind == "Heartbeat" and len(data) == 1 else None
         if state in NMT_STATES:  # stopped, booted or waiting: its answers start afresh
             self._last = dict.fromkeys(self._last)
@@ -122,7 +160,16 @@ class DutWatch:
         return arrival
 
     def feed(self, msg: can.Message, tick: int | None, sync: bool) -> None:
-        """Hand ``msg`` to the shadow; its answer to a Sync is the reference of ``tick``."""
+        """Hand wire frame ``msg`` to the shadow (through the DUT's SecOC endpoint, if any: a
+        frame it refuses never reaches the node); its answer to a Sync is the reference of
+        ``tick``."""
+        if not self.shadow.wants(msg.arbitration_id):
+            return  # the DUT's bus filters: its endpoint never sees the frame
+        if self.endpoint is not None:
+            plain = self.endpoint.verify(msg)
+            if plain is None:
+                return
+            msg = plain
         out = self.shadow.on_frame(msg)
         if not sync or tick is None:
             return

@@ -24,6 +24,9 @@ class BusRunResult:
     node_lost: dict = field(default_factory=dict)  # node id -> frames lost on receive
     node_faults: dict = field(default_factory=dict)  # node id -> its faults.kinds.NodeFaults
     fault_frames: Counter = field(default_factory=Counter)  # babble/spoof frames sent, by kind
+    #: ``sim --dut``: DUT -> frames the simulator's fault rows at it changed, lost or sent, by
+    #: "kind/Message" (bus_sim/conformance/dutfaults.py)
+    dut_faults: dict[int, dict[str, int]] = field(default_factory=dict)
     security: dict | None = None  # SecOC counts (bus_sim.core.secured.SecurityContext.summary)
     foreign_syncs: int = 0  # frames on the Sync id the simulator did not send
     #: answers to stale Syncs dropped (node processes: bus_sim/core/engine.py), also per node

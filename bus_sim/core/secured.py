@@ -597,6 +597,12 @@ class _Open:
     def own(self, msg: can.Message) -> None:
         return None
 
+    def plain_of(self, msg: can.Message) -> None:
+        return None
+
+    def handles(self, frame_id: int) -> bool:
+        return False
+
     def start_tick(self, tick: int) -> None:
         self.sync_tick = tick
 

@@ -123,7 +123,8 @@ def run_sim(
     mode = "sim"
     if realtime is not None and SIM_REALTIME in capabilities.MODES:
         mode = SIM_REALTIME
-    capabilities.check(mode, interface, scenario, key_file=key_file)
+    duts = dut.duts if dut is not None else ()
+    capabilities.check(mode, interface, scenario, key_file=key_file, duts=duts)
     return run_external(
         scenario,
         log_path,

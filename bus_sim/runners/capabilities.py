@@ -68,7 +68,12 @@ FEATURES: dict[str | None, str] = {
     "plant_channel": "`[timing] plant_channel = true`",
     "wire_faults": "`wire_error` faults",
     "wmsr": "W-MSR (`[security] resilient_f`)",  # node-side: no row refuses it
+    "dut_own_faults": "`--dut N` with a row of the node's own behaviour at N (`node_loss`, "
+    "`stuck_estimate`, `frozen_counter`, `compromised`)",
+    "dut_rx_delay": "`--dut N` with a `delay` of a neighbour's Est at N",
 }
+#: The modes that judge devices under test (``bess-hil sim --dut N``).
+_DUT_MODES = ("sim", "sim_realtime")
 
 _SIMBUS_LOCKSTEP = (("lockstep", "simbus"),)
 #: Modes whose simulator waits for every node's answer to a Sync before the next one.
@@ -141,6 +146,14 @@ RULES: tuple[Rule, ...] = (
          "-i simbus), whose frames are bits on a wire; {interface} hands frames over whole; "
          "not available in {mode} on {interface}",
          unless=_SIMBUS_LOCKSTEP, scenario_line=wire_faults.refuse),
+    Rule("dut_own_faults", _DUT_MODES, None,
+         "--dut with {detail}: a fault of the node's own behaviour (its power supply, its "
+         "firmware), which a device under test brings along; the simulator can only lose, damage "
+         "or reset through NMT what it exchanges with the DUT; judge the DUT without that row"),
+    Rule("dut_rx_delay", _DUT_MODES, None,
+         "--dut with {detail}: a device under test takes its neighbours' Est straight from the "
+         "bus (the ZeroMQ broker forwards every frame to every subscriber, a CAN bus is one "
+         "wire), so no frame can be held for it alone; judge the DUT without that row"),
 )  # fmt: skip
 
 
@@ -211,11 +224,13 @@ def features(
     key_file: str | None = None,
     bus_options: Iterable[str] = (),
     channel: str | None = "",
+    duts: Iterable[int] = (),
 ) -> dict[str, str]:
     """The features of :data:`FEATURES` a run asks for, each with what names it: the
     scenario's (event-triggered Est, a ``[security]`` profile, attack faults, W-MSR, the
-    plant channel, ``wire_error`` faults), a key file, python-can bus options, no channel
-    (``channel`` None)."""
+    plant channel, ``wire_error`` faults, the rows at a device under test of ``duts`` the
+    simulator cannot apply: :mod:`bus_sim.runners.dut_faults`), a key file, python-can bus
+    options, no channel (``channel`` None)."""
     out: dict[str, str] = {}
     if channel is None:
         out["no_channel"] = ""
@@ -245,6 +260,11 @@ def features(
         out["wire_faults"] = str(exc).partition(":")[0]
     if security is not None and security.resilient_f:
         out["wmsr"] = f"resilient_f = {security.resilient_f}"
+    duts = list(duts)
+    if duts:
+        from bus_sim.runners.dut_faults import dut_features
+
+        out.update(dut_features(scenario, duts))
     return out
 
 
@@ -256,10 +276,13 @@ def check(
     key_file: str | None = None,
     bus_options: Iterable[str] = (),
     channel: str | None = "",
+    duts: Iterable[int] = (),
 ) -> None:
     """Raise the table's refusal of this run (one line, exit code 2), or return: see
     :func:`features` for the arguments."""
-    asked = features(scenario, key_file=key_file, bus_options=bus_options, channel=channel)
+    asked = features(
+        scenario, key_file=key_file, bus_options=bus_options, channel=channel, duts=duts
+    )
     rule = _rule(mode, interface, asked)
     if rule is None:
         return

@@ -496,8 +496,10 @@ def run_external(
     (``notify`` and :attr:`RunResult.messages`).
 
     ``dut``: a :class:`bus_sim.conformance.Conformance` (``sim --dut``): it taps the
-    simulator's bus from the start-up on, watches the engine's accounting, and judges its DUTs
-    into the log before the log is finished (its ``verdicts``).
+    simulator's bus from the start-up on (with SecOC it reads the wire through the DUTs' own
+    endpoints), watches the engine's accounting, applies the fault rows at the DUTs on the
+    engine's bus (bus_sim/runners/dut_faults.py; counted in the result's ``dut_faults``) and
+    judges its DUTs into the log before the log is finished (its ``verdicts``).
     """
     channel = str(channel) if channel is not None else DEFAULT_HARDWARE_CHANNEL
     kind = scenario.estimator.kind
@@ -514,6 +516,8 @@ def run_external(
             return open_bus(str(interface), channel, **dict(bus_kwargs or {}))
 
     security = SecurityContext.for_run(scenario, key_file)
+    if dut is not None:  # the DUTs' endpoints, from their own key shares (SecOC)
+        dut.secure(security, key_file)
     with ExitStack() as stack:
         bus = bus_factory()
         stack.callback(bus.shutdown)
@@ -546,6 +550,7 @@ def run_external(
         result = clock.run(engine)
         if dut is not None:  # judged into the log while it is open
             dut.finish(log, clock.lost_nodes)
+            result.dut_faults = dut.fault_counts()
     result.log_path = log_path
     if result.security is not None:  # nodes started elsewhere report to nobody
         result.security["unreported_nodes"] = list(scenario.node_ids)

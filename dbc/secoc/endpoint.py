@@ -297,6 +297,11 @@ class SecocEndpoint:
             return None
         return _restamp(plain, msg)
 
+    def plain_of(self, msg: can.Message) -> can.Message | None:
+        """The plain frame this endpoint protected into ``msg``, kept for :meth:`own` (None:
+        not one of ours); a look only (``bess-hil sim --dut`` reads what the simulator sent)."""
+        return self._own.get((msg.arbitration_id, bytes(msg.data)))
+
     # ------------------------------------------------------------------ receive
     def handles(self, frame_id: int) -> bool:
         """True if ``frame_id`` is secured in this profile (verified here or not ours)."""
