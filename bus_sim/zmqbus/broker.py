@@ -188,6 +188,10 @@ class Broker:
             control.linger = 0
             xsub.bind(self.endpoints.pub)
             xpub.bind(self.endpoints.sub)
+            # every publisher sends the proxy every frame: a subscription then has one hop to
+            # make (subscriber to the proxy, which ZmqBus.wait_ready's probe vouches for), not
+            # a second one to each publisher, which nothing could vouch for
+            xsub.send(b"\x01")
             control.bind(self._control_addr)
         except zmq.ZMQError as exc:
             for s in (xsub, xpub, control):

@@ -71,7 +71,9 @@ class ZmqBus(can.BusABC):
         self.ready_timeout = float(ready_timeout)
         self._can_protocol = can.CanProtocol.CAN_FD if _flag(fd) else can.CanProtocol.CAN_20
         self.sender = os.urandom(8)
-        self._probe_prefix = framing.PROBE_TOPIC + self.sender
+        #: the probe topic of the current :meth:`wait_ready` round (None between rounds)
+        self._probe_key: bytes | None = None
+        self._probe_round = 0
         self._seq: dict[int, int] = {}  # topic -> next sequence number of our frames
         self._gaps = GapCounter()
         self._pending: collections.deque[can.Message] = collections.deque()
@@ -92,7 +94,6 @@ class ZmqBus(can.BusABC):
             self._sub.linger = 0
             self._pub.connect(self.endpoints.pub)
             self._sub.connect(self.endpoints.sub)
-            self._sub.subscribe(self._probe_prefix)
             self._flowing = False  # the last look found a frame
             self._poller = zmq.Poller()
             self._poller.register(self._sub, zmq.POLLIN)
@@ -165,26 +166,44 @@ class ZmqBus(can.BusABC):
         it from now on are delivered (ZeroMQ subscribes asynchronously). Frames received
         meanwhile are kept for :meth:`recv`. :class:`can.CanOperationError` after ``timeout``."""
         deadline = time.monotonic() + timeout
-        body = framing.probe(self.sender)
         with self._recv_lock:
+            if self._ready:
+                return
+            # a topic of this round only, subscribed after every subscription it vouches for:
+            # the proxy takes one bus's (un)subscriptions in the order it made them, so once a
+            # probe on this topic came back, the proxy has every earlier one too (a probe on a
+            # topic subscribed long ago would pass before newer subscriptions had arrived)
+            self._probe_round = (self._probe_round + 1) & 0xFFFF_FFFF
+            body = framing.HEADER.pack(0xFFFF_FFFF, self.sender, self._probe_round, 0.0, 0, 0, 0)
+            self._probe_key = body[: framing.KEY_LEN + 4]
+            self._sub.subscribe(self._probe_key)
+            try:
+                self._await_probe(body, deadline, timeout)
+            finally:
+                self._sub.unsubscribe(self._probe_key)
+                self._probe_key = None
+
+    def _await_probe(self, body: bytes, deadline: float, timeout: float) -> None:
+        """Send ``body`` every :data:`PROBE_INTERVAL_S` until it came back (``_ready``)."""
+        # under ``_recv_lock``, held by :meth:`wait_ready`
+        while not self._ready:
+            now = time.monotonic()
+            if now >= deadline:
+                raise can.CanOperationError(
+                    f"zmq channel {self.channel!r}: no proxy answered within {timeout:g} s "
+                    f"({self.channel_info}); start one with: bess-hil broker {self.channel}"
+                )
+            with self._send_lock:
+                self._pub.send(body)
+            end = min(deadline, now + PROBE_INTERVAL_S)
             while not self._ready:
-                now = time.monotonic()
-                if now >= deadline:
-                    raise can.CanOperationError(
-                        f"zmq channel {self.channel!r}: no proxy answered within {timeout:g} s "
-                        f"({self.channel_info}); start one with: bess-hil broker {self.channel}"
-                    )
-                with self._send_lock:
-                    self._pub.send(body)
-                end = min(deadline, now + PROBE_INTERVAL_S)
-                while not self._ready:
-                    left = end - time.monotonic()
-                    # poll takes whole ms: truncated here as pyzmq would truncate a float
-                    if left <= 0 or not self._sub.poll(int(left * 1e3)):
-                        break
-                    msg = self._take(self._sub.recv())
-                    if msg is not None:
-                        self._pending.append(msg)
+                left = end - time.monotonic()
+                # poll takes whole ms: truncated here as pyzmq would truncate a float
+                if left <= 0 or not self._sub.poll(int(left * 1e3)):
+                    break
+                msg = self._take(self._sub.recv())
+                if msg is not None:
+                    self._pending.append(msg)
 
     # ------------------------------------------------------------------ frames
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
@@ -204,7 +223,8 @@ class ZmqBus(can.BusABC):
     def _take(self, body: bytes) -> can.Message | None:
         """One received ZeroMQ message: the frame to deliver, or None (probe, own frame)."""
         if body[:4] == framing.PROBE_TOPIC:
-            if body[:12] == self._probe_prefix:
+            key = self._probe_key
+            if key is not None and body[: len(key)] == key:  # this round's, not an older one
                 self._ready = True
             return None
         own = body[4:12] == self.sender
