@@ -264,8 +264,15 @@ def test_report_draws_the_dut_against_the_reference(offset_run, tmp_path):
 
 
 # ------------------------------------------------------------------------------ broken nodes
-def test_a_crc_over_the_data_id_big_endian_fails_rejected_crc_at_tick_0(tmp_path, channel):
-    run = _dut_run(tmp_path, channel, 0.1, "bad_crc")
+@pytest.fixture(scope="module")
+def bad_crc_run(tmp_path_factory) -> DutRun:
+    """Node 3 with its CRC over the data ID big-endian, and stock node 1, both judged."""
+    with _broker() as name:
+        return _dut_run(tmp_path_factory.mktemp("bad_crc"), name, 0.1, "bad_crc", "--dut", "1")
+
+
+def test_a_crc_over_the_data_id_big_endian_fails_rejected_crc_at_tick_0(bad_crc_run):
+    run = bad_crc_run
     print(run.headline)
     assert run.returncode == 1, run.stdout + run.stderr
     assert run.failed() == {"rejected: crc": "0"}, run.rows
@@ -277,12 +284,12 @@ def test_a_crc_over_the_data_id_big_endian_fails_rejected_crc_at_tick_0(tmp_path
     assert failure is not None and failure.get("message", "").startswith("first tick 0: bad_crc")
 
 
-def test_several_duts_are_judged_each_on_its_own(tmp_path, channel):
+def test_several_duts_are_judged_each_on_its_own(bad_crc_run):
     """--dut 1 --dut 3: stock node 1 passes (the reference's own code), node 3 with the bad
     CRC fails; one table, one logged verdict and one JUnit suite each."""
     from bus_sim.conformance.verdict import read_log
 
-    run = _dut_run(tmp_path, channel, 0.05, "bad_crc", "--dut", "1")
+    run = bad_crc_run
     assert run.returncode == 1
     head1, rows1 = _table(run.stdout, 1)
     assert head1.endswith(": PASS") and rows1["Est.PowerEstimate"][2].startswith("max 0 ")
