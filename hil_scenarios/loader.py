@@ -40,6 +40,7 @@ from hil_scenarios.model import (
     Scenario,
     Timing,
 )
+from hil_scenarios.plant import parse_plant
 from hil_scenarios.security import check_resilience, parse_security
 
 __all__ = [
@@ -82,6 +83,7 @@ TOP_KEYS = (
     "faults",
     "security",
     "communication",
+    "plant",
 )
 TIMING_KEYS = ("duration_h", "period_s", "substeps", "bitrate", "silence_ticks", "cycle_ms",
                "plant_channel", "plant_bitrate", "watchdog_s")  # fmt: skip
@@ -360,6 +362,8 @@ def _build(ctx: _Ctx, data: dict[str, Any], text: str, default_name: str) -> Sce
     timing = _timing(ctx, ctx.table(ctx.get(data, "timing", ""), "timing"))
     nodes = _nodes(ctx, data, units, a1, a2)
     ids = [n.id for n in nodes]
+    capacities = [1.0 / n.k_e if units == "kwh" else None for n in nodes]
+    plant = parse_plant(ctx, data, ids, units, capacities)
     edges = _graph(ctx, ctx.table(ctx.get(data, "graph", ""), "graph"), ids)
     estimator = _estimator(ctx, ctx.table(data.get("estimator", {}), "estimator"), nodes, edges)
     faults, fault_specs = parse_faults(ctx, data.get("faults", []), ids, edges, timing)
@@ -397,6 +401,7 @@ def _build(ctx: _Ctx, data: dict[str, Any], text: str, default_name: str) -> Sce
         warnings=tuple(ctx.warnings),
         security=security,
         communication=comm,
+        plant=plant,
     )
     return scenario
 
@@ -546,7 +551,7 @@ def _nodes(ctx: _Ctx, data: dict[str, Any], units: str, a1: float, a2: float) ->
     for i, raw in enumerate(raw_nodes):
         path = f"nodes[{i}]"
         tbl = ctx.table(raw, path)
-        ctx.check_keys(tbl, path, ("id", "soc0", "load", *unit_keys), misplaced)
+        ctx.check_keys(tbl, path, ("id", "soc0", "load", "plant", *unit_keys), misplaced)
 
         def pick(key: str, tbl: dict[str, Any] = tbl, path: str = path) -> tuple[Any, str]:
             """The node's own value, else the [defaults] one, with the field it came from."""

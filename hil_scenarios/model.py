@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from bms_node.trigger import PERIODIC, Communication
+from hil_scenarios.plant import IDEAL, PlantSpec
 from hil_scenarios.security import SecuritySpec
 
 EstimatorKind = Literal["ppc", "linear", "prescribed_time"]
@@ -208,6 +209,8 @@ class Scenario:
     cut_h: float | None = None
     #: the faults table parsed (one :class:`FaultSpec` per row of :attr:`faults`, in order)
     fault_specs: tuple[FaultSpec, ...] = ()
+    #: the ``[plant]`` table: the plant model and its parameters per BESS (default: ideal)
+    plant: PlantSpec = IDEAL
 
     @property
     def loss_ticks(self) -> dict[int, float]:

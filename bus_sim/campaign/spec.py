@@ -43,7 +43,9 @@ TOP_KEYS = (
     "sample",
 )
 #: Roots of a scenario field path a campaign may set or vary.
-SCENARIO_ROOTS = ("a1", "a2", "timing", "estimator", "graph", "nodes", "defaults")
+SCENARIO_ROOTS = ("a1", "a2", "timing", "estimator", "graph", "nodes", "defaults", "plant")
+#: Why a reference campaign takes no physical plant (bus_sim/reference/runner.py).
+REFERENCE_PLANT = "the reference runner runs the ideal plant only"
 #: Keys of a fault row besides its kind and its kind's parameters.
 FAULT_ROW_KEYS = tuple(k for k in ROW_KEYS if k != "kind")
 #: The most points a campaign may have (grid x samples x replicates): every point is built and
@@ -189,6 +191,8 @@ def check_path(chk: _Check, path: str, field: str, faults: dict[str, dict], mode
     if "compare" in parts[1:2] and root == "estimator":
         chk.fail(field, f"{path!r}: a campaign point runs the scenario's own estimator only; "
                  "its comparators would be ignored")  # fmt: skip
+    if mode == "reference" and root == "plant":
+        chk.fail(field, f'{path!r}: {REFERENCE_PLANT}; use mode = "bus"')
     if mode == "reference" and root == "timing" and len(parts) == 2 and parts[1] in BUS_ONLY_TIMING:
         chk.fail(
             field, f'{path!r}: the reference runner has no wire and ignores it; use mode = "bus"'
@@ -309,6 +313,9 @@ def load_spec(path: str | Path) -> CampaignSpec:
     mode = data.get("mode", "reference")
     if mode not in MODES:
         chk.fail("mode", f"{mode!r} is not one of {', '.join(repr(m) for m in MODES)}")
+    if mode == "reference" and base.plant.physical:
+        chk.fail("mode", f"the base scenario has [plant] model = {base.plant.model!r}: "
+                 f'{REFERENCE_PLANT}; use mode = "bus"')  # fmt: skip
     if mode == "reference":
         for spec in base.fault_specs:
             if spec.kind not in REFERENCE_FAULTS:

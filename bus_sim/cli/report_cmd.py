@@ -239,6 +239,10 @@ def run(args: argparse.Namespace) -> int:
 
         extra, dut_notes = dut_figures(source, scenario)
         notes += dut_notes
+        if scenario.plant.physical:  # the plant's voltage and current (/sim/truth)
+            from bus_sim.report.battery import battery_figures
+
+            extra += battery_figures(source, scenario.name)
     try:
         judged = None
         if outcome is not None:

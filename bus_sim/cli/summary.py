@@ -196,7 +196,9 @@ def guard_lines(result) -> list[str]:
         )
     plant, ticks = result.plant, result.plant_ticks
     if plant:
-        names = {"rating": "rating clamp", "a2": "a2 cut-off", "a1": "a1 cut-off"}
+        names = {"rating": "rating clamp", "a2": "a2 cut-off", "a1": "a1 cut-off",
+                 "no_root": "derated: above the pack's maximum power", "v_min": "derated at v_min",
+                 "v_max": "derated at v_max", "i_max": "derated at i_max"}  # fmt: skip
         parts = [f"{names[k]} {plant[k]}x ({ticks[k]} BESS-ticks)" for k in names if plant.get(k)]
         if plant.get("watchdog"):
             parts.append(f"Cmd watchdog trips {plant['watchdog']} ({ticks['watchdog']} BESS-ticks)")

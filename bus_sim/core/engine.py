@@ -18,7 +18,10 @@ tick ``k`` (``t_k = k * period``, hours) the clock asks the engine to
    converter holds its reference; :meth:`TickEngine.hold_lost` applies the converters'
    watchdog: :mod:`bus_sim.core.plantguard`);
 4. :meth:`TickEngine.truth` and :meth:`TickEngine.advance`: log the ground truth, advance the plant
-   with the zero-order hold and the converters' SoC limits (:func:`bus_sim.plant.soc.step_limited`).
+   with the zero-order hold and the converters' SoC limits: the scenario's plant model
+   (``[plant] model``, bus_sim/plant/models/: the ideal plant's
+   :func:`bus_sim.plant.soc.step_limited`, or a physical one in its own sub-steps) through
+   :class:`bus_sim.core.plantrun.PlantRun`.
 
 Stale answers (node processes only, :attr:`bus_sim.core.nmt_master.NmtMaster.stop_lost`): a node
 process paused while its Syncs queued answers them when it resumes. An answer (Est, Cmd, Diag,
@@ -52,10 +55,10 @@ from bus_sim.core.faultbus import FaultBus, SimFaultLayer
 from bus_sim.core.liveness import HEARTBEAT_LOSS, LostNode
 from bus_sim.core.nmt_master import NmtMaster
 from bus_sim.core.plantguard import PlantGuard
+from bus_sim.core.plantrun import PlantRun
 from bus_sim.core.result import BusRunResult
 from bus_sim.logs.runlog import RunLog
 from bus_sim.plant.loads import LoadSet
-from bus_sim.plant.soc import PlantParams
 from dbc.codec import Codec, Decoded, Decoder, DropReason, FrameChecker, get_codec
 from dbc.errors import DecodeError
 from dbc.nmt import NmtState
@@ -128,7 +131,6 @@ class TickEngine:
         self.ids = list(scenario.node_ids)
         self.pos = {nid: i for i, nid in enumerate(self.ids)}
         self.loads = LoadSet(scenario.nodes)
-        self.params = PlantParams()
         self.dead_from = scenario.loss_ticks  # node -> first tick lost (math.inf: never)
         self.scripted_loss = {nid for nid, k in self.dead_from.items() if not math.isinf(k)}
         self.soc = np.array([node.soc0 for node in scenario.nodes], dtype=float)
@@ -147,6 +149,7 @@ class TickEngine:
         self._own_sync: bytes | None = None  # data of this tick's Sync, until it is accounted
         self._t_h = 0.0  # time of the tick under way (events of the plant guard)
         self.guard = PlantGuard(scenario, self._guard_event)
+        self.plant = PlantRun(scenario, self.guard)  # the scenario's plant model and its state
         self._started = time.perf_counter()
         # NMT master: lost nodes stopped, stopped ones reset and started again (nmt_master.py)
         self.tick_now = 0
@@ -348,13 +351,26 @@ class TickEngine:
         self.event(self._t_h, kind, node, **detail)
 
     def truth(self, tick: int, t_h: float, load: np.ndarray, alive: np.ndarray) -> None:
-        if self.log is not None:
-            self.log.truth(tick, t_h, self.ids, self.soc, self.power, load, alive)
+        """The ground truth of the tick on ``/sim/truth``; with a physical plant also what it
+        does over its first sub-step from now (voltage, OCV, current, power delivered and the
+        converters' tracking error, set-point - delivered)."""
+        if self.log is None:
+            return
+        physical = None
+        if self.plant.physical:
+            power = np.where(alive, self.power, 0.0)
+            out = self.plant.output(t_h, power)
+            physical = {
+                "voltage": out.voltage, "ocv": out.ocv, "current": out.current,
+                "delivered": out.delivered, "tracking_error": power - out.delivered,
+            }  # fmt: skip
+        self.log.truth(tick, t_h, self.ids, self.soc, self.power, load, alive, physical)
 
     def advance(self, dt_h: float, alive: np.ndarray | None = None) -> None:
-        """The plant over ``dt_h`` hours with the held set-points (of the ``alive`` nodes)."""
+        """The plant over ``dt_h`` hours with the held set-points (of the ``alive`` nodes),
+        in the model's own sub-steps (bus_sim/core/plantrun.py)."""
         power = self.power if alive is None else np.where(alive, self.power, 0.0)
-        self.soc = self.guard.step(self.soc, power, dt_h, self.params)
+        self.soc = self.plant.advance(power, dt_h, self._t_h)
 
     def heartbeat_loss(self, lost: LostNode, silence_ticks: int) -> None:
         """Log a detected loss (the one writer of the ``heartbeat_loss`` event) and send the

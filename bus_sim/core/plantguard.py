@@ -5,14 +5,16 @@ from SoC 0.77 to 0 in 0.42 h). Each one, whatever its Cmd frames say:
 
 * clamps its set-point to +-its rating (``rating``, 1/h): ``rating`` clamp;
 * stops discharging at ``a2`` and charging at ``a1`` (:func:`bus_sim.plant.soc.step_limited`,
-  also within a step): ``a2`` / ``a1`` cut-off;
+  also within a step; the plant model's step applies it): ``a2`` / ``a1`` cut-off;
 * has a watchdog: when no Cmd frame of its node was accepted for ``timing.watchdog_s``
   (default ``silence_ticks`` periods) it ramps its set-point to zero, full rating to zero in
   ``watchdog_s`` (linear, once per tick), instead of holding the last one for ever; the next
   accepted Cmd ends the trip.
 
-Every onset (a limit that starts to act on a BESS, a watchdog trip) is a ``/sim/events``
-event (kinds ``plant_clamp`` with ``reason`` rating/a2/a1, and ``watchdog``) and a count in
+A physical plant (bus_sim/plant/models/thevenin.py) also derates: no root of the current's
+quadratic, ``v_min``, ``v_max``, ``i_max``. Every onset (a limit that starts to act on a BESS,
+a watchdog trip) is a ``/sim/events`` event (kinds ``plant_clamp`` with ``reason``
+rating/a2/a1, ``plant_derate`` with ``reason`` no_root/v_min/v_max/i_max, and ``watchdog``) and a count in
 :attr:`PlantGuard.counts` (onsets) and :attr:`PlantGuard.ticks` ((BESS, tick) pairs acted on),
 which the run summary prints. A healthy run hits none of them, except the a2 cut-off in the
 last step before a2 if its zero-order-hold step would overshoot a2.
@@ -26,13 +28,15 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from bus_sim.plant.soc import PlantParams, step_limited
-
 if TYPE_CHECKING:
     from hil_scenarios.model import Scenario
 
 CLAMP = "plant_clamp"
 WATCHDOG = "watchdog"
+#: Event kind of a physical plant's derating (reasons no_root, v_min, v_max, i_max).
+DERATE = "plant_derate"
+#: The converters' SoC cut-offs (events of kind :data:`CLAMP`).
+SOC_CUTS = ("a2", "a1")
 
 #: ``emit(kind, node, **detail)``: log one event (the engine's log, at the tick's time).
 Emit = Callable[..., None]
@@ -97,23 +101,24 @@ class PlantGuard:
         return out
 
     # ---------------------------------------------------------------------- the plant
-    def step(
-        self, soc: np.ndarray, power: np.ndarray, dt_h: float, params: PlantParams
-    ) -> np.ndarray:
-        """The plant over ``dt_h`` with the SoC limits of every converter (events on onset)."""
-        new, cut_a2, cut_a1 = step_limited(soc, power, dt_h, params, self.a1, self.a2)
-        for reason, cut in (("a2", cut_a2), ("a1", cut_a1)):
-            on = self._on[reason]
+    def limits(self, acting: dict[str, np.ndarray], power: np.ndarray, soc: np.ndarray) -> None:
+        """The limits that acted on the plant over a tick (:class:`bus_sim.core.plantrun.PlantRun`:
+        reason -> mask, the SoC cut-offs first), with the set-points and the SoC at the tick's
+        start: an event on each onset, the counts."""
+        for reason, cut in acting.items():
+            on = self._on.get(reason)
+            if on is None:
+                on = self._on[reason] = np.zeros(len(self.ids), dtype=bool)
             if cut.any():
                 self.ticks[reason] += int(cut.sum())
                 for i in np.flatnonzero(cut & ~on):
                     self.counts[reason] += 1
+                    kind = CLAMP if reason in SOC_CUTS else DERATE
                     self.emit(
-                        CLAMP, self.ids[i], reason=reason, setpoint=float(power[i]),
+                        kind, self.ids[i], reason=reason, setpoint=float(power[i]),
                         soc=float(soc[i]),
                     )  # fmt: skip
             self._on[reason] = cut
-        return new
 
     def _note(self, i: int, reason: str, acting: bool, **detail) -> None:
         on = self._on[reason]

@@ -8,7 +8,10 @@ Topics (JSON message encoding, JSON schemas; see README "MCAP log"):
                              SYNC): ``{"tick", "counter", <signal>: number or null (SNA)}``,
                              schema ``bess_hil.signals.<Kind>``; plottable in Foxglove.
 ``/sim/truth``               the plant's ground truth per tick, schema ``bess_hil.SimTruth``:
-                             ``{"tick", "t_h", "node_ids", "soc", "power", "load", "alive"}``.
+                             ``{"tick", "t_h", "node_ids", "soc", "power", "load", "alive"}``;
+                             with a physical plant (``[plant] model = "thevenin"``) also,
+                             per node, ``voltage``, ``ocv`` (V), ``current`` (A, positive
+                             on discharge), ``delivered`` and ``tracking_error`` (1/h).
 ``/sim/events``              faults and run events, schema ``bess_hil.SimEvent``:
                              ``{"t_h", "kind", "node", "detail"}``.
 ``/sim/bus``                 simulated bus only: one record per tick and channel, schema
@@ -39,7 +42,7 @@ import contextlib
 import json
 import platform
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from importlib import metadata as importlib_metadata
 from typing import TYPE_CHECKING, Any
 
@@ -78,6 +81,25 @@ TRUTH_SCHEMA = {
         "alive": {"type": "array", "items": {"type": "boolean"}},
     },
 }
+
+#: ``/sim/truth`` of a physical plant: the ideal plant's record and, per node, what the plant
+#: does over its first sub-step from the tick (bus_sim/plant/models/thevenin.py).
+PHYSICAL_TRUTH_SCHEMA = {
+    **TRUTH_SCHEMA,
+    "properties": {
+        **TRUTH_SCHEMA["properties"],  # type: ignore[dict-item]
+        "voltage": {"type": "array", "items": {"type": "number"},
+                    "description": "pack terminal voltage, V"},
+        "ocv": {"type": "array", "items": {"type": "number"},
+                "description": "pack open-circuit voltage OCV(E_i), V"},
+        "current": {"type": "array", "items": {"type": "number"},
+                    "description": "pack current, A, positive on discharge"},
+        "delivered": {"type": "array", "items": {"type": "number"},
+                      "description": "power at the pack terminals, 1/h (P~ / (Q V_nom))"},
+        "tracking_error": {"type": "array", "items": {"type": "number"},
+                           "description": "converter set-point - delivered, 1/h"},
+    },
+}  # fmt: skip
 
 EVENT_SCHEMA = {
     "title": "bess_hil.SimEvent",
@@ -188,7 +210,10 @@ class RunLog:
         except BaseException:
             self.log.close(failed=True)
             raise
-        self._truth = self.log.add_channel(TRUTH_TOPIC, "bess_hil.SimTruth", TRUTH_SCHEMA)
+        plant = getattr(scenario, "plant", None)
+        physical = plant is not None and plant.physical
+        truth_schema = PHYSICAL_TRUTH_SCHEMA if physical else TRUTH_SCHEMA
+        self._truth = self.log.add_channel(TRUTH_TOPIC, "bess_hil.SimTruth", truth_schema)
         self._events = self.log.add_channel(EVENTS_TOPIC, "bess_hil.SimEvent", EVENT_SCHEMA)
         self._signal_channels: dict[tuple[str, int | None], int] = {}
         self._bus: int | None = None
@@ -226,8 +251,12 @@ class RunLog:
         power: Sequence[float] | np.ndarray,
         load: Sequence[float] | np.ndarray,
         alive: Sequence[bool] | np.ndarray,
+        physical: Mapping[str, Any] | None = None,
     ) -> None:
-        record = {
+        """One tick's ground truth; ``physical``: a physical plant's arrays by field
+        (``voltage``, ``ocv``, ``current``, ``delivered``, ``tracking_error``), after the
+        ideal plant's fields (whose record stays as it was)."""
+        record: dict[str, Any] = {
             "tick": tick,
             "t_h": t_h,
             "node_ids": list(node_ids),
@@ -236,6 +265,9 @@ class RunLog:
             "load": [float(x) for x in load],
             "alive": [bool(x) for x in alive],
         }
+        if physical:
+            for key, values in physical.items():
+                record[key] = [float(x) for x in values]
         self.log.write_json(self._truth, json.dumps(record).encode(), round(t_h * 3.6e12))
 
     def event(self, t_h: float, kind: str, node: int | None = None, **detail: Any) -> None:

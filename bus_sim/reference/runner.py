@@ -49,7 +49,7 @@ from bus_sim.logs.trace import FunnelEscape, Trace
 from bus_sim.plant.loads import LoadSet
 from bus_sim.plant.soc import PlantParams, step_held
 from bus_sim.reference.event import EventComm
-from dbc.errors import ResourceError
+from dbc.errors import BessHilError, ResourceError
 from hil_scenarios.model import Scenario
 
 MODES = ("fixed", "continuous")
@@ -160,6 +160,7 @@ def simulate(scenario: Scenario, mode: str = "fixed", kind: str | None = None) -
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, not {mode!r}")
+    refuse_physical(scenario)
     check_memory(scenario)
     kind = kind or scenario.estimator.kind
     est_p, est_e = make_pair(scenario.estimator, kind)
@@ -173,6 +174,18 @@ def simulate(scenario: Scenario, mode: str = "fixed", kind: str | None = None) -
     return _simulate_continuous(scenario, kind, est_p, est_e)
 
 
+def refuse_physical(scenario: Scenario) -> None:
+    """The reference runner steps the ideal plant only (equation (2)): a scenario with a
+    physical ``[plant]`` model is refused in one line (:class:`dbc.errors.BessHilError`)."""
+    plant = getattr(scenario, "plant", None)
+    if plant is not None and plant.physical:
+        raise BessHilError(
+            f"{scenario.source}: [plant] model = {plant.model!r}: the reference runner "
+            "(simulate, report of a scenario, reference campaigns) runs the ideal plant only; "
+            "run it on the bus with bess-hil run"
+        )
+
+
 def simulate_all(scenario: Scenario, mode: str = "fixed") -> dict[str, Trace]:
     """The scenario's estimator and every ``compare`` estimator, each in its own closed loop.
 
@@ -180,6 +193,7 @@ def simulate_all(scenario: Scenario, mode: str = "fixed") -> dict[str, Trace]:
     (its ``Trace.mode`` says so).
     """
     kinds = [scenario.estimator.kind, *scenario.estimator.compare]
+    refuse_physical(scenario)
     check_memory(scenario, len(set(kinds)))  # every trace is held at once
     return {
         k: simulate(scenario, "fixed" if k in DISCONTINUOUS_KINDS else mode, k)
