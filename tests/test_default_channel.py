@@ -11,7 +11,6 @@ from bus_sim.cli import main
 from bus_sim.mcaplog import McapWriter
 from bus_sim.runners import run_in_loop
 from bus_sim.runners.channels import DEFAULT_CHANNEL, run_channels
-from hil_scenarios import shipped
 from hil_scenarios.loader import load_scenario
 
 
@@ -108,13 +107,4 @@ def test_run_log_exports_as_channel_one(tmp_path, capsys):
     assert "is ASC channel" not in capsys.readouterr().err  # bess0 is python-can's 0 already
 
 
-def test_two_full_length_runs_write_identical_bytes(tmp_path, capsys):
-    """The whole of Case 1 (several seconds of wall time, many chunks): chunk boundaries do
-    not depend on how fast the machine wrote them."""
-    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
-    scenario = str(shipped("case1"))
-    assert main(["run", scenario, "-o", str(a), "-q"]) == 0
-    assert main(["run", scenario, "-o", str(b), "-q"]) == 0
-    capsys.readouterr()
-    assert a.stat().st_size > 2_000_000  # many chunks
-    assert a.read_bytes() == b.read_bytes()
+# Two whole runs of Case 1 write the same bytes: tests/test_run_cli.py (the main job).

@@ -10,13 +10,18 @@ from hil_scenarios import shipped
 
 
 def test_run_writes_log_prints_metrics_load_and_counts(tmp_path, capsys):
-    log = tmp_path / "c1.mcap"
+    """The main job; a second run writes the same bytes (the whole of Case 1, many chunks:
+    chunk boundaries do not depend on how fast the machine wrote them)."""
+    log, again = tmp_path / "c1.mcap", tmp_path / "again.mcap"
     assert main(["run", str(shipped("case1")), "-o", str(log), "--check", "-q"]) == 0
     out = capsys.readouterr().out
     assert "metrics from the log" in out and "all within paper bounds" in out
     assert "bus load at 500 kbit/s" in out
     assert "Sync 3601" in out and f"log: {log}" in out
     assert load_run(str(log)).trace.t.size == 3601
+    assert main(["run", str(shipped("case1")), "-o", str(again), "-q"]) == 0
+    assert log.stat().st_size > 2_000_000  # many chunks
+    assert log.read_bytes() == again.read_bytes()
 
 
 def test_run_refuses_a_non_mcap_output_and_a_bad_timeout(tmp_path, capsys):
