@@ -398,8 +398,8 @@ def test_three_forged_stop_all_frames_leave_every_node_sending_cmd_again(tmp_pat
     node processes exit by themselves on RunEnd: no signal."""
     from bus_sim.core.realtime import RealtimeOptions
 
-    if mode == "lockstep":
-        scenario, log, run, timing, signals = _forged_run(tmp_path, channel)
+    if mode == "lockstep":  # 0.5 h: 181 ticks, the bound (tick 34) in the first fifth
+        scenario, log, run, timing, signals = _forged_run(tmp_path, channel, hours=0.5)
     else:  # 0.5 h = 180 ticks at 50 ms: 9 s
         rt = RealtimeOptions.make(load_scenario(shipped("case1")), cycle_ms=50)
         scenario, log, run, timing, signals = _forged_run(
