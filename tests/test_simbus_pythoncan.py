@@ -89,8 +89,8 @@ def test_wall_clock_timestamps_are_epoch_seconds():
     with SimBus("wall", medium=m) as tx, SimBus("wall", medium=m) as rx:
         before = time.time()
         tx.send(_std(0x123))
-        msg = rx.recv(0)
-        assert before < msg.timestamp < time.time() + m.wire_time(msg) + 1e-6
+        msg = rx.recv(2.0)  # delivered by the medium's thread when its EOF has ended
+        assert before < msg.timestamp <= time.time()
 
 
 def test_notifier_and_logger_work_on_the_simulated_bus(tmp_path):

@@ -147,14 +147,17 @@ def test_wire_error_refused_without_simbus(tmp_path):
         run(bad, str(tmp_path / "y.mcap"), interface="simbus")
 
 
-def test_simbus_refused_with_processes_and_realtime(tmp_path):
+def test_simbus_refused_with_processes(tmp_path):
+    """Across processes the simulated bus is not built yet (in real time in-process it runs:
+    tests/test_simbus_realtime.py)."""
     from bus_sim.core.realtime import RealtimeOptions
 
     sc = _short("case1", "0.1")
     with pytest.raises(BessHilError, match="simbus with --processes"):
         run(sc, str(tmp_path / "p.mcap"), interface="simbus", processes=True)
-    with pytest.raises(BessHilError, match="simbus with --realtime"):
-        run(sc, str(tmp_path / "r.mcap"), interface="simbus", realtime=RealtimeOptions(0.1, 100.0))
+    with pytest.raises(BessHilError, match="simbus with --processes"):
+        run(sc, str(tmp_path / "r.mcap"), interface="simbus", processes=True,
+            realtime=RealtimeOptions(0.1, 100.0))  # fmt: skip
 
 
 def test_rerun_exact_on_simbus_log(tmp_path):

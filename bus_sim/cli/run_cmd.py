@@ -35,7 +35,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     add_bus_arguments(
         parser,
-        default_interface="simbus (lockstep; virtual with --realtime, zmq with --processes)",
+        default_interface="simbus (lockstep and --realtime; zmq with --processes)",
         channel_help="channel (default on simbus and virtual: a bus private to the run, "
         "logged as bess0)",
     )
@@ -115,8 +115,8 @@ def run(args: argparse.Namespace) -> int:
     sync_timeout = check_sync_timeout(getattr(args, "sync_timeout", None))
     realtime = RealtimeOptions.from_args(args, scenario) if args.realtime else None
     interface = args.interface
-    if interface is None:  # the simulated bus in lockstep; zmq across processes; virtual
-        interface = "zmq" if processes else "virtual" if realtime is not None else "simbus"
+    if interface is None:  # the simulated bus in this process; zmq across processes
+        interface = "zmq" if processes else "simbus"
     live_sync = None  # node processes stop after this long without Sync (a paced --live run)
     if processes:
         from bus_sim.runners.processes import default_sync_timeout

@@ -138,7 +138,12 @@ def load_line(scenario: Scenario) -> str:
 def wire_lines(report, scenario: Scenario) -> str:
     """The simulated bus of a run (a :class:`bus_sim.runners.simbus_lockstep.WireReport`):
     offered load per tick with exact stuffing, late frames, CAN errors and the controllers in
-    trouble; a warning line when the bus was overloaded."""
+    trouble; a warning line when the bus was overloaded. On the wall clock (a
+    :class:`bus_sim.runners.simbus_realtime.WallWireReport`): :func:`wall_wire_lines`."""
+    from bus_sim.runners.simbus_realtime import WallWireReport
+
+    if isinstance(report, WallWireReport):
+        return wall_wire_lines(report)
     stats = report.stats
     slot_ms = report.cycle_s * 1e3
     lines = [
@@ -154,21 +159,57 @@ def wire_lines(report, scenario: Scenario) -> str:
             f"  {report.overwritten} unsent node frames replaced by the node's next ones "
             "(one transmit buffer per message)"
         )
-    troubled = [c for c in stats.controllers if c.tec or c.rec or c.bus_off_count]
-    if troubled:
-        worst = sorted(troubled, key=lambda c: (-c.bus_off_count, -c.tec, c.name))
-        shown = ", ".join(
-            f"{c.name} {c.state.value} TEC {c.tec} REC {c.rec}"
-            + (f" bus-off {c.bus_off_count}x" if c.bus_off_count else "")
-            for c in worst[:5]
-        )
-        more = f" (+{len(worst) - 5} more)" if len(worst) > 5 else ""
-        lines.append(f"  controllers: {shown}{more}")
+    lines += _controller_lines(stats)
     if stats.overloaded or report.offered_worst > 1.0:
         lines.append(
             f"  WARNING: bus overloaded: {report.overloaded_ticks} of {len(report.offered)} ticks "
             f"did not carry their frames within {slot_ms:g} ms; {stats.late_frames} frames "
             "arrived late"
+        )
+    return "\n".join(lines)
+
+
+def _controller_lines(stats) -> list[str]:
+    """The (at most five) controllers in trouble of a channel, worst first, in one line."""
+    troubled = [c for c in stats.controllers if c.tec or c.rec or c.bus_off_count]
+    if not troubled:
+        return []
+    worst = sorted(troubled, key=lambda c: (-c.bus_off_count, -c.tec, c.name))
+    shown = ", ".join(
+        f"{c.name} {c.state.value} TEC {c.tec} REC {c.rec}"
+        + (f" bus-off {c.bus_off_count}x" if c.bus_off_count else "")
+        for c in worst[:5]
+    )
+    more = f" (+{len(worst) - 5} more)" if len(worst) > 5 else ""
+    return [f"  controllers: {shown}{more}"]
+
+
+def wall_wire_lines(report) -> str:
+    """The simulated bus on the wall clock: load per second of wall time (mean, worst, the
+    last), late frames, CAN errors, the controllers in trouble, the medium thread's cost; a
+    warning line when frames had waited longer than a tick at the end of a second."""
+    stats = report.stats
+    windows = len(stats.slots)
+    lines = [
+        f"simulated bus {stats.channel} at {stats.bitrate // 1000} kbit/s on the wall clock, "
+        f"{report.tick_s * 1e3:g} ms ticks: load per second mean {stats.load_mean:.1%}, worst "
+        f"{stats.load_worst:.1%}, last {report.load_last:.1%} ({windows} s); {stats.frames} "
+        f"frames, late {stats.late_frames} (max {stats.max_lateness_s * 1e3:.3f} ms)",
+        f"  CAN errors: error frames {stats.error_frames}, retransmissions "
+        f"{stats.retransmissions}, collisions {stats.collisions}, frames dropped {stats.dropped}",
+    ]
+    lines += _controller_lines(stats)
+    driver = report.driver
+    if driver is not None:
+        lines.append(
+            f"  medium thread: CPU {driver.cpu_s:.3f} s, {report.cpu_per_frame_s * 1e6:.1f} us "
+            f"per frame; delivery after the EOF mean {driver.lag_mean_s * 1e3:.3f} ms, max "
+            f"{driver.lag_max_s * 1e3:.3f} ms"
+        )
+    if report.overloaded_seconds or stats.late_frames:
+        lines.append(
+            f"  WARNING: bus overloaded: {report.overloaded_seconds} of {windows} seconds ended "
+            f"with frames waiting longer than a tick; {stats.late_frames} frames arrived late"
         )
     return "\n".join(lines)
 

@@ -237,6 +237,9 @@ class RealtimeClock:
         self.lost_nodes: list[LostNode] = []
         self.rejoins = 0
         self.report: RealtimeReport | None = None
+        #: Epoch time (s) of tick 0's firing due time, once the clock runs (a wall-clock wire
+        #: puts its ticks there: :meth:`bus_sim.simbus.Medium.set_schedule`).
+        self.t0_wall: float | None = None
 
     def run(self, engine: TickEngine) -> BusRunResult:
         sc = engine.scenario
@@ -263,6 +266,7 @@ class RealtimeClock:
         result = engine.result
         scale = self.options.time_scale
         t0 = time.monotonic()
+        self.t0_wall = time.time()
         last_t_s = 0.0  # log times stay monotonic
         last_fire: float | None = None
         last_cmd_at: dict[int, float] = {}

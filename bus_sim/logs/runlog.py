@@ -20,6 +20,15 @@ Topics (JSON message encoding, JSON schemas; see README "MCAP log"):
                              "collisions"}`` (load: wire busy time / slot, at most 1;
                              offered: wire time of the frames offered for the tick / slot,
                              above 1 when they cannot fit; the last three running totals).
+``/sim/bus/wall``            simulated bus on the wall clock (``-i simbus --realtime``): one
+                             record per second of wall time and channel, schema
+                             ``bess_hil.SimBusWall``: ``{"window", "t_h", "wall_s",
+                             "channel", "load", "frames", "late", "backlog", "error_frames",
+                             "retransmissions", "collisions"}`` (window: its index from the
+                             first tick; t_h, wall_s: its end in simulated hours and wall
+                             seconds from the first tick; load: wire busy time / window;
+                             backlog: frames waiting longer than a tick at its end; the
+                             last three running totals).
 ``/node/state``              event-triggered Est only: every node's internal estimates per
                              tick, schema ``bess_hil.NodeState``: ``{"tick", "t_h",
                              "node_ids", "phat", "ehat", "est_sent", "xi_power", "xi_soc"}``
@@ -63,6 +72,7 @@ if TYPE_CHECKING:
 TRUTH_TOPIC = "/sim/truth"
 EVENTS_TOPIC = "/sim/events"
 BUS_TOPIC = "/sim/bus"
+BUS_WALL_TOPIC = "/sim/bus/wall"
 STATE_TOPIC = "/node/state"
 SIGNALS_PREFIX = "/signals/"
 
@@ -131,6 +141,24 @@ BUS_SCHEMA = {
     },
 }
 
+
+BUS_WALL_SCHEMA = {
+    "title": "bess_hil.SimBusWall",
+    "type": "object",
+    "properties": {
+        "window": {"type": "integer", "description": "index of the wall-time window"},
+        "t_h": {"type": "number", "description": "its end, simulated hours"},
+        "wall_s": {"type": "number", "description": "its end, wall s from the first tick"},
+        "channel": {"type": "string"},
+        "load": {"type": "number", "description": "wire busy time / window length"},
+        "frames": {"type": "integer", "description": "frames that left the wire in it"},
+        "late": {"type": "integer", "description": "of which late (waited over a tick)"},
+        "backlog": {"type": "integer", "description": "frames waiting over a tick"},
+        "error_frames": {"type": "integer", "description": "running total"},
+        "retransmissions": {"type": "integer", "description": "running total"},
+        "collisions": {"type": "integer", "description": "running total"},
+    },
+}
 
 _NUMBERS = {"type": "array", "items": _NUMBER_OR_NULL}
 STATE_SCHEMA = {
@@ -217,6 +245,7 @@ class RunLog:
         self._events = self.log.add_channel(EVENTS_TOPIC, "bess_hil.SimEvent", EVENT_SCHEMA)
         self._signal_channels: dict[tuple[str, int | None], int] = {}
         self._bus: int | None = None
+        self._bus_wall: int | None = None
         self._state: int | None = None
         self.frames = 0
 
@@ -279,6 +308,15 @@ class RunLog:
         if self._bus is None:
             self._bus = self.log.add_channel(BUS_TOPIC, "bess_hil.SimBus", BUS_SCHEMA)
         self.log.write_json(self._bus, {"tick": tick, "t_h": t_h, **record}, round(t_h * 3.6e12))
+
+    def bus_window(self, t_h: float, record: dict[str, Any]) -> None:
+        """One wall-time window of a simulated channel on ``/sim/bus/wall`` (see the module
+        docstring), logged at simulated time ``t_h`` (hours)."""
+        if self._bus_wall is None:
+            self._bus_wall = self.log.add_channel(
+                BUS_WALL_TOPIC, "bess_hil.SimBusWall", BUS_WALL_SCHEMA
+            )
+        self.log.write_json(self._bus_wall, record, round(t_h * 3.6e12))
 
     def node_state(self, tick: int, t_h: float, record: dict[str, Any]) -> None:
         """Every node's internal state at a tick on ``/node/state`` (see the module docstring)."""

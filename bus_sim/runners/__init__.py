@@ -22,6 +22,7 @@ from bus_sim.runners.inprocess import run_in_loop, run_inprocess, run_realtime_i
 from bus_sim.runners.processes import run_external, run_processes, zmq_broker
 from bus_sim.runners.result import RunResult
 from bus_sim.runners.simbus_lockstep import run_simbus
+from bus_sim.runners.simbus_realtime import run_simbus_realtime
 
 
 def run(
@@ -46,8 +47,9 @@ def run(
     (a :class:`bus_sim.core.realtime.RealtimeOptions`) or lockstep (None). ``sync_timeout_s``:
     the node processes' Sync-silence time (:func:`bus_sim.runners.processes.run_processes`).
 
-    ``interface="simbus"``: the simulated CAN bus (:mod:`bus_sim.runners.simbus_lockstep`),
-    in-process lockstep only. What the composition cannot run
+    ``interface="simbus"``: the simulated CAN bus, in-process: in lockstep
+    (:mod:`bus_sim.runners.simbus_lockstep`) or on the wall clock
+    (:mod:`bus_sim.runners.simbus_realtime`). What the composition cannot run
     (:mod:`bus_sim.runners.capabilities`) is refused in one line before anything starts. No
     ``interface``: ``zmq`` (a ZeroMQ proxy of the run's own) with ``processes``, python-can's
     ``virtual`` bus otherwise.
@@ -62,6 +64,9 @@ def run(
         bus_options=bus_kwargs or (),
         channel=channel,
     )
+    if interface == "simbus" and realtime is not None:
+        return run_simbus_realtime(scenario, log_path, realtime, estimator=estimator,
+                                   progress=progress, channel=channel, key_file=key_file)  # fmt: skip
     if interface == "simbus":
         return run_simbus(scenario, log_path, estimator=estimator, progress=progress,
                           channel=channel, key_file=key_file)  # fmt: skip
@@ -155,4 +160,5 @@ __all__ = [
     "run_processes",
     "run_realtime_inprocess",
     "run_simbus",
+    "run_simbus_realtime",
 ]

@@ -13,7 +13,9 @@ A ``[security]`` profile or attack faults: one :class:`bus_sim.core.secured.Secu
 for the run (this process holds every party), each node's SecOC endpoint outside its fault
 layer and the simulator's in the engine, as on the simulated bus. Event-triggered Est: each
 node's bus layer records its state per tick (:class:`bus_sim.runners.node_report.StateTap`),
-written to ``/node/state`` when the run ends.
+written to ``/node/state`` when the run ends. On the simulated bus in real time
+(:mod:`bus_sim.runners.simbus_realtime`) the run's ``wire`` adds its figures to the run record
+and is told of every firing of the real-time clock.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from __future__ import annotations
 import sys
 import time
 from contextlib import ExitStack
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from bms_node.agent import NodeAgent
 from bms_node.group import run_max_xi
@@ -40,6 +42,9 @@ from bus_sim.runners.node_report import StateTap, write_node_state
 from bus_sim.runners.result import RunResult
 from dbc.errors import RunError
 
+if TYPE_CHECKING:
+    from bus_sim.runners.simbus_realtime import WallWire
+
 
 def run_inprocess(
     scenario,
@@ -57,6 +62,7 @@ def run_inprocess(
     node_layer=NodeFaultLayer,
     bus_factory=None,
     key_file: str | None = None,
+    wire: WallWire | None = None,
 ) -> RunResult:
     """Run ``scenario`` with every node a thread of this process; see the module docstring.
 
@@ -64,6 +70,8 @@ def run_inprocess(
     faults, :class:`bus_sim.core.faultbus.NodeFaultLayer`). ``bus_factory(who)`` opens the
     bus of the simulator (``who`` None) or of node ``who`` (default: :func:`open_bus` of
     ``interface`` and ``channel``); every node and the simulator get a bus of their own.
+    ``wire``: the simulated bus on the wall clock (real time only): its ``info`` joins the
+    log's run record, its ``on_tick(k, engine, clock)`` runs at every firing k.
     """
     bus_kwargs = dict(bus_kwargs or {})
     channel, transport = run_channels(interface, channel)  # logged name, bus channel
@@ -100,6 +108,8 @@ def run_inprocess(
             info = run_info(scenario, interface, channel, mode, kind, realtime)
             if security is not None:
                 info["security"] = security.record()
+            if wire is not None:
+                info.update(wire.info)
             log = RunLog(log_path, scenario, info)
             stack.callback(log.close)
         if realtime is not None:
@@ -117,7 +127,9 @@ def run_inprocess(
             clock = LockstepClock(reply_timeout_s, progress=bar)
         else:
             time.sleep(settle_s)  # the threads are receiving before the first Sync
-            clock = RealtimeClock(realtime, progress=bar)
+            rt_clock = clock = RealtimeClock(realtime, progress=bar)
+            if wire is not None:
+                rt_clock.on_tick = lambda k: wire.on_tick(k, engine, rt_clock)
         result = clock.run(engine)
         result.log_path = log_path
         for nid, agent in agents.items():

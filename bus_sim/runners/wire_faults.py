@@ -6,8 +6,10 @@ follows, the sender retransmits, TEC/REC move and a sender whose TEC passes 255 
 (:mod:`bus_sim.simbus.controller`). ``node``: only frames that node sends (its Est, Cmd,
 Diag, Heartbeat); ``messages``: only those kinds (of every node, or of ``node``); neither:
 every frame on the wire, Meas and Sync included. The window is in ticks of the run: the
-medium's bus time ``k * cycle_s`` starts tick k. Only the simulated bus has a wire:
-:func:`refuse` names the fault and the mode for every other one.
+medium's time ``origin_s + k * cycle_s`` starts tick k (lockstep: bus seconds from 0; on the
+wall clock: epoch seconds from the real-time clock's first tick, ``cycle_s`` its period in wall
+seconds). Only the simulated bus has a wire: :func:`refuse` names the fault and the mode for
+every other one.
 """
 
 from __future__ import annotations
@@ -28,13 +30,13 @@ def refuse(scenario, mode: str) -> None:
     if specs:
         raise BessHilError(
             f"faults[{specs[0].index}] wire_error: CAN errors on the wire need the simulated "
-            f"bus (in-process lockstep, -i simbus); not available in {mode}"
+            f"bus (-i simbus, in-process, lockstep or real time); not available in {mode}"
         )
 
 
-def apply(medium, scenario, cycle_s: float) -> list:
-    """Add the scenario's ``wire_error`` faults to ``medium`` (ticks of ``cycle_s`` bus
-    seconds); returns the wire faults."""
+def apply(medium, scenario, cycle_s: float, origin_s: float = 0.0) -> list:
+    """Add the scenario's ``wire_error`` faults to ``medium`` (tick k starts at ``origin_s +
+    k * cycle_s`` of the medium's time, s); returns the wire faults."""
     slot = cycle_s
     codec = get_codec()
     out = []
@@ -52,8 +54,8 @@ def apply(medium, scenario, cycle_s: float) -> list:
         if spec.node is not None or kinds is not None:
             nodes = [spec.node] if spec.node is not None else list(scenario.node_ids)
             ids = {codec.frame_id(k, n) for n in nodes for k in (kinds or _NODE_KINDS)}
-        t0 = spec.k0 * slot
-        t1 = math.inf if math.isinf(spec.k1) else spec.k1 * slot
+        t0 = origin_s + spec.k0 * slot
+        t1 = math.inf if math.isinf(spec.k1) else origin_s + spec.k1 * slot
 
         def hits(msg, ids=ids, t0=t0, t1=t1) -> bool:
             return t0 <= medium.now < t1 and (ids is None or msg.arbitration_id in ids)

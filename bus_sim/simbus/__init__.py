@@ -7,7 +7,7 @@ import python-can, the protocol layer :mod:`dbc` (its error base class) and its 
 nothing else of ``bus_sim`` (no runner, node or scenario code). Its modules import one
 another without a cycle, type-only imports included: each imports only modules before it
 in ``arbitration``, ``bitcount``, ``controller``, ``faults``, ``stats``, ``port``,
-``routes``, ``medium``, ``registry``, ``bus`` (and this ``__init__`` imports them all).
+``routes``, ``wallclock``, ``medium``, ``registry``, ``bus`` (and this ``__init__`` imports them all).
 
 Open it like any python-can bus (the ``can.interface`` entry point ``simbus``)::
 
@@ -23,9 +23,11 @@ The pieces (one job per module):
   arbitration key first while the wire becomes free before ``t_s``; frames that do not fit
   go out later and arrive *late* (in priority order). ``clock="sim"`` (default for a shared
   medium opened by name, so python-can tools work without a driver): each ``send()`` is
-  transmitted at once on a simulated clock advancing by wire time; ``clock="wall"``: the
-  same with frames starting no earlier than ``time.time()``. Delivered messages carry as
-  ``timestamp`` the simulated time (s) their EOF ended.
+  transmitted at once on a simulated clock advancing by wire time; ``clock="wall"``: real
+  time, a thread of the medium (:mod:`.wallclock`) delivers each frame when its EOF has ended
+  on the wall clock (epoch-second timestamps), lowest identifier first among the frames
+  waiting for the wire, one transmit buffer per identifier, load per second of wall time.
+  Delivered messages carry as ``timestamp`` the time (s) their EOF ended.
 - :class:`SimBus` (:mod:`.bus`): a ``can.BusABC`` controller on a medium: ``send``,
   ``recv`` (a queue per bus) or ``set_listener(callable)`` (synchronous delivery in
   arbitration order, no threads), ``can_filters``/``set_filters`` evaluated at transmission

@@ -23,9 +23,18 @@ Clocks (``clock=``):
 - ``"sim"`` (free-running, simulated clock): every ``send()`` is transmitted at once, in the
   sender's thread; the clock starts at ``start_s`` and advances by the wire time of each
   frame (back to back, in send order); :meth:`run_until` may insert idle time.
-- ``"wall"`` (free-running, wall clock): as ``"sim"`` but a frame starts no earlier than
-  ``time.time()`` at its ``send()``; timestamps are epoch seconds like python-can's, though
-  the frame is delivered at once rather than when the wall clock reaches its timestamp.
+- ``"wall"`` (real time, wall clock): a thread of the medium
+  (:class:`~bus_sim.simbus.wallclock.WallDriver`, started at the first ``send()``, stopped
+  when the last bus leaves) puts the frames on the wire and delivers each when its last bit
+  has left it on the wall clock. A frame starts no earlier than the moment the thread looks
+  at an idle wire; while the wire is busy, the frames offered meanwhile wait and the lowest
+  identifier among them goes next, back to back (the wire's timeline does not slip by the
+  thread's wake-up delay; a delivery may). Timestamps are epoch seconds (``time.time()``)
+  like python-can's: the end of the frame's EOF. :meth:`set_schedule` gives the run's ticks
+  on the wall clock: a frame is late when it leaves more than a tick after it was offered,
+  and the load is recorded per window of wall time (``stats.slots``, one per second). A
+  controller has one transmit buffer per identifier: a newer frame of an identifier that is
+  still waiting replaces it (counted in :attr:`replaced`), as a CANopen PDO's buffer.
 
 A listener's ``send()`` during delivery is offered at the delivery time and competes in the
 arbitration for the next frame on the wire (same slot in lockstep; in free-running mode it
@@ -59,6 +68,7 @@ from .faults import Corrupt, ErrorRate
 from .port import Port
 from .routes import RouteTable
 from .stats import ChannelStats, SlotStats
+from .wallclock import WallDriver
 
 Clock = Literal["lockstep", "sim", "wall"]
 CLOCKS: tuple[str, ...] = ("lockstep", "sim", "wall")
@@ -124,6 +134,16 @@ class Medium:
         self._lockstep = clock == "lockstep"
         self._wall = clock == "wall"
         self._lock = threading.RLock()
+        self._wake = threading.Condition(self._lock)  # wall clock: a frame for an idle wire
+        self._driver: WallDriver | None = None  # the running one
+        #: Wall clock: the medium's delivery thread, the last one started (its cost figures).
+        self.driver: WallDriver | None = None
+        self._schedule: tuple[float, float] | None = None  # wall clock: (origin_s, tick_s)
+        # wall clock: the frame waiting for the wire per (port, arbitration key), one transmit
+        # buffer per message: a newer frame of the same identifier replaces it
+        self._buffers: dict[tuple[Port, int], _Frame] = {}
+        #: Wall clock: frames replaced in their transmit buffer before they went out.
+        self.replaced = 0
         self._ports: list[Port] = []
         self._routes = RouteTable(self._ports)
         self._heap: list[tuple[int, int, _Frame]] = []
@@ -166,6 +186,12 @@ class Medium:
             if self._flight is not None:
                 n += len(self._flight[0]) + len(self._flight[1])
             return n
+
+    @property
+    def in_flight_until(self) -> float | None:
+        """When the frame on the wire (if any) leaves it: the end of its EOF, s."""
+        flight = self._flight
+        return None if flight is None else flight[4]
 
     @property
     def queued(self) -> int:
@@ -228,7 +254,12 @@ class Medium:
                 self._rec_nonzero.discard(port.ctrl)
                 port.ctrl.attached = False
                 self._invalidate_routes()
-            return len(self._ports)
+            left = len(self._ports)
+            driver = self._driver if left == 0 else None
+            self._driver = None if driver is not None else self._driver
+        if driver is not None:
+            driver.stop()  # outside the lock: the thread takes it to finish
+        return left
 
     def _invalidate_routes(self) -> None:
         self._routes.invalidate()
@@ -267,6 +298,8 @@ class Medium:
             self._drop_pending(port, count=False)
 
     def _drop_pending(self, port: Port, count: bool = True) -> None:
+        if self._buffers:
+            self._buffers = {k: f for k, f in self._buffers.items() if k[0] is not port}
         kept = [e for e in self._heap if e[2].port is not port]
         dropped = len(self._heap) - len(kept) + len(port.txq)
         if dropped:
@@ -312,6 +345,15 @@ class Medium:
                     f.deadline = self._deadline
                 else:
                     self._undated.append(f)
+            elif self._schedule is not None:
+                f.deadline = time.time() + self._schedule[1]
+            if self._wall and not port.tx_fifo:
+                old = self._buffers.get((port, key))
+                if old is not None:  # still waiting: the buffer takes the newer frame
+                    old.msg, (old.nominal, old.data), old.deadline = snap, bits, f.deadline
+                    self.replaced += 1
+                    return
+                self._buffers[(port, key)] = f
             if port.tx_fifo:
                 if port.fifo_busy:
                     port.txq.append(f)
@@ -320,7 +362,15 @@ class Medium:
                     heapq.heappush(self._heap, (key, f.seq, f))
             else:
                 heapq.heappush(self._heap, (key, f.seq, f))
-            if not self._lockstep and not self._draining:
+            if self._wall:
+                if self._driver is None:
+                    self._driver = self.driver = WallDriver(self, self._wake)
+                    if self._schedule is not None:
+                        self._driver.restart_windows(self._schedule[0])
+                    self._driver.start()
+                elif self._flight is None:
+                    self._wake.notify()  # an idle wire: the driver looks now
+            elif not self._lockstep and not self._draining:
                 self._drain()
 
     def _fifo_next(self, port: Port) -> None:
@@ -387,6 +437,60 @@ class Medium:
         """:meth:`run_until` ``now + dt_s``."""
         return self.run_until(self._now + dt_s)
 
+    # ------------------------------------------------------------------ wall-clock driver
+    def set_schedule(self, origin_s: float, tick_s: float) -> None:
+        """Wall clock: the run's ticks start at ``origin_s`` (epoch s) and last ``tick_s``; a
+        frame offered from now on is late when it leaves the wire more than a tick after it
+        was offered (as a lockstep frame offered at its slot's start that leaves after the
+        slot's end). The load windows (:class:`~bus_sim.simbus.wallclock.WallDriver`)
+        restart at ``origin_s``."""
+        if not self._wall:
+            raise MediumError("set_schedule: only a wall-clock medium follows the wall clock")
+        if not (math.isfinite(origin_s) and math.isfinite(tick_s) and tick_s > 0):
+            raise MediumError(f"set_schedule: tick_s must be positive, not {tick_s}")
+        with self._lock:
+            self._schedule = (origin_s, tick_s)
+            if self._driver is not None:
+                self._driver.restart_windows(origin_s)
+
+    def wall_step(self, now: float) -> float | None:
+        """The wall clock's driver, lock held, at wall time ``now`` (epoch s): deliver the
+        frame on the wire if its EOF has ended, put the next one on it (back to back when
+        frames waited for the wire, else no earlier than ``now``). Returns when the frame on
+        the wire leaves it (epoch s), None when the wire is idle."""
+        flight = self._flight
+        busy = False
+        if flight is not None:
+            if flight[4] > now:
+                return flight[4]
+            self._finish(flight)
+            busy = True
+        if not busy and now > self._now:
+            self._now = now  # an idle wire: the next frame starts when the driver looks
+        if self._heap:  # on the wire, delivered by a later step (maybe at once, when behind)
+            self._transmit(math.inf, deliver_by=-math.inf)
+        return self.in_flight_until
+
+    def timeline(self, now: float) -> float:
+        """Wall clock: how far the wire's own time has got at wall time ``now`` (s): ``now``,
+        or the end of the last frame while the driver is behind with frames waiting."""
+        if self._flight is None and not self._heap:
+            return now
+        return min(now, self._wire_free)
+
+    def busy_until(self, t_s: float) -> float:
+        """Wire busy time (s) up to ``t_s``: ``stats.busy_s`` without what the frame on the
+        wire occupies after ``t_s``."""
+        return self.stats.busy_s - max(0.0, self._wire_free - t_s)
+
+    def overdue(self, t_s: float) -> int:
+        """Frames waiting for the wire that are late by ``t_s`` (wall clock: offered more than
+        a tick before)."""
+        late = [e[2] for e in self._heap]
+        for p in self._ports:
+            late.extend(p.txq)
+        return sum(1 for f in late if f.deadline is not None and f.deadline <= t_s)
+
     # ------------------------------------------------------------------ the wire
     def _idle(self, gap_s: float) -> None:
         self._recessive += gap_s * self.bitrate / _RECESSIVE_RUN
@@ -421,14 +525,15 @@ class Medium:
                 group.append(g)
         return group
 
-    def _transmit(self, t_end: float) -> bool:
+    def _transmit(self, t_end: float, deliver_by: float | None = None) -> bool:
         """Put the next frame on the wire if it starts before ``t_end``; deliver it if it ends
-        by ``t_end``. False when nothing (more) goes on the wire before ``t_end``."""
+        by ``t_end`` (``deliver_by``, when given). False when nothing (more) goes on the wire
+        before ``t_end`` or the frame is left in flight."""
         heap = self._heap
         if not heap:
             return False
         start = self._wire_free
-        now = time.time() if self._wall else self._now
+        now = self._now
         if now > start:
             self._idle(now - start)
             start = self._wire_free = now
@@ -436,6 +541,12 @@ class Medium:
             return False
         f = heapq.heappop(heap)[2]
         group = self._collect(f) if heap and heap[0][0] == f.key else None
+        if group is not None and len(group) == 1:
+            group = None  # the same controller's next frame: no collision
+        if self._buffers:
+            for g in group or (f,):
+                if self._buffers.get((g.port, g.key)) is g:
+                    del self._buffers[(g.port, g.key)]
         destroyed = False
         for fault in self._faults:
             if fault(f.msg):
@@ -467,7 +578,7 @@ class Medium:
         self._busy(start, end)
         left = end - IFS_BITS * self._tbit  # end of EOF (of the error delimiter)
         flight = (winners, failed, destroyed, start, left)
-        if left > t_end:
+        if left > (t_end if deliver_by is None else deliver_by):
             self._flight = flight
             return False
         self._finish(flight)
