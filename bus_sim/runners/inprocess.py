@@ -23,7 +23,7 @@ from __future__ import annotations
 import sys
 import time
 from contextlib import ExitStack
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 from bms_node.agent import NodeAgent
 from bms_node.group import run_max_xi
@@ -42,8 +42,15 @@ from bus_sim.runners.node_report import StateTap, write_node_state
 from bus_sim.runners.result import RunResult
 from dbc.errors import RunError
 
-if TYPE_CHECKING:
-    from bus_sim.runners.simbus_realtime import WallWire
+
+class Wire(Protocol):
+    """What a run's wire gives :func:`run_inprocess` (the simulated bus on the wall clock,
+    :class:`bus_sim.runners.simbus_realtime.WallWire`): figures for the run record and a
+    hook at each firing of the real-time clock."""
+
+    info: dict[str, Any]
+
+    def on_tick(self, k: int, engine: Any, clock: Any) -> None: ...
 
 
 def run_inprocess(
@@ -62,7 +69,7 @@ def run_inprocess(
     node_layer=NodeFaultLayer,
     bus_factory=None,
     key_file: str | None = None,
-    wire: WallWire | None = None,
+    wire: Wire | None = None,
 ) -> RunResult:
     """Run ``scenario`` with every node a thread of this process; see the module docstring.
 
