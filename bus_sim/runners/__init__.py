@@ -16,13 +16,42 @@ campaigns or the command line.
 from __future__ import annotations
 
 from contextlib import ExitStack
+from importlib import import_module
+from typing import TYPE_CHECKING, Any
 
 from bus_sim.runners import capabilities
-from bus_sim.runners.inprocess import run_in_loop, run_inprocess, run_realtime_inprocess
-from bus_sim.runners.processes import run_external, run_processes, zmq_broker
-from bus_sim.runners.result import RunResult
-from bus_sim.runners.simbus_lockstep import run_simbus
-from bus_sim.runners.simbus_realtime import run_simbus_realtime
+
+if TYPE_CHECKING:
+    from bus_sim.runners.inprocess import run_in_loop, run_inprocess, run_realtime_inprocess
+    from bus_sim.runners.processes import run_external, run_processes, zmq_broker
+    from bus_sim.runners.result import RunResult
+    from bus_sim.runners.simbus_lockstep import run_simbus
+    from bus_sim.runners.simbus_realtime import run_simbus_realtime
+
+#: The runners and their modules, imported on first use (PEP 562): a ``bess-hil node``
+#: process needs this package's bus helpers (:mod:`.buses`) and its capability table only,
+#: not the engine, the log writer and the runners (about 0.13 s of CPU less per process).
+_LAZY = {
+    "run_in_loop": "inprocess", "run_inprocess": "inprocess",
+    "run_realtime_inprocess": "inprocess", "run_external": "processes",
+    "run_processes": "processes", "zmq_broker": "processes", "RunResult": "result",
+    "run_simbus": "simbus_lockstep", "run_simbus_realtime": "simbus_realtime",
+}  # fmt: skip
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def _entry(name: str) -> Any:
+    """The runner ``name`` as this package has it now (imported on first use; a test's
+    stand-in set on the package is taken as it is)."""
+    return globals().get(name) or __getattr__(name)
 
 
 def run(
@@ -65,13 +94,13 @@ def run(
         channel=channel,
     )
     if interface == "simbus" and realtime is not None:
-        return run_simbus_realtime(scenario, log_path, realtime, estimator=estimator,
+        return _entry("run_simbus_realtime")(scenario, log_path, realtime, estimator=estimator,
                                    progress=progress, channel=channel, key_file=key_file)  # fmt: skip
     if interface == "simbus":
-        return run_simbus(scenario, log_path, estimator=estimator, progress=progress,
+        return _entry("run_simbus")(scenario, log_path, estimator=estimator, progress=progress,
                           channel=channel, key_file=key_file)  # fmt: skip
     if processes:
-        return run_processes(
+        return _entry("run_processes")(
             scenario,
             log_path,
             interface=interface,
@@ -90,8 +119,8 @@ def run(
     with ExitStack() as stack:
         if interface == "zmq" and (not channel or start_broker):
             # as with --processes: a private proxy of ours, or one we start on the channel
-            channel, _ = zmq_broker(channel, start_broker, stack)
-        return run_inprocess(
+            channel, _ = _entry("zmq_broker")(channel, start_broker, stack)
+        return _entry("run_inprocess")(
             scenario,
             log_path,
             realtime=realtime,
@@ -130,7 +159,7 @@ def run_sim(
         mode = SIM_REALTIME
     duts = dut.duts if dut is not None else ()
     capabilities.check(mode, interface, scenario, key_file=key_file, duts=duts)
-    return run_external(
+    return _entry("run_external")(
         scenario,
         log_path,
         interface=interface,
@@ -161,4 +190,5 @@ __all__ = [
     "run_realtime_inprocess",
     "run_simbus",
     "run_simbus_realtime",
+    "zmq_broker",
 ]
