@@ -15,8 +15,9 @@ the attributes of :class:`bms_node.node.ScenarioView` (``NodeConfig.from_scenari
 :class:`hil_scenarios.model.Scenario` has.
 
 Inside, bottom first: the pure math (``estimators``, ``allocation``, ``graph``, ``wmsr``,
-``trigger``, ``config``, ``kernel``) imports numpy at most; ``batch`` (one kernel call for many
-nodes' steps) the math; ``node`` the batch, python-can and ``dbc``; ``group``, ``agent``,
+``trigger``, ``config``, ``kernel``, ``lone_code``) imports numpy at most; ``batch`` (one kernel
+call for many nodes' steps) and ``lone`` (one node's step in plain floats, bit for bit the
+kernel's) the math; ``node`` those, python-can and ``dbc``; ``group``, ``agent``,
 ``realtime_agent`` and ``sync_watch`` (the agents' Sync watchdog) the node. No module imports
 one above it, not even for type checkers (tests/test_node_layers.py).
 """

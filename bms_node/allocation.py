@@ -16,6 +16,8 @@ is then clamped to the BESS's rating, so the set-point is always finite and with
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 #: Floor of the allocation denominator (SoC fraction).
@@ -45,6 +47,40 @@ def allocate(
     power = np.where(headroom > 0.0, phat * headroom / average_headroom, 0.0)
     power = np.where(np.isfinite(power), power, 0.0)
     return np.clip(power, -np.asarray(rating), np.asarray(rating))
+
+
+def allocate_one(
+    phat: float,
+    ehat: float,
+    soc: float,
+    a1: float,
+    a2: float,
+    rating: float,
+    guard: float = DENOMINATOR_GUARD,
+) -> float:
+    """:func:`allocate` of one node in plain floats (1/h): the same IEEE operations in the same
+    order, so the same set-point bit for bit (a NaN floor or a non-finite quotient as there)."""
+    if phat > 0.0:
+        headroom, average_headroom = soc - a2, ehat - a2
+    else:
+        headroom, average_headroom = a1 - soc, a1 - ehat
+    if average_headroom < guard:  # numpy's maximum: a NaN stays NaN
+        average_headroom = guard
+    power = phat * headroom / average_headroom if headroom > 0.0 else 0.0
+    if not math.isfinite(power):
+        return 0.0
+    if power < -rating:
+        return -rating
+    if power > rating:
+        return rating
+    return power
+
+
+def mode_one(power: float) -> int:
+    """:func:`mode_of` of one set-point."""
+    if power > 0.0:
+        return MODE_DISCHARGE
+    return MODE_CHARGE if power < 0.0 else MODE_IDLE
 
 
 def mode_of(power: np.ndarray | float) -> np.ndarray:

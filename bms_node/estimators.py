@@ -174,7 +174,10 @@ class PPCEstimator(ConsensusEstimator):
         # funnel(t) written out once for the whole list (the same operations, in the same order)
         span, neg_lam, start, rho_inf = self.rho0 - self.rho_inf, -self.lam, self.t0, self.rho_inf
         exp = math.exp
-        return [span * exp(neg_lam * max(t - start, 0.0)) + rho_inf for t in times]
+        # ``0.0 if 0.0 > d else d`` is ``max(d, 0.0)`` (a NaN and -0.0 included), without the call
+        return [
+            span * exp(neg_lam * (0.0 if 0.0 > (d := t - start) else d)) + rho_inf for t in times
+        ]
 
     def edge_params(self) -> dict[str, float]:
         return {"k": self.k}

@@ -8,12 +8,14 @@ The node knows only what crosses the bus (docs/DESIGN.md section 2):
 * ``Sync`` frames carrying the tick k and the period.
 
 On ``Sync(k)`` it advances both estimators (power channel x = D_i, SoC channel x = E_i) over
-[t_{k-1}, t_k] with the numerical kernel :func:`bms_node.kernel.integrate` (as a batch of one;
-:class:`bms_node.group.NodeGroup` batches many nodes through the same code, with bit-identical
-results), holding its own last measurement and its neighbours' last received estimates (those
-sent at tick k-1, summed in ascending neighbour id), forms
-xhat_i(t_k) = z_i(t_k) + x_i(t_k), computes its set-point with :func:`bms_node.allocation.allocate`
-and answers ``Est(k)``, every ``heartbeat_ticks`` ticks its ``Diag`` (max |xi| per channel since
+[t_{k-1}, t_k] with the scalar step :class:`bms_node.lone.LoneStep` (bit for bit the numerical
+kernel :func:`bms_node.kernel.integrate` as a batch of one, which ``NodeConfig.step = "kernel"``
+runs instead; :class:`bms_node.group.NodeGroup` batches many nodes through the kernel, with
+bit-identical results), holding its own last measurement and its neighbours' last received
+estimates (those sent at tick k-1, summed in ascending neighbour id), forms
+xhat_i(t_k) = z_i(t_k) + x_i(t_k), computes its set-point with
+:func:`bms_node.allocation.allocate_one` and answers ``Est(k)``, every ``heartbeat_ticks``
+ticks its ``Diag`` (max |xi| per channel since
 the last one, funnel violations, dropped frames, live neighbours) and its CiA 301 ``Heartbeat``
 (the NMT state), and ``Cmd(k)`` last (the bus simulator waits for the ``Cmd`` frames). The alive
 counter numbers the node's transmission slots of each message (:mod:`dbc.e2e`): Est and
@@ -65,10 +67,11 @@ from typing import Any, Protocol
 
 import can
 
-from bms_node.allocation import allocate, mode_of
+from bms_node.allocation import allocate_one, mode_one
 from bms_node.batch import KernelSpec, NeighbourState, SyncBatch, SyncStep
 from bms_node.config import make_pair
 from bms_node.kernel import MS_PER_HOUR, step_times
+from bms_node.lone import LoneStep, supports
 from bms_node.trigger import (
     PERIODIC,
     Communication,
@@ -90,6 +93,10 @@ NMT_OPERATIONAL = int(NmtState.OPERATIONAL)
 NMT_BOOT_UP = int(NmtState.BOOT_UP)
 #: Drop reason of a frame whose needed signal is "not available" (all-ones raw value).
 SNA_VALUE = "sna_value"
+#: How a lone node integrates its step (:attr:`NodeConfig.step`): "scalar", the plain-float
+#: step of :mod:`bms_node.lone`, or "kernel", :func:`bms_node.kernel.integrate` as a batch of
+#: one; the two agree bit for bit (tests/test_lone.py), the scalar one is several times faster.
+STEPS = ("scalar", "kernel")
 
 
 class EstimatorSection(Protocol):
@@ -175,6 +182,8 @@ class NodeConfig:
     #: mode: the Est, not the Heartbeat, which has no MAC; bms_node.trigger.liveness_ticks)
     authenticated: bool = False
     period_ms: float | None = None  # the scenario's Sync period (None: the first Sync's)
+    #: a lone node's estimator step (:data:`STEPS`; a NodeGroup always runs the kernel)
+    step: str = "scalar"
 
     @classmethod
     def from_scenario(
@@ -282,6 +291,12 @@ class BmsNode:
             self.reopen,
             cfg.trim_f,
             self.event,
+        )
+        if cfg.step not in STEPS:
+            raise ValueError(f"step {cfg.step!r}: one of {', '.join(STEPS)}")
+        #: a lone step in plain floats (bms_node/lone.py) when the estimators allow it
+        self.scalar_step = (
+            LoneStep(self.kernel) if cfg.step == "scalar" and supports(self.kernel) else None
         )
         # nodes whose kernel_key is equal may be integrated in one kernel call (same kernel)
         self.kernel_key = (
@@ -582,14 +597,27 @@ class BmsNode:
         if step is None:
             return []
         if step.integrate:
-            batch = SyncBatch(self.kernel)
-            batch.add(step)
-            batch.run()
+            self.integrate(step)
         self.estimate(step)
+        return self.end_sync(step, self.allocation())
+
+    def integrate(self, step: SyncStep) -> None:
+        """Integrate ``step`` (from :meth:`begin_sync`, ``integrate`` true) alone: the scalar
+        step (:class:`bms_node.lone.LoneStep`) or a :class:`bms_node.batch.SyncBatch` of one
+        (:attr:`NodeConfig.step`), which give the same result bit for bit."""
+        if self.scalar_step is not None:
+            self.scalar_step(step)
+            return
+        batch = SyncBatch(self.kernel)
+        batch.add(step)
+        batch.run()
+
+    def allocation(self) -> float:
+        """The set-point (1/h) from the current estimates and measured SoC
+        (:func:`bms_node.allocation.allocate_one`, bit for bit the vectorised allocation)."""
         cfg, soc = self.config, self.soc
         assert soc is not None  # measured: begin_sync made the step
-        power = float(allocate(self.phat, self.ehat, soc, cfg.a1, cfg.a2, cfg.rating))
-        return self.end_sync(step, power)
+        return allocate_one(self.phat, self.ehat, soc, cfg.a1, cfg.a2, cfg.rating)
 
     # The three phases of a Sync, public for NodeGroup (which runs the kernel and the
     # allocation once for all its nodes between them): begin_sync, [SyncBatch of the steps
@@ -657,7 +685,7 @@ class BmsNode:
         self.x_prev_power, self.x_prev_soc = load, soc
 
     def end_sync(self, step: SyncStep, power: float) -> list[can.Message]:
-        """The set-point ``power`` (from :func:`allocate`) and the answer frames."""
+        """The set-point ``power`` (from :meth:`allocation`) and the answer frames."""
         tick = step.tick
         self.power = power
         self.max_xi = max(self.max_xi, *self.max_xi_since_heartbeat.values())
@@ -726,7 +754,7 @@ class BmsNode:
             )
             out.append(codec.encode("Heartbeat", nid, {"NodeState": NMT_OPERATIONAL}))
             self.max_xi_since_heartbeat = {"power": 0.0, "soc": 0.0}
-        mode = int(mode_of(self.power))
+        mode = mode_one(self.power)
         out.append(
             codec.encode(
                 "Cmd",

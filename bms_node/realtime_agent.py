@@ -13,7 +13,10 @@ neighbours' latest Est) and sends what the node answers (Est, Diag and Heartbeat
 Between firings it receives: Meas and Est frames go to the node, Sync frames set the clock
 (those the node's Sync acceptance rule takes, dbc/syncrule.py; when the rule gives up the
 provisional timeline of the first Sync, a forged one, for another, the epoch is learnt anew
-from the Sync that replaced it, the node starts again there and the timer restarts).
+from the Sync that replaced it, the node starts again there and the timer restarts). Once the
+Sync of the tick its next firing answers is in, no Sync is due before that firing: the agent
+sleeps until it and takes in what arrived meanwhile at the firing (the node uses it only
+then), so a tick costs it a few wake-ups, not one per frame.
 
 NMT as in :class:`bms_node.agent.NodeAgent`: the node's NMT frames go out as it queues them; with
 a ``sync_timeout_s`` the node stops by itself on Sync silence, and after a pause (the loop's
@@ -22,8 +25,11 @@ waits, stopped, for the simulator's reset (:mod:`bms_node.sync_watch`). The end 
 (``RunEnd``) forgets the epoch and stops the timer: the next run's Syncs set them anew.
 
 Timing figures (:class:`TimerStats`): the firing intervals (period jitter = |interval - cycle|),
-steps, and ticks skipped (the timer came more than one tick late: the node resumes with a
-one-period step from where it was, its frames of the skipped ticks are missing).
+steps, ticks skipped (the timer came more than one tick late: the node resumes with a
+one-period step from where it was, its frames of the skipped ticks are missing) and late
+answers (the tick's last frame went out after the simulator's next Sync was due, its deadline:
+``epoch + (tick + 1) * period / time_scale``); a skipped tick or a late answer is a deadline
+miss (:attr:`TimerStats.deadline_misses`).
 """
 
 from __future__ import annotations
@@ -61,6 +67,13 @@ class TimerStats:
     skipped: int = 0  # ticks the timer jumped over
     idle: int = 0  # firings with no new tick (timer faster than the ticks)
     stalls: list[tuple[int, int]] = field(default_factory=list)  # (tick, gap) of skips, first 1000
+    late_answers: int = 0  # steps whose answer went out after their deadline (the next Sync)
+    worst_late_s: float = 0.0  # the latest of them: wall s past the deadline
+
+    @property
+    def deadline_misses(self) -> int:
+        """Ticks not answered before the simulator's next Sync: late answers + ticks skipped."""
+        return self.late_answers + self.skipped
 
     def jitter(self) -> dict[str, float]:
         return percentiles_ms([abs(x - self.cycle_s) for x in self.intervals])
@@ -73,8 +86,24 @@ class TimerStats:
             "skipped": self.skipped,
             "idle": self.idle,
             "stalls": [list(x) for x in self.stalls],
+            "late_answers": self.late_answers,
+            "deadline_misses": self.deadline_misses,
+            "worst_late_ms": self.worst_late_s * 1e3,
             "jitter_ms": self.jitter(),
         }
+
+    def line(self) -> str:
+        """The figures in one line (a node process prints it at exit)."""
+        j = self.jitter()
+        trio = " / ".join(
+            "n/a" if math.isnan(j[k]) else f"{j[k]:.2f}" for k in ("p50", "p99", "max")
+        )
+        return (
+            f"real time: {self.steps} steps, {self.deadline_misses} deadline misses "
+            f"({self.late_answers} answers after the next Sync was due, worst "
+            f"{self.worst_late_s * 1e3:.2f} ms late; {self.skipped} ticks skipped), timer "
+            f"jitter p50/p99/max {trio} ms"
+        )
 
 
 def spread_phase(node_id: int) -> float:
@@ -115,6 +144,7 @@ class RealtimeAgent(AgentThread):
         self._est_ids = {node.codec.frame_id("Est", j): j for j in node.neighbours}
         self._sync_id = node.codec.frame_id("Sync")
         self._heard: set[int] = set()  # neighbours whose Est arrived since the last step
+        self._sync_tick: int | None = None  # tick of the last Sync taken (the clock's)
         self._restart = False  # the epoch restarted on a new timeline: the timer restarts
         self._ends = node.run_ends  # RunEnd frames the node took (a new one: the run is over)
         self._stop = threading.Event()
@@ -139,6 +169,14 @@ class RealtimeAgent(AgentThread):
             self._restart = True
         elif self.epoch is None or estimate < self.epoch:
             self.epoch = estimate
+        self._sync_tick = tick
+
+    def _tick_of(self, slot: int) -> int:
+        """The tick timer slot ``slot`` steps: the simulated time of the slot, in periods."""
+        period_ms = self._period_ms
+        assert period_ms is not None  # the timer runs from a Sync's epoch and period
+        t_sim = (slot + self.phase) * self.cycle_s * self.time_scale
+        return math.floor(t_sim / (period_ms / 1e3) + 1e-9)
 
     def _fire(self, slot: int) -> None:
         """Step the node for timer slot ``slot`` (its tick: the simulated time of the slot)."""
@@ -146,8 +184,7 @@ class RealtimeAgent(AgentThread):
         period_ms = self._period_ms
         assert period_ms is not None  # the timer runs from a Sync's epoch and period
         period_s = period_ms / 1e3
-        t_sim = (slot + self.phase) * self.cycle_s * self.time_scale
-        tick = math.floor(t_sim / period_s + 1e-9)
+        tick = self._tick_of(slot)
         last = node.last_tick
         if tick < 0 or (last is not None and tick <= last):
             self.stats.idle += 1
@@ -163,6 +200,12 @@ class RealtimeAgent(AgentThread):
         if out:
             self.stats.steps += 1
         self._send(out)
+        if out and self.epoch is not None and node.nmt.operational:
+            # its deadline: the simulator's next Sync (epoch: the least delayed Sync's estimate)
+            late = time.monotonic() - (self.epoch + (tick + 1) * period_s / self.time_scale)
+            if late > 0.0:
+                self.stats.late_answers += 1
+                self.stats.worst_late_s = max(self.stats.worst_late_s, late)
 
     def _send(self, frames: list[can.Message]) -> None:
         if frames:
@@ -233,6 +276,12 @@ class RealtimeAgent(AgentThread):
                         slot = max(slot, current)
                         self._fire(slot)
                         slot += 1
+                        continue
+                    sync = self._sync_tick
+                    if sync is not None and sync >= self._tick_of(slot):
+                        # the Sync this firing answers is in: none is due before the firing
+                        self._sync_tick = None
+                        self._stop.wait(next_fire - now)
                         continue
                 wait = 0.05 if next_fire is None else min(next_fire - now, 0.05)
                 msg = bus.recv(max(wait, 0.0))

@@ -15,8 +15,8 @@ PACKAGE = ROOT / "bms_node"
 #: What bms_node may import besides the standard library (top-level names).
 ALLOWED = {"bms_node", "numpy", "can", "dbc"}
 
-#: bms_node's modules, bottom first: the math, the batch (one kernel call for many steps), the
-#: node, what runs nodes. ``bms_node`` (the package) and ``bms_node.errors`` (a deprecated alias
+#: bms_node's modules, bottom first: the math, the batch (one kernel call for many steps) and
+#: the lone node's scalar step, the node, what runs nodes. ``bms_node`` (the package) and ``bms_node.errors`` (a deprecated alias
 #: of dbc.errors) import no module of it.
 LAYERS = (
     (
@@ -27,8 +27,9 @@ LAYERS = (
         "trigger",
         "config",
         "kernel",
+        "lone_code",
     ),
-    ("batch",),
+    ("batch", "lone"),
     ("node",),
     ("group", "agent", "realtime_agent", "sync_watch"),
 )

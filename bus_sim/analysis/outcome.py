@@ -15,7 +15,12 @@ the run itself is judged (each a *problem*, which makes the verdict "outside"):
 - **a split graph**: the live nodes' communication graph fell apart; each part gets its own
   labelled figures and the whole fails;
 - **incomplete**: the run ended before its last planned tick (``timing.n_ticks``), or could not
-  complete: exit code 3, whatever ``--check`` says.
+  complete: exit code 3, whatever ``--check`` says;
+- **overloaded** (real time, judged from the run's own report: a log read alone does not carry
+  the nodes' timer figures): a node missed deadlines (its answer went out after the next Sync
+  was due, or its timer skipped ticks) or the simulator fired late. One verdict entry names
+  the deadline misses per node (:func:`overload_text`); the node losses the simulator detected
+  meanwhile follow from it and are not listed again as problems of their own.
 
 When security is on, no figure rests on a frame a forger could send: the funnel figures come
 from the nodes' own state when the nodes ran in this process (``node_max_xi`` of the run's
@@ -114,6 +119,9 @@ class Outcome:
     #: the scenario the metrics were taken against: detected losses added as node_loss
     #: faults (:func:`hil_scenarios.faults.with_node_losses`)
     judged_scenario: Scenario | None = None
+    #: real time, overloaded: deadline misses per node (the nodes' own counts), else None
+    overload: dict[int, int] | None = None
+    overload_sim_late: int = 0  # the simulator's late firings, with ``overload``
 
     # ---------------------------------------------------------------- the verdict
     @property
@@ -228,6 +236,12 @@ class Outcome:
                 if self.node_side_drops is None
                 else {str(k): dict(v) for k, v in self.node_side_drops.items()},
                 "problems": self.problems,
+                "overload": None
+                if self.overload is None
+                else {
+                    "deadline_misses": {str(k): v for k, v in self.overload.items()},
+                    "sim_late": self.overload_sim_late,
+                },
                 "node_problems": [{"node": nid, "what": what} for nid, what in self.node_problems],
                 "incomplete": self.incomplete,
                 "interrupted": self.interrupted,
@@ -272,6 +286,37 @@ def grouped_by_reason(items: list[tuple[int, str]]) -> list[str]:
         f"{what}: {len(ids)} node{'s' if len(ids) != 1 else ''} ({id_ranges(ids)})"
         for what, ids in by.items()
     ]
+
+
+def overload_text(misses: dict[int, int], sim_late: int) -> str:
+    """The verdict entry of an overloaded real-time run: deadline misses per node (up to
+    :data:`NAMED_NODES_MAX` nodes by name, beyond that the total and the worst node) and the
+    simulator's late firings."""
+    if len(misses) <= NAMED_NODES_MAX:
+        per = ", ".join(f"{nid}: {n}" for nid, n in sorted(misses.items())) or "n/a"
+        text = f"overloaded (deadline misses per node {per}"
+    else:
+        worst = max(sorted(misses), key=lambda nid: misses[nid])
+        missed = sorted(nid for nid, n in misses.items() if n)
+        text = (
+            f"overloaded ({sum(misses.values())} deadline misses at {len(missed)} of "
+            f"{len(misses)} nodes ({id_ranges(missed)}), most {misses[worst]} at node {worst}"
+        )
+    return text + (f"; simulator {sim_late} firings late)" if sim_late else ")")
+
+
+def _judge_overload(out: Outcome, report) -> None:
+    """Real time: an overloaded run (:meth:`bus_sim.core.realtime.RealtimeReport.overload`)
+    gets one verdict entry; the unscripted losses detected meanwhile are its consequence."""
+    misses = report.overload()
+    if misses is None:
+        return
+    out.overload = misses
+    out.overload_sim_late = int(report.sim_late)
+    out.node_problems = [
+        (nid, what) for nid, what in out.node_problems if not what.startswith("lost (not scripted)")
+    ]
+    out.problems.insert(0, overload_text(misses, out.overload_sim_late))
 
 
 # -------------------------------------------------------------------- building it
@@ -580,6 +625,9 @@ def evaluate_log(path: str, run=None, *, trust_diag: bool | None = None) -> Outc
         every_tick=not realtime,  # lockstep: every live node answers every tick
     )
     out.logged = logged
+    report = getattr(run, "realtime", None)
+    if realtime and report is not None:
+        _judge_overload(out, report)
     sim = getattr(result, "sim_node_drops", None)
     out.sim_drops = dict(sim) if sim is not None else dict(logged.node_drops)
     if result is not None and getattr(result, "node_drops", None):

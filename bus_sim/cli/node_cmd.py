@@ -41,6 +41,9 @@ from bus_sim.cli.busopts import add_bus_arguments, open_bus_from_args, resolved_
 from dbc.errors import BessHilError
 from dbc.layout import NODE_ID_MAX, NODE_ID_MIN
 
+#: ``--step`` choices (bms_node.node.STEPS, not imported here: the parser is built at start-up)
+STEPS = ("scalar", "kernel")
+
 if TYPE_CHECKING:
     from bms_node.agent import NodeAgent
     from bms_node.realtime_agent import RealtimeAgent
@@ -80,6 +83,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="CANopen node id of this node",
     )
     parser.add_argument("--estimator", choices=("ppc", "linear", "prescribed_time"))
+    parser.add_argument(
+        "--step",
+        choices=STEPS,
+        default="scalar",
+        help="the estimator step: scalar (plain floats, default) or kernel (the batched "
+        "kernel as a batch of one); both give the same frames, bit for bit",
+    )
     parser.add_argument(
         "--realtime", action="store_true", help="step on its own timer, not on each Sync"
     )
@@ -190,7 +200,9 @@ def run(args: argparse.Namespace) -> int:
         from bus_sim.runners.lifetime import ParentWatch
 
         parent = ParentWatch()
-    node = BmsNode(NodeConfig.from_scenario(scenario, args.node_id, args.estimator))
+    config = NodeConfig.from_scenario(scenario, args.node_id, args.estimator)
+    config.step = getattr(args, "step", "scalar")
+    node = BmsNode(config)
     node.nmt.hold_for_start()  # a process of its own waits for the simulator's "start"
     node.announce = True
     layer = NodeFaultLayer(scenario, args.node_id)  # checks the fault parameters first
@@ -224,6 +236,11 @@ def run(args: argparse.Namespace) -> int:
     else:
         agent = NodeAgent(node, bus, sync_timeout_s=sync_timeout)
     gone = parent.parent_gone if parent is not None else (lambda: False)
+    import gc
+
+    # what start-up built (modules, scenario, codec tables) lives as long as the process: out
+    # of the collector's way, so that its full collections do not walk it again and again
+    gc.freeze()
     try:
         node.stay = args.stay
         agent.start()
@@ -269,6 +286,7 @@ def run(args: argparse.Namespace) -> int:
         from bus_sim.core.realtime import STATS_PREFIX
 
         assert isinstance(agent, RealtimeAgent)  # --realtime: opts, a real-time agent
+        print(f"node {args.node_id}: {agent.stats.line()}", file=sys.stderr)
         stats = dict(agent.stats.as_dict(), max_xi=node.max_xi, node=args.node_id)
         print(STATS_PREFIX + json.dumps(stats), file=sys.stderr)
     return 0

@@ -101,6 +101,7 @@ def realtime_lines(report, per_node: bool = False) -> str:
         f"real time: x{report.time_scale:g}, simulator period {report.tick_wall_s * 1e3:g} ms "
         f"wall; simulator jitter p50/p99/max {trio(report.sim_jitter())} ms, "
         f"{report.sim_late} firings late",
+        f"  {report.silence_line()}",
         f"  node timer jitter p99: {spread(timer_p99, '.2f', ' ms')}",
         "  Cmd arrival jitter p99: "
         + spread({nid: report.arrival_jitter(nid)["p99"] for nid in nodes}, ".2f", " ms"),
@@ -111,6 +112,14 @@ def realtime_lines(report, per_node: bool = False) -> str:
         + spread(
             {
                 nid: (math.nan if r.timer is None else r.timer["skipped"])
+                for nid, r in nodes.items()
+            },
+            ".0f",
+        ),
+        "  deadline misses (late answers + ticks skipped): "
+        + spread(
+            {
+                nid: (math.nan if r.deadline_misses is None else r.deadline_misses)
                 for nid, r in nodes.items()
             },
             ".0f",
@@ -270,8 +279,18 @@ def outcome_lines(outcome, per_node: bool = False) -> list[str]:
     lines.append(outcome.coverage_line())
     if outcome.reached_ticks is not None:
         lines.append(f"ticks: {outcome.reached_ticks} of {outcome.planned_ticks} planned")
+    detected = [x for x in outcome.losses if not x.scripted]
     for loss in outcome.losses:
-        lines.append("loss: " + loss.text())
+        if outcome.overload is None or loss.scripted:
+            lines.append("loss: " + loss.text())
+    if outcome.overload is not None and detected:
+        from bus_sim.analysis.outcome import id_ranges
+
+        back = sum(x.rejoin_tick is not None for x in detected)
+        lines.append(
+            f"losses while overloaded: {len(detected)} detected (not scripted) at nodes "
+            f"{id_ranges(sorted({x.node for x in detected}))}, {back} rejoined"
+        )
     rejected = rejected_line(outcome.sim_drops, "rejected by the simulator", per_node)
     if rejected:
         lines.append(rejected)

@@ -37,6 +37,7 @@ node's layer always passes it (a node lost by a ``node_loss`` fault still ends w
 from __future__ import annotations
 
 import math
+import time
 from collections import Counter, deque
 
 import can
@@ -96,14 +97,37 @@ class FaultBus(can.BusABC):
         super().__init__(channel=getattr(bus, "channel", None))  # type: ignore[arg-type]
 
     # ------------------------------------------------------------------ python-can hooks
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """:meth:`can.BusABC.recv` (a frame, or None after ``timeout`` s; None: wait for one)
+        without its per-frame filter and logging work when the wrapper has no filters of its
+        own (the wrapped bus filters and logs): a node process receives every frame here."""
+        if self._filters:
+            return super().recv(timeout)
+        ready = self._ready
+        if ready:
+            return ready.popleft()
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            msg, _ = self._recv_internal(timeout)
+            if msg is not None:
+                return msg
+            if deadline is not None:
+                timeout = deadline - time.monotonic()
+                if timeout <= 0:
+                    return None
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        if self._ready:
-            return self._ready.popleft(), True
+        ready = self._ready
+        if ready:
+            return ready.popleft(), True
         msg = self.bus.recv(timeout)
         while msg is not None:
-            self._ready.extend(self.layer.rx(msg))
-            if self._ready:
-                return self._ready.popleft(), True
+            out = self.layer.rx(msg)
+            if len(out) == 1:  # the usual case: one frame crosses
+                return out[0], True
+            ready.extend(out)
+            if ready:
+                return ready.popleft(), True
             msg = self.bus.recv(0.0)  # swallowed: what else is queued right now
         return None, False
 

@@ -22,9 +22,13 @@ for ``silence_ticks`` periods it listened through on time (:class:`bus_sim.core.
 SilenceMonitor`; a ``heartbeat_loss`` event, a ``node_rejoin`` event when it is heard again).
 Unlike lockstep, a detected loss does not change the plant: a stalled node is silent too, and
 the converter holds its last set-point; the metrics (:func:`bus_sim.analysis.realtime_metrics.
-realtime_metrics`) take the node out from the tick after it was last heard. Nodes report their
-own timer jitter (in-process: the agents; node processes: a ``realtime-stats`` JSON line on
-stderr at exit, :func:`parse_node_stats`).
+realtime_metrics`) take the node out from the tick after it was last heard. The silence
+threshold in wall time is ``silence_ticks * period_s / time_scale``
+(:meth:`RealtimeReport.silence_line`). Nodes report their own timer jitter and deadline misses
+(answers after the next Sync was due, ticks skipped; in-process: the agents; node processes:
+a ``realtime-stats`` JSON line on stderr at exit, :func:`parse_node_stats`). A run whose nodes
+missed deadlines, or whose simulator fired late, is overloaded (:meth:`RealtimeReport.overload`):
+its verdict says so in one line and fails ``--check`` (:mod:`bus_sim.analysis.outcome`).
 
 A real-time run is not deterministic (the scheduling decides which neighbour estimate a node
 has at its firing); its log reads back like a lockstep log (frames grouped by Sync).
@@ -144,6 +148,11 @@ class RealtimeOptions:
         ]
 
 
+#: A real-time run is overloaded when a node missed more than this share of its deadlines,
+#: or the simulator fired late more often than this share of its firings.
+OVERLOAD_SHARE = 0.01
+
+
 @dataclass
 class NodeRealtime:
     node: int
@@ -154,6 +163,14 @@ class NodeRealtime:
     timer: dict | None = None  # the node's own TimerStats.as_dict(), when known
     max_xi: float | None = None  # from the log
 
+    @property
+    def deadline_misses(self) -> int | None:
+        """The node's own count of ticks not answered before the next Sync (late answers and
+        ticks skipped; None: the node reported no figures)."""
+        if self.timer is None:
+            return None
+        return int(self.timer.get("deadline_misses", self.timer.get("skipped", 0)))
+
 
 @dataclass
 class RealtimeReport:
@@ -162,6 +179,34 @@ class RealtimeReport:
     nodes: dict[int, NodeRealtime]
     sim_intervals: list[float] = field(default_factory=list)
     sim_late: int = 0  # simulator firings later than half a period
+    silence_ticks: int | None = None  # periods of silence after which a node is declared lost
+
+    def silence_line(self) -> str:
+        """The simulator's silence threshold in ticks and wall milliseconds."""
+        if self.silence_ticks is None:
+            return "silence threshold: n/a"
+        return (
+            f"silence threshold: {self.silence_ticks} ticks = "
+            f"{self.silence_ticks * self.tick_wall_s * 1e3:g} ms wall (a node unheard that long "
+            "is declared lost)"
+        )
+
+    def overload(self) -> dict[int, int] | None:
+        """Deadline misses per node (the nodes' own counts; nodes that reported none are left
+        out) when the run was overloaded: a node missed more than :data:`OVERLOAD_SHARE` of
+        its ticks' deadlines, or the simulator fired late more than that share of its
+        firings; None when it was not (a few misses of a long run are its jitter, shown in
+        the table, not an overload)."""
+        misses = {nid: r.deadline_misses for nid, r in self.nodes.items()}
+        known = {nid: m for nid, m in misses.items() if m is not None}
+        over = any(
+            m > OVERLOAD_SHARE * max(self.nodes[nid].on_time + self.nodes[nid].late
+                                     + self.nodes[nid].missed, 1)
+            for nid, m in known.items()
+        )  # fmt: skip
+        if not over and not self.sim_late > OVERLOAD_SHARE * (len(self.sim_intervals) + 1):
+            return None
+        return known
 
     def sim_jitter(self) -> dict[str, float]:
         return percentiles_ms([abs(x - self.tick_wall_s) for x in self.sim_intervals])
@@ -185,17 +230,19 @@ class RealtimeReport:
         sj = self.sim_jitter()
         lines = [
             f"real time: x{self.time_scale:g}, simulator period {self.tick_wall_s * 1e3:g} ms "
-            f"wall; simulator jitter p50/p99/max {trio(sj)} ms, {self.sim_late} firings late",
+            f"wall; simulator jitter p50/p99/max {trio(sj)} ms, {self.sim_late} firings late; "
+            + self.silence_line(),
             "node  timer jitter p50/p99/max ms  Cmd arrival jitter ms  on time  late  missed  "
-            "skipped  max |xi|",
+            "skipped  deadline misses  max |xi|",
         ]
         for nid, rec in sorted(self.nodes.items()):
             timer = "n/a" if rec.timer is None else trio(rec.timer["jitter_ms"])
             skipped = "n/a" if rec.timer is None else str(rec.timer["skipped"])
+            misses = "n/a" if rec.deadline_misses is None else str(rec.deadline_misses)
             xi = "n/a" if rec.max_xi is None else f"{rec.max_xi:.3f}"
             lines.append(
                 f"{nid:>4}  {timer:<28}  {trio(self.arrival_jitter(nid)):<21}  {rec.on_time:>7}  "
-                f"{rec.late:>4}  {rec.missed:>6}  {skipped:>7}  {xi}"
+                f"{rec.late:>4}  {rec.missed:>6}  {skipped:>7}  {misses:>15}  {xi}"
             )
         return "\n".join(lines)
 
@@ -205,6 +252,10 @@ class RealtimeReport:
             "time_scale": self.time_scale,
             "sim_jitter_ms": self.sim_jitter(),
             "sim_late": self.sim_late,
+            "silence_ticks": self.silence_ticks,
+            "silence_ms": None
+            if self.silence_ticks is None
+            else self.silence_ticks * self.tick_wall_s * 1e3,
             "nodes": {
                 nid: {
                     "on_time": r.on_time,
@@ -212,6 +263,7 @@ class RealtimeReport:
                     "missed": r.missed,
                     "arrival_jitter_ms": self.arrival_jitter(nid),
                     "timer": r.timer,
+                    "deadline_misses": r.deadline_misses,
                     "max_xi": r.max_xi,
                 }
                 for nid, r in self.nodes.items()
@@ -247,7 +299,10 @@ class RealtimeClock:
         self.engine = engine
         self.tick_wall = tick_wall = self.options.tick_wall_s(sc)
         self.report = RealtimeReport(
-            tick_wall, self.options.time_scale, {nid: NodeRealtime(nid) for nid in ids}
+            tick_wall,
+            self.options.time_scale,
+            {nid: NodeRealtime(nid) for nid in ids},
+            silence_ticks=sc.timing.silence_ticks,
         )
         self.monitor: SilenceMonitor = SilenceMonitor(ids, sc.timing.silence_ticks)
         engine.nmt.monitor = self.monitor  # a rejoin (boot-up) is watched again

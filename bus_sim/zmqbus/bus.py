@@ -241,6 +241,15 @@ class ZmqBus(can.BusABC):
             msg.channel = self.channel
         return msg
 
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """:meth:`can.BusABC.recv`. When the subscriptions are the filters exactly (or there are
+        no filters) a frame needs no second look: it is returned without python-can's
+        per-frame filter pass and level-9 "Received" log record (a node process takes every
+        frame here)."""
+        if self._pending or not (self._exact or not self._filters):
+            return super().recv(timeout)
+        return self._recv_internal(timeout)[0]
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         if self._pending:
             return self._pending.popleft(), False

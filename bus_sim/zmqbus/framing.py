@@ -88,6 +88,16 @@ def decode(body: bytes, is_rx: bool = True) -> tuple[can.Message, int]:
     t, _sender, seq, ts, flags, dlc, n = HEADER.unpack_from(body)
     start = HEADER.size
     channel = body[start : start + n].decode("utf-8", errors="replace") if n else None
+    if not flags and len(body) - start - n <= 64:  # a plain data frame: the other fields' defaults
+        return can.Message(
+            timestamp=ts,
+            arbitration_id=t & 0x1FFF_FFFF,
+            is_extended_id=bool(t & EXTENDED),
+            dlc=dlc,
+            data=body[start + n :],
+            channel=channel,
+            is_rx=is_rx,
+        ), seq
     msg = can.Message(
         timestamp=ts,
         arbitration_id=t & 0x1FFF_FFFF,
