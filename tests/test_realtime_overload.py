@@ -120,13 +120,13 @@ def test_the_overload_entry_replaces_the_losses_it_caused():
 
     out = Outcome("x", [1, 2, 3], 100, 100, None)
     out.node_problems = [(1, "lost (not scripted) at tick 10"), (3, "no Cmd accepted")]
-    _judge_overload(out, _report({1: 30, 2: 0, 3: 12}))
+    _judge_overload(out, _report({1: 30, 2: 0, 3: 12}), [])
     assert out.failed == [
         "node 3: no Cmd accepted",
         "overloaded (deadline misses per node 1: 30, 2: 0, 3: 12)",
     ]
     many = Outcome("y", list(range(1, 21)), 100, 100, None)
-    _judge_overload(many, _report({nid: 2 * (nid > 15) for nid in range(1, 21)}))
+    _judge_overload(many, _report({nid: 2 * (nid > 15) for nid in range(1, 21)}), [])
     assert many.failed == [
         "overloaded (10 deadline misses at 5 of 20 nodes (16-20), most 2 at node 16)"
     ]
@@ -146,3 +146,30 @@ def test_a_few_misses_of_a_long_run_are_jitter_not_an_overload():
     assert report(10).overload() is None and report(0, sim_late=10).overload() is None
     assert report(11).overload() == {1: 11}
     assert report(0, sim_late=11).overload() == {1: 0}
+
+
+def test_a_log_alone_is_judged_overloaded_as_the_run_was():
+    """The runners log the overload (``realtime_overload``): ``report`` of the log alone gives
+    the run's verdict entry; a calm run logs nothing."""
+    from bus_sim.analysis.outcome import _judge_overload
+
+    class Log:
+        def __init__(self):
+            self.events = []
+
+        def event(self, t_h, kind, node, **detail):
+            self.events.append({"t_h": t_h, "kind": kind, "node": node, "detail": detail})
+
+    loaded, calm = Log(), Log()
+    _report({1: 30, 2: 0}, sim_late=4).log_overload(loaded, 0.3)
+    _report({1: 0, 2: 0}).log_overload(calm, 0.3)
+    assert [e["kind"] for e in loaded.events] == ["realtime_overload"] and calm.events == []
+    out = Outcome("x", [1, 2], 100, 100, None)
+    _judge_overload(out, None, loaded.events)
+    assert out.overload == {1: 30, 2: 0} and out.overload_sim_late == 4
+    assert out.failed == [
+        "overloaded (deadline misses per node 1: 30, 2: 0; simulator 4 firings late)"
+    ]
+    quiet = Outcome("y", [1, 2], 100, 100, None)
+    _judge_overload(quiet, None, calm.events)
+    assert quiet.overload is None and quiet.failed == []

@@ -16,9 +16,10 @@ the run itself is judged (each a *problem*, which makes the verdict "outside"):
   labelled figures and the whole fails;
 - **incomplete**: the run ended before its last planned tick (``timing.n_ticks``), or could not
   complete: exit code 3, whatever ``--check`` says;
-- **overloaded** (real time, judged from the run's own report: a log read alone does not carry
-  the nodes' timer figures): a node missed deadlines (its answer went out after the next Sync
-  was due, or its timer skipped ticks) or the simulator fired late. One verdict entry names
+- **overloaded** (real time, judged from the run's own report, which the runners also log as
+  a ``realtime_overload`` event, so a log read alone is judged alike): a node missed deadlines
+  (its answer went out after the next Sync was due, or its timer skipped ticks) or the
+  simulator fired late, above :data:`bus_sim.core.realtime.OVERLOAD_SHARE`. One entry names
   the deadline misses per node (:func:`overload_text`); the node losses the simulator detected
   meanwhile follow from it and are not listed again as problems of their own.
 
@@ -40,6 +41,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 from bus_sim.analysis.metrics import Metrics, compute, subtrace
+from bus_sim.core.realtime import OVERLOAD_EVENT
 from hil_scenarios.faults import with_node_losses
 from hil_scenarios.model import FaultSpec
 
@@ -305,14 +307,31 @@ def overload_text(misses: dict[int, int], sim_late: int) -> str:
     return text + (f"; simulator {sim_late} firings late)" if sim_late else ")")
 
 
-def _judge_overload(out: Outcome, report) -> None:
-    """Real time: an overloaded run (:meth:`bus_sim.core.realtime.RealtimeReport.overload`)
-    gets one verdict entry; the unscripted losses detected meanwhile are its consequence."""
-    misses = report.overload()
+def logged_overload(events: list) -> tuple[dict[int, int], int] | None:
+    """The deadline misses per node and the simulator's late firings of the run's
+    :data:`OVERLOAD_EVENT`, or None (not overloaded, or a log of a version without it)."""
+    for rec in events:
+        if rec.get("kind") == OVERLOAD_EVENT:  # bus_sim.core.realtime
+            detail = rec.get("detail") or {}
+            misses = {int(k): int(v) for k, v in (detail.get("deadline_misses") or {}).items()}
+            return misses, int(detail.get("sim_late", 0))
+    return None
+
+
+def _judge_overload(out: Outcome, report, events: list) -> None:
+    """Real time: an overloaded run (:meth:`bus_sim.core.realtime.RealtimeReport.overload`,
+    or its :data:`OVERLOAD_EVENT` in the log) gets one verdict entry; the unscripted losses
+    detected meanwhile are its consequence."""
+    if report is not None:
+        misses = report.overload()
+        sim_late = int(report.sim_late)
+    else:
+        found = logged_overload(events)
+        misses, sim_late = found if found is not None else (None, 0)
     if misses is None:
         return
     out.overload = misses
-    out.overload_sim_late = int(report.sim_late)
+    out.overload_sim_late = sim_late
     out.node_problems = [
         (nid, what) for nid, what in out.node_problems if not what.startswith("lost (not scripted)")
     ]
@@ -625,9 +644,8 @@ def evaluate_log(path: str, run=None, *, trust_diag: bool | None = None) -> Outc
         every_tick=not realtime,  # lockstep: every live node answers every tick
     )
     out.logged = logged
-    report = getattr(run, "realtime", None)
-    if realtime and report is not None:
-        _judge_overload(out, report)
+    if realtime:
+        _judge_overload(out, getattr(run, "realtime", None), logged.events)
     sim = getattr(result, "sim_node_drops", None)
     out.sim_drops = dict(sim) if sim is not None else dict(logged.node_drops)
     if result is not None and getattr(result, "node_drops", None):

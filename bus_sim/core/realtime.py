@@ -148,6 +148,10 @@ class RealtimeOptions:
         ]
 
 
+#: The ``/sim/events`` kind the runners log at the end of an overloaded real-time run
+#: (``detail``: ``deadline_misses`` per node, ``sim_late``), so that a log read alone
+#: (``bess-hil report``) is judged as the run was (bus_sim/analysis/outcome.py).
+OVERLOAD_EVENT = "realtime_overload"
 #: A real-time run is overloaded when a node missed more than this share of its deadlines,
 #: or the simulator fired late more often than this share of its firings.
 OVERLOAD_SHARE = 0.01
@@ -207,6 +211,15 @@ class RealtimeReport:
         if not over and not self.sim_late > OVERLOAD_SHARE * (len(self.sim_intervals) + 1):
             return None
         return known
+
+    def log_overload(self, log, t_h: float) -> None:
+        """Write :data:`OVERLOAD_EVENT` to ``log`` (a :class:`bus_sim.logs.runlog.RunLog`) at
+        simulated time ``t_h`` when the run was overloaded; nothing otherwise."""
+        misses = self.overload()
+        if misses is not None and log is not None:
+            log.event(t_h, OVERLOAD_EVENT, None,
+                      deadline_misses={str(k): v for k, v in sorted(misses.items())},
+                      sim_late=int(self.sim_late))  # fmt: skip
 
     def sim_jitter(self) -> dict[str, float]:
         return percentiles_ms([abs(x - self.tick_wall_s) for x in self.sim_intervals])

@@ -39,3 +39,7 @@ class BusRunResult:
     #: interval by interval, but no frame a forger could send); a rebooted node's over all it
     #: computed. None when the nodes are not in this process (node processes).
     node_max_xi: dict[int, tuple[float, float]] | None = None
+
+    def end_h(self, scenario) -> float:
+        """Simulated time of the last tick this run reached, h (tick ``ticks - 1``)."""
+        return max(self.ticks - 1, 0) * scenario.timing.period_h

@@ -155,6 +155,7 @@ def run_inprocess(
             for nid, agent in agents.items():
                 assert isinstance(agent, RealtimeAgent)  # real time: every agent is one
                 report.nodes[nid].timer = agent.stats.as_dict()
+            report.log_overload(log, result.end_h(scenario))
         failed = {nid: a.error for nid, a in agents.items() if a.error is not None}
         if failed:
             nid, exc = next(iter(failed.items()))

@@ -442,10 +442,11 @@ def run_processes(
             missing = sorted(set(scenario.node_ids) - set(reports))
             if missing:
                 result.security["unreported_nodes"] = missing
-        log.close()
         if rt_report is not None:
             for node in nodes:
                 rt_report.nodes[node.node_id].timer = parse_node_stats(node.stderr_text())
+            rt_report.log_overload(log, result.end_h(scenario))
+        log.close()
         return RunResult(
             result=result,
             nodes=nodes,
@@ -548,6 +549,8 @@ def run_external(
         else:
             clock = RealtimeClock(realtime, on_lost=on_lost, progress=bar)
         result = clock.run(engine)
+        if isinstance(clock, RealtimeClock) and clock.report is not None:
+            clock.report.log_overload(log, result.end_h(scenario))  # its own late firings
         if dut is not None:  # judged into the log while it is open
             dut.finish(log, clock.lost_nodes)
             result.dut_faults = dut.fault_counts()
