@@ -143,7 +143,7 @@ class WireLockstepClock:
             end_tick(engine, k, t_h, load, alive)  # the truth, then the slot records
             if engine.log is not None:
                 for i, (medium, slot) in enumerate(zip(self.media, slots)):
-                    record = _slot_record(medium, slot)
+                    record = slot_record(medium, slot)
                     if reports is not None:
                         record["offered"] = reports[i].offered[-1]
                     engine.log.bus(k, t_h, record)
@@ -161,7 +161,8 @@ def _wire_order(msg) -> float:
     return msg.timestamp  # two channels: merged by the time each frame left its wire (stable)
 
 
-def _slot_record(medium, slot) -> dict:
+def slot_record(medium, slot) -> dict:
+    """One slot (lockstep) or wall-time window of ``medium`` as its log record's fields."""
     stats = medium.stats
     return {
         "channel": str(medium.channel),

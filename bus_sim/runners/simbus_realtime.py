@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 
 from bus_sim.core.faultbus import NodeFaultLayer
 from bus_sim.core.realtime import RealtimeClock, RealtimeOptions
+from bus_sim.core.wireclock import slot_record
 from bus_sim.runners.inprocess import run_inprocess
 from bus_sim.runners.result import RunResult
 from bus_sim.runners.simbus_lockstep import WIRE_CHANNEL
@@ -114,14 +115,7 @@ class WallWire:
                     "window": i,
                     "t_h": wall_s * self.time_scale / 3600.0,
                     "wall_s": wall_s,
-                    "channel": str(self.medium.channel),
-                    "load": slot.load,
-                    "frames": slot.frames,
-                    "late": slot.late,
-                    "backlog": slot.backlog,
-                    "error_frames": stats.error_frames,
-                    "retransmissions": stats.retransmissions,
-                    "collisions": stats.collisions,
+                    **slot_record(self.medium, slot),
                 },
             )
         self._logged += len(slots)
