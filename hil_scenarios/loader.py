@@ -40,6 +40,7 @@ from hil_scenarios.model import (
     Scenario,
     Timing,
 )
+from hil_scenarios.network import parse_network
 from hil_scenarios.plant import parse_plant
 from hil_scenarios.security import check_resilience, parse_security
 
@@ -84,6 +85,7 @@ TOP_KEYS = (
     "security",
     "communication",
     "plant",
+    "network",
 )
 TIMING_KEYS = ("duration_h", "period_s", "substeps", "bitrate", "silence_ticks", "cycle_ms",
                "plant_channel", "plant_bitrate", "watchdog_s")  # fmt: skip
@@ -364,6 +366,7 @@ def _build(ctx: _Ctx, data: dict[str, Any], text: str, default_name: str) -> Sce
     ids = [n.id for n in nodes]
     capacities = [1.0 / n.k_e if units == "kwh" else None for n in nodes]
     plant = parse_plant(ctx, data, ids, units, capacities)
+    network = parse_network(ctx, data, nodes, units, plant)
     edges = _graph(ctx, ctx.table(ctx.get(data, "graph", ""), "graph"), ids)
     estimator = _estimator(ctx, ctx.table(data.get("estimator", {}), "estimator"), nodes, edges)
     faults, fault_specs = parse_faults(ctx, data.get("faults", []), ids, edges, timing)
@@ -402,6 +405,7 @@ def _build(ctx: _Ctx, data: dict[str, Any], text: str, default_name: str) -> Sce
         security=security,
         communication=comm,
         plant=plant,
+        network=network,
     )
     return scenario
 

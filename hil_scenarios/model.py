@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from bms_node.trigger import PERIODIC, Communication
+from hil_scenarios.network import NetworkSpec
 from hil_scenarios.plant import IDEAL, PlantSpec
 from hil_scenarios.security import SecuritySpec
 
@@ -211,6 +212,9 @@ class Scenario:
     fault_specs: tuple[FaultSpec, ...] = ()
     #: the ``[plant]`` table: the plant model and its parameters per BESS (default: ideal)
     plant: PlantSpec = IDEAL
+    #: the ``[network]`` table: the DC network the BESSs supply (None: none, each converter
+    #: delivers its set-point; hil_scenarios/network.py)
+    network: NetworkSpec | None = None
 
     @property
     def loss_ticks(self) -> dict[int, float]:

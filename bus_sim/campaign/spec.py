@@ -316,6 +316,9 @@ def load_spec(path: str | Path) -> CampaignSpec:
     if mode == "reference" and base.plant.physical:
         chk.fail("mode", f"the base scenario has [plant] model = {base.plant.model!r}: "
                  f'{REFERENCE_PLANT}; use mode = "bus"')  # fmt: skip
+    if mode == "reference" and getattr(base, "network", None) is not None:
+        chk.fail("mode", 'the base scenario has a [network]: the reference runner has no DC '
+                 'network; use mode = "bus"')  # fmt: skip
     if mode == "reference":
         for spec in base.fault_specs:
             if spec.kind not in REFERENCE_FAULTS:

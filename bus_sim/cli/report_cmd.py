@@ -243,6 +243,10 @@ def run(args: argparse.Namespace) -> int:
             from bus_sim.report.battery import battery_figures
 
             extra += battery_figures(source, scenario.name)
+        if getattr(scenario, "network", None) is not None:  # the DC network (/sim/truth)
+            from bus_sim.report.network import network_figures
+
+            extra += network_figures(source, scenario)
     try:
         judged = None
         if outcome is not None:

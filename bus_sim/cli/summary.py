@@ -253,6 +253,10 @@ def guard_lines(result) -> list[str]:
         if plant.get("watchdog"):
             parts.append(f"Cmd watchdog trips {plant['watchdog']} ({ticks['watchdog']} BESS-ticks)")
         lines.append("converter limits: " + ", ".join(parts) + " (events in the log)")
+    if getattr(result, "network", None):  # [network]: the DC network's figures
+        from bus_sim.cli.network_summary import network_lines
+
+        lines += network_lines(result.network)
     return lines
 
 

@@ -130,7 +130,7 @@ class TickEngine:
         self.period_ms = int(round(timing.period_s * 1000))
         self.ids = list(scenario.node_ids)
         self.pos = {nid: i for i, nid in enumerate(self.ids)}
-        self.loads = LoadSet(scenario.nodes)
+        self.loads: Callable[[float], np.ndarray] = LoadSet(scenario.nodes)
         self.dead_from = scenario.loss_ticks  # node -> first tick lost (math.inf: never)
         self.scripted_loss = {nid for nid, k in self.dead_from.items() if not math.isinf(k)}
         self.soc = np.array([node.soc0 for node in scenario.nodes], dtype=float)
@@ -150,6 +150,8 @@ class TickEngine:
         self._t_h = 0.0  # time of the tick under way (events of the plant guard)
         self.guard = PlantGuard(scenario, self._guard_event)
         self.plant = PlantRun(scenario, self.guard)  # the scenario's plant model and its state
+        if self.plant.network is not None:  # [network]: each node measures its bus's load
+            self.loads = self.plant.network.measured
         self._started = time.perf_counter()
         # NMT master: lost nodes stopped, stopped ones reset and started again (nmt_master.py)
         self.tick_now = 0
@@ -354,22 +356,31 @@ class TickEngine:
         """The ground truth of the tick on ``/sim/truth``; with a physical plant also what it
         does over its first sub-step from now (voltage, OCV, current, power delivered and the
         converters' tracking error, set-point - delivered)."""
+        network = self.plant.network
+        if network is not None:
+            network.alive = alive
         if self.log is None:
             return
         physical = None
-        if self.plant.physical:
+        if self.plant.physical or network is not None:
             power = np.where(alive, self.power, 0.0)
             out = self.plant.output(t_h, power)
-            physical = {
-                "voltage": out.voltage, "ocv": out.ocv, "current": out.current,
-                "delivered": out.delivered, "tracking_error": power - out.delivered,
-            }  # fmt: skip
+            physical = {}
+            if self.plant.physical:
+                physical = {
+                    "voltage": out.voltage, "ocv": out.ocv, "current": out.current,
+                    "delivered": out.delivered, "tracking_error": power - out.delivered,
+                }  # fmt: skip
+            if network is not None:  # the DC network (bus_sim/plant/network/)
+                physical.update(out.fields())  # type: ignore[attr-defined]
         self.log.truth(tick, t_h, self.ids, self.soc, self.power, load, alive, physical)
 
     def advance(self, dt_h: float, alive: np.ndarray | None = None) -> None:
         """The plant over ``dt_h`` hours with the held set-points (of the ``alive`` nodes),
         in the model's own sub-steps (bus_sim/core/plantrun.py)."""
         power = self.power if alive is None else np.where(alive, self.power, 0.0)
+        if self.plant.network is not None:
+            self.plant.network.alive = self.alive(self.tick_now) if alive is None else alive
         self.soc = self.plant.advance(power, dt_h, self._t_h)
 
     def heartbeat_loss(self, lost: LostNode, silence_ticks: int) -> None:
@@ -409,5 +420,7 @@ class TickEngine:
             result.security = self.security.summary()
         result.plant = self.guard.counts.copy()
         result.plant_ticks = self.guard.ticks.copy()
+        if self.plant.network is not None:
+            result.network = self.plant.network.summary()
         self.bus.shutdown()
         return result

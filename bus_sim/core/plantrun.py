@@ -6,7 +6,9 @@ hours in the model's own sub-steps (``substeps(params)``: 1 for the ideal plant,
 ``step(t, x, u, params)``. The limits that acted in any sub-step go to the converters' guard
 (:meth:`bus_sim.core.plantguard.PlantGuard.limits`: events on their onset, counts).
 :meth:`PlantRun.output` is what the plant does over the first sub-step from now, for the
-ground truth.
+ground truth. With a ``[network]`` the sub-step is the network's
+(:class:`bus_sim.plant.network.NetworkRun`: the power flow between the model's converter and
+its battery) and :attr:`PlantRun.network` is it (None without one).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from bus_sim.plant.models.output import PlantOutput
 
 if TYPE_CHECKING:
     from bus_sim.core.plantguard import PlantGuard
+    from bus_sim.plant.network import NetworkRun
     from hil_scenarios.model import Scenario
 
 
@@ -38,6 +41,11 @@ class PlantRun:
         self._p = self.base
         soc0 = np.array([node.soc0 for node in scenario.nodes], dtype=float)
         self.x = self.model.initial(self.base, soc0)
+        self.network: NetworkRun | None = None
+        if getattr(scenario, "network", None) is not None:
+            from bus_sim.plant.network import NetworkRun
+
+            self.network = NetworkRun(scenario, self.model, guard.rating, guard.emit)
 
     @property
     def soc(self) -> np.ndarray:
@@ -57,7 +65,7 @@ class PlantRun:
         h_h = dt_h / n
         p = self._params(h_h)
         soc_before = self.soc
-        step = self.model.step
+        step = self.model.step if self.network is None else self.network.step
         x = self.x
         acting: dict[str, np.ndarray] = {}
         for j in range(n):
@@ -71,4 +79,6 @@ class PlantRun:
 
     def output(self, t_h: float, power: np.ndarray) -> PlantOutput:
         """What the plant does over its first sub-step from now with ``power`` held."""
+        if self.network is not None:
+            return self.network.output(t_h, self.x, power, self._params(self.period_h / self.n_sub))
         return self.model.output(t_h, self.x, power, self._params(self.period_h / self.n_sub))

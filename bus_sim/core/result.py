@@ -34,6 +34,8 @@ class BusRunResult:
     stale_answers: int = 0
     plant: Counter = field(default_factory=Counter)  # converter limit / watchdog onsets, by kind
     plant_ticks: Counter = field(default_factory=Counter)  # (BESS, tick) pairs they acted on
+    #: ``[network]``: the network's figures (bus_sim.plant.network.NetworkRun.summary)
+    network: dict | None = None
     #: node id -> (max |xi| power, max |xi| soc) over every sub-step of the run, from the
     #: node's own state (bms_node.node.BmsNode.run_max_xi: the quantity its Diag frames report
     #: interval by interval, but no frame a forger could send); a rebooted node's over all it

@@ -11,7 +11,10 @@ Topics (JSON message encoding, JSON schemas; see README "MCAP log"):
                              ``{"tick", "t_h", "node_ids", "soc", "power", "load", "alive"}``;
                              with a physical plant (``[plant] model = "thevenin"``) also,
                              per node, ``voltage``, ``ocv`` (V), ``current`` (A, positive
-                             on discharge), ``delivered`` and ``tracking_error`` (1/h).
+                             on discharge), ``delivered`` and ``tracking_error`` (1/h);
+                             on a DC network (``[network]``) also ``v_bus`` (V),
+                             ``p_ref_w``, ``p_out_w``, ``p_load_w`` per bus, ``p_loss_w``
+                             per line and, physical plant, ``p_loss_batt_w`` (W).
 ``/sim/events``              faults and run events, schema ``bess_hil.SimEvent``:
                              ``{"t_h", "kind", "node", "detail"}``.
 ``/sim/bus``                 simulated bus only: one record per tick and channel, schema
@@ -109,6 +112,22 @@ PHYSICAL_TRUTH_SCHEMA = {
         "tracking_error": {"type": "array", "items": {"type": "number"},
                            "description": "converter set-point - delivered, 1/h"},
     },
+}  # fmt: skip
+
+#: ``/sim/truth`` of a run on a DC network (``[network]``, bus_sim/plant/network/): also these
+#: fields, what the network does over the plant's first sub-step from the tick.
+NETWORK_TRUTH_FIELDS = {
+    "v_bus": {"type": "array", "items": {"type": "number"}, "description": "bus voltage, V"},
+    "p_ref_w": {"type": "array", "items": {"type": "number"},
+                "description": "converter reference P*_i (its lagged set-point), W"},
+    "p_out_w": {"type": "array", "items": {"type": "number"},
+                "description": "converter output into its bus, W"},
+    "p_load_w": {"type": "array", "items": {"type": "number"},
+                 "description": "local load of the bus, W"},
+    "p_loss_w": {"type": "array", "items": {"type": "number"},
+                 "description": "loss in each line (the scenario's order), W"},
+    "p_loss_batt_w": {"type": "array", "items": {"type": "number"},
+                      "description": "loss in each pack (R0, RC; physical plant only), W"},
 }  # fmt: skip
 
 EVENT_SCHEMA = {
@@ -241,6 +260,9 @@ class RunLog:
         plant = getattr(scenario, "plant", None)
         physical = plant is not None and plant.physical
         truth_schema = PHYSICAL_TRUTH_SCHEMA if physical else TRUTH_SCHEMA
+        if getattr(scenario, "network", None) is not None:
+            props = {**truth_schema["properties"], **NETWORK_TRUTH_FIELDS}  # type: ignore[dict-item]
+            truth_schema = {**truth_schema, "properties": props}
         self._truth = self.log.add_channel(TRUTH_TOPIC, "bess_hil.SimTruth", truth_schema)
         self._events = self.log.add_channel(EVENTS_TOPIC, "bess_hil.SimEvent", EVENT_SCHEMA)
         self._signal_channels: dict[tuple[str, int | None], int] = {}

@@ -184,6 +184,11 @@ def refuse_physical(scenario: Scenario) -> None:
             "(simulate, report of a scenario, reference campaigns) runs the ideal plant only; "
             "run it on the bus with bess-hil run"
         )
+    if getattr(scenario, "network", None) is not None:
+        raise BessHilError(
+            f"{scenario.source}: [network]: the reference runner (simulate, report of a "
+            "scenario, reference campaigns) has no DC network; run it on the bus with bess-hil run"
+        )
 
 
 def simulate_all(scenario: Scenario, mode: str = "fixed") -> dict[str, Trace]:

@@ -48,8 +48,24 @@ def initial(p: IdealParams, soc0: np.ndarray) -> np.ndarray:
     return np.asarray(soc0, dtype=float).reshape(-1, 1).copy()
 
 
-def step(t: float, x: np.ndarray, u: np.ndarray, p: IdealParams) -> tuple[np.ndarray, PlantOutput]:
+def reference(t: float, x: np.ndarray, u: np.ndarray, p: IdealParams) -> np.ndarray:
+    """The converter's own set-point (1/h): the set-point itself (no lag)."""
+    return np.asarray(u, dtype=float)
+
+
+def step(
+    t: float, x: np.ndarray, u: np.ndarray, p: IdealParams, supply: np.ndarray | None = None
+) -> tuple[np.ndarray, PlantOutput]:
+    """One step; ``supply`` (1/h): what the converter delivers instead of its set-point (a
+    DC network's droop, bus_sim/plant/network/); then a cut-off's delivered power is the
+    step's mean (the SoC it took to the cut-off over the step), not zero."""
     soc = x[:, 0]
+    if supply is not None:
+        power = np.asarray(supply, dtype=float)
+        new, cut_a2, cut_a1 = step_limited(soc, power, p.h_h, p.soc, p.a1, p.a2)
+        delivered = np.where(cut_a2 | cut_a1, (soc - new) / p.h_h, power)
+        out = PlantOutput(soc=soc, delivered=delivered, limits={"a2": cut_a2, "a1": cut_a1})
+        return new.reshape(-1, 1), out
     new, cut_a2, cut_a1 = step_limited(soc, u, p.h_h, p.soc, p.a1, p.a2)
     delivered = np.where(cut_a2 | cut_a1, 0.0, u)
     out = PlantOutput(soc=soc, delivered=delivered, limits={"a2": cut_a2, "a1": cut_a1})

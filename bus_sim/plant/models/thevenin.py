@@ -205,16 +205,28 @@ def initial(p: Pack, soc0: np.ndarray) -> np.ndarray:
     return x
 
 
-def step(t: float, x: np.ndarray, u: np.ndarray, p: Pack) -> tuple[np.ndarray, PlantOutput]:
-    """One sub-step (module docstring): the state after it and what the plant did over it."""
-    soc = x[:, SOC]
-    # 1. the converter
+def reference(t: float, x: np.ndarray, u: np.ndarray, p: Pack) -> np.ndarray:
+    """Step 1 alone: the converter's own set-point over the sub-step from ``x`` with ``u``
+    (1/h), lagged and ramp-limited (a DC network's droop follows it: bus_sim/plant/network/)."""
     target = np.asarray(u, dtype=float)
     out_p = target + (x[:, P] - target) * p.lag
     if p.any_ramp:
         moved = np.minimum(np.maximum(out_p - x[:, P], -p.ramp), p.ramp)
         out_p = np.where(p.has_ramp, x[:, P] + moved, out_p)
-    power_w = out_p * p.energy_wh
+    return out_p
+
+
+def step(
+    t: float, x: np.ndarray, u: np.ndarray, p: Pack, supply: np.ndarray | None = None
+) -> tuple[np.ndarray, PlantOutput]:
+    """One sub-step (module docstring): the state after it and what the plant did over it.
+    ``supply`` (1/h): what the converter delivers instead of its own set-point (a DC
+    network's droop, bus_sim/plant/network/); the converter's state still follows the
+    set-point."""
+    soc = x[:, SOC]
+    # 1. the converter
+    out_p = reference(t, x, u, p)
+    power_w = (out_p if supply is None else np.asarray(supply, dtype=float)) * p.energy_wh
     # 2. the current: the root exact at R0 = 0
     ocv = p.ocv(soc)
     e_v = ocv - x[:, V1] - x[:, V2]
@@ -277,6 +289,20 @@ def step(t: float, x: np.ndarray, u: np.ndarray, p: Pack) -> tuple[np.ndarray, P
         current=current,
     )
     return x_new, out
+
+
+def pack_loss(t: float, x: np.ndarray, out: PlantOutput, p: Pack) -> np.ndarray:
+    """The power dissipated in each pack over the sub-step from ``x`` whose output is
+    ``out``, W: R0 I^2 in the series resistance and v_k^2 / R_k in each RC branch's
+    resistor (its voltage at the sub-step's start)."""
+    soc = x[:, SOC]
+    current = out.current if out.current is not None else np.zeros(p.n)
+    loss = p.r0(soc) * current * current
+    for k, rt in enumerate(p.rc_r):
+        r_k = rt(soc)
+        v_k = x[:, V1 + k]
+        loss = loss + np.where(r_k > 0, v_k * v_k / np.where(r_k > 0, r_k, 1.0), 0.0)
+    return loss
 
 
 def update(t: float, x: np.ndarray, u: np.ndarray, p: Pack) -> np.ndarray:
