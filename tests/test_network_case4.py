@@ -69,3 +69,29 @@ def test_a_scenario_without_a_network_logs_no_network_field(tmp_path):
     assert result.network is None
     for _, _, rec in iter_json(str(path), "/sim/truth"):
         assert not NETWORK_FIELDS & set(rec)
+
+
+def test_summary_json_has_the_network_and_its_mismatch_is_the_line_losses(tmp_path):
+    """``--summary-json`` of a network run has ``network``: the network's mismatch, sum p_out -
+    sum p_load, is its line losses (the largest of each over the run); a run without one has
+    no ``network`` key."""
+    import json
+
+    from bus_sim.cli import main
+
+    text = shipped("case4_network").read_text(encoding="utf-8")
+    scenario = tmp_path / "net.toml"
+    scenario.write_text(text.replace("duration_h = 10.0", "duration_h = 0.02"), encoding="utf-8")
+    assert "duration_h = 0.02" in scenario.read_text(encoding="utf-8")
+    out = tmp_path / "summary.json"
+    code = main(["run", str(scenario), "-q", "-o", str(tmp_path / "n.mcap"),
+                 "--summary-json", str(out)])  # fmt: skip
+    assert code == 0
+    network = json.loads(out.read_text(encoding="utf-8"))["network"]
+    assert network["buses"] == 12 and network["lines"] == 11
+    assert network["max_mismatch_w"] == pytest.approx(network["max_line_w"], rel=1e-6)
+    assert 0.0 < network["max_line_w"] < 1.0 and network["max_balance"] <= 1e-8
+    plain = tmp_path / "plain.json"
+    main(["run", str(shipped("case1")), "-q", "--duration-h", "0.01", "-o",
+          str(tmp_path / "p.mcap"), "--summary-json", str(plain)])  # fmt: skip
+    assert "network" not in json.loads(plain.read_text(encoding="utf-8"))

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 
 from bus_sim.cli.argtypes import positive_float
 
@@ -40,6 +41,26 @@ def check_summary_path(args: argparse.Namespace) -> None:
         from bus_sim.outpath import check_output_path
 
         check_output_path(path, "--summary-json")
+
+
+def with_network(document: dict, result) -> dict:
+    """``document`` with the run's DC network figures (``network``: voltages in V, powers in W,
+    energies in Wh, as the summary's network lines; a float that is not finite is null), when
+    its scenario has a ``[network]``."""
+    network = getattr(result, "network", None)
+    if not network:
+        return document
+
+    def finite(x):
+        if isinstance(x, float):
+            return x if math.isfinite(x) else None
+        if isinstance(x, dict):
+            return {str(k): finite(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [finite(v) for v in x]
+        return x
+
+    return {**document, "network": finite(network)}
 
 
 def write_summary_json(args: argparse.Namespace, document: dict) -> None:

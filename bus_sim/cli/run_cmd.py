@@ -13,7 +13,12 @@ from pathlib import Path
 from bus_sim.cli.argtypes import CYCLE_MS, TIME_SCALE, TIMEOUT_S, check_key_file, port
 from bus_sim.cli.busopts import add_bus_arguments, bus_kwargs
 from bus_sim.cli.live_opts import add_live_arguments, check_wall_clock_options, live_view
-from bus_sim.cli.resultopts import add_result_arguments, check_summary_path, write_summary_json
+from bus_sim.cli.resultopts import (
+    add_result_arguments,
+    check_summary_path,
+    with_network,
+    write_summary_json,
+)
 from dbc.errors import BessHilError
 
 
@@ -300,5 +305,5 @@ def print_summary(run, scenario, out: Path, args: argparse.Namespace) -> int:
         print(realtime_lines(run.realtime, per_node))
     print(f"log: {out}")
     code = outcome.exit_code(args.check)
-    write_summary_json(args, outcome.as_json(args.check))
+    write_summary_json(args, with_network(outcome.as_json(args.check), result))
     return code

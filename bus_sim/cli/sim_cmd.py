@@ -24,7 +24,12 @@ from bus_sim.cli.argtypes import CYCLE_MS, TIME_SCALE, TIMEOUT_S
 from bus_sim.cli.busopts import add_bus_arguments, open_bus_from_args, resolved_bus
 from bus_sim.cli.dut_opts import add_dut_arguments, conformance_from_args
 from bus_sim.cli.live_opts import add_live_arguments, check_wall_clock_options, live_view
-from bus_sim.cli.resultopts import add_result_arguments, check_summary_path, write_summary_json
+from bus_sim.cli.resultopts import (
+    add_result_arguments,
+    check_summary_path,
+    with_network,
+    write_summary_json,
+)
 from bus_sim.cli.run_cmd import output_path, sigterm_as_interrupt
 
 
@@ -153,5 +158,5 @@ def run(args: argparse.Namespace) -> int:
 
     report_duts(args, dut, scenario)  # each DUT's verdict table, --junit
     code = dut_exit_code(outcome.exit_code(args.check), args.check, dut)
-    write_summary_json(args, dut_json(outcome.as_json(args.check), dut, code))
+    write_summary_json(args, dut_json(with_network(outcome.as_json(args.check), result), dut, code))
     return code
