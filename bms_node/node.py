@@ -72,6 +72,7 @@ from bms_node.batch import KernelSpec, NeighbourState, SyncBatch, SyncStep
 from bms_node.config import make_pair
 from bms_node.kernel import MS_PER_HOUR, step_times
 from bms_node.lone import LoneStep, supports
+from bms_node.soc_estimator import SocEstimator, SocEstimatorConfig
 from bms_node.trigger import (
     PERIODIC,
     Communication,
@@ -184,6 +185,9 @@ class NodeConfig:
     period_ms: float | None = None  # the scenario's Sync period (None: the first Sync's)
     #: a lone node's estimator step (:data:`STEPS`; a NodeGroup always runs the kernel)
     step: str = "scalar"
+    #: ``[sensors]`` on: the node estimates its own SoC from its Sense frames
+    #: (bms_node/soc_estimator.py) and sends it in its Soc frame (None: Meas's SoC is taken)
+    soc_estimator: SocEstimatorConfig | None = None
 
     @classmethod
     def from_scenario(
@@ -204,6 +208,7 @@ class NodeConfig:
             communication=getattr(scenario, "communication", PERIODIC),
             authenticated=bool(getattr(scenario.security, "on", False)),
             period_ms=round(scenario.timing.period_s * 1000),
+            soc_estimator=SocEstimatorConfig.from_scenario(scenario, node_id),
         )
 
 
@@ -269,6 +274,10 @@ class BmsNode:
         }
         for j in cfg.neighbours:
             self._ids[self.codec.frame_id("Est", j)] = j
+        #: the node's own SoC estimate (``[sensors]`` on), from its Sense frames
+        self.own_soc = None if cfg.soc_estimator is None else SocEstimator(cfg.soc_estimator)
+        if self.own_soc is not None:
+            self._ids[self.codec.frame_id("Sense", cfg.node_id)] = "sense"
         self._init_nmt()
         # event-triggered Est (bms_node.trigger): neighbours' Heartbeats say they are alive,
         # unless SecOC is on (a Heartbeat has no MAC: then only the authenticated Est does)
@@ -316,7 +325,12 @@ class BmsNode:
         self.z_power = 0.0
         self.z_soc = 0.0
         self.load: float | None = None  # last measured D_i
-        self.soc: float | None = None  # last measured E_i
+        self.soc: float | None = None  # last measured E_i (with sensors: own estimate)
+        self.sensed: tuple[float, float] | None = None  # last Sense (voltage V, current A)
+        self.soc_tick: int | None = None  # tick of the own estimate's last update
+        own: SocEstimator | None = getattr(self, "own_soc", None)
+        if own is not None:
+            own.reset()
         self.x_prev_power = 0.0
         self.x_prev_soc = 0.0
         self.last_tick: int | None = None
@@ -427,6 +441,18 @@ class BmsNode:
             if self.checker.sync_rule.restarted:
                 self.restart_clock(tick)  # a provisional first Sync given up for this one
             return tick, float(sig["PeriodMs"])
+        if who == "sense":
+            if sig["PackVoltage"] is None or sig["PackCurrent"] is None:
+                self.checker.drops[SNA_VALUE] += 1
+                return None
+            self.sensed = (float(sig["PackVoltage"]), float(sig["PackCurrent"]))
+            return None
+        if who == "meas" and self.own_soc is not None:  # SoC is SNA: the node estimates it
+            if sig["Load"] is None:
+                self.checker.drops[SNA_VALUE] += 1
+                return None
+            self.load = float(sig["Load"])
+            return None
         if who == "meas":
             if sig["SoC"] is None or sig["Load"] is None:
                 self.checker.drops[SNA_VALUE] += 1
@@ -626,6 +652,8 @@ class BmsNode:
         """Neighbour liveness for ``tick`` and the step to integrate (with ``integrate``: to
         run in a :class:`bms_node.batch.SyncBatch` of :attr:`kernel` before :meth:`estimate`);
         ``None``: the node stays silent (nothing measured yet)."""
+        if self.own_soc is not None:
+            self._estimate_soc(tick, period_ms)
         if self.soc is None or self.load is None:
             return None  # nothing measured yet: stay silent until the plant has spoken
         active = self._active_neighbours(tick)
@@ -647,6 +675,16 @@ class BmsNode:
             self.x_prev_soc,
             self.sent,
         )
+
+    def _estimate_soc(self, tick: int, period_ms: float) -> None:
+        """The own SoC estimate for ``tick`` from the last Sense (bms_node/soc_estimator.py):
+        the measured current held over the ticks since its last update."""
+        assert self.own_soc is not None
+        if self.sensed is None or (self.soc_tick is not None and tick <= self.soc_tick):
+            return
+        ticks = 0 if self.soc_tick is None else tick - self.soc_tick
+        self.soc = self.own_soc.update(*self.sensed, ticks * period_ms / 1000.0)
+        self.soc_tick = tick
 
     def apply_kernel(self, step: SyncStep) -> None:
         """Take in the result of an integrated step (:meth:`bms_node.batch.SyncBatch.run`):
@@ -754,6 +792,11 @@ class BmsNode:
             )
             out.append(codec.encode("Heartbeat", nid, {"NodeState": NMT_OPERATIONAL}))
             self.max_xi_since_heartbeat = {"power": 0.0, "soc": 0.0}
+        if self.own_soc is not None and self.soc is not None:
+            # the own estimate, reported before the Cmd (which ends the node's answer)
+            soc = min(max(self.soc, 0.0), 1.0)
+            rest = int(self.own_soc.rest)
+            out.append(codec.encode("Soc", nid, {"SocMeasured": soc, "Rest": rest}, counter=tick))
         mode = mode_one(self.power)
         out.append(
             codec.encode(

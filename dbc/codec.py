@@ -216,7 +216,11 @@ class Codec:
             }
         else:
             self._db = self._load()
-            self.messages = {kind: self._read_kind(kind) for kind in KINDS}
+            self.messages = {
+                kind: self._read_kind(kind)
+                for kind in KINDS
+                if kind not in layout.SENSOR_KINDS or self._has(kind)
+            }
         self._plans: dict[str, _Plan] = {k: _make_plan(s) for k, s in self.messages.items()}
         # frame id -> (kind, node_id, plan, crc register after the data ID)
         self._rx: dict[int, tuple[str, int | None, _Plan, int]] = {}
@@ -260,6 +264,15 @@ class Codec:
             # cantools' messages may span lines and quote the file's bytes: one printable line
             reason = textfile.printable(str(exc), 300)
             raise DbcError(f"{shown}: not a loadable DBC file: {reason}") from exc
+
+    def _has(self, kind: str) -> bool:
+        """The DBC defines ``kind`` (node 1's message): a DBC without the sensor frames
+        (:data:`dbc.layout.SENSOR_KINDS`) loads, for runs without sensors."""
+        try:
+            self.db.get_message_by_name(layout.BY_KIND[kind].name(NODE_ID_MIN))
+        except KeyError:
+            return False
+        return True
 
     def _read_kind(self, kind: str) -> MessageSpec:
         """Check every message of ``kind`` (each node-ID's) against the layout; node 1's spec."""

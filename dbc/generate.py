@@ -103,10 +103,13 @@ def _message_comment(m: Message, n: int | None) -> str:
     return f"Node {n}: {m.comment}"
 
 
-def render(node_ids: Iterable[int] | None = None, profile: str | None = None) -> str:
+def render(
+    node_ids: Iterable[int] | None = None, profile: str | None = None, skip: Iterable[str] = ()
+) -> str:
     """The DBC text of the layout: every node-ID 1..127, or only ``node_ids`` (the DBC of one
     scenario, as a run log embeds it); ``profile``: a SecOC profile's secured layout
-    (:mod:`dbc.secoc_layout`) instead of the plain one."""
+    (:mod:`dbc.secoc_layout`) instead of the plain one; ``skip``: message kinds left out (a
+    run log's DBC leaves out the sensor frames of a run without sensors)."""
     ids = None if node_ids is None else sorted(set(node_ids))
     messages, fd = DBC_MESSAGES, set()
     network_comment = NETWORK_COMMENT
@@ -116,6 +119,8 @@ def render(node_ids: Iterable[int] | None = None, profile: str | None = None) ->
         messages = secoc_layout.messages(profile)
         fd = {s.kind for s in secoc_layout.secured(profile).values() if s.fd}
         network_comment = secoc_layout.network_comment(profile)
+    left_out = set(skip)
+    messages = tuple(m for m in messages if m.kind not in left_out)
     out: list[str] = [f'VERSION "{VERSION}"', "", "", "NS_ :"]
     out += [f"\t{s}" for s in _NEW_SYMBOLS]
     out += ["", "BS_:", "", "BU_: BusSim Node", "", ""]

@@ -238,6 +238,46 @@ MESSAGES: tuple[Message, ...] = (
         ),
     ),
     Message(
+        "Sense",
+        0x300,
+        8,
+        100,
+        "BusSim",
+        ("Node",),
+        per_node=True,
+        e2e=True,
+        comment="What node n's BMS measures of its pack (function code 0x300 + node-ID, "
+        "CANopen RPDO2): pack terminal voltage and current, with the sensors' noise, offset "
+        "and this quantisation. Sent only with a physical plant and [sensors] on, after Meas; "
+        "Meas then carries the local load and SoC = SNA (the node estimates its SoC itself).",
+        signals=(
+            Signal(
+                "PackVoltage",
+                16,
+                18,
+                0.001,
+                0,
+                0,
+                262.142,
+                "V",
+                "Measured pack terminal voltage.",
+                sna=True,
+            ),
+            Signal(
+                "PackCurrent",
+                34,
+                20,
+                0.001,
+                -524.288,
+                -524.288,
+                524.286,
+                "A",
+                "Measured pack current, positive = discharge.",
+                sna=True,
+            ),
+        ),
+    ),
+    Message(
         "Diag",
         0x380,
         8,
@@ -287,6 +327,45 @@ MESSAGES: tuple[Message, ...] = (
                 "nodes",
                 "Number of live neighbours in the node's neighbour set; the sender saturates "
                 "it at 15.",
+            ),
+        ),
+    ),
+    Message(
+        "Soc",
+        0x480,
+        8,
+        100,
+        "Node",
+        ("BusSim",),
+        per_node=True,
+        e2e=True,
+        comment="Node n's own SoC estimate (function code 0x480 + node-ID, CANopen TPDO4): "
+        "Coulomb counting of its measured current with OCV correction at rest, the SoC its "
+        "estimators and allocation use. Sent every tick after Cmd, only with [sensors] on.",
+        signals=(
+            Signal(
+                "SocMeasured",
+                16,
+                17,
+                1e-05,
+                0,
+                0,
+                1.3107,
+                "1",
+                "The node's SoC estimate E^_i as a fraction of capacity.",
+                sna=True,
+            ),
+            Signal(
+                "Rest",
+                33,
+                1,
+                1,
+                0,
+                0,
+                1,
+                "",
+                "1: the estimate was set from the OCV at rest this tick.",
+                {0: "Counting", 1: "OcvAtRest"},
             ),
         ),
     ),
@@ -412,6 +491,9 @@ DBC_MESSAGES: tuple[Message, ...] = tuple(
 )
 #: Kinds a node sends once per heartbeat period (their own cycle time, not the tick's).
 HEARTBEAT_KINDS: tuple[str, ...] = ("Diag", "Heartbeat")
+#: Kinds only a run with sensors sends (a physical plant with ``[sensors]`` on): a DBC without
+#: them still loads, and a run log's DBC lists them only when the run uses them.
+SENSOR_KINDS: tuple[str, ...] = ("Sense", "Soc")
 
 
 def check_layout() -> None:

@@ -17,6 +17,8 @@ RunEnd     8        Freshness 0|24 (its Tick), Reason 24|8, Mac 32|32           
 Est_n      8        Freshness 0|4, PowerEstimate 4|18, SocEstimate 22|18, Mac 40|24  24
 Meas_n     8        Freshness 0|3, SoC 3|17, Load 20|20, Mac 40|24               24
 Cmd_n      8        Freshness 0|8, Mode 8|2, PowerSetpoint 10|20, Mac 32|32      32
+Sense_n    8        Freshness 0|3, PackVoltage 3|17, PackCurrent 20|20, Mac 40|24  24
+Soc_n      8        Freshness 0|8, SocMeasured 8|17, Rest 25|1, Mac 32|32        32
 Diag_n     8        unchanged (CRC + alive counter): no room for a MAC            --
 Heartbeat  1        unchanged (CiA 301, DLC 1): cannot carry a MAC               --
 =========  =======  ===========================================================  ==========
@@ -25,7 +27,7 @@ Profile ``fd`` (CAN FD, 24 data bytes; the payload keeps its plain positions, th
 becomes 8 bits of truncated freshness, the alive counter stays (authenticated), bytes 8..23
 hold the full 128-bit CMAC):
 Sync carries Tick 0|32, PeriodMs 32|16, Epoch 48|16; Nmt Command, NodeId, Freshness 16|16,
-Seq 32|8; RunEnd Freshness 0|32 (its Tick, at the plain position), Reason 32|8; Est, Meas, Cmd, Diag: Freshness 0|8, AliveCounter 8|4 and their plain signals; MacLo 64|64 and
+Seq 32|8; RunEnd Freshness 0|32 (its Tick, at the plain position), Reason 32|8; Est, Meas, Cmd, Sense, Diag, Soc: Freshness 0|8, AliveCounter 8|4 and their plain signals; MacLo 64|64 and
 MacHi 128|64 in every secured message. Heartbeat unchanged (CiA 301).
 
 The freshness value (FV) of a frame is (epoch, tick, seq): the epoch counts simulator starts,
@@ -188,6 +190,10 @@ GIVEN_UP: dict[str, str] = {
     "Meas": "nothing: SoC 17 and Load 20 bits as plain; the truncated freshness is 3 bits "
     "(a Meas may arrive up to 6 ticks late).",
     "Cmd": "nothing: Mode and PowerSetpoint as plain, 8 bits of freshness, a 32-bit MAC.",
+    "Sense": "PackVoltage keeps its 1 mV resolution but shrinks from 18 to 17 bits: 0 .. "
+    "131.07 V (plain 0 .. 262.142 V; a scenario whose pack can exceed it is refused); "
+    "PackCurrent as plain; the truncated freshness is 3 bits, as Meas's.",
+    "Soc": "nothing: SocMeasured and Rest as plain, 8 bits of freshness, a 32-bit MAC.",
     "Diag": "not authenticated: its 52 bits of diagnostics leave 12 bits, no room for a "
     "24-bit MAC; it keeps CRC and counter (diagnostics change nothing a node or the plant does).",
     "Heartbeat": "not authenticated: the CiA 301 heartbeat has DLC 1.",
@@ -209,6 +215,11 @@ def _classic() -> tuple[Secured, ...]:
     )
     meas = (_moved(_sig("Meas", "SoC"), 3), _moved(_sig("Meas", "Load"), 20))
     cmd = (_moved(_sig("Cmd", "PowerSetpoint"), 10), _moved(_sig("Cmd", "Mode"), 8))
+    sense = (
+        _moved(_sig("Sense", "PackVoltage"), 3, 17),
+        _moved(_sig("Sense", "PackCurrent"), 20),
+    )
+    soc = (_moved(_sig("Soc", "SocMeasured"), 8), _moved(_sig("Soc", "Rest"), 25))
     nmt = _NMT_PLAIN.signals
     reason = _moved(_run_end_sig("Reason"), 24)
     return (
@@ -221,6 +232,8 @@ def _classic() -> tuple[Secured, ...]:
         _secured(BY_KIND["Est"], est, 8, False, (40, 24), (0, 4), note=GIVEN_UP["Est"]),
         _secured(BY_KIND["Meas"], meas, 8, False, (40, 24), (0, 3)),
         _secured(BY_KIND["Cmd"], cmd, 8, False, (32, 32), (0, 8)),
+        _secured(BY_KIND["Sense"], sense, 8, False, (40, 24), (0, 3), note=GIVEN_UP["Sense"]),
+        _secured(BY_KIND["Soc"], soc, 8, False, (32, 32), (0, 8)),
         _plain(BY_KIND["Diag"], GIVEN_UP["Diag"]),
         _plain(BY_KIND["Heartbeat"], GIVEN_UP["Heartbeat"]),
     )  # fmt: skip
@@ -235,7 +248,7 @@ def _fd() -> tuple[Secured, ...]:
         _secured(RUN_END, (_run_end_sig("Reason"),), FD_LENGTH, True, mac, (0, 32)),
     ]
     counter = next(s for s in E2E_SIGNALS if s.name == "AliveCounter")
-    for kind in ("Est", "Meas", "Cmd", "Diag"):
+    for kind in ("Est", "Meas", "Cmd", "Sense", "Diag", "Soc"):
         payload = (*BY_KIND[kind].signals, counter)
         out.append(_secured(BY_KIND[kind], payload, FD_LENGTH, True, mac, (0, 8)))
     out.append(_plain(BY_KIND["Heartbeat"], "the CiA 301 heartbeat has DLC 1."))
@@ -246,8 +259,8 @@ _PROFILES: dict[str, tuple[Secured, ...]] = {"classic": _classic(), "fd": _fd()}
 
 
 def secured(profile: str) -> dict[str, Secured]:
-    """The secured messages of ``profile`` by kind (Sync, Nmt, RunEnd, Est, Meas, Cmd, Diag,
-    Heartbeat)."""
+    """The secured messages of ``profile`` by kind (Sync, Nmt, RunEnd, Est, Meas, Cmd, Sense,
+    Diag, Soc, Heartbeat)."""
     try:
         return {s.kind: s for s in _PROFILES[profile]}
     except KeyError:

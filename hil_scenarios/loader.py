@@ -43,6 +43,7 @@ from hil_scenarios.model import (
 from hil_scenarios.network import parse_network
 from hil_scenarios.plant import parse_plant
 from hil_scenarios.security import check_resilience, parse_security
+from hil_scenarios.sensors import parse_sensors
 
 __all__ = [
     "load_scenario",
@@ -86,6 +87,7 @@ TOP_KEYS = (
     "communication",
     "plant",
     "network",
+    "sensors",
 )
 TIMING_KEYS = ("duration_h", "period_s", "substeps", "bitrate", "silence_ticks", "cycle_ms",
                "plant_channel", "plant_bitrate", "watchdog_s")  # fmt: skip
@@ -372,6 +374,7 @@ def _build(ctx: _Ctx, data: dict[str, Any], text: str, default_name: str) -> Sce
     faults, fault_specs = parse_faults(ctx, data.get("faults", []), ids, edges, timing)
     security = parse_security(ctx, ctx.table(data.get("security", {}), "security"))
     check_resilience(ctx, security, ids, edges)
+    sensors = parse_sensors(ctx, data, plant, security)
     _stability_warnings(ctx, estimator, timing, ids, edges)
     comm = communication(ctx, data, estimator, timing)
     for k, kind in enumerate(estimator.compare if comm.event else ()):
@@ -406,6 +409,7 @@ def _build(ctx: _Ctx, data: dict[str, Any], text: str, default_name: str) -> Sce
         communication=comm,
         plant=plant,
         network=network,
+        sensors=sensors,
     )
     return scenario
 

@@ -17,6 +17,7 @@ from bms_node.trigger import PERIODIC, Communication
 from hil_scenarios.network import NetworkSpec
 from hil_scenarios.plant import IDEAL, PlantSpec
 from hil_scenarios.security import SecuritySpec
+from hil_scenarios.sensors import SensorSpec
 
 EstimatorKind = Literal["ppc", "linear", "prescribed_time"]
 LoadKind = Literal["constant", "sine", "steps", "piecewise_linear", "csv"]
@@ -215,6 +216,9 @@ class Scenario:
     #: the ``[network]`` table: the DC network the BESSs supply (None: none, each converter
     #: delivers its set-point; hil_scenarios/network.py)
     network: NetworkSpec | None = None
+    #: the ``[sensors]`` table: each node measures its pack and estimates its own SoC (None:
+    #: off, the nodes get the true SoC in Meas; hil_scenarios/sensors.py)
+    sensors: SensorSpec | None = None
 
     @property
     def loss_ticks(self) -> dict[int, float]:

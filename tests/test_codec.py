@@ -46,6 +46,8 @@ def _typical(kind: str) -> dict:
         "Est": {"PowerEstimate": 0.06, "SocEstimate": 0.65},
         "Meas": {"SoC": 0.8, "Load": 0.07},
         "Cmd": {"PowerSetpoint": -0.25, "Mode": Mode.Charge},
+        "Sense": {"PackVoltage": 51.812, "PackCurrent": -5.437},
+        "Soc": {"SocMeasured": 0.63125, "Rest": 1},
         "Diag": {
             "MaxXiPower": 0.452,
             "MaxXiSoc": 0.968,
@@ -149,7 +151,7 @@ def test_bytes_equal_cantools_encode(codec, db):
             assert dbc_msg.encode(plain) == bytes(data), (kind, node)
             assert len(data) == dbc_msg.length
             n += 1
-    assert n == 1 + 5 * 127
+    assert n == 1 + 7 * 127
 
 
 def test_heartbeat_is_the_cia_301_one(codec):

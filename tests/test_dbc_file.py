@@ -90,7 +90,7 @@ def test_layout_fits_and_ids_are_unique():
     check_layout()  # raises on overlap, overflow or an id used twice
     # every id the bus can carry is in the DBC exactly once
     ids = [m.frame_id(n) for m in MESSAGES for n in (NODES if m.per_node else [None])]
-    assert len(ids) == len(set(ids)) == 1 + 5 * 127
+    assert len(ids) == len(set(ids)) == 1 + 7 * 127  # (Sense and Soc: the sensor frames)
     # the DBC also has the NMT command (id 0x000) and the end of run (0x6A0), which are not
     # codec kinds
     every = [m.frame_id(n) for m in DBC_MESSAGES for n in (NODES if m.per_node else [None])]
@@ -98,7 +98,7 @@ def test_layout_fits_and_ids_are_unique():
 
 
 def test_every_message_of_every_node_with_its_attributes(db):
-    assert len(db.messages) == 1 + 1 + 1 + 5 * 127  # Nmt, Sync, RunEnd, 5 kinds x 127 node-IDs
+    assert len(db.messages) == 1 + 1 + 1 + 7 * 127  # Nmt, Sync, RunEnd, 7 kinds x 127 node-IDs
     assert {n.name for n in db.nodes} == {"BusSim", "Node"}
     for kind, (code, dlc, cycle, sender) in EXPECTED.items():
         for name in _names(kind):
@@ -365,7 +365,7 @@ def test_non_editable_install_finds_the_dbc(tmp_path):
     assert out.returncode == 0, out.stderr
     path_line, count_line = out.stdout.split()
     assert Path(path_line).is_relative_to(target)
-    assert count_line == "6"
+    assert count_line == "8"
 
 
 def test_run_end_is_the_simulators_plain_frame_no_codec_kind(db):

@@ -15,6 +15,7 @@ import pytest
 
 from dbc import dbc_path
 from dbc.codec import KINDS, get_codec
+from dbc.layout import SENSOR_KINDS
 from hil_scenarios import shipped
 
 VENV_BIN = Path(sys.executable).parent
@@ -83,7 +84,7 @@ def test_cantools_api_decodes_every_candump_line_like_the_codec(case4_candump):
                 assert str(db.decode_message(fid, data)[name]) == "SNA", (line, name)
             else:
                 assert plain[name] == pytest.approx(value, abs=1e-12), (line, name)
-    assert set(kinds) == set(KINDS)
+    assert set(kinds) == set(KINDS) - set(SENSOR_KINDS)  # (a run without sensors)
 
 
 def test_canmatrix_loads_the_dbc_and_sees_every_message(case4_candump):

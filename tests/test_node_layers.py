@@ -28,6 +28,7 @@ LAYERS = (
         "config",
         "kernel",
         "lone_code",
+        "soc_estimator",
     ),
     ("batch", "lone"),
     ("node",),

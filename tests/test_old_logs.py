@@ -47,6 +47,7 @@ DATA = Path(__file__).resolve().parent / "data"
 #: when the format changes and add the new version's fingerprint here; never change an entry.
 FORMAT_FINGERPRINTS: dict[int, str] = {
     2: "71dd0c8979c53668",
+    3: "5375e499a79d0c1c",  # the sensor frames' signals (Sense, Soc), /sim/truth's variants
 }
 
 
@@ -231,7 +232,8 @@ def test_rerun_is_identical(path, capsys):
     assert int(ticks) == len(log.truth_ticks)
     # the nodes' frames of the log, counted from its /signals records
     compared = dict(item.split(" ") for item in per_kind.split(", "))
-    assert set(compared) == {"Est", "Cmd", "Diag", "Heartbeat"}
+    nodes_frames = {"Est", "Cmd", "Diag", "Heartbeat"}
+    assert nodes_frames <= set(compared) <= nodes_frames | {"Soc"}  # Soc: [sensors]
     for name, count in compared.items():
         recorded = sum(len(v) for (k, _), v in log.signals.items() if k == name)
         assert int(count) == recorded, name
@@ -364,6 +366,10 @@ def written_format(paths: list[Path]) -> dict[str, Any]:
                     "schema": _strip_descriptions(json.loads(schema.data)),
                 }
                 for key, value in described.items():
+                    if key == "schema":  # /sim/truth's grows with the plant and the network:
+                        text = json.dumps(value, sort_keys=True)  # every variant, each once
+                        entry.setdefault("schemas", set()).add(text)
+                        continue
                     assert entry.setdefault(key, value) == value, (path, channel.topic, key)
                 entry["channel"].update(channel.metadata)
             for meta in reader.iter_metadata():
@@ -383,6 +389,7 @@ def written_format(paths: list[Path]) -> dict[str, Any]:
                 **entry,
                 "fields": sorted(entry["fields"]),
                 "channel": sorted(entry["channel"]),
+                "schemas": sorted(entry["schemas"]),
             }
             for pattern, entry in sorted(topics.items())
         },
@@ -432,12 +439,15 @@ def fingerprint(description: dict[str, Any]) -> str:
 
 #: Tiny fresh runs that between them write every topic, schema and metadata key: the simulated
 #: bus (compact frames, /sim/bus), python-can's virtual bus (one frame per message), event-
-#: triggered Est (/node/state) and SecOC with attacks (run.security, /sim/events records).
+#: triggered Est (/node/state), SecOC with attacks (run.security, /sim/events records), sensors
+#: on a physical plant (Sense, Soc, /sim/truth's battery fields) and the DC network.
 FRESH_RUNS = {
     "case1": ["hil_scenarios/case1.toml"],
     "case1_virtual": ["hil_scenarios/case1.toml", "-i", "virtual"],
     "case1_event": ["hil_scenarios/case1_event.toml"],
     "case1_attack": ["hil_scenarios/case1_attack.toml"],
+    "case1_battery": ["hil_scenarios/case1_battery.toml"],  # sensors: Sense, Soc
+    "case4_network": ["hil_scenarios/case4_network.toml"],  # the DC network's truth fields
 }
 
 

@@ -62,7 +62,8 @@ def test_profiles_fit_and_mac_widths():
         check_profile(p)
     classic = secured("classic")
     assert {k: s.mac_bits for k, s in classic.items() if s.secured} == {
-        "Sync": 24, "Nmt": 32, "RunEnd": 32, "Est": 24, "Meas": 24, "Cmd": 32,
+        "Sync": 24, "Nmt": 32, "RunEnd": 32, "Est": 24, "Meas": 24, "Cmd": 32, "Sense": 24,
+        "Soc": 32,
     }  # fmt: skip
     assert not classic["Diag"].secured and not classic["Heartbeat"].secured
     assert all(s.mac_bits == 128 for s in secured("fd").values() if s.secured)

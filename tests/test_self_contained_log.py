@@ -17,6 +17,7 @@ from bus_sim.logs.logformat import LOG_FORMAT_VERSION, LOG_RECORD
 from bus_sim.mcaplog import McapLog, McapReader
 from dbc.codec import get_codec
 from dbc.generate import render
+from dbc.layout import SENSOR_KINDS
 from hil_scenarios import shipped
 
 CSV_LOADS = {
@@ -58,7 +59,7 @@ def test_the_log_embeds_the_scenario_its_csv_files_and_the_dbc(csv_run):
     dbc_name = reader.metadata[LOG_RECORD]["dbc"]
     assert dbc_name == "dbc/bess_hil_case1.dbc"  # named after the scenario
     embedded = attachments[dbc_name].data.decode()
-    assert embedded == render([1, 2, 3, 4])
+    assert embedded == render([1, 2, 3, 4], skip=SENSOR_KINDS)  # (no sensors: no sensor frames)
     db = cantools.database.load_string(embedded, database_format="dbc")
     assert sorted(m.name for m in db.messages) == sorted(
         ["Nmt", "RunEnd", "Sync"]

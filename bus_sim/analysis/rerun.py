@@ -46,7 +46,7 @@ from dbc.errors import BessHilError, DecodeError, LogFileError
 from dbc.syncrule import SyncRule
 
 #: The message kinds a node sends, compared by the re-run.
-COMPARED_KINDS = ("Est", "Cmd", "Diag", "Heartbeat")
+COMPARED_KINDS = ("Est", "Cmd", "Diag", "Heartbeat", "Soc")
 
 
 @dataclass
@@ -115,7 +115,9 @@ class RerunResult:
 
     def summary(self) -> str:
         total = sum(self.compared.values())
-        kinds = ", ".join(f"{k} {self.compared[k]}" for k in COMPARED_KINDS)
+        kinds = ", ".join(
+            f"{k} {self.compared[k]}" for k in COMPARED_KINDS if k != "Soc" or self.compared[k]
+        )  # (Soc: a run with sensors only)
         verdict = "identical" if self.identical else "DIFFERENT"
         return (
             f"rerun {self.path}: {verdict}; {self.nodes} nodes ({self.kind}), {self.ticks} ticks,"

@@ -48,6 +48,10 @@ def with_network(document: dict, result) -> dict:
     energies in Wh, as the summary's network lines; a float that is not finite is null), when
     its scenario has a ``[network]``."""
     network = getattr(result, "network", None)
+    soc_error = getattr(result, "soc_error", None)
+    if soc_error:  # [sensors]: the nodes' own SoC estimates against the true SoC
+        document = {**document, "soc_error": {**soc_error, "final": {
+            str(k): v for k, v in (soc_error.get("final") or {}).items()}}}  # fmt: skip
     if not network:
         return document
 

@@ -257,7 +257,23 @@ def guard_lines(result) -> list[str]:
         from bus_sim.cli.network_summary import network_lines
 
         lines += network_lines(result.network)
+    if getattr(result, "soc_error", None):  # [sensors]: the nodes' own SoC estimates
+        lines.append(soc_error_line(result.soc_error))
     return lines
+
+
+def soc_error_line(err: dict) -> str:
+    """The nodes' own SoC estimates against the true SoC (the paper's metrics above are taken
+    against the true SoC): max |soc_measured - soc| over nodes and ticks, and at the end."""
+    at = ""
+    if err.get("max_t_h") is not None:
+        at = f" at t = {err['max_t_h']:.3f} h"
+    final = err.get("final") or {}
+    last = ", ".join(f"{nid}: {e:+.2e}" for nid, e in sorted(final.items()))
+    return (
+        f"SoC estimate (soc_measured - soc, the nodes' own): max |e| {err['max_abs']:.2e}{at}; "
+        f"final {last or 'n/a'}"
+    )
 
 
 def outcome_lines(outcome, per_node: bool = False) -> list[str]:

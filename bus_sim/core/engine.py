@@ -71,8 +71,8 @@ NMT_OPERATIONAL = int(NmtState.OPERATIONAL)
 FOREIGN_SYNC = "foreign_sync"
 #: Event kind and drop reason of an answer to a stale Sync (module docstring).
 STALE_ANSWER = "stale_answer"
-#: The frames a node sends in answer to a Sync.
-ANSWER_KINDS = ("Est", "Cmd", "Diag", "Heartbeat")
+#: The frames a node sends in answer to a Sync (Soc: with sensors only).
+ANSWER_KINDS = ("Est", "Cmd", "Diag", "Heartbeat", "Soc")
 
 
 def plant_frames(
@@ -142,6 +142,7 @@ class TickEngine:
             for nid in self.ids
             for kind in ("Cmd", "Est", "Diag", "Heartbeat")
         }
+        self._init_sensors(scenario)
         self._loss_logged: set[int] = set()
         # every fault window but node_loss's (logged as the loss): ticks [k0, k1) of its spec
         self._windows = [s for s in scenario.fault_specs if s.kind != "node_loss"]
@@ -166,6 +167,62 @@ class TickEngine:
         self._reason: str | None = None  # why _check dropped the last frame
         periodic = not getattr(getattr(scenario, "communication", None), "event", False)
         self._tick_kinds = ("Est", "Cmd") if periodic else ("Cmd",)
+
+    def _init_sensors(self, scenario) -> None:
+        """``[sensors]``: the BMS's sensors (bus_sim/plant/sensors.py) and the nodes' own SoC
+        estimates as their Soc frames report them (NaN: none yet)."""
+        self.sensors = None
+        self.soc_measured = np.full(len(self.ids), np.nan)
+        #: (max |soc_measured - soc| over the ticks, its tick, the last tick's error per node)
+        self.soc_error: dict | None = None
+        if getattr(scenario, "sensors", None) is None:
+            return
+        from bus_sim.faults.sensors import SensorFaults
+        from bus_sim.plant.sensors import SensorSet
+
+        self.sensors = SensorSet(scenario, SensorFaults(scenario))
+        self.node_of.update({self.codec.frame_id("Soc", nid): nid for nid in self.ids})
+        self.soc_error = {"max_abs": 0.0, "max_tick": None, "max_t_h": None, "final": None}
+
+    def _sensor_frames(self, tick: int, load: np.ndarray, alive: np.ndarray) -> list[can.Message]:
+        """With sensors: Meas(tick) with SoC = SNA and the measured load, then Sense(tick)
+        (pack voltage and current at t_k with the set-points held since tick - 1), of every
+        live node, then Sync(tick)."""
+        assert self.sensors is not None
+        out = self.plant.output(tick * self.dt_h, np.where(alive, self.power, 0.0))
+        m = self.sensors.measure(tick, out.voltage, out.current, load)  # type: ignore[arg-type]
+        c = self.codec
+        frames = []
+        for i, nid in enumerate(self.ids):
+            if not alive[i]:
+                continue
+            frames.append(
+                c.encode("Meas", nid, {"SoC": None, "Load": float(m.load[i])}, counter=tick)
+            )
+            if m.sent[i]:
+                v, a = float(m.voltage[i]), float(m.current[i])
+                frames.append(
+                    c.encode("Sense", nid, {"PackVoltage": v, "PackCurrent": a}, counter=tick)
+                )
+        frames.append(c.encode("Sync", None, {"Tick": tick % 2**32, "PeriodMs": self.period_ms}))
+        return frames
+
+    def _own_soc(self, decoded: Decoded) -> None:
+        """A node's Soc frame: its own SoC estimate, for ``/sim/truth`` (``soc_measured``)."""
+        i = self.pos.get(decoded.node_id)
+        value = decoded.signals.get("SocMeasured")
+        if i is not None and value is not None:
+            self.soc_measured[i] = float(value)
+
+    def _soc_error(self, tick: int) -> None:
+        """The tick's |soc_measured - soc|, into the run's maximum and last value."""
+        err = self.soc_measured - self.soc
+        if self.soc_error is None or not np.isfinite(err).any():
+            return
+        worst = float(np.nanmax(np.abs(err)))
+        if worst > self.soc_error["max_abs"]:
+            self.soc_error.update(max_abs=worst, max_tick=tick, max_t_h=tick * self.dt_h)
+        self.soc_error["final"] = {nid: float(e) for nid, e in zip(self.ids, err.tolist())}
 
     # ------------------------------------------------------------------ tick phases
     def start(self) -> None:
@@ -210,7 +267,10 @@ class TickEngine:
             for msg in extra:
                 bus.send_unfaulted(msg)
         bus.start_tick(tick)
-        frames = plant_frames(self.codec, self.ids, self.soc, load, alive, tick, self.period_ms)
+        if self.sensors is not None:
+            frames = self._sensor_frames(tick, load, alive)
+        else:
+            frames = plant_frames(self.codec, self.ids, self.soc, load, alive, tick, self.period_ms)
         self._own_sync = bytes(frames[-1].data)
         for msg in frames:
             bus.send(msg)
@@ -262,6 +322,8 @@ class TickEngine:
             self.watch(msg, tick, decoded, self._reason if decoded is None else None)
         if decoded is not None:
             result.frame_counts[decoded.kind] += 1
+            if decoded.kind == "Soc" and is_rx:
+                self._own_soc(decoded)
         result.frames += 1
         if self.log is not None:
             self.log.frame(msg, decoded, tick)
@@ -359,6 +421,8 @@ class TickEngine:
         network = self.plant.network
         if network is not None:
             network.alive = alive
+        if self.sensors is not None:
+            self._soc_error(tick)
         if self.log is None:
             return
         physical = None
@@ -373,6 +437,8 @@ class TickEngine:
                 }  # fmt: skip
             if network is not None:  # the DC network (bus_sim/plant/network/)
                 physical.update(out.fields())  # type: ignore[attr-defined]
+            if self.sensors is not None:  # the nodes' own estimates (their Soc frames)
+                physical["soc_measured"] = self.soc_measured.copy()
         self.log.truth(tick, t_h, self.ids, self.soc, self.power, load, alive, physical)
 
     def advance(self, dt_h: float, alive: np.ndarray | None = None) -> None:
@@ -422,5 +488,7 @@ class TickEngine:
         result.plant_ticks = self.guard.ticks.copy()
         if self.plant.network is not None:
             result.network = self.plant.network.summary()
+        if self.soc_error is not None:
+            result.soc_error = dict(self.soc_error)
         self.bus.shutdown()
         return result

@@ -36,6 +36,10 @@ class BusRunResult:
     plant_ticks: Counter = field(default_factory=Counter)  # (BESS, tick) pairs they acted on
     #: ``[network]``: the network's figures (bus_sim.plant.network.NetworkRun.summary)
     network: dict | None = None
+    #: ``[sensors]``: the nodes' own SoC estimates against the true SoC, ``max_abs`` (of
+    #: soc_measured - soc over every node and tick), ``max_tick``, ``final`` (node -> error at
+    #: the last tick); bus_sim/core/engine.py
+    soc_error: dict | None = None
     #: node id -> (max |xi| power, max |xi| soc) over every sub-step of the run, from the
     #: node's own state (bms_node.node.BmsNode.run_max_xi: the quantity its Diag frames report
     #: interval by interval, but no frame a forger could send); a rebooted node's over all it

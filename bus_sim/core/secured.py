@@ -302,6 +302,7 @@ class SecuredLayer(FaultLayer):
             nbrs = ctx.scenario.neighbours(nid)
             self.takes = frozenset(
                 {NMT_ID, RUN_END_ID, c.frame_id("Sync"), c.frame_id("Meas", nid)}
+                | ({c.frame_id("Sense", nid)} if "Sense" in c.messages else set())
                 | {c.frame_id(k, j) for j in nbrs for k in ("Est", "Heartbeat")}
             )
         #: a node that stays for the next run (``bess-hil node --stay``): its SecOC endpoint

@@ -294,6 +294,8 @@ def load_run(path: str, keep_frames: bool = False, trust_diag: bool | None = Non
             if cum.all():
                 break
             arrays[name][r] = np.where(cum, arrays[name][r], first)
+    if getattr(scenario, "sensors", None) is not None:
+        _true_soc(path, ticks, arrays["soc"])
     est_sent = None
     state_missing = False
     if scenario.communication.event:
@@ -381,3 +383,16 @@ class NoCompleteTick(LogFileError):
     def __init__(self, message: str, **found) -> None:
         super().__init__(message)
         self.found = found
+
+
+def _true_soc(path: str, ticks: list[int], soc: np.ndarray) -> None:
+    """``[sensors]``: Meas carries no SoC (SNA; the nodes estimate theirs), so the paper's
+    metrics take the true SoC from ``/sim/truth`` (the simulator's record of each tick)."""
+    from bus_sim.mcaplog import iter_json
+
+    row = {k: r for r, k in enumerate(ticks)}
+    for _, _, rec in iter_json(path, "/sim/truth"):
+        tick = rec.get("tick") if isinstance(rec, dict) else None
+        r = row.get(tick) if isinstance(tick, int) else None
+        if r is not None and len(rec.get("soc", ())) == soc.shape[1]:
+            soc[r] = np.asarray(rec["soc"], dtype=float)

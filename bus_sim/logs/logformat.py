@@ -33,7 +33,7 @@ if TYPE_CHECKING:
     from hil_scenarios.model import Scenario
 
 #: The format of the run logs this bess-hil writes, and the newest it reads.
-LOG_FORMAT_VERSION = 2
+LOG_FORMAT_VERSION = 3
 
 #: Name of the metadata record that describes the log's format and embedded files.
 LOG_RECORD = "bess_hil.log"
@@ -60,8 +60,11 @@ def embed_run_files(log: Any, scenario: Scenario, dbc_path: str | Path | None = 
             # the generated layout: embed the scenario's own DBC (its node IDs only, about
             # 1/30 of the full 1..127 file for 4 nodes), which decodes every frame of the run
             from dbc.generate import render
+            from dbc.layout import SENSOR_KINDS
 
-            dbc_text = render(scenario.node_ids).encode("utf-8")
+            # the sensor frames only when the run sends them (hil_scenarios/sensors.py)
+            skip = () if getattr(scenario, "sensors", None) is not None else SENSOR_KINDS
+            dbc_text = render(scenario.node_ids, skip=skip).encode("utf-8")
             dbc_path = Path(f"bess_hil_{_safe(scenario.name)}.dbc")
     dbc_path = Path(dbc_path)
     scenario_name = SCENARIO_PREFIX + (Path(str(scenario.source)).name or f"{scenario.name}.toml")

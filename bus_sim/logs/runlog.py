@@ -14,7 +14,9 @@ Topics (JSON message encoding, JSON schemas; see README "MCAP log"):
                              on discharge), ``delivered`` and ``tracking_error`` (1/h);
                              on a DC network (``[network]``) also ``v_bus`` (V),
                              ``p_ref_w``, ``p_out_w``, ``p_load_w`` per bus, ``p_loss_w``
-                             per line and, physical plant, ``p_loss_batt_w`` (W).
+                             per line and, physical plant, ``p_loss_batt_w`` (W);
+                             with ``[sensors]`` also ``soc_measured`` (the node's own
+                             estimate, its Soc frame) beside ``soc``.
 ``/sim/events``              faults and run events, schema ``bess_hil.SimEvent``:
                              ``{"t_h", "kind", "node", "detail"}``.
 ``/sim/bus``                 simulated bus only: one record per tick and channel, schema
@@ -128,6 +130,13 @@ NETWORK_TRUTH_FIELDS = {
                  "description": "loss in each line (the scenario's order), W"},
     "p_loss_batt_w": {"type": "array", "items": {"type": "number"},
                       "description": "loss in each pack (R0, RC; physical plant only), W"},
+}  # fmt: skip
+
+#: ``/sim/truth`` with ``[sensors]`` (hil_scenarios/sensors.py): also the nodes' own estimates.
+SENSOR_TRUTH_FIELDS = {
+    "soc_measured": {"type": "array", "items": {"type": ["number", "null"]},
+                     "description": "the node's own SoC estimate (its Soc frame; null: none "
+                     "yet), beside the true soc"},
 }  # fmt: skip
 
 EVENT_SCHEMA = {
@@ -263,6 +272,9 @@ class RunLog:
         if getattr(scenario, "network", None) is not None:
             props = {**truth_schema["properties"], **NETWORK_TRUTH_FIELDS}  # type: ignore[dict-item]
             truth_schema = {**truth_schema, "properties": props}
+        if getattr(scenario, "sensors", None) is not None:
+            props = {**truth_schema["properties"], **SENSOR_TRUTH_FIELDS}  # type: ignore[dict-item]
+            truth_schema = {**truth_schema, "properties": props}
         self._truth = self.log.add_channel(TRUTH_TOPIC, "bess_hil.SimTruth", truth_schema)
         self._events = self.log.add_channel(EVENTS_TOPIC, "bess_hil.SimEvent", EVENT_SCHEMA)
         self._signal_channels: dict[tuple[str, int | None], int] = {}
@@ -319,6 +331,8 @@ class RunLog:
         if physical:
             for key, values in physical.items():
                 record[key] = [float(x) for x in values]
+            if "soc_measured" in record:  # (no Soc frame yet: null)
+                record["soc_measured"] = [None if x != x else x for x in record["soc_measured"]]
         self.log.write_json(self._truth, json.dumps(record).encode(), round(t_h * 3.6e12))
 
     def event(self, t_h: float, kind: str, node: int | None = None, **detail: Any) -> None:

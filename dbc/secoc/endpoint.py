@@ -120,10 +120,15 @@ class SecocEndpoint:
         self._last_tx: dict[int, tuple[int, int, int]] = {}
         self._counted = frozenset(counted)
         self._rx_count: dict[int, int] = {}  # data ID -> rebuilt counter of its last frame
-        self._plans: dict[str, _Field] = {k: _Field(s) for k, s in self.spec.items() if s.secured}
+        c = self.codec
+        # (a DBC without the sensor frames: they are not secured because they are not sent)
+        self._plans: dict[str, _Field] = {
+            k: _Field(s)
+            for k, s in self.spec.items()
+            if s.secured and (k in c.messages or k in ("Sync", "Nmt", "RunEnd"))
+        }
         ids = sorted(node_ids)
         nbrs = set(neighbours)
-        c = self.codec
         tx: dict[int, tuple[str, int | None, str]] = {}
         rx: dict[int, tuple[str, int | None, str]] = {}
         sim = node_id is None
@@ -141,7 +146,7 @@ class SecocEndpoint:
                         rx[fid] = entry
                     if n == node_id:
                         tx[fid] = entry
-                elif kind == "Meas":
+                elif kind in ("Meas", "Sense"):  # the simulator's, per link
                     if sim:
                         tx[fid] = (kind, n, K.link_key(n))
                     elif n == node_id:
