@@ -167,8 +167,32 @@ def node_params(scenario: Any, node_id: int, *, estimator: str | None = None) ->
             },
         },
         "security": _security(scenario, node_id, neighbours),
+        "soc_estimator": _soc_estimator(scenario, node_id),
     }
+    if out["soc_estimator"] is not None:  # [sensors]: Sense in, the own estimate out
+        out["frames"]["listen"]["Sense"] = _fid("Sense", node_id)
+        out["frames"]["send"]["Soc"] = _fid("Soc", node_id)
     return out
+
+
+def _soc_estimator(scenario: Any, node_id: int) -> dict[str, Any] | None:
+    """With ``[sensors]``: what the node's own SoC estimate needs (bms_node/soc_estimator.py:
+    capacity in Ah, charge efficiency, the pack's OCV table in V, the rest threshold in A and
+    time in s, the current bias it corrects in A); None without."""
+    from bms_node.soc_estimator import SocEstimatorConfig
+
+    config = SocEstimatorConfig.from_scenario(scenario, node_id)
+    if config is None:
+        return None
+    return {
+        "q_ah": config.q_ah,
+        "eta_charge": config.eta_charge,
+        "ocv_soc": list(config.ocv_soc),
+        "ocv_v": list(config.ocv_v),
+        "rest_current_a": config.rest_current_a,
+        "rest_s": config.rest_s,
+        "bias_a": config.bias_a,
+    }
 
 
 def _security(scenario: Any, node_id: int, neighbours: list[int]) -> dict[str, Any]:

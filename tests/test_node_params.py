@@ -20,6 +20,7 @@ import pytest
 
 from bms_node.group import NodeGroup
 from bms_node.node import BmsNode, NodeConfig
+from bms_node.soc_estimator import SocEstimatorConfig
 from bms_node.trigger import Communication
 from dbc.codec import get_codec
 from hil_scenarios import SCENARIO_DIR
@@ -94,8 +95,15 @@ def node_from_params(p: dict) -> BmsNode:
         communication=Communication(c["est"], c["sigma"], c["max_silence"]),
         authenticated=p["security"]["profile"] != "off",
         period_ms=t["period_ms"],
+        soc_estimator=_soc_estimator(p["soc_estimator"]),
     )
     return BmsNode(cfg)
+
+
+def _soc_estimator(d: dict | None) -> SocEstimatorConfig | None:
+    if d is None:
+        return None
+    return SocEstimatorConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
 
 def _same_estimator(a, b) -> bool:
@@ -124,12 +132,13 @@ def test_a_node_from_the_params_is_the_node_the_run_builds(name):
             mc, tc = mine.config, theirs.config
             for f in ("node_id", "kind", "a1", "a2", "rating", "silence_ticks",
                       "heartbeat_ticks", "trim_f", "communication", "authenticated",
-                      "period_ms"):  # fmt: skip
+                      "period_ms", "soc_estimator"):  # fmt: skip
                 assert getattr(mc, f) == getattr(tc, f), (where, f)
             # the frame ids of the dict are the node's own
             listen = params["frames"]["listen"]
             flat = {listen["Nmt"], listen["Sync"], listen["Meas"], *listen["Est"]}
-            flat |= set(listen["Heartbeat"])
+            flat |= set(listen["Heartbeat"]) | ({listen["Sense"]} if "Sense" in listen else set())
+            assert ("Sense" in listen) == (scenario.sensors is not None), where
             assert flat == theirs.frame_ids, where
             codec = get_codec()
             for k, fid in params["frames"]["send"].items():
@@ -153,6 +162,11 @@ def _answer_kinds(scenario, kind, nid, tick) -> list[str]:
     node = BmsNode(NodeConfig.from_scenario(scenario, nid, kind))
     codec = node.codec
     node.on_frame(codec.encode("Meas", nid, {"SoC": 0.5, "Load": 0.05}, counter=tick))
+    own = node.config.soc_estimator
+    if own is not None:  # [sensors]: the node's SoC is its own, from its Sense frames
+        volts = own.ocv_v[len(own.ocv_v) // 2]
+        sense = {"PackVoltage": volts, "PackCurrent": 0.0}
+        node.on_frame(codec.encode("Sense", nid, sense, counter=tick))
     sync = codec.encode("Sync", None, {"Tick": tick, "PeriodMs": node.config.period_ms})
     return [codec.parse_id(m.arbitration_id)[0] for m in node.on_frame(sync)]
 

@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     node = BmsNode(NodeConfig.from_scenario(scenario, args.node_id))
     node.nmt.hold_for_start()  # wait for the simulator's NMT "start"
     node.announce = True
-    sent_kinds = [kind for kind in E2E_KINDS if kind != "Meas"]  # Meas is the simulator's
+    sent_kinds = [kind for kind in E2E_KINDS if kind not in ("Meas", "Sense")]  # the simulator's
     e2e_ids = {codec.frame_id(kind, args.node_id): kind for kind in sent_kinds}
 
     raw = can.cli.create_bus_from_namespace(args)
