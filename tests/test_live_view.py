@@ -2,11 +2,13 @@
 
 A WebSocket client offering subprotocol ``foxglove.sdk.v1`` (the ``websockets`` package)
 connects to the server a command starts, subscribes to every channel it advertises and
-collects what comes: decoded signals and ``/sim/truth`` while a real-time Case 1 cut runs,
-while ``sim`` runs against node processes on a private ZeroMQ proxy, and while a log is
-replayed (with its playback range). The channels have the log's topics, schema names and
-schema texts, and the messages are the log's bytes. A lockstep log is byte for byte the same
-with and without ``--live`` (paced, a client listening). Bad input is one line.
+collects what comes: decoded signals and ``/sim/truth`` while a real-time Case 1 cut runs
+(arriving as it goes: the first ones long before its last tick's, the simulated time after
+each tick, the bus load of each wall second), while ``sim`` runs against node processes on a
+private ZeroMQ proxy, and while a log is replayed (with its playback range). The channels
+have the log's topics, schema names and schema texts, and the messages are the log's bytes.
+A lockstep log is byte for byte the same with and without ``--live`` (paced over 2 s, a
+client listening). Bad input is one line.
 
 Each process test is bounded well under 30 s; they are wall-clock bound (marked wallclock).
 """
@@ -53,7 +55,9 @@ class Seen:
         self.channels: dict[str, dict] = {}
         self.messages: dict[str, list[tuple[int, bytes]]] = {}
         self.times: list[int] = []
+        self.times_at: list[float] = []  # when each time broadcast came (monotonic, s)
         self.first_at: dict[str, float] = {}
+        self.arrived: dict[str, list[float]] = {}  # when each message came, by topic
         self.retried: list[str] = []  # topics subscribed again (see _collect)
 
     def records(self, topic: str) -> list[dict]:
@@ -108,11 +112,14 @@ async def _collect(url: str, limit_s: float, on_message=None) -> Seen:
                 sub, log_time = struct.unpack_from("<IQ", raw, 1)
                 topic = subscriptions[sub]
                 seen.messages.setdefault(topic, []).append((log_time, bytes(raw[13:])))
-                seen.first_at.setdefault(topic, time.monotonic())
+                now = time.monotonic()
+                seen.first_at.setdefault(topic, now)
+                seen.arrived.setdefault(topic, []).append(now)
                 if on_message is not None:
                     on_message(topic, log_time, bytes(raw[13:]))
             elif raw[0] == 2:  # time
                 seen.times.append(struct.unpack_from("<Q", raw, 1)[0])
+                seen.times_at.append(time.monotonic())
     return seen
 
 
@@ -234,11 +241,13 @@ def _reap(*procs: subprocess.Popen) -> None:
 # ------------------------------------------------------------------------------ the commands
 @pytest.mark.wallclock
 def test_run_live_streams_decoded_signals_and_truth_in_real_time(tmp_path):
-    """A real-time Case 1 cut (20 ms cycle, 0.1 h: 37 ticks): the client gets every node's
-    Est, the truth and the time while the run goes, under the log's channels and bytes."""
+    """A real-time Case 1 cut (80 ms cycle, 0.1 h: 37 ticks, 2.9 s): the client gets every
+    node's Est, the truth, the bus load of each wall second and the time while the run goes,
+    under the log's channels and bytes."""
     log = tmp_path / "rt.mcap"
+    cycle_s = 0.08
     proc = _bess(
-        "run", CASE1, "-q", "-o", str(log), "--realtime", "--cycle-ms", "20",
+        "run", CASE1, "-q", "-o", str(log), "--realtime", "--cycle-ms", "80",
         "--duration-h", "0.1", "--live", "0", "--live-wait", "20",
     )  # fmt: skip
     try:
@@ -250,11 +259,26 @@ def test_run_live_streams_decoded_signals_and_truth_in_real_time(tmp_path):
         _reap(proc)
     _check_decoded(seen)
     _check_against_log(seen, log)
-    # in real time it streams as the run goes: the truth spreads over the run's wall time
     ticks = [r["tick"] for r in seen.records("/sim/truth")]
     assert ticks == list(range(37))  # --live-wait: the run waited for the client's subscription
     assert seen.info["capabilities"] == ["time"]
+    # it streams as the run goes, not at its end: the first Est and truth came while the run
+    # still had most of its 36 periods to go (a server that held the messages until the run
+    # ended would hand them all over at once, at its end)
+    last_tick_at = seen.arrived["/sim/truth"][-1]  # (tick 36's truth: the run's last tick)
+    went = 0.5 * 36 * cycle_s
+    for topic in ("/sim/truth", "/signals/Est/1"):
+        lead = last_tick_at - seen.first_at[topic]
+        assert lead >= went, (topic, lead)
+    truth_at = seen.arrived["/sim/truth"]
+    assert truth_at[18] - truth_at[0] >= 0.5 * 18 * cycle_s  # (spread over the run)
+    # the time after every tick (not only at the end), increasing, up to the last tick's
+    assert seen.times == sorted(seen.times) and len(set(seen.times)) >= 20, seen.times
+    assert seen.times_at[0] <= last_tick_at - went
     assert max(seen.times) == round(36 * 10 / 3600 * 3.6e12)  # the last tick's simulated time
+    # the default bus in real time: its load per second of wall time (the layout's bus
+    # panel; the first window's record comes with its channel, before the subscription)
+    assert seen.records("/sim/bus/wall") and "load" in seen.records("/sim/bus/wall")[0]
 
 
 @pytest.mark.wallclock
@@ -358,8 +382,9 @@ def test_replay_live_of_another_format_serves_frames_and_decoded_signals(tmp_pat
 
 @pytest.mark.wallclock
 def test_a_lockstep_log_is_byte_identical_with_live_paced_and_a_client(tmp_path):
-    """The same Case 1 cut flat out without --live, and paced (--time-scale 3000: 3.3 ms a
-    tick) with --live and a client subscribed to everything: the same file, byte for byte."""
+    """The same Case 1 cut flat out without --live, and paced (--time-scale 900: 11 ms a
+    tick, 2 s in all, so a chunk closed by its wall-clock age, 1 s, would show) with --live
+    and a client subscribed to everything: the same file, byte for byte."""
     plain = tmp_path / "plain.mcap"
     subprocess.run(
         [*BESS_HIL, "run", CASE1, "-q", "-o", str(plain), "--duration-h", "0.5"],
@@ -368,7 +393,7 @@ def test_a_lockstep_log_is_byte_identical_with_live_paced_and_a_client(tmp_path)
     live = tmp_path / "live.mcap"
     proc = _bess(
         "run", CASE1, "-q", "-o", str(live), "--duration-h", "0.5", "--live", "0",
-        "--time-scale", "3000", "--live-wait", "20",
+        "--time-scale", "900", "--live-wait", "20",
     )  # fmt: skip
     try:
         url, _ = live_url(proc)
@@ -379,7 +404,7 @@ def test_a_lockstep_log_is_byte_identical_with_live_paced_and_a_client(tmp_path)
     finally:
         _reap(proc)
     assert len(seen.records("/sim/truth")) == 181, "the client missed some"
-    assert paced_s >= 180 * 10 / 3000 * 0.9, paced_s  # paced: 180 periods / 3000
+    assert paced_s >= 180 * 10 / 900 * 0.9, paced_s  # paced: 180 periods / 900
     assert plain.read_bytes() == live.read_bytes()
     assert "181 ticks" in out
 
@@ -525,7 +550,9 @@ def test_a_server_does_nothing_for_a_channel_nobody_listens_to():
 
 def test_the_layout_plots_topics_and_fields_of_the_run_log():
     """Every path of docs/foxglove/bess_hil_layout.json is a topic of a Case 1 run log (or
-    /node/state of an event-triggered one) and a field of its schema; every panel is placed."""
+    /node/state of an event-triggered one, /sim/bus/wall of a real-time one) and a field of
+    its schema; the bus-load panel plots the lockstep slots and the wall-time windows; every
+    panel is placed."""
     from bus_sim.cli.live_opts import LAYOUT
     from bus_sim.logs import runlog
 
@@ -534,6 +561,7 @@ def test_the_layout_plots_topics_and_fields_of_the_run_log():
         runlog.TRUTH_TOPIC: runlog.TRUTH_SCHEMA,
         runlog.EVENTS_TOPIC: runlog.EVENT_SCHEMA,
         runlog.BUS_TOPIC: runlog.BUS_SCHEMA,
+        runlog.BUS_WALL_TOPIC: runlog.BUS_WALL_SCHEMA,
         runlog.STATE_TOPIC: runlog.STATE_SCHEMA,
     }
     for kind in ("Est", "Cmd", "Diag", "Heartbeat", "Meas"):
@@ -549,6 +577,9 @@ def test_the_layout_plots_topics_and_fields_of_the_run_log():
         topic, _, field = value.partition(".")
         assert topic in schemas, value
         assert field.split("[")[0] in schemas[topic]["properties"], value
+    # a real-time run on the simulated bus logs its load per wall second, not per slot
+    bus = [p["value"] for p in layout["configById"]["Plot!bus"]["paths"]]
+    assert bus == ["/sim/bus.load", "/sim/bus.offered", "/sim/bus/wall.load"]
 
     def placed(node):
         return [node] if isinstance(node, str) else placed(node["first"]) + placed(node["second"])

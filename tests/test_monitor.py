@@ -80,6 +80,13 @@ def test_rows_counters_rates_and_drops_by_reason():
     assert "NMT: 1 operational, 2 stopped" in text
     # later: the window forgets the old frames
     assert model.table(5.0)[0][1] == 0.0
+    assert rows["Est 1"][0].rate(5.0, model.window_s) == 0.0  # (11 frames, all over 2 s ago)
+    # after the window rolled over, the rate is the new one (4 a second), not the run's
+    # average since the first frame ((23 - 1) frames over 8 s)
+    for k in range(12):
+        model.feed(_est(1, 11 + k), 5.25 + 0.25 * k)  # 5.25 ... 8.0
+    est1, rate1 = {r.label(): (r, rate) for r, rate in model.table(8.1)}["Est 1"]
+    assert est1.count == 23 and rate1 == pytest.approx(8 / 2.0)  # 6.25 ... 8.0 in the window
 
 
 def test_secoc_macs_are_checked_with_the_keys():
@@ -216,16 +223,17 @@ class Terminal:
 
 @pytest.mark.wallclock
 def test_monitor_on_a_pty_shows_every_nodes_est_with_its_rate(channel, tmp_path):
-    """The monitor, then a real-time Case 1 cut (50 ms cycle) on the same ZeroMQ proxy: each
-    node's Est at 20 frames a second, every node operational; s sorts, / filters, p pauses,
-    q quits (exit 0)."""
+    """The monitor, then a real-time Case 1 cut (50 ms cycle, 0.3 h: 109 ticks, 5.4 s) on the
+    same ZeroMQ proxy: each node's Est at 20 frames a second, every node operational; once
+    the run has ended and the window (2 s) rolled over, the rates are 0 (the counts stay);
+    s sorts, / filters, p pauses, q quits (exit 0)."""
     term = Terminal([*BESS_HIL, "monitor", "-i", "zmq", "-c", channel, "--window", "2"])
     run = None
     try:
         term.wait_for(r"zmq .* \| 0 frames", 15)
         run = subprocess.Popen(
             [*BESS_HIL, "run", CASE1, "-q", "-o", str(tmp_path / "r.mcap"), "-i", "zmq", "-c",
-             channel, "--realtime", "--cycle-ms", "50", "--duration-h", "0.5"],
+             channel, "--realtime", "--cycle-ms", "50", "--duration-h", "0.3"],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=ENV,
         )  # fmt: skip
         est = r"^ *0x18(\d) +Est \1 +(\d+) +(\d+\.\d+) +\d+ +ok +0 +PowerEstimate="
@@ -241,6 +249,19 @@ def test_monitor_on_a_pty_shows_every_nodes_est_with_its_rate(channel, tmp_path)
             assert time.monotonic() < end, screen
         print(screen)  # the screen as text (pytest -s shows it)
         assert re.search(r"bus load \d+\.\d+ %", screen)
+        # the run ends; a window later every Est's rate is 0 (a rate over the row's whole
+        # span would stay near 20, one of a count never forgotten would grow)
+        run.wait(15)
+        ended = time.monotonic()
+        while True:
+            term.read(0.3)
+            screen = term.text()
+            found = [m.groups() for m in re.finditer(est, screen, re.M)]
+            rates = {int(n): (int(count), float(rate)) for n, count, rate in found}
+            if len(rates) == 4 and all(rate == 0.0 for _, rate in rates.values()):
+                break
+            assert time.monotonic() < ended + 2.0 + 5, screen  # (the window, then redraws)
+        assert all(count >= 109 for count, _ in rates.values()), screen  # (every tick's)
         term.keys("s")  # sort: node
         term.wait_for(r"sort: node", 5)
         term.keys("/")
