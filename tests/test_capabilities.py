@@ -107,8 +107,8 @@ def stopped_runners(monkeypatch):
     def started(*_a, **_k):
         raise Started
 
-    for name in ("run_simbus", "run_simbus_realtime", "run_inprocess", "run_processes",
-                 "run_external"):  # fmt: skip
+    for name in ("run_simbus", "run_simbus_realtime", "run_simbus_processes", "run_inprocess",
+                 "run_processes", "run_external"):  # fmt: skip
         monkeypatch.setattr(bus_sim.runners, name, started)
     # an in-process zmq run without -c would start a proxy of its own first
     monkeypatch.setattr(bus_sim.runners, "zmq_broker", lambda channel, *_: (channel, False))

@@ -104,7 +104,7 @@ def test_no_import_cycle():
 LAYERS = (
     ("bus_sim.busload", "bus_sim.optional", "bus_sim.outpath", "bus_sim.progress"),
     ("bus_sim.mcaplog", "bus_sim.simbus", "bus_sim.zmqbus"),
-    ("bus_sim.plant", "bus_sim.faults", "bus_sim.tools"),
+    ("bus_sim.plant", "bus_sim.faults", "bus_sim.tools", "bus_sim.simnet"),
     ("bus_sim.logs", "bus_sim.mcap_can"),
     ("bus_sim.reference",),
     ("bus_sim.core",),
@@ -175,6 +175,19 @@ def test_the_bus_interfaces_import_only_the_protocol_layer():
         if mod == iface or mod.startswith(iface + ".")
         for dep in deps
         if not (dep.startswith(iface) or dep.split(".")[0] == "dbc" or dep in LAYERS[0])
+    ]
+    assert wrong == []
+    # the simulated bus across processes: those two interfaces below it, nothing else
+    wrong = [
+        (mod, dep)
+        for mod, deps in graph.items()
+        if mod.startswith("bus_sim.simnet")
+        for dep in deps
+        if not (
+            dep.startswith(("bus_sim.simnet", "bus_sim.simbus", "bus_sim.zmqbus"))
+            or dep.split(".")[0] == "dbc"
+            or dep in LAYERS[0]
+        )
     ]
     assert wrong == []
 

@@ -147,15 +147,13 @@ def test_wire_error_refused_without_simbus(tmp_path):
         run(bad, str(tmp_path / "y.mcap"), interface="simbus")
 
 
-def test_simbus_refused_with_processes(tmp_path):
-    """Across processes the simulated bus is not built yet (in real time in-process it runs:
-    tests/test_simbus_realtime.py)."""
+def test_simbus_refused_with_processes_in_real_time(tmp_path):
+    """Node processes on the simulated bus run in lockstep (tests/test_simbus_processes.py);
+    on the wall clock the simulated bus is in-process (tests/test_simbus_realtime.py)."""
     from bus_sim.core.realtime import RealtimeOptions
 
     sc = _short("case1", "0.1")
-    with pytest.raises(BessHilError, match="simbus with --processes"):
-        run(sc, str(tmp_path / "p.mcap"), interface="simbus", processes=True)
-    with pytest.raises(BessHilError, match="simbus with --processes"):
+    with pytest.raises(BessHilError, match="simbus with --processes --realtime"):
         run(sc, str(tmp_path / "r.mcap"), interface="simbus", processes=True,
             realtime=RealtimeOptions(0.1, 100.0))  # fmt: skip
 

@@ -219,11 +219,30 @@ def run(args: argparse.Namespace) -> int:
     if tap is not None:
         outer = tap
     raw = open_bus_from_args(args)
-    if hasattr(raw, "frames_lost") and not getattr(args, "can_filters", None):
-        # zmq: subscribe to the node's frames (and NMT, id 0), so only they reach this process
+    remote_wire = hasattr(raw, "answer")  # -i simbus: a controller on the simulator's wire
+    if hasattr(raw, "medium") and not remote_wire:  # -i simbus on a medium of its own
+        raw.shutdown()
+        raise BessHilError(
+            f"-i simbus -c {getattr(raw, 'channel', '')}: a node process joins the simulator's simulated bus at "
+            "its endpoint; give -c ipc://PATH or tcp://HOST:PORT (bess-hil sim -i simbus -c "
+            "the same)"
+        )
+    if (hasattr(raw, "frames_lost") or remote_wire) and not getattr(args, "can_filters", None):
+        # zmq: subscribe to the node's frames (and NMT, id 0), so only they reach this process;
+        # simbus: the acceptance filters of an in-process node's controller (its frames) and the
+        # end of the run, which reaches it past the wire
         from bus_sim.zmqbus.subscriptions import NMT_ID, exact_filters
+        from dbc.layout import RUN_END_ID
 
-        raw.set_filters(exact_filters(node.listen_ids | {NMT_ID}))
+        wanted = node.frame_ids | {RUN_END_ID} if remote_wire else node.listen_ids
+        raw.set_filters(exact_filters(wanted | {NMT_ID}))
+    if remote_wire:
+        # lockstep: the host waits for this node's answers to a Sync or an NMT command (the
+        # frames a node answers at once; bus_sim/simnet/host.py)
+        from bus_sim.zmqbus.subscriptions import NMT_ID
+
+        answers = [] if args.realtime else [node.codec.frame_id("Sync"), NMT_ID]
+        raw.answer(answers, name=f"node{args.node_id}", rank=args.node_id)  # type: ignore[attr-defined]
     bus = FaultBus(raw, outer)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):

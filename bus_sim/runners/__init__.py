@@ -26,6 +26,7 @@ if TYPE_CHECKING:
     from bus_sim.runners.processes import run_external, run_processes, zmq_broker
     from bus_sim.runners.result import RunResult
     from bus_sim.runners.simbus_lockstep import run_simbus
+    from bus_sim.runners.simbus_processes import run_simbus_processes
     from bus_sim.runners.simbus_realtime import run_simbus_realtime
 
 #: The runners and their modules, imported on first use (PEP 562): a ``bess-hil node``
@@ -36,6 +37,7 @@ _LAZY = {
     "run_realtime_inprocess": "inprocess", "run_external": "processes",
     "run_processes": "processes", "zmq_broker": "processes", "RunResult": "result",
     "run_simbus": "simbus_lockstep", "run_simbus_realtime": "simbus_realtime",
+    "run_simbus_processes": "simbus_processes",
 }  # fmt: skip
 
 
@@ -78,7 +80,8 @@ def run(
 
     ``interface="simbus"``: the simulated CAN bus, in-process: in lockstep
     (:mod:`bus_sim.runners.simbus_lockstep`) or on the wall clock
-    (:mod:`bus_sim.runners.simbus_realtime`). What the composition cannot run
+    (:mod:`bus_sim.runners.simbus_realtime`); with ``processes``, hosted by the simulator
+    with the nodes in processes, in lockstep (:mod:`bus_sim.runners.simbus_processes`). What the composition cannot run
     (:mod:`bus_sim.runners.capabilities`) is refused in one line before anything starts. No
     ``interface``: ``zmq`` (a ZeroMQ proxy of the run's own) with ``processes``, python-can's
     ``virtual`` bus otherwise.
@@ -93,6 +96,12 @@ def run(
         bus_options=bus_kwargs or (),
         channel=channel,
     )
+    if interface == "simbus" and processes:  # the table allows lockstep only
+        return _entry("run_simbus_processes")(
+            scenario, log_path, channel=channel, estimator=estimator, progress=progress,
+            key_file=key_file, reply_timeout_s=reply_timeout_s, notify=notify,
+            sync_timeout_s=sync_timeout_s,
+        )  # fmt: skip
     if interface == "simbus" and realtime is not None:
         return _entry("run_simbus_realtime")(scenario, log_path, realtime, estimator=estimator,
                                    progress=progress, channel=channel, key_file=key_file)  # fmt: skip
@@ -159,6 +168,19 @@ def run_sim(
         mode = SIM_REALTIME
     duts = dut.duts if dut is not None else ()
     capabilities.check(mode, interface, scenario, key_file=key_file, duts=duts)
+    if interface == "simbus":  # the table allows lockstep only: the wire hosted here
+        if dut is not None:
+            from dbc.errors import BusError
+
+            raise BusError(
+                "--dut with -i simbus: the conformance tap is not on the hosted wire yet; "
+                "judge a DUT on -i zmq or socketcan"
+            )
+        return _entry("run_simbus_processes")(
+            scenario, log_path, channel=channel, progress=progress, key_file=key_file,
+            reply_timeout_s=reply_timeout_s, startup_timeout_s=startup_timeout_s,
+            notify=notify, start_nodes_here=False,
+        )  # fmt: skip
     return _entry("run_external")(
         scenario,
         log_path,
@@ -189,6 +211,7 @@ __all__ = [
     "run_processes",
     "run_realtime_inprocess",
     "run_simbus",
+    "run_simbus_processes",
     "run_simbus_realtime",
     "zmq_broker",
 ]

@@ -76,8 +76,13 @@ FEATURES: dict[str | None, str] = {
 _DUT_MODES = ("sim", "sim_realtime")
 
 _SIMBUS_LOCKSTEP = (("lockstep", "simbus"),)
-#: The simulated bus's cells: in-process lockstep and in-process real time (the wall clock).
-_SIMBUS_INPROCESS = (("lockstep", "simbus"), ("realtime", "simbus"))
+#: The simulated bus's cells: in-process lockstep and in-process real time (the wall clock),
+#: and lockstep with the medium hosted by the simulator (node processes, bess-hil sim, and a
+#: node process on it: bus_sim/simnet/).
+_SIMBUS_WIRE = (
+    ("lockstep", "simbus"), ("realtime", "simbus"), ("processes", "simbus"), ("sim", "simbus"),
+    ("node", "simbus"),
+)  # fmt: skip
 #: Modes whose simulator waits for every node's answer to a Sync before the next one.
 _LOCKSTEP_SIMULATORS = ("lockstep", "processes", "sim")
 
@@ -119,19 +124,16 @@ RULES: tuple[Rule, ...] = (
          "-i {interface} with {where}: that interface hands a bus its own frames back, so every "
          "Meas and Sync would be logged twice; use -i remote (one host), socketcan or another "
          "interface", BusError),
-    Rule(None, PROCESS_MODES, ("simbus",),
-         "-i simbus with --processes: the simulated bus is in-process; use -i zmq (the default "
-         "with --processes) or drop --processes"),
-    Rule(None, ("sim_realtime",), ("simbus",),
-         "-i simbus with {where}: the simulated bus on the wall clock is in-process (bess-hil "
-         "run -i simbus --realtime); use -i zmq or another interface for nodes started elsewhere"),
+    Rule(None, ("processes_realtime", "sim_realtime"), ("simbus",),
+         "-i simbus with {where}: node processes join the simulated bus in lockstep; on the "
+         "wall clock it is in-process (run -i simbus --realtime); use -i zmq here"),
     Rule(None, PROCESS_MODES, ("virtual",),
          "--processes: the virtual interface does not cross processes; use -i remote "
          "(python-can-remote on 127.0.0.1), socketcan or another interface", BusError),
     Rule("no_channel", PROCESS_MODES, ("socketcan", "other"),
          "--processes with interface {interface}: give the channel with -c (a run starts a bus "
          "of its own on zmq and remote only)", BusError),
-    Rule("bus_options", ("lockstep", "realtime"), ("simbus",),
+    Rule("bus_options", ("lockstep", "realtime", "processes"), ("simbus",),
          "-i simbus: python-can bus options ({detail}) are for other interfaces; the simulated "
          "bus takes [timing] bitrate from the scenario"),
     Rule("event", _LOCKSTEP_SIMULATORS, ("virtual", "remote"), _EVENT_ORDER),
@@ -141,13 +143,13 @@ RULES: tuple[Rule, ...] = (
          "{where} on {interface} (one channel)", unless=_SIMBUS_LOCKSTEP),
     Rule("wire_faults", None, ("socketcan",),
          "wire_error faults: a real interface has its own wire, whose errors its controllers "
-         "make and count; the simulated bus (-i simbus, in-process) makes them; not "
+         "make and count; the simulated bus (-i simbus) makes them; not "
          "in {mode} on {interface}"),
     Rule("wire_faults", None, None,
-         "wire_error faults: CAN errors on the wire need the simulated bus (-i simbus, "
-         "in-process, lockstep or real time), whose frames are bits on a wire; {interface} hands "
-         "frames over whole; not available in {mode} on {interface}",
-         unless=_SIMBUS_INPROCESS, scenario_line=wire_faults.refuse),
+         "wire_error faults: CAN errors on the wire need the simulated bus (-i simbus: "
+         "in-process, lockstep or real time; node processes in lockstep), whose frames are bits "
+         "on a wire; {interface} hands frames over whole; not available in {mode} on {interface}",
+         unless=_SIMBUS_WIRE, scenario_line=wire_faults.refuse),
     Rule("dut_own_faults", _DUT_MODES, None,
          "--dut with {detail}: a fault of the node's own behaviour (its power supply, its "
          "firmware), which a device under test brings along; the simulator can only lose, damage "

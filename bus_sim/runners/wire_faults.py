@@ -30,7 +30,8 @@ def refuse(scenario, mode: str) -> None:
     if specs:
         raise BessHilError(
             f"faults[{specs[0].index}] wire_error: CAN errors on the wire need the simulated "
-            f"bus (-i simbus, in-process, lockstep or real time); not available in {mode}"
+            f"bus (-i simbus: in-process, lockstep or real time; node processes in lockstep); "
+            f"not available in {mode}"
         )
 
 

@@ -171,6 +171,11 @@ class Medium:
         #: Wire time (s) of the last frame offered, as :meth:`wire_time` gives it (for the
         #: thread that offered it; each port also adds it up in its ``offered_s``).
         self.last_offer_s = 0.0
+        #: Called as ``on_delivered(msg)``, lock held, once every receiver of a frame got it
+        #: (before the next arbitration): a host of controllers in other processes
+        #: (:mod:`bus_sim.simnet`) waits there, in lockstep, for their answers to it, which
+        #: then join the same slot as a listener's would.
+        self.on_delivered: Callable[[Message], None] | None = None
 
     # ------------------------------------------------------------------ properties
     @property
@@ -660,6 +665,8 @@ class Medium:
                 echo.timestamp = end
                 echo.is_rx = False
                 port.sink(echo)
+        if self.on_delivered is not None:
+            self.on_delivered(msg)
 
     def _error_frame(self, failed: list[_Frame], end: float) -> None:
         self.stats.error_frames += 1
