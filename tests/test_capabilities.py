@@ -254,3 +254,12 @@ def test_readme_table_is_the_code_table():
         "README.md's table 'What runs where' differs from the code's; paste:\n"
         + cap.markdown_table()
     )
+
+
+@pytest.mark.parametrize("mode", cap.RUN_MODES + ("node", "sim"))
+def test_wire_error_on_socketcan_is_refused_for_its_own_wire(mode):
+    """A real interface has its own wire: wire_error faults there are refused with that reason
+    in every mode, not with the general 'needs the simulated bus' line."""
+    line = cap.refusal(mode, "socketcan", ["wire_faults"])
+    assert line is not None and "a real interface has its own wire" in line, line
+    assert "CAN errors on the wire need the simulated bus" not in line, line

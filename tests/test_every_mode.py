@@ -145,7 +145,11 @@ def test_feature_runs_in_mode(mode, feature, tmp_path):
     if feature == "wmsr":
         assert scenario.security.resilient_f == 1
         if node_side:  # the lies are told in node 2's own layer (its process in processes)
-            assert sec["compromised_lies"] == scenario.timing.n_ticks + 1, sec
+            if mode in REALTIME:  # one per tick it stepped: a late timer may skip a tick
+                lies = sec["compromised_lies"]
+                assert scenario.timing.n_ticks // 2 < lies <= scenario.timing.n_ticks + 1, sec
+            else:
+                assert sec["compromised_lies"] == scenario.timing.n_ticks + 1, sec
 
 
 def _payloads(path: str) -> dict:

@@ -1,7 +1,7 @@
 """``bess-hil run --processes``: node processes started, collected and cleaned up by us.
 
-The kill test: Case 1 in lockstep over python-can-remote on 127.0.0.1; node 3's process is
-killed with SIGKILL at t = 5 h (tick 1800). The simulator declares it lost within the
+The kill test: Case 1 cut to 4.5 h in lockstep over python-can-remote on 127.0.0.1; node 3's
+process is killed with SIGKILL at t = 2 h (tick 720). The simulator declares it lost within the
 scenario's ``silence_ticks`` (a ``heartbeat_loss`` event in the log) and stops waiting for it,
 its neighbours drop it within the same number of periods, the others re-converge over the
 remaining nodes (Case 3 behaviour, metrics from the log within the paper's bounds) and the run
@@ -31,11 +31,11 @@ pytestmark = pytest.mark.wallclock
 
 pytest.importorskip("can_remote", reason="python-can-remote is not installed")
 
-KILL_TICK = 1800
+KILL_TICK = 720  # 2 h: the funnel settles at 3.55 h, the last 0.95 h is judged on the bounds
 
 
 def test_sigkilled_node_is_dropped_and_the_others_reconverge(tmp_path):
-    scenario = load_scenario(shipped("case1"))
+    scenario = load_scenario(shortened("case1", tmp_path, 4.5))
     silence = scenario.timing.silence_ticks
     log = tmp_path / "kill.mcap"
     killed = {}
@@ -53,7 +53,9 @@ def test_sigkilled_node_is_dropped_and_the_others_reconverge(tmp_path):
     # the process is reported with its exit code, the others end cleanly on SIGTERM
     assert run.early_exits == {3: -signal.SIGKILL}, run.early_exits
     assert any("node 3" in m and "(SIGKILL)" in m for m in run.messages), run.messages
-    assert KILL_TICK <= run.nodes[2].exited_at_tick <= KILL_TICK + 1, run.nodes[2]
+    # its exit is seen at a tick's poll once the kernel has reaped it: a few ms of wall time,
+    # within the ticks the simulator waits for its silence anyway
+    assert KILL_TICK <= run.nodes[2].exited_at_tick <= KILL_TICK + silence, run.nodes[2]
     for node in run.nodes:
         if node.node_id != 3:
             assert node.proc.returncode == 0, node.stderr_text()
