@@ -267,18 +267,21 @@ def dbc_traffic(
     stuffing: Stuffing = "worst",
     tick_period_s: float | None = None,
     profile: str = "off",
+    sensors: bool = False,
 ) -> list[Traffic]:
     """Traffic of a run with these nodes at the DBC cycle times (``GenMsgCycleTime``).
 
     One Sync per tick from the bus master and, per node, one Est, Meas and Cmd per tick and a
-    Diag and a Heartbeat (DLC 1) at their own cycle time. ``tick_period_s`` overrides the cycle
+    Diag and a Heartbeat (DLC 1) at their own cycle time; with ``sensors`` (a run with
+    ``[sensors]``) also its Sense (from the simulator) and Soc (from the node) per tick, the
+    frames :data:`dbc.layout.SENSOR_KINDS` only such a run sends. ``tick_period_s`` overrides the cycle
     time of the tick-driven messages (wall-clock seconds per tick; the DBC says 0.1 s).
     ``profile``: the frames of a SecOC profile (``classic``, ``fd``: dbc/secoc_layout.py;
     ``off``: the plain DBC). NMT commands are not periodic and not counted.
     """
     layouts = _profile_layouts(profile)
     from dbc.codec import NODE_ID_MAX, NODE_ID_MIN, get_codec
-    from dbc.layout import HEARTBEAT_KINDS
+    from dbc.layout import HEARTBEAT_KINDS, SENSOR_KINDS
 
     ids = sorted(set(node_ids))
     if not ids:
@@ -290,7 +293,7 @@ def dbc_traffic(
         raise BusLoadError(f"tick period must be positive, not {tick_period_s}")
     out = []
     for kind, spec in get_codec().messages.items():
-        if not spec.cycle_time_ms:
+        if not spec.cycle_time_ms or (kind in SENSOR_KINDS and not sensors):
             continue
         period = spec.cycle_time_ms / 1000.0
         if tick_period_s is not None and kind not in HEARTBEAT_KINDS:
@@ -371,10 +374,11 @@ def node_load(
     stuffing: Stuffing = "worst",
     tick_period_s: float | None = None,
     profile: str = "off",
+    sensors: bool = False,
 ) -> LoadReport:
     """Load of the DBC traffic of these nodes (:func:`dbc_traffic`, in the frames of SecOC
-    ``profile``) at each bitrate."""
-    traffic = dbc_traffic(node_ids, stuffing, tick_period_s, profile)
+    ``profile``, with the Sense and Soc frames when ``sensors``) at each bitrate."""
+    traffic = dbc_traffic(node_ids, stuffing, tick_period_s, profile, sensors)
     return traffic_load(traffic, bitrates, stuffing, profile or "off")
 
 
@@ -386,11 +390,13 @@ def scenario_load(
     profile: str | None = None,
 ) -> LoadReport:
     """Load of a scenario's traffic (its node ids, in the frames of its SecOC profile unless
-    ``profile`` names another) at the DBC cycle times, per bitrate.
+    ``profile`` names another; the Sense and Soc frames when it has ``[sensors]``) at the DBC
+    cycle times, per bitrate.
 
     The scenario's ``timing.period_s`` is *simulated* time per tick; on the bus a tick takes
     the DBC cycle time (100 ms) unless ``tick_period_s`` says otherwise.
     """
     if profile is None:
         profile = scenario.security.profile
-    return node_load(scenario.node_ids, bitrates, stuffing, tick_period_s, profile)
+    sensors = getattr(scenario, "sensors", None) is not None
+    return node_load(scenario.node_ids, bitrates, stuffing, tick_period_s, profile, sensors)

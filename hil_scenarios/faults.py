@@ -32,7 +32,16 @@ forge           ``messages`` (["Est"]; of Est, Cmd, Meas, Sync, Diag, Heartbeat)
 replay          ``messages`` (["Est"]; of Est, Cmd, Meas, Sync), ``ticks_back`` (1, 1..1000),
                 ``earlier_run`` (false)
 compromised     ``power_offset`` (0), ``soc_offset`` (0), ``as_node`` (a neighbour)
+stuck           ``signal`` (required: voltage, current or load), ``value`` (none: the value
+                measured at the window's first tick; within the signal's frame range)
+drift           ``signal`` (required), ``rate`` (required: the signal's unit per hour,
+                within +-1000)
+dropout         ``signal`` (required): SNA in its frame, the node holds its last value
 =============== ============================================================================
+
+The sensor kinds (``stuck``, ``drift``, ``dropout``: :func:`sensor_kinds`) change what the
+simulator's sensors send (bus_sim/faults/sensors.py) and so need ``[sensors]`` on: without it
+the loader refuses them in one line (:func:`check_sensor_faults`).
 
 Seeds are integers in [0, 2^63 - 1]; numbers are finite (NaN and infinity are outside every
 range). A kind another part adds later registers its :class:`FaultKind` in :data:`KINDS`.
@@ -175,6 +184,33 @@ class Compromised:
     as_node: int | None = None  # a neighbour whose Est it also sends under its key
 
 
+#: The measured signals a sensor fault acts on -> (DBC message, signal), for the ranges.
+SENSOR_SIGNALS = {
+    "voltage": ("Sense", "PackVoltage"),
+    "current": ("Sense", "PackCurrent"),
+    "load": ("Meas", "Load"),
+}
+#: |rate| of a ``drift`` at most, the signal's unit per hour (V/h, A/h, 1/h per hour).
+MAX_DRIFT_RATE = 1000.0
+
+
+@dataclass(frozen=True)
+class Stuck:
+    signal: str  # voltage, current or load
+    value: float | None = None  # None: the value measured at the window's first tick
+
+
+@dataclass(frozen=True)
+class Drift:
+    signal: str
+    rate: float  # the signal's unit per hour, added as rate x (t - t_start)
+
+
+@dataclass(frozen=True)
+class Dropout:
+    signal: str  # not available (SNA) in its frame over the window
+
+
 # ---- the table -------------------------------------------------------------------------------
 
 
@@ -188,6 +224,7 @@ class FaultKind:
     parse: Callable[[Row], Any]
     needs_node: bool = False
     attack: bool = False  # an attack on the estimators' frames (docs/secoc.md)
+    sensor: bool = False  # a fault of the simulator's sensors (needs ``[sensors]``)
 
     @property
     def param_names(self) -> tuple[str, ...]:
@@ -390,6 +427,34 @@ def _compromised(row: Row) -> Compromised:
     return Compromised(power_offset=power, soc_offset=soc, as_node=victim)
 
 
+def _signal(row: Row) -> str:
+    """``signal``: which measured value the sensor fault acts on (required)."""
+    names = tuple(SENSOR_SIGNALS)
+    if "signal" not in row.p:
+        row.fail("signal", f"missing required key: the measured value ({', '.join(names)})")
+    sig = row.p["signal"]
+    if sig not in names:
+        row.fail("signal", f"expected one of {', '.join(names)}, got {sig!r}")
+    return str(sig)
+
+
+def _stuck(row: Row) -> Stuck:
+    sig = _signal(row)
+    frame = limits.signal(*SENSOR_SIGNALS[sig])
+    return Stuck(signal=sig, value=row.optional("value", frame.minimum, frame.maximum))
+
+
+def _drift(row: Row) -> Drift:
+    sig = _signal(row)
+    if "rate" not in row.p:
+        row.fail("rate", "missing required key: the drift per hour, in the signal's unit")
+    return Drift(signal=sig, rate=row.real("rate", 0.0, -MAX_DRIFT_RATE, MAX_DRIFT_RATE))
+
+
+def _dropout(row: Row) -> Dropout:
+    return Dropout(signal=_signal(row))
+
+
 #: The one table of fault kinds, in the order the format lists them.
 KINDS: Registry[FaultKind] = Registry("fault kind")
 for _kind in (
@@ -408,6 +473,9 @@ for _kind in (
     FaultKind("forge", Forge, _forge, needs_node=True, attack=True),
     FaultKind("replay", Replay, _replay, attack=True),
     FaultKind("compromised", Compromised, _compromised, needs_node=True, attack=True),
+    FaultKind("stuck", Stuck, _stuck, sensor=True),
+    FaultKind("drift", Drift, _drift, sensor=True),
+    FaultKind("dropout", Dropout, _dropout, sensor=True),
 ):
     KINDS.register(_kind)
 del _kind
@@ -428,11 +496,17 @@ def attack_kinds() -> tuple[str, ...]:
     return tuple(k.name for k in KINDS.values() if k.attack)
 
 
+def sensor_kinds() -> tuple[str, ...]:
+    """The kinds that act on the simulator's sensors (``[sensors]`` on)."""
+    return tuple(k.name for k in KINDS.values() if k.sensor)
+
+
 #: Snapshots of the table for readers that want plain values (the built-in kinds).
 FAULT_KINDS: tuple[str, ...] = kind_names()
 FAULT_PARAMS: dict[str, tuple[str, ...]] = {k: params_of(k) for k in FAULT_KINDS}
 ATTACK_KINDS: tuple[str, ...] = attack_kinds()
 FAULTS_NEEDING_NODE: tuple[str, ...] = tuple(k.name for k in KINDS.values() if k.needs_node)
+SENSOR_KINDS: tuple[str, ...] = sensor_kinds()
 
 
 # ---- the parse -------------------------------------------------------------------------------
@@ -501,6 +575,20 @@ def parse_row(
         raw=dict(params),
     )
     return Fault(kind=kind, t_start_h=t0, t_end_h=t1, node=node, params=params), spec
+
+
+def check_sensor_faults(ctx: Any, specs: Iterable[FaultSpec], sensors: Any) -> None:
+    """Refuse (one line naming the row) a sensor fault of a scenario without ``[sensors]``."""
+    if sensors is not None:
+        return
+    wanted = set(sensor_kinds())
+    for spec in specs:
+        if spec.kind in wanted:
+            ctx.fail(
+                f"faults[{spec.index}].kind",
+                f"a {spec.kind} fault acts on the BMS's sensors, which send nothing without "
+                '[sensors] (a physical plant, [plant] model = "thevenin", with [sensors] on)',
+            )
 
 
 def _window(ctx: Any, tbl: dict, path: str, dur: float) -> tuple[float, float | None]:

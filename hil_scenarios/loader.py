@@ -28,7 +28,7 @@ from dbc import textfile
 from dbc.errors import ScenarioError
 from hil_scenarios import limits
 from hil_scenarios.communication import communication
-from hil_scenarios.faults import FAULT_KINDS, ROW_KEYS, parse_faults
+from hil_scenarios.faults import FAULT_KINDS, ROW_KEYS, check_sensor_faults, parse_faults
 from hil_scenarios.loads import evaluate
 from hil_scenarios.model import (
     MIN_RHO_INF,
@@ -375,6 +375,7 @@ def _build(ctx: _Ctx, data: dict[str, Any], text: str, default_name: str) -> Sce
     security = parse_security(ctx, ctx.table(data.get("security", {}), "security"))
     check_resilience(ctx, security, ids, edges)
     sensors = parse_sensors(ctx, data, plant, security)
+    check_sensor_faults(ctx, fault_specs, sensors)
     _stability_warnings(ctx, estimator, timing, ids, edges)
     comm = communication(ctx, data, estimator, timing)
     for k, kind in enumerate(estimator.compare if comm.event else ()):

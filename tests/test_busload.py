@@ -162,7 +162,7 @@ def test_cli_prints_the_message_table(capsys):
     assert "1e-05" in out and "[-5, 5.48574]" in out and "SNA = raw 0xFFFFF" in out
     # one row per message kind, not one per DBC message
     rows = [line for line in out.splitlines() if line.startswith("0x")]
-    assert len(rows) == 8  # NMT, the six kinds of the codec and RunEnd
+    assert len(rows) == 10  # NMT, the eight kinds of the codec (Sense, Soc too), RunEnd
     assert rows[0].split()[:4] == ["0x000", "Nmt", "Nmt", "2"]
     assert "129 ResetNode" in out and "0 AllNodes" in out
     diag = next(r for r in rows if " Diag " in r).split()

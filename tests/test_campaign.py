@@ -249,7 +249,7 @@ def test_a_table_of_another_campaign_is_refused(tmp_path, capsys):
 def test_shipped_campaigns_load():
     root = SCENARIO_DIR / "campaigns"
     sizes = {p.stem: len(build_points(load_spec(p))) for p in sorted(root.glob("*.toml"))}
-    assert sizes == {"case1_loss_delay": 25, "case1_stability": 104}
+    assert sizes == {"case1_battery_r0_tau": 16, "case1_loss_delay": 25, "case1_stability": 104}
 
 
 def test_report_draws_the_maps_of_a_campaign_table(tmp_path):

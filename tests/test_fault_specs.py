@@ -159,8 +159,10 @@ def _count_parses(monkeypatch) -> Counter:
 
 
 def test_every_kind_is_in_the_test_scenario():
+    """Every kind but the sensor kinds, which need [sensors] (tests/test_sensors_faults.py)."""
     sc = loads_scenario(_case1(EVERY_KIND), str(shipped("case1")))
-    assert sorted({s.kind for s in sc.fault_specs}) == sorted(fault_table.KINDS.names())
+    kinds = [k for k in fault_table.KINDS.names() if k not in fault_table.SENSOR_KINDS]
+    assert sorted({s.kind for s in sc.fault_specs}) == sorted(kinds)
 
 
 def test_a_run_parses_the_rows_once_at_load_and_never_again(tmp_path, monkeypatch):

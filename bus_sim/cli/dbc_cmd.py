@@ -258,7 +258,8 @@ def run(args: argparse.Namespace) -> int:
         what = f"nodes 1..{args.nodes}"
         profile = profile or "off"
         frames = f"SecOC profile {profile} (--profile)" if profile != "off" else "plain frames"
-    report = busload.node_load(node_ids, bitrates, "worst", tick_s, profile)
+    sensors = scenario is not None and scenario.sensors is not None  # its Sense and Soc frames
+    report = busload.node_load(node_ids, bitrates, "worst", tick_s, profile, sensors)
     tick = f"{args.tick_ms:g} ms per tick" if tick_s is not None else "DBC cycle times"
     print(load_table(report, f"Bus load of {what} at {tick}, {frames}:", marked))
     for bitrate in report.over(busload.WARN_LOAD):

@@ -270,9 +270,13 @@ def soc_error_line(err: dict) -> str:
         at = f" at t = {err['max_t_h']:.3f} h"
     final = err.get("final") or {}
     last = ", ".join(f"{nid}: {e:+.2e}" for nid, e in sorted(final.items()))
+    faults = ""
+    if err.get("sensor_faults"):  # the sensor fault rows behind the error
+        sf = err["sensor_faults"]
+        faults = f"; sensor faults ({', '.join(sf['kinds'])}) on {sf['bess_ticks']} BESS-ticks"
     return (
         f"SoC estimate (soc_measured - soc, the nodes' own): max |e| {err['max_abs']:.2e}{at}; "
-        f"final {last or 'n/a'}"
+        f"final {last or 'n/a'}{faults}"
     )
 
 

@@ -75,6 +75,11 @@ STALE_ANSWER = "stale_answer"
 ANSWER_KINDS = ("Est", "Cmd", "Diag", "Heartbeat", "Soc")
 
 
+def _sna(x: float) -> float | None:
+    """A measured value as a frame carries it: NaN (a sensor ``dropout``) is SNA (None)."""
+    return None if math.isnan(x) else float(x)
+
+
 def plant_frames(
     codec: Codec,
     ids: list[int],
@@ -196,14 +201,11 @@ class TickEngine:
         for i, nid in enumerate(self.ids):
             if not alive[i]:
                 continue
+            d, v, a = _sna(m.load[i]), _sna(m.voltage[i]), _sna(m.current[i])
+            frames.append(c.encode("Meas", nid, {"SoC": None, "Load": d}, counter=tick))
             frames.append(
-                c.encode("Meas", nid, {"SoC": None, "Load": float(m.load[i])}, counter=tick)
+                c.encode("Sense", nid, {"PackVoltage": v, "PackCurrent": a}, counter=tick)
             )
-            if m.sent[i]:
-                v, a = float(m.voltage[i]), float(m.current[i])
-                frames.append(
-                    c.encode("Sense", nid, {"PackVoltage": v, "PackCurrent": a}, counter=tick)
-                )
         frames.append(c.encode("Sync", None, {"Tick": tick % 2**32, "PeriodMs": self.period_ms}))
         return frames
 
@@ -490,5 +492,9 @@ class TickEngine:
             result.network = self.plant.network.summary()
         if self.soc_error is not None:
             result.soc_error = dict(self.soc_error)
+            faults = self.sensors.faults if self.sensors is not None else None
+            if faults:  # the sensor fault rows and how much they changed
+                kinds = sorted({s.kind for s in faults.specs})
+                result.soc_error["sensor_faults"] = {"kinds": kinds, "bess_ticks": faults.acted}
         self.bus.shutdown()
         return result

@@ -5,7 +5,8 @@ stated offset and seeded Gaussian noise (one generator, ``seed``; a (3, n) draw 
 for nodes lost or without a frame, so the noise of a tick does not depend on who is live), then
 the sensor faults acting at that tick (``stuck``, ``drift``, ``dropout``: :mod:`bus_sim.faults.sensors`),
 clipped to the Sense and Meas frames' ranges; the codec's encoding quantises them to the frames'
-grids (1 mV, 1 mA, 1e-5/h).
+grids (1 mV, 1 mA, 1e-5/h). A value a ``dropout`` made unavailable is NaN here and SNA in its
+frame.
 """
 
 from __future__ import annotations
@@ -23,12 +24,11 @@ LOAD_RANGE = (-5.0, 5.48574)
 
 @dataclass
 class Measured:
-    """One tick's measurements per BESS (node order); ``sent``: a Sense frame goes out."""
+    """One tick's measurements per BESS (node order); NaN: not available (SNA in its frame)."""
 
     voltage: np.ndarray
     current: np.ndarray
     load: np.ndarray
-    sent: np.ndarray
 
 
 class SensorSet:
@@ -58,14 +58,12 @@ class SensorSet:
         noise = self.rng.standard_normal((3, self.n))
         true = np.vstack([voltage, current, load]).astype(float)
         values = true + self.offset[:, None] + self.sigma[:, None] * noise
-        sent = np.ones(self.n, dtype=bool)
-        if self.faults is not None:
-            self.faults.apply(tick, values, sent)
+        if self.faults:
+            self.faults.apply(tick, values)
         return Measured(
             voltage=np.clip(values[0], 0.0, self.v_top),
             current=np.clip(values[1], -I_MAX_FRAME, I_MAX_FRAME),
             load=np.clip(values[2], *LOAD_RANGE),
-            sent=sent,
         )
 
 
