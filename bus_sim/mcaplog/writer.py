@@ -22,6 +22,7 @@ import can
 from mcap.writer import CompressionType, IndexType, Writer
 
 from bus_sim.mcaplog.codec import channel_json, dumps, encode_batch, encode_frame, frame_flags
+from bus_sim.mcaplog.fastpath import message_appender
 from bus_sim.mcaplog.schema import (
     CAN_FRAME_BATCH_SCHEMA,
     CAN_FRAME_BATCH_SCHEMA_NAME,
@@ -144,6 +145,9 @@ class McapLog:
         with self._io():
             self._writer.start(profile=profile, library=library or f"bess-hil {__version__}")
             self._file.flush()
+        # a message goes into the open chunk (memory only: the file is written when a chunk
+        # closes, in _finish_chunk); bus_sim/mcaplog/fastpath.py, the library's bytes
+        self._append = message_appender(self._writer)
         self._closed = False
 
     @contextlib.contextmanager
@@ -326,8 +330,7 @@ class McapLog:
         # caller holds the lock
         if self._closed:
             raise ValueError(f"{self.name}: MCAP log is closed")
-        with self._io():
-            self._writer.add_message(channel_id, log_time, payload, publish_time)
+        self._append(channel_id, log_time, payload, publish_time)
         if self._tap is not None:
             self._tap.message(channel_id, log_time, payload)
         self._message_count += 1
