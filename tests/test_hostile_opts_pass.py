@@ -123,7 +123,7 @@ CASES = [
     ("run-duration-0", "run {s} -q --duration-h 0 -o {t}/r.mcap", refuse("argument --duration-h")),
     ("run-duration-beyond", "run {s} -q --duration-h 5 -o {t}/r.mcap", refuse("--duration-h 5: at most")),
     ("run-timeout-inf", "run {s} -q --timeout inf -o {t}/r.mcap", refuse("not a finite number")),
-    ("run-processes-simbus", "run {s} -q --processes --realtime -i simbus -o {t}/r.mcap", refuse("-i simbus with --processes --realtime")),
+    ("run-processes-simbus", "run {s} -q --processes --realtime -i simbus -b 250000 -o {t}/r.mcap", refuse("-i simbus: python-can bus options (bitrate)")),
     ("run-realtime-simbus", "run {s} -q --realtime -i simbus -b 250000 -o {t}/r.mcap", refuse("-i simbus:")),
     ("run-broker-without-zmq", "run {s} -q --broker -o {t}/r.mcap", refuse("--broker")),  # fixed
     ("run-remote-port-without-remote", "run {s} -q --remote-port 5000 -o {t}/r.mcap",

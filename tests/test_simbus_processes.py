@@ -2,7 +2,11 @@
 (bus_sim/simnet/, bus_sim/runners/simbus_processes.py): in lockstep the log's frames (ids,
 payloads, timestamps, order) and the wire's per-tick records equal the in-process ``-i simbus``
 run's; wire faults act on the node processes' frames; a python-can program joins the hosted
-wire through the ``simbus`` interface and an ``ipc://`` channel; bad channels are one line."""
+wire through the ``simbus`` interface and an ``ipc://`` channel; bad channels are one line.
+On the host's wall clock (``--processes --realtime -i simbus``, ``sim --realtime -i simbus``
+with ``node --realtime``): Case 1 within the paper's bounds with its load per second in the
+summary and on ``/sim/bus/wall``, an overloaded hosted wire with late frames, wire_error's
+retransmissions; real-time assertions are properties that hold on a loaded machine."""
 
 from __future__ import annotations
 
@@ -14,8 +18,10 @@ import can
 import pytest
 from scenario_files import shortened
 
+from bus_sim.cli import main
+from bus_sim.core.realtime import RealtimeOptions
 from bus_sim.logs.log_trace import load_run
-from bus_sim.logs.runlog import BUS_TOPIC
+from bus_sim.logs.runlog import BUS_TOPIC, BUS_WALL_TOPIC
 from bus_sim.mcaplog import iter_json
 from bus_sim.runners import run
 from bus_sim.simbus import Medium, SimBus
@@ -192,3 +198,113 @@ def test_sim_hosts_the_wire_for_nodes_started_by_hand(tmp_path):
                 proc.wait()
     run(load_scenario(str(path)), str(tmp_path / "inproc.mcap"), interface="simbus")
     assert _frames(log) == _frames(tmp_path / "inproc.mcap")
+
+
+# ---------------------------------------------------------------- the hosted wire in real time
+def _wall_records(path) -> list[dict]:
+    return [rec for _, _, rec in iter_json(str(path), BUS_WALL_TOPIC)]
+
+
+def test_case1_node_processes_on_the_hosted_wire_in_real_time(tmp_path, capsys):
+    """run --processes --realtime -i simbus: the funnel held, live load per second in the
+    summary and on /sim/bus/wall (0.1 h at 100 ms ticks: 37 ticks, 3.7 s of wall time)."""
+    log = tmp_path / "rt.mcap"
+    path = shortened("case1", tmp_path, 0.1)
+    code = main(["run", str(path), "--processes", "--realtime", "-i", "simbus", "--cycle-ms",
+                 "100", "-q", "-o", str(log)])  # fmt: skip
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert "4 node processes, real time, on simbus bess0" in out
+    assert "funnel held (violations)     yes (0)" in out
+    assert "all within paper bounds" in out
+    line = next(x for x in out.splitlines() if x.startswith("simulated bus bess0 at 500 kbit/s"))
+    assert "on the wall clock, 100 ms ticks: load per second mean" in line
+    assert "WARNING: bus overloaded" not in out
+    windows = _wall_records(log)
+    assert len(windows) >= 2, windows
+    assert [w["window"] for w in windows] == list(range(len(windows)))
+    # case1 offers about 3.7 % of 500 kbit/s at 100 ms ticks
+    assert all(0.01 < w["load"] < 0.2 and w["late"] == 0 for w in windows), windows
+    nodes = [x for x in out.splitlines() if x.startswith("node ") and "exited" in x]
+    assert not nodes, nodes
+
+
+def test_an_overloaded_hosted_bus_in_real_time_has_late_frames(tmp_path):
+    """Case 1 at 125 kbit/s and 10 ms ticks offers about 150 % of the wire; the node
+    processes' frames wait for it as the in-process run's do (tests/test_simbus_realtime.py)."""
+    path = shortened("case1", tmp_path, 1.0)
+    path.write_text(path.read_text().replace("bitrate = 500000", "bitrate = 125000"))
+    scenario = load_scenario(str(path))
+    assert scenario.timing.bitrate == 125_000
+    opts = RealtimeOptions.make(scenario, cycle_ms=10)
+    done = run(scenario, str(tmp_path / "o.mcap"), realtime=opts, interface="simbus",
+               processes=True)  # fmt: skip
+    assert done.processes and done.realtime is not None
+    report = done.bus[0]
+    stats = report.stats
+    assert stats.late_frames > 0 and stats.max_lateness_s > 0
+    assert stats.slots and max(s.load for s in stats.slots) > 0.9
+    assert all(s.load <= 1.0 + 1e-9 for s in stats.slots)
+    assert report.overloaded_seconds > 0
+    assert report.driver is not None and report.driver.cpu_s > 0
+    sent = {c.name: c.tx_frames for c in stats.controllers}
+    assert all(sent[f"node{n}"] > 0 for n in scenario.node_ids), sent  # the processes' frames
+    windows = _wall_records(tmp_path / "o.mcap")
+    assert windows and sum(w["late"] for w in windows) > 0
+
+
+def test_sim_hosts_the_wire_in_real_time_with_wire_errors(tmp_path):
+    """bess-hil sim --realtime -i simbus -c ENDPOINT and bess-hil node --realtime -i simbus:
+    a wire_error row at node 2 destroys node 2's frames on the hosted wire (retransmitted)."""
+    path = shortened("case1", tmp_path, 0.1)
+    path.write_text(path.read_text() + (
+        '\n[[faults]]\nkind = "wire_error"\nnode = 2\nt_start_h = 0.0\nrate = 0.2\nseed = 3\n'
+    ))  # fmt: skip
+    endpoint = f"ipc://{tmp_path}/bess0"
+    log = tmp_path / "sim.mcap"
+    rt = ["--realtime", "--cycle-ms", "100"]
+    sim = subprocess.Popen(
+        [*BESS_HIL, "sim", str(path), "-o", str(log), "-q", "-i", "simbus", "-c", endpoint, *rt],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    nodes = [
+        subprocess.Popen(
+            [
+                *BESS_HIL,
+                "node",
+                "--node-id",
+                str(nid),
+                str(path),
+                "-i",
+                "simbus",
+                "-c",
+                endpoint,
+                "--bus-kwargs",
+                "ready_timeout=30",
+                *rt,
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )  # fmt: skip
+        for nid in (1, 2, 3, 4)
+    ]
+    try:
+        out, err = sim.communicate(timeout=60)
+        assert sim.returncode == 0, err
+        for proc in nodes:
+            _, nerr = proc.communicate(timeout=30)
+            assert proc.returncode == 0, nerr
+            assert "run ended at tick 36" in nerr, nerr
+    finally:
+        for proc in [sim, *nodes]:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    line = next(x for x in out.splitlines() if x.startswith("simulated bus bess0 at 500 kbit/s"))
+    assert "on the wall clock, 100 ms ticks" in line
+    errors = next(x for x in out.splitlines() if "CAN errors: error frames" in x)
+    count = int(errors.split("error frames ")[1].split(",")[0])
+    assert count > 0 and f"retransmissions {count}," in errors, errors
+    windows = _wall_records(log)
+    assert windows and windows[-1]["retransmissions"] > 0

@@ -147,15 +147,16 @@ def test_wire_error_refused_without_simbus(tmp_path):
         run(bad, str(tmp_path / "y.mcap"), interface="simbus")
 
 
-def test_simbus_refused_with_processes_in_real_time(tmp_path):
-    """Node processes on the simulated bus run in lockstep (tests/test_simbus_processes.py);
-    on the wall clock the simulated bus is in-process (tests/test_simbus_realtime.py)."""
+def test_simbus_with_processes_in_real_time_refuses_bus_options(tmp_path):
+    """Node processes on the hosted wire run in lockstep and in real time
+    (tests/test_simbus_processes.py); python-can bus options are refused there as in-process:
+    the simulated bus takes [timing] bitrate from the scenario."""
     from bus_sim.core.realtime import RealtimeOptions
 
     sc = _short("case1", "0.1")
-    with pytest.raises(BessHilError, match="simbus with --processes --realtime"):
+    with pytest.raises(BessHilError, match=r"-i simbus: python-can bus options \(bitrate\)"):
         run(sc, str(tmp_path / "r.mcap"), interface="simbus", processes=True,
-            realtime=RealtimeOptions(0.1, 100.0))  # fmt: skip
+            realtime=RealtimeOptions(0.1, 100.0), bus_kwargs={"bitrate": 250000})  # fmt: skip
 
 
 def test_rerun_exact_on_simbus_log(tmp_path):

@@ -83,7 +83,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from bus_sim.analysis.outcome import evaluate_log
-    from bus_sim.cli.summary import guard_lines, load_line, outcome_lines
+    from bus_sim.cli.summary import guard_lines, load_line, outcome_lines, wire_lines
     from bus_sim.progress import Progress
     from bus_sim.runners import run_sim
     from hil_scenarios.loader import load_scenario
@@ -130,6 +130,8 @@ def run(args: argparse.Namespace) -> int:
     for line in outcome_lines(outcome, args.per_node):
         print(line)
     print(load_line(scenario))
+    for stats in run.bus:  # -i simbus: the wire hosted here (load per second on the wall clock)
+        print(wire_lines(stats, scenario))
     counts = outcome.logged.frame_counts if outcome.logged is not None else result.frame_counts
     print(f"frames: {', '.join(f'{k} {v}' for k, v in sorted(counts.items()))}; "
           f"total {sum(counts.values())}")  # fmt: skip

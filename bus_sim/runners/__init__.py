@@ -81,7 +81,8 @@ def run(
     ``interface="simbus"``: the simulated CAN bus, in-process: in lockstep
     (:mod:`bus_sim.runners.simbus_lockstep`) or on the wall clock
     (:mod:`bus_sim.runners.simbus_realtime`); with ``processes``, hosted by the simulator
-    with the nodes in processes, in lockstep (:mod:`bus_sim.runners.simbus_processes`). What the composition cannot run
+    with the nodes in processes, in lockstep or on the host's wall clock
+    (:mod:`bus_sim.runners.simbus_processes`). What the composition cannot run
     (:mod:`bus_sim.runners.capabilities`) is refused in one line before anything starts. No
     ``interface``: ``zmq`` (a ZeroMQ proxy of the run's own) with ``processes``, python-can's
     ``virtual`` bus otherwise.
@@ -96,11 +97,11 @@ def run(
         bus_options=bus_kwargs or (),
         channel=channel,
     )
-    if interface == "simbus" and processes:  # the table allows lockstep only
+    if interface == "simbus" and processes:  # hosted here: lockstep or the wall clock
         return _entry("run_simbus_processes")(
             scenario, log_path, channel=channel, estimator=estimator, progress=progress,
             key_file=key_file, reply_timeout_s=reply_timeout_s, notify=notify,
-            sync_timeout_s=sync_timeout_s,
+            sync_timeout_s=sync_timeout_s, realtime=realtime,
         )  # fmt: skip
     if interface == "simbus" and realtime is not None:
         return _entry("run_simbus_realtime")(scenario, log_path, realtime, estimator=estimator,
@@ -168,7 +169,7 @@ def run_sim(
         mode = SIM_REALTIME
     duts = dut.duts if dut is not None else ()
     capabilities.check(mode, interface, scenario, key_file=key_file, duts=duts)
-    if interface == "simbus":  # the table allows lockstep only: the wire hosted here
+    if interface == "simbus":  # the wire hosted here, in lockstep or on the wall clock
         if dut is not None:
             from dbc.errors import BusError
 
@@ -179,7 +180,7 @@ def run_sim(
         return _entry("run_simbus_processes")(
             scenario, log_path, channel=channel, progress=progress, key_file=key_file,
             reply_timeout_s=reply_timeout_s, startup_timeout_s=startup_timeout_s,
-            notify=notify, start_nodes_here=False,
+            notify=notify, start_nodes_here=False, realtime=realtime,
         )  # fmt: skip
     return _entry("run_external")(
         scenario,

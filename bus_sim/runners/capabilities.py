@@ -77,10 +77,11 @@ _DUT_MODES = ("sim", "sim_realtime")
 
 _SIMBUS_LOCKSTEP = (("lockstep", "simbus"),)
 #: The simulated bus's cells: in-process lockstep and in-process real time (the wall clock),
-#: and lockstep with the medium hosted by the simulator (node processes, bess-hil sim, and a
-#: node process on it: bus_sim/simnet/).
+#: and the medium hosted by the simulator, in lockstep or on the host's wall clock (node
+#: processes, bess-hil sim, and a node process on it: bus_sim/simnet/).
 _SIMBUS_WIRE = (
-    ("lockstep", "simbus"), ("realtime", "simbus"), ("processes", "simbus"), ("sim", "simbus"),
+    ("lockstep", "simbus"), ("realtime", "simbus"), ("processes", "simbus"),
+    ("processes_realtime", "simbus"), ("sim", "simbus"), ("sim_realtime", "simbus"),
     ("node", "simbus"),
 )  # fmt: skip
 #: Modes whose simulator waits for every node's answer to a Sync before the next one.
@@ -124,16 +125,13 @@ RULES: tuple[Rule, ...] = (
          "-i {interface} with {where}: that interface hands a bus its own frames back, so every "
          "Meas and Sync would be logged twice; use -i remote (one host), socketcan or another "
          "interface", BusError),
-    Rule(None, ("processes_realtime", "sim_realtime"), ("simbus",),
-         "-i simbus with {where}: node processes join the simulated bus in lockstep; on the "
-         "wall clock it is in-process (run -i simbus --realtime); use -i zmq here"),
     Rule(None, PROCESS_MODES, ("virtual",),
          "--processes: the virtual interface does not cross processes; use -i remote "
          "(python-can-remote on 127.0.0.1), socketcan or another interface", BusError),
     Rule("no_channel", PROCESS_MODES, ("socketcan", "other"),
          "--processes with interface {interface}: give the channel with -c (a run starts a bus "
          "of its own on zmq and remote only)", BusError),
-    Rule("bus_options", ("lockstep", "realtime", "processes"), ("simbus",),
+    Rule("bus_options", ("lockstep", "realtime", "processes", "processes_realtime"), ("simbus",),
          "-i simbus: python-can bus options ({detail}) are for other interfaces; the simulated "
          "bus takes [timing] bitrate from the scenario"),
     Rule("event", _LOCKSTEP_SIMULATORS, ("virtual", "remote"), _EVENT_ORDER),
@@ -147,7 +145,7 @@ RULES: tuple[Rule, ...] = (
          "in {mode} on {interface}"),
     Rule("wire_faults", None, None,
          "wire_error faults: CAN errors on the wire need the simulated bus (-i simbus: "
-         "in-process, lockstep or real time; node processes in lockstep), whose frames are bits "
+         "in-process or hosted for node processes, lockstep or real time), whose frames are bits "
          "on a wire; {interface} hands frames over whole; not available in {mode} on {interface}",
          unless=_SIMBUS_WIRE, scenario_line=wire_faults.refuse),
     Rule("dut_own_faults", _DUT_MODES, None,

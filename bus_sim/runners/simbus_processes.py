@@ -24,10 +24,20 @@ it with ``bess-hil node -i simbus -c ENDPOINT``: each is a controller of its own
 3. The end of the run (``RunEnd``) is handed to the nodes past the wire (the wire's figures
    end with the last tick, as in-process); the node processes exit, their reports are merged
    (drops per node, max |xi|, SecOC counts), as with ``run --processes``.
+
+In real time (``realtime``: ``run --processes --realtime -i simbus``, ``sim --realtime -i
+simbus`` against ``node --realtime`` processes) step 1 is the same; the run is on a medium of
+the host's wall clock (:class:`bus_sim.runners.simbus_realtime.WallWire`, as in-process real
+time: a frame delivered when its last bit has left the wire, arbitration, error frames,
+TEC/REC, bus-off, ``wire_error``, the load per second of wall time on ``/sim/bus/wall``),
+the host's thread offering the nodes' frames as they come (no barrier: each node on its own
+timer) and the simulator on :class:`bus_sim.core.realtime.RealtimeClock` (:func:`_run_wall`).
 """
 
 from __future__ import annotations
 
+import copy
+import sys
 from contextlib import ExitStack
 from typing import TYPE_CHECKING
 
@@ -35,6 +45,13 @@ import can
 
 from bus_sim.core.bootup import wait_for_boot_ups
 from bus_sim.core.engine import TickEngine
+from bus_sim.core.liveness import LostNode
+from bus_sim.core.realtime import (
+    REALTIME_SWITCH_S,
+    RealtimeClock,
+    RealtimeOptions,
+    parse_node_stats,
+)
 from bus_sim.core.secured import SecurityContext
 from bus_sim.core.wireclock import WireLockstepClock
 from bus_sim.logs.runlog import RunLog
@@ -58,6 +75,7 @@ from bus_sim.runners.simbus_lockstep import (
     WireReport,
     cycle_s,
 )
+from bus_sim.runners.simbus_realtime import WallWire
 from bus_sim.runners.wire_faults import apply as apply_wire_faults
 from bus_sim.simbus import Medium, SimBus
 from bus_sim.simnet import HostError, MediumHost, RelayBus, RemoteController, is_remote
@@ -140,8 +158,11 @@ def run_simbus_processes(
     start_nodes_here: bool = True,
     notify=None,
     signals: bool | None = None,
+    realtime: RealtimeOptions | None = None,
 ) -> RunResult:
-    """Lockstep on the simulated bus hosted here, nodes in processes (module docstring).
+    """Lockstep on the simulated bus hosted here, nodes in processes (module docstring);
+    ``realtime`` (a :class:`bus_sim.core.realtime.RealtimeOptions`): the hosted wire on the
+    wall clock, the nodes on their own timers (``bess-hil node --realtime``).
 
     ``channel``: the host's endpoint (``ipc://PATH`` or ``tcp://HOST:PORT``; default a
     private ``ipc://`` one; given without ``start_nodes_here``, the nodes started by hand
@@ -209,8 +230,9 @@ def run_simbus_processes(
 
         if start_nodes_here:
             if sync_timeout_s is None:
-                sync_timeout_s = default_sync_timeout(scenario, reply_timeout_s)
-            extra = ["--sync-timeout", repr(sync_timeout_s)]
+                sync_timeout_s = default_sync_timeout(scenario, reply_timeout_s, realtime)
+            extra = realtime.node_args() if realtime is not None else []
+            extra += ["--sync-timeout", repr(sync_timeout_s)]
             if key_file is not None:
                 extra += ["--key-file", str(key_file)]
             reports_dir = stack.enter_context(run_tmpdir("bess-hil-reports-"))
@@ -231,6 +253,12 @@ def run_simbus_processes(
             stack.callback(sim_boot.shutdown)
             wait_for_boot_ups(master_bus(sim_boot, security, stack), scenario.node_ids,
                               startup_timeout_s)  # fmt: skip
+        if realtime is not None:
+            sim_boot.shutdown()  # the nodes run on their own timers from the "start" on
+            return _run_wall(
+                scenario, log_path, realtime, host, stack, nodes, early, messages, say, report,
+                kind=kind, channel=channel, security=security, progress=progress,
+            )  # fmt: skip
         host.settle(reply_timeout_s)  # every node has taken the "start"
         while sim_boot.recv(QUIET_S) is not None:
             pass  # a heartbeat under way meanwhile: the start-up's, not the run's
@@ -305,3 +333,111 @@ def run_simbus_processes(
         )  # fmt: skip
         run.bus = reports
         return run
+
+
+class HostedSimulatorBus(SimBus):
+    """The simulator's controller on the hosted wall-clock wire. The end of the run (``RunEnd``)
+    reaches the nodes past the wire, as the start-up did: the engine leaves the wire right
+    after sending it, and on an overloaded wire it would wait behind every node's frames."""
+
+    def __init__(self, host: MediumHost, medium: Medium) -> None:
+        super().__init__(medium.channel, medium=medium, name="simulator")
+        self._host = host
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if msg.arbitration_id == RUN_END_ID and not msg.is_extended_id:
+            self._host.broadcast(copy.copy(msg))
+            return
+        super().send(msg, timeout)
+
+
+def _run_wall(
+    scenario: Scenario,
+    log_path: str,
+    realtime: RealtimeOptions,
+    host: MediumHost,
+    stack: ExitStack,
+    nodes: list[NodeProcess],
+    early: dict[int, int],
+    messages: list[str],
+    say,
+    report,
+    *,
+    kind: str,
+    channel: str,
+    security: SecurityContext | None,
+    progress,
+) -> RunResult:
+    """The run of :func:`run_simbus_processes` in real time, after the start-up: the host's
+    medium on the wall clock (:class:`bus_sim.runners.simbus_realtime.WallWire`: delivery when
+    the last bit has left the wire, arbitration, error frames, TEC/REC, bus-off, the scenario's
+    ``wire_error`` faults, the load per second of wall time to ``/sim/bus/wall``); the host's
+    thread serves the node processes, each on its own timer (no barrier); the simulator on
+    :class:`bus_sim.core.realtime.RealtimeClock`."""
+    wire = WallWire(scenario, realtime, WIRE_CHANNEL)
+    medium = wire.medium
+    host.use(medium)  # every node a controller of its own, attached in node order
+    host.start()  # the host's thread takes the nodes' frames as they come (closed with it)
+    sim = HostedSimulatorBus(host, medium)
+    stack.callback(sim.shutdown)
+    info = run_info(scenario, "simbus", WIRE_CHANNEL, "realtime, processes", kind, realtime)
+    info.update(wire.info)
+    info["endpoint"] = channel
+    if security is not None:
+        info["security"] = security.record()
+    log = RunLog(log_path, scenario, info)
+    stack.callback(log.close)
+    engine = TickEngine(scenario, sim, log=log, channel=WIRE_CHANNEL, security=security)
+    engine.nmt.stop_lost = True  # a lost node process is sent NMT stop (no ghosts)
+
+    def exited(node: NodeProcess, tick: int) -> None:
+        report(node, tick)
+        log.event(tick * scenario.timing.period_h, "process_exit", node.node_id,
+                  returncode=node.proc.returncode, pid=node.pid)  # fmt: skip
+
+    def on_lost(lost: LostNode) -> None:
+        say(
+            f"bess-hil: node {lost.node} lost at tick {lost.tick} "
+            f"(t = {lost.t_h:.4f} h): last heard at tick {lost.last_heard}"
+        )
+
+    clock = RealtimeClock(realtime, on_lost=on_lost, progress=progress_bar(progress, scenario))
+
+    def on_tick(k: int) -> None:
+        wire.on_tick(k, engine, clock)  # the ticks and wire faults; the load windows logged
+        for node in nodes:
+            if node.node_id not in early and node.proc.poll() is not None:
+                exited(node, k)
+
+    clock.on_tick = on_tick
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(REALTIME_SWITCH_S)  # threads wait for the GIL 0.5 ms, not 5
+    try:
+        result = clock.run(engine)
+    finally:
+        sys.setswitchinterval(switch)
+    result.log_path = log_path
+    rt_report = clock.report
+    assert rt_report is not None  # made by run()
+    stop_nodes(nodes)  # they exit on the RunEnd; their reports are written as they do
+    node_reports = {}
+    for node in nodes:
+        rep = read_report(node.report_path) if node.report_path else None
+        if rep is not None:
+            node_reports[node.node_id] = rep
+        rt_report.nodes[node.node_id].timer = parse_node_stats(node.stderr_text())
+    merge_reports(node_reports, result, scenario, log=log, security=security)
+    if security is not None:
+        result.security = security.summary()
+        missing = sorted(set(scenario.node_ids) - set(node_reports))
+        if missing:
+            result.security["unreported_nodes"] = missing
+    rt_report.log_overload(log, result.end_h(scenario))
+    log.close()
+    run = RunResult(
+        result=result, nodes=nodes, lost=clock.lost_nodes, interface="simbus",
+        channel=WIRE_CHANNEL, server_url=channel, early_exits=early, realtime=rt_report,
+        processes=True, messages=messages,
+    )  # fmt: skip
+    run.bus = [wire.report()]
+    return run

@@ -30,7 +30,7 @@ def refuse(scenario, mode: str) -> None:
     if specs:
         raise BessHilError(
             f"faults[{specs[0].index}] wire_error: CAN errors on the wire need the simulated "
-            f"bus (-i simbus: in-process, lockstep or real time; node processes in lockstep); "
+            f"bus (-i simbus: in-process or hosted for node processes, lockstep or real time); "
             f"not available in {mode}"
         )
 

@@ -384,9 +384,10 @@ class MediumHost:
         wait)."""
         if not msg.timestamp:
             msg.timestamp = time.time()
-        for rc in self._unique():
-            if rc.heard and accepts(rc.owner.filters, msg.arbitration_id, msg.is_extended_id):
-                self._sink(rc)(msg)
+        with self._lock():  # any thread (the host's serves the clients meanwhile)
+            for rc in self._unique():
+                if rc.heard and accepts(rc.owner.filters, msg.arbitration_id, msg.is_extended_id):
+                    self._sink(rc)(msg)
 
     # ------------------------------------------------------------------ the barrier
     def _delivered(self, msg: can.Message) -> None:
