@@ -261,6 +261,9 @@ def prepare_run(scenario) -> None:
         BmsNode(NodeConfig.from_scenario(scenario, nid))
     t = np.linspace(0.0, scenario.timing.duration_h, 50)
     assert np.isfinite(LoadSet(scenario.nodes).evaluate_many(t)).all()
+    plant = getattr(scenario, "plant", None)
+    if (plant is not None and plant.physical) or getattr(scenario, "network", None) is not None:
+        return  # the reference runner steps the ideal plant only (it refuses these in one line)
     trace = simulate(_short(scenario), "fixed")
     assert np.isfinite(trace.phat).all() and np.isfinite(trace.ehat).all()
 
@@ -307,7 +310,7 @@ def test_mutated_schema_documents():
     errors = [k for k in tally if k.startswith("error ")]
     print(f"mutated trees: {len(errors)} kinds of error, {dict(tally.most_common(6))}")
     assert tally["examples"] >= EXAMPLES // 2, tally
-    # measured with the CI seed: 32 of 250 accepted, the rest one-line errors of 49 kinds (by
+    # measured with the CI seed: 33 of 250 accepted, the rest one-line errors of 45 kinds (by
     # field, or TOML syntax); a strategy whose documents no longer reach the run (accepted:
     # loaded and prepared, a few reference ticks) fails here
     assert _share(tally, "accepted") >= 0.06, tally

@@ -13,6 +13,7 @@ must be caught.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import random
 import struct
@@ -88,7 +89,12 @@ def captured(name: str, kind: str, monkeypatch) -> list[tuple[KernelSpec, SyncSt
 
     with monkeypatch.context() as m:
         m.setattr(BmsNode, "integrate", record)
-        run_ideal(load_scenario(SCENARIO_DIR / f"{name}.toml"), "single", kind, ticks=TICKS)
+        scenario = load_scenario(SCENARIO_DIR / f"{name}.toml")
+        if getattr(scenario, "sensors", None) is not None:
+            # the ideal runner sends no Sense frames: the nodes take Meas's SoC (the step is
+            # the same arithmetic whatever SoC it integrates)
+            scenario = dataclasses.replace(scenario, sensors=None)
+        run_ideal(scenario, "single", kind, ticks=TICKS)
     return out
 
 
