@@ -322,7 +322,17 @@ class RealtimeClock:
         self._window = 0  # windows listened through on time (the monitor's clock)
         self._heard_tick: dict[int, int | None] = {nid: None for nid in ids}
         self._pending: dict[int, int] = {}  # node -> counter of a Cmd not in its window
-        return drive(engine, self.progress, self._ticks(engine))
+        # what start-up built (modules, scenario, codec tables, the engine) lives as long as the
+        # run: out of the collector's way, so that its full collections, which walk every
+        # tracked object and stall the clock for milliseconds, do not walk it again and again
+        import gc
+
+        gc.collect()
+        gc.freeze()
+        try:
+            return drive(engine, self.progress, self._ticks(engine))
+        finally:
+            gc.unfreeze()
 
     def _ticks(self, engine: TickEngine) -> Iterator[float]:
         report = self.report
