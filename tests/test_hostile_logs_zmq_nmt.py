@@ -202,15 +202,17 @@ def _pre_op(node: int, t: float) -> can.Message:
 def test_two_boot_ups_of_node_2_refuse_the_run_before_it_starts(virtual):
     sim, feed = virtual
     t0 = time.time()
-    # one node sends one boot-up per reset (CiA 301): two 0.4 s apart are two senders
-    for msg in (_boot(1, t0), _boot(2, t0 + 0.001), _boot(3, t0 + 0.002), _boot(2, t0 + 0.401)):
+    # a node sends one boot-up at its start and one for the wait's reset (CiA 301): three
+    # apart are two senders
+    for msg in (_boot(1, t0), _boot(2, t0 + 0.001), _boot(3, t0 + 0.002), _boot(2, t0 + 0.401),
+                _boot(2, t0 + 0.801)):  # fmt: skip
         feed.send(msg)
     # before: the second announcement of node 2 was taken as node 2's and the run started
     with pytest.raises(BessHilError) as info:
         wait_for_boot_ups(sim, [1, 2, 3], timeout_s=5.0, settle_s=0.2)
     text = str(info.value)
     assert info.value.exit_code == 2 and "\n" not in text
-    assert text.startswith("node 2: two boot-up announcements 0.400 s apart")
+    assert text.startswith("node 2: 3 boot-up announcements over 0.800 s")
     assert "--node-id 2" in text
     assert not _started(feed)
 
@@ -231,8 +233,9 @@ def test_a_second_sender_heard_while_settling_refuses_the_run(virtual):
     feed.send(_boot(1, t0))
     feed.send(_boot(2, t0))
     feed.send(can.Message(arbitration_id=0x123, data=b"x", is_extended_id=False))
-    feed.send(_boot(2, t0 + 0.5))  # arrives after every node was heard: in the settling
-    with pytest.raises(BessHilError, match="node 2: two boot-up"):
+    feed.send(_boot(2, t0 + 0.5))  # its own start and the reset's: one node
+    feed.send(_boot(2, t0 + 1.0))  # arrives after every node was heard: in the settling
+    with pytest.raises(BessHilError, match="node 2: 3 boot-up"):
         wait_for_boot_ups(sim, [1, 2], timeout_s=5.0, settle_s=0.3)
 
 
@@ -244,6 +247,20 @@ def test_one_node_announcing_itself_is_not_a_duplicate(virtual):
     for k in range(1, 4):
         feed.send(_pre_op(2, t0 + 0.01 + 0.5 * k))
     feed.send(_boot(1, t0 + 1.6))
+    wait_for_boot_ups(sim, [1, 2], timeout_s=5.0, settle_s=0.1)
+    assert _started(feed)
+
+
+def test_a_node_that_handles_the_reset_late_is_not_a_duplicate(virtual):
+    """Many node processes starting on two cores: a node boots, and handles the wait's reset
+    (its second boot-up) more than a second later; that is one node, not two."""
+    sim, feed = virtual
+    t0 = time.time()
+    feed.send(_boot(1, t0))
+    feed.send(_boot(2, t0 + 0.01))
+    feed.send(_pre_op(2, t0 + 0.51))
+    feed.send(_boot(2, t0 + 1.3))  # the reset, handled late
+    feed.send(_pre_op(2, t0 + 1.8))
     wait_for_boot_ups(sim, [1, 2], timeout_s=5.0, settle_s=0.1)
     assert _started(feed)
 

@@ -27,14 +27,16 @@ bus carries them, the receipt time otherwise),
 * two pre-operational heartbeats of one node id are closer than :data:`DUPLICATE_GAP_S` (one
   stock node sends them :data:`ANNOUNCE_PERIOD_S` apart: two trains interleave at most half a
   period apart), or
-* two boot-ups of one node id are :data:`DUPLICATE_GAP_S` or more apart (a node sends one boot-up
-  per reset, and the wait sends one reset: a node that started just as the reset came sends its
-  own boot-up and the reset's within the time it takes to handle one frame).
+* one node id sends more than :data:`MAX_BOOT_UPS` boot-ups, :data:`DUPLICATE_GAP_S` or more
+  apart (a node sends one boot-up at its start and one per reset, and the wait sends one reset:
+  a node that started before the reset reached it boots twice, and with many processes starting
+  on two cores it may handle the reset a second or more after its own boot-up, so the gap
+  between those two says nothing).
 
 What it cannot detect: two senders that send no pre-operational heartbeat (boot-up only, as
-CiA 301 allows with a producer heartbeat time of 0) and boot within :data:`DUPLICATE_GAP_S` of
-each other, or that announce only one frame each while the wait listens; a node that repeats
-its boot-up (not CiA 301) is taken for two senders; a second sender started after the wait is
+CiA 301 allows with a producer heartbeat time of 0) and send two boot-ups between them, or
+that announce only one frame each while the wait listens; a node that repeats its boot-up
+more than once (not CiA 301) is taken for two senders; a second sender started after the wait is
 the NMT master's to notice (``duplicate_node`` event, bus_sim/core/nmt_master.py).
 """
 
@@ -62,6 +64,8 @@ ANNOUNCE_PERIOD_S = 0.5
 #: Two pre-operational heartbeats of one node id closer than this, s, come from two senders;
 #: two boot-ups of one node id this far apart or more, too (module docstring).
 DUPLICATE_GAP_S = 0.35
+#: Boot-ups one node sends while the wait listens: one at its start, one for the wait's reset.
+MAX_BOOT_UPS = 2
 #: How long the wait listens on after the last node announced itself, s (a little over one
 #: heartbeat period: a second sender's train is heard).
 SETTLE_S = 0.6
@@ -73,18 +77,20 @@ RUN_COMPLETED, RUN_INTERRUPTED, RUN_ERROR, RUN_NOT_STARTED = 0, 1, 2, 3
 class DuplicateNodeError(BessHilError, RuntimeError):
     """Two senders announce the same node id: the run is not started (exit code 2)."""
 
-    def __init__(self, node: int, gap_s: float, what: str = "boot-up") -> None:
+    def __init__(self, node: int, gap_s: float, what: str = "boot-up", count: int = 2) -> None:
         self.node = node
         self.gap_s = gap_s
         self.what = what
+        self.count = count
         if what == "boot-up":
-            why = "a node sends one per reset"
+            seen = f"{count} boot-up announcements over {gap_s:.3f} s"
+            why = "a node sends one at its start and one for the reset"
         else:
+            seen = f"two {what} announcements {gap_s:.3f} s apart"
             why = f"one node sends them {ANNOUNCE_PERIOD_S:g} s apart"
         super().__init__(
-            f"node {node}: two {what} announcements {gap_s:.3f} s apart ({why}): two senders"
-            f" with node id {node} on the bus (two 'bess-hil node --node-id {node}'?); the run"
-            " is not started, stop one"
+            f"node {node}: {seen} ({why}): two senders with node id {node} on the bus (two"
+            f" 'bess-hil node --node-id {node}'?); the run is not started, stop one"
         )
 
 
@@ -105,10 +111,13 @@ class Announcements:
             seen = self.boot_ups.setdefault(node, [])
             if stamped and t in seen:
                 return  # one frame delivered twice
-            for earlier in seen:  # two hosts' clocks may disagree: any order
-                if abs(t - earlier) >= DUPLICATE_GAP_S:
-                    raise DuplicateNodeError(node, abs(t - earlier))
             seen.append(t)
+            # boot-ups closer than the gap count as one (a node that booted as the reset came);
+            # by time, whatever order they came in (two hosts' clocks may disagree)
+            times = sorted(seen)
+            count = 1 + sum(b - a >= DUPLICATE_GAP_S for a, b in zip(times, times[1:]))
+            if count > MAX_BOOT_UPS:
+                raise DuplicateNodeError(node, times[-1] - times[0], count=count)
             return
         last = self.beat.get(node)
         self.beat[node] = t
