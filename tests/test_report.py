@@ -24,7 +24,9 @@ def _check_png(path) -> None:
     assert 400 <= width <= 3000 and 300 <= height <= 3000, (path.name, width, height)
 
 
-@pytest.mark.parametrize("case", ["case1", "case2", "case3", "case4"])
+# case2: the comparison figure beside the base ones; case4: 12 nodes (case1 and case3 draw the
+# same figures as case4, by the same code, from 4 nodes)
+@pytest.mark.parametrize("case", ["case2", "case4"])
 def test_report_from_scenario_has_every_figure(case, tmp_path, capsys):
     out = tmp_path / case
     assert main(["report", str(shipped(case)), "-o", str(out)]) == 0
