@@ -136,7 +136,10 @@ def test_a_paused_node_sends_nothing_after_its_nmt_stop_and_rejoins_through_boot
         for _, r in events
         if r["node"] == 3 and r["kind"] not in guard
     ]
-    assert kinds == [
+    # the master repeats its reset (every 10 ticks) until the node boots: once or more
+    resets = [i for i, e in enumerate(kinds) if e == ("nmt", "reset_node")]
+    assert resets and resets == list(range(resets[0], resets[0] + len(resets))), kinds
+    assert kinds[: resets[0] + 1] + kinds[resets[-1] + 1 :] == [
         ("heartbeat_loss", None),
         ("nmt", "stop"),
         ("node_loss", None),

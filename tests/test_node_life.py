@@ -283,7 +283,12 @@ def test_a_stalled_node_under_sim_is_stopped_reset_and_rejoins_its_stale_answers
         for r in events
         if r["kind"] not in ("watchdog", "plant_clamp", "stale_answer")
     ]
-    assert life == [
+    # the master repeats its reset (every 10 ticks) until the node boots: a node that works
+    # through its queued frames first, on a loaded machine, may be reset twice before it boots
+    resets = [i for i, e in enumerate(life) if e == ("nmt", "reset_node")]
+    assert resets and resets == list(range(resets[0], resets[0] + len(resets))), life
+    once = life[: resets[0] + 1] + life[resets[-1] + 1 :]
+    assert once == [
         ("heartbeat_loss", None),
         ("nmt", "stop"),
         ("node_loss", None),
