@@ -174,6 +174,7 @@ def _dut_run(tmp_path: Path, channel: str, hours: float, dut: str, *extra: str,
         procs.append(sim)
         if stall_s is not None:
             wait_for_partial_log(log, timeout_s=20)
+            time.sleep(0.2)  # into the run: the log's file is there before Sync(0) is answered
             os.kill(node3.pid, signal.SIGSTOP)
             time.sleep(stall_s)
             os.kill(node3.pid, signal.SIGCONT)
@@ -304,9 +305,9 @@ def test_several_duts_are_judged_each_on_its_own(bad_crc_run):
 
 @pytest.mark.wallclock
 def test_a_node_stalled_4_s_fails_late_and_liveness_at_the_stall(tmp_path, channel):
-    # 2.5 h (901 ticks): once the stalled node is declared lost the run goes on at full
+    # 3 h (1081 ticks): once the stalled node is declared lost the run goes on at full
     # speed without it, and must still be running when the node wakes 4 s after its stall
-    run = _dut_run(tmp_path, channel, 2.5, "example", timeout_s=1.0, stall_s=4.0)
+    run = _dut_run(tmp_path, channel, 3.0, "example", timeout_s=1.0, stall_s=4.0)
     print(run.headline)
     print("\n".join(f"{k:<18} {v[0]:<5} {v[1]:<5} {v[2]}" for k, v in run.rows.items()))
     assert run.returncode == 1, run.stdout + run.stderr
