@@ -305,9 +305,11 @@ def test_several_duts_are_judged_each_on_its_own(bad_crc_run):
 
 @pytest.mark.wallclock
 def test_a_node_stalled_4_s_fails_late_and_liveness_at_the_stall(tmp_path, channel):
-    # 3 h (1081 ticks): once the stalled node is declared lost the run goes on at full
-    # speed without it, and must still be running when the node wakes 4 s after its stall
-    run = _dut_run(tmp_path, channel, 3.0, "example", timeout_s=1.0, stall_s=4.0)
+    # 6 h (2161 ticks): once the stalled node is declared lost the run goes on at full
+    # speed without it, and must still be running when the node wakes 4 s after its stall;
+    # a reply window of 0.75 s: the 3 silent ticks that declare it lost take about 2.3 s of
+    # the 4 (with 1 s a loaded machine's slower ticks could outlast the stall)
+    run = _dut_run(tmp_path, channel, 6.0, "example", timeout_s=0.75, stall_s=4.0)
     print(run.headline)
     print("\n".join(f"{k:<18} {v[0]:<5} {v[1]:<5} {v[2]}" for k, v in run.rows.items()))
     assert run.returncode == 1, run.stdout + run.stderr
